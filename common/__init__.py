@@ -1,0 +1,1 @@
+"""Small pieces shared by every package (no Drake, no torch)."""

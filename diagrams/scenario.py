@@ -1,0 +1,171 @@
+"""Typed scenarios: one YAML file per task, loaded with Drake's yaml_load_typed.
+
+Mirrors Drake's examples/hardware_sim: a dataclass whose fields are other configs (Drake's
+own where one exists), so a typo or a wrong type in the YAML is an error naming the field.
+"""
+
+import dataclasses as dc
+import os
+import typing
+
+import numpy as np
+from pydrake.common.yaml import yaml_load_typed
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.multibody.parsing import ModelDirective
+from pydrake.multibody.plant import MultibodyPlantConfig
+from pydrake.systems.sensors import CameraConfig
+from pydrake.visualization import VisualizationConfig
+
+from common.errors import UserError
+from systems.robot_model import HALF_SITTING
+
+SCENARIO_DIR = os.path.join(os.path.dirname(__file__), "scenarios")
+TASKS = ("reach", "tbox", "ubox", "dishwasher")
+
+
+@dc.dataclass
+class Range:
+    """A uniform box: each coordinate drawn independently in [min, max]."""
+
+    min: typing.List[float] = dc.field(default_factory=list)
+    max: typing.List[float] = dc.field(default_factory=list)
+
+
+@dc.dataclass
+class PoseRandomization:
+    """A planar offset (x, y, yaw_deg) added to a model's pose at each episode's start."""
+
+    # Model instance whose pose is offset: its weld to the world, or its free body.
+    model: str = ""
+    # Offset range of the training data and of in-distribution evaluation.
+    in_distribution: Range = dc.field(default_factory=Range)
+    # Wider range of out-of-distribution evaluation; draws inside in_distribution are redrawn.
+    out_of_distribution: typing.Optional[Range] = None
+
+
+@dc.dataclass
+class EffectorStart:
+    """Where an effector's command starts, as an offset from its pose in the reset posture."""
+
+    # Effector name (left_hand, right_hand).
+    effector: str = ""
+    # Offset range (dx, dy, dz) in the world frame, training / in-distribution.
+    in_distribution: Range = dc.field(default_factory=Range)
+    # Wider out-of-distribution range (draws inside in_distribution are redrawn).
+    out_of_distribution: typing.Optional[Range] = None
+
+
+@dc.dataclass
+class RobotConfig:
+    """The robot and how it starts."""
+
+    # Model file of the robot.
+    model: str = "package://multisupport_models/talos/talos.sdf"
+    # Initial (and reset) joint positions in rad; joints not named start at 0.
+    initial_posture: typing.Dict[str, float] = dc.field(default_factory=lambda: dict(HALF_SITTING))
+    # Floating-base placement on the floor: x, y (m) and yaw (deg); height puts soles at z=0.
+    base_xy_yaw: typing.List[float] = dc.field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+
+@dc.dataclass
+class TagConfig:
+    """An AprilTag (36h11) attached to a frame of the scene."""
+
+    # Tag id in the 36h11 family.
+    id: int = 0
+    # Scoped frame name the tag lies on, e.g. "reach_platforms::tag_site".
+    frame: str = ""
+    # Edge length of the black square (m).
+    size: float = 0.10
+
+
+@dc.dataclass
+class Scenario:
+    """Everything needed to build and run one task's station."""
+
+    # Task name: reach, tbox, ubox or dishwasher.
+    task: str = "reach"
+    # Seed of the initial-state randomisation (overridden by --seed).
+    random_seed: int = 0
+    # Which initial-state ranges to draw from: "in" or "out" (of distribution).
+    distribution: str = "in"
+    # Default length of a run in simulated seconds.
+    simulation_duration: float = 10.0
+    # Drake's plant settings: time step, contact model and solver.
+    plant_config: MultibodyPlantConfig = dc.field(default_factory=lambda: MultibodyPlantConfig(
+        time_step=0.004, contact_model="hydroelastic_with_fallback",
+        discrete_contact_approximation="lagged"))
+    # The robot model and its initial state.
+    robot: RobotConfig = dc.field(default_factory=RobotConfig)
+    # Initial positions of the scene's joints (e.g. how far each drawer is open), by name.
+    scene_joint_positions: typing.Dict[str, float] = dc.field(default_factory=dict)
+    # Scene models (Drake model directives), added after the robot.
+    directives: typing.List[ModelDirective] = dc.field(default_factory=list)
+    # Randomised model poses.
+    randomization: typing.List[PoseRandomization] = dc.field(default_factory=list)
+    # Randomised start of the effector commands.
+    effector_start: typing.List[EffectorStart] = dc.field(default_factory=list)
+    # Fiducial markers seen by the head camera.
+    tags: typing.List[TagConfig] = dc.field(default_factory=list)
+    # Cameras by name (the head RGB-D camera).
+    cameras: typing.Dict[str, CameraConfig] = dc.field(default_factory=dict)
+    # Meshcat visualisation settings.
+    visualization: VisualizationConfig = dc.field(default_factory=VisualizationConfig)
+
+
+def scenario_path(task: str) -> str:
+    if task not in TASKS:
+        raise UserError(f"unknown task {task!r}: expected one of {', '.join(TASKS)}")
+    return os.path.join(SCENARIO_DIR, f"{task}.yaml")
+
+
+def load_scenario(*, task: typing.Optional[str] = None, filename: typing.Optional[str] = None) -> Scenario:
+    """Loads a scenario YAML; errors name the file and the offending field."""
+    filename = filename or scenario_path(task)
+    if not os.path.isfile(filename):
+        raise UserError(f"scenario file {filename!r} not found")
+    try:
+        scenario = yaml_load_typed(schema=Scenario, filename=filename)
+    except Exception as e:  # Drake raises RuntimeError with the field name for type errors
+        msg = " ".join(str(e).split())
+        raise UserError(f"scenario file {filename!r} is malformed: {msg}") from None
+    validate_scenario(scenario, filename)
+    return scenario
+
+
+def validate_scenario(s: Scenario, where: str = "scenario") -> None:
+    if s.task not in TASKS:
+        raise UserError(f"{where}: task {s.task!r} is not one of {', '.join(TASKS)}")
+    if s.distribution not in ("in", "out"):
+        raise UserError(f"{where}: distribution {s.distribution!r} must be 'in' or 'out'")
+    if s.simulation_duration <= 0:
+        raise UserError(f"{where}: simulation_duration must be > 0, got {s.simulation_duration}")
+    for r in s.randomization:
+        for name, rng in (("in_distribution", r.in_distribution), ("out_of_distribution", r.out_of_distribution)):
+            if rng is not None and (len(rng.min) != 3 or len(rng.max) != 3):
+                raise UserError(f"{where}: randomization of {r.model!r}: {name} needs 3 values "
+                                "(x, y, yaw_deg) in min and max")
+    for e in s.effector_start:
+        for name, rng in (("in_distribution", e.in_distribution), ("out_of_distribution", e.out_of_distribution)):
+            if rng is not None and (len(rng.min) != 3 or len(rng.max) != 3):
+                raise UserError(f"{where}: effector_start of {e.effector!r}: {name} needs 3 "
+                                "values (dx, dy, dz) in min and max")
+
+
+def draw(rng: np.random.Generator, *, inner: Range, outer: typing.Optional[Range], distribution: str) -> np.ndarray:
+    """One draw from `inner`, or from `outer` excluding `inner` (out of distribution)."""
+    lo, hi = np.asarray(inner.min, float), np.asarray(inner.max, float)
+    if distribution == "in" or outer is None:
+        return rng.uniform(lo, hi)
+    olo, ohi = np.asarray(outer.min, float), np.asarray(outer.max, float)
+    for _ in range(10000):
+        x = rng.uniform(olo, ohi)
+        if np.any((x < lo) | (x > hi)):
+            return x
+    raise UserError("out_of_distribution range does not extend beyond in_distribution")
+
+
+def apply_planar_offset(X: RigidTransform, xy_yaw) -> RigidTransform:
+    """X moved by (dx, dy) in the world and turned by yaw about its own vertical axis."""
+    R = RollPitchYaw(0, 0, np.deg2rad(xy_yaw[2])).ToRotationMatrix()
+    return RigidTransform(R @ X.rotation(), X.translation() + [xy_yaw[0], xy_yaw[1], 0.0])

@@ -1,0 +1,41 @@
+# Non-prehensile T-box pushing (paper §IV-B): push the T-shaped box on the table to the fixed
+# target outline with both hands; the right hand may rest on the table to reach far.
+task: tbox
+simulation_duration: 300.0
+directives:
+- add_model:
+    name: floor
+    file: package://multisupport_models/scenes/floor.sdf
+- add_weld:
+    parent: world
+    child: floor::floor
+- add_model:
+    name: table
+    file: package://multisupport_models/scenes/table.sdf
+- add_weld:
+    parent: world
+    child: table::table
+    X_PC:
+      translation: [0.80, 0.0, 0.75]
+- add_model:
+    name: tbox_target
+    file: package://multisupport_models/scenes/tbox_target.sdf
+- add_weld:
+    parent: table::table
+    child: tbox_target::target
+    X_PC:
+      translation: [-0.18, 0.05, 0.0]
+- add_model:
+    name: tbox
+    file: package://multisupport_models/scenes/tbox.sdf
+    default_free_body_pose:
+      tbox:
+        translation: [0.70, 0.05, 0.751]
+randomization:
+- model: tbox
+  # x, y (m) and yaw (deg) of the box on the table
+  in_distribution: {min: [-0.04, -0.15, -40.0], max: [0.10, 0.15, 40.0]}
+tags:
+- id: 1
+  frame: tbox::tag_site
+  size: 0.06

@@ -1,0 +1,171 @@
+"""The station: the robot and its world, for simulation or (later) hardware, same ports.
+
+Like the manipulation course's MakeHardwareStation: small composable builder functions and
+one MakeStation(scenario, ...) whose exported port names do not depend on the variant, so the
+controller diagram is wired identically against a simulated or a real robot.
+
+Exported ports:
+  input  robot.joint_position_command   22 joint position commands (order: robot_model.JOINTS)
+  output robot.state_estimated          [q (7 base quaternion+position, 22 joints), v (6+22)]
+  output contact_results                (simulation) the plant's contact results
+  output query_object, body_poses       (simulation) for cameras and visualisers
+"""
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+from pydrake.geometry import Meshcat
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.multibody.parsing import Parser, ProcessModelDirectives, ModelDirectives
+from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant
+from pydrake.common.schema import Transform
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import MatrixGain
+from pydrake.visualization import ApplyVisualizationConfig
+
+from common.errors import UserError
+from diagrams.scenario import Scenario, apply_planar_offset, draw
+from systems.robot_model import JOINTS, PACKAGE_XML
+
+# The floor is a half space (cheapest contact against the soft soles); Drake warns that half
+# spaces take no part in deformable contact, and this project has no deformable bodies.
+logging.getLogger("drake").addFilter(
+    lambda record: "half spaces are not currently supported for deformable" not in record.getMessage())
+
+
+def MakeParser(plant: MultibodyPlant) -> Parser:
+    parser = Parser(plant)
+    parser.package_map().AddPackageXml(PACKAGE_XML)
+    return parser
+
+
+def _parse_guard(what: str, fn):
+    """Turns Drake's parsing errors (missing file, bad XML) into one line naming the file."""
+    try:
+        return fn()
+    except RuntimeError as e:
+        msg = " ".join(str(e).split())
+        raise UserError(f"cannot load {what}: {msg}") from None
+
+
+def ApplyRobot(scenario: Scenario, plant: MultibodyPlant, parser: Parser):
+    """Adds the robot; returns its model instance."""
+    (robot,) = _parse_guard(scenario.robot.model, lambda: parser.AddModels(url=scenario.robot.model))
+    missing = [j for j in JOINTS if not plant.HasJointNamed(j, robot)]
+    if missing:
+        raise UserError(f"robot model {scenario.robot.model!r} lacks joints {missing}")
+    return robot
+
+
+def SampleScene(scenario: Scenario, seed: int) -> dict:
+    """Draws this episode's randomised offsets: {model or effector: offset array}."""
+    rng = np.random.default_rng(seed)
+    draws = {}
+    for r in scenario.randomization:
+        draws[r.model] = draw(rng, inner=r.in_distribution, outer=r.out_of_distribution,
+                              distribution=scenario.distribution)
+    for e in scenario.effector_start:
+        draws[e.effector] = draw(rng, inner=e.in_distribution, outer=e.out_of_distribution,
+                                 distribution=scenario.distribution)
+    return draws
+
+
+def ApplySceneDirectives(scenario: Scenario, plant: MultibodyPlant, parser: Parser, draws: dict):
+    """Adds the scene models, welds offset by this episode's draws (free bodies later)."""
+    directives, welded = [], set()
+    for d in scenario.directives:
+        if d.add_weld is not None:
+            child_model = d.add_weld.child.split("::")[0]
+            if child_model in draws:
+                X = d.add_weld.X_PC.GetDeterministicValue()
+                d.add_weld.X_PC = Transform(apply_planar_offset(X, draws[child_model]))
+                welded.add(child_model)
+        directives.append(d)
+    # Drake warns that half-space floors take no part in deformable contact; we have none.
+    _parse_guard("scenario directives", lambda: ProcessModelDirectives(
+        ModelDirectives(directives=directives), plant, parser))
+    for name, offset in draws.items():
+        if name in welded or not plant.HasModelInstanceNamed(name):
+            continue  # effector offsets and welded models are handled elsewhere
+        for body_index in plant.GetBodyIndices(plant.GetModelInstanceByName(name)):
+            body = plant.get_body(body_index)
+            plant.SetDefaultFloatingBaseBodyPose(body, apply_planar_offset(plant.GetDefaultFloatingBaseBodyPose(body), offset))
+
+
+def initial_robot_positions(plant: MultibodyPlant, robot, scenario: Scenario) -> np.ndarray:
+    """Robot q (base + joints) in the initial posture with both soles flat on z = 0."""
+    context = plant.CreateDefaultContext()
+    for name in scenario.robot.initial_posture:
+        if not plant.HasJointNamed(name, robot):
+            raise UserError(f"robot.initial_posture names an unknown joint {name!r}")
+    for j in JOINTS:
+        plant.GetJointByName(j, robot).set_angle(context, scenario.robot.initial_posture.get(j, 0.0))
+    x, y, yaw = scenario.robot.base_xy_yaw
+    base = plant.GetBodyByName("base_link", robot)
+    X_WB = RigidTransform(RollPitchYaw(0, 0, np.deg2rad(yaw)), [x, y, 0.0])
+    plant.SetFreeBodyPose(context, base, X_WB)
+    sole = plant.GetFrameByName("left_sole_link", robot).CalcPoseInWorld(context)
+    X_WB.set_translation(X_WB.translation() - [0, 0, sole.translation()[2]])
+    plant.SetFreeBodyPose(context, base, X_WB)
+    return plant.GetPositions(context, robot)
+
+
+def ApplySceneJointPositions(scenario: Scenario, plant: MultibodyPlant) -> None:
+    for scoped, value in scenario.scene_joint_positions.items():
+        model, _, name = scoped.rpartition("::")
+        if not model or not plant.HasModelInstanceNamed(model) or \
+                not plant.HasJointNamed(name, plant.GetModelInstanceByName(model)):
+            raise UserError(f"scene_joint_positions: no joint {scoped!r} (expected 'model::joint')")
+        joint = plant.GetJointByName(name, plant.GetModelInstanceByName(model))
+        joint.set_default_positions([value])
+
+
+def MakeStation(scenario: Scenario, *, meshcat: Meshcat | None = None, hardware: bool = False,
+                seed: int | None = None) -> Diagram:
+    """Builds the station diagram; the same exported port names for sim and hardware."""
+    if hardware:
+        raise UserError("the hardware-interface station (LCM) is not available yet")
+    seed = scenario.random_seed if seed is None else seed
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
+    parser = MakeParser(plant)
+    robot = ApplyRobot(scenario, plant, parser)
+    draws = SampleScene(scenario, seed)
+    ApplySceneDirectives(scenario, plant, parser, draws)
+    plant.Finalize()
+    q0 = initial_robot_positions(plant, robot, scenario)
+    plant.SetDefaultPositions(robot, q0)
+    ApplySceneJointPositions(scenario, plant)
+
+    # Position commands in, desired state [q_d, v_d = 0] to the plant's PD actuators.
+    n = len(JOINTS)
+    actuator_joints = [plant.get_joint_actuator(i).joint().name() for i in plant.GetJointActuatorIndices(robot)]
+    order = [JOINTS.index(name) for name in actuator_joints]
+    D = np.zeros((2 * n, n))
+    D[np.arange(n), order] = 1.0
+    to_desired = builder.AddNamedSystem("joint_command_to_desired_state", MatrixGain(D))
+    builder.Connect(to_desired.get_output_port(), plant.get_desired_state_input_port(robot))
+
+    builder.ExportInput(to_desired.get_input_port(), "robot.joint_position_command")
+    builder.ExportOutput(plant.get_state_output_port(robot), "robot.state_estimated")
+    builder.ExportOutput(plant.get_contact_results_output_port(), "contact_results")
+    builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
+    builder.ExportOutput(plant.get_body_poses_output_port(), "body_poses")
+    if meshcat is not None:
+        ApplyVisualizationConfig(scenario.visualization, builder, meshcat=meshcat)
+    diagram = builder.Build()
+    diagram.set_name("station")
+    return diagram
+
+
+def station_plant(station: Diagram) -> MultibodyPlant:
+    return station.GetSubsystemByName("plant")
+
+
+def MakeControllerPlant(scenario: Scenario) -> MultibodyPlant:
+    """The robot alone (no scene), for the controllers' kinematics and dynamics."""
+    plant = MultibodyPlant(0.0)
+    ApplyRobot(scenario, plant, MakeParser(plant))
+    plant.Finalize()
+    return plant

@@ -1,0 +1,144 @@
+#!/usr/bin/env python3
+"""The one command line of the project: parses arguments and calls into the packages.
+
+Every subcommand returns a dict of figures; `--json` prints it as one JSON object on the
+last stdout line. Bad input (common.errors.UserError) prints one line and exits with 2.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+TASKS = ("reach", "tbox", "ubox", "dishwasher")
+
+
+def _cmd_sim(a):
+    from diagrams.simulate import run_sim
+
+    return run_sim(task=a.task, mode=a.mode, duration=a.duration, seed=a.seed,
+                   scenario_file=a.scenario, meshcat=not a.no_meshcat, realtime=a.realtime,
+                   record_html=a.record_html, policy=a.policy, sampler=a.sampler,
+                   distribution=a.distribution)
+
+
+def _cmd_bench(a):
+    if a.what == "policy":
+        from policies.bench import bench_policy
+
+        return bench_policy(threads=a.threads)
+    if a.what == "seiko":
+        from diagrams.bench_seiko import bench_seiko
+
+        return bench_seiko()
+    if a.what == "camera":
+        from diagrams.bench_camera import bench_camera
+
+        return bench_camera(save_frame=a.save_frame, placements=a.placements)
+    raise AssertionError(a.what)
+
+
+def _cmd_collect(a):
+    from diagrams.collect import collect
+
+    return collect(task=a.task, episodes=a.episodes, out=a.out, seed=a.seed, workers=a.workers)
+
+
+def _cmd_replay(a):
+    from diagrams.replay import replay
+
+    return replay(dataset=a.dataset, episode=a.episode, record_html=a.record_html,
+                  meshcat=not a.no_meshcat)
+
+
+def _cmd_train(a):
+    from policies.train import train
+
+    return train(dataset=a.dataset, method=a.method, out=a.out, epochs=a.epochs,
+                 device=a.device, resume=a.resume, seed=a.seed, batch_size=a.batch_size)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="run.py", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("sim", help="simulate one task's station (optionally live in Meshcat)")
+    s.add_argument("--task", required=True, help=f"one of {', '.join(TASKS)}")
+    s.add_argument("--mode", default="stand", choices=("stand", "teleop", "auto", "shared"),
+                   help="stand: hold the initial posture; teleop: drive the hands; "
+                        "auto/shared: policy in the loop")
+    s.add_argument("--duration", type=float, default=10.0, help="simulated seconds")
+    s.add_argument("--seed", type=int, default=0, help="seed of the randomised initial state")
+    s.add_argument("--scenario", default=None, help="scenario YAML (default: the task's)")
+    s.add_argument("--distribution", default="in", choices=("in", "out"),
+                   help="initial-state ranges: in-distribution or out-of-distribution")
+    s.add_argument("--no-meshcat", action="store_true", help="run without the visualiser")
+    s.add_argument("--realtime", type=float, default=None,
+                   help="target real-time rate (1.0 = wall clock); default: as fast as possible")
+    s.add_argument("--record-html", default=None, metavar="FILE",
+                   help="write a self-contained Meshcat replay to FILE")
+    s.add_argument("--policy", default=None, metavar="CKPT", help="policy checkpoint (auto/shared)")
+    s.add_argument("--sampler", default=None, help="flow:N, ddpm:N, ddim:N or supervised")
+    s.set_defaults(func=_cmd_sim)
+
+    b = sub.add_parser("bench", help="measure speed and quality figures")
+    b.add_argument("what", choices=("seiko", "camera", "policy"))
+    b.add_argument("--save-frame", default=None, metavar="PATH", help="camera: write a PNG")
+    b.add_argument("--placements", type=int, default=60, help="camera: tag placements")
+    b.add_argument("--threads", type=int, default=1, help="policy: torch threads")
+    b.set_defaults(func=_cmd_bench)
+
+    c = sub.add_parser("collect", help="record demonstrations by the scripted demonstrator")
+    c.add_argument("--task", required=True, help=f"one of {', '.join(TASKS)}")
+    c.add_argument("--episodes", type=int, required=True)
+    c.add_argument("--out", required=True, help="dataset directory (appended to)")
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--workers", type=int, default=1)
+    c.set_defaults(func=_cmd_collect)
+
+    r = sub.add_parser("replay", help="watch a recorded episode again in Meshcat")
+    r.add_argument("dataset")
+    r.add_argument("--episode", type=int, default=0)
+    r.add_argument("--record-html", default=None, metavar="FILE")
+    r.add_argument("--no-meshcat", action="store_true")
+    r.set_defaults(func=_cmd_replay)
+
+    t = sub.add_parser("train", help="train a policy on a dataset")
+    t.add_argument("--dataset", required=True)
+    t.add_argument("--method", required=True, choices=("flow", "ddpm", "supervised"))
+    t.add_argument("--out", required=True, metavar="CKPT", help="checkpoint directory")
+    t.add_argument("--epochs", type=int, default=None)
+    t.add_argument("--batch-size", type=int, default=None)
+    t.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
+    t.add_argument("--resume", action="store_true", help="continue from CKPT's last state")
+    t.add_argument("--seed", type=int, default=0)
+    t.set_defaults(func=_cmd_train)
+
+    for sp in (s, b, c, r, t):
+        sp.add_argument("--json", action="store_true",
+                        help="print the figures as one JSON object on the last line")
+    return p
+
+
+def main(argv=None) -> int:
+    from common.errors import UserError
+
+    args = build_parser().parse_args(argv)
+    try:
+        figures = args.func(args) or {}
+    except UserError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    if args.json:
+        print(json.dumps(figures))
+    else:
+        for k, v in figures.items():
+            print(f"{k}: {v}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
