@@ -307,7 +307,7 @@ def derive(src_dir: str, out_dir: str) -> None:
     lic = glob.glob(os.path.join(sys.prefix, "lib", "python*", "site-packages",
                                  "example_robot_data-*.dist-info", "licenses", "LICENSE"))
     if lic:
-        shutil.copy(lic[0], os.path.join(out_dir, "LICENSE"))
+        shutil.copy(lic[0], os.path.join(out_dir, "LICENSE.example-robot-data"))
     total = sum(b.inertial.mass for b in bodies.values())
     print(f"wrote {out_dir}/talos.sdf: {len(bodies)} bodies, {len(ACTUATED)} actuated joints, "
           f"{len(mesh_names)} meshes, mass {total:.2f} kg")
