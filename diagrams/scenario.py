@@ -17,7 +17,7 @@ from pydrake.systems.sensors import CameraConfig
 from pydrake.visualization import VisualizationConfig
 
 from common.errors import UserError
-from systems.robot_model import HALF_SITTING
+from systems.robot_model import HALF_SITTING, JOINTS
 
 SCENARIO_DIR = os.path.join(os.path.dirname(__file__), "scenarios")
 TASKS = ("reach", "tbox", "ubox", "dishwasher")
@@ -126,11 +126,32 @@ def load_scenario(*, task: typing.Optional[str] = None, filename: typing.Optiona
         raise UserError(f"scenario file {filename!r} not found")
     try:
         scenario = yaml_load_typed(schema=Scenario, filename=filename)
-    except Exception as e:  # Drake raises RuntimeError with the field name for type errors
+    except Exception as e:
         msg = " ".join(str(e).split())
-        raise UserError(f"scenario file {filename!r} is malformed: {msg}") from None
+        field = _failing_field(filename)
+        where = f" (field {field!r})" if field else ""
+        raise UserError(f"scenario file {filename!r} is malformed{where}: {msg}") from None
     validate_scenario(scenario, filename)
     return scenario
+
+
+def _failing_field(filename: str) -> typing.Optional[str]:
+    """The top-level field that fails to load on its own (Drake's type errors name no field)."""
+    import yaml
+
+    try:
+        with open(filename) as f:
+            raw = yaml.safe_load(f)
+    except Exception:
+        return None  # a YAML syntax error: its message already names line and column
+    if not isinstance(raw, dict):
+        return None
+    for key, value in raw.items():
+        try:
+            yaml_load_typed(schema=Scenario, data=yaml.safe_dump({key: value}))
+        except Exception:
+            return str(key)
+    return None
 
 
 def validate_scenario(s: Scenario, where: str = "scenario") -> None:
@@ -140,6 +161,10 @@ def validate_scenario(s: Scenario, where: str = "scenario") -> None:
         raise UserError(f"{where}: distribution {s.distribution!r} must be 'in' or 'out'")
     if s.simulation_duration <= 0:
         raise UserError(f"{where}: simulation_duration must be > 0, got {s.simulation_duration}")
+    unknown = sorted(set(s.robot.initial_posture) - set(JOINTS))
+    if unknown:
+        raise UserError(f"{where}: robot.initial_posture names unknown joints {unknown}; "
+                        f"expected names among the 22 controlled joints, e.g. {JOINTS[0]!r}")
     for r in s.randomization:
         for name, rng in (("in_distribution", r.in_distribution), ("out_of_distribution", r.out_of_distribution)):
             if rng is not None and (len(rng.min) != 3 or len(rng.max) != 3):
