@@ -5,6 +5,9 @@ The same functions score a simulated run, a dataset episode or a hardware log.
 from __future__ import annotations
 
 import numpy as np
+from shapely import affinity
+from shapely.geometry import Polygon, box
+from shapely.ops import unary_union
 
 FALL_HEIGHT_DROP = 0.25  # m: base lower than its start by this much means a fall
 FALL_TILT_DEG = 35.0  # base tilt from upright that means a fall
@@ -35,3 +38,41 @@ def placement_error(contact_position: np.ndarray, targets: np.ndarray) -> tuple[
     """Distance from a contact position to the closest target, and that target's index."""
     d = np.linalg.norm(np.atleast_2d(targets) - contact_position, axis=1)
     return float(d.min()), int(d.argmin())
+
+
+# Box outlines in their body frame (x, y), the same rectangles as models/scenes/{t,u}box.sdf:
+# (centre x, centre y, size x, size y).
+BOX_RECTANGLES = {
+    "tbox": [(0.07, 0.0, 0.08, 0.30), (-0.08, 0.0, 0.22, 0.08)],
+    "ubox": [(0.07, 0.0, 0.08, 0.30), (-0.06, 0.11, 0.18, 0.08), (-0.06, -0.11, 0.18, 0.08)],
+}
+PUSH_SUCCESS_DISTANCE = 0.3
+
+
+def outline(shape: str, x: float, y: float, yaw: float) -> Polygon:
+    """The box's planar outline placed at (x, y, yaw) in the world."""
+    rects = [box(cx - sx / 2, cy - sy / 2, cx + sx / 2, cy + sy / 2)
+             for cx, cy, sx, sy in BOX_RECTANGLES[shape]]
+    poly = unary_union(rects)
+    return affinity.translate(affinity.rotate(poly, yaw, origin=(0, 0), use_radians=True), x, y)
+
+
+def planar_pose(pose7: np.ndarray) -> tuple[float, float, float]:
+    """(x, y, yaw) of a [x, y, z, qw, qx, qy, qz] pose."""
+    x, y, _, w, qx, qy, qz = np.asarray(pose7, float)
+    return x, y, float(np.arctan2(2 * (w * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz)))
+
+
+def overlap_distance(shape: str, box_pose7: np.ndarray, target_pose7: np.ndarray) -> float:
+    """Normalised overlap distance sqrt(1 - overlap/area) (paper §IV-B): 0 = on target."""
+    a = outline(shape, *planar_pose(box_pose7))
+    b = outline(shape, *planar_pose(target_pose7))
+    return float(np.sqrt(max(0.0, 1.0 - a.intersection(b).area / b.area)))
+
+
+def best_overlap_distance(shape: str, box_poses: np.ndarray, target_pose7: np.ndarray,
+                          stride: int = 10) -> np.ndarray:
+    """Lowest overlap distance so far along a trial (the paper's per-trial score), (T,)."""
+    box_poses = np.atleast_2d(box_poses)
+    d = np.array([overlap_distance(shape, p, target_pose7) for p in box_poses[::stride]])
+    return np.repeat(np.minimum.accumulate(d), stride)[: len(box_poses)]
