@@ -1,0 +1,159 @@
+"""`run.py collect`: demonstrations by the scripted demonstrator, recorded as a dataset.
+
+Each episode: a fresh scene drawn from (seed, episode), the demonstrator driving SEIKO
+through the operator's interface, every signal logged at 100 Hz, the episode appended to the
+LeRobot v3 dataset with its scenario and seed. Episodes run in worker processes when asked;
+the parent process alone writes, one episode at a time, so the dataset is never half-written.
+"""
+from __future__ import annotations
+
+import multiprocessing as mp
+import sys
+import time
+
+import numpy as np
+from pydrake.common.yaml import yaml_dump_typed
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import EventStatus
+from tqdm import tqdm
+
+from common.errors import UserError
+from diagrams import metrics
+from diagrams.camera import tag_ids
+from diagrams.scenario import load_scenario
+from systems.robot_model import BALL_RADIUS
+
+DEMONSTRATED_TASKS = ("reach",)
+# Recorded columns that the dataset's policy schema already declares.
+POLICY_COLUMNS_PREFIXES = ("left_hand.pose_command", "right_hand.pose_command",
+                           "right_hand.contact_command", "right_hand.tau")
+
+
+def episode_seed(seed: int, episode: int) -> int:
+    return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0])
+
+
+def _make_source(task: str, scenario, seed: int):
+    def make(builder, detector, integrator, whole_body):
+        if task == "reach":
+            from systems.demonstrator_reach import ReachDemonstrator
+
+            demo = builder.AddNamedSystem("demonstrator", ReachDemonstrator(tag_id=tag_ids(scenario)[0], seed=seed))
+            tid = tag_ids(scenario)[0]
+            builder.Connect(detector.GetOutputPort(f"tag_{tid}.pose"), demo.GetInputPort(f"tag_{tid}.pose"))
+            builder.Connect(detector.GetOutputPort(f"tag_{tid}.tau"), demo.GetInputPort(f"tag_{tid}.tau"))
+            builder.Connect(integrator.GetOutputPort("right_hand.pose_command"), demo.GetInputPort("right_hand.pose_command"))
+            builder.Connect(whole_body.retargeting.GetOutputPort("right_hand.contact_state"),
+                            demo.GetInputPort("right_hand.contact_state"))
+            return demo
+        raise UserError(f"--task {task}: the scripted demonstrator covers {', '.join(DEMONSTRATED_TASKS)}")
+    return make
+
+
+def reach_outcome(frames: dict) -> dict:
+    """Success, placement error and chosen platform, from recorded signals only."""
+    contact = frames["right_hand.contact_state"][-1, 0] >= 0.5
+    ball = frames["right_hand.pose_retargeted"][-1, :3] - [0, 0, BALL_RADIUS]
+    tops = np.stack([frames["truth.left_platform.pose"][-1, :3], frames["truth.right_platform.pose"][-1, :3]])
+    err, closest = metrics.placement_error(ball, tops)
+    return {"success": bool(contact and err < 0.08), "placement_error_m": err, "platform": closest}
+
+
+def run_episode(task: str, seed: int, distribution: str = "in", scenario_file=None) -> dict:
+    """One demonstration; returns its frames, scenario YAML and figures."""
+    from diagrams.demo import build_loop
+
+    scenario = load_scenario(task=task, filename=scenario_file)
+    scenario.random_seed = seed
+    scenario.distribution = distribution
+    loop = build_loop(scenario, seed=seed, make_source=_make_source(task, scenario, seed))
+    simulator = Simulator(loop.diagram)
+    root = simulator.get_mutable_context()
+    source_context = loop.source.GetMyContextFromRoot(root)
+    done = loop.source.GetOutputPort("done")
+    simulator.set_monitor(lambda c: EventStatus.ReachedTermination(loop.source, "demonstration done")
+                          if done.Eval(source_context)[0] > 0.5 else EventStatus.DidNothing())
+    wall0 = time.perf_counter()
+    simulator.AdvanceTo(scenario.simulation_duration)
+    wall = time.perf_counter() - wall0
+    frames = loop.recorder.frames(root)
+    state = frames["robot.state"]
+    figures = {"fell": metrics.fell(state[:, 4:7], state[:, 0:4]), "sim_s": float(root.get_time()), "wall_s": wall}
+    if task == "reach":
+        figures.update(reach_outcome(frames))
+    return {"frames": frames, "scenario_yaml": yaml_dump_typed(scenario), "seed": seed, "figures": figures}
+
+
+def _worker(args):
+    return run_episode(*args)
+
+
+def _extra_features(frames: dict, tag_list) -> dict:
+    policy = set(POLICY_COLUMNS_PREFIXES) | {f"tag_{t}.pose" for t in tag_list} | {f"tag_{t}.tau" for t in tag_list}
+    return {name: ((a.shape[1],), None, "float64" if name.startswith(("robot.", "sim.")) else "float32")
+            for name, a in frames.items() if name not in policy and name != "timestamp"}
+
+
+def _check_existing(out: str, task: str, tags) -> None:
+    """Fail before simulating anything when `out` holds another task's dataset."""
+    import json
+    import os
+
+    info = os.path.join(out, "meta", "info.json")
+    if os.path.isfile(info):
+        with open(info) as f:
+            meta = json.load(f)
+        if meta.get("task_name") != task or list(meta.get("tag_ids", [])) != list(tags):
+            raise UserError(f"--out {out!r} holds a dataset of task {meta.get('task_name')!r} with tags "
+                            f"{meta.get('tag_ids')}: expected task {task!r} with tags {list(tags)} "
+                            "(nothing was written)")
+    elif os.path.isdir(out) and os.listdir(out):
+        raise UserError(f"--out {out!r} is a non-empty directory without a dataset: expected a new "
+                        "or an existing dataset directory (nothing was written)")
+
+
+def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int = 1) -> dict:
+    from policies.lerobot_dataset import DatasetWriter
+
+    scenario = load_scenario(task=task)
+    if task not in DEMONSTRATED_TASKS:
+        raise UserError(f"--task {task}: the scripted demonstrator covers {', '.join(DEMONSTRATED_TASKS)}")
+    if episodes < 1:
+        raise UserError(f"--episodes must be ≥ 1, got {episodes}")
+    if workers < 1:
+        raise UserError(f"--workers must be ≥ 1, got {workers}")
+    tags = tag_ids(scenario)
+    _check_existing(out, task, tags)
+    jobs = [(task, episode_seed(seed, e)) for e in range(episodes)]
+    writer = None
+    results = []
+    wall0 = time.perf_counter()
+    bar = tqdm(total=episodes, desc=f"collect {task}", unit="episode", file=sys.stderr,
+               disable=not sys.stderr.isatty())
+    pool = mp.get_context("spawn").Pool(workers) if workers > 1 else None
+    try:
+        it = pool.imap(_worker, jobs) if pool else map(_worker, jobs)
+        for ep in it:
+            if writer is None:  # the schema is known once the first episode has run
+                writer = DatasetWriter(out, task_name=task, tag_ids=tags,
+                                       extra_features=_extra_features(ep["frames"], tags))
+            writer.add_episode(ep["frames"], scenario_yaml=ep["scenario_yaml"], seed=ep["seed"])
+            results.append(ep["figures"] | {"sim_s": len(ep["frames"]["timestamp"]) * 0.01})
+            bar.update(1)
+    finally:
+        bar.close()
+        if pool:
+            pool.close()
+            pool.join()
+    wall = time.perf_counter() - wall0
+    figs = {"episodes": len(results), "total_s": round(sum(r["sim_s"] for r in results), 2),
+            "fell_count": sum(r["fell"] for r in results),
+            "sim_s_per_wall_s": round(sum(r["sim_s"] for r in results) / wall, 3), "out": out}
+    if task == "reach":
+        figs["success_fraction"] = round(float(np.mean([r["success"] for r in results])), 3)
+        figs["left_fraction"] = round(float(np.mean([r["platform"] == 0 for r in results])), 3)
+        errs = [r["placement_error_m"] for r in results if r["success"]]
+        if errs:
+            q1, med, q3 = np.percentile(errs, [25, 50, 75])
+            figs["placement_error_m_median_q1_q3"] = [round(float(v), 4) for v in (med, q1, q3)]
+    return figs
