@@ -9,6 +9,8 @@ Exported ports:
   output robot.state_estimated          [q (7 base quaternion+position, 22 joints), v (6+22)]
   output contact_results                (simulation) the plant's contact results
   output query_object, body_poses       (simulation) for cameras and visualisers
+  output head_camera.rgb_image          head RGB-D camera colour image (Rgba8U, 30 Hz, lazy)
+  output head_camera.depth_image        its depth image registered to colour (Depth32F, m)
 """
 from __future__ import annotations
 
@@ -25,6 +27,7 @@ from pydrake.systems.primitives import MatrixGain
 from pydrake.visualization import ApplyVisualizationConfig
 
 from common.errors import UserError
+from diagrams.camera import ApplyHeadCamera, ApplyTags, ExportCameraPorts
 from diagrams.scenario import Scenario, apply_planar_offset, draw
 from systems.robot_model import JOINTS, PACKAGE_XML
 
@@ -133,6 +136,7 @@ def MakeStation(scenario: Scenario, *, meshcat: Meshcat | None = None, hardware:
     robot = ApplyRobot(scenario, plant, parser)
     draws = SampleScene(scenario, seed)
     ApplySceneDirectives(scenario, plant, parser, draws)
+    ApplyTags(scenario, plant)
     plant.Finalize()
     q0 = initial_robot_positions(plant, robot, scenario)
     plant.SetDefaultPositions(robot, q0)
@@ -152,6 +156,7 @@ def MakeStation(scenario: Scenario, *, meshcat: Meshcat | None = None, hardware:
     builder.ExportOutput(plant.get_contact_results_output_port(), "contact_results")
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
     builder.ExportOutput(plant.get_body_poses_output_port(), "body_poses")
+    ExportCameraPorts(builder, ApplyHeadCamera(scenario, builder, plant, scene_graph))
     if meshcat is not None:
         ApplyVisualizationConfig(scenario.visualization, builder, meshcat=meshcat)
     diagram = builder.Build()

@@ -1,0 +1,183 @@
+"""The head RGB-D camera, the AprilTags in the scenes, and the tag detector's wiring.
+
+Builder functions in the style of Drake's ApplyXConfig (DESIGN §2, §6):
+  ApplyTags(scenario, plant)                 a textured tag quad on each scenario tag frame
+                                             (before plant.Finalize())
+  ApplyHeadCamera(scenario, builder, plant, scene_graph)
+                                             RenderEngineVtk + RgbdSensor per scenario camera
+                                             (a default "head_camera" when none is declared)
+  AddTagDetector(builder, station, scenario) the TagDetector wired to the station's camera
+                                             images and estimated robot state
+
+The station exports `head_camera.rgb_image` (Rgba8U) and `head_camera.depth_image` (Depth32F,
+metres), the names a hardware station exports too. RgbdSensor is pull-based: nothing is
+rendered unless something evaluates those ports (the detector, at the camera rate).
+"""
+from __future__ import annotations
+
+import copy
+import os
+import typing
+
+import numpy as np
+from pydrake.common.schema import Rotation, Transform
+from pydrake.geometry import GeometryInstance, Mesh, Rgba, Role
+from pydrake.lcm import DrakeLcm
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.multibody.parsing import GetScopedFrameByName
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.sensors import ApplyCameraConfig, CameraConfig
+
+from common.errors import UserError
+from systems.apriltag import FAMILY, TAG_LIFT, check_tag_id, tag_paths
+
+HEAD_CAMERA = "head_camera"
+HEAD_OPTICAL_FRAME = "talos::rgbd_rgb_optical_frame"
+# The neck is locked (DESIGN §4): the camera is mounted looking this far down (deg) from the
+# optical frame's forward axis, so the workspace in front of the robot is in view.
+HEAD_PITCH_DOWN_DEG = 58.0
+# Visual meshes of the head shell, which encloses the camera's optical frame in the derived
+# model: the real camera looks out of the head, so the shell is hidden from the cameras.
+HEAD_SHELL_MESHES = ("head_head_1.obj", "head_head_2.obj")
+
+
+def default_head_camera_config() -> CameraConfig:
+    """A Femto Bolt-class RGB-D camera, colour and depth registered, 640×480 at 30 Hz.
+
+    fx = fy = 504 px: the colour camera's 51° vertical field of view over 480 rows (a 4:3
+    crop of its 80°×51° 16:9 field), ~65° horizontally; depth 0.25–5.46 m (its NFOV mode).
+    """
+    c = CameraConfig()
+    c.name = HEAD_CAMERA
+    c.width, c.height = 640, 480
+    c.focal = CameraConfig.FocalLength(x=504.0, y=504.0)
+    c.clipping_near, c.clipping_far = 0.05, 20.0
+    c.z_near, c.z_far = 0.25, 5.46
+    c.X_PB = Transform(base_frame=HEAD_OPTICAL_FRAME,
+                       rotation=Rotation(RollPitchYaw(np.deg2rad([-HEAD_PITCH_DOWN_DEG, 0.0, 0.0]))))
+    c.fps = 30.0
+    c.rgb, c.depth, c.label = True, True, False
+    c.renderer_name = "vtk"
+    c.renderer_class = "RenderEngineVtk"
+    c.background = Rgba(0.85, 0.88, 0.92, 1.0)
+    c.show_rgb = False
+    return c
+
+
+def head_camera_config(scenario) -> CameraConfig:
+    """The scenario's head camera (its own config when declared, else the default)."""
+    if HEAD_CAMERA in scenario.cameras:
+        c = copy.deepcopy(scenario.cameras[HEAD_CAMERA])
+        c.name = HEAD_CAMERA
+        return c
+    return default_head_camera_config()
+
+
+def validate_tags(scenario, where: str = "scenario") -> None:
+    """Tag ids in the 36h11 family and unique, sizes > 0; errors name the scenario field."""
+    seen = set()
+    for k, tag in enumerate(scenario.tags):
+        field = f"{where}: tags[{k}].id"
+        try:
+            tag_id = check_tag_id(tag.id, field)
+        except ValueError as e:
+            raise UserError(str(e)) from None
+        if tag_id in seen:
+            raise UserError(f"{field}: tag id {tag_id} is declared twice (ids must be unique)")
+        seen.add(tag_id)
+        if not tag.size > 0:
+            raise UserError(f"{where}: tags[{k}].size must be > 0 m, got {tag.size}")
+        if "::" not in tag.frame:
+            raise UserError(f"{where}: tags[{k}].frame {tag.frame!r} must be a scoped frame "
+                            "name 'model::frame'")
+
+
+def tag_frame_offset() -> RigidTransform:
+    """Pose of a tag's printed face in the frame it is attached to."""
+    return RigidTransform([0.0, 0.0, TAG_LIFT])
+
+
+def ApplyTags(scenario, plant: MultibodyPlant) -> dict:
+    """Adds each scenario tag as a textured quad (illustration + perception) on its frame.
+
+    Call before plant.Finalize(). Returns {tag id: plant frame}."""
+    validate_tags(scenario)
+    frames = {}
+    for k, tag in enumerate(scenario.tags):
+        try:
+            frame = GetScopedFrameByName(plant, tag.frame)
+        except RuntimeError:
+            raise UserError(f"scenario: tags[{k}].frame: no frame {tag.frame!r} in the scene "
+                            "(expected 'model::frame' of a model in the directives)") from None
+        paths = tag_paths(tag.id)
+        if not os.path.isfile(paths["obj"]):
+            raise UserError(f"scenario: tags[{k}].id {tag.id}: no asset {paths['obj']}; "
+                            f"run `python tools/make_tags.py --ids {tag.id}`")
+        X_BG = frame.GetFixedPoseInBodyFrame() @ tag_frame_offset()
+        instance = GeometryInstance(X_BG, Mesh(paths["obj"], tag.size), f"{FAMILY}_{tag.id}")
+        plant.RegisterVisualGeometry(frame.body(), instance)
+        frames[tag.id] = frame
+    return frames
+
+
+def HideHeadShell(plant: MultibodyPlant, scene_graph) -> int:
+    """Removes the perception role of the robot's head shell; returns how many geometries."""
+    inspector = scene_graph.model_inspector()
+    robot = plant.GetModelInstanceByName(HEAD_OPTICAL_FRAME.split("::")[0])
+    hidden = 0
+    for body_index in plant.GetBodyIndices(robot):
+        for gid in plant.GetVisualGeometriesForBody(plant.get_body(body_index)):
+            shape = inspector.GetShape(gid)
+            if isinstance(shape, Mesh) and os.path.basename(str(shape.source().path())) in HEAD_SHELL_MESHES \
+                    and inspector.GetPerceptionProperties(gid) is not None:
+                scene_graph.RemoveRole(plant.get_source_id(), gid, Role.kPerception)
+                hidden += 1
+    return hidden
+
+
+def ApplyHeadCamera(scenario, builder: DiagramBuilder, plant: MultibodyPlant, scene_graph) -> dict:
+    """Adds a RenderEngineVtk and an RgbdSensor for each scenario camera (default: the head
+    camera) and returns {camera name: RgbdSensor}. No LCM: images stay in the diagram."""
+    if plant.HasModelInstanceNamed(HEAD_OPTICAL_FRAME.split("::")[0]):
+        HideHeadShell(plant, scene_graph)
+    configs = dict(scenario.cameras)
+    configs[HEAD_CAMERA] = head_camera_config(scenario)
+    sensors = {}
+    for name, config in configs.items():
+        config = copy.deepcopy(config)
+        config.name = name
+        try:
+            ApplyCameraConfig(config=config, builder=builder, plant=plant, scene_graph=scene_graph,
+                              lcm=DrakeLcm("memq://null"))
+        except (RuntimeError, ValueError) as e:
+            msg = " ".join(str(e).split())
+            raise UserError(f"scenario: cameras[{name!r}]: {msg}") from None
+        sensors[name] = builder.GetMutableSubsystemByName(f"rgbd_sensor_{name}")
+    return sensors
+
+
+def ExportCameraPorts(builder: DiagramBuilder, sensors: dict) -> None:
+    """Exports `<camera>.rgb_image` and `<camera>.depth_image` (32F) for each camera."""
+    for name, sensor in sensors.items():
+        builder.ExportOutput(sensor.GetOutputPort("color_image"), f"{name}.rgb_image")
+        builder.ExportOutput(sensor.GetOutputPort("depth_image_32f"), f"{name}.depth_image")
+
+
+def AddTagDetector(builder: DiagramBuilder, station: Diagram, scenario, *, name: str = "tag_detector"):
+    """Adds the TagDetector for the scenario's tags, wired to the station's head camera and
+    estimated robot state; returns it (outputs `tag_<id>.pose`, `tag_<id>.tau`)."""
+    from systems.tag_detector import TagDetector
+
+    detector = builder.AddNamedSystem(name, TagDetector.FromScenario(scenario))
+    builder.Connect(station.GetOutputPort(f"{HEAD_CAMERA}.rgb_image"),
+                    detector.GetInputPort("color_image"))
+    builder.Connect(station.GetOutputPort(f"{HEAD_CAMERA}.depth_image"),
+                    detector.GetInputPort("depth_image"))
+    builder.Connect(station.GetOutputPort("robot.state_estimated"),
+                    detector.GetInputPort("robot_state"))
+    return detector
+
+
+def tag_ids(scenario) -> typing.List[int]:
+    return [t.id for t in scenario.tags]
