@@ -1,0 +1,103 @@
+"""The learned policy in the loop: an inference every `period` seconds (paper: 4 s).
+
+Each inference reads the latest effector commands, contact commands, τ_eff and tag poses,
+encodes the state exactly as the training data were encoded, samples a trajectory and turns
+it into absolute commands. Its compute latency is real: in simulation the trajectory takes
+effect on the simulated clock after the measured inference time (the previous trajectory
+keeps being executed meanwhile); in real-time mode the inference runs in a background thread.
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import EventStatus, LeafSystem
+
+from policies import features as F
+
+
+class PolicyRunner(LeafSystem):
+    """Inputs  <hand>.pose_command (7) per hand, <eff>.contact_command (1) and <eff>.tau (1)
+               per contact effector, tag_<id>.pose (7) and tag_<id>.tau (1) per tag.
+    Outputs trajectory (abstract: dict of absolute-time knots, see policies/stitching.py,
+            plus 'id', 'inference_start' and 'active_from'), inference_ms (1: the last one)."""
+
+    def __init__(self, policy, *, tag_ids, period: float = 4.0, first_inference: float = 0.5,
+                 realtime: bool = False, tick: float = 0.01):
+        super().__init__()
+        policy.check_compatible(tag_ids)
+        self._policy = policy
+        self._tags = list(tag_ids)
+        self._realtime = realtime
+        self._inputs = {}
+        for hand in F.EFFECTORS:
+            self._inputs[F.pose_column(hand)] = self.DeclareVectorInputPort(F.pose_column(hand), 7)
+        for eff in F.CONTACT_EFFECTORS:
+            self._inputs[F.contact_column(eff)] = self.DeclareVectorInputPort(F.contact_column(eff), 1)
+            self._inputs[F.tau_column(eff)] = self.DeclareVectorInputPort(F.tau_column(eff), 1)
+        for tid in self._tags:
+            self._inputs[F.tag_pose_column(tid)] = self.DeclareVectorInputPort(F.tag_pose_column(tid), 7)
+            self._inputs[F.tag_tau_column(tid)] = self.DeclareVectorInputPort(F.tag_tau_column(tid), 1)
+        # Abstract state: {'active': traj | None, 'pending': traj | None, 'ms': [..], 'next_id': n}
+        self._state = self.DeclareAbstractState(AbstractValue.Make(
+            {"active": None, "pending": None, "ms": [], "next_id": 0}))
+        self._job = None  # the background thread of real-time mode (not simulation state)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, first_inference, self._infer)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(tick, 0.0, self._activate)
+        self.DeclareAbstractOutputPort(
+            "trajectory", lambda: AbstractValue.Make(None),
+            lambda c, out: out.set_value(c.get_abstract_state(self._state).get_value()["active"]),
+            prerequisites_of_calc={self.abstract_state_ticket(self._state)})
+        self.DeclareVectorOutputPort(
+            "inference_ms", 1,
+            lambda c, out: out.SetFromVector([(c.get_abstract_state(self._state).get_value()["ms"] or [0.0])[-1]]),
+            prerequisites_of_calc={self.abstract_state_ticket(self._state)})
+
+    def inference_ms(self, context) -> list:
+        return list(context.get_abstract_state(self._state).get_value()["ms"])
+
+    def _signals(self, context) -> dict:
+        return {name: port.Eval(context).copy() for name, port in self._inputs.items()}
+
+    def _predict(self, signals: dict, t0: float) -> tuple[dict, float]:
+        state = F.encode_state({k: v if len(v) > 1 else v[0] for k, v in signals.items()}, tag_ids=self._tags)
+        wall = time.perf_counter()
+        action = self._policy.predict(state)
+        ms = (time.perf_counter() - wall) * 1e3
+        traj = F.decode_action(action, state)
+        traj["time"] = t0 + traj["time"]
+        return traj, ms
+
+    def _infer(self, context, state):
+        s = dict(context.get_abstract_state(self._state).get_value())
+        t = context.get_time()
+        signals = self._signals(context)
+        if self._realtime:
+            if self._job is None or not self._job.is_alive():
+                box = {}
+                self._job = threading.Thread(target=lambda: box.update(out=self._predict(signals, t)), daemon=True)
+                self._job.box = box
+                self._job.start()
+        else:
+            traj, ms = self._predict(signals, t)
+            traj.update(id=s["next_id"], inference_start=t, active_from=t + ms / 1e3)
+            s.update(pending=traj, ms=s["ms"] + [ms], next_id=s["next_id"] + 1)
+        state.get_mutable_abstract_state(self._state).set_value(s)
+        return EventStatus.Succeeded()
+
+    def _activate(self, context, state):
+        s = context.get_abstract_state(self._state).get_value()
+        t = context.get_time()
+        new = None
+        if self._realtime and self._job is not None and not self._job.is_alive() and "out" in self._job.box:
+            traj, ms = self._job.box.pop("out")
+            traj.update(id=s["next_id"], inference_start=float(traj["time"][0]), active_from=t)
+            new = dict(s, active=traj, ms=s["ms"] + [ms], next_id=s["next_id"] + 1)
+        elif s["pending"] is not None and t >= s["pending"]["active_from"]:
+            new = dict(s, active=s["pending"], pending=None)
+        if new is None:
+            return EventStatus.DidNothing()
+        state.get_mutable_abstract_state(self._state).set_value(new)
+        return EventStatus.Succeeded()

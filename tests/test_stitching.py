@@ -1,0 +1,129 @@
+"""Policy post-processing: resampling, blending, low-pass, hysteresis, mixer, stitcher."""
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from policies import stitching as S
+from systems.shared_autonomy_mixer import SharedAutonomyMixer
+from systems.trajectory_stitcher import TrajectoryStitcher
+
+IDENTITY = [1.0, 0, 0, 0]
+
+
+def knots(p0, p1, t0=0.0, n=32, gamma=0.0):
+    t = t0 + 0.2 * np.arange(n)
+    pos = np.linspace(p0, p1, n)
+    pose = np.c_[pos, np.tile(IDENTITY, (n, 1))]
+    return {"time": t, "left_hand.pose_command": pose, "right_hand.pose_command": pose.copy(),
+            "right_hand.gamma": np.full(n, gamma)}
+
+
+def test_resampling_is_exact_at_the_knots():
+    rng = np.random.default_rng(0)
+    k = knots([0.3, 0.2, 0.9], [0.5, 0.1, 1.0])
+    k["left_hand.pose_command"][:, :3] += rng.normal(0, 0.01, (32, 3))
+    q = rng.normal(size=(32, 4))
+    k["left_hand.pose_command"][:, 3:] = q / np.linalg.norm(q, axis=1, keepdims=True)
+    r = S.resample(k, 100.0)
+    assert len(r["time"]) == 621
+    at_knots = r["left_hand.pose_command"][::20]
+    assert np.allclose(at_knots[:, :3], k["left_hand.pose_command"][:, :3], atol=1e-12)
+    dots = np.abs(np.sum(at_knots[:, 3:] * k["left_hand.pose_command"][:, 3:], axis=1))
+    assert np.allclose(dots, 1.0, atol=1e-9)
+    mid = r["left_hand.pose_command"][10, :3]  # halfway between knots 0 and 1
+    assert np.allclose(mid, k["left_hand.pose_command"][:2, :3].mean(0))
+
+
+def test_zero_phase_lowpass_keeps_the_ends_and_removes_noise():
+    rng = np.random.default_rng(1)
+    x = np.linspace(0, 1, 641)[:, None] + rng.normal(0, 0.01, (641, 1))
+    y = S.lowpass_zero_phase(x, dt=0.01, cutoff_hz=2.0)
+    assert y[0] == x[0] and y[-1] == x[-1]
+    truth = np.linspace(0, 1, 641)[:, None]
+    assert np.std(y - truth) < 0.5 * np.std(x - truth)
+    # No lag: a ramp stays a ramp.
+    ramp = np.linspace(0, 1, 200)
+    assert np.allclose(S.lowpass_zero_phase(ramp, dt=0.01, cutoff_hz=2.0), ramp, atol=1e-12)
+
+
+@pytest.mark.parametrize("c_prev,gamma,tau,expected", [
+    (0, 0.85, 5.0, 1), (0, 0.79, 5.0, 0), (0, 0.85, 1.0, 0),   # enable needs γ ≥ 0.8 and τ
+    (1, 0.15, 5.0, 0), (1, 0.21, 5.0, 1), (1, 0.15, 1.0, 1),   # disable needs γ ≤ 0.2 and τ
+    (0, 0.1, 5.0, 0), (1, 0.9, 5.0, 1), (0, 0.5, 30.0, 0), (1, 0.5, 30.0, 1),
+    (0, float("nan"), 5.0, 0), (1, float("nan"), 5.0, 1),
+])
+def test_hysteresis_truth_table(c_prev, gamma, tau, expected):
+    assert S.ContactHysteresis(enable=0.8, disable=0.2, tau_min=2.0)(c_prev, gamma, tau) == expected
+
+
+def test_hysteresis_tau_threshold_is_a_parameter():
+    h = S.ContactHysteresis(tau_min=20.0)
+    assert h(0, 0.9, 19.9) == 0 and h(0, 0.9, 20.0) == 1
+
+
+def _run_stitcher(trajectories, duration):
+    """trajectories: list of (time it appears, trajectory dict with an id)."""
+    start = {"left_hand": np.r_[0.3, 0.2, 0.9, IDENTITY], "right_hand": np.r_[0.3, -0.2, 0.9, IDENTITY]}
+    st = TrajectoryStitcher(initial_poses=start)
+    sim = Simulator(st)
+    c = sim.get_mutable_context()
+    st.GetInputPort("right_hand.tau").FixValue(c, [10.0])
+    port = st.GetInputPort("trajectory")
+    port.FixValue(c, None)
+    samples = []
+    pending = sorted(trajectories, key=lambda x: x[0])
+    t = 0.0
+    while t < duration - 1e-9:
+        while pending and pending[0][0] <= t + 1e-9:
+            port.FixValue(c, pending.pop(0)[1])
+        t = round(t + 0.01, 6)
+        sim.AdvanceTo(t)
+        samples.append((st.GetOutputPort("left_hand.pose_command").Eval(c).copy(),
+                        st.GetOutputPort("right_hand.contact_command").Eval(c)[0],
+                        st.GetOutputPort("rejected_trajectories").Eval(c)[0]))
+    return samples
+
+
+def test_no_jump_at_a_trajectory_switch_beyond_the_blend_slope():
+    a = dict(knots([0.3, 0.2, 0.9], [0.3, 0.2, 0.9]), id=0)
+    b = dict(knots([0.8, 0.2, 0.9], [0.8, 0.2, 0.9], t0=1.0), id=1)  # 0.5 m away
+    samples = _run_stitcher([(0.0, a), (1.0, b)], 2.5)
+    x = np.array([s[0][0] for s in samples])
+    steps = np.abs(np.diff(x))
+    assert x[-1] == pytest.approx(0.8, abs=1e-6)
+    assert steps.max() <= 0.5 * 0.01 / 0.5 + 1e-6  # the blend's slope: 0.5 m over 0.5 s
+
+
+def test_gamma_switches_the_contact_through_the_hysteresis():
+    a = dict(knots([0.3, 0.2, 0.9], [0.3, 0.2, 0.9], gamma=1.0), id=0)
+    samples = _run_stitcher([(0.0, a)], 1.0)
+    assert samples[-1][1] == 1.0
+
+
+def test_nan_or_out_of_workspace_trajectory_holds_the_last_good_command():
+    good = dict(knots([0.3, 0.2, 0.9], [0.4, 0.2, 0.9]), id=0)
+    nan = dict(knots([0.3, 0.2, 0.9], [0.4, 0.2, 0.9], t0=1.0), id=1)
+    nan["left_hand.pose_command"][5, 0] = np.nan
+    far = dict(knots([0.3, 0.2, 0.9], [5.0, 0.2, 0.9], t0=2.0), id=2)
+    samples = _run_stitcher([(0.0, good), (1.0, nan), (2.0, far)], 8.0)
+    assert samples[-1][2] == 2
+    x = np.array([s[0][0] for s in samples])
+    assert np.all(np.isfinite(x)) and x.max() <= 0.4 + 1e-9
+    assert x[-1] == pytest.approx(0.4, abs=1e-6)  # the good trajectory ran to its end
+
+
+def test_mixer_hands_over_exactly_the_operator_effector():
+    m = SharedAutonomyMixer(operator_effectors=("left_hand",))
+    c = m.CreateDefaultContext()
+    vals = {}
+    for i in range(m.num_input_ports()):
+        p = m.get_input_port(i)
+        v = np.full(p.size(), float(i + 1))
+        p.FixValue(c, v)
+        vals[p.get_name()] = v
+    out = {m.get_output_port(i).get_name(): m.get_output_port(i).Eval(c) for i in range(m.num_output_ports())}
+    assert np.array_equal(out["left_hand.pose_command"], vals["operator.left_hand.pose_command"])
+    assert np.array_equal(out["right_hand.pose_command"], vals["policy.right_hand.pose_command"])
+    assert np.array_equal(out["right_hand.contact_command"], vals["policy.right_hand.contact_command"])
+    with pytest.raises(ValueError):
+        SharedAutonomyMixer(operator_effectors=("left_foot",))
