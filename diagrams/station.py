@@ -9,6 +9,7 @@ Exported ports:
   output robot.state_estimated          [q (7 base quaternion+position, 22 joints), v (6+22)]
   output contact_results                (simulation) the plant's contact results
   output query_object, body_poses       (simulation) for cameras and visualisers
+  output sim.plant_positions            (simulation) every position of the plant, for replay
   output head_camera.rgb_image          head RGB-D camera colour image (Rgba8U, 30 Hz, lazy)
   output head_camera.depth_image        its depth image registered to colour (Depth32F, m)
 """
@@ -156,6 +157,11 @@ def MakeStation(scenario: Scenario, *, meshcat: Meshcat | None = None, hardware:
     builder.ExportOutput(plant.get_contact_results_output_port(), "contact_results")
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
     builder.ExportOutput(plant.get_body_poses_output_port(), "body_poses")
+    # Every position of the simulated world (robot, boxes, drawers), for recording and replay.
+    positions = builder.AddNamedSystem("plant_positions", MatrixGain(
+        np.hstack([np.eye(plant.num_positions()), np.zeros((plant.num_positions(), plant.num_velocities()))])))
+    builder.Connect(plant.get_state_output_port(), positions.get_input_port())
+    builder.ExportOutput(positions.get_output_port(), "sim.plant_positions")
     ExportCameraPorts(builder, ApplyHeadCamera(scenario, builder, plant, scene_graph))
     if meshcat is not None:
         ApplyVisualizationConfig(scenario.visualization, builder, meshcat=meshcat)
