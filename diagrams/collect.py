@@ -33,20 +33,23 @@ def episode_seed(seed: int, episode: int) -> int:
     return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0])
 
 
-def _make_source(task: str, scenario, seed: int):
-    def make(builder, detector, integrator, whole_body):
-        if task == "reach":
-            from systems.demonstrator_reach import ReachDemonstrator
-
-            demo = builder.AddNamedSystem("demonstrator", ReachDemonstrator(tag_id=tag_ids(scenario)[0], seed=seed))
-            tid = tag_ids(scenario)[0]
-            builder.Connect(detector.GetOutputPort(f"tag_{tid}.pose"), demo.GetInputPort(f"tag_{tid}.pose"))
-            builder.Connect(detector.GetOutputPort(f"tag_{tid}.tau"), demo.GetInputPort(f"tag_{tid}.tau"))
-            builder.Connect(integrator.GetOutputPort("right_hand.pose_command"), demo.GetInputPort("right_hand.pose_command"))
-            builder.Connect(whole_body.retargeting.GetOutputPort("right_hand.contact_state"),
-                            demo.GetInputPort("right_hand.contact_state"))
-            return demo
+def demonstrator_source(task: str, scenario, seed: int):
+    """The scripted demonstrator of a task, as a velocity source (diagrams/commanders.py)."""
+    if task not in DEMONSTRATED_TASKS:
         raise UserError(f"--task {task}: the scripted demonstrator covers {', '.join(DEMONSTRATED_TASKS)}")
+
+    def make(builder, parts, integrator):
+        from systems.demonstrator_reach import ReachDemonstrator
+
+        tid = tag_ids(scenario)[0]
+        demo = builder.AddNamedSystem("demonstrator", ReachDemonstrator(tag_id=tid, seed=seed))
+        for sig in ("pose", "tau"):
+            builder.Connect(parts.detector.GetOutputPort(f"tag_{tid}.{sig}"), demo.GetInputPort(f"tag_{tid}.{sig}"))
+        builder.Connect(parts.whole_body.retargeting.GetOutputPort("right_hand.contact_state"),
+                        demo.GetInputPort("right_hand.contact_state"))
+        builder.Connect(integrator.GetOutputPort("right_hand.pose_command"),
+                        demo.GetInputPort("right_hand.pose_command"))
+        return demo
     return make
 
 
@@ -61,18 +64,17 @@ def reach_outcome(frames: dict) -> dict:
 
 def run_episode(task: str, seed: int, distribution: str = "in", scenario_file=None) -> dict:
     """One demonstration; returns its frames, scenario YAML and figures."""
-    from diagrams.demo import build_loop
+    from diagrams.commanders import velocity_commander
+    from diagrams.loop import build_loop
 
     scenario = load_scenario(task=task, filename=scenario_file)
     scenario.random_seed = seed
     scenario.distribution = distribution
-    loop = build_loop(scenario, seed=seed, make_source=_make_source(task, scenario, seed))
+    loop = build_loop(scenario, seed=seed,
+                      add_commander=velocity_commander(demonstrator_source(task, scenario, seed)))
     simulator = Simulator(loop.diagram)
     root = simulator.get_mutable_context()
-    source_context = loop.source.GetMyContextFromRoot(root)
-    done = loop.source.GetOutputPort("done")
-    simulator.set_monitor(lambda c: EventStatus.ReachedTermination(loop.source, "demonstration done")
-                          if done.Eval(source_context)[0] > 0.5 else EventStatus.DidNothing())
+    stop_when_done(simulator, loop)
     wall0 = time.perf_counter()
     simulator.AdvanceTo(scenario.simulation_duration)
     wall = time.perf_counter() - wall0
@@ -82,6 +84,17 @@ def run_episode(task: str, seed: int, distribution: str = "in", scenario_file=No
     if task == "reach":
         figures.update(reach_outcome(frames))
     return {"frames": frames, "scenario_yaml": yaml_dump_typed(scenario), "seed": seed, "figures": figures}
+
+
+def stop_when_done(simulator, loop) -> None:
+    """End the simulation when the commander says its episode is over."""
+    done = loop.commands.done
+    if done is None:
+        return
+    system = done.get_system()
+    context = system.GetMyContextFromRoot(simulator.get_context())
+    simulator.set_monitor(lambda c: EventStatus.ReachedTermination(system, "episode done")
+                          if done.Eval(context)[0] > 0.5 else EventStatus.DidNothing())
 
 
 def _worker(args):

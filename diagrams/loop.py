@@ -1,17 +1,21 @@
-"""Wiring of a task's closed loop with a command source in front of SEIKO.
+"""Wiring of a task's closed loop: a commander in front of SEIKO, the tag camera behind.
 
-    command source ─► VelocityCommandIntegrator ─► SEIKO retargeting ─► SEIKO controller ─► station
-    (teleop or          (twists → pose commands,        ▲                                     │
-     demonstrator)       contact requests → switches)   └── tag detector ◄── head camera ◄────┘
+    commander ──► SEIKO retargeting ─► SEIKO controller ─► station ─► head camera
+      ▲   (pose + contact commands)                                        │
+      └──────────────── tag detector (tag poses, τ_tag) ◄──────────────────┘
 
-`build_loop` returns the diagram and handles; the recorder logs every signal of it.
+A commander is what decides the effector commands: a velocity source (teleop devices or the
+scripted demonstrator) through the command integrator, the policy through the stitcher, or
+both through the shared-autonomy mixer (diagrams/commanders.py). Whatever it is, the same
+signals reach SEIKO and the recorder, so demonstrations and policy rollouts are logged alike.
 """
 from __future__ import annotations
 
 import dataclasses as dc
+import typing
 
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder, OutputPort
 
 from diagrams.camera import AddTagDetector, tag_ids
 from diagrams.scenario import Scenario
@@ -21,7 +25,6 @@ from systems.contact_timer import ContactTimer
 from systems.ground_truth import TruePoses
 from systems.recorder import SignalRecorder
 from systems.robot_model import CONTACT_EFFECTORS, EFFECTORS, HAND_EFFECTORS
-from systems.velocity_integrator import VelocityCommandIntegrator
 
 # Ground-truth frames recorded per task, for the metrics (never for the policy).
 TRUTH_FRAMES = {
@@ -33,14 +36,36 @@ TRUTH_FRAMES = {
 
 
 @dc.dataclass
-class Loop:
-    diagram: object
+class LoopParts:
+    """What a commander may read and must know when it is added."""
+
+    scenario: Scenario
+    seed: int
     station: object
-    integrator: object
     whole_body: object
     detector: object
+    timers: dict  # contact effector -> ContactTimer (its input = the final contact command)
+    start_poses: dict  # hand -> RigidTransform where its command starts
+    meshcat: object = None
+
+
+@dc.dataclass
+class Commands:
+    """What a commander returns: the final command ports and its own signals to record."""
+
+    pose: typing.Dict[str, OutputPort]  # hand -> 7-D pose command
+    contact: typing.Dict[str, OutputPort]  # contact effector -> 1-D switch command
+    record: typing.Dict[str, OutputPort] = dc.field(default_factory=dict)
+    done: typing.Optional[OutputPort] = None  # 1-D, > 0.5 ends the episode
+    systems: typing.Dict[str, object] = dc.field(default_factory=dict)
+
+
+@dc.dataclass
+class Loop:
+    diagram: object
+    parts: LoopParts
+    commands: Commands
     recorder: SignalRecorder
-    source: object
 
 
 def start_poses(scenario: Scenario, seed: int) -> dict:
@@ -55,38 +80,25 @@ def start_poses(scenario: Scenario, seed: int) -> dict:
     for hand in HAND_EFFECTORS:
         X = plant.GetFrameByName(EFFECTORS[hand][0]).CalcPoseInWorld(context)
         offset = draws.get(hand)
-        if offset is not None:
-            X = RigidTransform(X.rotation(), X.translation() + offset)
-        poses[hand] = X
+        poses[hand] = X if offset is None else RigidTransform(X.rotation(), X.translation() + offset)
     return poses
 
 
-def build_loop(scenario: Scenario, *, seed: int, make_source, meshcat=None) -> Loop:
-    """`make_source(builder, detector)` adds the command source: it must output
-    <hand>.velocity_command for each hand and right_hand.contact_request."""
+def build_loop(scenario: Scenario, *, seed: int, add_commander, meshcat=None) -> Loop:
+    """`add_commander(builder, parts) -> Commands` adds the systems that decide the commands."""
     builder = DiagramBuilder()
     station = builder.AddNamedSystem("station", MakeStation(scenario, meshcat=meshcat, seed=seed))
     whole_body = AddWholeBodyController(builder, station, scenario)
     detector = AddTagDetector(builder, station, scenario)
-    integrator = builder.AddNamedSystem("command_integrator", VelocityCommandIntegrator(
-        initial_poses=start_poses(scenario, seed), contact_effectors=CONTACT_EFFECTORS))
+    timers = {e: builder.AddNamedSystem(f"{e}_contact_timer", ContactTimer(e)) for e in CONTACT_EFFECTORS}
+    parts = LoopParts(scenario, seed, station, whole_body, detector, timers, start_poses(scenario, seed), meshcat)
+    commands = add_commander(builder, parts)
     retarget = whole_body.retargeting
     for hand in HAND_EFFECTORS:
-        builder.Connect(integrator.GetOutputPort(f"{hand}.pose_command"),
-                        retarget.GetInputPort(f"{hand}.pose_command"))
-    timers = {}
+        builder.Connect(commands.pose[hand], retarget.GetInputPort(f"{hand}.pose_command"))
     for eff in CONTACT_EFFECTORS:
-        builder.Connect(integrator.GetOutputPort(f"{eff}.contact_command"),
-                        retarget.GetInputPort(f"{eff}.contact_command"))
-        timers[eff] = builder.AddNamedSystem(f"{eff}_contact_timer", ContactTimer(eff))
-        builder.Connect(integrator.GetOutputPort(f"{eff}.contact_command"), timers[eff].get_input_port())
-    source = make_source(builder, detector, integrator, whole_body)
-    for hand in HAND_EFFECTORS:
-        builder.Connect(source.GetOutputPort(f"{hand}.velocity_command"),
-                        integrator.GetInputPort(f"{hand}.velocity_command"))
-    for eff in CONTACT_EFFECTORS:
-        builder.Connect(source.GetOutputPort(f"{eff}.contact_request"),
-                        integrator.GetInputPort(f"{eff}.contact_request"))
+        builder.Connect(commands.contact[eff], retarget.GetInputPort(f"{eff}.contact_command"))
+        builder.Connect(commands.contact[eff], timers[eff].get_input_port())
 
     plant = station_plant(station)
     truth = builder.AddNamedSystem("ground_truth", TruePoses(
@@ -95,11 +107,10 @@ def build_loop(scenario: Scenario, *, seed: int, make_source, meshcat=None) -> L
 
     rec = SignalRecorder(builder)
     for hand in HAND_EFFECTORS:
-        rec.add(f"{hand}.pose_command", integrator.GetOutputPort(f"{hand}.pose_command"))
-        rec.add(f"{hand}.velocity_command", source.GetOutputPort(f"{hand}.velocity_command"))
+        rec.add(f"{hand}.pose_command", commands.pose[hand])
         rec.add(f"{hand}.pose_retargeted", retarget.GetOutputPort(f"{hand}.pose_retargeted"))
     for eff in CONTACT_EFFECTORS:
-        rec.add(f"{eff}.contact_command", integrator.GetOutputPort(f"{eff}.contact_command"))
+        rec.add(f"{eff}.contact_command", commands.contact[eff])
         rec.add(f"{eff}.contact_state", retarget.GetOutputPort(f"{eff}.contact_state"))
         rec.add(f"{eff}.tau", timers[eff].get_output_port())
     for tid in tag_ids(scenario):
@@ -112,8 +123,10 @@ def build_loop(scenario: Scenario, *, seed: int, make_source, meshcat=None) -> L
     for name in TRUTH_FRAMES[scenario.task]:
         rec.add(f"truth.{name}.pose", truth.GetOutputPort(f"truth.{name}.pose"))
     rec.add("sim.plant_q", station.GetOutputPort("sim.plant_positions"))
+    for name, port in commands.record.items():
+        rec.add(name, port)
     diagram = builder.Build()
-    return Loop(diagram, station, integrator, whole_body, detector, rec, source)
+    return Loop(diagram, parts, commands, rec)
 
 
 def _frame(plant, scoped: str):

@@ -1,0 +1,102 @@
+"""Commanders: who decides the effector commands of a loop (diagrams/loop.py).
+
+- `velocity_commander(make_source)`: a velocity source (Meshcat keys/gamepad, SpaceMouse, the
+  scripted demonstrator) integrated into pose commands — teleoperation and demonstrations;
+- `policy_commander(policy)`: the policy runner and the stitcher — autonomous mode;
+- `shared_commander(policy, make_source)`: both, the operator's effectors from the source,
+  the others (contacts included) from the policy — shared autonomy.
+"""
+from __future__ import annotations
+
+from diagrams.camera import tag_ids
+from diagrams.loop import Commands, LoopParts
+from policies import stitching as S
+from systems.policy_runner import PolicyRunner
+from systems.robot_model import CONTACT_EFFECTORS, HAND_EFFECTORS
+from systems.shared_autonomy_mixer import SharedAutonomyMixer
+from systems.trajectory_stitcher import TrajectoryStitcher
+from systems.velocity_integrator import VelocityCommandIntegrator, pose_to_vector
+
+
+def _add_velocity_source(builder, parts: LoopParts, make_source):
+    integ = builder.AddNamedSystem("command_integrator", VelocityCommandIntegrator(
+        initial_poses=parts.start_poses, contact_effectors=CONTACT_EFFECTORS))
+    source = make_source(builder, parts, integ)
+    for hand in HAND_EFFECTORS:
+        builder.Connect(source.GetOutputPort(f"{hand}.velocity_command"), integ.GetInputPort(f"{hand}.velocity_command"))
+    for eff in CONTACT_EFFECTORS:
+        builder.Connect(source.GetOutputPort(f"{eff}.contact_request"), integ.GetInputPort(f"{eff}.contact_request"))
+    record = {f"{h}.velocity_command": source.GetOutputPort(f"{h}.velocity_command") for h in HAND_EFFECTORS}
+    record |= {f"{e}.contact_request": source.GetOutputPort(f"{e}.contact_request") for e in CONTACT_EFFECTORS}
+    return source, integ, record
+
+
+def velocity_commander(make_source):
+    """`make_source(builder, parts, integrator)` adds a system with <hand>.velocity_command
+    and <eff>.contact_request outputs (and optionally `done`); it may read the integrator's
+    pose commands, as an operator sees where the hand is told to go."""
+
+    def add(builder, parts: LoopParts) -> Commands:
+        source, integ, record = _add_velocity_source(builder, parts, make_source)
+        done = source.GetOutputPort("done") if source.HasOutputPort("done") else None
+        return Commands(pose={h: integ.GetOutputPort(f"{h}.pose_command") for h in HAND_EFFECTORS},
+                        contact={e: integ.GetOutputPort(f"{e}.contact_command") for e in CONTACT_EFFECTORS},
+                        record=record, done=done, systems={"source": source, "integrator": integ})
+    return add
+
+
+def _add_policy(builder, parts: LoopParts, policy, *, hysteresis, realtime):
+    runner = builder.AddNamedSystem("policy", PolicyRunner(policy, tag_ids=tag_ids(parts.scenario), realtime=realtime))
+    stitcher = builder.AddNamedSystem("stitcher", TrajectoryStitcher(
+        initial_poses={h: pose_to_vector(X) for h, X in parts.start_poses.items()}, hysteresis=hysteresis))
+    builder.Connect(runner.GetOutputPort("trajectory"), stitcher.GetInputPort("trajectory"))
+    for tid in tag_ids(parts.scenario):
+        for sig in ("pose", "tau"):
+            builder.Connect(parts.detector.GetOutputPort(f"tag_{tid}.{sig}"), runner.GetInputPort(f"tag_{tid}.{sig}"))
+    for eff in CONTACT_EFFECTORS:
+        builder.Connect(parts.timers[eff].get_output_port(), runner.GetInputPort(f"{eff}.tau"))
+        builder.Connect(parts.timers[eff].get_output_port(), stitcher.GetInputPort(f"{eff}.tau"))
+    record = {f"{e}.gamma": stitcher.GetOutputPort(f"{e}.gamma") for e in CONTACT_EFFECTORS}
+    record["policy.inference_ms"] = runner.GetOutputPort("inference_ms")
+    record["policy.rejected_trajectories"] = stitcher.GetOutputPort("rejected_trajectories")
+    return runner, stitcher, record
+
+
+def _feed_back(builder, runner, pose: dict, contact: dict):
+    """The policy's state is built from the commands actually sent (paper §III-A)."""
+    for hand in HAND_EFFECTORS:
+        builder.Connect(pose[hand], runner.GetInputPort(f"{hand}.pose_command"))
+    for eff in CONTACT_EFFECTORS:
+        builder.Connect(contact[eff], runner.GetInputPort(f"{eff}.contact_command"))
+
+
+def policy_commander(policy, *, hysteresis: S.ContactHysteresis | None = None, realtime: bool = False):
+    def add(builder, parts: LoopParts) -> Commands:
+        runner, stitcher, record = _add_policy(builder, parts, policy, hysteresis=hysteresis, realtime=realtime)
+        pose = {h: stitcher.GetOutputPort(f"{h}.pose_command") for h in HAND_EFFECTORS}
+        contact = {e: stitcher.GetOutputPort(f"{e}.contact_command") for e in CONTACT_EFFECTORS}
+        _feed_back(builder, runner, pose, contact)
+        return Commands(pose=pose, contact=contact, record=record,
+                        systems={"policy": runner, "stitcher": stitcher})
+    return add
+
+
+def shared_commander(policy, make_source, *, operator_effectors=("left_hand",),
+                     hysteresis: S.ContactHysteresis | None = None, realtime: bool = False):
+    def add(builder, parts: LoopParts) -> Commands:
+        runner, stitcher, record = _add_policy(builder, parts, policy, hysteresis=hysteresis, realtime=realtime)
+        source, integ, rec2 = _add_velocity_source(builder, parts, make_source)
+        mixer = builder.AddNamedSystem("shared_autonomy_mixer", SharedAutonomyMixer(operator_effectors=operator_effectors))
+        for hand in HAND_EFFECTORS:
+            builder.Connect(stitcher.GetOutputPort(f"{hand}.pose_command"), mixer.GetInputPort(f"policy.{hand}.pose_command"))
+            builder.Connect(integ.GetOutputPort(f"{hand}.pose_command"), mixer.GetInputPort(f"operator.{hand}.pose_command"))
+        for eff in CONTACT_EFFECTORS:
+            builder.Connect(stitcher.GetOutputPort(f"{eff}.contact_command"), mixer.GetInputPort(f"policy.{eff}.contact_command"))
+            builder.Connect(integ.GetOutputPort(f"{eff}.contact_command"), mixer.GetInputPort(f"operator.{eff}.contact_command"))
+        pose = {h: mixer.GetOutputPort(f"{h}.pose_command") for h in HAND_EFFECTORS}
+        contact = {e: mixer.GetOutputPort(f"{e}.contact_command") for e in CONTACT_EFFECTORS}
+        _feed_back(builder, runner, pose, contact)
+        return Commands(pose=pose, contact=contact, record=record | rec2,
+                        systems={"policy": runner, "stitcher": stitcher, "source": source,
+                                 "integrator": integ, "mixer": mixer})
+    return add
