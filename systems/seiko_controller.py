@@ -1,0 +1,177 @@
+"""SEIKO controller (DESIGN §5): joint-flexibility compensation with contact-force feedback.
+
+The plant's joints are PD position servos, tau = K (theta_cmd - theta) (+ damping), with K the
+SEIKO stiffness (robot_model.STIFFNESS). To realise the planned torques the command is offset:
+
+    theta_cmd = theta_ret + clamp(K^-1 tau_cmd, +-0.5 rad) + dtheta_damping
+    tau_cmd   = clamp(tau_plan - sum_i J_i^T[joints] dλ_i, effort limits)
+
+dλ_i integrates the wrench error of each enabled contact, d/dt dλ_i = k_i (λ_plan - λ_meas)
+(measured from the plant's contact results through EffectorContactWrenches), clamped; it is
+reset to zero when the contact is released. Free hands get a "damping" admittance: past a
+deadband of 10 N of measured force the hand yields at 0.003 m/s per N (mapped to the arm
+joints by the damped pseudo-inverse of the hand Jacobian) and returns slowly when the force
+is gone. Jacobians are evaluated at the retargeted configuration on the robot-only plant.
+"""
+from __future__ import annotations
+
+import dataclasses as dc
+import time
+
+import numpy as np
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from systems.robot_model import EFFECTORS, HAND_EFFECTORS, JOINTS, STIFFNESS
+
+EFFS = list(EFFECTORS)
+
+
+@dc.dataclass
+class SeikoControllerParams:
+    dt: float = 0.004
+    stiffness: np.ndarray = dc.field(default_factory=lambda: STIFFNESS.copy())
+    force_gain_foot: float = 2.0  # 1/s, integral gain of the wrench error of a foot
+    force_gain_hand: float = 10.0  # 1/s, of the hand's force error
+    force_offset_limit_foot: float = 60.0  # N (Nm for torques) of dλ
+    force_offset_limit_hand: float = 60.0  # N
+    offset_limit: float = 0.5  # rad, |K^-1 tau_cmd|
+    torque_limit_scale: float = 0.9  # tau_cmd clamp, fraction of the effort limit
+    damping_deadband: float = 10.0  # N
+    damping_gain: float = 0.003  # m/s per N past the deadband
+    damping_return: float = 1.0  # s, time constant of the return when no force
+    damping_limit: float = 0.10  # m
+
+
+# arm joints (indices into JOINTS) of each hand
+ARM_OF = {h: [JOINTS.index(f"arm_{h.split('_')[0]}_{i}_joint") for i in range(1, 5)] for h in HAND_EFFECTORS}
+
+
+class SeikoControllerCore:
+    """One tick of the controller, pure Python (state passed in and returned)."""
+
+    def __init__(self, plant: MultibodyPlant, params: SeikoControllerParams | None = None):
+        self.plant = plant
+        self.p = params or SeikoControllerParams()
+        self.ctx = plant.CreateDefaultContext()
+        robot = plant.GetModelInstanceByName("talos")
+        self.frames = {e: plant.GetFrameByName(EFFECTORS[e][0], robot) for e in EFFS}
+        joints = [plant.GetJointByName(j, robot) for j in JOINTS]
+        self.jv = np.array([j.velocity_start() for j in joints])
+        self.jq = np.array([j.position_start() for j in joints])
+        by_joint = {plant.get_joint_actuator(i).joint().name(): plant.get_joint_actuator(i)
+                    for i in plant.GetJointActuatorIndices(robot)}
+        self.effort = np.array([by_joint[j].effort_limit() for j in JOINTS])
+        self.nstate = 6 * len(EFFS) + 3 * len(HAND_EFFECTORS)
+        self._W = plant.world_frame()
+
+    def zero_state(self) -> np.ndarray:
+        return np.zeros(self.nstate)
+
+    def step(self, xc: np.ndarray, q_ret, tau_plan, contact, w_plan: dict, w_meas: dict):
+        """Returns (new controller state, joint position command)."""
+        p, dt = self.p, self.p.dt
+        xc = xc.copy()
+        dl = xc[:6 * len(EFFS)].reshape(len(EFFS), 6)
+        dp = xc[6 * len(EFFS):].reshape(len(HAND_EFFECTORS), 3)
+        self.plant.SetPositions(self.ctx, q_ret)
+        tau = np.array(tau_plan, float)
+        dtheta = np.zeros(len(JOINTS))
+        for k, e in enumerate(EFFS):
+            point = EFFECTORS[e][1] == "point"
+            in_contact = contact[k] > 0.5
+            J = None
+            if in_contact:
+                err = np.asarray(w_plan[e]) - np.asarray(w_meas[e])
+                if point:
+                    err[:3] = 0.0
+                gain = p.force_gain_hand if point else p.force_gain_foot
+                lim = p.force_offset_limit_hand if point else p.force_offset_limit_foot
+                dl[k] = np.clip(dl[k] + gain * dt * err, -lim, lim)
+                J = self.plant.CalcJacobianSpatialVelocity(self.ctx, JacobianWrtVariable.kV, self.frames[e],
+                                                           np.zeros(3), self._W, self._W)
+                tau -= J.T[self.jv] @ dl[k]
+            else:
+                dl[k] = 0.0
+            if e in HAND_EFFECTORS:
+                h = HAND_EFFECTORS.index(e)
+                if in_contact:
+                    dp[h] = 0.0
+                    continue
+                f = np.asarray(w_meas[e])[3:]
+                fn = float(np.linalg.norm(f))
+                if fn > p.damping_deadband:
+                    dp[h] += p.damping_gain * (fn - p.damping_deadband) * (f / fn) * dt
+                    n = np.linalg.norm(dp[h])
+                    if n > p.damping_limit:
+                        dp[h] *= p.damping_limit / n
+                else:
+                    dp[h] *= max(0.0, 1.0 - dt / p.damping_return)
+                if np.any(dp[h] != 0.0):
+                    if J is None:
+                        J = self.plant.CalcJacobianSpatialVelocity(self.ctx, JacobianWrtVariable.kV,
+                                                                   self.frames[e], np.zeros(3), self._W, self._W)
+                    arm = ARM_OF[e]
+                    Ja = J[3:, self.jv[arm]]
+                    dtheta[arm] += Ja.T @ np.linalg.solve(Ja @ Ja.T + 1e-4 * np.eye(3), dp[h])
+        lim = p.torque_limit_scale * self.effort
+        tau = np.clip(tau, -lim, lim)
+        offset = np.clip(tau / p.stiffness, -p.offset_limit, p.offset_limit)
+        cmd = np.asarray(q_ret)[self.jq] + offset + dtheta
+        return xc, cmd
+
+
+class SeikoController(LeafSystem):
+    """SEIKO controller as a Drake system (see the module docstring), ticking every dt.
+
+    Inputs:  robot_state (57, the station's robot.state_estimated), robot.positions_retargeted
+             (29), joint_torques_planned (22), contact_states (4, EFFECTORS order),
+             <eff>.wrench_planned (6) and <eff>.wrench_measured (6) for each effector.
+    Output:  robot.joint_position_command (22, order robot_model.JOINTS), to the station.
+    """
+
+    def __init__(self, plant: MultibodyPlant, params: SeikoControllerParams | None = None,
+                 initial_command: np.ndarray | None = None):
+        super().__init__()
+        self.core = SeikoControllerCore(plant, params)
+        self.params = self.core.p
+        self.timings_ms: list[float] = []
+        n = len(JOINTS)
+        self._robot_state = self.DeclareVectorInputPort("robot_state", 57)
+        self._q_ret = self.DeclareVectorInputPort("robot.positions_retargeted", 29)
+        self._tau = self.DeclareVectorInputPort("joint_torques_planned", n)
+        self._contact = self.DeclareVectorInputPort("contact_states", len(EFFS))
+        self._w_plan = {e: self.DeclareVectorInputPort(f"{e}.wrench_planned", 6) for e in EFFS}
+        self._w_meas = {e: self.DeclareVectorInputPort(f"{e}.wrench_measured", 6) for e in EFFS}
+        init = np.zeros(self.core.nstate + n)
+        if initial_command is not None:
+            init[self.core.nstate:] = initial_command
+        self._x = self.DeclareDiscreteState(init)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.params.dt, 0.0, self._update)
+        self.DeclareInitializationDiscreteUpdateEvent(self._update_init)
+        self.DeclareStateOutputPort("controller_state", self._x)
+        self.DeclareVectorOutputPort(
+            "robot.joint_position_command", n,
+            lambda c, o: o.SetFromVector(c.get_discrete_state(self._x).value()[self.core.nstate:]),
+            prerequisites_of_calc={self.discrete_state_ticket(self._x)})
+
+    def _compute(self, context, xc):
+        w_plan = {e: port.Eval(context) for e, port in self._w_plan.items()}
+        w_meas = {e: port.Eval(context) for e, port in self._w_meas.items()}
+        return self.core.step(xc, self._q_ret.Eval(context), self._tau.Eval(context),
+                              self._contact.Eval(context), w_plan, w_meas)
+
+    def _update(self, context, discrete_state):
+        t0 = time.perf_counter()
+        x = context.get_discrete_state(self._x).value()
+        xc, cmd = self._compute(context, x[:self.core.nstate])
+        discrete_state.get_mutable_vector(self._x).SetFromVector(np.concatenate([xc, cmd]))
+        self.timings_ms.append((time.perf_counter() - t0) * 1e3)
+
+    def _update_init(self, context, discrete_state):
+        # the first command: flexibility compensation of the (initial) plan, no feedback yet
+        zero = self.core.zero_state()
+        _, cmd = self.core.step(zero, self._q_ret.Eval(context), self._tau.Eval(context),
+                                np.zeros(len(EFFS)), {}, {e: np.zeros(6) for e in EFFS})
+        discrete_state.get_mutable_vector(self._x).SetFromVector(np.concatenate([zero, cmd]))

@@ -1,0 +1,764 @@
+"""SEIKO whole-body retargeting (DESIGN §5, paper §III-E): one QP per tick.
+
+`SeikoRetargetingQP` is the pure-Python core (no Drake system): it keeps a retargeted robot
+configuration q and the planned contact wrenches, and advances them each tick by solving
+one quadratic program built with MathematicalProgram's matrix API and solved by OSQP
+(a sequential linearisation of the static equilibrium around the current state).
+`SeikoRetargeting` wraps it as a LeafSystem.
+
+Variables: x = [dv (28: floating base [w, v] + 22 joints, one tick's displacement),
+                dλ (6 per enabled foot, 3 per enabled point contact)].
+Joint torques are eliminated: tau = -(g(q) + sum J_i^T w_i)[joints]; the six floating-base
+rows of the equilibrium are equality constraints (written as the net wrench about the world
+origin, with the current residual so drift is corrected).
+
+Wrench convention everywhere: 6-D [torque, force] applied by the world on the robot, about
+the effector frame's origin, expressed in the world frame (as EffectorContactWrenches
+measures it); a point contact (ball hand) carries a force only (torque 0).
+"""
+from __future__ import annotations
+
+import dataclasses as dc
+import logging
+import math
+import time
+import typing
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.solvers import MathematicalProgram, OsqpSolver, SolverOptions
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from systems.robot_model import CONTACT_EFFECTORS, EFFECTORS, HALF_SITTING, HAND_EFFECTORS, JOINTS
+from systems.seiko_math import (R_to_quat_wxyz, clamp_norm, cross, exp_so3, log_so3, pose_error,
+                                quat_wxyz_to_R, skew)
+
+log = logging.getLogger("seiko")
+
+GRAVITY = 9.81
+FREE, ENABLED, DISABLING = 0, 1, 2  # contact phases of an effector
+PHASE_NAMES = {FREE: "free", ENABLED: "enabled", DISABLING: "disabling"}
+
+
+@dc.dataclass
+class SeikoParams:
+    """Parameters of the retargeting (DESIGN §5 values unless noted)."""
+
+    dt: float = 0.004  # s, one tick (the plant step in simulation; 0.002 on the robot)
+    # --- costs (weighted least squares) ---
+    w_hand_pos: float = 10.0  # per m^2, free-hand position error
+    w_hand_rot: float = 0.5  # per rad^2, free-hand orientation error
+    w_foot_pos: float = 1000.0  # per m^2 (feet only when not in contact: never in these tasks)
+    w_foot_rot: float = 100.0
+    pose_clamp_pos: float = 0.04  # m, per-tick clamp of the pose error
+    pose_clamp_rot: float = math.radians(10.0)  # rad
+    w_posture: float = 0.02  # per rad^2, toward the reset posture
+    posture_clamp: float = math.radians(10.0)
+    w_velocity: float = 1e-3  # per rad^2 of one tick's displacement
+    w_torque: float = 1e-6  # per (Nm)^2, next-step joint torques
+    w_wrench: float = 1e-4  # per N^2, next-step wrench toward its target
+    w_wrench_disable: float = 1.0  # per N^2, the wrench of a contact being released
+    w_momentum: float = 1e-4  # per m^2 of one tick's CoM displacement
+    # --- inequalities ---
+    joint_limit_margin: float = math.radians(3.0)
+    velocity_scale: float = 0.2  # |v| <= 0.2 x URDF limit
+    base_velocity_limit: float = 0.5  # rad/s, m/s of the floating base (loose)
+    torque_scale: float = 0.65  # |tau| <= 0.65 x effort limit
+    friction: float = 0.6
+    cop_x: float = 0.04  # |tau_y| <= cop_x fz (sole length)
+    cop_y: float = 0.03  # |tau_x| <= cop_y fz (sole width)
+    foot_force: tuple = (100.0, 1000.0)  # N, normal force range of an enabled foot
+    hand_force: tuple = (10.0, 150.0)  # N, normal force range of an enabled hand
+    foot_wrench_rate: float = 60.0  # N/s (Nm/s for torques)
+    hand_wrench_rate: float = 10.0  # N/s
+    # Normal force the wrench cost pulls an enabled hand contact toward (N), gated by the
+    # measured force (+ hand_force_gate) when the measured wrench input is connected, so
+    # an enable with the hand in the air plans no more than the gate.
+    hand_force_target: float = 120.0
+    hand_force_gate: float = 15.0
+    # --- command filtering (free effectors) ---
+    clamp_radius_pos: float = 0.03  # m around the current retargeted pose
+    clamp_radius_rot: float = 0.2  # rad
+    lowpass_hz: float = 2.0
+    max_lin_vel: float = 0.2  # m/s
+    max_lin_acc: float = 2.0  # m/s^2
+    max_ang_vel: float = 1.0  # rad/s
+    max_ang_acc: float = 3.0  # rad/s^2
+    # --- solver ---
+    osqp_eps: float = 1e-6
+    osqp_max_iter: int = 4000
+
+
+@dc.dataclass
+class CommandFilter:
+    """Per-effector command pipeline: sphere clamp -> 2 Hz low-pass -> bang-bang limits."""
+
+    p_lp: np.ndarray
+    R_lp: np.ndarray
+    p: np.ndarray
+    R: np.ndarray
+    v: np.ndarray = dc.field(default_factory=lambda: np.zeros(3))
+    w: np.ndarray = dc.field(default_factory=lambda: np.zeros(3))
+
+    @staticmethod
+    def at(p, R) -> "CommandFilter":
+        return CommandFilter(p.copy(), R.copy(), p.copy(), R.copy())
+
+    def copy(self) -> "CommandFilter":
+        return CommandFilter(self.p_lp.copy(), self.R_lp.copy(), self.p.copy(), self.R.copy(),
+                             self.v.copy(), self.w.copy())
+
+
+def _bang_bang(err: np.ndarray, vel: np.ndarray, vmax: float, amax: float, dt: float):
+    """Per-axis time-optimal approach of an error to zero: returns (step, new velocity)."""
+    v_des = np.sign(err) * np.minimum(vmax, np.sqrt(2.0 * amax * np.abs(err)))
+    # never overshoot within one tick
+    v_des = np.where(np.abs(v_des) * dt > np.abs(err), err / dt, v_des)
+    dv = np.clip(v_des - vel, -amax * dt, amax * dt)
+    v_new = vel + dv
+    return v_new * dt, v_new
+
+
+@dc.dataclass
+class EffectorState:
+    phase: int = FREE
+    p_contact: np.ndarray = dc.field(default_factory=lambda: np.zeros(3))
+    R_contact: np.ndarray = dc.field(default_factory=lambda: np.eye(3))
+    wrench: np.ndarray = dc.field(default_factory=lambda: np.zeros(6))  # planned, world
+    fmin: float = 0.0  # current normal-force minimum (ramps after an enable)
+    switch_time: float = 0.0  # time of the last contact state change
+
+    def copy(self) -> "EffectorState":
+        return EffectorState(self.phase, self.p_contact.copy(), self.R_contact.copy(),
+                             self.wrench.copy(), self.fmin, self.switch_time)
+
+
+@dc.dataclass
+class SeikoState:
+    """Everything the retargeting carries from one tick to the next."""
+
+    q: np.ndarray  # retargeted robot positions (29)
+    effectors: typing.Dict[str, EffectorState]
+    filters: typing.Dict[str, CommandFilter]
+    last_command: typing.Dict[str, np.ndarray]  # last valid pose command (7) per hand
+    last_contact_command: typing.Dict[str, float]
+    tau: np.ndarray = dc.field(default_factory=lambda: np.zeros(len(JOINTS)))
+    time: float = 0.0
+    ticks: int = 0
+    qp_failures: int = 0
+    rejected_commands: int = 0
+    last_ok: bool = True
+    last_rejected: bool = False
+    command_clamped: bool = False
+
+    def __deepcopy__(self, memo):  # Drake clones abstract state with deepcopy: keep it cheap
+        return self.copy()
+
+    def copy(self) -> "SeikoState":
+        return SeikoState(self.q.copy(), {k: v.copy() for k, v in self.effectors.items()},
+                          {k: v.copy() for k, v in self.filters.items()},
+                          {k: v.copy() for k, v in self.last_command.items()},
+                          dict(self.last_contact_command), self.tau.copy(), self.time, self.ticks,
+                          self.qp_failures, self.rejected_commands, self.last_ok,
+                          self.last_rejected, self.command_clamped)
+
+
+def contact_rows(kind: str, p: SeikoParams):
+    """Inequality rows C w <= 0 on the local wrench [tau; f] (plane) or force f (point),
+    without the normal-force bounds (those are separate rows n^T f in [fmin, fmax])."""
+    mu = p.friction
+    if kind == "point":
+        return np.array([[1, 0, -mu], [-1, 0, -mu], [0, 1, -mu], [0, -1, -mu]], float)
+    X, Y = p.cop_x, p.cop_y
+    rows = []
+    # friction pyramid on forces (columns 3..5)
+    for r in ([0, 0, 0, 1, 0, -mu], [0, 0, 0, -1, 0, -mu], [0, 0, 0, 0, 1, -mu], [0, 0, 0, 0, -1, -mu]):
+        rows.append(r)
+    # CoP: |tau_x| <= Y fz, |tau_y| <= X fz
+    rows += [[1, 0, 0, 0, 0, -Y], [-1, 0, 0, 0, 0, -Y], [0, 1, 0, 0, 0, -X], [0, -1, 0, 0, 0, -X]]
+    # yaw rows of the rectangular contact wrench cone (Caron et al. 2015)
+    for s1 in (1, -1):
+        for s2 in (1, -1):
+            # tau_z >= -mu(X+Y) fz + |Y fx - mu tau_x| + |X fy - mu tau_y|
+            rows.append([-s1 * mu, -s2 * mu, -1, s1 * Y, s2 * X, -mu * (X + Y)])
+            # tau_z <= mu(X+Y) fz - |Y fx + mu tau_x| - |X fy + mu tau_y|
+            rows.append([s1 * mu, s2 * mu, 1, s1 * Y, s2 * X, -mu * (X + Y)])
+    return np.array(rows, float)
+
+
+class SeikoRetargetingQP:
+    """The retargeting core on the robot-only plant (see the module docstring)."""
+
+    def __init__(self, plant: MultibodyPlant, params: SeikoParams | None = None,
+                 reset_posture: dict | None = None):
+        self.plant = plant
+        self.p = params or SeikoParams()
+        self.ctx = plant.CreateDefaultContext()
+        robot = plant.GetModelInstanceByName("talos")
+        self.robot = robot
+        self.nq, self.nv = plant.num_positions(), plant.num_velocities()
+        assert self.nq == 29 and self.nv == 28, "expects the robot-only plant (floating base + 22 joints)"
+        self.frames = {e: plant.GetFrameByName(EFFECTORS[e][0], robot) for e in EFFECTORS}
+        self.kind = {e: EFFECTORS[e][1] for e in EFFECTORS}
+        joints = [plant.GetJointByName(j, robot) for j in JOINTS]
+        self.jv = np.array([j.velocity_start() for j in joints])
+        self.jq = np.array([j.position_start() for j in joints])
+        self.q_lo = np.array([j.position_lower_limits()[0] for j in joints])
+        self.q_hi = np.array([j.position_upper_limits()[0] for j in joints])
+        self.v_max = np.array([j.velocity_upper_limits()[0] for j in joints])
+        by_joint = {plant.get_joint_actuator(i).joint().name(): plant.get_joint_actuator(i)
+                    for i in plant.GetJointActuatorIndices(robot)}
+        self.effort = np.array([by_joint[j].effort_limit() for j in JOINTS])
+        self.mass = plant.CalcTotalMass(self.ctx, [robot])
+        self.mg = np.array([0.0, 0.0, -self.mass * GRAVITY])
+        posture = dict(HALF_SITTING if reset_posture is None else reset_posture)
+        self.q_reset = np.array([posture.get(j, 0.0) for j in JOINTS])
+        self.solver = OsqpSolver()
+        self.options = SolverOptions()
+        sid = self.solver.solver_id()
+        self.options.SetOption(sid, "eps_abs", self.p.osqp_eps)
+        self.options.SetOption(sid, "eps_rel", self.p.osqp_eps)
+        self.options.SetOption(sid, "max_iter", self.p.osqp_max_iter)
+        self.options.SetOption(sid, "polishing", 1)
+        self.options.SetOption(sid, "verbose", 0)
+        self.last_solve_ms = 0.0
+        self._W = plant.world_frame()
+        self._kin = None
+
+    # ------------------------------------------------------------------ kinematics
+    def kinematics(self, q: np.ndarray) -> dict:
+        """Poses, Jacobians (6 x 28, world-aligned at each effector origin), gravity, CoM."""
+        plant, ctx, W = self.plant, self.ctx, self._W
+        plant.SetPositions(ctx, q)
+        kin = {"X": {}, "J": {}}
+        for e, f in self.frames.items():
+            X = f.CalcPoseInWorld(ctx)
+            kin["X"][e] = (X.translation().copy(), X.rotation().matrix().copy())
+            kin["J"][e] = plant.CalcJacobianSpatialVelocity(ctx, JacobianWrtVariable.kV, f, np.zeros(3), W, W)
+        kin["g"] = plant.CalcGravityGeneralizedForces(ctx)
+        kin["com"] = plant.CalcCenterOfMassPositionInWorld(ctx)
+        kin["Jcom"] = plant.CalcJacobianCenterOfMassTranslationalVelocity(ctx, JacobianWrtVariable.kV, W, W)
+        return kin
+
+    def joint_torques(self, kin: dict, effectors: dict) -> np.ndarray:
+        """tau = -(g + sum J_i^T w_i) on the joint rows (static equilibrium, torques eliminated)."""
+        gen = kin["g"].copy()
+        for e, st in effectors.items():
+            if st.phase != FREE:
+                gen += kin["J"][e].T @ st.wrench
+        return -gen[self.jv]
+
+    def equilibrium_residual(self, kin: dict, effectors: dict) -> np.ndarray:
+        """Floating-base rows of g(q) + J^T λ (6: torque about the base origin, force)."""
+        gen = kin["g"].copy()
+        for e, st in effectors.items():
+            if st.phase != FREE:
+                gen += kin["J"][e].T @ st.wrench
+        return gen[:6]
+
+    # ------------------------------------------------------------------ state
+    def initial_state(self, q: np.ndarray, contacts=("left_foot", "right_foot"), time: float = 0.0) -> SeikoState:
+        """State at the robot positions q, the given effectors in contact (frozen where they
+        are), wrenches from a one-off QP (equilibrium + contact constraints, least norm)."""
+        kin = self.kinematics(q)
+        effs, filters, last = {}, {}, {}
+        for e in EFFECTORS:
+            p, R = kin["X"][e]
+            st = EffectorState(switch_time=time)
+            if e in contacts:
+                st.phase = ENABLED
+                st.p_contact, st.R_contact = p.copy(), (R.copy() if self.kind[e] == "plane" else np.eye(3))
+                st.fmin = self._force_range(e)[0]
+            effs[e] = st
+            if e in HAND_EFFECTORS:
+                filters[e] = CommandFilter.at(p, R)
+                last[e] = np.concatenate([p, R_to_quat_wxyz(R)])
+        lam = self._initial_wrenches(kin, effs)
+        for e, w in lam.items():
+            effs[e].wrench = w
+        state = SeikoState(q=np.array(q, float), effectors=effs, filters=filters, last_command=last,
+                           last_contact_command={e: float(effs[e].phase != FREE) for e in CONTACT_EFFECTORS},
+                           time=time)
+        state.tau = self.joint_torques(kin, effs)
+        return state
+
+    def _force_range(self, e):
+        return self.p.foot_force if self.kind[e] == "plane" else self.p.hand_force
+
+    def _rate(self, e):
+        return self.p.foot_wrench_rate if self.kind[e] == "plane" else self.p.hand_wrench_rate
+
+    def _wrench_layout(self, effectors):
+        """[(effector, first variable index, size)] of the enabled contacts, after dv."""
+        out, k = [], self.nv
+        for e in EFFECTORS:
+            if effectors[e].phase != FREE:
+                n = 6 if self.kind[e] == "plane" else 3
+                out.append((e, k, n))
+                k += n
+        return out, k
+
+    def _to_local(self, e, st):
+        """Matrix mapping the contact's world wrench variables to its local [tau; f] or f."""
+        RT = st.R_contact.T
+        if self.kind[e] == "plane":
+            M = np.zeros((6, 6))
+            M[:3, :3] = RT
+            M[3:, 3:] = RT
+            return M
+        return RT
+
+    def _initial_wrenches(self, kin, effs) -> dict:
+        layout, n = self._wrench_layout(effs)
+        nl = n - self.nv
+        Aeq, beq = self._equilibrium_rows(kin, effs, layout, n)
+        Aeq = Aeq[:, self.nv:]
+        A_in, lb_in, ub_in = [], [], []
+        for e, k, m in layout:
+            st = effs[e]
+            L = self._to_local(e, st)
+            C = contact_rows(self.kind[e], self.p) @ L
+            row = np.zeros((C.shape[0], nl))
+            row[:, k - self.nv:k - self.nv + m] = C
+            A_in.append(row); lb_in.append(np.full(C.shape[0], -np.inf)); ub_in.append(np.zeros(C.shape[0]))
+            nrow = np.zeros((1, nl))
+            nrow[0, k - self.nv:k - self.nv + m] = L[-1]
+            fmin, fmax = self._force_range(e)
+            A_in.append(nrow); lb_in.append([fmin if st.fmin > 0 else 0.0]); ub_in.append([fmax])
+        prog = MathematicalProgram()
+        x = prog.NewContinuousVariables(nl, "lambda")
+        prog.AddLinearEqualityConstraint(Aeq, beq, x)
+        prog.AddLinearConstraint(np.vstack(A_in), np.concatenate(lb_in), np.concatenate(ub_in), x)
+        prog.AddQuadraticCost(2e-4 * np.eye(nl), np.zeros(nl), x, is_convex=True)
+        res = self.solver.Solve(prog, None, self.options)
+        if not res.is_success():
+            raise RuntimeError("SEIKO: no feasible contact wrenches in the initial posture")
+        lam = res.GetSolution(x)
+        out = {}
+        for e, k, m in layout:
+            w = np.zeros(6)
+            if m == 6:
+                w[:] = lam[k - self.nv:k - self.nv + 6]
+            else:
+                w[3:] = lam[k - self.nv:k - self.nv + 3]
+            out[e] = w
+        return out
+
+    def _equilibrium_rows(self, kin, effs, layout, n):
+        """Net wrench about the world origin = 0, linearised in (dv, dλ): A x = b."""
+        A = np.zeros((6, n))
+        M0 = cross(kin["com"], self.mg)
+        F0 = self.mg.copy()
+        # CoM displacement: d(p_com x mg) = -[mg]x Jcom dv
+        A[:3, :self.nv] -= skew(self.mg) @ kin["Jcom"]
+        for e, k, m in layout:
+            w = effs[e].wrench
+            p_i = kin["X"][e][0]
+            M0 = M0 + w[:3] + cross(p_i, w[3:])
+            F0 = F0 + w[3:]
+            # lever-arm change of the contact point: d(p_i x f_i) = -[f_i]x J_i,v dv
+            A[:3, :self.nv] -= skew(w[3:]) @ kin["J"][e][3:]
+            if m == 6:
+                A[:3, k:k + 3] = np.eye(3)
+                A[:3, k + 3:k + 6] = skew(p_i)
+                A[3:, k + 3:k + 6] = np.eye(3)
+            else:
+                A[:3, k:k + 3] = skew(p_i)
+                A[3:, k:k + 3] = np.eye(3)
+        return A, -np.concatenate([M0, F0])
+
+    # ------------------------------------------------------------------ commands
+    def filter_command(self, state: SeikoState, e: str, cmd: np.ndarray, X_ret) -> None:
+        """Runs effector e's command pipeline in place (the command is valid)."""
+        p, dt = self.p, self.p.dt
+        f = state.filters[e]
+        p_ret, R_ret = X_ret
+        p_cmd = cmd[:3]
+        R_cmd = quat_wxyz_to_R(cmd[3:7])
+        d = p_cmd - p_ret
+        dc_ = clamp_norm(d, p.clamp_radius_pos)
+        r = log_so3(R_cmd @ R_ret.T)
+        rc = clamp_norm(r, p.clamp_radius_rot)
+        state.command_clamped = state.command_clamped or (dc_ is not d) or (rc is not r)
+        p_c, R_c = p_ret + dc_, exp_so3(rc) @ R_ret
+        a = 1.0 - math.exp(-2.0 * math.pi * p.lowpass_hz * dt)
+        f.p_lp = f.p_lp + a * (p_c - f.p_lp)
+        f.R_lp = exp_so3(a * log_so3(R_c @ f.R_lp.T)) @ f.R_lp
+        step, f.v = _bang_bang(f.p_lp - f.p, f.v, p.max_lin_vel, p.max_lin_acc, dt)
+        f.p = f.p + step
+        rstep, f.w = _bang_bang(log_so3(f.R_lp @ f.R.T), f.w, p.max_ang_vel, p.max_ang_acc, dt)
+        f.R = exp_so3(rstep) @ f.R
+
+    @staticmethod
+    def valid_pose_command(cmd) -> bool:
+        cmd = np.asarray(cmd, float)
+        if cmd.shape != (7,) or not np.all(np.isfinite(cmd)):
+            return False
+        n = np.linalg.norm(cmd[3:7])
+        return bool(n > 1e-6)
+
+    # ------------------------------------------------------------------ one tick
+    def step(self, state: SeikoState, pose_commands: dict, contact_commands: dict,
+             wrench_measured: dict | None = None) -> SeikoState:
+        """Advances the state by one tick; returns the new state (the argument is not changed).
+
+        pose_commands: {hand: 7-vector}; contact_commands: {contact effector: 0/1};
+        wrench_measured: {contact effector: 6-vector} or None (no force gating)."""
+        t0 = time.perf_counter()
+        p, dt = self.p, self.p.dt
+        s = state.copy()
+        s.ticks += 1
+        s.time += dt
+        s.last_rejected = False
+        s.command_clamped = False
+        kin = self.kinematics(s.q)
+        self._kin = kin
+        # -- input validation: NaN/inf/degenerate commands are rejected, the last valid held
+        for e in HAND_EFFECTORS:
+            cmd = pose_commands.get(e)
+            if cmd is None:
+                continue
+            if self.valid_pose_command(cmd):
+                s.last_command[e] = np.array(cmd, float)
+            else:
+                s.rejected_commands += 1
+                s.last_rejected = True
+                if s.rejected_commands <= 5 or s.rejected_commands % 500 == 0:
+                    log.warning("SEIKO: rejected %s.pose_command %s (not finite or zero quaternion); "
+                                "holding the last valid command (%d rejected so far)",
+                                e, np.asarray(cmd).tolist(), s.rejected_commands)
+        for e in CONTACT_EFFECTORS:
+            c = contact_commands.get(e)
+            if c is None:
+                continue
+            c = float(np.asarray(c).reshape(-1)[0]) if np.size(c) else math.nan
+            if not math.isfinite(c):
+                s.rejected_commands += 1
+                s.last_rejected = True
+                log.warning("SEIKO: rejected %s.contact_command %r; holding %s", e, c,
+                            s.last_contact_command[e])
+            else:
+                s.last_contact_command[e] = 1.0 if c >= 0.5 else 0.0
+        # -- contact switching
+        for e in CONTACT_EFFECTORS:
+            st = s.effectors[e]
+            want = s.last_contact_command[e] >= 0.5
+            if want and st.phase == FREE:
+                pe, Re = kin["X"][e]
+                st.phase, st.p_contact, st.R_contact = ENABLED, pe.copy(), np.eye(3)
+                st.wrench, st.fmin, st.switch_time = np.zeros(6), 0.0, s.time
+                log.info("SEIKO: %s contact enabled at %s", e, np.round(pe, 3).tolist())
+            elif want and st.phase == DISABLING:
+                st.phase = ENABLED  # disable withdrawn: ramp the minimum up again
+            elif not want and st.phase == ENABLED:
+                st.phase, st.fmin = DISABLING, 0.0
+                log.info("SEIKO: %s contact disabling (normal force %.1f N)", e,
+                         float(st.R_contact[:, 2] @ st.wrench[3:]))
+            elif st.phase == DISABLING:
+                fn = float(st.R_contact[:, 2] @ st.wrench[3:])
+                if fn <= dt * self._rate(e) + 1e-9:
+                    st.phase, st.wrench, st.switch_time = FREE, np.zeros(6), s.time
+                    pe, Re = kin["X"][e]
+                    s.filters[e] = CommandFilter.at(pe, Re)
+                    s.last_command[e] = np.concatenate([pe, R_to_quat_wxyz(Re)])
+                    log.info("SEIKO: %s contact released", e)
+            if st.phase == ENABLED:
+                nominal = self._force_range(e)[0]
+                st.fmin = min(nominal, st.fmin + dt * self._rate(e))
+        # -- command filtering for free hands
+        for e in HAND_EFFECTORS:
+            if s.effectors[e].phase == FREE:
+                self.filter_command(s, e, s.last_command[e], kin["X"][e])
+            else:
+                pe, Re = kin["X"][e]
+                s.filters[e] = CommandFilter.at(pe, Re)
+        # -- the QP
+        x = self._solve(s, kin, wrench_measured)
+        if x is None:
+            s.qp_failures += 1
+            s.last_ok = False
+            if s.qp_failures <= 5 or s.qp_failures % 500 == 0:
+                log.warning("SEIKO: retargeting QP failed at t=%.3f s; holding the last solution "
+                            "(%d failures)", s.time, s.qp_failures)
+        else:
+            s.last_ok = True
+            self._integrate(s, x)
+            s.tau = self._tau_pred
+        self.last_solve_ms = (time.perf_counter() - t0) * 1e3
+        return s
+
+    def _integrate(self, s: SeikoState, x: np.ndarray) -> None:
+        dv = x[:self.nv]
+        q = s.q
+        R = quat_wxyz_to_R(q[:4])
+        R = exp_so3(dv[:3]) @ R
+        q[:4] = R_to_quat_wxyz(R)
+        q[4:7] += dv[3:6]
+        q[self.jq] += dv[self.jv]
+        layout, _ = self._wrench_layout(s.effectors)
+        for e, k, m in layout:
+            if m == 6:
+                s.effectors[e].wrench = s.effectors[e].wrench + x[k:k + 6]
+            else:
+                s.effectors[e].wrench[3:] = s.effectors[e].wrench[3:] + x[k:k + 3]
+
+    def _solve(self, s: SeikoState, kin: dict, wrench_measured) -> np.ndarray | None:
+        p, dt, nv = self.p, self.p.dt, self.nv
+        effs = s.effectors
+        layout, n = self._wrench_layout(effs)
+        # ---- costs: sum_i w_i ||A_i x - r_i||^2
+        H = np.zeros((n, n))
+        g = np.zeros(n)
+
+        def add(w, cols, A, r):
+            # cols: slice of x that A acts on
+            WA = w[:, None] * A if np.ndim(w) else w * A
+            H[cols, cols] += A.T @ WA
+            g[cols] -= WA.T @ r
+
+        vs = slice(0, nv)
+        for e in EFFECTORS:
+            st = effs[e]
+            if st.phase != FREE:
+                continue
+            pe, Re = kin["X"][e]
+            if e in HAND_EFFECTORS:
+                f = s.filters[e]
+                err = pose_error(f.p, f.R, pe, Re)
+                wr, wp = p.w_hand_rot, p.w_hand_pos
+            else:
+                err = pose_error(st.p_contact, st.R_contact, pe, Re)
+                wr, wp = p.w_foot_rot, p.w_foot_pos
+            err[:3] = clamp_norm(err[:3], p.pose_clamp_rot)
+            err[3:] = clamp_norm(err[3:], p.pose_clamp_pos)
+            add(np.array([wr] * 3 + [wp] * 3), vs, kin["J"][e], err)
+        qj = s.q[self.jq]
+        post = np.clip(self.q_reset - qj, -p.posture_clamp, p.posture_clamp)
+        H[self.jv, self.jv] += p.w_posture
+        g[self.jv] -= p.w_posture * post
+        H[np.arange(nv), np.arange(nv)] += p.w_velocity
+        add(p.w_momentum, vs, kin["Jcom"], np.zeros(3))
+        # torques: tau' = tau + T x, T = -(J_i^T)[joints] on each dλ_i
+        tau = self.joint_torques(kin, effs)
+        T = np.zeros((len(JOINTS), n))
+        for e, k, m in layout:
+            Jt = kin["J"][e].T[self.jv]
+            T[:, k:k + m] = -Jt if m == 6 else -Jt[:, 3:]
+        H += p.w_torque * (T.T @ T)
+        g += p.w_torque * (T.T @ tau)
+        # wrenches toward their targets
+        for e, k, m in layout:
+            st = effs[e]
+            w_cur = st.wrench if m == 6 else st.wrench[3:]
+            target = np.zeros(m)
+            weight = p.w_wrench
+            if st.phase == DISABLING:
+                weight = p.w_wrench_disable
+            elif self.kind[e] == "point":
+                fn_target = p.hand_force_target
+                if wrench_measured is not None and e in wrench_measured:
+                    fn_meas = float(st.R_contact[:, 2] @ np.asarray(wrench_measured[e])[3:])
+                    fn_target = min(fn_target, max(fn_meas, 0.0) + p.hand_force_gate)
+                target = st.R_contact[:, 2] * fn_target
+            sl = slice(k, k + m)
+            H[sl, sl] += weight * np.eye(m)
+            g[sl] -= weight * (target - w_cur)
+        H = 2.0 * H
+        g = 2.0 * g
+        # ---- constraints
+        rows_A, rows_lb, rows_ub = [], [], []
+        Aeq, beq = self._equilibrium_rows(kin, effs, layout, n)
+        rows_A.append(Aeq); rows_lb.append(beq); rows_ub.append(beq)
+        for e, k, m in layout:
+            st = effs[e]
+            J = kin["J"][e]
+            pe, Re = kin["X"][e]
+            err = pose_error(st.p_contact, st.R_contact, pe, Re)
+            err[:3] = clamp_norm(err[:3], p.pose_clamp_rot)
+            err[3:] = clamp_norm(err[3:], p.pose_clamp_pos)
+            A = np.zeros((m, n))
+            if m == 6:
+                A[:, :nv] = J
+                rows_A.append(A); rows_lb.append(err); rows_ub.append(err)
+            else:
+                A[:, :nv] = J[3:]
+                rows_A.append(A); rows_lb.append(err[3:]); rows_ub.append(err[3:])
+            # contact wrench cone on λ + dλ
+            L = self._to_local(e, st)
+            w_cur = st.wrench if m == 6 else st.wrench[3:]
+            C = contact_rows(self.kind[e], p) @ L
+            A = np.zeros((C.shape[0] + 1, n))
+            A[:-1, k:k + m] = C
+            A[-1, k:k + m] = L[-1]
+            cur = A[:, k:k + m] @ w_cur
+            fn = cur[-1]
+            fmin, fmax = self._force_range(e)
+            lo_n = min(st.fmin, fn + dt * self._rate(e))
+            if st.phase == DISABLING:
+                lo_n = 0.0
+            hi_n = max(fmax, fn - dt * self._rate(e))
+            lb = np.concatenate([np.full(C.shape[0], -np.inf), [lo_n]]) - cur
+            # C (w + dw) <= 0; a row already violated (solver tolerance) may not get worse
+            ub = np.concatenate([np.maximum(-cur[:-1], 0.0), [hi_n - fn]])
+            rows_A.append(A); rows_lb.append(lb); rows_ub.append(ub)
+        lim = p.torque_scale * self.effort
+        rows_A.append(T)
+        rows_lb.append(np.minimum(-lim, tau) - tau)
+        rows_ub.append(np.maximum(lim, tau) - tau)
+        A_all = np.vstack(rows_A)
+        lb_all = np.concatenate(rows_lb)
+        ub_all = np.concatenate(rows_ub)
+        # ---- variable bounds
+        lo = np.empty(n)
+        hi = np.empty(n)
+        bv = p.base_velocity_limit * dt
+        lo[:6], hi[:6] = -bv, bv
+        vel = p.velocity_scale * self.v_max * dt
+        m_ = p.joint_limit_margin
+        lo_j = np.minimum(np.maximum(self.q_lo + m_ - qj, -vel), 0.0)
+        hi_j = np.maximum(np.minimum(self.q_hi - m_ - qj, vel), 0.0)
+        lo[self.jv], hi[self.jv] = lo_j, hi_j
+        for e, k, m in layout:
+            r = self._rate(e) * dt
+            lo[k:k + m], hi[k:k + m] = -r, r
+        prog = MathematicalProgram()
+        x = prog.NewContinuousVariables(n, "x")
+        prog.AddQuadraticCost(H, g, x, is_convex=True)
+        prog.AddLinearConstraint(A_all, lb_all, ub_all, x)
+        prog.AddBoundingBoxConstraint(lo, hi, x)
+        res = self.solver.Solve(prog, None, self.options)
+        self._tau_pred = tau
+        if not res.is_success():
+            return None
+        sol = res.GetSolution(x)
+        if not np.all(np.isfinite(sol)):
+            return None
+        self._tau_pred = tau + T @ sol
+        return sol
+
+
+# ====================================================================== the LeafSystem
+STATUS_FIELDS = ("ticks", "qp_failures", "rejected_commands", "last_qp_ok", "last_command_rejected",
+                 "command_clamped", "solve_ms", "right_hand_phase")
+
+
+class SeikoRetargeting(LeafSystem):
+    """SEIKO retargeting as a Drake system, ticking every `params.dt` seconds.
+
+    Inputs (all optional; an unconnected command holds the current pose / contact state):
+      robot_state                 57: the station's robot.state_estimated (used at
+                                  initialisation only: the retargeting is open loop)
+      left_hand.pose_command      7: x, y, z, qw, qx, qy, qz in the world frame
+      right_hand.pose_command     7
+      right_hand.contact_command  1: 1 = enable the support contact, 0 = disable
+      right_hand.wrench_measured  6: measured wrench (gates the planned support force)
+    Outputs, for every effector <eff> in left_foot, right_foot, left_hand, right_hand:
+      <eff>.contact_state   1: 1 while the contact is in the QP, 0 when free. It becomes 1
+                            on the tick an enable request is accepted (contact pose frozen,
+                            the normal-force minimum then ramps up at the wrench-rate limit)
+                            and stays 1 during a disable until the planned normal force has
+                            reached zero and the contact is released; then 0.
+      <eff>.contact_phase   1: 0 free, 1 enabled, 2 disabling (force being driven to zero)
+      <eff>.pose_retargeted 7: the effector pose of the retargeted configuration
+      <eff>.wrench_planned  6: planned [torque, force] on the robot, world frame, about the
+                            effector origin (zero when free)
+      robot.positions_retargeted  29: retargeted q (base quaternion wxyz, position, joints)
+      joint_positions_retargeted  22: joints of it, order robot_model.JOINTS
+      joint_torques_planned       22: joint torques of the planned static equilibrium
+      contact_states              4: contact_state of all effectors (EFFECTORS order)
+      status                      8: STATUS_FIELDS (counts of ticks, QP failures and
+                                  rejected commands; last QP ok; last command rejected; a
+                                  command was clamped this tick; solve time ms; right-hand
+                                  phase)
+    """
+
+    def __init__(self, plant: MultibodyPlant, q0: np.ndarray, params: SeikoParams | None = None,
+                 reset_posture: dict | None = None):
+        super().__init__()
+        self.core = SeikoRetargetingQP(plant, params, reset_posture)
+        self.params = self.core.p
+        self.timings_ms: list[float] = []  # compute per tick (diagnostic, not state)
+        self._state_robot = self.DeclareVectorInputPort("robot_state", 57)
+        self._pose_in = {e: self.DeclareVectorInputPort(f"{e}.pose_command", 7) for e in HAND_EFFECTORS}
+        self._contact_in = {e: self.DeclareVectorInputPort(f"{e}.contact_command", 1) for e in CONTACT_EFFECTORS}
+        self._wrench_in = {e: self.DeclareVectorInputPort(f"{e}.wrench_measured", 6) for e in CONTACT_EFFECTORS}
+        self._default = self.core.initial_state(np.asarray(q0, float))
+        self._s = self.DeclareAbstractState(AbstractValue.Make(self._default))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self.params.dt, 0.0, self._update)
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
+        self._fk_ctx = plant.CreateDefaultContext()
+        self._fk_memo = (None, None)
+        st = {self.abstract_state_ticket(self._s)}
+        effs = list(EFFECTORS)
+        for k, e in enumerate(effs):
+            self.DeclareVectorOutputPort(f"{e}.contact_state", 1,
+                                         lambda c, o, e=e: o.SetAtIndex(0, float(self._state(c).effectors[e].phase != FREE)),
+                                         prerequisites_of_calc=st)
+            self.DeclareVectorOutputPort(f"{e}.contact_phase", 1,
+                                         lambda c, o, e=e: o.SetAtIndex(0, float(self._state(c).effectors[e].phase)),
+                                         prerequisites_of_calc=st)
+            self.DeclareVectorOutputPort(f"{e}.pose_retargeted", 7,
+                                         lambda c, o, e=e: o.SetFromVector(self._poses(c)[e]),
+                                         prerequisites_of_calc=st)
+            self.DeclareVectorOutputPort(f"{e}.wrench_planned", 6,
+                                         lambda c, o, e=e: o.SetFromVector(self._state(c).effectors[e].wrench),
+                                         prerequisites_of_calc=st)
+        self.DeclareVectorOutputPort("robot.positions_retargeted", 29,
+                                     lambda c, o: o.SetFromVector(self._state(c).q), prerequisites_of_calc=st)
+        self.DeclareVectorOutputPort("joint_positions_retargeted", len(JOINTS),
+                                     lambda c, o: o.SetFromVector(self._state(c).q[self.core.jq]),
+                                     prerequisites_of_calc=st)
+        self.DeclareVectorOutputPort("joint_torques_planned", len(JOINTS),
+                                     lambda c, o: o.SetFromVector(self._state(c).tau), prerequisites_of_calc=st)
+        self.DeclareVectorOutputPort("contact_states", len(effs),
+                                     lambda c, o: o.SetFromVector(
+                                         [float(self._state(c).effectors[e].phase != FREE) for e in effs]),
+                                     prerequisites_of_calc=st)
+        self.DeclareVectorOutputPort("status", len(STATUS_FIELDS), self._calc_status, prerequisites_of_calc=st)
+
+    def _state(self, context) -> SeikoState:
+        return context.get_abstract_state(int(self._s)).get_value()
+
+    def state(self, context) -> SeikoState:
+        """The retargeting state in this system's context (read only)."""
+        return self._state(context)
+
+    def _poses(self, context) -> dict:
+        s = self._state(context)
+        key = (id(s), s.ticks)
+        if self._fk_memo[0] == key:
+            return self._fk_memo[1]
+        plant = self.core.plant
+        plant.SetPositions(self._fk_ctx, s.q)
+        out = {}
+        for e, f in self.core.frames.items():
+            X = f.CalcPoseInWorld(self._fk_ctx)
+            out[e] = np.concatenate([X.translation(), R_to_quat_wxyz(X.rotation().matrix())])
+        self._fk_memo = (key, out)
+        return out
+
+    def _calc_status(self, context, out):
+        s = self._state(context)
+        out.SetFromVector([s.ticks, s.qp_failures, s.rejected_commands, float(s.last_ok),
+                           float(s.last_rejected), float(s.command_clamped), self.core.last_solve_ms,
+                           float(s.effectors["right_hand"].phase)])
+
+    def _initialize(self, context, state):
+        if not self._state_robot.HasValue(context):
+            return
+        x = self._state_robot.Eval(context)
+        s = self.core.initial_state(np.asarray(x[:29], float), time=context.get_time())
+        state.get_mutable_abstract_state(int(self._s)).set_value(s)
+
+    def _update(self, context, state):
+        t0 = time.perf_counter()
+        s = self._state(context)
+        poses = {e: (port.Eval(context) if port.HasValue(context) else None) for e, port in self._pose_in.items()}
+        contacts = {e: (port.Eval(context) if port.HasValue(context) else None)
+                    for e, port in self._contact_in.items()}
+        wrenches = {e: port.Eval(context) for e, port in self._wrench_in.items() if port.HasValue(context)}
+        new = self.core.step(s, poses, contacts, wrenches or None)
+        state.get_mutable_abstract_state(int(self._s)).set_value(new)
+        self.timings_ms.append((time.perf_counter() - t0) * 1e3)
