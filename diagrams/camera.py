@@ -164,12 +164,43 @@ def ExportCameraPorts(builder: DiagramBuilder, sensors: dict) -> None:
         builder.ExportOutput(sensor.GetOutputPort("depth_image_32f"), f"{name}.depth_image")
 
 
+def MakeTagDetector(scenario, *, max_tau: float | None = None):
+    """The TagDetector of the scenario's tags and head camera, with its own robot-only plant
+    (the controllers' model: camera → world from the estimated state, never ground truth)."""
+    from diagrams.station import MakeControllerPlant
+    from systems.tag_detector import MAX_TAU, TagDetector
+
+    validate_tags(scenario)
+    config = head_camera_config(scenario)
+    if not (config.rgb and config.depth):
+        raise UserError(f"scenario: cameras[{HEAD_CAMERA!r}]: the tag detector needs rgb: true "
+                        "and depth: true")
+    if not config.X_BC.GetDeterministicValue().IsExactlyEqualTo(config.X_BD.GetDeterministicValue()):
+        raise UserError(f"scenario: cameras[{HEAD_CAMERA!r}]: X_BC and X_BD must be equal (the "
+                        "detector needs depth registered to colour)")
+    if not config.fps > 0:
+        raise UserError(f"scenario: cameras[{HEAD_CAMERA!r}].fps must be > 0, got {config.fps}")
+    plant = MakeControllerPlant(scenario)
+    base = config.X_PB.base_frame or ""
+    try:
+        frame = GetScopedFrameByName(plant, base)
+    except RuntimeError:
+        raise UserError(f"scenario: cameras[{HEAD_CAMERA!r}].X_PB.base_frame {base!r} is not a "
+                        "frame of the robot (the detector computes the camera pose from the "
+                        "robot's kinematics)") from None
+    X_FC = config.X_PB.GetDeterministicValue() @ config.X_BC.GetDeterministicValue()
+    color_camera, depth_camera = config.MakeCameras()
+    r = depth_camera.depth_range()
+    return TagDetector(plant, frame, X_FC, color_camera.core().intrinsics(),
+                       [(t.id, t.size) for t in scenario.tags], period=1.0 / config.fps,
+                       max_tau=MAX_TAU if max_tau is None else max_tau,
+                       depth_range=(r.min_depth(), r.max_depth()))
+
+
 def AddTagDetector(builder: DiagramBuilder, station: Diagram, scenario, *, name: str = "tag_detector"):
     """Adds the TagDetector for the scenario's tags, wired to the station's head camera and
     estimated robot state; returns it (outputs `tag_<id>.pose`, `tag_<id>.tau`)."""
-    from systems.tag_detector import TagDetector
-
-    detector = builder.AddNamedSystem(name, TagDetector.FromScenario(scenario))
+    detector = builder.AddNamedSystem(name, MakeTagDetector(scenario))
     builder.Connect(station.GetOutputPort(f"{HEAD_CAMERA}.rgb_image"),
                     detector.GetInputPort("color_image"))
     builder.Connect(station.GetOutputPort(f"{HEAD_CAMERA}.depth_image"),

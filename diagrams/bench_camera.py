@@ -1,0 +1,291 @@
+"""`run.py bench camera`: accuracy, detection rate, speed and occlusion of the tag camera.
+
+1. Sweep: a 10 cm tag on a plate (a free body posed in the context) in front of the head
+   camera of the standing robot, at `placements` random poses 0.6–2.0 m from the camera,
+   fully in view (corners ≥ 8 px inside the image), facing it within 50°, unoccluded
+   (checked against the rendered depth), any in-plane rotation. Each placement is rendered
+   (colour + depth, default 640×480) and detected by the TagDetector system; errors are
+   against the tag's true world pose. ms_per_frame = render + detection (+ kinematics).
+2. Occlusion: the reach task's station in closed loop (posture hold); the left arm is
+   commanded in front of the camera's view of the platform tag and back. τ_tag must grow
+   while the tag is hidden and reset on re-detection.
+"""
+from __future__ import annotations
+
+import os
+import sys
+import time
+
+import numpy as np
+from pydrake.common.eigen_geometry import AngleAxis
+from pydrake.common.yaml import yaml_load_typed
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.inverse_kinematics import InverseKinematics
+from pydrake.multibody.parsing import GetScopedFrameByName
+from pydrake.solvers import Solve
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+from tqdm import tqdm
+
+from common.errors import UserError
+from diagrams.camera import (AddTagDetector, HEAD_CAMERA, head_camera_config,
+                             tag_frame_offset)
+from diagrams.scenario import Scenario, load_scenario
+from diagrams.station import MakeControllerPlant, MakeStation, station_plant
+from systems.apriltag import QUAD_HALF
+from systems.robot_model import JOINTS
+from systems.tag_detector import intrinsics_matrix, vector_to_pose
+
+BENCH_TAG_ID = 0
+BENCH_TAG_SIZE = 0.10
+DIST_RANGE = (0.6, 2.0)
+MAX_VIEW_ANGLE_DEG = 50.0
+EDGE_MARGIN_PX = 8
+
+_BENCH_YAML = f"""
+task: reach
+directives:
+- add_model:
+    name: floor
+    file: package://multisupport_models/scenes/floor.sdf
+- add_weld:
+    parent: world
+    child: floor::floor
+- add_model:
+    name: tag_plate
+    file: package://multisupport_models/scenes/tag_plate.sdf
+tags:
+- id: {BENCH_TAG_ID}
+  frame: tag_plate::tag_site
+  size: {BENCH_TAG_SIZE}
+"""
+
+
+def bench_scenario() -> Scenario:
+    return yaml_load_typed(schema=Scenario, data=_BENCH_YAML)
+
+
+def _rotation_error_deg(R_a: RotationMatrix, R_b: RotationMatrix) -> float:
+    return float(np.degrees((R_a.inverse() @ R_b).ToAngleAxis().angle()))
+
+
+def _build(scenario):
+    builder = DiagramBuilder()
+    station = builder.AddNamedSystem("station", MakeStation(scenario))
+    detector = AddTagDetector(builder, station, scenario)
+    return builder, station, detector
+
+
+def _sample_placement(rng, K, width, height, X_WC: RigidTransform):
+    """A random tag pose X_CT (in view, facing the camera) whose quad stays above the floor."""
+    half_quad = QUAD_HALF * BENCH_TAG_SIZE
+    quad = np.array([[sx * half_quad, sy * half_quad, 0.0] for sx in (-1, 1) for sy in (-1, 1)])
+    for _ in range(1000):
+        d = rng.uniform(*DIST_RANGE)
+        u, v = rng.uniform([0, 0], [width - 1, height - 1])
+        ray = np.linalg.solve(K, [u, v, 1.0])
+        ray /= np.linalg.norm(ray)
+        p = d * ray
+        # Normal towards the camera, tilted by up to MAX_VIEW_ANGLE_DEG about a random axis.
+        tilt = np.radians(rng.uniform(0.0, MAX_VIEW_ANGLE_DEG))
+        axis = np.cross(ray, rng.normal(size=3))
+        axis /= np.linalg.norm(axis)
+        n = RotationMatrix(AngleAxis(tilt, axis)) @ (-ray)
+        R = RotationMatrix.MakeFromOneVector(n, 2) @ RotationMatrix.MakeZRotation(rng.uniform(0, 2 * np.pi))
+        X_CT = RigidTransform(R, p)
+        corners_C = np.array([X_CT @ c for c in quad])
+        if np.any(corners_C[:, 2] < 0.3):
+            continue
+        px = (K @ corners_C.T).T
+        px = px[:, :2] / px[:, 2:]
+        if np.any(px < EDGE_MARGIN_PX) or np.any(px[:, 0] > width - 1 - EDGE_MARGIN_PX) or \
+                np.any(px[:, 1] > height - 1 - EDGE_MARGIN_PX):
+            continue
+        X_WT = X_WC @ X_CT
+        corners_W = np.array([X_WT @ c for c in quad])
+        if np.any(corners_W[:, 2] < 0.03) or np.any(corners_W[:, 0] < 0.15):
+            continue  # under the floor, or inside the robot
+        return X_CT
+    raise RuntimeError("no valid tag placement found")
+
+
+def sweep(placements: int, seed: int = 0, progress: bool = True) -> dict:
+    scenario = bench_scenario()
+    builder, station, detector = _build(scenario)
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    plant = station_plant(station)
+    pc = plant.GetMyContextFromRoot(context)
+    dc = detector.GetMyContextFromRoot(context)
+    sc = station.GetMyContextFromRoot(context)
+    plate = plant.GetBodyByName("plate", plant.GetModelInstanceByName("tag_plate"))
+    config = head_camera_config(scenario)
+    color_camera, _ = config.MakeCameras()
+    info = color_camera.core().intrinsics()
+    K = intrinsics_matrix(info)
+    # Ground truth (bench only): the camera's true pose, to place the tag in its view.
+    X_WC = GetScopedFrameByName(plant, config.X_PB.base_frame).CalcPoseInWorld(pc) @ \
+        config.X_PB.GetDeterministicValue() @ config.X_BC.GetDeterministicValue()
+    rgb_port = station.GetOutputPort(f"{HEAD_CAMERA}.rgb_image")
+    depth_port = station.GetOutputPort(f"{HEAD_CAMERA}.depth_image")
+    pose_port = detector.GetOutputPort(f"tag_{BENCH_TAG_ID}.pose")
+    tau_port = detector.GetOutputPort(f"tag_{BENCH_TAG_ID}.tau")
+
+    rng = np.random.default_rng(seed)
+    pos_err, rot_err, frame_ms, render_ms, detect_ms, dists = [], [], [], [], [], []
+    detected = occluded = 0
+    # Warm up the renderer (first frame builds its pipelines).
+    depth_port.Eval(sc), rgb_port.Eval(sc)
+    bar = tqdm(total=placements, desc="camera sweep", unit="frame", file=sys.stderr,
+               disable=not (progress and sys.stderr.isatty()))
+    k = 0
+    while k < placements:
+        X_CT = _sample_placement(rng, K, info.width(), info.height(), X_WC)
+        X_WT = X_WC @ X_CT
+        plant.SetFreeBodyPose(pc, plate, X_WT @ tag_frame_offset().inverse())
+        context.SetTime((k + 1) * detector.period)
+        t0 = time.perf_counter()
+        rgb_port.Eval(sc)
+        depth = depth_port.Eval(sc).data[:, :, 0]
+        t1 = time.perf_counter()
+        detector.ExecuteForcedEvents(dc)
+        t2 = time.perf_counter()
+        # Unoccluded? (the robot's hands are at the image's bottom): true depth at the centre.
+        c = K @ X_CT.translation()
+        u, v = int(round(c[0] / c[2])), int(round(c[1] / c[2]))
+        if not abs(float(depth[v, u]) - X_CT.translation()[2]) < 0.01:
+            occluded += 1
+            continue
+        k += 1
+        bar.update(1)
+        render_ms.append(1e3 * (t1 - t0))
+        detect_ms.append(1e3 * (t2 - t1))
+        frame_ms.append(1e3 * (t2 - t0))
+        dists.append(float(np.linalg.norm(X_CT.translation())))
+        if tau_port.Eval(dc)[0] == 0.0:
+            detected += 1
+            X = vector_to_pose(pose_port.Eval(dc))
+            pos_err.append(float(np.linalg.norm(X.translation() - X_WT.translation())))
+            rot_err.append(_rotation_error_deg(X.rotation(), X_WT.rotation()))
+    bar.close()
+    pos_err, rot_err = np.array(pos_err), np.array(rot_err)
+    return {
+        "placements": placements,
+        "detected": detected,
+        "detect_rate": round(detected / placements, 4),
+        "pos_err_m_median": round(float(np.median(pos_err)), 5) if len(pos_err) else None,
+        "pos_err_m_p90": round(float(np.percentile(pos_err, 90)), 5) if len(pos_err) else None,
+        "rot_err_deg_median": round(float(np.median(rot_err)), 3) if len(rot_err) else None,
+        "rot_err_deg_p90": round(float(np.percentile(rot_err, 90)), 3) if len(rot_err) else None,
+        "ms_per_frame": round(float(np.median(frame_ms)), 2),
+        "render_ms": round(float(np.median(render_ms)), 2),
+        "detect_ms": round(float(np.median(detect_ms)), 2),
+        "distance_m_range": [round(min(dists), 3), round(max(dists), 3)],
+        "resolution": [info.width(), info.height()],
+        "rejected_occluded": occluded,
+    }
+
+
+def occluding_arm_command(scenario, hold: np.ndarray, target_W: np.ndarray) -> np.ndarray:
+    """Joint commands: `hold` with the left arm (joints 1–4) placing the left hand at
+    target_W (IK on the robot-only model in the standing posture)."""
+    plant = MakeControllerPlant(scenario)
+    robot = plant.GetModelInstanceByName("talos")
+    ctx = plant.CreateDefaultContext()
+    station_like = MakeStation(scenario)
+    sp = station_plant(station_like)
+    plant.SetPositions(ctx, robot, sp.GetPositions(sp.CreateDefaultContext(), sp.GetModelInstanceByName("talos")))
+    q0 = plant.GetPositions(ctx)
+    ik = InverseKinematics(plant, with_joint_limits=True)
+    q = ik.q()
+    arm = [f"arm_left_{i}_joint" for i in range(1, 5)]
+    free = {plant.GetJointByName(j).position_start() for j in arm}
+    for i in range(plant.num_positions()):
+        if i not in free:
+            ik.prog().AddBoundingBoxConstraint(q0[i], q0[i], q[i])
+    hand = plant.GetFrameByName("left_hand_tool")
+    ik.AddPositionCost(plant.world_frame(), target_W, hand, np.zeros(3), np.eye(3))
+    ik.prog().SetInitialGuess(q, q0)
+    result = Solve(ik.prog())
+    q_sol = result.GetSolution(q)
+    plant.SetPositions(ctx, q_sol)
+    cmd = np.array(hold, float)
+    for j in arm:
+        cmd[JOINTS.index(j)] = plant.GetJointByName(j).get_angle(ctx)
+    return cmd
+
+
+def occlusion_test(save_frame: str | None = None) -> dict:
+    """Left hand in front of the reach tag and back; τ must grow while hidden, then reset."""
+    from diagrams.simulate import holding_command
+
+    scenario = load_scenario(task="reach")
+    builder, station, detector = _build(scenario)
+    plant = station_plant(station)
+    hold = holding_command(plant, scenario)
+    source = builder.AddNamedSystem("joint_command", ConstantVectorSource(hold))
+    builder.Connect(source.get_output_port(), station.GetInputPort("robot.joint_position_command"))
+    diagram = builder.Build()
+    sim = Simulator(diagram)
+    context = sim.get_mutable_context()
+    sim.Initialize()
+    pc = plant.GetMyContextFromRoot(context)
+    dc = detector.GetMyContextFromRoot(context)
+    tag = scenario.tags[0]
+    tau_port = detector.GetOutputPort(f"tag_{tag.id}.tau")
+    config = head_camera_config(scenario)
+    X_WCam = GetScopedFrameByName(plant, config.X_PB.base_frame).CalcPoseInWorld(pc) @ \
+        config.X_PB.GetDeterministicValue()
+    p_tag = GetScopedFrameByName(plant, tag.frame).CalcPoseInWorld(pc).translation()
+    p_cam = X_WCam.translation()
+    target = p_cam + 0.40 * (p_tag - p_cam) / np.linalg.norm(p_tag - p_cam)
+    occlude = occluding_arm_command(scenario, hold, target)
+
+    def run(until, log):
+        while context.get_time() < until - 1e-9:
+            sim.AdvanceTo(min(until, context.get_time() + detector.period))
+            log.append((context.get_time(), float(tau_port.Eval(dc)[0])))
+
+    seen, hidden, back = [], [], []
+    run(0.5, seen)
+    if save_frame:
+        _save_png(station.GetOutputPort(f"{HEAD_CAMERA}.rgb_image").Eval(
+            station.GetMyContextFromRoot(context)), save_frame)
+    source.get_mutable_source_value(source.GetMyContextFromRoot(context)).set_value(occlude)
+    run(2.5, hidden)
+    source.get_mutable_source_value(source.GetMyContextFromRoot(context)).set_value(hold)
+    run(4.0, back)
+    hidden_tail = [tau for t, tau in hidden if t >= 1.5]
+    growing = len(hidden_tail) > 2 and all(b > a for a, b in zip(hidden_tail, hidden_tail[1:]))
+    ok = (seen[-1][1] < 0.1 and growing and hidden[-1][1] > 1.0 and back[-1][1] < 0.1)
+    return {
+        "occlusion_tau_ok": bool(ok),
+        "occlusion_tau_before_s": round(seen[-1][1], 3),
+        "occlusion_tau_hidden_max_s": round(max(tau for _, tau in hidden), 3),
+        "occlusion_tau_after_s": round(back[-1][1], 3),
+    }
+
+
+def _save_png(image, path: str) -> None:
+    import cv2
+
+    rgb = np.array(image.data[:, :, :3], copy=True)
+    if not cv2.imwrite(path, cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)):
+        raise UserError(f"--save-frame: cannot write {path!r}")
+
+
+def bench_camera(save_frame: str | None = None, placements: int = 60, seed: int = 0) -> dict:
+    if placements < 1:
+        raise UserError(f"--placements must be ≥ 1, got {placements}")
+    if save_frame:
+        parent = os.path.dirname(os.path.abspath(save_frame))
+        if not os.path.isdir(parent):
+            raise UserError(f"--save-frame: directory {parent!r} does not exist")
+        if not save_frame.lower().endswith(".png"):
+            raise UserError(f"--save-frame: {save_frame!r} must end in .png")
+    figures = sweep(placements, seed)
+    figures.update(occlusion_test(save_frame))
+    if save_frame:
+        figures["saved_frame"] = save_frame
+    return figures

@@ -1,0 +1,313 @@
+"""AprilTag 36h11 detector on the head RGB-D camera: world poses of the tags and τ_tag.
+
+The policy and the demonstrator see the scene only through this system (DESIGN §6, paper
+§III-A): tags are detected in the colour image (OpenCV's aruco AprilTag 36h11 dictionary),
+their 3-D pose comes from the depth image, and camera → world goes through the robot's
+*estimated* kinematics (a robot-only plant fed with `robot_state`), never ground truth.
+
+Pose of one tag (`estimate_tag_pose`):
+  1. aruco corners (sub-pixel) of the black square in the colour image;
+  2. the depth pixels inside the square, back-projected, and a robust plane fit (least
+     squares, then iteratively reweighted against outliers such as an occluding hand's
+     edge);
+  3. each corner's viewing ray intersected with that plane: four 3-D corners, whose metric
+     position does not depend on the tag's apparent size (corner-based PnP alone is biased
+     at range: a half-pixel error on a 25 px tag is 2 % of its distance);
+  4. the tag frame fitted to the four corners (Kabsch), its normal being the plane's.
+  When too few depth pixels are valid (out of the depth range), the tag counts as unseen.
+
+System (discrete update at the camera rate, everything in its state, no hidden globals):
+  inputs   color_image (ImageRgba8U), depth_image (ImageDepth32F, m), robot_state
+           ([q, v] of the robot model, floating base first: the station's robot.state_estimated)
+  outputs  tag_<id>.pose  [x, y, z, qw, qx, qy, qz] latest world pose (held while unseen;
+                          [0, 0, 0, 1, 0, 0, 0] before the first detection)
+           tag_<id>.tau   [seconds since the last detection], clamped at `max_tau` (20 s),
+                          `max_tau` before the first detection
+"""
+from __future__ import annotations
+
+import dataclasses as dc
+import typing
+
+import numpy as np
+from pydrake.common.value import Value
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.sensors import CameraInfo, ImageDepth32F, ImageRgba8U
+
+from systems.apriltag import aruco_dictionary, check_tag_id, tag_corners_in_tag_frame
+
+MAX_TAU = 20.0  # s, the clamp of τ_tag (paper Table I)
+POSE_SIZE = 7
+_STATE_PER_TAG = POSE_SIZE + 2  # pose, time of the last detection, detected-once flag
+_NO_POSE = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+
+
+@dc.dataclass
+class Detection:
+    """One tag seen in one frame, in the camera frame C."""
+
+    tag_id: int
+    X_CT: RigidTransform
+    corners_px: np.ndarray  # (4, 2) aruco order: top-left, top-right, bottom-right, bottom-left
+    plane_rms_m: float  # residual of the depth plane fit
+    num_depth_points: int
+
+
+def make_aruco_detector():
+    """OpenCV's AprilTag 36h11 detector with sub-pixel corners (cheap and accurate)."""
+    import cv2
+
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    params.cornerRefinementWinSize = 3
+    params.cornerRefinementMaxIterations = 30
+    params.cornerRefinementMinAccuracy = 0.01
+    return cv2.aruco.ArucoDetector(aruco_dictionary(), params)
+
+
+def intrinsics_matrix(info: CameraInfo) -> np.ndarray:
+    return np.array([[info.focal_x(), 0.0, info.center_x()],
+                     [0.0, info.focal_y(), info.center_y()],
+                     [0.0, 0.0, 1.0]])
+
+
+def check_color_array(rgb, width: int, height: int, where: str = "color_image") -> np.ndarray:
+    """(H, W, 3|4) uint8 or a clear ValueError naming `where` and the expected size/type."""
+    a = np.asarray(rgb)
+    if a.dtype != np.uint8 or a.ndim != 3 or a.shape[2] not in (3, 4):
+        raise ValueError(f"{where}: expected an RGB(A) uint8 image of shape ({height}, {width}, 4), "
+                         f"got dtype {a.dtype} and shape {a.shape}")
+    if a.shape[:2] != (height, width):
+        raise ValueError(f"{where}: expected a {width}×{height} image (the camera's size), "
+                         f"got {a.shape[1]}×{a.shape[0]}")
+    return a
+
+
+def check_depth_array(depth, width: int, height: int, where: str = "depth_image") -> np.ndarray:
+    """(H, W) float32 metres or a clear ValueError naming `where` and the expected size/type."""
+    a = np.asarray(depth)
+    if a.ndim == 3 and a.shape[2] == 1:
+        a = a[:, :, 0]
+    if a.dtype != np.float32 or a.ndim != 2:
+        raise ValueError(f"{where}: expected a float32 depth image in metres of shape "
+                         f"({height}, {width}, 1), got dtype {a.dtype} and shape {np.shape(depth)}")
+    if a.shape != (height, width):
+        raise ValueError(f"{where}: expected a {width}×{height} image (the camera's size), "
+                         f"got {a.shape[1]}×{a.shape[0]}")
+    return a
+
+
+def _fit_plane(points: np.ndarray, iterations: int = 3):
+    """Robust plane through (N, 3) points: (unit normal n, offset d with n·p = d, rms)."""
+    w = np.ones(len(points))
+    for _ in range(iterations + 1):
+        c = (w[:, None] * points).sum(0) / w.sum()
+        q = points - c
+        _, _, vt = np.linalg.svd(q * np.sqrt(w)[:, None], full_matrices=False)
+        n = vt[2]
+        r = q @ n
+        scale = max(1.4826 * np.median(np.abs(r)), 2e-4)
+        w = 1.0 / (1.0 + (r / (2.5 * scale)) ** 2)  # Cauchy weights
+        w[np.abs(r) > 6 * scale] = 0.0
+        if w.sum() < 3:
+            w = np.ones(len(points))
+            break
+    inliers = w > 0.5
+    rms = float(np.sqrt(np.mean(r[inliers] ** 2))) if inliers.any() else float("inf")
+    return n, float(n @ c), rms
+
+
+def _kabsch(model: np.ndarray, measured: np.ndarray) -> RigidTransform:
+    """X such that measured ≈ X · model (least squares, rotation proper)."""
+    cm, cs = model.mean(0), measured.mean(0)
+    H = (model - cm).T @ (measured - cs)
+    U, _, Vt = np.linalg.svd(H)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+    R = Vt.T @ D @ U.T
+    return RigidTransform(RotationMatrix(R), cs - R @ cm)
+
+
+def estimate_tag_pose(corners_px: np.ndarray, depth: np.ndarray, K: np.ndarray, size: float,
+                      *, depth_range=(0.25, 5.46), min_points: int = 12, shrink: float = 0.8):
+    """X_CT of a tag from its 4 image corners and the depth image, or None (too few depth
+    points). `shrink` keeps depth samples away from the square's edge (mixed pixels)."""
+    import cv2
+
+    corners = np.asarray(corners_px, float).reshape(4, 2)
+    centre = corners.mean(0)
+    inner = centre + shrink * (corners - centre)
+    h, w = depth.shape
+    x0, y0 = np.clip(np.floor(inner.min(0)).astype(int), 0, [w - 1, h - 1])
+    x1, y1 = np.clip(np.ceil(inner.max(0)).astype(int) + 1, 1, [w, h])
+    mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    cv2.fillConvexPoly(mask, np.round((inner - [x0, y0]) * 16).astype(np.int32), 1, shift=4)
+    vs, us = np.nonzero(mask)
+    z = depth[y0 + vs, x0 + us].astype(float)
+    ok = np.isfinite(z) & (z >= depth_range[0]) & (z <= depth_range[1])
+    if ok.sum() < min_points:
+        return None
+    us, vs, z = us[ok] + x0, vs[ok] + y0, z[ok]
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    pts = np.column_stack([(us - cx) * z / fx, (vs - cy) * z / fy, z])
+    n, d, rms = _fit_plane(pts)
+    rays = np.column_stack([(corners[:, 0] - cx) / fx, (corners[:, 1] - cy) / fy, np.ones(4)])
+    denom = rays @ n
+    if np.any(np.abs(denom) < 1e-6):
+        return None
+    P = rays * (d / denom)[:, None]
+    if np.any(P[:, 2] <= 0):
+        return None
+    X = _kabsch(tag_corners_in_tag_frame(size), P)
+    return Detection(tag_id=-1, X_CT=X, corners_px=corners, plane_rms_m=rms,
+                     num_depth_points=int(ok.sum()))
+
+
+def detect_tags(rgb, depth, info: CameraInfo, sizes: typing.Dict[int, float], detector=None,
+                depth_range=(0.25, 5.46)) -> typing.Dict[int, Detection]:
+    """Detections {id: Detection} of the tags in `sizes` (id → black-square edge, m).
+
+    rgb: (H, W, 3|4) uint8; depth: (H, W[, 1]) float32 metres, registered to the colour."""
+    import cv2
+
+    rgb = check_color_array(rgb, info.width(), info.height())
+    depth = check_depth_array(depth, info.width(), info.height())
+    detector = detector or make_aruco_detector()
+    gray = cv2.cvtColor(rgb, cv2.COLOR_RGBA2GRAY if rgb.shape[2] == 4 else cv2.COLOR_RGB2GRAY)
+    corners, ids, _ = detector.detectMarkers(gray)
+    out = {}
+    if ids is None:
+        return out
+    K = intrinsics_matrix(info)
+    for c, i in zip(corners, ids.ravel()):
+        i = int(i)
+        if i not in sizes or i in out:
+            continue  # not one of ours, or a duplicate id in view: keep the first
+        det = estimate_tag_pose(c.reshape(4, 2), depth, K, sizes[i], depth_range=depth_range)
+        if det is not None:
+            det.tag_id = i
+            out[i] = det
+    return out
+
+
+def pose_to_vector(X: RigidTransform) -> np.ndarray:
+    q = X.rotation().ToQuaternion().wxyz()
+    if q[0] < 0:
+        q = -q
+    return np.concatenate([X.translation(), q])
+
+
+def vector_to_pose(v) -> RigidTransform:
+    from pydrake.common.eigen_geometry import Quaternion
+
+    v = np.asarray(v, float)
+    q = v[3:7] / np.linalg.norm(v[3:7])
+    return RigidTransform(Quaternion(q), v[:3])
+
+
+class TagDetector(LeafSystem):
+    """Detects the configured AprilTags at the camera rate; see the module docstring.
+
+    plant: a robot-only MultibodyPlant (finalized) whose [q, v] is `robot_state`;
+    camera_frame: the frame of `plant` the camera is mounted on, X_FC the colour camera's
+    pose in it (depth registered to colour); info: the colour intrinsics;
+    tags: [(id, size)]."""
+
+    def __init__(self, plant: MultibodyPlant, camera_frame, X_FC: RigidTransform, info: CameraInfo,
+                 tags: typing.Sequence[typing.Tuple[int, float]], *, period: float = 1.0 / 30.0,
+                 max_tau: float = MAX_TAU, depth_range=(0.25, 5.46)):
+        super().__init__()
+        ids = []
+        for k, (tag_id, size) in enumerate(tags):
+            tag_id = check_tag_id(tag_id, f"tags[{k}]")
+            if tag_id in ids:
+                raise ValueError(f"tags[{k}]: tag id {tag_id} is configured twice")
+            if not size > 0:
+                raise ValueError(f"tags[{k}]: size must be > 0 m, got {size}")
+            ids.append(tag_id)
+        if not period > 0:
+            raise ValueError(f"period must be > 0 s, got {period}")
+        self._ids = ids
+        self._sizes = {int(i): float(s) for i, s in tags}
+        self._plant = plant
+        self._plant_context = plant.CreateDefaultContext()
+        self._frame = camera_frame
+        self._X_FC = X_FC
+        self._info = info
+        self._max_tau = float(max_tau)
+        self._depth_range = tuple(depth_range)
+        self._aruco = make_aruco_detector()
+        self.period = float(period)
+
+        w, h = info.width(), info.height()
+        self._color_port = self.DeclareAbstractInputPort("color_image", Value(ImageRgba8U(w, h)))
+        self._depth_port = self.DeclareAbstractInputPort("depth_image", Value(ImageDepth32F(w, h)))
+        nx = plant.num_positions() + plant.num_velocities()
+        self._state_port = self.DeclareVectorInputPort("robot_state", nx)
+
+        x0 = np.zeros(_STATE_PER_TAG * len(ids))
+        for k in range(len(ids)):
+            x0[k * _STATE_PER_TAG:k * _STATE_PER_TAG + POSE_SIZE] = _NO_POSE
+        self._state_index = self.DeclareDiscreteState(x0)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
+        # A detection on demand (tests, benchmarks): ExecuteForcedEvents(context).
+        self.DeclareForcedDiscreteUpdateEvent(self._update)
+        for k, tag_id in enumerate(ids):
+            self.DeclareVectorOutputPort(
+                f"tag_{tag_id}.pose", POSE_SIZE, lambda c, o, k=k: self._calc_pose(c, o, k),
+                prerequisites_of_calc={self.xd_ticket()})
+            self.DeclareVectorOutputPort(
+                f"tag_{tag_id}.tau", 1, lambda c, o, k=k: self._calc_tau(c, o, k),
+                prerequisites_of_calc={self.xd_ticket(), self.time_ticket()})
+
+    @property
+    def tag_ids(self) -> typing.List[int]:
+        return list(self._ids)
+
+    def camera_pose_in_world(self, robot_state) -> RigidTransform:
+        """X_WC from the robot's estimated [q, v] (robot-only kinematics)."""
+        self._plant.SetPositions(self._plant_context,
+                                 np.asarray(robot_state)[:self._plant.num_positions()])
+        return self._frame.CalcPoseInWorld(self._plant_context) @ self._X_FC
+
+    def _images(self, context):
+        color = self._color_port.Eval(context)
+        depth = self._depth_port.Eval(context)
+        w, h = self._info.width(), self._info.height()
+        for name, img, kind in (("color_image", color, ImageRgba8U), ("depth_image", depth, ImageDepth32F)):
+            if not isinstance(img, kind):
+                raise ValueError(f"TagDetector input {name}: expected {kind.__name__}, "
+                                 f"got {type(img).__name__}")
+            if (img.width(), img.height()) != (w, h):
+                raise ValueError(f"TagDetector input {name}: expected a {w}×{h} image (the "
+                                 f"camera's size), got {img.width()}×{img.height()}")
+        return color.data, depth.data
+
+    def _update(self, context, discrete_state):
+        rgb, depth = self._images(context)
+        detections = detect_tags(rgb, depth, self._info, self._sizes, self._aruco, self._depth_range)
+        x = np.array(context.get_discrete_state(self._state_index).value())
+        if detections:
+            X_WC = self.camera_pose_in_world(self._state_port.Eval(context))
+            t = context.get_time()
+            for k, tag_id in enumerate(self._ids):
+                if tag_id in detections:
+                    s = k * _STATE_PER_TAG
+                    x[s:s + POSE_SIZE] = pose_to_vector(X_WC @ detections[tag_id].X_CT)
+                    x[s + POSE_SIZE] = t
+                    x[s + POSE_SIZE + 1] = 1.0
+        discrete_state.get_mutable_vector(self._state_index).SetFromVector(x)
+
+    def _calc_pose(self, context, output: BasicVector, k: int):
+        s = k * _STATE_PER_TAG
+        output.SetFromVector(context.get_discrete_state(self._state_index).value()[s:s + POSE_SIZE])
+
+    def _calc_tau(self, context, output: BasicVector, k: int):
+        x = context.get_discrete_state(self._state_index).value()
+        s = k * _STATE_PER_TAG
+        if x[s + POSE_SIZE + 1] < 0.5:
+            tau = self._max_tau
+        else:
+            tau = float(np.clip(context.get_time() - x[s + POSE_SIZE], 0.0, self._max_tau))
+        output.SetFromVector([tau])
