@@ -109,6 +109,8 @@ class Scenario:
     tags: typing.List[TagConfig] = dc.field(default_factory=list)
     # Cameras by name (the head RGB-D camera).
     cameras: typing.Dict[str, CameraConfig] = dc.field(default_factory=dict)
+    # LCM URL of the hardware-interface station (tests use "memq://").
+    lcm_url: str = "udpm://239.255.76.67:7667?ttl=0"
     # Meshcat visualisation settings.
     visualization: VisualizationConfig = dc.field(default_factory=VisualizationConfig)
 

@@ -128,9 +128,14 @@ def ApplySceneJointPositions(scenario: Scenario, plant: MultibodyPlant) -> None:
 def MakeStation(scenario: Scenario, *, meshcat: Meshcat | None = None, hardware: bool = False,
                 seed: int | None = None) -> Diagram:
     """Builds the station diagram; the same exported port names for sim and hardware."""
-    if hardware:
-        raise UserError("the hardware-interface station (LCM) is not available yet")
     seed = scenario.random_seed if seed is None else seed
+    if hardware:
+        from diagrams.hardware_station import MakeHardwareInterface
+
+        plant = MakeControllerPlant(scenario)
+        context = plant.CreateDefaultContext()
+        plant.SetPositions(context, initial_robot_positions(plant, plant.GetModelInstanceByName("talos"), scenario))
+        return MakeHardwareInterface(scenario, initial_state=plant.GetPositionsAndVelocities(context))
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
     parser = MakeParser(plant)

@@ -1,0 +1,51 @@
+"""The hardware-interface station exports the simulation's port names and speaks LCM."""
+import numpy as np
+from drake import lcmt_robot_state
+from pydrake.lcm import DrakeLcm
+
+from diagrams.scenario import load_scenario
+from diagrams.station import MakeStation
+from systems.lcm_robot_interface import STATE_NAMES, encode_state
+
+
+def ports(d):
+    return ({d.get_input_port(i).get_name() for i in range(d.num_input_ports())},
+            {d.get_output_port(i).get_name() for i in range(d.num_output_ports())})
+
+
+def test_same_port_names_as_the_simulated_station():
+    scenario = load_scenario(task="reach")
+    scenario.lcm_url = "memq://"
+    hw_in, hw_out = ports(MakeStation(scenario, hardware=True))
+    sim_in, sim_out = ports(MakeStation(scenario))
+    assert hw_in == sim_in
+    assert hw_out <= sim_out  # the simulation adds only its sim-only outputs
+    assert {"robot.state_estimated", "head_camera.rgb_image", "head_camera.depth_image"} <= hw_out
+
+
+def test_state_and_commands_cross_lcm():
+    scenario = load_scenario(task="reach")
+    lcm = DrakeLcm("memq://")
+    from diagrams.hardware_station import MakeHardwareInterface
+
+    x0 = np.zeros(len(STATE_NAMES))
+    station = MakeHardwareInterface(scenario, initial_state=x0, lcm=lcm)
+    context = station.CreateDefaultContext()
+    assert np.array_equal(station.GetOutputPort("robot.state_estimated").Eval(context), x0)
+    sent = np.arange(len(STATE_NAMES), dtype=float)
+    msg = encode_state(sent)
+    msg.joint_name, msg.joint_position = msg.joint_name[::-1], msg.joint_position[::-1]  # any order
+    lcm.Publish("TALOS_STATE", msg.encode())
+    lcm.HandleSubscriptions(0)
+    sub = station.GetSubsystemByName("state_subscriber")
+    sub_context = sub.GetMyMutableContextFromRoot(context)
+    # Deliver the received message as the simulator's LCM event would.
+    sub.CalcForcedUnrestrictedUpdate(sub_context, sub_context.get_mutable_state())
+    got = station.GetOutputPort("robot.state_estimated").Eval(context)
+    assert np.array_equal(got, sent)
+    received = []
+    lcm.Subscribe("TALOS_COMMAND", lambda data: received.append(lcmt_robot_state.decode(data)))
+    station.GetInputPort("robot.joint_position_command").FixValue(context, np.full(22, 0.25))
+    station.ForcedPublish(context)
+    lcm.HandleSubscriptions(0)
+    assert received and list(received[-1].joint_position) == [0.25] * 22
