@@ -188,7 +188,7 @@ def sweep(placements: int, seed: int = 0, progress: bool = True) -> dict:
 
 
 def occluding_arm_command(scenario, hold: np.ndarray, target_W: np.ndarray) -> np.ndarray:
-    """Joint commands: `hold` with the left arm (joints 1–4) placing the left hand at
+    """Joint commands: `hold` with the left arm (joints 1–4) placing the left palm at
     target_W (IK on the robot-only model in the standing posture)."""
     plant = MakeControllerPlant(scenario)
     robot = plant.GetModelInstanceByName("talos")
@@ -204,8 +204,9 @@ def occluding_arm_command(scenario, hold: np.ndarray, target_W: np.ndarray) -> n
     for i in range(plant.num_positions()):
         if i not in free:
             ik.prog().AddBoundingBoxConstraint(q0[i], q0[i], q[i])
-    hand = plant.GetFrameByName("left_hand_tool")
-    ik.AddPositionCost(plant.world_frame(), target_W, hand, np.zeros(3), np.eye(3))
+    # The palm (gripper motors), not the tool point between the open fingers.
+    palm = plant.GetFrameByName("gripper_left_base_link")
+    ik.AddPositionCost(plant.world_frame(), target_W, palm, [0.0, 0.0, -0.03], np.eye(3))
     ik.prog().SetInitialGuess(q, q0)
     result = Solve(ik.prog())
     q_sol = result.GetSolution(q)

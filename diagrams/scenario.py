@@ -177,6 +177,9 @@ def validate_scenario(s: Scenario, where: str = "scenario") -> None:
             if rng is not None and (len(rng.min) != 3 or len(rng.max) != 3):
                 raise UserError(f"{where}: effector_start of {e.effector!r}: {name} needs 3 "
                                 "values (dx, dy, dz) in min and max")
+    from diagrams.camera import validate_tags  # 36h11 ids, unique, sizes > 0
+
+    validate_tags(s, where)
 
 
 def draw(rng: np.random.Generator, *, inner: Range, outer: typing.Optional[Range], distribution: str) -> np.ndarray:
