@@ -34,8 +34,9 @@ from systems.robot_model import JOINTS, PACKAGE_XML
 
 # The floor is a half space (cheapest contact against the soft soles); Drake warns that half
 # spaces take no part in deformable contact, and this project has no deformable bodies.
-logging.getLogger("drake").addFilter(
-    lambda record: "half spaces are not currently supported for deformable" not in record.getMessage())
+# Meshcat does not draw half spaces either; the floor has a box for its visual.
+_QUIET = ("half spaces are not currently supported for deformable", "does not display HalfSpace")
+logging.getLogger("drake").addFilter(lambda record: not any(q in record.getMessage() for q in _QUIET))
 
 
 def MakeParser(plant: MultibodyPlant) -> Parser:
