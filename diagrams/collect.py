@@ -21,7 +21,6 @@ from common.errors import UserError
 from diagrams import metrics
 from diagrams.camera import tag_ids
 from diagrams.scenario import load_scenario
-from systems.robot_model import BALL_RADIUS
 
 DEMONSTRATED_TASKS = ("reach",)
 # Recorded columns that the dataset's policy schema already declares.
@@ -53,15 +52,6 @@ def demonstrator_source(task: str, scenario, seed: int):
     return make
 
 
-def reach_outcome(frames: dict) -> dict:
-    """Success, placement error and chosen platform, from recorded signals only."""
-    contact = frames["right_hand.contact_state"][-1, 0] >= 0.5
-    ball = frames["right_hand.pose_retargeted"][-1, :3] - [0, 0, BALL_RADIUS]
-    tops = np.stack([frames["truth.left_platform.pose"][-1, :3], frames["truth.right_platform.pose"][-1, :3]])
-    err, closest = metrics.placement_error(ball, tops)
-    return {"success": bool(contact and err < 0.08), "placement_error_m": err, "platform": closest}
-
-
 def run_episode(task: str, seed: int, distribution: str = "in", scenario_file=None) -> dict:
     """One demonstration; returns its frames, scenario YAML and figures."""
     from diagrams.commanders import velocity_commander
@@ -82,7 +72,7 @@ def run_episode(task: str, seed: int, distribution: str = "in", scenario_file=No
     state = frames["robot.state"]
     figures = {"fell": metrics.fell(state[:, 4:7], state[:, 0:4]), "sim_s": float(root.get_time()), "wall_s": wall}
     if task == "reach":
-        figures.update(reach_outcome(frames))
+        figures.update(metrics.reach_outcome(frames))
     return {"frames": frames, "scenario_yaml": yaml_dump_typed(scenario), "seed": seed, "figures": figures}
 
 

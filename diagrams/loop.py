@@ -34,6 +34,9 @@ TRUTH_FRAMES = {
     "dishwasher": {"upper_drawer": "dishwasher::upper_drawer", "lower_drawer": "dishwasher::lower_drawer"},
 }
 
+# The hands' true poses, for placement metrics.
+ROBOT_TRUTH_FRAMES = {"left_hand": "talos::left_hand_tool", "right_hand": "talos::right_hand_ball"}
+
 
 @dc.dataclass
 class LoopParts:
@@ -101,8 +104,9 @@ def build_loop(scenario: Scenario, *, seed: int, add_commander, meshcat=None) ->
         builder.Connect(commands.contact[eff], timers[eff].get_input_port())
 
     plant = station_plant(station)
+    truth_frames = TRUTH_FRAMES[scenario.task] | ROBOT_TRUTH_FRAMES
     truth = builder.AddNamedSystem("ground_truth", TruePoses(
-        {name: _frame(plant, scoped) for name, scoped in TRUTH_FRAMES[scenario.task].items()}))
+        {name: _frame(plant, scoped) for name, scoped in truth_frames.items()}))
     builder.Connect(station.GetOutputPort("body_poses"), truth.get_input_port())
 
     rec = SignalRecorder(builder)
@@ -120,7 +124,7 @@ def build_loop(scenario: Scenario, *, seed: int, add_commander, meshcat=None) ->
     rec.add("robot.joint_position_command", whole_body.controller.GetOutputPort("robot.joint_position_command"))
     for eff in EFFECTORS:
         rec.add(f"{eff}.wrench_measured", whole_body.wrenches.GetOutputPort(f"{eff}.wrench_measured"))
-    for name in TRUTH_FRAMES[scenario.task]:
+    for name in truth_frames:
         rec.add(f"truth.{name}.pose", truth.GetOutputPort(f"truth.{name}.pose"))
     rec.add("sim.plant_q", station.GetOutputPort("sim.plant_positions"))
     for name, port in commands.record.items():

@@ -76,3 +76,21 @@ def best_overlap_distance(shape: str, box_poses: np.ndarray, target_pose7: np.nd
     box_poses = np.atleast_2d(box_poses)
     d = np.array([overlap_distance(shape, p, target_pose7) for p in box_poses[::stride]])
     return np.repeat(np.minimum.accumulate(d), stride)[: len(box_poses)]
+
+
+BALL_RADIUS = 0.05  # m, the right ball hand (systems/robot_model.py)
+REACH_SUCCESS_DISTANCE = 0.08  # m (paper §IV-A)
+
+
+def reach_outcome(frames: dict) -> dict:
+    """Reach trial outcome from recorded signals: success (contact enabled and the ball's
+    lowest point within 8 cm of the closest platform's top centre), placement error, and
+    which platform (0 left, 1 right)."""
+    contact = bool(frames["right_hand.contact_state"][-1, 0] >= 0.5)
+    # The ball's true centre where recorded (older datasets: SEIKO's frozen contact pose).
+    hand = frames.get("truth.right_hand.pose", frames["right_hand.pose_retargeted"])
+    ball = hand[-1, :3] - np.array([0.0, 0.0, BALL_RADIUS])
+    tops = np.stack([frames["truth.left_platform.pose"][-1, :3], frames["truth.right_platform.pose"][-1, :3]])
+    err, closest = placement_error(ball, tops)
+    return {"contact_enabled": contact, "success": bool(contact and err < REACH_SUCCESS_DISTANCE),
+            "placement_error_m": err, "platform": closest}
