@@ -77,12 +77,15 @@ def run_sim(*, task: str, mode: str = "stand", duration: float | None = None, se
         parent = os.path.dirname(os.path.abspath(record_html))
         if not os.path.isdir(parent):
             raise UserError(f"--record-html: directory {parent!r} does not exist")
-    if mode != "stand":
-        raise UserError(f"--mode {mode}: not available yet in this build (use --mode stand)")
-
     mc = make_meshcat() if (meshcat or record_html) else None
     if mc is not None and meshcat:
         print(f"Meshcat: {mc.web_url()}", file=sys.stderr)
+    if mode != "stand":
+        from diagrams.closed_loop import run_closed_loop
+
+        return run_closed_loop(scenario=scenario, mode=mode, duration=duration, seed=seed,
+                               meshcat=mc if meshcat or record_html else None, realtime=realtime,
+                               policy=policy, sampler=sampler, record_html=record_html)
     diagram, logs = build_stand(scenario, meshcat=mc, seed=seed)
     simulator = Simulator(diagram)
     if realtime:
