@@ -86,7 +86,7 @@ def reach_outcome(frames: dict) -> dict:
     """Reach trial outcome from recorded signals: success (contact enabled and the ball's
     lowest point within 8 cm of the closest platform's top centre), placement error, and
     which platform (0 left, 1 right)."""
-    contact = bool(frames["right_hand.contact_state"][-1, 0] >= 0.5)
+    contact = bool(np.ravel(frames["right_hand.contact_state"][-1])[0] >= 0.5)  # (T,) or (T, 1)
     # The ball's true centre where recorded (older datasets: SEIKO's frozen contact pose).
     hand = frames.get("truth.right_hand.pose", frames["right_hand.pose_retargeted"])
     ball = hand[-1, :3] - np.array([0.0, 0.0, BALL_RADIUS])
