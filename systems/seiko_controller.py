@@ -26,6 +26,11 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 from systems.robot_model import EFFECTORS, HAND_EFFECTORS, JOINTS, STIFFNESS
 
 EFFS = list(EFFECTORS)
+# Regulated wrench components (world frame; the contact surfaces here are horizontal):
+# feet: the CoP torques and the normal force (its common part removed); hands: the normal
+# force. Tangential forces and yaw torques are internal forces: not regulated (no windup).
+FOOT_MASK = np.array([1.0, 1.0, 0.0, 0.0, 0.0, 1.0])
+HAND_MASK = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
 
 
 @dc.dataclass
@@ -35,12 +40,12 @@ class SeikoControllerParams:
     force_gain_foot: float = 2.0  # 1/s, integral gain of the wrench error of a foot
     force_gain_hand: float = 10.0  # 1/s, of the hand's force error
     force_offset_limit_foot: float = 60.0  # N (Nm for torques) of dλ
-    force_offset_limit_hand: float = 60.0  # N
+    force_offset_limit_hand: float = 150.0  # N
     offset_limit: float = 0.5  # rad, |K^-1 tau_cmd|
     torque_limit_scale: float = 0.9  # tau_cmd clamp, fraction of the effort limit
     damping_deadband: float = 10.0  # N
     damping_gain: float = 0.003  # m/s per N past the deadband
-    damping_return: float = 1.0  # s, time constant of the return when no force
+    damping_return: float = 0.5  # s, time constant of the return when no force
     damping_limit: float = 0.10  # m
 
 
@@ -78,14 +83,16 @@ class SeikoControllerCore:
         self.plant.SetPositions(self.ctx, q_ret)
         tau = np.array(tau_plan, float)
         dtheta = np.zeros(len(JOINTS))
+        feet = [k for k, e in enumerate(EFFS) if EFFECTORS[e][1] == "plane" and contact[k] > 0.5]
+        fz_mean = float(np.mean([w_plan[EFFS[k]][5] - w_meas[EFFS[k]][5] for k in feet])) if feet else 0.0
         for k, e in enumerate(EFFS):
             point = EFFECTORS[e][1] == "point"
             in_contact = contact[k] > 0.5
             J = None
             if in_contact:
-                err = np.asarray(w_plan[e]) - np.asarray(w_meas[e])
-                if point:
-                    err[:3] = 0.0
+                err = (np.asarray(w_plan[e]) - np.asarray(w_meas[e])) * (HAND_MASK if point else FOOT_MASK)
+                if not point:
+                    err[5] -= fz_mean  # the feet's common normal force is set by gravity
                 gain = p.force_gain_hand if point else p.force_gain_foot
                 lim = p.force_offset_limit_hand if point else p.force_offset_limit_foot
                 dl[k] = np.clip(dl[k] + gain * dt * err, -lim, lim)
@@ -114,7 +121,7 @@ class SeikoControllerCore:
                                                                    self.frames[e], np.zeros(3), self._W, self._W)
                     arm = ARM_OF[e]
                     Ja = J[3:, self.jv[arm]]
-                    dtheta[arm] += Ja.T @ np.linalg.solve(Ja @ Ja.T + 1e-4 * np.eye(3), dp[h])
+                    dtheta[arm] += Ja.T @ np.linalg.solve(Ja @ Ja.T + 1e-2 * np.eye(3), dp[h])
         lim = p.torque_limit_scale * self.effort
         tau = np.clip(tau, -lim, lim)
         offset = np.clip(tau / p.stiffness, -p.offset_limit, p.offset_limit)

@@ -49,16 +49,19 @@ class SeikoParams:
     dt: float = 0.004  # s, one tick (the plant step in simulation; 0.002 on the robot)
     # --- costs (weighted least squares) ---
     w_hand_pos: float = 10.0  # per m^2, free-hand position error
-    w_hand_rot: float = 0.5  # per rad^2, free-hand orientation error
+    w_hand_rot: float = 0.05  # per rad^2, free-hand orientation error (left hand: a tool)
+    w_ball_rot: float = 1e-3  # per rad^2, orientation of the ball hand (a point effector)
     w_foot_pos: float = 1000.0  # per m^2 (feet only when not in contact: never in these tasks)
     w_foot_rot: float = 100.0
     pose_clamp_pos: float = 0.04  # m, per-tick clamp of the pose error
     pose_clamp_rot: float = math.radians(10.0)  # rad
-    w_posture: float = 0.02  # per rad^2, toward the reset posture
+    w_posture: float = 0.05  # per rad^2, toward the reset posture (legs, arms)
+    w_posture_torso: float = 2.0  # per rad^2, torso joints (turn and lean the torso last)
     posture_clamp: float = math.radians(10.0)
     w_velocity: float = 1e-3  # per rad^2 of one tick's displacement
     w_torque: float = 1e-6  # per (Nm)^2, next-step joint torques
     w_wrench: float = 1e-4  # per N^2, next-step wrench toward its target
+    w_wrench_hand: float = 1e-2  # per N^2, an enabled hand's force toward its target
     w_wrench_disable: float = 1.0  # per N^2, the wrench of a contact being released
     w_momentum: float = 1e-4  # per m^2 of one tick's CoM displacement
     # --- inequalities ---
@@ -87,6 +90,7 @@ class SeikoParams:
     max_ang_vel: float = 1.0  # rad/s
     max_ang_acc: float = 3.0  # rad/s^2
     # --- solver ---
+    fd_columns_per_tick: int = 3  # columns of d tau/dq refreshed per tick (25 in all)
     osqp_eps: float = 1e-6
     osqp_max_iter: int = 4000
 
@@ -145,6 +149,8 @@ class SeikoState:
     last_command: typing.Dict[str, np.ndarray]  # last valid pose command (7) per hand
     last_contact_command: typing.Dict[str, float]
     tau: np.ndarray = dc.field(default_factory=lambda: np.zeros(len(JOINTS)))
+    # d tau / d v (22 x 28), refreshed a few columns per tick by finite differences
+    dtau: np.ndarray = dc.field(default_factory=lambda: np.zeros((len(JOINTS), 28)))
     time: float = 0.0
     ticks: int = 0
     qp_failures: int = 0
@@ -160,7 +166,7 @@ class SeikoState:
         return SeikoState(self.q.copy(), {k: v.copy() for k, v in self.effectors.items()},
                           {k: v.copy() for k, v in self.filters.items()},
                           {k: v.copy() for k, v in self.last_command.items()},
-                          dict(self.last_contact_command), self.tau.copy(), self.time, self.ticks,
+                          dict(self.last_contact_command), self.tau.copy(), self.dtau.copy(), self.time, self.ticks,
                           self.qp_failures, self.rejected_commands, self.last_ok,
                           self.last_rejected, self.command_clamped)
 
@@ -215,6 +221,9 @@ class SeikoRetargetingQP:
         self.mg = np.array([0.0, 0.0, -self.mass * GRAVITY])
         posture = dict(HALF_SITTING if reset_posture is None else reset_posture)
         self.q_reset = np.array([posture.get(j, 0.0) for j in JOINTS])
+        self._w_post = np.array([self.p.w_posture_torso if j.startswith("torso") else self.p.w_posture
+                                 for j in JOINTS])
+        self.last_failure = None
         self.solver = OsqpSolver()
         self.options = SolverOptions()
         sid = self.solver.solver_id()
@@ -226,6 +235,10 @@ class SeikoRetargetingQP:
         self.last_solve_ms = 0.0
         self._W = plant.world_frame()
         self._kin = None
+        self.ctx_fd = plant.CreateDefaultContext()
+        # columns of d tau / dv that matter: base rotation (gravity direction) and joints;
+        # a base translation changes no joint torque
+        self.fd_columns = [0, 1, 2] + list(range(6, self.nv))
 
     # ------------------------------------------------------------------ kinematics
     def kinematics(self, q: np.ndarray) -> dict:
@@ -282,7 +295,31 @@ class SeikoRetargetingQP:
                            last_contact_command={e: float(effs[e].phase != FREE) for e in CONTACT_EFFECTORS},
                            time=time)
         state.tau = self.joint_torques(kin, effs)
+        self.refresh_dtau(state, state.tau, self.fd_columns)
         return state
+
+    def _displaced(self, q, dv):
+        q = q.copy()
+        R = exp_so3(dv[:3]) @ quat_wxyz_to_R(q[:4])
+        q[:4] = R_to_quat_wxyz(R)
+        q[4:7] += dv[3:6]
+        q[self.jq] += dv[self.jv]
+        return q
+
+    def refresh_dtau(self, s: SeikoState, tau: np.ndarray, columns) -> None:
+        """Finite-difference columns of d tau / dv at s.q with the current wrenches."""
+        plant, ctx, W = self.plant, self.ctx_fd, self._W
+        eps = 1e-4
+        active = [(e, st.wrench) for e, st in s.effectors.items() if st.phase != FREE]
+        for c in columns:
+            dv = np.zeros(self.nv)
+            dv[c] = eps
+            plant.SetPositions(ctx, self._displaced(s.q, dv))
+            gen = plant.CalcGravityGeneralizedForces(ctx)
+            for e, w in active:
+                gen = gen + plant.CalcJacobianSpatialVelocity(ctx, JacobianWrtVariable.kV, self.frames[e],
+                                                              np.zeros(3), W, W).T @ w
+            s.dtau[:, c] = (-gen[self.jv] - tau) / eps
 
     def _force_range(self, e):
         return self.p.foot_force if self.kind[e] == "plane" else self.p.hand_force
@@ -480,8 +517,8 @@ class SeikoRetargetingQP:
             s.qp_failures += 1
             s.last_ok = False
             if s.qp_failures <= 5 or s.qp_failures % 500 == 0:
-                log.warning("SEIKO: retargeting QP failed at t=%.3f s; holding the last solution "
-                            "(%d failures)", s.time, s.qp_failures)
+                log.warning("SEIKO: retargeting QP failed at t=%.3f s (%s); holding the last solution "
+                            "(%d failures)", s.time, self.last_failure, s.qp_failures)
         else:
             s.last_ok = True
             self._integrate(s, x)
@@ -527,7 +564,7 @@ class SeikoRetargetingQP:
             if e in HAND_EFFECTORS:
                 f = s.filters[e]
                 err = pose_error(f.p, f.R, pe, Re)
-                wr, wp = p.w_hand_rot, p.w_hand_pos
+                wr, wp = (p.w_ball_rot if self.kind[e] == "point" else p.w_hand_rot), p.w_hand_pos
             else:
                 err = pose_error(st.p_contact, st.R_contact, pe, Re)
                 wr, wp = p.w_foot_rot, p.w_foot_pos
@@ -536,13 +573,19 @@ class SeikoRetargetingQP:
             add(np.array([wr] * 3 + [wp] * 3), vs, kin["J"][e], err)
         qj = s.q[self.jq]
         post = np.clip(self.q_reset - qj, -p.posture_clamp, p.posture_clamp)
-        H[self.jv, self.jv] += p.w_posture
-        g[self.jv] -= p.w_posture * post
+        H[self.jv, self.jv] += self._w_post
+        g[self.jv] -= self._w_post * post
         H[np.arange(nv), np.arange(nv)] += p.w_velocity
         add(p.w_momentum, vs, kin["Jcom"], np.zeros(3))
         # torques: tau' = tau + T x, T = -(J_i^T)[joints] on each dλ_i
         tau = self.joint_torques(kin, effs)
         T = np.zeros((len(JOINTS), n))
+        nc = p.fd_columns_per_tick
+        if nc > 0:
+            start = (s.ticks * nc) % len(self.fd_columns)
+            cols = [self.fd_columns[(start + i) % len(self.fd_columns)] for i in range(nc)]
+            self.refresh_dtau(s, tau, cols)
+            T[:, :nv] = s.dtau
         for e, k, m in layout:
             Jt = kin["J"][e].T[self.jv]
             T[:, k:k + m] = -Jt if m == 6 else -Jt[:, 3:]
@@ -563,8 +606,20 @@ class SeikoRetargetingQP:
                     fn_target = min(fn_target, max(fn_meas, 0.0) + p.hand_force_gate)
                 target = st.R_contact[:, 2] * fn_target
             sl = slice(k, k + m)
-            H[sl, sl] += weight * np.eye(m)
-            g[sl] -= weight * (target - w_cur)
+            if self.kind[e] == "plane" and st.phase != DISABLING:
+                # feet: tangential forces and torques toward zero (centred CoP); the normal
+                # force is left to the equilibrium (a tiny pull toward an even split)
+                L = self._to_local(e, st)
+                wv = weight * np.array([1, 1, 1, 1, 1, 0.01])
+                target = L.T @ np.array([0, 0, 0, 0, 0, -self.mg[2] / 2.0])
+                LW = L.T * wv
+                H[sl, sl] += LW @ L
+                g[sl] -= LW @ (L @ (target - w_cur))
+            else:
+                if self.kind[e] == "point" and st.phase != DISABLING:
+                    weight = p.w_wrench_hand
+                H[sl, sl] += weight * np.eye(m)
+                g[sl] -= weight * (target - w_cur)
         H = 2.0 * H
         g = 2.0 * g
         # ---- constraints
@@ -631,6 +686,7 @@ class SeikoRetargetingQP:
         res = self.solver.Solve(prog, None, self.options)
         self._tau_pred = tau
         if not res.is_success():
+            self.last_failure = res.get_solution_result()
             return None
         sol = res.GetSolution(x)
         if not np.all(np.isfinite(sol)):
