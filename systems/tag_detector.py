@@ -6,7 +6,8 @@ their 3-D pose comes from the depth image, and camera → world goes through the
 *estimated* kinematics (a robot-only plant fed with `robot_state`), never ground truth.
 
 Pose of one tag (`estimate_tag_pose`):
-  1. aruco corners (sub-pixel) of the black square in the colour image;
+  1. aruco corners of the black square in the colour image (sub-pixel: line fits to its
+     contour);
   2. the depth pixels inside the square, back-projected, and a robust plane fit (least
      squares, then iteratively reweighted against outliers such as an occluding hand's
      edge);
@@ -55,15 +56,23 @@ class Detection:
     num_depth_points: int
 
 
+# aruco's contour-refined corners come out half a pixel up-left of the pixel-centre convention
+# of the intrinsics (Drake's and OpenCV's cx = (width - 1) / 2): measured on rendered tags,
+# mean (-0.50, -0.49) px over 40 poses, 0.11 px with the (3× slower) AprilTag refinement.
+ARUCO_CORNER_OFFSET_PX = 0.5
+
+
 def make_aruco_detector():
-    """OpenCV's AprilTag 36h11 detector with sub-pixel corners (cheap and accurate)."""
+    """OpenCV's AprilTag 36h11 detector, corners refined by line fits to the square's
+    contour (as accurate in rotation as the AprilTag refinement, 3× cheaper)."""
     import cv2
 
     params = cv2.aruco.DetectorParameters()
-    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-    params.cornerRefinementWinSize = 3
-    params.cornerRefinementMaxIterations = 30
-    params.cornerRefinementMinAccuracy = 0.01
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_CONTOUR
+    # The black square lies one module inside the quad's white edge; at aruco's default
+    # (0.125) the two nested contours count as "too close" and the outer one (which does not
+    # decode) is kept: a tag in plain view went undetected in ~3 % of the frames.
+    params.minMarkerDistanceRate = 0.02
     return cv2.aruco.ArucoDetector(aruco_dictionary(), params)
 
 
@@ -184,7 +193,8 @@ def detect_tags(rgb, depth, info: CameraInfo, sizes: typing.Dict[int, float], de
         i = int(i)
         if i not in sizes or i in out:
             continue  # not one of ours, or a duplicate id in view: keep the first
-        det = estimate_tag_pose(c.reshape(4, 2), depth, K, sizes[i], depth_range=depth_range)
+        c = c.reshape(4, 2).astype(float) + ARUCO_CORNER_OFFSET_PX
+        det = estimate_tag_pose(c, depth, K, sizes[i], depth_range=depth_range)
         if det is not None:
             det.tag_id = i
             out[i] = det

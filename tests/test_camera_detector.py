@@ -1,0 +1,255 @@
+"""Head tag camera: tags rendered by RenderEngineVtk are detected with cm/deg accuracy from
+the depth image, τ_tag grows while a tag is unseen and resets on re-detection, bad inputs
+get errors that name them."""
+import os
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+from pydrake.multibody.parsing import GetScopedFrameByName
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
+
+from common.errors import UserError
+from diagrams.bench_camera import BENCH_TAG_ID, BENCH_TAG_SIZE, bench_scenario
+from diagrams.camera import (AddTagDetector, MakeTagDetector, head_camera_config,
+                             tag_frame_offset)
+from diagrams.scenario import TASKS, load_scenario
+from diagrams.simulate import holding_command
+from diagrams.station import MakeStation, station_plant
+from systems.apriltag import tag_image, tag_mtl_text, tag_obj_text, tag_paths
+from systems.tag_detector import MAX_TAU, detect_tags, vector_to_pose
+
+
+@pytest.fixture(scope="module")
+def bench():
+    """The bench scene (standing robot, a tag on a free plate) with its detector."""
+    scenario = bench_scenario()
+    builder = DiagramBuilder()
+    station = builder.AddNamedSystem("station", MakeStation(scenario))
+    detector = AddTagDetector(builder, station, scenario)
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    plant = station_plant(station)
+    pc = plant.GetMyContextFromRoot(context)
+    config = head_camera_config(scenario)
+    X_WC = GetScopedFrameByName(plant, config.X_PB.base_frame).CalcPoseInWorld(pc) @ \
+        config.X_PB.GetDeterministicValue()
+    return dict(scenario=scenario, station=station, detector=detector, context=context,
+                plant=plant, pc=pc, X_WC=X_WC, dc=detector.GetMyContextFromRoot(context),
+                plate=plant.GetBodyByName("plate"))
+
+
+def place_tag(b, X_CT: RigidTransform) -> RigidTransform:
+    """Puts the bench tag at X_CT in the true camera frame; returns its true world pose."""
+    X_WT = b["X_WC"] @ X_CT
+    b["plant"].SetFreeBodyPose(b["pc"], b["plate"], X_WT @ tag_frame_offset().inverse())
+    return X_WT
+
+
+def facing(distance, tilt_deg=0.0, spin_deg=0.0, offset=(0.0, 0.0)) -> RigidTransform:
+    """A tag `distance` ahead of the camera, facing it, tilted and spun."""
+    R = RotationMatrix.MakeXRotation(np.pi) @ RotationMatrix(RollPitchYaw(
+        np.radians([tilt_deg, 0.0, spin_deg])))
+    return RigidTransform(R, [offset[0], offset[1], distance])
+
+
+def detect_at(b, t):
+    b["context"].SetTime(t)
+    b["detector"].ExecuteForcedEvents(b["dc"])
+    d = b["detector"]
+    pose = d.GetOutputPort(f"tag_{BENCH_TAG_ID}.pose").Eval(b["dc"])
+    tau = d.GetOutputPort(f"tag_{BENCH_TAG_ID}.tau").Eval(b["dc"])[0]
+    return vector_to_pose(pose), tau
+
+
+# Far tags are placed above the image centre: 1.9 m down the optical axis is under the floor.
+@pytest.mark.parametrize("distance, tilt, spin, up", [(0.7, 20.0, 30.0, 0.04), (1.9, 35.0, -110.0, 0.5)])
+def test_rendered_tag_pose_within_1cm_and_3deg(bench, distance, tilt, spin, up):
+    X_WT = place_tag(bench, facing(distance, tilt, spin, offset=(0.05, -up)))
+    X, tau = detect_at(bench, 1.0)
+    assert tau == 0.0, "the tag in full view was not detected"
+    assert np.linalg.norm(X.translation() - X_WT.translation()) < 0.01
+    angle = (X.rotation().inverse() @ X_WT.rotation()).ToAngleAxis().angle()
+    assert np.degrees(angle) < 3.0
+
+
+def test_depth_removes_the_range_bias_of_corner_pnp(bench):
+    """At 1.9 m the depth-based pose is far better than the corners' PnP alone."""
+    import cv2
+
+    X_WT = place_tag(bench, facing(1.9, 10.0, 15.0, offset=(0.0, -0.5)))
+    X, tau = detect_at(bench, 2.0)
+    sc = bench["station"].GetMyContextFromRoot(bench["context"])
+    rgb = bench["station"].GetOutputPort("head_camera.rgb_image").Eval(sc).data
+    depth = bench["station"].GetOutputPort("head_camera.depth_image").Eval(sc).data
+    info = head_camera_config(bench["scenario"]).MakeCameras()[0].core().intrinsics()
+    dets = detect_tags(rgb, depth, info, {BENCH_TAG_ID: BENCH_TAG_SIZE})
+    s = BENCH_TAG_SIZE / 2
+    model = np.array([[-s, s, 0], [s, s, 0], [s, -s, 0], [-s, -s, 0]])
+    K = np.array([[info.focal_x(), 0, info.center_x()], [0, info.focal_y(), info.center_y()], [0, 0, 1]])
+    ok, _, tvec = cv2.solvePnP(model, dets[BENCH_TAG_ID].corners_px, K, None,
+                               flags=cv2.SOLVEPNP_IPPE_SQUARE)
+    assert ok
+    true_C = (bench["X_WC"].inverse() @ X_WT).translation()
+    err_depth = np.linalg.norm(X.translation() - X_WT.translation())
+    err_pnp = np.linalg.norm(tvec.ravel() - true_C)
+    assert err_depth < 0.01 and err_depth < err_pnp
+
+
+def test_tau_grows_while_unseen_holds_the_pose_and_resets(bench):
+    d = MakeTagDetector(bench["scenario"])
+    ctx = d.CreateDefaultContext()
+    pose_port, tau_port = d.GetOutputPort(f"tag_{BENCH_TAG_ID}.pose"), d.GetOutputPort(f"tag_{BENCH_TAG_ID}.tau")
+    # Before any detection: τ = 20 s, pose = identity at the origin.
+    assert tau_port.Eval(ctx)[0] == MAX_TAU
+    assert np.array_equal(pose_port.Eval(ctx), [0, 0, 0, 1, 0, 0, 0])
+
+    sc = bench["station"].GetMyContextFromRoot(bench["context"])
+    state = bench["station"].GetOutputPort("robot.state_estimated").Eval(sc)
+    d.GetInputPort("robot_state").FixValue(ctx, state)
+
+    def frame(visible: bool):
+        place_tag(bench, facing(1.0, 15.0, 40.0) if visible else
+                  RigidTransform([0.0, 0.0, -3.0]))  # behind the camera: out of view
+        rgb = bench["station"].GetOutputPort("head_camera.rgb_image").Eval(sc)
+        depth = bench["station"].GetOutputPort("head_camera.depth_image").Eval(sc)
+        d.GetInputPort("color_image").FixValue(ctx, rgb)
+        d.GetInputPort("depth_image").FixValue(ctx, depth)
+
+    frame(True)
+    ctx.SetTime(1.0)
+    d.ExecuteForcedEvents(ctx)
+    seen_pose = np.array(pose_port.Eval(ctx))
+    assert tau_port.Eval(ctx)[0] == 0.0
+    ctx.SetTime(1.25)
+    assert tau_port.Eval(ctx)[0] == pytest.approx(0.25)
+
+    frame(False)
+    for t in (2.0, 3.5):
+        ctx.SetTime(t)
+        d.ExecuteForcedEvents(ctx)
+        assert tau_port.Eval(ctx)[0] == pytest.approx(t - 1.0)
+        assert np.array_equal(pose_port.Eval(ctx), seen_pose), "the last pose must be held"
+    ctx.SetTime(60.0)
+    d.ExecuteForcedEvents(ctx)
+    assert tau_port.Eval(ctx)[0] == MAX_TAU  # clamped
+
+    frame(True)
+    ctx.SetTime(61.0)
+    d.ExecuteForcedEvents(ctx)
+    assert tau_port.Eval(ctx)[0] == 0.0
+
+
+def test_detector_runs_at_the_camera_rate_in_closed_loop():
+    """Reach station, posture hold, 0.3 s: the platform tag is tracked at 30 Hz."""
+    scenario = load_scenario(task="reach")
+    builder = DiagramBuilder()
+    station = builder.AddNamedSystem("station", MakeStation(scenario))
+    plant = station_plant(station)
+    hold = builder.AddSystem(ConstantVectorSource(holding_command(plant, scenario)))
+    builder.Connect(hold.get_output_port(), station.GetInputPort("robot.joint_position_command"))
+    detector = AddTagDetector(builder, station, scenario)
+    sim = Simulator(builder.Build())
+    sim.AdvanceTo(0.3)
+    ctx = sim.get_context()
+    dc = detector.GetMyContextFromRoot(ctx)
+    tau = detector.GetOutputPort("tag_0.tau").Eval(dc)[0]
+    assert 0.0 <= tau <= detector.period + 1e-9
+    X = vector_to_pose(detector.GetOutputPort("tag_0.pose").Eval(dc))
+    pc = plant.GetMyContextFromRoot(ctx)
+    X_true = GetScopedFrameByName(plant, "reach_platforms::tag_site").CalcPoseInWorld(pc) @ tag_frame_offset()
+    assert np.linalg.norm(X.translation() - X_true.translation()) < 0.01
+
+
+def test_every_task_station_exports_the_camera_and_its_tags_are_in_view():
+    for task in TASKS:
+        scenario = load_scenario(task=task)
+        station = MakeStation(scenario)
+        ctx = station.CreateDefaultContext()
+        rgb = station.GetOutputPort("head_camera.rgb_image").Eval(ctx)
+        depth = station.GetOutputPort("head_camera.depth_image").Eval(ctx)
+        assert (rgb.width(), rgb.height()) == (640, 480) and isinstance(depth, ImageDepth32F)
+        info = head_camera_config(scenario).MakeCameras()[0].core().intrinsics()
+        found = detect_tags(rgb.data, depth.data, info, {t.id: t.size for t in scenario.tags})
+        # The first tag of every task is seen from the initial posture (the dishwasher's
+        # lower drawer tag is hidden by the open upper drawer until that one is closed).
+        assert scenario.tags[0].id in found, task
+
+
+def test_committed_tag_assets_are_the_generated_ones():
+    import cv2
+
+    for task in TASKS:
+        for tag in load_scenario(task=task).tags:
+            paths = tag_paths(tag.id)
+            png = cv2.imread(paths["png"], cv2.IMREAD_GRAYSCALE)
+            assert np.array_equal(png, tag_image(tag.id)), paths["png"]
+            with open(paths["obj"]) as f:
+                assert f.read() == tag_obj_text(tag.id)
+            with open(paths["mtl"]) as f:
+                assert f.read() == tag_mtl_text(tag.id)
+
+
+# --- bad inputs -------------------------------------------------------------------------
+
+def test_wrong_image_size_is_an_error_naming_the_port():
+    d = MakeTagDetector(bench_scenario())
+    ctx = d.CreateDefaultContext()
+    d.GetInputPort("robot_state").FixValue(ctx, np.zeros(d.GetInputPort("robot_state").size()))
+    d.GetInputPort("color_image").FixValue(ctx, ImageRgba8U(320, 240))
+    d.GetInputPort("depth_image").FixValue(ctx, ImageDepth32F(640, 480))
+    with pytest.raises(ValueError, match=r"color_image.*640×480.*320×240"):
+        d.ExecuteForcedEvents(ctx)
+    d.GetInputPort("color_image").FixValue(ctx, ImageRgba8U(640, 480))
+    d.GetInputPort("depth_image").FixValue(ctx, ImageDepth32F(640, 400))
+    with pytest.raises(ValueError, match=r"depth_image.*640×480.*640×400"):
+        d.ExecuteForcedEvents(ctx)
+
+
+def test_wrong_image_type_is_an_error_naming_it():
+    info = head_camera_config(bench_scenario()).MakeCameras()[0].core().intrinsics()
+    depth = np.zeros((480, 640, 1), np.float32)
+    with pytest.raises(ValueError, match=r"color_image.*uint8.*float64"):
+        detect_tags(np.zeros((480, 640, 4)), depth, info, {0: 0.1})
+    with pytest.raises(ValueError, match=r"depth_image.*float32.*uint16"):
+        detect_tags(np.zeros((480, 640, 4), np.uint8), depth.astype(np.uint16), info, {0: 0.1})
+    # In a diagram, a colour image wired to the depth input is refused naming both ports.
+    scenario = bench_scenario()
+    builder = DiagramBuilder()
+    station = builder.AddNamedSystem("station", MakeStation(scenario))
+    detector = builder.AddNamedSystem("tag_detector", MakeTagDetector(scenario))
+    with pytest.raises(RuntimeError, match=r"head_camera.rgb_image.*depth_image"):
+        builder.Connect(station.GetOutputPort("head_camera.rgb_image"), detector.GetInputPort("depth_image"))
+
+
+@pytest.mark.parametrize("tags, field", [
+    ("[{id: 587, frame: 'reach_platforms::tag_site'}]", r"tags\[0\]\.id: 587 is not an AprilTag"),
+    ("[{id: -1, frame: 'reach_platforms::tag_site'}]", r"tags\[0\]\.id: -1 is not an AprilTag"),
+    ("[{id: 0, frame: 'reach_platforms::tag_site'}, {id: 0, frame: 'reach_platforms::left_top'}]",
+     r"tags\[1\]\.id: tag id 0 is declared twice"),
+    ("[{id: 1, frame: 'reach_platforms::no_such_frame'}]", r"tags\[0\]\.frame.*no_such_frame"),
+])
+def test_bad_tag_in_a_scenario_is_a_user_error_naming_the_field(tmp_path, tags, field):
+    with open(os.path.join(os.path.dirname(__file__), "..", "diagrams", "scenarios", "reach.yaml")) as f:
+        text = f.read().split("\ntags:")[0]
+    path = tmp_path / "bad.yaml"
+    path.write_text(text + f"\ntags: {tags}\n")
+    with pytest.raises(UserError, match=field):
+        MakeStation(load_scenario(filename=str(path)))
+
+
+def test_cli_reports_a_bad_tag_id_in_one_line(tmp_path):
+    import subprocess
+    import sys
+
+    path = tmp_path / "bad.yaml"
+    path.write_text("task: reach\ntags:\n- {id: 4000, frame: 'reach_platforms::tag_site'}\n")
+    root = os.path.join(os.path.dirname(__file__), "..")
+    r = subprocess.run([sys.executable, "run.py", "sim", "--task", "reach", "--scenario", str(path),
+                        "--no-meshcat", "--duration", "0.1"], cwd=root, capture_output=True, text=True)
+    assert r.returncode == 2
+    assert "tags[0].id: 4000 is not an AprilTag tag36h11 id" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
