@@ -173,27 +173,35 @@ def estimate_tag_pose(corners_px: np.ndarray, depth: np.ndarray, K: np.ndarray, 
                      num_depth_points=int(ok.sum()))
 
 
+def find_tag_corners(rgb, info: CameraInfo, ids, detector=None) -> typing.Dict[int, np.ndarray]:
+    """{id: (4, 2) corners in pixels (pixel-centre convention)} of the tags `ids` seen in the
+    colour image rgb ((H, W, 3|4) uint8); the first one of an id seen twice."""
+    import cv2
+
+    rgb = check_color_array(rgb, info.width(), info.height())
+    detector = detector or make_aruco_detector()
+    gray = cv2.cvtColor(rgb, cv2.COLOR_RGBA2GRAY if rgb.shape[2] == 4 else cv2.COLOR_RGB2GRAY)
+    corners, found, _ = detector.detectMarkers(gray)
+    out = {}
+    if found is None:
+        return out
+    for c, i in zip(corners, np.asarray(found).ravel()):
+        i = int(i)
+        if i in ids and i not in out:
+            out[i] = c.reshape(4, 2).astype(float) + ARUCO_CORNER_OFFSET_PX
+    return out
+
+
 def detect_tags(rgb, depth, info: CameraInfo, sizes: typing.Dict[int, float], detector=None,
                 depth_range=(0.25, 5.46)) -> typing.Dict[int, Detection]:
     """Detections {id: Detection} of the tags in `sizes` (id → black-square edge, m).
 
     rgb: (H, W, 3|4) uint8; depth: (H, W[, 1]) float32 metres, registered to the colour."""
-    import cv2
-
-    rgb = check_color_array(rgb, info.width(), info.height())
     depth = check_depth_array(depth, info.width(), info.height())
-    detector = detector or make_aruco_detector()
-    gray = cv2.cvtColor(rgb, cv2.COLOR_RGBA2GRAY if rgb.shape[2] == 4 else cv2.COLOR_RGB2GRAY)
-    corners, ids, _ = detector.detectMarkers(gray)
+    found = find_tag_corners(rgb, info, sizes, detector)
     out = {}
-    if ids is None:
-        return out
     K = intrinsics_matrix(info)
-    for c, i in zip(corners, ids.ravel()):
-        i = int(i)
-        if i not in sizes or i in out:
-            continue  # not one of ours, or a duplicate id in view: keep the first
-        c = c.reshape(4, 2).astype(float) + ARUCO_CORNER_OFFSET_PX
+    for i, c in found.items():
         det = estimate_tag_pose(c, depth, K, sizes[i], depth_range=depth_range)
         if det is not None:
             det.tag_id = i
@@ -281,21 +289,21 @@ class TagDetector(LeafSystem):
                                  np.asarray(robot_state)[:self._plant.num_positions()])
         return self._frame.CalcPoseInWorld(self._plant_context) @ self._X_FC
 
-    def _images(self, context):
-        color = self._color_port.Eval(context)
-        depth = self._depth_port.Eval(context)
+    def _image(self, context, port, name: str, kind):
+        """The image on `port` (pulling it renders it), checked against the camera's size."""
+        img = port.Eval(context)
         w, h = self._info.width(), self._info.height()
-        for name, img, kind in (("color_image", color, ImageRgba8U), ("depth_image", depth, ImageDepth32F)):
-            if not isinstance(img, kind):
-                raise ValueError(f"TagDetector input {name}: expected {kind.__name__}, "
-                                 f"got {type(img).__name__}")
-            if (img.width(), img.height()) != (w, h):
-                raise ValueError(f"TagDetector input {name}: expected a {w}×{h} image (the "
-                                 f"camera's size), got {img.width()}×{img.height()}")
-        return color.data, depth.data
+        if not isinstance(img, kind):
+            raise ValueError(f"TagDetector input {name}: expected {kind.__name__}, "
+                             f"got {type(img).__name__}")
+        if (img.width(), img.height()) != (w, h):
+            raise ValueError(f"TagDetector input {name}: expected a {w}×{h} image (the "
+                             f"camera's size), got {img.width()}×{img.height()}")
+        return img.data
 
     def _update(self, context, discrete_state):
-        rgb, depth = self._images(context)
+        rgb = self._image(context, self._color_port, "color_image", ImageRgba8U)
+        depth = self._image(context, self._depth_port, "depth_image", ImageDepth32F)
         detections = detect_tags(rgb, depth, self._info, self._sizes, self._aruco, self._depth_range)
         x = np.array(context.get_discrete_state(self._state_index).value())
         if detections:
