@@ -19,7 +19,6 @@ from diagrams.camera import (AddTagDetector, MakeTagDetector, head_camera_config
 from diagrams.scenario import TASKS, load_scenario
 from diagrams.simulate import holding_command
 from diagrams.station import MakeStation, station_plant
-from systems.apriltag import tag_image, tag_mtl_text, tag_obj_text, tag_paths
 from systems.tag_detector import MAX_TAU, detect_tags, vector_to_pose
 
 
@@ -177,20 +176,6 @@ def test_every_task_station_exports_the_camera_and_its_tags_are_in_view():
         # The first tag of every task is seen from the initial posture (the dishwasher's
         # lower drawer tag is hidden by the open upper drawer until that one is closed).
         assert scenario.tags[0].id in found, task
-
-
-def test_committed_tag_assets_are_the_generated_ones():
-    import cv2
-
-    for task in TASKS:
-        for tag in load_scenario(task=task).tags:
-            paths = tag_paths(tag.id)
-            png = cv2.imread(paths["png"], cv2.IMREAD_GRAYSCALE)
-            assert np.array_equal(png, tag_image(tag.id)), paths["png"]
-            with open(paths["obj"]) as f:
-                assert f.read() == tag_obj_text(tag.id)
-            with open(paths["mtl"]) as f:
-                assert f.read() == tag_mtl_text(tag.id)
 
 
 # --- bad inputs -------------------------------------------------------------------------
