@@ -35,13 +35,16 @@ from diagrams.scenario import Scenario, load_scenario
 from diagrams.station import MakeControllerPlant, MakeStation, station_plant
 from systems.apriltag import QUAD_HALF
 from systems.robot_model import JOINTS
-from systems.tag_detector import intrinsics_matrix, vector_to_pose
+from systems.tag_detector import detect_tags, intrinsics_matrix, vector_to_pose
 
 BENCH_TAG_ID = 0
 BENCH_TAG_SIZE = 0.10
 DIST_RANGE = (0.6, 2.0)
 MAX_VIEW_ANGLE_DEG = 50.0
 EDGE_MARGIN_PX = 8
+# Depth noise of the robustness figures (the rendered depth is exact): σ = 1.5 mm at 1 m,
+# growing with the square of the distance (time-of-flight cameras of the Femto Bolt class).
+DEPTH_NOISE_AT_1M = 0.0015
 
 _BENCH_YAML = f"""
 task: reach
@@ -134,6 +137,7 @@ def sweep(placements: int, seed: int = 0, progress: bool = True) -> dict:
 
     rng = np.random.default_rng(seed)
     pos_err, rot_err, frame_ms, render_ms, detect_ms, dists = [], [], [], [], [], []
+    cpu_ms, noisy_pos, noisy_rot = [], [], []
     detected = occluded = 0
     # Warm up the renderer (first frame builds its pipelines).
     depth_port.Eval(sc), rgb_port.Eval(sc)
@@ -145,12 +149,12 @@ def sweep(placements: int, seed: int = 0, progress: bool = True) -> dict:
         X_WT = X_WC @ X_CT
         plant.SetFreeBodyPose(pc, plate, X_WT @ tag_frame_offset().inverse())
         context.SetTime((k + 1) * detector.period)
-        t0 = time.perf_counter()
-        rgb_port.Eval(sc)
+        c0, t0 = time.process_time(), time.perf_counter()
+        rgb = rgb_port.Eval(sc).data
         depth = depth_port.Eval(sc).data[:, :, 0]
         t1 = time.perf_counter()
         detector.ExecuteForcedEvents(dc)
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.process_time()
         # Unoccluded? (the robot's hands are at the image's bottom): true depth at the centre.
         c = K @ X_CT.translation()
         u, v = int(round(c[0] / c[2])), int(round(c[1] / c[2]))
@@ -162,6 +166,14 @@ def sweep(placements: int, seed: int = 0, progress: bool = True) -> dict:
         render_ms.append(1e3 * (t1 - t0))
         detect_ms.append(1e3 * (t2 - t1))
         frame_ms.append(1e3 * (t2 - t0))
+        cpu_ms.append(1e3 * (c2 - c0))
+        # Robustness (not timed): the same frame with noisy depth, camera frame errors.
+        noisy = depth + (rng.normal(size=depth.shape) * DEPTH_NOISE_AT_1M * depth ** 2).astype(np.float32)
+        found = detect_tags(rgb, noisy, info, {BENCH_TAG_ID: BENCH_TAG_SIZE})
+        if BENCH_TAG_ID in found:
+            X = found[BENCH_TAG_ID].X_CT
+            noisy_pos.append(float(np.linalg.norm(X.translation() - X_CT.translation())))
+            noisy_rot.append(_rotation_error_deg(X.rotation(), X_CT.rotation()))
         dists.append(float(np.linalg.norm(X_CT.translation())))
         if tau_port.Eval(dc)[0] == 0.0:
             detected += 1
@@ -181,6 +193,12 @@ def sweep(placements: int, seed: int = 0, progress: bool = True) -> dict:
         "ms_per_frame": round(float(np.median(frame_ms)), 2),
         "render_ms": round(float(np.median(render_ms)), 2),
         "detect_ms": round(float(np.median(detect_ms)), 2),
+        "cpu_ms_per_frame": round(float(np.median(cpu_ms)), 2),
+        "load_average_1min": round(os.getloadavg()[0], 2),
+        "noisy_depth_sigma_at_1m_m": DEPTH_NOISE_AT_1M,
+        "noisy_depth_pos_err_m_median": round(float(np.median(noisy_pos)), 5) if noisy_pos else None,
+        "noisy_depth_rot_err_deg_median": round(float(np.median(noisy_rot)), 3) if noisy_rot else None,
+        "noisy_depth_detect_rate": round(len(noisy_pos) / placements, 4),
         "distance_m_range": [round(min(dists), 3), round(max(dists), 3)],
         "resolution": [info.width(), info.height()],
         "rejected_occluded": occluded,
