@@ -1,0 +1,55 @@
+"""`python run.py bench policy`: inference speed of the four samplers (paper Table of §IV-A).
+
+A random-initialised network of the paper's size for one tag (state 30, action 13), batch 1,
+`threads` torch threads, full Policy.predict calls (numpy in and out, normalisation and
+checks included), median over `runs` calls after `warmup` calls. The paper's figures are
+C++ on an i9-9880H: flow 20 steps 35 ± 4 ms, DDPM 100 steps 178 ± 12 ms, DDIM 20 steps
+39 ± 4 ms, supervised 3 ± 1 ms.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+from policies import features as F
+from policies.config import ModelConfig, RunConfig
+from policies.inference import Policy
+from policies.model import ConditionalUnet1D, count_parameters
+from policies.normalizer import Normalizer
+
+SAMPLERS = (("flow20_ms_median", "flow", "flow:20"), ("ddpm100_ms_median", "ddpm", "ddpm:100"),
+            ("ddim20_ms_median", "ddpm", "ddim:20"),
+            ("supervised_ms_median", "supervised", "supervised"))
+
+
+def bench_policy(*, threads: int = 1, runs: int = 50, warmup: int = 10, seed: int = 0) -> dict:
+    if threads < 1:
+        from common.errors import UserError
+        raise UserError(f"--threads {threads}: expected a positive integer")
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        torch.manual_seed(seed)
+        mcfg = ModelConfig(state_dim=F.state_dim(1))
+        model = ConditionalUnet1D(mcfg)
+        state = np.random.default_rng(seed).normal(size=mcfg.state_dim)
+        figures = {"params": count_parameters(model)}
+        for key, method, spec in SAMPLERS:
+            cfg = RunConfig(method=method, task_name="bench", tag_ids=[0], model=mcfg)
+            policy = Policy(cfg, model, Normalizer.identity(mcfg.state_dim), sampler=spec,
+                            seed=seed)
+            for _ in range(warmup):
+                policy.predict(state)
+            times = []
+            for _ in range(runs):
+                t0 = time.perf_counter()
+                policy.predict(state)
+                times.append(time.perf_counter() - t0)
+            figures[key] = round(1e3 * float(np.median(times)), 3)
+        figures.update({"threads": threads, "runs": runs, "batch": 1,
+                        "torch": torch.__version__})
+        return figures
+    finally:
+        torch.set_num_threads(before)

@@ -1,0 +1,122 @@
+"""DDPM (Ho et al. 2020) with 100 training steps, and its DDPM and DDIM samplers.
+
+The network predicts the noise ε of z_t = √ᾱ_t a + √(1 − ᾱ_t) ε (squared-cosine schedule,
+as Diffusion Policy). Samplers on the same model (the scheduler is written here; the
+formulas are those of diffusers' DDPMScheduler / DDIMScheduler with clip_sample and
+"leading" timestep spacing):
+
+  ddpm:N  ancestral sampling on N timesteps evenly strided over the 100 (N = 100: plain DDPM)
+  ddim:N  deterministic DDIM (η = 0) on N strided timesteps (the paper uses 20)
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from policies.config import RunConfig
+
+
+def make_betas(train_steps: int, schedule: str) -> np.ndarray:
+    if schedule == "squaredcos_cap_v2":       # Nichol & Dhariwal 2021, cosine ᾱ
+        abar = lambda u: math.cos((u + 0.008) / 1.008 * math.pi / 2) ** 2  # noqa: E731
+        return np.array([min(1 - abar((i + 1) / train_steps) / abar(i / train_steps), 0.999)
+                         for i in range(train_steps)])
+    if schedule == "linear":
+        return np.linspace(1e-4, 0.02, train_steps)
+    raise ValueError(f"beta schedule {schedule!r}: expected 'squaredcos_cap_v2' or 'linear'")
+
+
+class DDPM:
+    name = "ddpm"
+    sampler_kinds = ("ddpm", "ddim")
+
+    def __init__(self, cfg: RunConfig):
+        self.train_steps = int(cfg.diffusion.train_steps)
+        self.clip = bool(cfg.diffusion.clip_sample)
+        self.alphas_cumprod = np.cumprod(1.0 - make_betas(self.train_steps,
+                                                          cfg.diffusion.beta_schedule))
+        self._acp = {}      # per device, for training
+
+    def loss(self, model, state: torch.Tensor, action: torch.Tensor, *,
+             generator: torch.Generator | None = None) -> torch.Tensor:
+        dev = action.device
+        if dev not in self._acp:
+            self._acp[dev] = torch.tensor(self.alphas_cumprod, dtype=torch.float32, device=dev)
+        t = torch.randint(0, self.train_steps, (action.shape[0],), generator=generator,
+                          device=dev)
+        eps = torch.randn(action.shape, generator=generator, device=dev)
+        ab = self._acp[dev][t][:, None, None]
+        z = ab.sqrt() * action + (1 - ab).sqrt() * eps
+        return F.mse_loss(model(z, t.float(), state), eps)
+
+    def timesteps(self, steps: int) -> list[int]:
+        stride = self.train_steps // steps
+        return [int(i * stride) for i in range(steps)][::-1]
+
+    def plan(self, kind: str, steps: int):
+        ts = self.timesteps(steps)
+        prev = ts[1:] + [-1]
+        acp = self.alphas_cumprod
+        ab = [float(acp[t]) for t in ts]
+        ab_prev = [float(acp[p]) if p >= 0 else 1.0 for p in prev]
+        cls = AncestralPlan if kind == "ddpm" else DDIMPlan
+        return cls(ts, ab, ab_prev, self.clip)
+
+
+class _Plan:
+    """Precomputed coefficients of one sampler; `run` does the few tensor ops per step.
+
+    With y = z − √(1 − ᾱ) ε, the predicted clean sample is x0 = y / √ᾱ, and clipping x0 to
+    [-1, 1] is clipping y to ±√ᾱ, which saves an op per step.
+    """
+
+    def __init__(self, ts, ab, ab_prev, clip):
+        self.steps = len(ts)
+        self.net_times = torch.tensor(ts, dtype=torch.float32)
+        self.ts, self.clip = ts, clip
+        self.a = [math.sqrt(1 - x) for x in ab]          # ε coefficient in y
+        self.lim = [math.sqrt(x) for x in ab]            # clip bound of y
+        self._coefficients(ab, ab_prev)
+
+    def _y(self, z, eps, i):
+        y = torch.add(z, eps, alpha=-self.a[i])
+        return y.clamp_(-self.lim[i], self.lim[i]) if self.clip else y
+
+
+class AncestralPlan(_Plan):
+    def _coefficients(self, ab, ab_prev):
+        self.c_z, self.c_y, sigma = [], [], []
+        for t, a, ap in zip(self.ts, ab, ab_prev):
+            alpha, beta = a / ap, 1 - a / ap
+            self.c_z.append(math.sqrt(alpha) * (1 - ap) / (1 - a))
+            self.c_y.append(math.sqrt(ap) * beta / (1 - a) / math.sqrt(a))   # x0 = y / √ᾱ
+            # "fixed small" posterior variance; no noise on the last step
+            sigma.append(math.sqrt(max((1 - ap) / (1 - a) * beta, 1e-20)) if t > 0 else 0.0)
+        self.sigma = torch.tensor(sigma, dtype=torch.float32)
+
+    def run(self, trunk, film, shape, *, generator, device):
+        z = torch.randn(shape, generator=generator, device=device)
+        noise = torch.randn((self.steps, *shape), generator=generator, device=device)
+        noise.mul_(self.sigma.to(device).view(-1, *([1] * len(shape))))
+        for i in range(self.steps):
+            y = self._y(z, trunk(z, film[i]), i)
+            z.mul_(self.c_z[i]).add_(y, alpha=self.c_y[i]).add_(noise[i])
+        return z
+
+
+class DDIMPlan(_Plan):
+    def _coefficients(self, ab, ab_prev):
+        # z' = √ᾱ' x0 + √(1 − ᾱ') ε̂ with ε̂ = (z − y) / √(1 − ᾱ) the noise consistent with the
+        # (clipped) x0 = y / √ᾱ:  z' = k_z z + k_y y
+        self.k_z = [math.sqrt(1 - ap) / math.sqrt(1 - a) for a, ap in zip(ab, ab_prev)]
+        self.k_y = [math.sqrt(ap) / math.sqrt(a) - kz for a, ap, kz in zip(ab, ab_prev, self.k_z)]
+
+    def run(self, trunk, film, shape, *, generator, device):
+        z = torch.randn(shape, generator=generator, device=device)
+        for i in range(self.steps):
+            y = self._y(z, trunk(z, film[i]), i)
+            z = torch.add(y.mul_(self.k_y[i]), z, alpha=self.k_z[i])
+        return z

@@ -1,0 +1,46 @@
+"""Flow Matching (paper §III-C): learn the velocity that carries N(0, I) onto the data.
+
+Training: a_src ~ N(0, I), t ~ U[0, 1], z_t = (1 − t) a_src + t a_dst, and the network f(z_t,
+t, s) regresses a_dst − a_src (the straight-line velocity). Inference: Euler integration of
+dz/dt = f(z, t, s) from t = 0 to 1 in N equal steps (`flow:N`; the paper uses 20).
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from policies.config import RunConfig
+
+
+class FlowMatching:
+    name = "flow"
+    sampler_kinds = ("flow",)
+
+    def __init__(self, cfg: RunConfig):
+        self.time_scale = float(cfg.flow.time_scale)
+
+    def loss(self, model, state: torch.Tensor, action: torch.Tensor, *,
+             generator: torch.Generator | None = None) -> torch.Tensor:
+        src = torch.randn(action.shape, generator=generator, device=action.device)
+        t = torch.rand(action.shape[0], generator=generator, device=action.device)
+        tt = t[:, None, None]
+        z = (1 - tt) * src + tt * action
+        return F.mse_loss(model(z, t * self.time_scale, state), action - src)
+
+    def plan(self, kind: str, steps: int) -> "EulerPlan":
+        return EulerPlan(steps, self.time_scale)
+
+
+class EulerPlan:
+    """N Euler steps at t = 0, 1/N, …, (N−1)/N."""
+
+    def __init__(self, steps: int, time_scale: float):
+        self.steps = steps
+        self.net_times = torch.arange(steps, dtype=torch.float32) / steps * time_scale
+        self.dt = 1.0 / steps
+
+    def run(self, trunk, film: torch.Tensor, shape, *, generator, device) -> torch.Tensor:
+        z = torch.randn(shape, generator=generator, device=device)
+        for i in range(self.steps):
+            z.add_(trunk(z, film[i]), alpha=self.dt)
+        return z

@@ -1,0 +1,243 @@
+"""Policy inference: load a checkpoint, predict a trajectory from an encoded state.
+
+    policy = Policy.load("ckpt/", sampler="flow:20")
+    policy.check_compatible(tag_ids)              # UserError if the scenario does not fit
+    a = policy.predict(state)                     # (32, 13) float64, relative (features.py)
+    cmds = features.decode_action(a, state)       # absolute poses + γ for the stitcher
+
+Speed on one CPU thread (what the paper's C++ runtime is compared with): the FiLM
+coefficients of every step of the sampler are computed in one product (their timestep part
+is cached per sampler), and only the convolutional trunk runs per step, traced and frozen
+with torch.jit (about 2× faster than eager PyTorch at batch 1: it removes the Python
+overhead of ~100 small ops); on CPU the trunk is first rebuilt as CpuTrunk, which calls the
+convolution kernel directly. Tracing falls back to eager mode where torch.jit fails.
+"""
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as tF
+from torch import nn
+
+from common.errors import UserError
+from policies import checkpoint as ck
+from policies import features as F
+from policies.config import RunConfig
+from policies.methods import make_method, parse_sampler
+from policies.model import ConditionalUnet1D
+from policies.normalizer import Normalizer
+
+
+_thnn_conv2d = getattr(torch._C._nn, "thnn_conv2d", None)
+
+
+class _Conv(nn.Module):
+    """A Conv1d run as a (1, k) 2-D convolution through ATen's direct CPU kernel.
+
+    Same arithmetic as F.conv1d (which wraps exactly this kernel on CPU), minus the
+    view/dispatch layers around it: ~1.3 µs per call, 32 calls per network evaluation.
+    """
+
+    def __init__(self, conv: nn.Conv1d):
+        super().__init__()
+        self.register_buffer("weight", conv.weight.detach().unsqueeze(2).contiguous())
+        self.register_buffer("bias", conv.bias.detach().clone())
+        self.kernel = [1, conv.kernel_size[0]]
+        self.stride = [1, conv.stride[0]]
+        self.padding = [0, conv.padding[0]]
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if _thnn_conv2d is not None:
+            return _thnn_conv2d(x, self.weight, self.kernel, self.bias, self.stride, self.padding)
+        return tF.conv2d(x, self.weight, self.bias, self.stride, self.padding)
+
+
+class _ConvBlock(nn.Module):
+    def __init__(self, block):
+        super().__init__()
+        self.conv, self.norm = _Conv(block.conv), block.norm
+
+    def forward(self, x):
+        return tF.mish(self.norm(self.conv(x)))
+
+
+class _ResidualBlock(nn.Module):
+    def __init__(self, rb):
+        super().__init__()
+        self.block0, self.block1 = _ConvBlock(rb.block0), _ConvBlock(rb.block1)
+        self.residual = _Conv(rb.residual) if isinstance(rb.residual, nn.Conv1d) else nn.Identity()
+        self.offset, self.cout = rb.offset, rb.cout
+
+    def forward(self, x, film):
+        o, c = self.offset, self.cout
+        h = torch.addcmul(film[:, o + c:o + 2 * c], self.block0(x), film[:, o:o + c])
+        return self.block1(h) + self.residual(x)
+
+
+class CpuTrunk(nn.Module):
+    """UNetTrunk for CPU inference: the same weights and operations on (B, C, 1, L) tensors,
+    so that every convolution goes straight to ATen's kernel (about 10 % faster at batch 1).
+    Built from a trained trunk; tests check it matches the original."""
+
+    def __init__(self, trunk):
+        super().__init__()
+        self.down = nn.ModuleList(nn.ModuleList([
+            _ResidualBlock(r0), _ResidualBlock(r1),
+            _Conv(d) if isinstance(d, nn.Conv1d) else nn.Identity()]) for r0, r1, d in trunk.down)
+        self.mid = nn.ModuleList(_ResidualBlock(r) for r in trunk.mid)
+        self.up = nn.ModuleList(nn.ModuleList([_ResidualBlock(r0), _ResidualBlock(r1)])
+                                for r0, r1, _ in trunk.up)
+        for i, (_, _, u) in enumerate(trunk.up):
+            self.register_buffer(f"up{i}_weight", u.weight.detach().unsqueeze(2).contiguous())
+            self.register_buffer(f"up{i}_bias", u.bias.detach().clone())
+        self.final0, self.final1 = _ConvBlock(trunk.final[0]), _Conv(trunk.final[1])
+
+    def forward(self, x: torch.Tensor, film: torch.Tensor) -> torch.Tensor:
+        film = film[:, :, None, None]
+        x = x.unsqueeze(2)
+        skips = []
+        for r0, r1, down in self.down:
+            x = r1(r0(x, film), film)
+            skips.append(x)
+            x = down(x)
+        for r in self.mid:
+            x = r(x, film)
+        for i, (r0, r1) in enumerate(self.up):
+            x = torch.cat([x, skips.pop()], dim=1)
+            x = tF.conv_transpose2d(r1(r0(x, film), film), getattr(self, f"up{i}_weight"),
+                                    getattr(self, f"up{i}_bias"), stride=(1, 2), padding=(0, 1))
+        return self.final1(self.final0(x)).squeeze(2)
+
+
+class Policy:
+    def __init__(self, cfg: RunConfig, model: ConditionalUnet1D, normalizer: Normalizer, *,
+                 sampler: str | None = None, device: str = "cpu", seed: int | None = None,
+                 jit: bool = True):
+        if device == "cuda" and not torch.cuda.is_available():
+            raise UserError("device 'cuda': no CUDA GPU is available here; use cpu")
+        if device not in ("cpu", "cuda"):
+            raise UserError(f"device {device!r}: expected cpu or cuda")
+        self.cfg, self.normalizer = cfg, normalizer
+        self.device = torch.device(device)
+        self.model = model.to(self.device).eval().requires_grad_(False)
+        self._method = make_method(cfg)
+        self._jit = jit
+        self._traced: dict[int, object] = {}
+        self.generator = torch.Generator(device=self.device)
+        if seed is None:
+            self.generator.seed()
+        else:
+            self.generator.manual_seed(int(seed))
+        self._names = F.state_names(cfg.tag_ids)
+        self.sampler = sampler or cfg.default_sampler
+
+    @classmethod
+    def load(cls, ckpt: str | Path, *, sampler: str | None = None, device: str = "cpu",
+             seed: int | None = None, jit: bool = True) -> "Policy":
+        """Load a checkpoint directory written by `run.py train`."""
+        if device not in ("cpu", "cuda"):
+            raise UserError(f"device {device!r}: expected cpu or cuda")
+        if device == "cuda" and not torch.cuda.is_available():
+            raise UserError("device 'cuda': no CUDA GPU is available here; use cpu")
+        cfg, model, normalizer = ck.load_model(ckpt, device=device)
+        return cls(cfg, model, normalizer, sampler=sampler, device=device, seed=seed, jit=jit)
+
+    # -- description ------------------------------------------------------------------
+    method = property(lambda self: self.cfg.method)
+    tag_ids = property(lambda self: list(self.cfg.tag_ids))
+    state_dim = property(lambda self: self.cfg.model.state_dim)
+    horizon = property(lambda self: self.cfg.model.horizon)
+    action_dim = property(lambda self: self.cfg.model.action_dim)
+    step_dt = property(lambda self: self.cfg.stride / self.cfg.fps)
+
+    @property
+    def sampler(self) -> str:
+        return self._sampler
+
+    @sampler.setter
+    def sampler(self, spec: str) -> None:
+        kind, steps = parse_sampler(spec, self.cfg)
+        plan = self._method.plan(kind, steps)
+        with torch.inference_mode():
+            self._time_part = self.model.film_time_part(plan.net_times.to(self.device))
+        self._plan, self._sampler = plan, f"{kind}:{steps}" if kind != "supervised" else kind
+
+    def check_compatible(self, tag_ids: Sequence[int], *, task_name: str | None = None) -> None:
+        """Raise UserError unless the scenario's tags (and task, if given) fit the checkpoint."""
+        tag_ids = [int(t) for t in tag_ids]
+        if len(tag_ids) != len(self.cfg.tag_ids):
+            raise UserError(f"policy trained with {len(self.cfg.tag_ids)} tag(s) "
+                            f"{self.cfg.tag_ids}, the scenario has {len(tag_ids)} {tag_ids}: "
+                            f"its state would have {F.state_dim(len(tag_ids))} numbers, the "
+                            f"network expects {self.state_dim}")
+        if tag_ids != self.cfg.tag_ids:
+            raise UserError(f"policy trained with tags {self.cfg.tag_ids}, the scenario has "
+                            f"{tag_ids}: same count, but the state order would differ")
+        if task_name is not None and task_name != self.cfg.task_name:
+            raise UserError(f"policy trained on task {self.cfg.task_name!r}, the scenario is "
+                            f"{task_name!r}")
+
+    # -- inference --------------------------------------------------------------------
+    def _trunk(self, batch: int):
+        if not self._jit:
+            return self.model.trunk
+        if batch not in self._traced:
+            trunk = self.model.trunk
+            if self.device.type == "cpu":
+                trunk = CpuTrunk(trunk).eval()
+            x = torch.zeros(batch, self.action_dim, self.horizon, device=self.device)
+            film = torch.zeros(batch, self.model.trunk.film_dim, device=self.device)
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")   # torch.jit is deprecated, still fastest here
+                    trunk = torch.jit.freeze(torch.jit.trace(trunk, (x, film), check_trace=False))
+            except Exception:           # noqa: BLE001 - any jit failure: eager is correct too
+                pass
+            self._traced[batch] = trunk
+        return self._traced[batch]
+
+    def _check_states(self, s: np.ndarray) -> None:
+        if s.shape[-1] != self.state_dim:
+            raise UserError(f"state of dimension {s.shape[-1]}: this policy expects "
+                            f"{self.state_dim} (20 + 10 × {len(self.cfg.tag_ids)} tag(s)); "
+                            "encode it with policies.features.encode_state")
+        bad = ~np.isfinite(s)
+        if bad.any():
+            cols = sorted({self._names[j] for j in np.argwhere(bad)[:, -1]})
+            raise UserError(f"state holds NaN or inf in {cols[:5]}: refusing to predict "
+                            "(check the tag detections and commands)")
+
+    def predict_batch(self, states: np.ndarray) -> np.ndarray:
+        """(B, state_dim) → (B, horizon, 13) float64 relative trajectories."""
+        s = np.asarray(states, dtype=np.float64)
+        if s.ndim != 2:
+            raise UserError(f"states of shape {s.shape}: expected (batch, {self.state_dim})")
+        self._check_states(s)
+        sn = self.normalizer.normalize_state(s)
+        with torch.inference_mode():
+            st = torch.from_numpy(sn).to(self.device)
+            film = self._time_part + self.model.film_state_part(st)[None]
+            z = self._plan.run(self._trunk(len(s)), film, (len(s), self.action_dim,
+                               self.horizon), generator=self.generator, device=self.device)
+            a = z.transpose(1, 2).to("cpu").numpy().astype(np.float64)
+        a = self.normalizer.unnormalize_action(a)
+        if not np.all(np.isfinite(a)):
+            raise UserError("the network produced a non-finite trajectory for this state "
+                            "(far outside the training data?); refusing to return it")
+        return a
+
+    def predict(self, state: np.ndarray) -> np.ndarray:
+        """(state_dim,) encoded state → (horizon, 13) float64 relative trajectory."""
+        s = np.asarray(state, dtype=np.float64)
+        if s.ndim != 1:
+            raise UserError(f"state of shape {s.shape}: expected ({self.state_dim},); use "
+                            "predict_batch for several states")
+        return self.predict_batch(s[None])[0]
+
+    def predict_commands(self, state: np.ndarray) -> dict[str, np.ndarray]:
+        """predict + features.decode_action: absolute poses (wxyz) and γ per step."""
+        return F.decode_action(self.predict(state), state)

@@ -1,0 +1,265 @@
+"""Training workspace: `python run.py train --dataset DIR --method flow|ddpm|supervised --out CKPT`.
+
+AdamW (lr 1e-4, paper Table I), cosine learning-rate schedule after a linear warm-up, EMA
+of the weights (the EMA network is what gets saved for inference), τ_tag randomisation,
+checkpoints every `checkpoint_every_epochs` and at the end (also on Ctrl-C), and --resume,
+which continues bit-for-bit where the last checkpoint stopped (same data order, noise and
+optimizer state). An epoch is one pass over every recorded frame.
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from common.errors import UserError
+from policies import checkpoint as ck
+from policies import features as F
+from policies.config import METHODS, ModelConfig, RunConfig, TrainConfig
+from policies.data import TrainingSet
+from policies.lerobot_dataset import LeRobotDataset
+from policies.methods import make_method
+from policies.model import ConditionalUnet1D, count_parameters
+from policies.normalizer import Normalizer
+
+
+class EMA:
+    """Exponential moving average of the weights, decay 1 − (1 + k)^−power after k updates
+    (Diffusion Policy's warm-up: early weights are forgotten fast), capped at max_decay."""
+
+    def __init__(self, model: torch.nn.Module, *, power: float, max_decay: float):
+        self.model = ConditionalUnet1D(model.cfg).to(next(model.parameters()).device)
+        self.model.load_state_dict(model.state_dict())
+        self.model.requires_grad_(False)
+        self.power, self.max_decay, self.updates = power, max_decay, 0
+
+    def decay(self) -> float:
+        if self.updates == 0:
+            return 0.0
+        return min(self.max_decay, max(0.0, 1.0 - (1.0 + self.updates) ** -self.power))
+
+    @torch.no_grad()
+    def update(self, model: torch.nn.Module) -> None:
+        d = self.decay()
+        ema_p = list(self.model.parameters())
+        torch._foreach_mul_(ema_p, d)
+        torch._foreach_add_(ema_p, [p.detach() for p in model.parameters()], alpha=1.0 - d)
+        self.updates += 1
+
+
+def lr_factor(step: int, *, warmup: int, total: int) -> float:
+    """Linear warm-up to 1, then cosine decay to 0 at `total` steps."""
+    if step < warmup:
+        return (step + 1) / warmup
+    progress = (step - warmup) / max(1, total - warmup)
+    return 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress)))
+
+
+def _device(device: str) -> torch.device:
+    if device == "cuda":
+        if not torch.cuda.is_available():
+            raise UserError("--device cuda: no CUDA GPU is available here (torch "
+                            f"{torch.__version__}); use --device cpu")
+        return torch.device("cuda")
+    if device != "cpu":
+        raise UserError(f"--device {device!r}: expected cpu or cuda")
+    return torch.device("cpu")
+
+
+def _save(out: Path, cfg: RunConfig, model, ema: EMA, opt, normalizer, *, epoch: int,
+          step: int, rng: np.random.Generator, tgen: torch.Generator, status: dict) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
+    tensors.update({f"ema.{k}": v for k, v in ema.model.state_dict().items()})
+    osd = opt.state_dict()
+    for pid, st in osd["state"].items():
+        for name, v in st.items():
+            tensors[f"optim.{pid}.{name}"] = v if torch.is_tensor(v) else torch.tensor(v)
+    tensors["rng.torch"] = tgen.get_state()
+    meta = {"epoch": str(epoch), "step": str(step), "ema_updates": str(ema.updates),
+            "numpy_rng": json.dumps(rng.bit_generator.state),
+            "optim_param_groups": json.dumps(osd["param_groups"]), "method": cfg.method}
+    # resume state first, inference weights second, config last: each rename is atomic and a
+    # crash in between leaves files that are each consistent on their own
+    ck.write_safetensors(out / ck.TRAIN_STATE, tensors, meta)
+    ck.save_model(out, ema.model, normalizer, cfg=cfg, epoch=epoch)
+    cfg.save(out / ck.CONFIG, status=status)
+
+
+def _load_train_state(out: Path, model, ema: EMA, opt, tgen: torch.Generator):
+    tensors, meta = ck.read_safetensors(out / ck.TRAIN_STATE)
+    ck.load_state_dict_checked(model, {k[6:]: v for k, v in tensors.items()
+                                       if k.startswith("model.")}, out)
+    ck.load_state_dict_checked(ema.model, {k[4:]: v for k, v in tensors.items()
+                                           if k.startswith("ema.")}, out)
+    ema.updates = int(meta["ema_updates"])
+    state: dict[int, dict] = {}
+    for k, v in tensors.items():
+        if k.startswith("optim."):
+            _, pid, name = k.split(".", 2)
+            state.setdefault(int(pid), {})[name] = v
+    opt.load_state_dict({"state": state, "param_groups": json.loads(meta["optim_param_groups"])})
+    tgen.set_state(tensors["rng.torch"])
+    rng = np.random.default_rng()
+    rng.bit_generator.state = json.loads(meta["numpy_rng"])
+    return int(meta["epoch"]), int(meta["step"]), rng
+
+
+def _new_config(ds: LeRobotDataset, method: str, *, epochs, batch_size, seed, model_config,
+                train_config, dataset) -> RunConfig:
+    try:
+        mcfg = ModelConfig(**{"state_dim": F.state_dim(len(ds.tag_ids)), **(model_config or {})})
+        mcfg.down_dims = tuple(mcfg.down_dims)
+        tcfg = TrainConfig(**(train_config or {}))
+    except TypeError as e:
+        raise UserError(f"training configuration: {e}") from None
+    if mcfg.state_dim != F.state_dim(len(ds.tag_ids)):
+        raise UserError(f"model state_dim {mcfg.state_dim}: the dataset's {len(ds.tag_ids)} "
+                        f"tag(s) give {F.state_dim(len(ds.tag_ids))}")
+    if epochs is not None:
+        tcfg.epochs = epochs
+    if batch_size is not None:
+        tcfg.batch_size = batch_size
+    tcfg.seed = seed
+    return RunConfig(method=method, task_name=ds.task_name, tag_ids=ds.tag_ids, model=mcfg,
+                     train=tcfg, dataset=str(Path(dataset).resolve()))
+
+
+def train(dataset: str, method: str, out: str, epochs: int | None = None, device: str = "cpu",
+          resume: bool = False, seed: int = 0, batch_size: int | None = None, *,
+          model_config: Mapping | None = None, train_config: Mapping | None = None,
+          stop_after_epochs: int | None = None, progress: bool = True) -> dict:
+    """Train (or resume) a policy; returns the run's figures.
+
+    model_config / train_config override ModelConfig / TrainConfig fields of a new run (e.g.
+    a small network for tests). stop_after_epochs ends this call after that many epochs
+    with a checkpoint, to continue later with resume=True.
+    """
+    if method not in METHODS:
+        raise UserError(f"--method {method!r}: expected one of {', '.join(METHODS)}")
+    for name, v in (("--epochs", epochs), ("--batch-size", batch_size),
+                    ("stop_after_epochs", stop_after_epochs)):
+        if v is not None and v < 1:
+            raise UserError(f"{name} {v}: expected a positive integer")
+    dev = _device(device)
+    out = Path(out)
+    ds = LeRobotDataset(dataset)
+    if resume:
+        if not (out / ck.TRAIN_STATE).is_file():
+            raise UserError(f"--resume: '{out}' holds no {ck.TRAIN_STATE} to continue from")
+        cfg = RunConfig.load(out / ck.CONFIG)
+        if cfg.method != method:
+            raise UserError(f"--resume: '{out}' was trained with --method {cfg.method}, "
+                            f"not {method}")
+        if cfg.tag_ids != ds.tag_ids or cfg.task_name != ds.task_name:
+            raise UserError(f"--resume: '{out}' was trained on task {cfg.task_name!r} with "
+                            f"tags {cfg.tag_ids}; dataset '{dataset}' has {ds.task_name!r} "
+                            f"with tags {ds.tag_ids}")
+        if batch_size is not None and batch_size != cfg.train.batch_size:
+            raise UserError(f"--batch-size {batch_size}: resuming keeps the checkpoint's "
+                            f"{cfg.train.batch_size}")
+        if epochs is not None:
+            cfg.train.epochs = epochs
+    else:
+        if (out / ck.CONFIG).exists() or (out / ck.TRAIN_STATE).exists():
+            raise UserError(f"--out '{out}' already holds a checkpoint: pass --resume to "
+                            "continue it, or choose another directory")
+        cfg = _new_config(ds, method, epochs=epochs, batch_size=batch_size, seed=seed,
+                          model_config=model_config, train_config=train_config,
+                          dataset=dataset)
+    tc = cfg.train
+    data = TrainingSet(ds, horizon=cfg.model.horizon, stride=cfg.stride)
+
+    torch.manual_seed(tc.seed)      # weight initialisation
+    model = ConditionalUnet1D(cfg.model).to(dev)
+    ema = EMA(model, power=tc.ema_power, max_decay=tc.ema_max_decay)
+    opt = torch.optim.AdamW(model.parameters(), lr=tc.lr, betas=tuple(tc.betas),
+                            weight_decay=tc.weight_decay)
+    tgen = torch.Generator(device=dev)
+    tgen.manual_seed(tc.seed)
+    rng = np.random.default_rng(tc.seed)
+    epoch, step = 0, 0
+    if resume:
+        _, _, normalizer = ck.load_model(out, device="cpu")
+        epoch, step, rng = _load_train_state(out, model, ema, opt, tgen)
+    else:
+        a_lo, a_hi = data.action_range()
+        normalizer = Normalizer.fit(state_min=data.states.min(0), state_max=data.states.max(0),
+                                    action_min=a_lo, action_max=a_hi, n_tags=len(data.tag_ids))
+    method_impl = make_method(cfg)
+
+    n, bs = len(data), tc.batch_size
+    steps_per_epoch = math.ceil(n / bs)
+    total = tc.epochs * steps_per_epoch
+    warmup = max(1, min(tc.warmup_steps, total // 10))
+    last_epoch = tc.epochs if stop_after_epochs is None else min(tc.epochs,
+                                                                 epoch + stop_after_epochs)
+    t0 = time.perf_counter()
+    history: list[float] = []
+    status = {}
+
+    def save(ep: int, loss: float | None):
+        nonlocal status
+        status = {"epochs_done": ep, "epochs_target": tc.epochs, "steps": step,
+                  "last_epoch_loss": loss, "frames": n, "episodes": ds.num_episodes,
+                  "params": count_parameters(model)}
+        _save(out, cfg, model, ema, opt, normalizer, epoch=ep, step=step, rng=rng, tgen=tgen,
+              status=status)
+
+    if epoch >= last_epoch:             # resumed a run that is already complete
+        old = json.loads((out / ck.CONFIG).read_text()).get("status", {})
+        return {"method": method, "checkpoint": str(out), "epochs": epoch,
+                "epochs_target": tc.epochs, "steps": step,
+                "final_loss": old.get("last_epoch_loss"), "seconds": 0.0, "frames": n,
+                "episodes": ds.num_episodes, "params": count_parameters(model),
+                "device": str(dev)}
+    bar = tqdm(total=(last_epoch - epoch) * steps_per_epoch, file=sys.stderr, unit="step",
+               desc=f"train {method}", disable=not progress, dynamic_ncols=True)
+    model.train()
+    epoch_loss = None
+    try:
+        while epoch < last_epoch:
+            perm = rng.permutation(n)
+            losses = torch.zeros((), device=dev)
+            for b in range(steps_per_epoch):
+                idx = perm[b * bs:(b + 1) * bs]
+                s, a = data.batch(idx, rng, tau_tag_aug_prob=tc.tau_tag_aug_prob)
+                s_t = torch.from_numpy(normalizer.normalize_state(s)).to(dev, non_blocking=True)
+                a_t = torch.from_numpy(normalizer.normalize_action(a)).to(dev, non_blocking=True)
+                loss = method_impl.loss(model, s_t, a_t, generator=tgen)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                for g in opt.param_groups:
+                    g["lr"] = tc.lr * lr_factor(step, warmup=warmup, total=total)
+                opt.step()
+                ema.update(model)
+                step += 1
+                losses += loss.detach()
+                bar.update(1)
+            epoch += 1
+            epoch_loss = float(losses) / steps_per_epoch
+            if not math.isfinite(epoch_loss):
+                raise UserError(f"training diverged (loss {epoch_loss} in epoch {epoch}); the "
+                                f"last checkpoint in '{out}' is kept; try a lower lr")
+            history.append(epoch_loss)
+            bar.set_postfix(epoch=f"{epoch}/{tc.epochs}", loss=f"{epoch_loss:.4f}")
+            if epoch % tc.checkpoint_every_epochs == 0 or epoch == last_epoch:
+                save(epoch, epoch_loss)
+    except KeyboardInterrupt:
+        # keep what was learnt; the interrupted epoch will be run again on --resume
+        save(epoch, epoch_loss)
+        bar.close()
+        raise
+    bar.close()
+    return {"method": method, "checkpoint": str(out), "epochs": epoch,
+            "epochs_target": tc.epochs, "steps": step, "final_loss": epoch_loss,
+            "seconds": round(time.perf_counter() - t0, 2), "frames": n,
+            "episodes": ds.num_episodes, "params": count_parameters(model),
+            "device": str(dev)}
