@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import copy
 import os
-import typing
 
 import numpy as np
 from pydrake.common.schema import Rotation, Transform
@@ -208,7 +207,3 @@ def AddTagDetector(builder: DiagramBuilder, station: Diagram, scenario, *, name:
     builder.Connect(station.GetOutputPort("robot.state_estimated"),
                     detector.GetInputPort("robot_state"))
     return detector
-
-
-def tag_ids(scenario) -> typing.List[int]:
-    return [t.id for t in scenario.tags]
