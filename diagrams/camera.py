@@ -207,3 +207,8 @@ def AddTagDetector(builder: DiagramBuilder, station: Diagram, scenario, *, name:
     builder.Connect(station.GetOutputPort("robot.state_estimated"),
                     detector.GetInputPort("robot_state"))
     return detector
+
+
+def tag_ids(scenario) -> list:
+    """The scenario's tag ids, in its order (used by the loop, the commanders and collect)."""
+    return [t.id for t in scenario.tags]
