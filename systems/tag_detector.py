@@ -109,13 +109,16 @@ def check_depth_array(depth, width: int, height: int, where: str = "depth_image"
 
 
 def _fit_plane(points: np.ndarray, iterations: int = 3):
-    """Robust plane through (N, 3) points: (unit normal n, offset d with n·p = d, rms)."""
+    """Robust plane through (N, 3) points: (unit normal n, offset d with n·p = d, rms).
+
+    Weighted least squares (smallest eigenvector of the 3×3 weighted scatter), reweighted
+    with Cauchy weights and a 6σ cut-off (σ from the residuals' median absolute deviation)."""
     w = np.ones(len(points))
     for _ in range(iterations + 1):
-        c = (w[:, None] * points).sum(0) / w.sum()
+        c = (w @ points) / w.sum()
         q = points - c
-        _, _, vt = np.linalg.svd(q * np.sqrt(w)[:, None], full_matrices=False)
-        n = vt[2]
+        _, vecs = np.linalg.eigh((q * w[:, None]).T @ q)
+        n = vecs[:, 0]
         r = q @ n
         scale = max(1.4826 * np.median(np.abs(r)), 2e-4)
         w = 1.0 / (1.0 + (r / (2.5 * scale)) ** 2)  # Cauchy weights
@@ -139,7 +142,8 @@ def _kabsch(model: np.ndarray, measured: np.ndarray) -> RigidTransform:
 
 
 def estimate_tag_pose(corners_px: np.ndarray, depth: np.ndarray, K: np.ndarray, size: float,
-                      *, depth_range=(0.25, 5.46), min_points: int = 12, shrink: float = 0.8):
+                      *, depth_range=(0.25, 5.46), min_points: int = 12, max_points: int = 1500,
+                      shrink: float = 0.8):
     """X_CT of a tag from its 4 image corners and the depth image, or None (too few depth
     points). `shrink` keeps depth samples away from the square's edge (mixed pixels)."""
     import cv2
@@ -158,9 +162,13 @@ def estimate_tag_pose(corners_px: np.ndarray, depth: np.ndarray, K: np.ndarray, 
     if ok.sum() < min_points:
         return None
     us, vs, z = us[ok] + x0, vs[ok] + y0, z[ok]
+    if len(z) > max_points:  # a close tag covers thousands of pixels: a regular subsample
+        keep = np.linspace(0, len(z) - 1, max_points).astype(int)
+        us, vs, z = us[keep], vs[keep], z[keep]
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     pts = np.column_stack([(us - cx) * z / fx, (vs - cy) * z / fy, z])
     n, d, rms = _fit_plane(pts)
+    num_points = len(z)
     rays = np.column_stack([(corners[:, 0] - cx) / fx, (corners[:, 1] - cy) / fy, np.ones(4)])
     denom = rays @ n
     if np.any(np.abs(denom) < 1e-6):
