@@ -67,3 +67,36 @@ def AddWholeBodyController(builder: DiagramBuilder, station: Diagram, scenario, 
     builder.Connect(controller.GetOutputPort("robot.joint_position_command"),
                     station.GetInputPort("robot.joint_position_command"))
     return WholeBody(retarget, controller, wrenches)
+
+
+def build_whole_body(scenario, *, seed=None, meshcat=None, retarget_params=None, controller_params=None,
+                     sway: dict | None = None, log_period: float | None = None):
+    """Station + SEIKO + a PoseCommandSource holding the initial hand poses (the teleop
+    mode's minimal command source). Returns (diagram, parts) with parts a dict of the
+    station, the WholeBody systems, the source and the loggers (when log_period is set)."""
+    from pydrake.systems.primitives import LogVectorOutput
+
+    from diagrams.station import MakeStation
+    from systems.pose_command_source import PoseCommandSource
+    from systems.robot_model import HAND_EFFECTORS
+
+    builder = DiagramBuilder()
+    station = builder.AddNamedSystem("station", MakeStation(scenario, meshcat=meshcat, seed=seed))
+    wb = AddWholeBodyController(builder, station, scenario, retarget_params=retarget_params,
+                                controller_params=controller_params)
+    source = builder.AddNamedSystem("pose_commands", PoseCommandSource(wb.initial_hand_poses(), sway=sway))
+    for h in HAND_EFFECTORS:
+        builder.Connect(source.GetOutputPort(f"{h}.pose_command"), wb.retargeting.GetInputPort(f"{h}.pose_command"))
+    for e in CONTACT_EFFECTORS:
+        builder.Connect(source.GetOutputPort(f"{e}.contact_command"),
+                        wb.retargeting.GetInputPort(f"{e}.contact_command"))
+    logs = {}
+    if log_period:
+        logs["state"] = LogVectorOutput(station.GetOutputPort("robot.state_estimated"), builder, log_period)
+        for e in EFFECTORS:
+            logs[f"{e}.wrench"] = LogVectorOutput(wb.wrenches.GetOutputPort(f"{e}.wrench_measured"), builder, log_period)
+            logs[f"{e}.wrench_planned"] = LogVectorOutput(wb.retargeting.GetOutputPort(f"{e}.wrench_planned"),
+                                                          builder, log_period)
+        logs["status"] = LogVectorOutput(wb.retargeting.GetOutputPort("status"), builder, log_period)
+    diagram = builder.Build()
+    return diagram, {"station": station, "whole_body": wb, "source": source, "logs": logs}

@@ -28,7 +28,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
-from pydrake.solvers import MathematicalProgram, OsqpSolver, SolverOptions
+from pydrake.solvers import ClarabelSolver, MathematicalProgram, OsqpSolver, SolverOptions
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from systems.robot_model import CONTACT_EFFECTORS, EFFECTORS, HALF_SITTING, HAND_EFFECTORS, JOINTS
@@ -77,10 +77,11 @@ class SeikoParams:
     foot_wrench_rate: float = 60.0  # N/s (Nm/s for torques)
     hand_wrench_rate: float = 10.0  # N/s
     # Normal force the wrench cost pulls an enabled hand contact toward (N), gated by the
-    # measured force (+ hand_force_gate) when the measured wrench input is connected, so
-    # an enable with the hand in the air plans no more than the gate.
+    # measured force when the measured wrench input is connected: while the measured normal
+    # force is below half the planned one minus hand_force_gate (hand in the air), the
+    # target is held at the planned force, so an enable in the air plans only the minimum.
     hand_force_target: float = 120.0
-    hand_force_gate: float = 15.0
+    hand_force_gate: float = 5.0
     # --- command filtering (free effectors) ---
     clamp_radius_pos: float = 0.03  # m around the current retargeted pose
     clamp_radius_rot: float = 0.2  # rad
@@ -91,8 +92,9 @@ class SeikoParams:
     max_ang_acc: float = 3.0  # rad/s^2
     # --- solver ---
     fd_columns_per_tick: int = 3  # columns of d tau/dq refreshed per tick (25 in all)
-    osqp_eps: float = 1e-6
-    osqp_max_iter: int = 4000
+    solver: str = "osqp"  # "osqp" or "clarabel"
+    osqp_eps: float = 1e-4  # with polishing; bounded iterations keep the tick time bounded
+    osqp_max_iter: int = 400
 
 
 @dc.dataclass
@@ -224,14 +226,19 @@ class SeikoRetargetingQP:
         self._w_post = np.array([self.p.w_posture_torso if j.startswith("torso") else self.p.w_posture
                                  for j in JOINTS])
         self.last_failure = None
-        self.solver = OsqpSolver()
         self.options = SolverOptions()
-        sid = self.solver.solver_id()
-        self.options.SetOption(sid, "eps_abs", self.p.osqp_eps)
-        self.options.SetOption(sid, "eps_rel", self.p.osqp_eps)
-        self.options.SetOption(sid, "max_iter", self.p.osqp_max_iter)
-        self.options.SetOption(sid, "polishing", 1)
-        self.options.SetOption(sid, "verbose", 0)
+        if self.p.solver == "clarabel":
+            self.solver = ClarabelSolver()
+        elif self.p.solver == "osqp":
+            self.solver = OsqpSolver()
+            sid = self.solver.solver_id()
+            self.options.SetOption(sid, "eps_abs", self.p.osqp_eps)
+            self.options.SetOption(sid, "eps_rel", self.p.osqp_eps)
+            self.options.SetOption(sid, "max_iter", self.p.osqp_max_iter)
+            self.options.SetOption(sid, "polishing", 1)
+            self.options.SetOption(sid, "verbose", 0)
+        else:
+            raise ValueError(f"SeikoParams.solver must be 'osqp' or 'clarabel', got {self.p.solver!r}")
         self.last_solve_ms = 0.0
         self._W = plant.world_frame()
         self._kin = None
@@ -603,7 +610,10 @@ class SeikoRetargetingQP:
                 fn_target = p.hand_force_target
                 if wrench_measured is not None and e in wrench_measured:
                     fn_meas = float(st.R_contact[:, 2] @ np.asarray(wrench_measured[e])[3:])
-                    fn_target = min(fn_target, max(fn_meas, 0.0) + p.hand_force_gate)
+                    fn_plan = float(st.R_contact[:, 2] @ st.wrench[3:])
+                    if fn_meas < 0.5 * fn_plan - p.hand_force_gate:
+                        # the measured force does not follow (hand in the air?): no more load
+                        fn_target = min(fn_target, fn_plan)
                 target = st.R_contact[:, 2] * fn_target
             sl = slice(k, k + m)
             if self.kind[e] == "plane" and st.phase != DISABLING:

@@ -1,0 +1,173 @@
+"""`run.py bench seiko`: SEIKO's compute time and a physical benchmark in the simulated
+reach station (DESIGN §5; issue 3).
+
+Script (one simulation, seed 0, in-distribution platforms):
+ 1. double support: the left hand is pushed forward (command far ahead, SEIKO clamps it)
+    until the retargeting saturates; its measured x is the double-support reach;
+ 2. the right hand goes over the left reach platform, down onto it, and the contact is
+    enabled; the planned support force ramps to its target (10 N/s); the steady measured
+    normal force is compared with the planned one;
+ 3. the left hand is pushed forward again: the supported reach; reach_gain_m = difference;
+ 4. the contact is disabled: the force is driven to zero at the rate limit and released;
+    the measured normal force is sampled every 10 ms for the release step figure.
+"""
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+
+from diagrams import metrics
+from diagrams.scenario import load_scenario
+from diagrams.station import station_plant
+from diagrams.whole_body import build_whole_body
+from systems.robot_model import BALL_RADIUS
+
+SAMPLE = 0.01  # s
+
+
+class SeikoRun:
+    """A whole-body simulation with helpers to script the hand commands."""
+
+    def __init__(self, scenario, seed=0, retarget_params=None, controller_params=None):
+        self.diagram, parts = build_whole_body(scenario, seed=seed, retarget_params=retarget_params,
+                                               controller_params=controller_params, log_period=SAMPLE)
+        self.station, self.wb, self.src, self.logs = parts["station"], parts["whole_body"], parts["source"], parts["logs"]
+        self.sim = Simulator(self.diagram)
+        self.ctx = self.sim.get_mutable_context()
+        self.sim.Initialize()
+        self.plant = station_plant(self.station)
+        self.robot = self.plant.GetModelInstanceByName("talos")
+        self.pc = self.plant.GetMyContextFromRoot(self.ctx)
+        self.sc = self.src.GetMyContextFromRoot(self.ctx)
+        self.rc = self.wb.retargeting.GetMyContextFromRoot(self.ctx)
+        self.wc = self.wb.wrenches.GetMyContextFromRoot(self.ctx)
+        self.start = {h: self.src.pose(self.sc, h) for h in ("left_hand", "right_hand")}
+        self.wall = 0.0
+
+    def advance(self, dt):
+        w = time.perf_counter()
+        self.sim.AdvanceTo(self.ctx.get_time() + dt)
+        self.wall += time.perf_counter() - w
+
+    def command(self, hand, xyz=None, contact=None):
+        if xyz is not None:
+            pose = self.start[hand].copy()
+            pose[:3] = xyz
+            self.src.set_pose(self.sc, hand, pose)
+        if contact is not None:
+            self.src.set_contact(self.sc, hand, contact)
+
+    def hand_position(self, e):
+        frame = self.wb.retargeting.core.frames[e]
+        return self.plant.CalcRelativeTransform(self.pc, self.plant.world_frame(),
+                                                self.plant.GetFrameByName(frame.name(), self.robot)).translation()
+
+    def retargeted_position(self, e):
+        return self.wb.retargeting.GetOutputPort(f"{e}.pose_retargeted").Eval(self.rc)[:3]
+
+    def measured_wrench(self, e):
+        return self.wb.wrenches.GetOutputPort(f"{e}.wrench_measured").Eval(self.wc)
+
+    def seiko_state(self):
+        return self.wb.retargeting.state(self.rc)
+
+    def log(self, name):
+        lg = self.logs[name].FindLog(self.ctx)
+        return lg.sample_times(), lg.data()
+
+    def fell(self) -> bool:
+        _, x = self.log("state")
+        return metrics.fell(x[4:7].T, x[0:4].T)
+
+    def push_forward(self, hand_xyz, seconds=6.0, reach=0.6):
+        """Pushes the left hand command far forward; returns the measured hand x when
+        the retargeting has saturated (mean over the last 0.5 s)."""
+        self.command("left_hand", hand_xyz + np.array([reach, 0.0, 0.0]))
+        xs = []
+        t_end = self.ctx.get_time() + seconds
+        while self.ctx.get_time() < t_end - 1e-9:
+            self.advance(0.1)
+            xs.append(self.hand_position("left_hand")[0])
+        return float(np.mean(xs[-5:]))
+
+
+def bench_seiko(seed: int = 0, verbose: bool = True) -> dict:
+    scenario = load_scenario(task="reach")
+    run = SeikoRun(scenario, seed=seed)
+    say = (lambda *a: print(*a, file=sys.stderr, flush=True)) if verbose else (lambda *a: None)
+    top = run.plant.GetFrameByName("left_top").CalcPoseInWorld(run.pc).translation()
+    lh0 = run.start["left_hand"][:3]
+    reach_pose = lh0 + np.array([0.0, -0.15, -0.15])  # low: the torso must lean, balance limits
+    run.command("left_hand", reach_pose)
+    run.advance(2.0)
+    x_double = run.push_forward(reach_pose)
+    say(f"double support: left hand x = {x_double:.3f}")
+    run.command("left_hand", reach_pose)
+    run.advance(2.5)
+    # right hand onto the platform: up, over, down, enable
+    rh0 = run.start["right_hand"][:3]
+    contact_xy = top[:2] + np.array([-0.07, 0.0])
+    run.command("right_hand", np.array([rh0[0], rh0[1], top[2] + 0.2]))
+    run.advance(1.5)
+    run.command("right_hand", np.r_[contact_xy, top[2] + BALL_RADIUS + 0.04])
+    run.advance(2.5)
+    run.command("right_hand", np.r_[contact_xy, top[2] + BALL_RADIUS - 0.002])
+    run.advance(1.5)
+    run.command("right_hand", contact=1.0)
+    target = run.wb.retargeting.params.hand_force_target
+    for _ in range(int(target / run.wb.retargeting.params.hand_wrench_rate) + 3):
+        run.advance(1.0)
+    run.advance(2.0)
+    t, meas = run.log("right_hand.wrench")
+    _, plan = run.log("right_hand.wrench_planned")
+    last = t >= t[-1] - 1.0
+    f_meas, f_plan = float(np.mean(meas[5, last])), float(np.mean(plan[5, last]))
+    say(f"support: measured {f_meas:.1f} N, planned {f_plan:.1f} N, controller "
+        f"offsets {run.wb.controller.GetMyContextFromRoot(run.ctx).get_discrete_state(0).value()[18:24].round(1)}")
+    x_support = run.push_forward(reach_pose)
+    say(f"supported: left hand x = {x_support:.3f}")
+    run.command("left_hand", reach_pose)
+    run.advance(3.0)
+    # release
+    t_dis = run.ctx.get_time()
+    run.command("right_hand", contact=0.0)
+    t_rel = None
+    for _ in range(400):
+        run.advance(0.1)
+        if run.seiko_state().effectors["right_hand"].phase == 0:
+            t_rel = run.ctx.get_time()
+            break
+    run.advance(0.5)
+    t, meas = run.log("right_hand.wrench")
+    window = t >= t_dis
+    fz = meas[5, window]
+    release_step = float(np.max(np.abs(np.diff(fz)))) if fz.size > 1 else float("nan")
+    run.command("right_hand", np.r_[contact_xy, top[2] + 0.2])
+    run.advance(1.5)
+    ret_ms = np.array(run.wb.retargeting.timings_ms)
+    ctl_ms = np.array(run.wb.controller.timings_ms)
+    n = min(len(ret_ms), len(ctl_ms))
+    s = run.seiko_state()
+    sim_time = run.ctx.get_time()
+    return {
+        "retarget_ms_median": round(float(np.median(ret_ms)), 3),
+        "controller_ms_median": round(float(np.median(ctl_ms)), 3),
+        "tick_ms_p99": round(float(np.percentile(ret_ms[:n] + ctl_ms[:n], 99)), 3),
+        "tick_hz": round(1.0 / run.wb.retargeting.params.dt, 1),
+        "reach_double_support_x_m": round(x_double, 4),
+        "reach_supported_x_m": round(x_support, 4),
+        "reach_gain_m": round(x_support - x_double, 4),
+        "support_force_n": round(f_meas, 2),
+        "support_force_planned_n": round(f_plan, 2),
+        "force_tracking_rel_err": round(abs(f_meas - f_plan) / max(f_plan, 1e-9), 4),
+        "release_s": round(t_rel - t_dis, 2) if t_rel is not None else None,
+        "release_max_step_n": round(release_step, 3),
+        "qp_failures": int(s.qp_failures),
+        "rejected_commands": int(s.rejected_commands),
+        "fell": run.fell(),
+        "sim_time_s": round(sim_time, 2),
+        "sim_real_time_factor": round(sim_time / run.wall, 3),
+    }
