@@ -238,3 +238,18 @@ def test_cli_reports_a_bad_tag_id_in_one_line(tmp_path):
     assert r.returncode == 2
     assert "tags[0].id: 4000 is not an AprilTag tag36h11 id" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--save-frame", "/no/such/dir/frame.png"], "--save-frame: directory '/no/such/dir' does not exist"),
+    (["--save-frame", "frame.jpg"], "must end in .png"),
+    (["--placements", "0"], "--placements must be ≥ 1"),
+])
+def test_bench_camera_bad_arguments_fail_fast_in_one_line(args, message):
+    import subprocess
+    import sys
+
+    root = os.path.join(os.path.dirname(__file__), "..")
+    r = subprocess.run([sys.executable, "run.py", "bench", "camera", *args], cwd=root,
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and message in r.stderr
