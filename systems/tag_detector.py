@@ -257,7 +257,6 @@ class TagDetector(LeafSystem):
         self._ids = ids
         self._sizes = {int(i): float(s) for i, s in tags}
         self._plant = plant
-        self._plant_context = plant.CreateDefaultContext()
         self._frame = camera_frame
         self._X_FC = X_FC
         self._info = info
@@ -293,9 +292,9 @@ class TagDetector(LeafSystem):
 
     def camera_pose_in_world(self, robot_state) -> RigidTransform:
         """X_WC from the robot's estimated [q, v] (robot-only kinematics)."""
-        self._plant.SetPositions(self._plant_context,
-                                 np.asarray(robot_state)[:self._plant.num_positions()])
-        return self._frame.CalcPoseInWorld(self._plant_context) @ self._X_FC
+        plant_context = self._plant.CreateDefaultContext()  # ~0.2 ms; no shared scratch
+        self._plant.SetPositions(plant_context, np.asarray(robot_state)[:self._plant.num_positions()])
+        return self._frame.CalcPoseInWorld(plant_context) @ self._X_FC
 
     def _image(self, context, port, name: str, kind):
         """The image on `port` (pulling it renders it), checked against the camera's size."""
