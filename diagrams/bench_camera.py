@@ -143,12 +143,13 @@ def sweep(placements: int, seed: int = 0, progress: bool = True) -> dict:
     depth_port.Eval(sc), rgb_port.Eval(sc)
     bar = tqdm(total=placements, desc="camera sweep", unit="frame", file=sys.stderr,
                disable=not (progress and sys.stderr.isatty()))
-    k = 0
+    k = frames = 0
     while k < placements:
         X_CT = _sample_placement(rng, K, info.width(), info.height(), X_WC)
         X_WT = X_WC @ X_CT
         plant.SetFreeBodyPose(pc, plate, X_WT @ tag_frame_offset().inverse())
-        context.SetTime((k + 1) * detector.period)
+        frames += 1  # a new camera time per frame: τ = 0 iff this frame detected the tag
+        context.SetTime(frames * detector.period)
         c0, t0 = time.process_time(), time.perf_counter()
         rgb = rgb_port.Eval(sc).data
         depth = depth_port.Eval(sc).data[:, :, 0]
