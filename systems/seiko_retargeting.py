@@ -693,8 +693,12 @@ class SeikoRetargetingQP:
         prog.AddQuadraticCost(H, g, x, is_convex=True)
         prog.AddLinearConstraint(A_all, lb_all, ub_all, x)
         prog.AddBoundingBoxConstraint(lo, hi, x)
-        res = self.solver.Solve(prog, None, self.options)
         self._tau_pred = tau
+        try:
+            res = self.solver.Solve(prog, None, self.options)
+        except RuntimeError as err:  # a malformed problem (e.g. crossed bounds) is a failure
+            self.last_failure = str(err).splitlines()[0]
+            return None
         if not res.is_success():
             self.last_failure = res.get_solution_result()
             return None

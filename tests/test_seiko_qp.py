@@ -1,0 +1,157 @@
+"""SEIKO retargeting QP in isolation on the robot-only plant (no simulation)."""
+import copy
+
+import numpy as np
+import pytest
+
+from diagrams.scenario import load_scenario
+from diagrams.station import MakeControllerPlant, MakeStation, station_plant
+from systems.robot_model import JOINTS
+from systems.seiko_retargeting import DISABLING, ENABLED, FREE, SeikoParams, SeikoRetargetingQP
+
+
+@pytest.fixture(scope="module")
+def setup():
+    scenario = load_scenario(task="reach")
+    sp = station_plant(MakeStation(scenario, seed=0))
+    q0 = sp.GetPositions(sp.CreateDefaultContext(), sp.GetModelInstanceByName("talos"))
+    return scenario, q0
+
+
+def make(setup, **kw):
+    scenario, q0 = setup
+    core = SeikoRetargetingQP(MakeControllerPlant(scenario), SeikoParams(**kw), dict(scenario.robot.initial_posture))
+    return core, core.initial_state(q0)
+
+
+def commands(state, dl=None, dr=None):
+    cmd = {e: state.last_command[e].copy() for e in ("left_hand", "right_hand")}
+    if dl is not None:
+        cmd["left_hand"][:3] += dl
+    if dr is not None:
+        cmd["right_hand"][:3] += dr
+    return cmd
+
+
+def check_solution(core, s, tol=1.0):
+    """Equilibrium, torque limits, friction, CoP and normal-force bounds at state s."""
+    p = core.p
+    kin = core.kinematics(s.q)
+    res = core.equilibrium_residual(kin, s.effectors)
+    assert np.all(np.abs(res) < tol), f"floating-base equilibrium residual {res}"
+    tau = core.joint_torques(kin, s.effectors)
+    assert np.all(np.abs(tau) <= p.torque_scale * core.effort + 0.05 * core.effort), "torque limit"
+    for e, st in s.effectors.items():
+        if st.phase == FREE:
+            continue
+        tl, fl = st.R_contact.T @ st.wrench[:3], st.R_contact.T @ st.wrench[3:]
+        fmin, fmax = core._force_range(e)
+        assert fl[2] >= (st.fmin if st.phase == ENABLED else 0.0) - tol and fl[2] <= fmax + tol, (e, fl)
+        assert abs(fl[0]) <= p.friction * fl[2] + 1e-2 and abs(fl[1]) <= p.friction * fl[2] + 1e-2, (e, fl)
+        if core.kind[e] == "plane":
+            assert abs(tl[0]) <= p.cop_y * fl[2] + 1e-2, (e, "CoP y", tl, fl)
+            assert abs(tl[1]) <= p.cop_x * fl[2] + 1e-2, (e, "CoP x", tl, fl)
+        else:
+            assert np.allclose(st.wrench[:3], 0.0)
+
+
+def test_initial_state_is_in_equilibrium(setup):
+    core, s = make(setup)
+    check_solution(core, s, tol=1e-6)
+    fz = s.effectors["left_foot"].wrench[5] + s.effectors["right_foot"].wrench[5]
+    assert fz == pytest.approx(core.mass * 9.81, rel=1e-6)
+
+
+def test_solutions_satisfy_constraints_while_saturating(setup):
+    """Left hand pushed far forward and down, right hand in contact (planned): every tick's
+    solution keeps the equilibrium, torque, friction and CoP constraints."""
+    core, s = make(setup, hand_force_target=60.0)
+    s = core.step(s, commands(s), {"right_hand": 1.0})
+    assert s.effectors["right_hand"].phase == ENABLED
+    cmd = commands(s, dl=[0.8, -0.1, -0.3])
+    x0 = core.kinematics(s.q)["X"]["left_hand"][0][0]
+    for k in range(600):
+        s = core.step(s, cmd, {"right_hand": 1.0})
+        if k % 50 == 0:
+            check_solution(core, s)
+    check_solution(core, s)
+    assert s.qp_failures == 0
+    assert core.kinematics(s.q)["X"]["left_hand"][0][0] > x0 + 0.2
+    # the torque prediction of the QP matches the torques at the next state
+    s2 = core.step(s, cmd, {"right_hand": 1.0})
+    tau_next = core.joint_torques(core.kinematics(s2.q), s2.effectors)
+    assert np.max(np.abs(tau_next - s2.tau)) < 1.0
+
+
+def test_nan_command_rejected_and_last_valid_held(setup):
+    core, s = make(setup)
+    good = commands(s, dl=[0.05, 0.0, 0.0])
+    s = core.step(s, good, {})
+    for bad_value in (np.nan, np.inf):
+        bad = copy.deepcopy(good)
+        bad["left_hand"][1] = bad_value
+        ref = core.step(s, good, {})
+        out = core.step(s, bad, {})
+        assert out.rejected_commands == s.rejected_commands + 1 and out.last_rejected
+        np.testing.assert_allclose(out.last_command["left_hand"], good["left_hand"])
+        np.testing.assert_allclose(out.q, ref.q, atol=1e-9)
+    zero_quat = copy.deepcopy(good)
+    zero_quat["left_hand"][3:] = 0.0
+    assert core.step(s, zero_quat, {}).last_rejected
+    nan_contact = core.step(s, good, {"right_hand": np.nan})
+    assert nan_contact.last_rejected and nan_contact.effectors["right_hand"].phase == FREE
+
+
+def test_unreachable_command_is_clamped_and_balanced(setup):
+    core, s = make(setup)
+    cmd = commands(s, dl=[3.0, 2.0, -2.0])
+    prev = core.kinematics(s.q)["X"]["left_hand"][0]
+    for k in range(500):
+        s = core.step(s, cmd, {})
+        kin = core.kinematics(s.q)
+        p = kin["X"]["left_hand"][0]
+        # per-axis bang-bang velocity limit of the filtered command (the QP follows it)
+        assert np.max(np.abs(p - prev)) <= core.p.max_lin_vel * core.p.dt * 1.5 + 1e-6
+        assert np.linalg.norm(s.filters["left_hand"].p - p) < core.p.clamp_radius_pos + 0.02
+        prev = p
+    assert s.command_clamped and s.qp_failures == 0
+    check_solution(core, s)
+
+
+def test_disable_under_load_waits_for_zero_force(setup):
+    core, s = make(setup, hand_force_target=30.0)
+    cmd = commands(s)
+    for _ in range(int(3.5 / core.p.dt)):
+        s = core.step(s, cmd, {"right_hand": 1.0})
+    fn = s.effectors["right_hand"].wrench[5]
+    assert fn > 25.0
+    rate = core.p.hand_wrench_rate * core.p.dt
+    ticks = 0
+    while True:
+        prev = s.effectors["right_hand"].wrench[5]
+        s = core.step(s, cmd, {"right_hand": 0.0})
+        ticks += 1
+        st = s.effectors["right_hand"]
+        if st.phase == FREE:
+            assert prev <= rate + 1e-6  # released only once the force is ~0
+            break
+        assert st.phase == DISABLING
+        assert prev - st.wrench[5] <= rate + 1e-6  # no faster than the rate limit
+        assert ticks < 2 * fn / rate
+    assert ticks >= 0.9 * fn / rate  # the rate limit sets the duration
+    check_solution(core, s)
+
+
+def test_failed_qp_holds_last_solution(setup):
+    core, s = make(setup)
+    s = core.step(s, commands(s, dl=[0.1, 0, 0]), {})
+    bad = s.copy()
+    for foot in ("left_foot", "right_foot"):  # two feet cannot carry 1200 N of an 872 N robot
+        bad.effectors[foot].fmin = 600.0
+    core.p.foot_wrench_rate = 1e6  # (nor is the minimum kept reachable by the rate limit)
+    s = bad
+    out = core.step(s, commands(s, dl=[0.1, 0, 0]), {})
+    assert out.qp_failures == s.qp_failures + 1 and not out.last_ok
+    np.testing.assert_array_equal(out.q, s.q)
+    for e in s.effectors:
+        np.testing.assert_array_equal(out.effectors[e].wrench, s.effectors[e].wrench)
