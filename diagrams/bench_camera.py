@@ -206,15 +206,13 @@ def sweep(placements: int, seed: int = 0, progress: bool = True) -> dict:
     }
 
 
-def occluding_arm_command(scenario, hold: np.ndarray, target_W: np.ndarray) -> np.ndarray:
+def occluding_arm_command(scenario, q_robot: np.ndarray, hold: np.ndarray, target_W: np.ndarray) -> np.ndarray:
     """Joint commands: `hold` with the left arm (joints 1–4) placing the left palm at
-    target_W (IK on the robot-only model in the standing posture)."""
+    target_W (IK on the robot-only model at the robot positions q_robot)."""
     plant = MakeControllerPlant(scenario)
     robot = plant.GetModelInstanceByName("talos")
     ctx = plant.CreateDefaultContext()
-    station_like = MakeStation(scenario)
-    sp = station_plant(station_like)
-    plant.SetPositions(ctx, robot, sp.GetPositions(sp.CreateDefaultContext(), sp.GetModelInstanceByName("talos")))
+    plant.SetPositions(ctx, robot, q_robot)
     q0 = plant.GetPositions(ctx)
     ik = InverseKinematics(plant, with_joint_limits=True)
     q = ik.q()
@@ -260,7 +258,8 @@ def occlusion_test(save_frame: str | None = None) -> dict:
     p_tag = GetScopedFrameByName(plant, tag.frame).CalcPoseInWorld(pc).translation()
     p_cam = X_WCam.translation()
     target = p_cam + 0.40 * (p_tag - p_cam) / np.linalg.norm(p_tag - p_cam)
-    occlude = occluding_arm_command(scenario, hold, target)
+    q_robot = plant.GetPositions(pc, plant.GetModelInstanceByName("talos"))
+    occlude = occluding_arm_command(scenario, q_robot, hold, target)
 
     def run(until, log):
         while context.get_time() < until - 1e-9:
