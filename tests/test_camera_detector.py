@@ -142,6 +142,22 @@ def test_tau_grows_while_unseen_holds_the_pose_and_resets(bench):
     assert tau_port.Eval(ctx)[0] == 0.0
 
 
+def test_camera_to_world_uses_the_estimated_robot_state_not_ground_truth(bench):
+    """Shift the *estimated* floating base by 10 cm: the world pose moves with it."""
+    X_WT = place_tag(bench, facing(1.0, 10.0, 20.0))
+    sc = bench["station"].GetMyContextFromRoot(bench["context"])
+    d = MakeTagDetector(bench["scenario"])
+    ctx = d.CreateDefaultContext()
+    d.GetInputPort("color_image").FixValue(ctx, bench["station"].GetOutputPort("head_camera.rgb_image").Eval(sc))
+    d.GetInputPort("depth_image").FixValue(ctx, bench["station"].GetOutputPort("head_camera.depth_image").Eval(sc))
+    state = np.array(bench["station"].GetOutputPort("robot.state_estimated").Eval(sc))
+    state[4:7] += [0.10, 0.0, 0.0]  # base position (after the quaternion)
+    d.GetInputPort("robot_state").FixValue(ctx, state)
+    d.ExecuteForcedEvents(ctx)
+    X = vector_to_pose(d.GetOutputPort(f"tag_{BENCH_TAG_ID}.pose").Eval(ctx))
+    assert np.allclose(X.translation() - X_WT.translation(), [0.10, 0.0, 0.0], atol=0.005)
+
+
 def test_detector_runs_at_the_camera_rate_in_closed_loop():
     """Reach station, posture hold, 0.3 s: the platform tag is tracked at 30 Hz."""
     scenario = load_scenario(task="reach")
