@@ -194,6 +194,27 @@ def test_every_task_station_exports_the_camera_and_its_tags_are_in_view():
         assert scenario.tags[0].id in found, task
 
 
+def test_dishwasher_lower_drawer_tag_shows_once_the_upper_drawer_is_closed():
+    scenario = load_scenario(task="dishwasher")
+    station = MakeStation(scenario)
+    plant = station_plant(station)
+    ctx = station.CreateDefaultContext()
+    pc = plant.GetMyContextFromRoot(ctx)
+    info = head_camera_config(scenario).MakeCameras()[0].core().intrinsics()
+    sizes = {t.id: t.size for t in scenario.tags}
+
+    def seen():
+        rgb = station.GetOutputPort("head_camera.rgb_image").Eval(ctx).data
+        depth = station.GetOutputPort("head_camera.depth_image").Eval(ctx).data
+        return set(detect_tags(rgb, depth, info, sizes))
+
+    assert seen() == {3, 4}  # the open upper drawer hides the lower drawer's tag
+    plant.GetJointByName("upper_drawer_slide").set_translation(pc, 0.0)
+    assert seen() == {3, 4, 5}
+    plant.GetJointByName("lower_drawer_slide").set_translation(pc, 0.0)
+    assert seen() == {3, 4, 5}
+
+
 # --- bad inputs -------------------------------------------------------------------------
 
 def test_wrong_image_size_is_an_error_naming_the_port():
