@@ -22,7 +22,7 @@ from diagrams import metrics
 from diagrams.camera import tag_ids
 from diagrams.scenario import load_scenario
 
-DEMONSTRATED_TASKS = ("reach",)
+DEMONSTRATED_TASKS = ("reach", "tbox", "ubox")
 # Recorded columns that the dataset's policy schema already declares.
 POLICY_COLUMNS_PREFIXES = ("left_hand.pose_command", "right_hand.pose_command",
                            "right_hand.contact_command", "right_hand.tau")
@@ -37,6 +37,9 @@ def demonstrator_source(task: str, scenario, seed: int):
     if task not in DEMONSTRATED_TASKS:
         raise UserError(f"--task {task}: the scripted demonstrator covers {', '.join(DEMONSTRATED_TASKS)}")
 
+    if task in ("tbox", "ubox"):
+        return _push_source(task, scenario, seed)
+
     def make(builder, parts, integrator):
         from systems.demonstrator_reach import ReachDemonstrator
 
@@ -48,6 +51,43 @@ def demonstrator_source(task: str, scenario, seed: int):
                         demo.GetInputPort("right_hand.contact_state"))
         builder.Connect(integrator.GetOutputPort("right_hand.pose_command"),
                         demo.GetInputPort("right_hand.pose_command"))
+        return demo
+    return make
+
+
+def welded_pose(scenario, scoped_frame: str):
+    """World pose of a frame welded (through a chain of welds) in the scenario's directives."""
+    from pydrake.math import RigidTransform
+
+    welds = {d.add_weld.child: d.add_weld for d in scenario.directives if d.add_weld}
+    X, child = RigidTransform(), scoped_frame
+    while child in welds:
+        weld = welds[child]
+        X_PC = weld.X_PC.GetDeterministicValue() if weld.X_PC else RigidTransform()
+        X, child = X_PC @ X, weld.parent
+    if child != "world":
+        raise UserError(f"{scoped_frame}: not welded to the world in the scenario")
+    return X
+
+
+def _push_source(task: str, scenario, seed: int):
+    """The T-box/U-box pusher; the fixed target comes from the scenario, as the operator knows it."""
+    X = welded_pose(scenario, f"{task}_target::target")
+    target = np.r_[X.translation()[:2], X.rotation().ToRollPitchYaw().yaw_angle()]
+
+    def make(builder, parts, integrator):
+        from systems.demonstrator_tbox import PushDemonstrator
+
+        tid = tag_ids(scenario)[0]
+        demo = builder.AddNamedSystem("demonstrator", PushDemonstrator(
+            tag_id=tid, seed=seed, target_xy_yaw=target, shape=task,
+            timeout=scenario.simulation_duration - 1.0))
+        for sig in ("pose", "tau"):
+            builder.Connect(parts.detector.GetOutputPort(f"tag_{tid}.{sig}"), demo.GetInputPort(f"tag_{tid}.{sig}"))
+        builder.Connect(parts.whole_body.retargeting.GetOutputPort("right_hand.contact_state"),
+                        demo.GetInputPort("right_hand.contact_state"))
+        for hand in ("left_hand", "right_hand"):
+            builder.Connect(integrator.GetOutputPort(f"{hand}.pose_command"), demo.GetInputPort(f"{hand}.pose_command"))
         return demo
     return make
 
@@ -73,6 +113,8 @@ def run_episode(task: str, seed: int, distribution: str = "in", scenario_file=No
     figures = {"fell": metrics.fell(state[:, 4:7], state[:, 0:4]), "sim_s": float(root.get_time()), "wall_s": wall}
     if task == "reach":
         figures.update(metrics.reach_outcome(frames))
+    elif task in ("tbox", "ubox"):
+        figures.update(metrics.push_outcome(frames, task))
     return {"frames": frames, "scenario_yaml": yaml_dump_typed(scenario), "seed": seed, "figures": figures}
 
 
@@ -159,4 +201,7 @@ def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int =
         if errs:
             q1, med, q3 = np.percentile(errs, [25, 50, 75])
             figs["placement_error_m_median_q1_q3"] = [round(float(v), 4) for v in (med, q1, q3)]
+    elif task in ("tbox", "ubox"):
+        figs["success_fraction"] = round(float(np.mean([r["success"] for r in results])), 3)
+        figs["best_distance_median"] = round(float(np.median([r["best_distance"] for r in results])), 3)
     return figs

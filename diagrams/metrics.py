@@ -94,3 +94,12 @@ def reach_outcome(frames: dict) -> dict:
     err, closest = placement_error(ball, tops)
     return {"contact_enabled": contact, "success": bool(contact and err < REACH_SUCCESS_DISTANCE),
             "placement_error_m": err, "platform": closest}
+
+
+def push_outcome(frames: dict, shape: str) -> dict:
+    """T/U-box: success when the best overlap distance of the episode is below 0.3 (paper §IV-B)."""
+    boxes = np.atleast_2d(frames["truth.box.pose"])
+    target = np.atleast_2d(frames["truth.target.pose"])[-1]
+    best = float(best_overlap_distance(shape, boxes, target, stride=1 if len(boxes) < 10 else 10)[-1])
+    return {"success": bool(best < PUSH_SUCCESS_DISTANCE), "best_distance": best,
+            "final_distance": overlap_distance(shape, boxes[-1], target)}

@@ -1,7 +1,10 @@
 # Non-prehensile T-box pushing (paper §IV-B): push the T-shaped box on the table to the fixed
 # target outline with both hands; the right hand may rest on the table to reach far.
+# Geometry sized to Talos's reach measured in this simulation (left hand at push height:
+# x <= ~0.68 m alone, ~0.75 m with the right hand on the table): the box starts nearer than
+# the target (pushed away, turned and shifted); its bar's ends and back need the support.
 task: tbox
-simulation_duration: 300.0
+simulation_duration: 150.0
 directives:
 - add_model:
     name: floor
@@ -24,17 +27,17 @@ directives:
     parent: table::table
     child: tbox_target::target
     X_PC:
-      translation: [-0.18, 0.05, 0.0]
+      translation: [-0.22, 0.02, 0.0]
 - add_model:
     name: tbox
     file: package://multisupport_models/scenes/tbox.sdf
     default_free_body_pose:
       tbox:
-        translation: [0.70, 0.05, 0.751]
+        translation: [0.525, 0.02, 0.751]
 randomization:
 - model: tbox
   # x, y (m) and yaw (deg) of the box on the table
-  in_distribution: {min: [-0.04, -0.15, -40.0], max: [0.10, 0.15, 40.0]}
+  in_distribution: {min: [-0.025, -0.08, -20.0], max: [0.025, 0.08, 20.0]}
 tags:
 - id: 1
   frame: tbox::tag_site

@@ -1,0 +1,400 @@
+"""Scripted demonstrator of the T-box (and U-box) pushing task: an operator with two hands.
+
+Like ReachDemonstrator it acts only through the operator's interface (a twist per hand and
+the right hand's contact request) and sees the scene only through the tag detector: it
+knows the box's shape relative to its tag (as the operator who built it does) and the fixed
+target pose on the table (declared by the scenario), never the true box pose.
+
+It pushes in a loop of *push primitives*, each chosen from the box error seen on the tag:
+ - a lateral push on a side of the bar or of the stem (left hand on the +y sides, right hand
+   on the -y sides), the site chosen so its turning effect also helps the yaw error;
+ - a two-hand push on the bar's near face (both wings), which moves the box away from the
+   robot and, by pushing one wing farther than the other, turns it;
+ - a push from behind the bar (the far face) with the left hand when the box went too far.
+Whenever the left hand must reach beyond X_FAR it first puts the right hand on the table
+(contact request 1, waits for SEIKO's contact state) and removes it (request 0, waits for
+the release) before the right hand pushes again. Each primitive: route around the box at
+push height (never above it: touching the top is a failure), approach, push by the seen
+error, retreat, look again. The per-hand contact offset is re-estimated after each push
+from how far the box actually moved, like an operator getting a feel for the hand.
+
+Each episode draws from its seed: cruise and push speeds, waiting times, the site when two
+would do, the push gain (a hesitant operator under-pushes and corrects: the recoveries),
+and a small tremor. `done` goes to 1 once the box seen on the tag matches the target
+(overlap distance below DONE_DISTANCE) and still does after the hands have withdrawn,
+or at the timeout.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses as dc
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem
+
+from diagrams import metrics
+from systems.robot_model import BALL_RADIUS
+
+TABLE_Z = 0.75
+# Tag site in the box body frame (models/scenes/{t,u}box.sdf): on top of the bar.
+TAG_IN_BOX = np.array([0.07, 0.0])
+# Push sites per shape, body frame: name -> (point on the side (x, y), push direction).
+SITES = {
+    "tbox": {
+        "wing_L": ((0.03, 0.10), (1.0, 0.0)), "wing_R": ((0.03, -0.10), (1.0, 0.0)),
+        "bar_L": ((0.07, 0.15), (0.0, -1.0)), "bar_R": ((0.07, -0.15), (0.0, 1.0)),
+        "stem_L": ((-0.12, 0.04), (0.0, -1.0)), "stem_R": ((-0.12, -0.04), (0.0, 1.0)),
+        "back": ((0.11, 0.0), (-1.0, 0.0)),
+    },
+    "ubox": {
+        "wing_L": ((-0.15, 0.11), (1.0, 0.0)), "wing_R": ((-0.15, -0.11), (1.0, 0.0)),
+        "bar_L": ((0.07, 0.15), (0.0, -1.0)), "bar_R": ((0.07, -0.15), (0.0, 1.0)),
+        "stem_L": ((-0.10, 0.15), (0.0, -1.0)), "stem_R": ((-0.10, -0.15), (0.0, 1.0)),
+        "back": ((0.11, 0.0), (-1.0, 0.0)),
+    },
+}
+CENTROID = {"tbox": np.array([0.0065, 0.0]), "ubox": np.array([0.02, 0.0])}
+WING_HALF_SPAN = {"tbox": 0.10, "ubox": 0.11}
+HAND_Z = {"left_hand": 0.795, "right_hand": TABLE_Z + BALL_RADIUS + 0.008}
+# Initial contact offsets: hand size plus SEIKO's lag behind the command when pushing (~1 cm).
+HAND_RADIUS = {"left_hand": 0.05, "right_hand": BALL_RADIUS + 0.01}
+CLEARANCE = 0.05  # m between a hand and the box side before a push
+X_FAR = 0.62  # m: the left hand needs the right-hand support beyond this
+REACH_X = {"left_hand": (0.66, 0.745), "right_hand": (0.66, 0.66)}  # (unsupported, supported)
+SUPPORT_Z = TABLE_Z + BALL_RADIUS - 0.004  # ball command 4 mm below the table top
+LIFT_Z = SUPPORT_Z + 0.06
+TOL_XY = 0.005  # m: errors below are left alone
+TOL_YAW = np.radians(1.2)
+DONE_DISTANCE = 0.2  # overlap distance seen on the tag that ends the episode
+TIMEOUT = 150.0  # s
+TAG_FRESH = 0.3  # s: a detection younger than this is "seen now"
+
+
+def wrap(a: float) -> float:
+    return float((a + np.pi) % (2 * np.pi) - np.pi)
+
+
+def rot2(yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s], [s, c]])
+
+
+def box_from_tag(tag7: np.ndarray) -> np.ndarray:
+    """Planar box pose (x, y, yaw) from the tag's world pose."""
+    x, y, yaw = metrics.planar_pose(tag7)
+    return np.r_[np.array([x, y]) - rot2(yaw) @ TAG_IN_BOX, yaw]
+
+
+def box_error(box: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, float]:
+    """Target minus box, position in the box frame, and yaw."""
+    e = rot2(-box[2]) @ (target[:2] - box[:2])
+    return e, wrap(target[2] - box[2])
+
+
+def _pose7(p: np.ndarray) -> np.ndarray:
+    return np.r_[p[0], p[1], 0.0, np.cos(p[2] / 2), 0.0, 0.0, np.sin(p[2] / 2)]
+
+
+def seen_distance(shape: str, box: np.ndarray, target: np.ndarray) -> float:
+    return metrics.overlap_distance(shape, _pose7(box), _pose7(target))
+
+
+@dc.dataclass
+class Step:
+    """One stretch of the plan: waypoints per hand, then an optional contact switch and a wait."""
+
+    way: dict  # hand -> list of 3-D points
+    speed: dict  # hand -> m/s
+    contact: float | None = None  # right-hand contact request set at the start of the step
+    wait: str | None = None  # "on" / "off": wait for the contact state
+    dwell: float = 0.0  # s held at the end
+    tag: str = ""
+
+
+@dc.dataclass
+class DemoState:
+    t_step: float = 0.0  # when the current step started (or its waypoints ended)
+    steps: list = dc.field(default_factory=list)
+    reached_at: float = -1.0
+    v: dict = dc.field(default_factory=lambda: {"left_hand": np.zeros(3), "right_hand": np.zeros(3)})
+    contact: float = 0.0
+    box: np.ndarray | None = None
+    seen_at: float = -1e9
+    r_eff: dict = dc.field(default_factory=lambda: dict(HAND_RADIUS))
+    push: dict | None = None  # the push being made: hand -> (site name, planned distance)
+    push_box: np.ndarray | None = None  # the box seen before that push
+    pushes: int = 0
+    started: bool = False
+    checking: float = -1.0  # time the final check began
+    done: float = 0.0
+    log: list = dc.field(default_factory=list)
+
+
+class PushDemonstrator(LeafSystem):
+    """Inputs  tag_<id>.pose (7), tag_<id>.tau (1), left_hand.pose_command (7),
+               right_hand.pose_command (7), right_hand.contact_state (1).
+    Outputs left_hand.velocity_command (6), right_hand.velocity_command (6),
+            right_hand.contact_request (1), done (1), pushes (1: primitives so far)."""
+
+    def __init__(self, *, tag_id: int, seed: int, target_xy_yaw, shape: str = "tbox",
+                 period: float = 0.01, timeout: float = TIMEOUT):
+        super().__init__()
+        if shape not in SITES:
+            raise ValueError(f"shape {shape!r}: expected one of {sorted(SITES)}")
+        rng = np.random.default_rng(seed)
+        self._rng_seed = seed
+        self._shape = shape
+        self._target = np.asarray(target_xy_yaw, float)
+        self._dt = period
+        self._timeout = timeout
+        self._cruise = rng.uniform(0.11, 0.17)  # m/s
+        self._push_speed = rng.uniform(0.035, 0.06)  # m/s
+        self._gain = rng.uniform(0.8, 1.0) if rng.random() < 0.7 else rng.uniform(0.6, 0.8)
+        self._pause = rng.uniform(0.2, 0.8)  # s of looking after each push
+        self._prefer_bar = rng.random() < 0.5  # when either side would do
+        self._wobble = rng.uniform(0.0, 0.006, 3), rng.uniform(0.2, 0.6, 3), rng.uniform(0, 2 * np.pi, 3)
+        self._settle = rng.uniform(0.5, 1.5)
+        self._s = self.DeclareAbstractState(AbstractValue.Make(DemoState()))
+        self._tag_pose = self.DeclareVectorInputPort(f"tag_{tag_id}.pose", 7)
+        self._tag_tau = self.DeclareVectorInputPort(f"tag_{tag_id}.tau", 1)
+        self._hand_in = {h: self.DeclareVectorInputPort(f"{h}.pose_command", 7) for h in ("left_hand", "right_hand")}
+        self._contact_in = self.DeclareVectorInputPort("right_hand.contact_state", 1)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
+        deps = {self.all_state_ticket()}
+        for h in ("left_hand", "right_hand"):
+            self.DeclareVectorOutputPort(f"{h}.velocity_command", 6,
+                                         lambda c, o, h=h: o.SetFromVector(np.r_[np.zeros(3), self._st(c).v[h]]),
+                                         prerequisites_of_calc=deps)
+        self.DeclareVectorOutputPort("right_hand.contact_request", 1,
+                                     lambda c, o: o.SetFromVector([self._st(c).contact]), prerequisites_of_calc=deps)
+        self.DeclareVectorOutputPort("done", 1, lambda c, o: o.SetFromVector([self._st(c).done]),
+                                     prerequisites_of_calc=deps)
+        self.DeclareVectorOutputPort("pushes", 1, lambda c, o: o.SetFromVector([float(self._st(c).pushes)]),
+                                     prerequisites_of_calc=deps)
+
+    def _st(self, context) -> DemoState:
+        return context.get_abstract_state(self._s).get_value()
+
+    # ------------------------------------------------------------------ geometry
+    def site_world(self, box, name, y_shift=0.0):
+        p, u = SITES[self._shape][name]
+        R = rot2(box[2])
+        return box[:2] + R @ (np.array(p) + [0.0, y_shift]), R @ np.array(u)
+
+    def outline_bounds(self, box):
+        return metrics.outline(self._shape, *box).bounds  # minx, miny, maxx, maxy
+
+    def homes(self, box):
+        minx, miny, maxx, maxy = self.outline_bounds(box)
+        return {"left_hand": np.array([0.36, max(0.28, maxy + 0.10), HAND_Z["left_hand"]]),
+                "right_hand": np.array([0.36, min(-0.26, miny - 0.10), HAND_Z["right_hand"]])}
+
+    def path(self, box, hand, a, b, r):
+        """Waypoints from a to b (3-D, at push height) that keep the hand off the box."""
+        from shapely.geometry import LineString
+
+        body = metrics.outline(self._shape, *box).buffer(max(r - 0.005, 0.02))
+        free = lambda p, q: not LineString([p[:2], q[:2]]).intersects(body)
+        if free(a, b):
+            return [b]
+        minx, miny, maxx, maxy = self.outline_bounds(box)
+        z = b[2]
+        safe_x = min(minx - r - 0.03, a[0], b[0])
+        side = 1.0 if hand == "left_hand" else -1.0
+        lane = maxy + r + 0.04 if side > 0 else miny - r - 0.04
+        for via in ([np.r_[safe_x, a[1], z], np.r_[safe_x, b[1], z]],
+                    [np.r_[a[0], lane, z], np.r_[b[0], lane, z]],
+                    [np.r_[safe_x, a[1], z], np.r_[safe_x, lane, z], np.r_[b[0], lane, z]],
+                    [np.r_[a[0], lane, z], np.r_[max(a[0], b[0], maxx + r + 0.03), lane, z],
+                     np.r_[b[0] if b[0] > maxx else max(a[0], b[0], maxx + r + 0.03), b[1], z]]):
+            pts = [a] + via + [b]
+            if all(free(p, q) for p, q in zip(pts, pts[1:])):
+                return via + [b]
+        return [np.r_[safe_x, a[1], z], np.r_[safe_x, lane, z], np.r_[b[0], lane, z], b]
+
+    def support_point(self, box):
+        minx, miny, maxx, maxy = self.outline_bounds(box)
+        return np.array([0.46, min(-0.26, miny - 0.11)])
+
+    # ------------------------------------------------------------------ decisions
+    def choose(self, box) -> tuple[str, dict]:
+        """The next primitive from the seen box: ("done"|"lateral"|"wings"|"back", pushes)."""
+        e, eyaw = box_error(box, self._target)
+        if seen_distance(self._shape, box, self._target) < 0.5 * DONE_DISTANCE:
+            return "done", {}
+        c = CENTROID[self._shape]
+        if abs(e[1]) > max(TOL_XY, 0.4 * abs(e[0])) or (abs(e[1]) > TOL_XY and abs(e[0]) < 0.01):
+            side = "L" if e[1] < 0 else "R"  # push from +y toward -y with the left hand
+            options = []
+            for n in (f"bar_{side}", f"stem_{side}"):
+                p, u = SITES[self._shape][n]
+                torque = np.cross(np.array(p) - c, u)
+                options.append((n, torque))
+            stem_helps = np.sign(options[1][1]) == np.sign(eyaw)
+            if abs(eyaw) > np.radians(6.0) and stem_helps or abs(eyaw) > TOL_YAW and stem_helps and not self._prefer_bar:
+                name = options[1][0]  # the stem turns the box more
+            else:
+                name = options[0][0]
+            hand = "left_hand" if side == "L" else "right_hand"
+            return "lateral", {hand: (name, abs(e[1]), 0.0)}
+        if e[0] > -TOL_XY and (e[0] > TOL_XY or abs(eyaw) > TOL_YAW):
+            w = WING_HALF_SPAN[self._shape]
+            dl = e[0] - eyaw * w
+            dr = e[0] + eyaw * w
+            return "wings", {"left_hand": ("wing_L", dl, 0.0), "right_hand": ("wing_R", dr, 0.0)}
+        if abs(eyaw) > TOL_YAW:  # too far already: turn it with one wing only
+            w = WING_HALF_SPAN[self._shape]
+            return "wings", {"left_hand": ("wing_L", -eyaw * w, 0.0), "right_hand": ("wing_R", eyaw * w, 0.0)}
+        # Too far (the back of the bar is out of reach even with the support): as good as it gets.
+        return "done", {}
+
+    def push_distance(self, d: float) -> float:
+        """What the operator actually pushes for a seen error d (hesitant: under-pushes)."""
+        return float(np.clip(self._gain * d if d > 0.01 else d, -0.005, 0.07))
+
+    def plan(self, st: DemoState, hands_now: dict, kind: str, pushes: dict) -> list:
+        box = st.box
+        homes = self.homes(box)
+        steps = []
+        stage, goal, post = {}, {}, {}
+        for hand, (name, d, y_shift) in pushes.items():
+            c, u = self.site_world(box, name, y_shift)
+            r = st.r_eff[hand]
+            z = HAND_Z[hand]
+            stage[hand] = np.r_[c - u * (r + CLEARANCE), z]
+            g = np.r_[c - u * r + u * self.push_distance(d), z]
+            g[0] = min(g[0], REACH_X[hand][1 if hand == "left_hand" else 0])
+            goal[hand] = g
+            post[hand] = g - np.r_[u, 0.0] * (CLEARANCE + 0.015)
+        far = "left_hand" in pushes and max(goal["left_hand"][0], stage["left_hand"][0]) > X_FAR
+        if "right_hand" in pushes and st.contact > 0.5:
+            steps += self.support_off(box, hands_now["right_hand"])
+            hands_now = dict(hands_now, right_hand=self.homes(box)["right_hand"])
+        elif far and st.contact < 0.5:
+            steps += self.support_on(box, hands_now["right_hand"])
+            hands_now = dict(hands_now, right_hand=np.r_[self.support_point(box), SUPPORT_Z])
+        way, speed = {}, {}
+        for h in ("left_hand", "right_hand"):
+            r = st.r_eff[h]
+            if h in pushes:
+                way[h] = self.path(box, h, hands_now[h], stage[h], r)
+            elif not (h == "right_hand" and (st.contact > 0.5 or far)):
+                # The idle hand keeps clear of where the box will go.
+                way[h] = self.path(box, h, hands_now[h], homes[h], r)
+            else:
+                continue
+            speed[h] = self._cruise
+        steps.append(Step(way=way, speed=speed, dwell=0.2, tag=f"{kind}:approach"))
+        steps.append(Step(way={h: [goal[h]] for h in pushes}, speed={h: self._push_speed for h in pushes},
+                          dwell=0.8, tag=f"{kind}:push"))
+        steps.append(Step(way={h: [post[h]] for h in pushes}, speed={h: self._cruise for h in pushes},
+                          dwell=self._pause, tag=f"{kind}:retreat"))
+        return steps
+
+    def support_on(self, box, right_now) -> list:
+        sp = self.support_point(box)
+        above = np.r_[sp, LIFT_Z]
+        way = self.path(box, "right_hand", np.r_[right_now[:2], LIFT_Z], above, BALL_RADIUS)
+        return [Step(way={"right_hand": [np.r_[right_now[:2], LIFT_Z]] + way}, speed={"right_hand": self._cruise},
+                     tag="support:move"),
+                Step(way={"right_hand": [np.r_[sp, SUPPORT_Z]]}, speed={"right_hand": 0.04}, dwell=0.3,
+                     tag="support:descend"),
+                Step(way={}, speed={}, contact=1.0, wait="on", dwell=0.5, tag="support:enable")]
+
+    def support_off(self, box, right_now) -> list:
+        home = self.homes(box)["right_hand"]
+        up = np.r_[right_now[:2], LIFT_Z]
+        return [Step(way={}, speed={}, contact=0.0, wait="off", dwell=0.3, tag="support:release"),
+                Step(way={"right_hand": [up] + self.path(box, "right_hand", up, home, BALL_RADIUS)},
+                     speed={"right_hand": self._cruise}, tag="support:lift")]
+
+    def _learn(self, st: DemoState, box_before, box_after) -> None:
+        """How far did each push site move along its push? Adjust that hand's offset."""
+        for hand, (name, d_cmd) in st.push.items():
+            c0, u = self.site_world(box_before, name)
+            p, _ = SITES[self._shape][name]
+            c1 = box_after[:2] + rot2(box_after[2]) @ np.array(p)
+            moved = float((c1 - c0) @ u)
+            if d_cmd > 0.008 and moved > 0.003:
+                st.r_eff[hand] = float(np.clip(st.r_eff[hand] + 0.5 * (d_cmd - moved), 0.03, 0.075))
+
+    # ------------------------------------------------------------------ the loop
+    def _update(self, context, state):
+        st = copy.deepcopy(self._st(context))
+        t = context.get_time()
+        hands = {h: self._hand_in[h].Eval(context)[:3] for h in ("left_hand", "right_hand")}
+        if self._tag_tau.Eval(context)[0] < TAG_FRESH:
+            b = box_from_tag(self._tag_pose.Eval(context))
+            if st.box is None or t - st.seen_at > 0.5:
+                st.box = b
+            else:  # smooth the detector's noise, as an eye does
+                a = 0.1
+                st.box = np.r_[(1 - a) * st.box[:2] + a * b[:2], st.box[2] + a * wrap(b[2] - st.box[2])]
+            st.seen_at = t
+        contact = self._contact_in.Eval(context)[0]
+        goals = {}
+        if st.done < 0.5:
+            if t > self._timeout:
+                st.done = 1.0
+            elif not st.started:
+                if t >= self._settle and st.box is not None:
+                    homes = self.homes(st.box)
+                    lift = {h: np.r_[hands[h][:2], HAND_Z[h]] for h in hands}
+                    st.steps = [Step(way={h: [lift[h], homes[h]] for h in hands},
+                                     speed={h: self._cruise for h in hands}, dwell=0.3, tag="start")]
+                    st.started, st.t_step = True, t
+            elif st.steps:
+                step = st.steps[0]
+                if step.contact is not None and st.contact != step.contact:
+                    st.contact = step.contact
+                reached = True
+                for h, way in step.way.items():
+                    while len(way) > 1 and np.linalg.norm(way[0] - hands[h]) < 0.01:
+                        way.pop(0)  # pass intermediate waypoints without stopping
+                    goals[h] = (way[0], step.speed[h])
+                    if np.linalg.norm(way[0] - hands[h]) > 0.003 or len(way) > 1:
+                        reached = False
+                if step.wait == "on" and contact < 0.5 or step.wait == "off" and contact >= 0.5:
+                    reached = False
+                if not reached:
+                    st.reached_at = -1.0
+                elif st.reached_at < 0:
+                    st.reached_at = t
+                elif t - st.reached_at >= step.dwell:
+                    st.steps.pop(0)
+                    st.reached_at = -1.0
+                    st.t_step = t
+                    if step.tag.endswith(":push"):
+                        st.pushes += 1
+            elif t - st.seen_at < TAG_FRESH and t - st.t_step > 0.6:  # look, then decide
+                if st.push is not None:
+                    self._learn(st, st.push_box, st.box)
+                    st.push = None
+                dist = seen_distance(self._shape, st.box, self._target)
+                kind, pushes = self.choose(st.box)
+                if dist < DONE_DISTANCE or kind == "done":
+                    if st.checking < 0:
+                        st.checking = t
+                    elif t - st.checking > 1.0:
+                        st.done = 1.0
+                else:
+                    st.checking = -1.0
+                    st.log.append((round(t, 2), kind, {h: (n, round(d, 4)) for h, (n, d, _) in pushes.items()},
+                                   np.round(st.box, 4).tolist(), round(dist, 3)))
+                    st.steps = self.plan(st, hands, kind, pushes)
+                    st.push = {h: (n, self.push_distance(d)) for h, (n, d, _) in pushes.items() if n != "back"}
+                    st.push_box = st.box.copy()
+                    st.t_step = t
+        # Velocities: toward each hand's goal, cruise then slow down, smooth accelerations.
+        a, f, p = self._wobble
+        for h in ("left_hand", "right_hand"):
+            v = np.zeros(3)
+            if h in goals:
+                g, vmax = goals[h]
+                e = g - hands[h]
+                d = np.linalg.norm(e)
+                v = e / max(d, 1e-9) * min(vmax, 1.5 * d)
+                v += a * np.sin(2 * np.pi * f * t + p) * min(1.0, d / 0.05)
+            st.v[h] = st.v[h] + np.clip(v - st.v[h], -0.8 * self._dt, 0.8 * self._dt)
+        state.get_mutable_abstract_state(self._s).set_value(st)
