@@ -4,7 +4,7 @@
 # x <= ~0.68 m alone, ~0.75 m with the right hand on the table): the box starts nearer than
 # the target (pushed away, turned and shifted); its bar's ends and back need the support.
 task: tbox
-simulation_duration: 150.0
+simulation_duration: 120.0
 directives:
 - add_model:
     name: floor
