@@ -331,7 +331,7 @@ class DatasetWriter:
             cols[name] = a.astype(ft["dtype"])
         for name in sorted(raw):
             if not np.all(np.isfinite(cols[name])):
-                bad = int(np.argwhere(~np.isfinite(cols[name].reshape(T, -1)).any(1))[0, 0])
+                bad = int(np.argmax((~np.isfinite(cols[name].reshape(T, -1))).any(1)))
                 raise UserError(f"column '{name}' holds NaN or inf (first at frame {bad}): "
                                 "policy signals must be finite")
             if name.endswith(".pose") or name.endswith(".pose_command"):

@@ -1,0 +1,187 @@
+"""Dataset writer and reader (policies/lerobot_dataset.py): LeRobot v3 layout, appends, errors."""
+import hashlib
+import json
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from common.errors import UserError
+from policies import features as F
+from policies.lerobot_dataset import DatasetWriter, LeRobotDataset
+from policies.synthetic import reach_episode
+
+EXTRA = {"robot.q": ((3,), ["a", "b", "c"], "float64"), "contact.force": ((1,), None)}
+
+
+def _episode(rng, mode=1, T_hold=0.5, extra=True):
+    ep = reach_episode(rng, mode=mode, wait_s=0.3, move_s=0.5, hold_s=T_hold)
+    if extra:
+        T = len(ep[F.pose_column("left_hand")])
+        ep["robot.q"] = rng.normal(size=(T, 3))
+        ep["contact.force"] = rng.normal(size=(T, 1))
+    return ep
+
+
+def _digest(root):
+    h = hashlib.sha256()
+    for p in sorted(root.rglob("*")):
+        if p.is_file() and p.name != ".lock":
+            h.update(p.relative_to(root).as_posix().encode())
+            h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+def test_write_read_round_trip_and_lerobot_layout(tmp_path):
+    rng = np.random.default_rng(0)
+    root = tmp_path / "ds"
+    w = DatasetWriter(root, task_name="reach", tag_ids=[0], extra_features=EXTRA)
+    eps = [_episode(rng, mode=m) for m in (1, -1, 1)]
+    for i, ep in enumerate(eps):
+        assert w.add_episode(ep, scenario_yaml=f"seed: {i}\n", seed=100 + i) == i
+    ds = LeRobotDataset(root)
+    assert (ds.num_episodes, ds.task_name, ds.tag_ids, ds.fps) == (3, "reach", [0], 100)
+    T = len(eps[0]["timestamp"] if "timestamp" in eps[0] else eps[0][F.pose_column("left_hand")])
+    assert ds.num_frames == 3 * T
+    got = ds.episode(1)
+    for k, v in eps[1].items():
+        assert np.allclose(got[k], np.asarray(v).reshape(got[k].shape)), k
+    assert got["robot.q"].dtype == np.float64 and got["contact.force"].shape == (T,)
+    assert np.array_equal(got["index"], np.arange(T, 2 * T))
+    assert np.array_equal(got["episode_index"], np.full(T, 1))
+    assert np.allclose(got["timestamp"], np.arange(T) / 100)
+    assert np.allclose(got["observation.state"], F.encode_state(eps[1], tag_ids=[0]), atol=1e-6)
+    assert np.allclose(got["action"][:, 7:14], eps[1][F.pose_column("right_hand")])
+    meta = ds.episode_meta(2)
+    assert (meta["scenario_yaml"], meta["seed"], meta["length"]) == ("seed: 2\n", 102, T)
+    assert (meta["dataset_from_index"], meta["dataset_to_index"]) == (2 * T, 3 * T)
+
+    # LeRobot v3 files and keys
+    info = json.loads((root / "meta/info.json").read_text())
+    assert info["codebase_version"] == "v3.0" and info["robot_type"] == "talos"
+    assert (info["total_episodes"], info["total_frames"], info["total_tasks"]) == (3, 3 * T, 1)
+    assert info["data_path"] == "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+    for key in ("task_name", "tag_ids", "effectors", "schema_version", "chunks_size", "fps"):
+        assert key in info
+    table = pq.read_table(root / "data/chunk-000/file-001.parquet")
+    assert set(table.column_names) == set(info["features"])       # every column is described
+    for name, ft in info["features"].items():
+        assert set(ft) == {"dtype", "shape", "names"}
+        typ = table.schema.field(name).type
+        assert (ft["shape"] == [1]) == (not hasattr(typ, "list_size")), name
+        if ft["shape"] != [1]:
+            assert typ.list_size == ft["shape"][0]
+    assert info["features"]["observation.state"]["names"] == F.state_names([0])
+    ep_table = pq.read_table(root / "meta/episodes/chunk-000/file-000.parquet")
+    for col in ("episode_index", "length", "tasks", "dataset_from_index", "dataset_to_index",
+                "data/chunk_index", "data/file_index", "scenario_yaml", "seed"):
+        assert col in ep_table.column_names
+    tasks = pq.read_table(root / "meta/tasks.parquet")
+    assert tasks.to_pydict() == {"task_index": [0], "task": ["reach"]}
+    assert json.loads(tasks.schema.metadata[b"pandas"])["index_columns"] == ["task"]
+    stats = json.loads((root / "meta/stats.json").read_text())
+    all_tau = np.concatenate([e[F.tau_column("right_hand")] for e in eps])
+    st = stats[F.tau_column("right_hand")]
+    assert st["count"] == [3 * T]
+    assert st["mean"][0] == pytest.approx(all_tau.mean(), rel=1e-5)
+    assert st["std"][0] == pytest.approx(all_tau.std(), rel=1e-4)
+    assert st["max"][0] == pytest.approx(all_tau.max())
+    assert len(stats["observation.state"]["mean"]) == 30
+    # no temporary files are left behind
+    assert not [p for p in root.rglob("*.tmp*")]
+
+
+def test_append_with_another_task_or_schema_fails_and_writes_nothing(tmp_path):
+    rng = np.random.default_rng(1)
+    root = tmp_path / "ds"
+    DatasetWriter(root, task_name="reach", tag_ids=[0], extra_features=EXTRA).add_episode(
+        _episode(rng), scenario_yaml="a: 1\n", seed=0)
+    before = _digest(root)
+    for kwargs, match in [({"task_name": "tbox", "tag_ids": [0], "extra_features": EXTRA}, "task_name"),
+                          ({"task_name": "reach", "tag_ids": [0, 1], "extra_features": EXTRA}, "tag_ids"),
+                          ({"task_name": "reach", "tag_ids": [0]}, "robot.q"),
+                          ({"task_name": "reach", "tag_ids": [0],
+                            "extra_features": {**EXTRA, "robot.q": ((4,), None, "float64")}},
+                           "robot.q")]:
+        with pytest.raises(UserError, match=match):
+            DatasetWriter(root, **kwargs)
+        assert _digest(root) == before
+    # a writer opened before another process changed the schema is refused at append time
+    w = DatasetWriter(root, task_name="reach", tag_ids=[0], extra_features=EXTRA)
+    info = json.loads((root / "meta/info.json").read_text())
+    info["task_name"] = "dishwasher"
+    (root / "meta/info.json").write_text(json.dumps(info))
+    changed = _digest(root)
+    with pytest.raises(UserError, match="task_name"):
+        w.add_episode(_episode(rng), scenario_yaml="", seed=1)
+    assert _digest(root) == changed
+    # a directory with other files is not taken for a dataset
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("x")
+    with pytest.raises(UserError, match="not empty"):
+        DatasetWriter(tmp_path / "other", task_name="reach", tag_ids=[0])
+
+
+@pytest.mark.parametrize("break_it, match", [
+    (lambda ep: ep.pop(F.tag_tau_column(0)), "tag_0.tau"),
+    (lambda ep: ep.__setitem__("surprise", np.zeros(len(ep["robot.q"]))), "surprise"),
+    (lambda ep: ep[F.pose_column("right_hand")].__setitem__((5, 0), np.nan), "NaN"),
+    (lambda ep: ep.__setitem__(F.pose_column("left_hand"), ep[F.pose_column("left_hand")][:, :6]),
+     "left_hand.pose_command"),
+    (lambda ep: ep.__setitem__("robot.q", ep["robot.q"][:-1]), "lengths"),
+    (lambda ep: ep[F.contact_column("right_hand")].__setitem__(3, 0.5), "0/1"),
+    (lambda ep: ep[F.tag_pose_column(0)].__setitem__((2, slice(3, 7)), 0.0), "quaternion"),
+])
+def test_bad_episode_is_refused_and_earlier_episodes_stay_intact(tmp_path, break_it, match):
+    rng = np.random.default_rng(2)
+    root = tmp_path / "ds"
+    w = DatasetWriter(root, task_name="reach", tag_ids=[0], extra_features=EXTRA)
+    first = _episode(rng)
+    w.add_episode(first, scenario_yaml="", seed=0)
+    before = _digest(root)
+    bad = {k: np.array(v, copy=True) for k, v in _episode(rng, mode=-1).items()}
+    break_it(bad)
+    with pytest.raises(UserError, match=match):
+        w.add_episode(bad, scenario_yaml="", seed=1)
+    assert _digest(root) == before
+    ds = LeRobotDataset(root)
+    assert ds.num_episodes == 1
+    assert np.allclose(ds.episode(0)[F.pose_column("right_hand")], first[F.pose_column("right_hand")])
+    assert w.add_episode(_episode(rng), scenario_yaml="", seed=2) == 1     # still appendable
+
+
+def test_crash_leftovers_do_not_hide_or_corrupt_recorded_episodes(tmp_path):
+    rng = np.random.default_rng(3)
+    root = tmp_path / "ds"
+    w = DatasetWriter(root, task_name="reach", tag_ids=[0])
+    ep0 = _episode(rng, extra=False)
+    w.add_episode(ep0, scenario_yaml="", seed=0)
+    # a crash while writing episode 1: half a temporary file and an orphan data file
+    (root / "data/chunk-000/file-001.parquet.tmp999").write_bytes(b"PAR1 half")
+    (root / "data/chunk-000/file-001.parquet").write_bytes(b"garbage")
+    ds = LeRobotDataset(root)
+    assert ds.num_episodes == 1
+    assert np.allclose(ds.episode(0)[F.tau_column("right_hand")], ep0[F.tau_column("right_hand")])
+    ep1 = _episode(rng, mode=-1, extra=False)
+    assert DatasetWriter(root, task_name="reach", tag_ids=[0]).add_episode(
+        ep1, scenario_yaml="", seed=1) == 1
+    ds = LeRobotDataset(root)
+    assert ds.num_episodes == 2
+    assert np.allclose(ds.episode(1)[F.pose_column("right_hand")], ep1[F.pose_column("right_hand")])
+
+
+def test_reader_errors_name_the_dataset(tmp_path):
+    with pytest.raises(UserError, match="no such directory"):
+        LeRobotDataset(tmp_path / "missing")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(UserError, match="info.json"):
+        LeRobotDataset(tmp_path / "empty")
+    root = tmp_path / "ds"
+    DatasetWriter(root, task_name="reach", tag_ids=[0]).add_episode(
+        _episode(np.random.default_rng(4), extra=False), scenario_yaml="", seed=0)
+    with pytest.raises(UserError, match="episode 3"):
+        LeRobotDataset(root).episode(3)
+    info = json.loads((root / "meta/info.json").read_text())
+    (root / "meta/info.json").write_text(json.dumps({**info, "codebase_version": "v2.1"}))
+    with pytest.raises(UserError, match="v2.1"):
+        LeRobotDataset(root)
