@@ -229,7 +229,8 @@ class PushDemonstrator(LeafSystem):
             options = []
             for n in (f"bar_{side}", f"stem_{side}"):
                 p, u = SITES[self._shape][n]
-                torque = np.cross(np.array(p) - c, u)
+                q = np.array(p) - c
+                torque = q[0] * u[1] - q[1] * u[0]
                 options.append((n, torque))
             stem_helps = np.sign(options[1][1]) == np.sign(eyaw)
             if abs(eyaw) > np.radians(6.0) and stem_helps or abs(eyaw) > TOL_YAW and stem_helps and not self._prefer_bar:
@@ -316,8 +317,12 @@ class PushDemonstrator(LeafSystem):
             p, _ = SITES[self._shape][name]
             c1 = box_after[:2] + rot2(box_after[2]) @ np.array(p)
             moved = float((c1 - c0) @ u)
-            if d_cmd > 0.008 and moved > 0.003:
-                st.r_eff[hand] = float(np.clip(st.r_eff[hand] + 0.5 * (d_cmd - moved), 0.03, 0.075))
+            if d_cmd <= 0.008:
+                continue
+            if moved > 0.003:  # it moved less (or more) than pushed: the hand is bigger (smaller)
+                st.r_eff[hand] = float(np.clip(st.r_eff[hand] + 0.3 * (d_cmd - moved), 0.035, 0.075))
+            else:  # did not even touch it: reach deeper next time
+                st.r_eff[hand] = float(np.clip(st.r_eff[hand] - 0.012, 0.035, 0.075))
 
     # ------------------------------------------------------------------ the loop
     def _update(self, context, state):

@@ -1,0 +1,148 @@
+"""Scripted demonstrators: their decisions on hand-made inputs (no long simulation)."""
+import itertools
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from shapely.geometry import LineString
+
+from diagrams import metrics
+from diagrams.collect import DEMONSTRATED_TASKS, demonstrator_source, welded_pose
+from diagrams.scenario import load_scenario
+from systems.demonstrator_tbox import (BALL_RADIUS, SITES, SUPPORT_Z, TAG_IN_BOX, X_FAR, DemoState,
+                                       PushDemonstrator, box_error, box_from_tag, rot2, seen_distance)
+
+TARGET = np.array([0.58, 0.02, 0.0])
+HOME = {"left_hand": np.array([0.36, 0.30, 0.795]), "right_hand": np.array([0.36, -0.27, 0.808])}
+
+
+def _tag7(box):
+    x, y, yaw = box
+    p = np.array([x, y]) + rot2(yaw) @ TAG_IN_BOX
+    return np.r_[p, 0.851, np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
+
+
+def _demo(seed=3, shape="tbox", **kw):
+    return PushDemonstrator(tag_id=1, seed=seed, target_xy_yaw=TARGET, shape=shape, **kw)
+
+
+def _state(box, contact=0.0):
+    st = DemoState()
+    st.box = np.asarray(box, float)
+    st.contact = contact
+    return st
+
+
+def test_box_pose_from_the_tag_knows_the_tag_offset():
+    box = np.array([0.53, -0.04, 0.3])
+    assert np.allclose(box_from_tag(_tag7(box)), box, atol=1e-9)
+    e, eyaw = box_error(box, TARGET)
+    assert np.allclose(rot2(box[2]) @ e, TARGET[:2] - box[:2]) and eyaw == pytest.approx(-0.3)
+
+
+def test_target_and_tasks_come_from_the_scenario():
+    scenario = load_scenario(task="tbox")
+    X = welded_pose(scenario, "tbox_target::target")
+    assert np.allclose(X.translation()[:2], TARGET[:2])
+    assert {"tbox", "ubox"} <= set(DEMONSTRATED_TASKS)
+    for task in ("tbox", "ubox"):
+        assert callable(demonstrator_source(task, load_scenario(task=task), 0))
+
+
+def test_start_range_is_never_already_solved_and_stays_on_the_table():
+    scenario = load_scenario(task="tbox")
+    rnd = scenario.randomization[0].in_distribution
+    x0, y0 = 0.525, 0.02
+    for dx, dy, dyaw in itertools.product(*zip(rnd.min, rnd.max)):
+        box = np.array([x0 + dx, y0 + dy, np.radians(dyaw)])
+        assert seen_distance("tbox", box, TARGET) > 0.5
+        minx, miny, maxx, maxy = metrics.outline("tbox", *box).bounds
+        assert minx > 0.35 - 0.05 and maxx < 1.25 and abs(miny) < 0.7 and abs(maxy) < 0.7
+
+
+def test_choices_follow_the_seen_error():
+    d = _demo()
+    kind, pushes = d.choose(np.array([0.53, 0.08, 0.0]))  # too far to +y: left hand pushes it back
+    assert kind == "lateral" and list(pushes) == ["left_hand"] and pushes["left_hand"][0].endswith("_L")
+    kind, pushes = d.choose(np.array([0.53, -0.05, 0.0]))
+    assert kind == "lateral" and list(pushes) == ["right_hand"] and pushes["right_hand"][0].endswith("_R")
+    kind, pushes = d.choose(np.array([0.52, 0.02, 0.1]))  # behind and turned: both wings, left more
+    assert kind == "wings" and pushes["left_hand"][1] > pushes["right_hand"][1] > 0
+    kind, _ = d.choose(TARGET + [0.001, 0.001, 0.002])
+    assert kind == "done"
+
+
+def test_far_left_push_adds_the_support_and_a_right_push_removes_it():
+    d = _demo()
+    box = np.array([0.57, 0.05, 0.02])  # the bar's +y end lies beyond the unsupported reach
+    kind, pushes = d.choose(box)
+    assert kind == "lateral" and "left_hand" in pushes
+    steps = d.plan(_state(box), HOME, kind, pushes)
+    tags = [s.tag for s in steps]
+    assert tags[:3] == ["support:move", "support:descend", "support:enable"]
+    assert steps[1].way["right_hand"][-1][2] == pytest.approx(SUPPORT_Z)
+    assert SUPPORT_Z == pytest.approx(0.75 + BALL_RADIUS - 0.004)
+    assert steps[2].contact == 1.0 and steps[2].wait == "on"
+    assert max(w[0] for w in steps[-2].way["left_hand"]) > X_FAR
+    assert all("right_hand" not in s.way for s in steps[3:])  # the support stays put
+    # A right-hand push while supported: release first, then lift off the table.
+    box = np.array([0.55, -0.03, 0.0])
+    kind, pushes = d.choose(box)
+    assert "right_hand" in pushes
+    steps = d.plan(_state(box, contact=1.0), dict(HOME, right_hand=np.r_[0.46, -0.26, SUPPORT_Z]), kind, pushes)
+    assert steps[0].tag == "support:release" and steps[0].contact == 0.0 and steps[0].wait == "off"
+
+
+@pytest.mark.parametrize("shape", ["tbox", "ubox"])
+def test_routes_keep_the_hands_off_the_box(shape):
+    d = _demo(shape=shape)
+    rng = np.random.default_rng(0)
+    for _ in range(25):
+        box = np.r_[0.525 + rng.uniform(-0.03, 0.03), 0.02 + rng.uniform(-0.08, 0.08), np.radians(rng.uniform(-20, 20))]
+        poly = metrics.outline(shape, *box)
+        for name in SITES[shape]:
+            if name == "back":
+                continue
+            hand = "left_hand" if name.endswith("_L") else "right_hand"
+            r = 0.05
+            c, u = d.site_world(box, name)
+            stage = np.r_[c - u * (r + 0.05), 0.8]
+            pts = [HOME[hand]] + d.path(box, hand, HOME[hand], stage, r)
+            for p, q in zip(pts, pts[1:]):
+                assert LineString([p[:2], q[:2]]).distance(poly) > r - 0.012, (shape, name, box)
+
+
+def test_push_outcome_scores_the_best_overlap():
+    on = np.r_[TARGET[:2], 0.75, 1, 0, 0, 0]
+    off = np.r_[TARGET[:2] + [0.0, 0.4], 0.75, 1, 0, 0, 0]
+    frames = {"truth.box.pose": np.stack([off, on, off]), "truth.target.pose": np.stack([on] * 3)}
+    out = metrics.push_outcome(frames, "tbox")
+    assert out["success"] and out["best_distance"] < 1e-6 and out["final_distance"] > 0.9
+    frames["truth.box.pose"] = np.stack([off] * 3)
+    assert not metrics.push_outcome(frames, "tbox")["success"]
+
+
+def test_system_starts_still_and_ends_at_the_timeout():
+    d = _demo(timeout=0.5)
+    sim = Simulator(d)
+    ctx = sim.get_mutable_context()
+    d.GetInputPort("tag_1.pose").FixValue(ctx, _tag7([0.53, 0.0, 0.1]))
+    d.GetInputPort("tag_1.tau").FixValue(ctx, [0.03])
+    for h in HOME:
+        d.GetInputPort(f"{h}.pose_command").FixValue(ctx, np.r_[HOME[h], 1, 0, 0, 0])
+    d.GetInputPort("right_hand.contact_state").FixValue(ctx, [0.0])
+    sim.AdvanceTo(0.3)
+    for h in HOME:
+        v = d.GetOutputPort(f"{h}.velocity_command").Eval(ctx)
+        assert v.shape == (6,) and np.linalg.norm(v[3:]) < 0.3
+    assert d.GetOutputPort("right_hand.contact_request").Eval(ctx)[0] == 0.0
+    assert d.GetOutputPort("done").Eval(ctx)[0] == 0.0
+    sim.AdvanceTo(0.6)
+    assert d.GetOutputPort("done").Eval(ctx)[0] == 1.0
+
+
+def test_episodes_differ_by_seed():
+    a, b = _demo(seed=1), _demo(seed=2)
+    assert (a._cruise, a._push_speed, a._gain) != (b._cruise, b._push_speed, b._gain)
+    with pytest.raises(ValueError):
+        _demo(shape="cylinder")
