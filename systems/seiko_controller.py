@@ -7,8 +7,8 @@ SEIKO stiffness (robot_model.STIFFNESS). To realise the planned torques the comm
     tau_cmd   = clamp(tau_plan - sum_i J_i^T[joints] dλ_i, effort limits)
 
 dλ_i integrates the wrench error of each enabled contact, d/dt dλ_i = k_i (λ_plan - λ_meas)
-(measured from the plant's contact results through EffectorContactWrenches), clamped; it is
-reset to zero when the contact is released. Free hands get a "damping" admittance: past a
+(measured from the plant's contact results through EffectorContactWrenches), clamped; after
+a release it fades out (time constant release_fade) so the command does not step. Free hands get a "damping" admittance: past a
 deadband of 10 N of measured force the hand yields at 0.003 m/s per N (mapped to the arm
 joints by the damped pseudo-inverse of the hand Jacobian) and returns slowly when the force
 is gone. Jacobians are evaluated at the retargeted configuration on the robot-only plant.
@@ -42,6 +42,7 @@ class SeikoControllerParams:
     force_offset_limit_foot: float = 60.0  # N (Nm for torques) of dλ
     force_offset_limit_hand: float = 150.0  # N
     offset_limit: float = 0.5  # rad, |K^-1 tau_cmd|
+    release_fade: float = 1.0  # s, time constant of the force offset's fade after a release
     torque_limit_scale: float = 0.9  # tau_cmd clamp, fraction of the effort limit
     damping_deadband: float = 10.0  # N
     damping_gain: float = 0.003  # m/s per N past the deadband
@@ -100,7 +101,12 @@ class SeikoControllerCore:
                                                            np.zeros(3), self._W, self._W)
                 tau -= J.T[self.jv] @ dl[k]
             else:
-                dl[k] = 0.0
+                # released: the offset fades out (no step in the command at the release)
+                dl[k] *= max(0.0, 1.0 - dt / p.release_fade)
+                if np.any(dl[k] != 0.0):
+                    J = self.plant.CalcJacobianSpatialVelocity(self.ctx, JacobianWrtVariable.kV, self.frames[e],
+                                                               np.zeros(3), self._W, self._W)
+                    tau -= J.T[self.jv] @ dl[k]
             if e in HAND_EFFECTORS:
                 h = HAND_EFFECTORS.index(e)
                 if in_contact:

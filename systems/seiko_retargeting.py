@@ -28,7 +28,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
-from pydrake.solvers import ClarabelSolver, MathematicalProgram, OsqpSolver, SolverOptions
+from pydrake.solvers import ClarabelSolver, MathematicalProgram, OsqpSolver, SolutionResult, SolverOptions
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from systems.robot_model import CONTACT_EFFECTORS, EFFECTORS, HALF_SITTING, HAND_EFFECTORS, JOINTS
@@ -61,7 +61,7 @@ class SeikoParams:
     w_velocity: float = 1e-3  # per rad^2 of one tick's displacement
     w_torque: float = 1e-6  # per (Nm)^2, next-step joint torques
     w_wrench: float = 1e-4  # per N^2, next-step wrench toward its target
-    w_wrench_hand: float = 1e-2  # per N^2, an enabled hand's force toward its target
+    w_wrench_hand: float = 1e-4  # per N^2, an enabled hand's force toward its target (weak: the QP may trade it)
     w_wrench_disable: float = 1.0  # per N^2, the wrench of a contact being released
     w_momentum: float = 1e-4  # per m^2 of one tick's CoM displacement
     # --- inequalities ---
@@ -92,9 +92,11 @@ class SeikoParams:
     max_ang_acc: float = 3.0  # rad/s^2
     # --- solver ---
     fd_columns_per_tick: int = 3  # columns of d tau/dq refreshed per tick (25 in all)
+    wrench_scale: float = 40.0  # N: unit of the wrench-rate variables in the solver
     solver: str = "osqp"  # "osqp" or "clarabel"
     osqp_eps: float = 1e-4  # with polishing; bounded iterations keep the tick time bounded
-    osqp_max_iter: int = 400
+    osqp_max_iter: int = 1000
+    osqp_accept_primal_res: float = 1e-3  # an iteration-limited iterate below this is used
 
 
 @dc.dataclass
@@ -226,6 +228,7 @@ class SeikoRetargetingQP:
         self._w_post = np.array([self.p.w_posture_torso if j.startswith("torso") else self.p.w_posture
                                  for j in JOINTS])
         self.last_failure = None
+        self._x_prev = None  # last solution: OSQP's warm start when the size matches
         self.options = SolverOptions()
         if self.p.solver == "clarabel":
             self.solver = ClarabelSolver()
@@ -688,6 +691,14 @@ class SeikoRetargetingQP:
         for e, k, m in layout:
             r = self._rate(e) * dt
             lo[k:k + m], hi[k:k + m] = -r, r
+        # change of variables x = D y: wrench rates in units of wrench_scale N per tick,
+        # so both blocks have similar magnitudes (OSQP converges much faster)
+        D = np.ones(n)
+        D[nv:] = p.wrench_scale
+        H = H * D[:, None] * D[None, :]
+        g = g * D
+        A_all = A_all * D[None, :]
+        lo, hi = lo / D, hi / D
         prog = MathematicalProgram()
         x = prog.NewContinuousVariables(n, "x")
         prog.AddQuadraticCost(H, g, x, is_convex=True)
@@ -695,16 +706,26 @@ class SeikoRetargetingQP:
         prog.AddBoundingBoxConstraint(lo, hi, x)
         self._tau_pred = tau
         try:
-            res = self.solver.Solve(prog, None, self.options)
+            guess = self._x_prev if (self._x_prev is not None and self._x_prev.size == n) else None
+            res = self.solver.Solve(prog, guess, self.options)
         except RuntimeError as err:  # a malformed problem (e.g. crossed bounds) is a failure
             self.last_failure = str(err).splitlines()[0]
             return None
         if not res.is_success():
             self.last_failure = res.get_solution_result()
+            # OSQP out of iterations at a nearly feasible point: take the iterate (the
+            # residual is corrected on the next tick); anything else is a failure
+            accept = False
+            if self.p.solver == "osqp" and self.last_failure == SolutionResult.kIterationLimit:
+                d = res.get_solver_details()
+                accept = d.primal_res < self.p.osqp_accept_primal_res
+            if not accept:
+                return None
+        y = res.GetSolution(x)
+        if not np.all(np.isfinite(y)):
             return None
-        sol = res.GetSolution(x)
-        if not np.all(np.isfinite(sol)):
-            return None
+        self._x_prev = y
+        sol = D * y
         self._tau_pred = tau + T @ sol
         return sol
 
