@@ -192,6 +192,7 @@ def sweep(placements: int, seed: int = 0, progress: bool = True) -> dict:
         "rot_err_deg_median": round(float(np.median(rot_err)), 3) if len(rot_err) else None,
         "rot_err_deg_p90": round(float(np.percentile(rot_err, 90)), 3) if len(rot_err) else None,
         "ms_per_frame": round(float(np.median(frame_ms)), 2),
+        "ms_per_frame_p10": round(float(np.percentile(frame_ms, 10)), 2),
         "render_ms": round(float(np.median(render_ms)), 2),
         "detect_ms": round(float(np.median(detect_ms)), 2),
         "cpu_ms_per_frame": round(float(np.median(cpu_ms)), 2),
