@@ -100,7 +100,7 @@ def bench_seiko(seed: int = 0, verbose: bool = True) -> dict:
     say = (lambda *a: print(*a, file=sys.stderr, flush=True)) if verbose else (lambda *a: None)
     top = run.plant.GetFrameByName("left_top").CalcPoseInWorld(run.pc).translation()
     lh0 = run.start["left_hand"][:3]
-    reach_pose = lh0 + np.array([0.0, -0.1, -0.45])  # forward and down: the torso must lean
+    reach_pose = lh0 + np.array([0.0, -0.1, -0.3])  # forward and down: the torso must lean
     run.command("left_hand", reach_pose)
     run.advance(2.0)
     x_double = run.push_forward(reach_pose)
@@ -114,7 +114,7 @@ def bench_seiko(seed: int = 0, verbose: bool = True) -> dict:
     run.advance(1.5)
     run.command("right_hand", np.r_[contact_xy, top[2] + BALL_RADIUS + 0.04])
     run.advance(2.5)
-    run.command("right_hand", np.r_[contact_xy, top[2] + BALL_RADIUS])
+    run.command("right_hand", np.r_[contact_xy, top[2] + BALL_RADIUS - 0.001])  # pressed 1 mm
     run.advance(1.5)
     run.command("right_hand", contact=1.0)
     target = run.wb.retargeting.params.hand_force_target
@@ -130,7 +130,7 @@ def bench_seiko(seed: int = 0, verbose: bool = True) -> dict:
     x_support = run.push_forward(reach_pose)
     say(f"supported: left hand x = {x_support:.3f}")
     run.command("left_hand", reach_pose)
-    run.advance(3.0)
+    run.advance(5.0)
     # release
     t_dis = run.ctx.get_time()
     run.command("right_hand", contact=0.0)

@@ -8,10 +8,12 @@ SEIKO stiffness (robot_model.STIFFNESS). To realise the planned torques the comm
 
 dλ_i integrates the wrench error of each enabled contact, d/dt dλ_i = k_i (λ_plan - λ_meas)
 (measured from the plant's contact results through EffectorContactWrenches), clamped; after
-a release it fades out (time constant release_fade) so the command does not step. Free hands get a "damping" admittance: past a
-deadband of 10 N of measured force the hand yields at 0.003 m/s per N (mapped to the arm
-joints by the damped pseudo-inverse of the hand Jacobian) and returns slowly when the force
-is gone. Jacobians are evaluated at the retargeted configuration on the robot-only plant.
+a release it fades out (time constant release_fade) so the command does not step. Only
+the normal force of a hand and the CoP torques and normal-force split of the feet are
+regulated (tangential forces are internal forces). Free hands get a "damping" admittance:
+past a deadband of 10 N of measured force the hand yields at 0.003 m/s per N (mapped to the
+arm joints by the damped pseudo-inverse of the hand Jacobian) and returns when the force is
+gone. Jacobians are evaluated at the retargeted configuration on the robot-only plant.
 """
 from __future__ import annotations
 
@@ -21,7 +23,7 @@ import time
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import LeafSystem
 
 from systems.robot_model import EFFECTORS, HAND_EFFECTORS, JOINTS, STIFFNESS
 

@@ -29,7 +29,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, OsqpSolver, SolutionResult, SolverOptions
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import LeafSystem
 
 from systems.robot_model import CONTACT_EFFECTORS, EFFECTORS, HALF_SITTING, HAND_EFFECTORS, JOINTS
 from systems.seiko_math import (R_to_quat_wxyz, clamp_norm, cross, exp_so3, log_so3, pose_error,
@@ -58,11 +58,12 @@ class SeikoParams:
     w_posture: float = 0.05  # per rad^2, toward the reset posture (legs, arms)
     w_posture_torso: float = 2.0  # per rad^2, torso joints (turn and lean the torso last)
     posture_clamp: float = math.radians(10.0)
+    w_base_rot: float = 1.0  # per rad^2, pelvis orientation toward the reset (upright) one
     w_velocity: float = 1e-3  # per rad^2 of one tick's displacement
     w_torque: float = 1e-6  # per (Nm)^2, next-step joint torques
     w_wrench: float = 1e-4  # per N^2, next-step wrench toward its target
     w_wrench_hand: float = 1e-4  # per N^2, an enabled hand's force toward its target (weak: the QP may trade it)
-    w_wrench_disable: float = 1.0  # per N^2, the wrench of a contact being released
+    w_wrench_disable: float = 1e-2  # per N^2, the wrench of a contact being released
     w_momentum: float = 1e-4  # per m^2 of one tick's CoM displacement
     # --- inequalities ---
     joint_limit_margin: float = math.radians(3.0)
@@ -229,6 +230,7 @@ class SeikoRetargetingQP:
                                  for j in JOINTS])
         self.last_failure = None
         self._x_prev = None  # last solution: OSQP's warm start when the size matches
+        self._R_base_reset = np.eye(3)
         self.options = SolverOptions()
         if self.p.solver == "clarabel":
             self.solver = ClarabelSolver()
@@ -286,6 +288,9 @@ class SeikoRetargetingQP:
         """State at the robot positions q, the given effectors in contact (frozen where they
         are), wrenches from a one-off QP (equilibrium + contact constraints, least norm)."""
         kin = self.kinematics(q)
+        R0 = quat_wxyz_to_R(np.asarray(q[:4], float))
+        yaw = math.atan2(R0[1, 0], R0[0, 0])
+        self._R_base_reset = exp_so3(np.array([0.0, 0.0, yaw]))  # upright, initial heading
         effs, filters, last = {}, {}, {}
         for e in EFFECTORS:
             p, R = kin["X"][e]
@@ -585,6 +590,10 @@ class SeikoRetargetingQP:
         post = np.clip(self.q_reset - qj, -p.posture_clamp, p.posture_clamp)
         H[self.jv, self.jv] += self._w_post
         g[self.jv] -= self._w_post * post
+        # pelvis kept upright (toward the reset orientation): bend at the torso and hips
+        e_base = clamp_norm(log_so3(self._R_base_reset @ quat_wxyz_to_R(s.q[:4]).T), p.posture_clamp)
+        H[0:3, 0:3] += p.w_base_rot * np.eye(3)
+        g[0:3] -= p.w_base_rot * e_base
         H[np.arange(nv), np.arange(nv)] += p.w_velocity
         add(p.w_momentum, vs, kin["Jcom"], np.zeros(3))
         # torques: tau' = tau + T x, T = -(J_i^T)[joints] on each dλ_i
