@@ -56,9 +56,15 @@ SITES = {
 }
 CENTROID = {"tbox": np.array([0.0065, 0.0]), "ubox": np.array([0.02, 0.0])}
 WING_HALF_SPAN = {"tbox": 0.10, "ubox": 0.11}
-HAND_Z = {"left_hand": 0.795, "right_hand": TABLE_Z + BALL_RADIUS + 0.008}
-# Initial contact offsets: hand size plus SEIKO's lag behind the command when pushing (~1 cm).
-HAND_RADIUS = {"left_hand": 0.05, "right_hand": BALL_RADIUS + 0.01}
+# Push heights of the commands; the real hands ride 1-3 cm higher (measured), and the box
+# top is at 0.85 m: keep them low so the sides, never the top, are touched.
+HAND_Z = {"left_hand": 0.785, "right_hand": TABLE_Z + BALL_RADIUS + 0.0}
+# Initial contact offsets (command to the touched side): the hand's size less how far the real
+# hand stays behind its command when pushing (measured ~3 cm), then learnt push after push.
+HAND_RADIUS = {"left_hand": 0.02, "right_hand": BALL_RADIUS - 0.025}
+R_EFF_RANGE = (0.0, 0.06)
+PUSH_MARGIN = 0.03  # m the push aims past its planned distance
+STOP_EARLY = 0.002  # m: a push stops this much before the planned box motion (the hand lags)
 CLEARANCE = 0.05  # m between a hand and the box side before a push
 X_FAR = 0.62  # m: the left hand needs the right-hand support beyond this
 REACH_X = {"left_hand": (0.66, 0.745), "right_hand": (0.66, 0.66)}  # (unsupported, supported)
@@ -124,6 +130,7 @@ class DemoState:
     r_eff: dict = dc.field(default_factory=lambda: dict(HAND_RADIUS))
     push: dict | None = None  # the push being made: hand -> (site name, planned distance)
     push_box: np.ndarray | None = None  # the box seen before that push
+    post: dict = dc.field(default_factory=dict)  # hand -> where it backs off to after its push
     pushes: int = 0
     started: bool = False
     checking: float = -1.0  # time the final check began
@@ -252,7 +259,7 @@ class PushDemonstrator(LeafSystem):
 
     def push_distance(self, d: float) -> float:
         """What the operator actually pushes for a seen error d (hesitant: under-pushes)."""
-        return float(np.clip(self._gain * d if d > 0.01 else d, -0.005, 0.07))
+        return float(np.clip(self._gain * d, -0.005, 0.07))
 
     def plan(self, st: DemoState, hands_now: dict, kind: str, pushes: dict) -> list:
         box = st.box
@@ -264,10 +271,11 @@ class PushDemonstrator(LeafSystem):
             r = st.r_eff[hand]
             z = HAND_Z[hand]
             stage[hand] = np.r_[c - u * (r + CLEARANCE), z]
-            g = np.r_[c - u * r + u * self.push_distance(d), z]
+            # Aim past the planned distance: the push stops when the box has moved that much.
+            g = np.r_[c - u * r + u * (self.push_distance(d) + PUSH_MARGIN), z]
             g[0] = min(g[0], REACH_X[hand][1 if hand == "left_hand" else 0])
             goal[hand] = g
-            post[hand] = g - np.r_[u, 0.0] * (CLEARANCE + 0.015)
+            post[hand] = np.r_[c - u * (r + CLEARANCE), z]
         far = "left_hand" in pushes and max(goal["left_hand"][0], stage["left_hand"][0]) > X_FAR
         if "right_hand" in pushes and st.contact > 0.5:
             steps += self.support_off(box, hands_now["right_hand"])
@@ -287,7 +295,10 @@ class PushDemonstrator(LeafSystem):
                 continue
             speed[h] = self._cruise
         steps.append(Step(way=way, speed=speed, dwell=0.2, tag=f"{kind}:approach"))
-        steps.append(Step(way={h: [goal[h]] for h in pushes}, speed={h: self._push_speed for h in pushes},
+        st.post = post
+        slow = seen_distance(self._shape, box, self._target) < 0.45  # fine adjustments: slower
+        v_push = self._push_speed * (0.5 if slow else 1.0)
+        steps.append(Step(way={h: [goal[h]] for h in pushes}, speed={h: v_push for h in pushes},
                           dwell=0.8, tag=f"{kind}:push"))
         steps.append(Step(way={h: [post[h]] for h in pushes}, speed={h: self._cruise for h in pushes},
                           dwell=self._pause, tag=f"{kind}:retreat"))
@@ -310,6 +321,13 @@ class PushDemonstrator(LeafSystem):
                 Step(way={"right_hand": [up] + self.path(box, "right_hand", up, home, BALL_RADIUS)},
                      speed={"right_hand": self._cruise}, tag="support:lift")]
 
+    def _site_progress(self, st: DemoState, hand: str, name: str) -> float:
+        """How far the box side pushed by `hand` has moved along the push since it began."""
+        c0, u = self.site_world(st.push_box, name)
+        p, _ = SITES[self._shape][name]
+        c1 = st.box[:2] + rot2(st.box[2]) @ np.array(p)
+        return float((c1 - c0) @ u)
+
     def _learn(self, st: DemoState, box_before, box_after) -> None:
         """How far did each push site move along its push? Adjust that hand's offset."""
         for hand, (name, d_cmd) in st.push.items():
@@ -319,10 +337,8 @@ class PushDemonstrator(LeafSystem):
             moved = float((c1 - c0) @ u)
             if d_cmd <= 0.008:
                 continue
-            if moved > 0.003:  # it moved less (or more) than pushed: the hand is bigger (smaller)
-                st.r_eff[hand] = float(np.clip(st.r_eff[hand] + 0.3 * (d_cmd - moved), 0.035, 0.075))
-            else:  # did not even touch it: reach deeper next time
-                st.r_eff[hand] = float(np.clip(st.r_eff[hand] - 0.012, 0.035, 0.075))
+            if moved < 0.5 * d_cmd:  # the hand hardly reached the side: it is farther back than thought
+                st.r_eff[hand] = float(np.clip(st.r_eff[hand] - 0.01, *R_EFF_RANGE))
 
     # ------------------------------------------------------------------ the loop
     def _update(self, context, state):
@@ -353,6 +369,11 @@ class PushDemonstrator(LeafSystem):
                 step = st.steps[0]
                 if step.contact is not None and st.contact != step.contact:
                     st.contact = step.contact
+                if step.tag.endswith(":push") and st.push and t - st.seen_at < TAG_FRESH:
+                    for h, (name, d_cmd) in st.push.items():
+                        if h in step.way and h in st.post and self._site_progress(st, h, name) >= d_cmd - STOP_EARLY:
+                            step.way[h] = [st.post[h]]  # far enough: back off at once
+                            step.speed[h] = self._cruise
                 reached = True
                 for h, way in step.way.items():
                     while len(way) > 1 and np.linalg.norm(way[0] - hands[h]) < 0.01:
