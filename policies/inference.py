@@ -171,7 +171,7 @@ class Policy:
         tag_ids = [int(t) for t in tag_ids]
         if len(tag_ids) != len(self.cfg.tag_ids):
             raise UserError(f"policy trained with {len(self.cfg.tag_ids)} tag(s) "
-                            f"{self.cfg.tag_ids}, the scenario has {len(tag_ids)} {tag_ids}: "
+                            f"{self.cfg.tag_ids}, the scenario has {len(tag_ids)} tag(s) {tag_ids}: "
                             f"its state would have {F.state_dim(len(tag_ids))} numbers, the "
                             f"network expects {self.state_dim}")
         if tag_ids != self.cfg.tag_ids:

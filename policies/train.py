@@ -10,13 +10,20 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 import time
+
 from collections.abc import Mapping
 from pathlib import Path
 
-import numpy as np
-import torch
+# OpenMP threads that spin while waiting make CPU training 10-30x slower as soon as anything
+# else runs on the cores (measured on the 2-core machine: 0.3 s → 10 s per step). Passive
+# waiting costs little when the cores are free. Only effective before torch is first imported.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
 from tqdm import tqdm
 
 from common.errors import UserError

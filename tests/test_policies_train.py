@@ -1,0 +1,220 @@
+"""Training end to end through run.py, checkpoints without pickle, resume, inference errors."""
+import json
+import warnings
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file
+
+import run
+from common.errors import UserError
+from policies import features as F
+from policies.inference import Policy
+from policies.synthetic import reach_episode, write_reach_dataset
+from policies.train import train
+
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning",
+                                        "ignore::torch.jit.TracerWarning")
+SMALL = {"down_dims": (8, 16, 16), "time_embed_dim": 16, "n_groups": 4}
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    """A tiny dataset in the recorder's layout, written by the project's writer."""
+    root = tmp_path_factory.mktemp("data") / "reach"
+    write_reach_dataset(root, episodes=2, wait_s=0.3, move_s=0.5, hold_s=0.2)
+    return root
+
+
+@pytest.fixture(scope="module")
+def flow_ckpt(dataset, tmp_path_factory):
+    out = tmp_path_factory.mktemp("ckpt") / "flow"
+    train(str(dataset), "flow", str(out), epochs=2, model_config=SMALL, progress=False)
+    return out
+
+
+def _state(tags=(0,)):
+    ep = reach_episode(np.random.default_rng(5), mode=1, tag_ids=tags)
+    return F.encode_state({k: v[0] for k, v in ep.items()}, tag_ids=list(tags))
+
+
+def test_run_py_train_end_to_end_then_predict(dataset, tmp_path, capsys):
+    out = tmp_path / "ckpt"
+    rc = run.main(["train", "--dataset", str(dataset), "--method", "ddpm", "--out", str(out),
+                   "--epochs", "2", "--batch-size", "64", "--json"])
+    cap = capsys.readouterr()
+    assert rc == 0
+    fig = json.loads(cap.out.strip().splitlines()[-1])
+    assert fig["epochs"] == 2 and fig["method"] == "ddpm" and np.isfinite(fig["final_loss"])
+    assert fig["params"] == 666_373 and fig["steps"] == 2 * int(np.ceil(fig["frames"] / 64))
+    assert "train ddpm" in cap.err                           # the progress bar
+    # checkpoint: safetensors + JSON only, nothing pickled
+    assert sorted(p.name for p in out.iterdir()) == ["config.json", "model.safetensors",
+                                                      "train_state.safetensors"]
+    for name in ("model.safetensors", "train_state.safetensors"):
+        assert not (out / name).read_bytes().startswith(b"\x80")      # pickle protocol
+        load_file(out / name)
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["method"] == "ddpm" and cfg["tag_ids"] == [0] and cfg["status"]["epochs_done"] == 2
+    weights = load_file(out / "model.safetensors")
+    assert {"normalizer.state_offset", "normalizer.action_scale"} <= set(weights)
+    policy = Policy.load(out, sampler="ddim:20", seed=0)
+    a = policy.predict(_state())
+    assert a.shape == (32, 13) and np.all(np.isfinite(a))
+    policy.sampler = "ddpm:100"
+    assert np.all(np.isfinite(policy.predict(_state())))
+
+
+def test_resume_continues_exactly_where_it_stopped(dataset, tmp_path):
+    kw = {"model_config": SMALL, "progress": False, "batch_size": 128}
+    train(str(dataset), "flow", str(tmp_path / "straight"), epochs=4, **kw)
+    first = train(str(dataset), "flow", str(tmp_path / "split"), epochs=4, stop_after_epochs=2, **kw)
+    assert first["epochs"] == 2
+    cfg = json.loads((tmp_path / "split" / "config.json").read_text())
+    assert cfg["status"]["epochs_done"] == 2
+    second = train(str(dataset), "flow", str(tmp_path / "split"), resume=True, progress=False)
+    assert second["epochs"] == 4 and second["steps"] == 4 * int(np.ceil(second["frames"] / 128))
+    a = load_file(tmp_path / "straight" / "model.safetensors")
+    b = load_file(tmp_path / "split" / "model.safetensors")
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    # a finished run resumed again trains nothing and changes nothing
+    again = train(str(dataset), "flow", str(tmp_path / "split"), resume=True, progress=False)
+    assert again["epochs"] == 4 and again["seconds"] == 0.0
+    assert torch.equal(load_file(tmp_path / "split" / "model.safetensors")["film.weight"],
+                       b["film.weight"])
+
+
+def test_training_bad_input_is_one_clear_line(dataset, flow_ckpt, tmp_path, capsys):
+    cases = [
+        (["--dataset", str(tmp_path / "nope"), "--method", "flow", "--out", str(tmp_path / "o")],
+         "no such directory"),
+        (["--dataset", str(dataset), "--method", "flow", "--out", str(flow_ckpt)], "--resume"),
+        (["--dataset", str(dataset), "--method", "flow", "--out", str(tmp_path / "fresh"),
+          "--resume"], "nothing|no train_state"),
+        (["--dataset", str(dataset), "--method", "ddpm", "--out", str(flow_ckpt), "--resume"],
+         "--method flow"),
+        (["--dataset", str(dataset), "--method", "flow", "--out", str(tmp_path / "o"),
+          "--epochs", "0"], "--epochs 0"),
+    ]
+    if not torch.cuda.is_available():
+        cases.append((["--dataset", str(dataset), "--method", "flow", "--out",
+                       str(tmp_path / "o"), "--device", "cuda"], "CUDA"))
+    for args, match in cases:
+        assert run.main(["train", *args]) == 2, args
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err[-1].startswith("error: ")
+        assert any(m in err[-1] for m in match.split("|")), err[-1]
+    assert not (tmp_path / "o").exists() and not (tmp_path / "fresh").exists()
+
+
+def test_resume_on_a_dataset_of_another_scenario_is_refused(flow_ckpt, tmp_path):
+    other = tmp_path / "three_tags"
+    write_reach_dataset(other, episodes=1, tag_ids=[0, 1, 2], wait_s=0.2, move_s=0.2, hold_s=0.1)
+    with pytest.raises(UserError, match=r"tags \[0\]"):
+        train(str(other), "flow", str(flow_ckpt), resume=True, progress=False)
+
+
+def test_inference_refuses_bad_states_and_mismatched_scenarios(flow_ckpt):
+    p = Policy.load(flow_ckpt, seed=0)
+    assert (p.method, p.sampler, p.tag_ids, p.state_dim) == ("flow", "flow:20", [0], 30)
+    s = _state()
+    for bad_value, where in ((np.nan, 4), (np.inf, 29)):
+        bad = s.copy()
+        bad[where] = bad_value
+        with pytest.raises(UserError, match="NaN or inf"):
+            p.predict(bad)
+    with pytest.raises(UserError, match="dimension 40"):
+        p.predict(_state(tags=(0, 1)))
+    with pytest.raises(UserError, match="3 tag"):
+        p.check_compatible([0, 1, 2])
+    with pytest.raises(UserError, match="order"):
+        p.check_compatible([4])
+    p.check_compatible([0], task_name="reach")
+    with pytest.raises(UserError, match="task"):
+        p.check_compatible([0], task_name="tbox")
+    for spec, match in (("ddim:20", "flow checkpoint"), ("flow:0", "1..1000"), ("flow:x", "flow:N"),
+                        ("supervised", "flow checkpoint"), ("euler:5", "expected")):
+        with pytest.raises(UserError, match=match):
+            p.sampler = spec
+    with pytest.raises(UserError, match="cuda|cpu"):
+        Policy.load(flow_ckpt, device="tpu")
+
+
+def test_predictions_are_seeded_and_jit_matches_eager(flow_ckpt):
+    s = _state()
+    a = Policy.load(flow_ckpt, seed=3).predict(s)
+    b = Policy.load(flow_ckpt, seed=3).predict(s)
+    c = Policy.load(flow_ckpt, seed=3, jit=False).predict(s)
+    assert np.array_equal(a, b)
+    assert np.allclose(a, c, atol=1e-4)
+    p = Policy.load(flow_ckpt, seed=4)
+    batch = p.predict_batch(np.stack([s, s, s]))
+    assert batch.shape == (3, 32, 13) and not np.allclose(batch[0], batch[1])   # stochastic
+    cmds = p.predict_commands(s)
+    assert cmds[F.pose_column("right_hand")].shape == (32, 7)
+
+
+def test_damaged_or_mismatched_checkpoints_are_refused(flow_ckpt, tmp_path):
+    import shutil
+
+    def copy(name):
+        d = tmp_path / name
+        shutil.copytree(flow_ckpt, d)
+        return d
+
+    with pytest.raises(UserError, match="no such directory"):
+        Policy.load(tmp_path / "missing")
+    d = copy("truncated")
+    data = (d / "model.safetensors").read_bytes()
+    (d / "model.safetensors").write_bytes(data[: len(data) // 2])
+    with pytest.raises(UserError, match="safetensors"):
+        Policy.load(d)
+    d = copy("nan")
+    from safetensors.torch import save_file
+    w = load_file(d / "model.safetensors")
+    w["film.weight"][0, 0] = float("nan")
+    save_file(w, d / "model.safetensors", metadata={"format": "talos-multisupport-policy/1"})
+    with pytest.raises(UserError, match="NaN"):
+        Policy.load(d)
+    d = copy("dims")                       # config says two tags, weights are for one
+    cfg = json.loads((d / "config.json").read_text())
+    cfg["tag_ids"], cfg["model"]["state_dim"] = [0, 1], 40
+    (d / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(UserError, match="do not match"):
+        Policy.load(d)
+    d = copy("method")
+    cfg = json.loads((d / "config.json").read_text())
+    cfg["method"] = "diffusion"
+    (d / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(UserError, match="method"):
+        Policy.load(d)
+
+
+def test_bench_policy_reports_the_issue_keys():
+    from policies.bench import bench_policy
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        fig = bench_policy(threads=1, runs=2, warmup=1)
+    for k in ("params", "flow20_ms_median", "ddpm100_ms_median", "ddim20_ms_median",
+              "supervised_ms_median"):
+        assert k in fig
+    assert abs(fig["params"] - 666_029) / 666_029 < 0.10
+    # ordering that holds on any machine: 100 network evaluations cost more than 20 or 1
+    assert fig["ddpm100_ms_median"] > fig["flow20_ms_median"] > fig["supervised_ms_median"]
+
+
+def test_policies_never_import_drake():
+    import subprocess
+    import sys
+
+    code = ("import sys, pkgutil, importlib, policies\n"
+            "for m in pkgutil.iter_modules(policies.__path__):\n"
+            "    importlib.import_module('policies.' + m.name)\n"
+            "import policies.lerobot_dataset\n"
+            "print('pydrake' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
