@@ -45,6 +45,8 @@ SITES = {
         "wing_L": ((0.03, 0.10), (1.0, 0.0)), "wing_R": ((0.03, -0.10), (1.0, 0.0)),
         "bar_L": ((0.07, 0.15), (0.0, -1.0)), "bar_R": ((0.07, -0.15), (0.0, 1.0)),
         "stem_L": ((-0.12, 0.04), (0.0, -1.0)), "stem_R": ((-0.12, -0.04), (0.0, 1.0)),
+        # On the stem next to the bar: nearly through the centroid, the push hardly turns the box.
+        "corner_L": ((-0.03, 0.04), (0.0, -1.0)), "corner_R": ((-0.03, -0.04), (0.0, 1.0)),
         "back": ((0.11, 0.0), (-1.0, 0.0)),
     },
     "ubox": {
@@ -66,13 +68,13 @@ R_EFF_RANGE = (0.0, 0.06)
 PUSH_MARGIN = 0.03  # m the push aims past its planned distance
 STOP_EARLY = 0.002  # m: a push stops this much before the planned box motion (the hand lags)
 CLEARANCE = 0.05  # m between a hand and the box side before a push
-X_FAR = 0.62  # m: the left hand needs the right-hand support beyond this
+X_FAR = 0.58  # m: the left hand pushes alone beyond this only with the right hand on the table
 REACH_X = {"left_hand": (0.66, 0.745), "right_hand": (0.66, 0.66)}  # (unsupported, supported)
 SUPPORT_Z = TABLE_Z + BALL_RADIUS - 0.004  # ball command 4 mm below the table top
 LIFT_Z = SUPPORT_Z + 0.06
 TOL_XY = 0.005  # m: errors below are left alone
 TOL_YAW = np.radians(1.2)
-DONE_DISTANCE = 0.2  # overlap distance seen on the tag that ends the episode
+DONE_DISTANCE = 0.25  # overlap distance seen on the tag that ends the episode
 TIMEOUT = 150.0  # s
 TAG_FRESH = 0.3  # s: a detection younger than this is "seen now"
 
@@ -228,7 +230,7 @@ class PushDemonstrator(LeafSystem):
     def choose(self, box) -> tuple[str, dict]:
         """The next primitive from the seen box: ("done"|"lateral"|"wings"|"back", pushes)."""
         e, eyaw = box_error(box, self._target)
-        if seen_distance(self._shape, box, self._target) < 0.5 * DONE_DISTANCE:
+        if seen_distance(self._shape, box, self._target) < 0.6 * DONE_DISTANCE:
             return "done", {}
         c = CENTROID[self._shape]
         if abs(e[1]) > max(TOL_XY, 0.4 * abs(e[0])) or (abs(e[1]) > TOL_XY and abs(e[0]) < 0.01):
@@ -239,21 +241,27 @@ class PushDemonstrator(LeafSystem):
                 q = np.array(p) - c
                 torque = q[0] * u[1] - q[1] * u[0]
                 options.append((n, torque))
-            stem_helps = np.sign(options[1][1]) == np.sign(eyaw)
-            if abs(eyaw) > np.radians(6.0) and stem_helps or abs(eyaw) > TOL_YAW and stem_helps and not self._prefer_bar:
-                name = options[1][0]  # the stem turns the box more
+            helps = [n for n, tq in options if np.sign(tq) == np.sign(eyaw)]
+            corner = f"corner_{side}"
+            if abs(eyaw) > np.radians(4.0) and helps:
+                name = helps[0]  # turn it on the way
+            elif corner in SITES[self._shape] and (abs(eyaw) < np.radians(2.5) or not self._prefer_bar):
+                name = corner
             else:
-                name = options[0][0]
+                name = helps[0] if helps else options[0][0]
             hand = "left_hand" if side == "L" else "right_hand"
             return "lateral", {hand: (name, abs(e[1]), 0.0)}
         if e[0] > -TOL_XY and (e[0] > TOL_XY or abs(eyaw) > TOL_YAW):
             w = WING_HALF_SPAN[self._shape]
             dl = e[0] - eyaw * w
             dr = e[0] + eyaw * w
-            return "wings", {"left_hand": ("wing_L", dl, 0.0), "right_hand": ("wing_R", dr, 0.0)}
+            pushes = {h: (n, d, 0.0) for h, n, d in (("left_hand", "wing_L", dl), ("right_hand", "wing_R", dr))
+                      if d > 0.003}
+            return "wings", pushes or {"left_hand": ("wing_L", max(dl, 0.003), 0.0)}
         if abs(eyaw) > TOL_YAW:  # too far already: turn it with one wing only
             w = WING_HALF_SPAN[self._shape]
-            return "wings", {"left_hand": ("wing_L", -eyaw * w, 0.0), "right_hand": ("wing_R", eyaw * w, 0.0)}
+            return "wings", ({"left_hand": ("wing_L", -eyaw * w, 0.0)} if eyaw < 0
+                             else {"right_hand": ("wing_R", eyaw * w, 0.0)})
         # Too far (the back of the bar is out of reach even with the support): as good as it gets.
         return "done", {}
 
@@ -280,7 +288,7 @@ class PushDemonstrator(LeafSystem):
         if "right_hand" in pushes and st.contact > 0.5:
             steps += self.support_off(box, hands_now["right_hand"])
             hands_now = dict(hands_now, right_hand=self.homes(box)["right_hand"])
-        elif far and st.contact < 0.5:
+        elif far and "right_hand" not in pushes and st.contact < 0.5:
             steps += self.support_on(box, hands_now["right_hand"])
             hands_now = dict(hands_now, right_hand=np.r_[self.support_point(box), SUPPORT_Z])
         way, speed = {}, {}
@@ -299,7 +307,7 @@ class PushDemonstrator(LeafSystem):
         slow = seen_distance(self._shape, box, self._target) < 0.45  # fine adjustments: slower
         v_push = self._push_speed * (0.5 if slow else 1.0)
         steps.append(Step(way={h: [goal[h]] for h in pushes}, speed={h: v_push for h in pushes},
-                          dwell=0.8, tag=f"{kind}:push"))
+                          dwell=0.3, tag=f"{kind}:push"))
         steps.append(Step(way={h: [post[h]] for h in pushes}, speed={h: self._cruise for h in pushes},
                           dwell=self._pause, tag=f"{kind}:retreat"))
         return steps

@@ -68,13 +68,19 @@ def test_choices_follow_the_seen_error():
     assert kind == "lateral" and list(pushes) == ["right_hand"] and pushes["right_hand"][0].endswith("_R")
     kind, pushes = d.choose(np.array([0.52, 0.02, 0.1]))  # behind and turned: both wings, left more
     assert kind == "wings" and pushes["left_hand"][1] > pushes["right_hand"][1] > 0
+    kind, pushes = d.choose(np.array([0.53, 0.08, 0.01]))  # to the side, hardly turned: next to the bar
+    assert kind == "lateral" and pushes["left_hand"][0] == "corner_L"
+    kind, pushes = d.choose(np.array([0.58, 0.02, -0.05]))  # in place but turned clockwise: right wing
+    assert kind == "wings" and list(pushes) == ["right_hand"]
+    kind, pushes = d.choose(np.array([0.58, 0.02, 0.05]))
+    assert kind == "wings" and list(pushes) == ["left_hand"]
     kind, _ = d.choose(TARGET + [0.001, 0.001, 0.002])
     assert kind == "done"
 
 
 def test_far_left_push_adds_the_support_and_a_right_push_removes_it():
     d = _demo()
-    box = np.array([0.57, 0.05, 0.02])  # the bar's +y end lies beyond the unsupported reach
+    box = np.array([0.575, 0.045, 0.08])  # push the bar's +y end: beyond the unsupported reach
     kind, pushes = d.choose(box)
     assert kind == "lateral" and "left_hand" in pushes
     steps = d.plan(_state(box), HOME, kind, pushes)
