@@ -8,8 +8,9 @@ Script (one simulation, seed 0, in-distribution platforms):
     enabled; the planned support force ramps to its target (10 N/s); the steady measured
     normal force is compared with the planned one;
  3. the left hand is pushed forward again: the supported reach; reach_gain_m = difference;
- 4. the contact is disabled: the force is driven to zero at the rate limit and released;
-    the measured normal force is sampled every 10 ms for the release step figure.
+ 4. the contact is disabled (and the hand command lifted 3 cm, which takes effect only at
+    the release): the force is driven to zero at the rate limit and released; the measured
+    normal force is sampled every 10 ms for the release step figure.
 """
 from __future__ import annotations
 
@@ -133,7 +134,8 @@ def bench_seiko(seed: int = 0, verbose: bool = True) -> dict:
     run.advance(5.0)
     # release
     t_dis = run.ctx.get_time()
-    run.command("right_hand", contact=0.0)
+    # disable and lift: the pose command is ignored until the release, then the hand rises
+    run.command("right_hand", np.r_[contact_xy, top[2] + BALL_RADIUS + 0.03], contact=0.0)
     t_rel = None
     for _ in range(400):
         run.advance(0.1)

@@ -42,7 +42,7 @@ class SeikoControllerParams:
     force_gain_foot: float = 2.0  # 1/s, integral gain of the wrench error of a foot
     force_gain_hand: float = 10.0  # 1/s, of the hand's force error
     force_offset_limit_foot: float = 60.0  # N (Nm for torques) of dλ
-    force_offset_limit_hand: float = 150.0  # N
+    force_offset_limit_hand: float = 300.0  # N
     offset_limit: float = 0.5  # rad, |K^-1 tau_cmd|
     release_fade: float = 1.0  # s, time constant of the force offset's fade after a release
     torque_limit_scale: float = 0.9  # tau_cmd clamp, fraction of the effort limit

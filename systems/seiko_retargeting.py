@@ -48,7 +48,7 @@ class SeikoParams:
 
     dt: float = 0.004  # s, one tick (the plant step in simulation; 0.002 on the robot)
     # --- costs (weighted least squares) ---
-    w_hand_pos: float = 10.0  # per m^2, free-hand position error
+    w_hand_pos: float = 200.0  # per m^2, free-hand position error (stiff: a released hand does not dip)
     w_hand_rot: float = 0.05  # per rad^2, free-hand orientation error (left hand: a tool)
     w_ball_rot: float = 1e-3  # per rad^2, orientation of the ball hand (a point effector)
     w_foot_pos: float = 1000.0  # per m^2 (feet only when not in contact: never in these tasks)
@@ -60,10 +60,11 @@ class SeikoParams:
     posture_clamp: float = math.radians(10.0)
     w_base_rot: float = 1.0  # per rad^2, pelvis orientation toward the reset (upright) one
     w_velocity: float = 1e-3  # per rad^2 of one tick's displacement
+    w_acceleration: float = 20.0  # per rad^2 of its change from the last tick (smooth transitions)
     w_torque: float = 1e-6  # per (Nm)^2, next-step joint torques
     w_wrench: float = 1e-4  # per N^2, next-step wrench toward its target
     w_wrench_hand: float = 1e-4  # per N^2, an enabled hand's force toward its target (weak: the QP may trade it)
-    w_wrench_disable: float = 1e-2  # per N^2, the wrench of a contact being released
+    w_wrench_disable: float = 1.0  # per N^2, the wrench of a contact being released
     w_momentum: float = 1e-4  # per m^2 of one tick's CoM displacement
     # --- inequalities ---
     joint_limit_margin: float = math.radians(3.0)
@@ -156,6 +157,7 @@ class SeikoState:
     tau: np.ndarray = dc.field(default_factory=lambda: np.zeros(len(JOINTS)))
     # d tau / d v (22 x 28), refreshed a few columns per tick by finite differences
     dtau: np.ndarray = dc.field(default_factory=lambda: np.zeros((len(JOINTS), 28)))
+    dv_prev: np.ndarray = dc.field(default_factory=lambda: np.zeros(28))  # last tick's dv
     time: float = 0.0
     ticks: int = 0
     qp_failures: int = 0
@@ -171,7 +173,8 @@ class SeikoState:
         return SeikoState(self.q.copy(), {k: v.copy() for k, v in self.effectors.items()},
                           {k: v.copy() for k, v in self.filters.items()},
                           {k: v.copy() for k, v in self.last_command.items()},
-                          dict(self.last_contact_command), self.tau.copy(), self.dtau.copy(), self.time, self.ticks,
+                          dict(self.last_contact_command), self.tau.copy(), self.dtau.copy(), self.dv_prev.copy(),
+                          self.time, self.ticks,
                           self.qp_failures, self.rejected_commands, self.last_ok,
                           self.last_rejected, self.command_clamped)
 
@@ -529,6 +532,7 @@ class SeikoRetargetingQP:
         # -- the QP
         x = self._solve(s, kin, wrench_measured)
         if x is None:
+            s.dv_prev = np.zeros(self.nv)
             s.qp_failures += 1
             s.last_ok = False
             if s.qp_failures <= 5 or s.qp_failures % 500 == 0:
@@ -543,6 +547,7 @@ class SeikoRetargetingQP:
 
     def _integrate(self, s: SeikoState, x: np.ndarray) -> None:
         dv = x[:self.nv]
+        s.dv_prev = dv.copy()
         q = s.q
         R = quat_wxyz_to_R(q[:4])
         R = exp_so3(dv[:3]) @ R
@@ -595,6 +600,9 @@ class SeikoRetargetingQP:
         H[0:3, 0:3] += p.w_base_rot * np.eye(3)
         g[0:3] -= p.w_base_rot * e_base
         H[np.arange(nv), np.arange(nv)] += p.w_velocity
+        # joint-space "acceleration": the displacement changes smoothly from tick to tick
+        H[np.arange(nv), np.arange(nv)] += p.w_acceleration
+        g[:nv] -= p.w_acceleration * s.dv_prev
         add(p.w_momentum, vs, kin["Jcom"], np.zeros(3))
         # torques: tau' = tau + T x, T = -(J_i^T)[joints] on each dλ_i
         tau = self.joint_torques(kin, effs)
@@ -617,7 +625,10 @@ class SeikoRetargetingQP:
             target = np.zeros(m)
             weight = p.w_wrench
             if st.phase == DISABLING:
+                # one rate-limited step toward zero per tick (no sudden urge to unload)
                 weight = p.w_wrench_disable
+                nrm = float(np.linalg.norm(w_cur))
+                target = w_cur * max(0.0, 1.0 - dt * self._rate(e) / nrm) if nrm > 0 else np.zeros(m)
             elif self.kind[e] == "point":
                 fn_target = p.hand_force_target
                 if wrench_measured is not None and e in wrench_measured:

@@ -26,7 +26,7 @@ def test_stand_and_enable_disable_on_platform(scenario):
     rh0 = run.start["right_hand"][:3]
     run.command("right_hand", [rh0[0], rh0[1], top[2] + 0.2]); run.advance(1.5)
     run.command("right_hand", np.r_[xy, top[2] + BALL_RADIUS + 0.04]); run.advance(2.5)
-    run.command("right_hand", np.r_[xy, top[2] + BALL_RADIUS]); run.advance(1.0)
+    run.command("right_hand", np.r_[xy, top[2] + BALL_RADIUS - 0.001]); run.advance(1.0)
     run.command("right_hand", contact=1.0)
     run.advance(0.1)
     state_port = run.wb.retargeting.GetOutputPort("right_hand.contact_state")
@@ -37,7 +37,7 @@ def test_stand_and_enable_disable_on_platform(scenario):
     assert f_plan == pytest.approx(30.0, abs=1.0)
     assert f_meas == pytest.approx(f_plan, rel=0.2)
     t_dis = run.ctx.get_time()
-    run.command("right_hand", contact=0.0)
+    run.command("right_hand", np.r_[xy, top[2] + BALL_RADIUS + 0.03], contact=0.0)  # lift at release
     run.advance(1.0)
     assert state_port.Eval(run.rc)[0] == 1.0  # still carrying load: waits
     assert run.seiko_state().effectors["right_hand"].wrench[5] < f_plan - 5.0
