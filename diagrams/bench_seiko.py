@@ -95,13 +95,14 @@ class SeikoRun:
         return float(np.mean(xs[-5:]))
 
 
-def bench_seiko(seed: int = 0, verbose: bool = True) -> dict:
+def bench_seiko(seed: int = 0, verbose: bool = True, reach_offset=(0.0, -0.1, -0.3),
+                retarget_params=None, controller_params=None) -> dict:
     scenario = load_scenario(task="reach")
-    run = SeikoRun(scenario, seed=seed)
+    run = SeikoRun(scenario, seed=seed, retarget_params=retarget_params, controller_params=controller_params)
     say = (lambda *a: print(*a, file=sys.stderr, flush=True)) if verbose else (lambda *a: None)
     top = run.plant.GetFrameByName("left_top").CalcPoseInWorld(run.pc).translation()
     lh0 = run.start["left_hand"][:3]
-    reach_pose = lh0 + np.array([0.0, -0.1, -0.3])  # forward and down: the torso must lean
+    reach_pose = lh0 + np.asarray(reach_offset, float)  # forward and down: the torso must lean
     run.command("left_hand", reach_pose)
     run.advance(2.0)
     x_double = run.push_forward(reach_pose)
@@ -147,6 +148,10 @@ def bench_seiko(seed: int = 0, verbose: bool = True) -> dict:
     window = t >= t_dis
     fz = meas[5, window]
     release_step = float(np.max(np.abs(np.diff(fz)))) if fz.size > 1 else float("nan")
+    if fz.size > 1:
+        i = int(np.argmax(np.abs(np.diff(fz))))
+        say(f"release: largest step {release_step:.1f} N at {t[window][i + 1] - t_dis:.2f} s after the "
+            f"request (released after {None if t_rel is None else round(t_rel - t_dis, 2)} s)")
     run.command("right_hand", np.r_[contact_xy, top[2] + 0.2])
     run.advance(1.5)
     ret_ms = np.array(run.wb.retargeting.timings_ms)
@@ -170,6 +175,7 @@ def bench_seiko(seed: int = 0, verbose: bool = True) -> dict:
         "qp_failures": int(s.qp_failures),
         "rejected_commands": int(s.rejected_commands),
         "fell": run.fell(),
+        "base_tilt_max_deg": round(float(metrics.base_tilt_deg(run.log("state")[1][0:4].T).max()), 1),
         "sim_time_s": round(sim_time, 2),
         "sim_real_time_factor": round(sim_time / run.wall, 3),
     }

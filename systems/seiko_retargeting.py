@@ -48,7 +48,10 @@ class SeikoParams:
 
     dt: float = 0.004  # s, one tick (the plant step in simulation; 0.002 on the robot)
     # --- costs (weighted least squares) ---
-    w_hand_pos: float = 200.0  # per m^2, free-hand position error (stiff: a released hand does not dip)
+    w_hand_pos: float = 10.0  # per m^2, free-hand position error
+    # a hand just released tracks stiffly for release_hold s (it must not dip into the surface)
+    w_hand_pos_released: float = 200.0
+    release_hold: float = 1.0
     w_hand_rot: float = 0.05  # per rad^2, free-hand orientation error (left hand: a tool)
     w_ball_rot: float = 1e-3  # per rad^2, orientation of the ball hand (a point effector)
     w_foot_pos: float = 1000.0  # per m^2 (feet only when not in contact: never in these tasks)
@@ -585,6 +588,8 @@ class SeikoRetargetingQP:
                 f = s.filters[e]
                 err = pose_error(f.p, f.R, pe, Re)
                 wr, wp = (p.w_ball_rot if self.kind[e] == "point" else p.w_hand_rot), p.w_hand_pos
+                if e in CONTACT_EFFECTORS and st.switch_time > 0.0 and s.time - st.switch_time < p.release_hold:
+                    wp = p.w_hand_pos_released
             else:
                 err = pose_error(st.p_contact, st.R_contact, pe, Re)
                 wr, wp = p.w_foot_rot, p.w_foot_pos
