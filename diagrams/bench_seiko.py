@@ -116,7 +116,7 @@ def bench_seiko(seed: int = 0, verbose: bool = True, reach_offset=(0.0, -0.1, -0
     run.advance(1.5)
     run.command("right_hand", np.r_[contact_xy, top[2] + BALL_RADIUS + 0.04])
     run.advance(2.5)
-    run.command("right_hand", np.r_[contact_xy, top[2] + BALL_RADIUS - 0.001])  # pressed 1 mm
+    run.command("right_hand", np.r_[contact_xy, top[2] + BALL_RADIUS])  # on the surface
     run.advance(1.5)
     run.command("right_hand", contact=1.0)
     target = run.wb.retargeting.params.hand_force_target
