@@ -66,6 +66,8 @@ HAND_Z = {"left_hand": 0.785, "right_hand": TABLE_Z + BALL_RADIUS + 0.0}
 HAND_RADIUS = {"left_hand": 0.02, "right_hand": BALL_RADIUS - 0.025}
 R_EFF_RANGE = (0.0, 0.06)
 PUSH_MARGIN = 0.03  # m the push aims past its planned distance
+MIN_PUSH = 0.006  # m: smaller pushes are lost in the hand's lag
+TURN_GAIN = 1.8
 STOP_EARLY = 0.002  # m: a push stops this much before the planned box motion (the hand lags)
 CLEARANCE = 0.05  # m between a hand and the box side before a push
 X_FAR = 0.58  # m: the left hand pushes alone beyond this only with the right hand on the table
@@ -74,7 +76,7 @@ SUPPORT_Z = TABLE_Z + BALL_RADIUS - 0.004  # ball command 4 mm below the table t
 LIFT_Z = SUPPORT_Z + 0.06
 TOL_XY = 0.005  # m: errors below are left alone
 TOL_YAW = np.radians(1.2)
-DONE_DISTANCE = 0.25  # overlap distance seen on the tag that ends the episode
+DONE_DISTANCE = 0.27  # overlap distance seen on the tag that ends the episode
 TIMEOUT = 150.0  # s
 TAG_FRESH = 0.3  # s: a detection younger than this is "seen now"
 
@@ -260,14 +262,14 @@ class PushDemonstrator(LeafSystem):
             return "wings", pushes or {"left_hand": ("wing_L", max(dl, 0.003), 0.0)}
         if abs(eyaw) > TOL_YAW:  # too far already: turn it with one wing only
             w = WING_HALF_SPAN[self._shape]
-            return "wings", ({"left_hand": ("wing_L", -eyaw * w, 0.0)} if eyaw < 0
-                             else {"right_hand": ("wing_R", eyaw * w, 0.0)})
+            d = TURN_GAIN * abs(eyaw) * w  # one wing alone also slides the box: push it more
+            return "wings", ({"left_hand": ("wing_L", d, 0.0)} if eyaw < 0 else {"right_hand": ("wing_R", d, 0.0)})
         # Too far (the back of the bar is out of reach even with the support): as good as it gets.
         return "done", {}
 
     def push_distance(self, d: float) -> float:
         """What the operator actually pushes for a seen error d (hesitant: under-pushes)."""
-        return float(np.clip(self._gain * d, -0.005, 0.07))
+        return float(np.clip(self._gain * d, MIN_PUSH, 0.07)) if d > 0.003 else float(d)
 
     def plan(self, st: DemoState, hands_now: dict, kind: str, pushes: dict) -> list:
         box = st.box
