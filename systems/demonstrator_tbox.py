@@ -6,17 +6,20 @@ knows the box's shape relative to its tag (as the operator who built it does) an
 target pose on the table (declared by the scenario), never the true box pose.
 
 It pushes in a loop of *push primitives*, each chosen from the box error seen on the tag:
- - a lateral push on a side of the bar or of the stem (left hand on the +y sides, right hand
-   on the -y sides), the site chosen so its turning effect also helps the yaw error;
+ - a lateral push on a side (left hand on the +y sides, right hand on the -y sides): next to
+   the bar, nearly through the centroid, when the box is hardly turned; at the bar's end or
+   the stem's end when it should turn too (whichever turns it the right way);
  - a two-hand push on the bar's near face (both wings), which moves the box away from the
-   robot and, by pushing one wing farther than the other, turns it;
- - a push from behind the bar (the far face) with the left hand when the box went too far.
-Whenever the left hand must reach beyond X_FAR it first puts the right hand on the table
+   robot and, pushing one wing farther than the other, turns it; one wing alone to turn it
+   in place.
+The back of the bar lies beyond Talos's reach even with the support, so an overshoot in x
+is left as it is (pushes aim slightly short for that reason).
+Whenever the left hand pushes alone beyond X_FAR it first puts the right hand on the table
 (contact request 1, waits for SEIKO's contact state) and removes it (request 0, waits for
-the release) before the right hand pushes again. Each primitive: route around the box at
-push height (never above it: touching the top is a failure), approach, push by the seen
-error, retreat, look again. The per-hand contact offset is re-estimated after each push
-from how far the box actually moved, like an operator getting a feel for the hand.
+the release) before the right hand pushes again. Each primitive: move around the box at
+push height (never above it: touching the top is a failure), approach, push while watching
+the tag and stop once the side has moved as far as wanted (the real hand lags its command
+by up to 3 cm, so a distance-only push overshoots), back off, look again.
 
 Each episode draws from its seed: cruise and push speeds, waiting times, the site when two
 would do, the push gain (a hesitant operator under-pushes and corrects: the recoveries),
