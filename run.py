@@ -54,8 +54,10 @@ def _cmd_replay(a):
 def _cmd_train(a):
     from policies.train import train
 
+    overrides = {"lr": a.lr} if a.lr is not None else None
     return train(dataset=a.dataset, method=a.method, out=a.out, epochs=a.epochs,
-                 device=a.device, resume=a.resume, seed=a.seed, batch_size=a.batch_size)
+                 device=a.device, resume=a.resume, seed=a.seed, batch_size=a.batch_size,
+                 train_config=overrides)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -109,6 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--out", required=True, metavar="CKPT", help="checkpoint directory")
     t.add_argument("--epochs", type=int, default=None)
     t.add_argument("--batch-size", type=int, default=None)
+    t.add_argument("--lr", type=float, default=None, help="peak learning rate (default 1e-4, the paper's)")
     t.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
     t.add_argument("--resume", action="store_true", help="continue from CKPT's last state")
     t.add_argument("--seed", type=int, default=0)

@@ -15,8 +15,8 @@ from systems.robot_model import BALL_RADIUS
 from systems.velocity_integrator import vector_to_pose
 
 # Platform geometry relative to the tag (models/scenes/reach_platforms.sdf): the tag lies
-# at (0.07, 0.07, 0) from the left platform's top centre; the right one is 0.35 m to -y.
-TAG_IN_LEFT_TOP = np.array([0.07, 0.07, 0.0])
+# at (0.06, 0.06, 0) from the left platform's top centre; the right one is 0.35 m to -y.
+TAG_IN_LEFT_TOP = np.array([0.06, 0.06, 0.0])
 RIGHT_IN_LEFT_TOP = np.array([0.0, -0.35, 0.0])
 APPROACH_HEIGHT = 0.10  # m above the surface before descending
 PRESS_DEPTH = 0.004  # m: the command goes slightly below the surface so the ball touches
