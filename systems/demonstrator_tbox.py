@@ -348,7 +348,7 @@ class PushDemonstrator(LeafSystem):
             p, _ = SITES[self._shape][name]
             c1 = box_after[:2] + rot2(box_after[2]) @ np.array(p)
             moved = float((c1 - c0) @ u)
-            if d_cmd <= 0.008:
+            if d_cmd <= 0.004:
                 continue
             if moved < 0.5 * d_cmd:  # the hand hardly reached the side: it is farther back than thought
                 st.r_eff[hand] = float(np.clip(st.r_eff[hand] - 0.01, *R_EFF_RANGE))

@@ -152,3 +152,20 @@ def test_episodes_differ_by_seed():
     assert (a._cruise, a._push_speed, a._gain) != (b._cruise, b._push_speed, b._gain)
     with pytest.raises(ValueError):
         _demo(shape="cylinder")
+
+
+def test_a_push_that_hardly_moved_the_box_reaches_deeper_next_time():
+    d = _demo()
+    box = np.array([0.5735, 0.0164, -0.0475])  # seen in a collect episode: right wing, right hand at its reach
+    kind, pushes = d.choose(box)
+    assert kind == "wings" and list(pushes) == ["right_hand"]
+    st = _state(box)
+    st.push = {h: (n, d.push_distance(dist)) for h, (n, dist, _) in pushes.items()}
+    r0 = st.r_eff["right_hand"]
+    d._learn(st, box, box + [0.0003, 0.0, 0.0])
+    assert st.r_eff["right_hand"] < r0
+    goal0 = d.plan(_state(box), HOME, kind, pushes)[1].way["right_hand"][0]
+    st2 = _state(box)
+    st2.r_eff = dict(st.r_eff)
+    goal1 = d.plan(st2, HOME, kind, pushes)[1].way["right_hand"][0]
+    assert goal1[0] > goal0[0]
