@@ -1,0 +1,48 @@
+"""The policy in the closed loop: a broken policy output cannot make the robot fall."""
+import numpy as np
+from pydrake.systems.analysis import Simulator
+
+from diagrams import metrics
+from diagrams.commanders import policy_commander
+from diagrams.loop import build_loop
+from diagrams.scenario import load_scenario
+from policies import features as F
+
+
+class BrokenPolicy:
+    """Bad input for the loop (not a stand-in for the policy): every other trajectory is
+    NaN, the others send the hands 5 m away, i.e. far outside the workspace."""
+
+    def __init__(self):
+        self.calls = 0
+
+    def check_compatible(self, tag_ids):
+        pass
+
+    def predict(self, state):
+        self.calls += 1
+        a = np.zeros((F.HORIZON, F.ACTION_DIM))
+        if self.calls % 2:
+            a[3:] = np.nan
+        else:
+            a[:, 0] = np.linspace(0, 5.0, F.HORIZON)
+            a[:, 12] = 1.0
+        return a
+
+
+def test_nan_or_out_of_workspace_policy_output_is_held_and_the_robot_stands():
+    scenario = load_scenario(task="reach")
+    policy = BrokenPolicy()
+    loop = build_loop(scenario, seed=3, add_commander=policy_commander(policy))
+    runner = loop.commands.systems["policy"]
+    sim = Simulator(loop.diagram)
+    sim.AdvanceTo(9.0)  # inferences at 0.5, 4.5 and 8.5 s
+    frames = loop.recorder.frames(sim.get_context())
+    assert policy.calls == 3
+    assert frames["policy.rejected_trajectories"][-1, 0] == 3
+    state = frames["robot.state"]
+    assert not metrics.fell(state[:, 4:7], state[:, 0:4])
+    cmd = frames["right_hand.pose_command"]
+    assert np.all(np.isfinite(cmd)) and np.allclose(cmd, cmd[0])  # the start command is held
+    assert np.all(frames["right_hand.contact_command"] == 0)
+    assert len(runner.inference_ms(runner.GetMyContextFromRoot(sim.get_context()))) == 3
