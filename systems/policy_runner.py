@@ -44,6 +44,7 @@ class PolicyRunner(LeafSystem):
         self._state = self.DeclareAbstractState(AbstractValue.Make(
             {"active": None, "pending": None, "ms": [], "next_id": 0}))
         self._job = None  # the background thread of real-time mode (not simulation state)
+        self._warm_up()
         self.DeclarePeriodicUnrestrictedUpdateEvent(period, first_inference, self._infer)
         self.DeclarePeriodicUnrestrictedUpdateEvent(tick, 0.0, self._activate)
         self.DeclareAbstractOutputPort(
@@ -54,6 +55,15 @@ class PolicyRunner(LeafSystem):
             "inference_ms", 1,
             lambda c, out: out.SetFromVector([(c.get_abstract_state(self._state).get_value()["ms"] or [0.0])[-1]]),
             prerequisites_of_calc={self.abstract_state_ticket(self._state)})
+
+    def _warm_up(self, runs: int = 2) -> None:
+        """Runs the network before the simulation starts, so the first inference of a trial
+        is timed like the others (the first calls trace and allocate)."""
+        pose = np.array([0.3, 0.0, 0.9, 1.0, 0.0, 0.0, 0.0])
+        signals = {name: (pose.copy() if port.size() == 7 else np.array([F.TAU_MAX if "tau" in name else 0.0]))
+                   for name, port in self._inputs.items()}
+        for _ in range(runs):
+            self._predict(signals, 0.0)
 
     def inference_ms(self, context) -> list:
         return list(context.get_abstract_state(self._state).get_value()["ms"])

@@ -35,10 +35,11 @@ def test_nan_or_out_of_workspace_policy_output_is_held_and_the_robot_stands():
     policy = BrokenPolicy()
     loop = build_loop(scenario, seed=3, add_commander=policy_commander(policy))
     runner = loop.commands.systems["policy"]
+    warm_up_calls = policy.calls  # the runner runs the network once or twice before starting
     sim = Simulator(loop.diagram)
     sim.AdvanceTo(9.0)  # inferences at 0.5, 4.5 and 8.5 s
     frames = loop.recorder.frames(sim.get_context())
-    assert policy.calls == 3
+    assert policy.calls - warm_up_calls == 3
     assert frames["policy.rejected_trajectories"][-1, 0] == 3
     state = frames["robot.state"]
     assert not metrics.fell(state[:, 4:7], state[:, 0:4])
