@@ -1,7 +1,8 @@
 # Non-prehensile U-box pushing (out of distribution for T-box policies): push the U-shaped box on the table to the fixed
 # target outline with both hands; the right hand may rest on the table to reach far.
+# Same placements as tbox.yaml (sized to the measured reach), so only the shape differs.
 task: ubox
-simulation_duration: 300.0
+simulation_duration: 120.0
 directives:
 - add_model:
     name: floor
@@ -24,17 +25,17 @@ directives:
     parent: table::table
     child: ubox_target::target
     X_PC:
-      translation: [-0.18, 0.05, 0.0]
+      translation: [-0.22, 0.02, 0.0]
 - add_model:
     name: ubox
     file: package://multisupport_models/scenes/ubox.sdf
     default_free_body_pose:
       ubox:
-        translation: [0.70, 0.05, 0.751]
+        translation: [0.525, 0.02, 0.751]
 randomization:
 - model: ubox
   # x, y (m) and yaw (deg) of the box on the table
-  in_distribution: {min: [-0.04, -0.15, -40.0], max: [0.10, 0.15, 40.0]}
+  in_distribution: {min: [-0.025, -0.08, -20.0], max: [0.025, 0.08, 20.0]}
 tags:
 - id: 2
   frame: ubox::tag_site
