@@ -7,17 +7,14 @@ The figures come from the recorded signals (diagrams/metrics.py), as for any oth
 """
 from __future__ import annotations
 
-import sys
-import time
-
 import numpy as np
 from pydrake.systems.analysis import Simulator
-from tqdm import tqdm
 
 from common.errors import UserError
 from diagrams import metrics
 from diagrams.commanders import policy_commander, shared_commander, velocity_commander
 from diagrams.loop import build_loop
+from diagrams.simulate import simulate_for
 from policies import stitching as S
 from systems.command_visualizer import CommandVisualizer
 from systems.meshcat_teleop import MeshcatTeleop
@@ -82,22 +79,8 @@ def run_closed_loop(*, scenario, mode: str, duration: float, seed: int, meshcat=
 
     loop = build_loop(scenario, seed=seed, add_commander=add_commander_with_view, meshcat=meshcat)
     simulator = Simulator(loop.diagram)
-    if realtime:
-        simulator.set_target_realtime_rate(realtime)
-    simulator.Initialize()
-    if record_html:
-        meshcat.StartRecording(set_visualizations_while_recording=True)
-    wall0 = time.perf_counter()
-    steps = max(1, int(np.ceil(duration / 0.1)))
-    for k in tqdm(range(1, steps + 1), desc=f"sim {scenario.task} {mode}", unit="×0.1s", file=sys.stderr,
-                  disable=not sys.stderr.isatty()):
-        simulator.AdvanceTo(min(duration, k * 0.1))
-    wall = time.perf_counter() - wall0
-    if record_html:
-        meshcat.StopRecording()
-        meshcat.PublishRecording()
-        with open(record_html, "w") as f:
-            f.write(meshcat.StaticHtml())
+    wall = simulate_for(simulator, duration, realtime=realtime, desc=f"sim {scenario.task} {mode}",
+                        meshcat=meshcat, record_html=record_html)
     root = simulator.get_context()
     frames = loop.recorder.frames(root)
     figures = {"task": scenario.task, "mode": mode, "seed": seed,

@@ -44,6 +44,29 @@ def holding_command(station_plant_, scenario) -> np.ndarray:
     return q + static_joint_torques(plant, context, frames, v_index) / STIFFNESS
 
 
+def simulate_for(simulator: Simulator, duration: float, *, realtime=None, desc="sim",
+                 meshcat=None, record_html=None, show=True) -> float:
+    """Advances `duration` simulated seconds with a progress bar; records a Meshcat replay to
+    `record_html` if asked. Returns the wall-clock seconds of the simulation itself."""
+    if realtime:
+        simulator.set_target_realtime_rate(realtime)
+    simulator.Initialize()
+    if record_html:
+        meshcat.StartRecording(set_visualizations_while_recording=show)
+    wall0 = time.perf_counter()
+    steps = max(1, int(np.ceil(duration / 0.1)))
+    for k in tqdm(range(1, steps + 1), desc=desc, unit="×0.1s", file=sys.stderr,
+                  disable=not sys.stderr.isatty()):
+        simulator.AdvanceTo(min(duration, k * 0.1))
+    wall = time.perf_counter() - wall0
+    if record_html:
+        meshcat.StopRecording()
+        meshcat.PublishRecording()
+        with open(record_html, "w") as f:
+            f.write(meshcat.StaticHtml())
+    return wall
+
+
 def build_stand(scenario, *, meshcat=None, seed=None):
     """Station + a posture hold: the stand mode, also the base of the other modes' tests."""
     builder = DiagramBuilder()
@@ -88,25 +111,9 @@ def run_sim(*, task: str, mode: str = "stand", duration: float | None = None, se
                                policy=policy, sampler=sampler, record_html=record_html)
     diagram, logs = build_stand(scenario, meshcat=mc, seed=seed)
     simulator = Simulator(diagram)
-    if realtime:
-        simulator.set_target_realtime_rate(realtime)
+    wall = simulate_for(simulator, duration, realtime=realtime, desc=f"sim {task}",
+                        meshcat=mc, record_html=record_html, show=meshcat)
     context = simulator.get_mutable_context()
-    simulator.Initialize()
-    if record_html:
-        mc.StartRecording(set_visualizations_while_recording=meshcat)
-
-    wall0 = time.perf_counter()
-    steps = max(1, int(np.ceil(duration / 0.1)))
-    for k in tqdm(range(1, steps + 1), desc=f"sim {task}", unit="×0.1s", file=sys.stderr,
-                  disable=not sys.stderr.isatty()):
-        simulator.AdvanceTo(min(duration, k * 0.1))
-    wall = time.perf_counter() - wall0
-
-    if record_html:
-        mc.StopRecording()
-        mc.PublishRecording()
-        with open(record_html, "w") as f:
-            f.write(mc.StaticHtml())
 
     station = diagram.GetSubsystemByName("station")
     plant = station_plant(station)
