@@ -15,7 +15,7 @@ use <mimic> on joints that we lock anyway. This script, run once (its output is 
 - adds collision primitives where contact matters (sole boxes, ball hand, left-hand box),
   with compliant hydroelastic properties, and PD position-control gains per actuator.
 
-Usage: pip install 'example-robot-data' trimesh && python tools/derive_talos.py
+Usage: pip install -e '.[derive]' && python tools/derive_talos.py
 """
 from __future__ import annotations
 
@@ -148,10 +148,18 @@ def find_talos_data() -> str:
     return hits[0]
 
 
+# Fraction of each visual mesh's triangles kept: the head camera renders on the CPU here, and
+# its time grows with the triangles in view (140k in talos_data → about 30k).
+DECIMATE_KEEP = 0.2
+DECIMATE_MIN_FACES = 1500
+
+
 def convert_mesh(src: str, scale: tuple, dst: str) -> None:
     import trimesh
 
     m = trimesh.load(src, force="mesh")
+    if len(m.faces) > DECIMATE_MIN_FACES:  # needs the fast-simplification package
+        m = m.simplify_quadric_decimation(percent=1.0 - DECIMATE_KEEP)
     m.apply_scale(scale)  # a negative scale mirrors; trimesh keeps faces outward
     if np.linalg.det(np.diag(scale)) < 0:
         m.invert()
