@@ -53,6 +53,11 @@ class DiffusionConfig:
     train_steps: int = 100        # DDPM steps (DESIGN §7)
     beta_schedule: str = "squaredcos_cap_v2"
     clip_sample: bool = True      # data are normalised to [-1, 1]
+    # network output: "sample" (the clean trajectory, Diffusion Policy's prediction_type
+    # "sample") or "epsilon" (the noise, DP's default). "sample" learns the multimodal
+    # structure far sooner: on the bimodal test set it keeps both modes after 500 steps
+    # where "epsilon" still mixes them within each trajectory after 4000.
+    prediction: str = "sample"
 
 
 @dataclass

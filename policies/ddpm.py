@@ -1,7 +1,8 @@
 """DDPM (Ho et al. 2020) with 100 training steps, and its DDPM and DDIM samplers.
 
 The network predicts the noise ε of z_t = √ᾱ_t a + √(1 − ᾱ_t) ε (squared-cosine schedule,
-as Diffusion Policy). Samplers on the same model (the scheduler is written here; the
+as Diffusion Policy), or, with DiffusionConfig.prediction = "sample", the clean trajectory a
+itself (Diffusion Policy's prediction_type "sample"). Samplers on the same model (the scheduler is written here; the
 formulas are those of diffusers' DDPMScheduler / DDIMScheduler with clip_sample and
 "leading" timestep spacing):
 
@@ -36,6 +37,10 @@ class DDPM:
     def __init__(self, cfg: RunConfig):
         self.train_steps = int(cfg.diffusion.train_steps)
         self.clip = bool(cfg.diffusion.clip_sample)
+        self.prediction = cfg.diffusion.prediction
+        if self.prediction not in ("epsilon", "sample"):
+            raise ValueError(f"diffusion prediction {self.prediction!r}: expected 'epsilon' "
+                             "or 'sample'")
         self.alphas_cumprod = np.cumprod(1.0 - make_betas(self.train_steps,
                                                           cfg.diffusion.beta_schedule))
         self._acp = {}      # per device, for training
@@ -50,7 +55,8 @@ class DDPM:
         eps = torch.randn(action.shape, generator=generator, device=dev)
         ab = self._acp[dev][t][:, None, None]
         z = ab.sqrt() * action + (1 - ab).sqrt() * eps
-        return F.mse_loss(model(z, t.float(), state), eps)
+        return F.mse_loss(model(z, t.float(), state), eps if self.prediction == "epsilon"
+                          else action)
 
     def timesteps(self, steps: int) -> list[int]:
         stride = self.train_steps // steps
@@ -63,7 +69,7 @@ class DDPM:
         ab = [float(acp[t]) for t in ts]
         ab_prev = [float(acp[p]) if p >= 0 else 1.0 for p in prev]
         cls = AncestralPlan if kind == "ddpm" else DDIMPlan
-        return cls(ts, ab, ab_prev, self.clip)
+        return cls(ts, ab, ab_prev, self.clip, self.prediction)
 
 
 class _Plan:
@@ -73,17 +79,27 @@ class _Plan:
     [-1, 1] is clipping y to ±√ᾱ, which saves an op per step.
     """
 
-    def __init__(self, ts, ab, ab_prev, clip):
+    def __init__(self, ts, ab, ab_prev, clip, prediction="epsilon"):
         self.steps = len(ts)
         self.net_times = torch.tensor(ts, dtype=torch.float32)
-        self.ts, self.clip = ts, clip
+        self.ts, self.clip, self.eps_pred = ts, clip, prediction == "epsilon"
         self.a = [math.sqrt(1 - x) for x in ab]          # ε coefficient in y
-        self.lim = [math.sqrt(x) for x in ab]            # clip bound of y
+        self.lim = [math.sqrt(x) for x in ab]            # √ᾱ: clip bound of y
         self._coefficients(ab, ab_prev)
 
-    def _y(self, z, eps, i):
-        y = torch.add(z, eps, alpha=-self.a[i])
+    def _y(self, z, out, i):
+        """y = √ᾱ x0 from the network output (ε, or x0 itself), clipped."""
+        if self.eps_pred:
+            y = torch.add(z, out, alpha=-self.a[i])
+        else:
+            y = out.mul(self.lim[i])
         return y.clamp_(-self.lim[i], self.lim[i]) if self.clip else y
+
+    def _eps(self, z, out, i):
+        """The noise the network implies (for DDIM): its output, or (z − √ᾱ x0)/√(1 − ᾱ)."""
+        if self.eps_pred:
+            return out
+        return torch.add(z, out, alpha=-self.lim[i]).mul_(1 / self.a[i])
 
 
 class AncestralPlan(_Plan):
@@ -109,14 +125,17 @@ class AncestralPlan(_Plan):
 
 class DDIMPlan(_Plan):
     def _coefficients(self, ab, ab_prev):
-        # z' = √ᾱ' x0 + √(1 − ᾱ') ε̂ with ε̂ = (z − y) / √(1 − ᾱ) the noise consistent with the
-        # (clipped) x0 = y / √ᾱ:  z' = k_z z + k_y y
-        self.k_z = [math.sqrt(1 - ap) / math.sqrt(1 - a) for a, ap in zip(ab, ab_prev)]
-        self.k_y = [math.sqrt(ap) / math.sqrt(a) - kz for a, ap, kz in zip(ab, ab_prev, self.k_z)]
+        # z' = √ᾱ' x0 + √(1 − ᾱ') ε with the clipped x0 = y / √ᾱ and the network's own ε (as
+        # diffusers' default; re-deriving ε from the clipped x0 would lock in the clipped
+        # early guesses, which are noise).
+        self.k_y = [math.sqrt(ap) / math.sqrt(a) for a, ap in zip(ab, ab_prev)]
+        self.k_eps = [math.sqrt(1 - ap) for ap in ab_prev]
 
     def run(self, trunk, film, shape, *, generator, device):
         z = torch.randn(shape, generator=generator, device=device)
         for i in range(self.steps):
-            y = self._y(z, trunk(z, film[i]), i)
-            z = torch.add(y.mul_(self.k_y[i]), z, alpha=self.k_z[i])
+            out = trunk(z, film[i])
+            eps = self._eps(z, out, i)
+            y = self._y(z, out, i)
+            z = torch.add(y.mul_(self.k_y[i]), eps, alpha=self.k_eps[i])
         return z

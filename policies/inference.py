@@ -113,6 +113,24 @@ class CpuTrunk(nn.Module):
         return self.final1(self.final0(x)).squeeze(2)
 
 
+class _Film:
+    """FiLM coefficients of sampler step i for the batch: cached timestep part + state part.
+
+    Summed for all steps at once for small batches (one op less per step); step by step for
+    large ones, where the (steps × batch × 1280) table would take hundreds of MB.
+    """
+
+    def __init__(self, time_part: torch.Tensor, state_part: torch.Tensor):
+        self.time_part, self.state_part = time_part, state_part
+        small = time_part.shape[0] * state_part.numel() <= 1 << 22
+        self.table = time_part + state_part[None] if small else None
+
+    def __getitem__(self, i: int) -> torch.Tensor:
+        if self.table is not None:
+            return self.table[i]
+        return self.time_part[i] + self.state_part
+
+
 class Policy:
     def __init__(self, cfg: RunConfig, model: ConditionalUnet1D, normalizer: Normalizer, *,
                  sampler: str | None = None, device: str = "cpu", seed: int | None = None,
@@ -220,7 +238,7 @@ class Policy:
         sn = self.normalizer.normalize_state(s)
         with torch.inference_mode():
             st = torch.from_numpy(sn).to(self.device)
-            film = self._time_part + self.model.film_state_part(st)[None]
+            film = _Film(self._time_part, self.model.film_state_part(st))
             z = self._plan.run(self._trunk(len(s)), film, (len(s), self.action_dim,
                                self.horizon), generator=self.generator, device=self.device)
             a = z.transpose(1, 2).to("cpu").numpy().astype(np.float64)

@@ -26,8 +26,13 @@ def _quat_z(yaw: np.ndarray) -> np.ndarray:
 
 def reach_episode(rng: np.random.Generator, *, mode: int, tag_ids: Sequence[int] = (0,),
                   wait_s: float = 1.0, move_s: float = 2.0, hold_s: float = 1.5,
-                  start_noise: float = 0.01) -> dict[str, np.ndarray]:
-    """One episode's columns (T, ...) at 100 Hz; mode +1 reaches +y, −1 reaches −y."""
+                  start_noise: float = 0.01, tau0: float = 20.0, tag_noise: float = 0.002
+                  ) -> dict[str, np.ndarray]:
+    """One episode's columns (T, ...) at 100 Hz; mode +1 reaches +y, −1 reaches −y.
+
+    tau0 is the right hand's τ at the start (20: no switch seen yet; a smaller value, as
+    after a recent contact release, lets τ tell the time during the wait).
+    """
     fps = F.FPS
     n_wait, n_move, n_hold = (int(round(s * fps)) for s in (wait_s, move_s, hold_s))
     T = n_wait + n_move + n_hold
@@ -40,14 +45,14 @@ def reach_episode(rng: np.random.Generator, *, mode: int, tag_ids: Sequence[int]
     right_pos = start + s[:, None] * (target - start)
     right = np.concatenate([right_pos, _quat_z(mode * MODE_YAW * s)], 1)
     left = np.tile(np.concatenate([LEFT_START, [1, 0, 0, 0]]), (T, 1))
-    # contact enabled 0.3 s after arrival; τ is clamped 20 at the start (no switch seen yet)
+    # contact enabled 0.3 s after arrival; τ counts from tau0 until then (clamped at 20)
     switch = n_wait + n_move + int(0.3 * fps)
     contact = (np.arange(T) >= switch).astype(np.float32)
-    tau = np.where(contact > 0, (np.arange(T) - switch) / fps, np.minimum(20.0, 20.0 + t))
+    tau = np.where(contact > 0, (np.arange(T) - switch) / fps, np.minimum(20.0, tau0 + t))
     cols = {F.pose_column("left_hand"): left, F.pose_column("right_hand"): right,
             F.contact_column("right_hand"): contact, F.tau_column("right_hand"): tau}
     for k, tid in enumerate(tag_ids):
-        pos = np.array([0.6, -0.25 + 0.3 * k, 0.8]) + rng.normal(0, 0.002, (T, 3))
+        pos = np.array([0.6, -0.25 + 0.3 * k, 0.8]) + rng.normal(0, tag_noise, (T, 3))
         cols[F.tag_pose_column(tid)] = np.concatenate([pos, _quat_z(np.full(T, 0.1 * k))], 1)
         cols[F.tag_tau_column(tid)] = (t % (1 / 30)).astype(np.float64)   # 30 Hz detections
     return {k: v.astype(np.float32) for k, v in cols.items()}

@@ -29,7 +29,7 @@ from tqdm import tqdm
 from common.errors import UserError
 from policies import checkpoint as ck
 from policies import features as F
-from policies.config import METHODS, ModelConfig, RunConfig, TrainConfig
+from policies.config import METHODS, DiffusionConfig, ModelConfig, RunConfig, TrainConfig
 from policies.data import TrainingSet
 from policies.lerobot_dataset import LeRobotDataset
 from policies.methods import make_method
@@ -120,11 +120,12 @@ def _load_train_state(out: Path, model, ema: EMA, opt, tgen: torch.Generator):
 
 
 def _new_config(ds: LeRobotDataset, method: str, *, epochs, batch_size, seed, model_config,
-                train_config, dataset) -> RunConfig:
+                train_config, diffusion_config, dataset) -> RunConfig:
     try:
         mcfg = ModelConfig(**{"state_dim": F.state_dim(len(ds.tag_ids)), **(model_config or {})})
         mcfg.down_dims = tuple(mcfg.down_dims)
         tcfg = TrainConfig(**(train_config or {}))
+        dcfg = DiffusionConfig(**(diffusion_config or {}))
     except TypeError as e:
         raise UserError(f"training configuration: {e}") from None
     if mcfg.state_dim != F.state_dim(len(ds.tag_ids)):
@@ -136,17 +137,18 @@ def _new_config(ds: LeRobotDataset, method: str, *, epochs, batch_size, seed, mo
         tcfg.batch_size = batch_size
     tcfg.seed = seed
     return RunConfig(method=method, task_name=ds.task_name, tag_ids=ds.tag_ids, model=mcfg,
-                     train=tcfg, dataset=str(Path(dataset).resolve()))
+                     train=tcfg, diffusion=dcfg, dataset=str(Path(dataset).resolve()))
 
 
 def train(dataset: str, method: str, out: str, epochs: int | None = None, device: str = "cpu",
           resume: bool = False, seed: int = 0, batch_size: int | None = None, *,
           model_config: Mapping | None = None, train_config: Mapping | None = None,
-          stop_after_epochs: int | None = None, progress: bool = True) -> dict:
+          diffusion_config: Mapping | None = None, stop_after_epochs: int | None = None,
+          progress: bool = True) -> dict:
     """Train (or resume) a policy; returns the run's figures.
 
-    model_config / train_config override ModelConfig / TrainConfig fields of a new run (e.g.
-    a small network for tests). stop_after_epochs ends this call after that many epochs
+    model_config / train_config / diffusion_config override ModelConfig / TrainConfig /
+    DiffusionConfig fields of a new run (e.g. a small network for tests). stop_after_epochs ends this call after that many epochs
     with a checkpoint, to continue later with resume=True.
     """
     if method not in METHODS:
@@ -180,7 +182,7 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
                             "continue it, or choose another directory")
         cfg = _new_config(ds, method, epochs=epochs, batch_size=batch_size, seed=seed,
                           model_config=model_config, train_config=train_config,
-                          dataset=dataset)
+                          diffusion_config=diffusion_config, dataset=dataset)
     tc = cfg.train
     data = TrainingSet(ds, horizon=cfg.model.horizon, stride=cfg.stride)
 
@@ -209,7 +211,6 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
     last_epoch = tc.epochs if stop_after_epochs is None else min(tc.epochs,
                                                                  epoch + stop_after_epochs)
     t0 = time.perf_counter()
-    history: list[float] = []
     status = {}
 
     def save(ep: int, loss: float | None):
@@ -255,7 +256,6 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
             if not math.isfinite(epoch_loss):
                 raise UserError(f"training diverged (loss {epoch_loss} in epoch {epoch}); the "
                                 f"last checkpoint in '{out}' is kept; try a lower lr")
-            history.append(epoch_loss)
             bar.set_postfix(epoch=f"{epoch}/{tc.epochs}", loss=f"{epoch_loss:.4f}")
             if epoch % tc.checkpoint_every_epochs == 0 or epoch == last_epoch:
                 save(epoch, epoch_loss)

@@ -52,8 +52,10 @@ def test_cpu_trunk_matches_the_trained_trunk(batch):
         assert torch.allclose(traced(x, film), ref, atol=1e-5)
 
 
-def _cfg(method):
-    return RunConfig(method=method, task_name="t", tag_ids=[0], model=ModelConfig())
+def _cfg(method, prediction="sample"):
+    cfg = RunConfig(method=method, task_name="t", tag_ids=[0], model=ModelConfig())
+    cfg.diffusion.prediction = prediction
+    return cfg
 
 
 def test_squared_cosine_schedule():
@@ -78,17 +80,23 @@ def test_every_sampler_reaches_a_point_distribution_with_the_exact_network():
     vel = lambda z, tt: (target - z) / (1 - tt / flow.time_scale)  # noqa: E731
     for n in (1, 4, 20):
         assert torch.allclose(_oracle_run(flow.plan("flow", n), target, vel), target, atol=1e-5)
-    ddpm = DDPM(_cfg("ddpm"))
+    ddpm = DDPM(_cfg("ddpm", "epsilon"))
     acp = torch.tensor(ddpm.alphas_cumprod, dtype=torch.float32)
-    # diffusion: the optimal noise prediction is (z − √ᾱ x*) / √(1 − ᾱ)
+    # diffusion: the optimal noise prediction is (z − √ᾱ x*) / √(1 − ᾱ) ...
     eps = lambda z, tt: (z - acp[tt.long()].sqrt() * target) / (1 - acp[tt.long()]).sqrt()  # noqa: E731
     for kind, n in (("ddpm", 100), ("ddpm", 10), ("ddim", 20), ("ddim", 3)):
         out = _oracle_run(ddpm.plan(kind, n), target, eps)
         assert torch.allclose(out, target, atol=1e-4), (kind, n)
+    # ... and the optimal clean-sample prediction is x* itself
+    ddpm = DDPM(_cfg("ddpm", "sample"))
+    for kind, n in (("ddpm", 100), ("ddpm", 10), ("ddim", 20), ("ddim", 3)):
+        out = _oracle_run(ddpm.plan(kind, n), target, lambda z, tt: target.expand_as(z))
+        assert torch.allclose(out, target, atol=1e-4), (kind, n)
 
 
-def test_ddpm_and_ddim_steps_follow_the_textbook_formulas():
-    ddpm = DDPM(_cfg("ddpm"))
+@pytest.mark.parametrize("prediction", ["epsilon", "sample"])
+def test_ddpm_and_ddim_steps_follow_the_textbook_formulas(prediction):
+    ddpm = DDPM(_cfg("ddpm", prediction))
     acp = ddpm.alphas_cumprod
     shape = (2, 13, 32)
 
@@ -107,15 +115,19 @@ def test_ddpm_and_ddim_steps_follow_the_textbook_formulas():
         for i, t in enumerate(ts):
             ab = acp[t]
             ab_prev = acp[ts[i + 1]] if i + 1 < n else 1.0
-            e = fake(z.float(), film[i]).double()
-            x0 = ((z - math.sqrt(1 - ab) * e) / math.sqrt(ab)).clamp(-1, 1)
+            out_ = fake(z.float(), film[i]).double()
+            if prediction == "epsilon":
+                e = out_
+                x0 = ((z - math.sqrt(1 - ab) * e) / math.sqrt(ab)).clamp(-1, 1)
+            else:                   # the network gives x0; ε is what it implies, unclipped
+                e = (z - math.sqrt(ab) * out_) / math.sqrt(1 - ab)
+                x0 = out_.clamp(-1, 1)
             if kind == "ddpm":      # posterior mean and "fixed small" variance (Ho et al. eq. 7)
                 beta = 1 - ab / ab_prev
                 mean = (math.sqrt(ab_prev) * beta / (1 - ab)) * x0 \
                     + (math.sqrt(1 - beta) * (1 - ab_prev) / (1 - ab)) * z
                 var = (1 - ab_prev) / (1 - ab) * beta
                 z = mean + (math.sqrt(var) * noise[i] if t > 0 else 0)
-            else:                   # DDIM, η = 0, noise re-derived from the clipped x0
-                e = (z - math.sqrt(ab) * x0) / math.sqrt(1 - ab)
+            else:                   # DDIM, η = 0 (Song et al. eq. 12), the network's ε
                 z = math.sqrt(ab_prev) * x0 + math.sqrt(1 - ab_prev) * e
         assert torch.allclose(out.double(), z, atol=1e-4), (kind, n)

@@ -1,0 +1,107 @@
+"""Multimodality is real: generative policies keep both modes, supervised cloning averages.
+
+Each method is trained through policies.train on a small synthetic bimodal reach data set
+written by the dataset writer: from one and the same start state, half of the episodes move
+the right hand 0.3 m to +y, the other half 0.3 m to −y. Samples drawn at that start state
+must land in both modes (each ≥ 30 %) and almost never between them (< 5 %); the supervised
+network must land between them. A smaller U-Net than the paper's keeps each test well under
+60 s on the 2-core CPU (same code path: writer, training loop, checkpoint, Policy).
+"""
+import time
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from policies import features as F
+from policies.inference import Policy
+from policies.synthetic import MODE_OFFSET_Y, reach_episode, write_reach_dataset
+from policies.train import train
+
+EPISODE = {"start_noise": 0.0, "tag_noise": 0.0, "wait_s": 0.6, "move_s": 0.2, "hold_s": 0.0,
+           "tau0": 5.0}
+MODEL = {"down_dims": (32, 32, 32), "time_embed_dim": 32}
+TRAIN = {"lr": 5e-3, "warmup_steps": 50}
+BATCH = 32                       # 8 episodes × 80 frames: 20 steps per epoch
+EPOCHS = {"flow": 30, "ddpm": 30, "supervised": 10}
+SAMPLES = 200
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("bimodal") / "reach"
+    write_reach_dataset(root, episodes=8, **EPISODE)
+    return root
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    # one thread: predictable time when other jobs share the two cores
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def _landing(policy: Policy) -> np.ndarray:
+    """Where each sampled trajectory takes the right hand: its mean y offset over the last
+    2 s of the 6.4 s horizon (the data hold still there at ±0.3 m)."""
+    ep = reach_episode(np.random.default_rng(7), mode=1, **EPISODE)
+    state = F.encode_state({k: v[0] for k, v in ep.items()}, tag_ids=[0])
+    a = policy.predict_batch(np.tile(state, (SAMPLES, 1)))
+    assert np.all(np.isfinite(a))
+    dy = a[:, -10:, 6 + 1]                 # right hand (effector 1) position y, last 10 steps
+    return dy.mean(axis=1)
+
+
+def _fractions(land: np.ndarray) -> tuple[float, float, float]:
+    """Fractions nearer the +mode, nearer the −mode (than the midpoint), and in the middle
+    third of the gap between the modes."""
+    h = MODE_OFFSET_Y
+    return (float(np.mean(land > h / 2)), float(np.mean(land < -h / 2)),
+            float(np.mean(np.abs(land) < h / 3)))
+
+
+def _train(dataset, tmp_path, method):
+    """Train; returns the CPU seconds it took (wall time would count other jobs' load)."""
+    t0 = time.process_time()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        train(str(dataset), method, str(tmp_path / method), epochs=EPOCHS[method],
+              batch_size=BATCH,
+              model_config=MODEL, train_config=TRAIN, progress=False)
+    return time.process_time() - t0
+
+
+@pytest.mark.parametrize("method, samplers", [("flow", ["flow:20"]),
+                                              ("ddpm", ["ddpm:100", "ddim:20"])])
+def test_generative_policies_keep_both_modes(dataset, tmp_path, method, samplers):
+    seconds = _train(dataset, tmp_path, method)
+    for spec in samplers:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            policy = Policy.load(tmp_path / method, sampler=spec, seed=0)
+            land = _landing(policy)
+        up, down, between = _fractions(land)
+        info = (f"{spec}: +mode {up:.2f}, −mode {down:.2f}, between {between:.2f}, "
+                f"trained in {seconds:.0f} CPU s; landing quartiles "
+                f"{np.percentile(land, [25, 50, 75]).round(3)}")
+        assert up >= 0.30 and down >= 0.30, info
+        assert between < 0.05, info
+        # the modes are where the demonstrations go, not just on either side of zero
+        assert abs(np.median(land[land > 0]) - MODE_OFFSET_Y) < 0.1, info
+        assert abs(np.median(land[land < 0]) + MODE_OFFSET_Y) < 0.1, info
+        print(info)
+    assert seconds < 60
+
+
+def test_supervised_policy_lands_between_the_modes(dataset, tmp_path):
+    seconds = _train(dataset, tmp_path, "supervised")
+    policy = Policy.load(tmp_path / "supervised", seed=0)
+    land = _landing(policy)
+    up, down, between = _fractions(land)
+    assert np.ptp(land) < 1e-6                            # deterministic
+    assert between == 1.0 and up == 0 and down == 0, land[:3]
+    print(f"supervised: lands at {land[0]:+.3f} m, trained in {seconds:.0f} CPU s")
+    assert seconds < 60
