@@ -95,6 +95,13 @@ class _Plan:
             y = out.mul(self.lim[i])
         return y.clamp_(-self.lim[i], self.lim[i]) if self.clip else y
 
+    def _x0_scaled(self, z, out, i):
+        """(x0 clipped, factor) with y = factor · x0: for x0 prediction the network's output
+        is clipped in place and √ᾱ goes into the caller's coefficient (one op less)."""
+        if self.eps_pred:
+            return self._y(z, out, i), 1.0
+        return (out.clamp_(-1, 1) if self.clip else out), self.lim[i]
+
     def _eps(self, z, out, i):
         """The noise the network implies (for DDIM): its output, or (z − √ᾱ x0)/√(1 − ᾱ)."""
         if self.eps_pred:
@@ -117,9 +124,10 @@ class AncestralPlan(_Plan):
         z = torch.randn(shape, generator=generator, device=device)
         noise = torch.randn((self.steps, *shape), generator=generator, device=device)
         noise.mul_(self.sigma.to(device).view(-1, *([1] * len(shape))))
+        noise = noise.unbind(0)
         for i in range(self.steps):
-            y = self._y(z, trunk(z, film[i]), i)
-            z.mul_(self.c_z[i]).add_(y, alpha=self.c_y[i]).add_(noise[i])
+            y, k = self._x0_scaled(z, trunk(z, film[i]), i)
+            z.mul_(self.c_z[i]).add_(y, alpha=self.c_y[i] * k).add_(noise[i])
         return z
 
 
