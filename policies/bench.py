@@ -39,7 +39,7 @@ def bench_policy(*, threads: int = 1, runs: int = 50, warmup: int = 10, seed: in
         for key, method, spec in SAMPLERS:
             cfg = RunConfig(method=method, task_name="bench", tag_ids=[0], model=mcfg)
             policy = Policy(cfg, model, Normalizer.identity(mcfg.state_dim), sampler=spec,
-                            seed=seed)
+                            seed=seed, threads=None)
             for _ in range(warmup):
                 policy.predict(state)
             times = []

@@ -134,7 +134,14 @@ class _Film:
 class Policy:
     def __init__(self, cfg: RunConfig, model: ConditionalUnet1D, normalizer: Normalizer, *,
                  sampler: str | None = None, device: str = "cpu", seed: int | None = None,
-                 jit: bool = True):
+                 jit: bool = True, threads: int | None = 1):
+        if threads is not None:
+            # batch-1 inference gains nothing from a second thread here (measured 13.6 vs
+            # 13.4 ms for flow:20) and spinning OpenMP threads slow it badly when the
+            # simulation keeps the other core busy; torch's setting is process-wide
+            if threads < 1:
+                raise UserError(f"threads {threads}: expected a positive integer or None")
+            torch.set_num_threads(int(threads))
         if device == "cuda" and not torch.cuda.is_available():
             raise UserError("device 'cuda': no CUDA GPU is available here; use cpu")
         if device not in ("cpu", "cuda"):
@@ -155,14 +162,20 @@ class Policy:
 
     @classmethod
     def load(cls, ckpt: str | Path, *, sampler: str | None = None, device: str = "cpu",
-             seed: int | None = None, jit: bool = True) -> "Policy":
-        """Load a checkpoint directory written by `run.py train`."""
+             seed: int | None = None, jit: bool = True, threads: int | None = 1) -> "Policy":
+        """Load a checkpoint directory written by `run.py train`.
+
+        sampler: 'flow:N', 'ddpm:N', 'ddim:N' or 'supervised' (default: the method's: flow:20,
+        ddpm:100, supervised); seed: of the sampling noise (None: random); threads: torch
+        CPU threads to use (process-wide; None leaves torch's setting).
+        """
         if device not in ("cpu", "cuda"):
             raise UserError(f"device {device!r}: expected cpu or cuda")
         if device == "cuda" and not torch.cuda.is_available():
             raise UserError("device 'cuda': no CUDA GPU is available here; use cpu")
         cfg, model, normalizer = ck.load_model(ckpt, device=device)
-        return cls(cfg, model, normalizer, sampler=sampler, device=device, seed=seed, jit=jit)
+        return cls(cfg, model, normalizer, sampler=sampler, device=device, seed=seed, jit=jit,
+                   threads=threads)
 
     # -- description ------------------------------------------------------------------
     method = property(lambda self: self.cfg.method)
