@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 
 TASKS = ("reach", "tbox", "ubox", "dishwasher")
@@ -127,6 +128,9 @@ def main(argv=None) -> int:
     from common.errors import UserError
 
     args = build_parser().parse_args(argv)
+    # Progress and per-episode lines go to stderr; stdout stays the figures.
+    logging.basicConfig(stream=sys.stderr, level=logging.WARNING, format="%(name)s: %(message)s")
+    logging.getLogger("collect").setLevel(logging.INFO)
     try:
         figures = args.func(args) or {}
     except UserError as e:

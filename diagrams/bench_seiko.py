@@ -1,19 +1,23 @@
 """`run.py bench seiko`: SEIKO's compute time and a physical benchmark in the simulated
-reach station (DESIGN §5; issue 3).
+reach station (DESIGN §5; issue 3), with SEIKO's default weights.
 
 Script (one simulation, seed 0, in-distribution platforms):
- 1. double support: the left hand is pushed forward (command far ahead, SEIKO clamps it)
-    until the retargeting saturates; its measured x is the double-support reach;
- 2. the right hand goes over the left reach platform, down onto it, and the contact is
-    enabled; the planned support force ramps to its target (10 N/s); the steady measured
-    normal force is compared with the planned one;
- 3. the left hand is pushed forward again: the supported reach; reach_gain_m = difference;
- 4. the contact is disabled (and the hand command lifted 3 cm, which takes effect only at
-    the release): the force is driven to zero at the rate limit and released; the measured
-    normal force is sampled every 10 ms for the release step figure.
+ 1. double support: the left hand, at a pose forward and 0.4 m down (the trunk must lean),
+    is pushed forward (command far ahead, SEIKO clamps it) until the retargeting saturates
+    (the feet's CoP bound and the torso's torque limit); its measured x is the
+    double-support reach;
+ 2. the left hand returns to its start; the right hand goes over the left reach platform,
+    down onto its centre, and the contact is enabled; the planned support force ramps up
+    (10 N/s); the steady measured normal force is compared with the planned one;
+ 3. the left hand is pushed forward again: the supported reach (the support carries the
+    CoM past the feet); reach_gain_m = difference;
+ 4. the left hand returns; the contact is disabled (and the hand command lifted 3 cm, which
+    takes effect only at the release): the force is driven to zero at the rate limit and
+    released; the measured normal force is sampled every 10 ms for the release step figure.
 """
 from __future__ import annotations
 
+import dataclasses as dc
 import sys
 import time
 
@@ -21,7 +25,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 
 from diagrams import metrics
-from diagrams.scenario import load_scenario
+from diagrams.scenario import SeikoWeights, load_scenario
 from diagrams.station import station_plant
 from diagrams.whole_body import build_whole_body
 from systems.robot_model import BALL_RADIUS
@@ -83,7 +87,7 @@ class SeikoRun:
         _, x = self.log("state")
         return metrics.fell(x[4:7].T, x[0:4].T)
 
-    def push_forward(self, hand_xyz, seconds=6.0, reach=0.6):
+    def push_forward(self, hand_xyz, seconds=8.0, reach=0.6):
         """Pushes the left hand command far forward; returns the measured hand x when
         the retargeting has saturated (mean over the last 0.5 s)."""
         self.command("left_hand", hand_xyz + np.array([reach, 0.0, 0.0]))
@@ -95,9 +99,10 @@ class SeikoRun:
         return float(np.mean(xs[-5:]))
 
 
-def bench_seiko(seed: int = 0, verbose: bool = True, reach_offset=(0.0, -0.1, -0.3),
+def bench_seiko(seed: int = 0, verbose: bool = True, reach_offset=(0.0, -0.1, -0.4),
                 retarget_params=None, controller_params=None) -> dict:
     scenario = load_scenario(task="reach")
+    scenario.seiko = SeikoWeights()  # SEIKO's defaults, not the weights the reach task pins
     run = SeikoRun(scenario, seed=seed, retarget_params=retarget_params, controller_params=controller_params)
     say = (lambda *a: print(*a, file=sys.stderr, flush=True)) if verbose else (lambda *a: None)
     top = run.plant.GetFrameByName("left_top").CalcPoseInWorld(run.pc).translation()
@@ -107,11 +112,11 @@ def bench_seiko(seed: int = 0, verbose: bool = True, reach_offset=(0.0, -0.1, -0
     run.advance(2.0)
     x_double = run.push_forward(reach_pose)
     say(f"double support: left hand x = {x_double:.3f}")
-    run.command("left_hand", reach_pose)
-    run.advance(2.5)
+    run.command("left_hand", lh0)  # back to the start pose: the support is placed standing upright
+    run.advance(3.0)
     # right hand onto the platform: up, over, down, enable
     rh0 = run.start["right_hand"][:3]
-    contact_xy = top[:2] + np.array([-0.07, 0.0])
+    contact_xy = top[:2].copy()  # the platform's centre
     run.command("right_hand", np.array([rh0[0], rh0[1], top[2] + 0.2]))
     run.advance(1.5)
     run.command("right_hand", np.r_[contact_xy, top[2] + BALL_RADIUS + 0.04])
@@ -129,9 +134,13 @@ def bench_seiko(seed: int = 0, verbose: bool = True, reach_offset=(0.0, -0.1, -0
     f_meas, f_plan = float(np.mean(meas[5, last])), float(np.mean(plan[5, last]))
     say(f"support: measured {f_meas:.1f} N, planned {f_plan:.1f} N, controller "
         f"offsets {run.wb.controller.GetMyContextFromRoot(run.ctx).get_discrete_state(0).value()[18:24].round(1)}")
+    run.command("left_hand", reach_pose)
+    run.advance(3.0)
     x_support = run.push_forward(reach_pose)
     say(f"supported: left hand x = {x_support:.3f}")
     run.command("left_hand", reach_pose)
+    run.advance(3.0)
+    run.command("left_hand", lh0)  # upright again before the release
     run.advance(5.0)
     # release
     t_dis = run.ctx.get_time()
@@ -151,7 +160,8 @@ def bench_seiko(seed: int = 0, verbose: bool = True, reach_offset=(0.0, -0.1, -0
     if fz.size > 1:
         i = int(np.argmax(np.abs(np.diff(fz))))
         say(f"release: largest step {release_step:.1f} N at {t[window][i + 1] - t_dis:.2f} s after the "
-            f"request (released after {None if t_rel is None else round(t_rel - t_dis, 2)} s)")
+            f"request (released after {None if t_rel is None else round(t_rel - t_dis, 2)} s); "
+            f"measured normal force around it: {np.round(fz[max(0, i - 8):i + 6], 1).tolist()}")
     run.command("right_hand", np.r_[contact_xy, top[2] + 0.2])
     run.advance(1.5)
     ret_ms = np.array(run.wb.retargeting.timings_ms)
@@ -177,5 +187,6 @@ def bench_seiko(seed: int = 0, verbose: bool = True, reach_offset=(0.0, -0.1, -0
         "fell": run.fell(),
         "base_tilt_max_deg": round(float(metrics.base_tilt_deg(run.log("state")[1][0:4].T).max()), 1),
         "sim_time_s": round(sim_time, 2),
+        "seiko_weights": dc.asdict(scenario.seiko) if retarget_params is None else "custom",
         "sim_real_time_factor": round(sim_time / run.wall, 3),
     }

@@ -7,6 +7,7 @@ the parent process alone writes, one episode at a time, so the dataset is never 
 """
 from __future__ import annotations
 
+import logging
 import multiprocessing as mp
 import sys
 import time
@@ -21,6 +22,8 @@ from common.errors import UserError
 from diagrams import metrics
 from diagrams.camera import tag_ids
 from diagrams.scenario import load_scenario
+
+log = logging.getLogger("collect")
 
 DEMONSTRATED_TASKS = ("reach", "tbox", "ubox")
 # Recorded columns that the dataset's policy schema already declares.
@@ -184,6 +187,9 @@ def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int =
                                        extra_features=_extra_features(ep["frames"], tags))
             writer.add_episode(ep["frames"], scenario_yaml=ep["scenario_yaml"], seed=ep["seed"])
             results.append(ep["figures"] | {"sim_s": len(ep["frames"]["timestamp"]) * 0.01})
+            log.info("episode %d (seed %d): %s", len(results) - 1, ep["seed"],
+                     ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
+                               for k, v in ep["figures"].items()))
             bar.update(1)
     finally:
         bar.close()

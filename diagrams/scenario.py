@@ -18,6 +18,7 @@ from pydrake.visualization import VisualizationConfig
 
 from common.errors import UserError
 from systems.robot_model import HALF_SITTING, JOINTS
+from systems.seiko_retargeting import SeikoParams
 
 SCENARIO_DIR = os.path.join(os.path.dirname(__file__), "scenarios")
 TASKS = ("reach", "tbox", "ubox", "dishwasher")
@@ -80,6 +81,25 @@ class TagConfig:
 
 
 @dc.dataclass
+class SeikoWeights:
+    """SEIKO's cost weights for a task (systems/seiko_retargeting.SeikoParams holds the
+    defaults and the meaning of each); a task pins the weights its demonstrations used."""
+
+    # per m^2, a free hand's position error
+    w_hand_pos: float = SeikoParams.w_hand_pos
+    # per rad^2, a free hand's orientation error
+    w_hand_rot: float = SeikoParams.w_hand_rot
+    # per rad^2 toward the reset posture: arms, legs, torso
+    w_posture: float = SeikoParams.w_posture
+    w_posture_legs: float = SeikoParams.w_posture_legs
+    w_posture_torso: float = SeikoParams.w_posture_torso
+    # per rad^2 of one tick's joint displacement
+    w_velocity: float = SeikoParams.w_velocity
+    # N, the normal force a supporting hand is planned toward
+    hand_force_target: float = SeikoParams.hand_force_target
+
+
+@dc.dataclass
 class Scenario:
     """Everything needed to build and run one task's station."""
 
@@ -113,6 +133,8 @@ class Scenario:
     lcm_url: str = "udpm://239.255.76.67:7667?ttl=0"
     # Meshcat visualisation settings.
     visualization: VisualizationConfig = dc.field(default_factory=VisualizationConfig)
+    # SEIKO's cost weights.
+    seiko: SeikoWeights = dc.field(default_factory=SeikoWeights)
 
 
 def scenario_path(task: str) -> str:

@@ -44,7 +44,7 @@ def AddWholeBodyController(builder: DiagramBuilder, station: Diagram, scenario, 
     plant = station_plant(station)
     robot = plant.GetModelInstanceByName("talos")
     q0 = plant.GetPositions(plant.CreateDefaultContext(), robot)
-    rp = retarget_params or SeikoParams(dt=plant.time_step())
+    rp = retarget_params or SeikoParams(dt=plant.time_step(), **dc.asdict(scenario.seiko))
     cp = controller_params or SeikoControllerParams(dt=rp.dt)
     posture = dict(scenario.robot.initial_posture) if reset_posture is None else reset_posture
     retarget = builder.AddNamedSystem("seiko_retargeting", SeikoRetargeting(
@@ -98,5 +98,7 @@ def build_whole_body(scenario, *, seed=None, meshcat=None, retarget_params=None,
             logs[f"{e}.wrench_planned"] = LogVectorOutput(wb.retargeting.GetOutputPort(f"{e}.wrench_planned"),
                                                           builder, log_period)
         logs["status"] = LogVectorOutput(wb.retargeting.GetOutputPort("status"), builder, log_period)
+        logs["positions_retargeted"] = LogVectorOutput(
+            wb.retargeting.GetOutputPort("robot.positions_retargeted"), builder, log_period)
     diagram = builder.Build()
     return diagram, {"station": station, "whole_body": wb, "source": source, "logs": logs}

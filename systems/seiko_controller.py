@@ -6,11 +6,14 @@ SEIKO stiffness (robot_model.STIFFNESS). To realise the planned torques the comm
     theta_cmd = theta_ret + clamp(K^-1 tau_cmd, +-0.5 rad) + dtheta_damping
     tau_cmd   = clamp(tau_plan - sum_i J_i^T[joints] dλ_i, effort limits)
 
-dλ_i integrates the wrench error of each enabled contact, d/dt dλ_i = k_i (λ_plan - λ_meas)
+dλ_i integrates the wrench error of each enabled foot, d/dt dλ_i = k_i (λ_plan - λ_meas)
 (measured from the plant's contact results through EffectorContactWrenches), clamped; after
-a release it fades out (time constant release_fade) so the command does not step. Only
-the normal force of a hand and the CoP torques and normal-force split of the feet are
-regulated (tangential forces are internal forces). Free hands get a "damping" admittance:
+a release it fades out (time constant release_fade) so the command does not step. Only the
+CoP torques and the normal-force split of the feet are regulated (tangential forces are
+internal forces). A supporting hand's normal force is regulated in position (admittance):
+its error moves the hand along the normal through the arm joints, d/dt dp = k (f_meas -
+f_plan); a stiff contact needs only millimetres, where a torque offset would saturate the
+joints' effort limits (hand_force_loop = "torque" keeps the dλ integrator for hands too). Free hands get a "damping" admittance:
 past a deadband of 10 N of measured force the hand yields at 0.003 m/s per N (mapped to the
 arm joints by the damped pseudo-inverse of the hand Jacobian) and returns when the force is
 gone. Jacobians are evaluated at the retargeted configuration on the robot-only plant.
@@ -40,7 +43,13 @@ class SeikoControllerParams:
     dt: float = 0.004
     stiffness: np.ndarray = dc.field(default_factory=lambda: STIFFNESS.copy())
     force_gain_foot: float = 2.0  # 1/s, integral gain of the wrench error of a foot
-    force_gain_hand: float = 10.0  # 1/s, of the hand's force error
+    force_gain_hand: float = 10.0  # 1/s, of the hand's force error (hand_force_loop "torque")
+    # "position": a hand's normal-force error moves the hand along the normal (admittance,
+    # m/s per N) through its arm joints instead of offsetting the torques: a stiff contact
+    # needs only mm, and no torque clamp saturates the loop.
+    hand_force_loop: str = "position"
+    hand_admittance: float = 1e-4  # m/s per N
+    hand_admittance_limit: float = 0.03  # m
     force_offset_limit_foot: float = 60.0  # N (Nm for torques) of dλ
     force_offset_limit_hand: float = 300.0  # N
     offset_limit: float = 0.5  # rad, |K^-1 tau_cmd|
@@ -77,6 +86,15 @@ class SeikoControllerCore:
     def zero_state(self) -> np.ndarray:
         return np.zeros(self.nstate)
 
+    def _arm_offset(self, e, dp, dtheta, J=None) -> None:
+        """Adds to dtheta the arm joint offsets that move hand e by dp (damped pseudo-inverse)."""
+        if J is None:
+            J = self.plant.CalcJacobianSpatialVelocity(self.ctx, JacobianWrtVariable.kV, self.frames[e],
+                                                       np.zeros(3), self._W, self._W)
+        arm = ARM_OF[e]
+        Ja = J[3:, self.jv[arm]]
+        dtheta[arm] += Ja.T @ np.linalg.solve(Ja @ Ja.T + 1e-2 * np.eye(3), dp)
+
     def step(self, xc: np.ndarray, q_ret, tau_plan, contact, w_plan: dict, w_meas: dict):
         """Returns (new controller state, joint position command)."""
         p, dt = self.p, self.p.dt
@@ -92,6 +110,16 @@ class SeikoControllerCore:
             point = EFFECTORS[e][1] == "point"
             in_contact = contact[k] > 0.5
             J = None
+            position_loop = point and p.hand_force_loop == "position"
+            if in_contact and position_loop:
+                h = HAND_EFFECTORS.index(e)
+                err = float(w_meas[e][5] - w_plan[e][5])  # the surfaces are horizontal here
+                dp[h, 2] = np.clip(dp[h, 2] + p.hand_admittance * err * dt,
+                                   -p.hand_admittance_limit, p.hand_admittance_limit)
+                dp[h, :2] = 0.0
+                dl[k] = 0.0
+                self._arm_offset(e, dp[h], dtheta)
+                continue
             if in_contact:
                 err = (np.asarray(w_plan[e]) - np.asarray(w_meas[e])) * (HAND_MASK if point else FOOT_MASK)
                 if not point:
@@ -124,12 +152,7 @@ class SeikoControllerCore:
                 else:
                     dp[h] *= max(0.0, 1.0 - dt / p.damping_return)
                 if np.any(dp[h] != 0.0):
-                    if J is None:
-                        J = self.plant.CalcJacobianSpatialVelocity(self.ctx, JacobianWrtVariable.kV,
-                                                                   self.frames[e], np.zeros(3), self._W, self._W)
-                    arm = ARM_OF[e]
-                    Ja = J[3:, self.jv[arm]]
-                    dtheta[arm] += Ja.T @ np.linalg.solve(Ja @ Ja.T + 1e-2 * np.eye(3), dp[h])
+                    self._arm_offset(e, dp[h], dtheta, J)
         lim = p.torque_limit_scale * self.effort
         tau = np.clip(tau, -lim, lim)
         offset = np.clip(tau / p.stiffness, -p.offset_limit, p.offset_limit)

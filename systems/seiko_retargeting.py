@@ -48,21 +48,25 @@ class SeikoParams:
 
     dt: float = 0.004  # s, one tick (the plant step in simulation; 0.002 on the robot)
     # --- costs (weighted least squares) ---
-    w_hand_pos: float = 10.0  # per m^2, free-hand position error
+    w_hand_pos: float = 200.0  # per m^2, free-hand position error (dominates the regularisation)
     # a hand just released tracks stiffly for release_hold s (it must not dip into the surface)
     w_hand_pos_released: float = 200.0
     release_hold: float = 1.0
-    w_hand_rot: float = 0.05  # per rad^2, free-hand orientation error (left hand: a tool)
-    w_ball_rot: float = 1e-3  # per rad^2, orientation of the ball hand (a point effector)
+    w_hand_rot: float = 0.5  # per rad^2, free-hand orientation error (left hand: a tool)
+    w_ball_rot: float = 1e-3  # per rad^2, orientation of the ball hand (a point: nearly free)
     w_foot_pos: float = 1000.0  # per m^2 (feet only when not in contact: never in these tasks)
     w_foot_rot: float = 100.0
     pose_clamp_pos: float = 0.04  # m, per-tick clamp of the pose error
     pose_clamp_rot: float = math.radians(10.0)  # rad
-    w_posture: float = 0.05  # per rad^2, toward the reset posture (legs, arms)
-    w_posture_torso: float = 2.0  # per rad^2, torso joints (turn and lean the torso last)
+    w_posture: float = 0.05  # per rad^2, toward the reset posture (arms)
+    w_posture_legs: float = 5.0  # per rad^2, legs (stiff: to reach, the trunk leans and the CoM moves)
+    w_posture_torso: float = 0.01  # per rad^2, torso joints (free to lean and turn)
     posture_clamp: float = math.radians(10.0)
     w_base_rot: float = 1.0  # per rad^2, pelvis orientation toward the reset (upright) one
-    w_velocity: float = 1e-3  # per rad^2 of one tick's displacement
+    # per rad^2 of one tick's displacement: ~250 x the posture weights, so a posture error is
+    # corrected in about a second, not at the velocity limit (a fast null-space drift of
+    # the arm makes the real contact forces jump)
+    w_velocity: float = 10.0
     w_acceleration: float = 20.0  # per rad^2 of its change from the last tick (smooth transitions)
     w_torque: float = 1e-6  # per (Nm)^2, next-step joint torques
     w_wrench: float = 1e-4  # per N^2, next-step wrench toward its target
@@ -85,8 +89,11 @@ class SeikoParams:
     # measured force when the measured wrench input is connected: while the measured normal
     # force is below half the planned one minus hand_force_gate (hand in the air), the
     # target is held at the planned force, so an enable in the air plans only the minimum.
-    hand_force_target: float = 120.0
+    hand_force_target: float = 140.0
     hand_force_gate: float = 5.0
+    # A disabling hand is released once its planned normal force has reached zero and the
+    # measured one is below this (N): the hand then leaves a surface that no longer pushes.
+    hand_release_force: float = 3.0
     # --- command filtering (free effectors) ---
     clamp_radius_pos: float = 0.03  # m around the current retargeted pose
     clamp_radius_rot: float = 0.2  # rad
@@ -232,9 +239,11 @@ class SeikoRetargetingQP:
         self.mg = np.array([0.0, 0.0, -self.mass * GRAVITY])
         posture = dict(HALF_SITTING if reset_posture is None else reset_posture)
         self.q_reset = np.array([posture.get(j, 0.0) for j in JOINTS])
-        self._w_post = np.array([self.p.w_posture_torso if j.startswith("torso") else self.p.w_posture
+        self._w_post = np.array([self.p.w_posture_torso if j.startswith("torso") else
+                                 self.p.w_posture_legs if j.startswith("leg") else self.p.w_posture
                                  for j in JOINTS])
         self.last_failure = None
+        self._programs = {}  # enabled contacts -> the QP, updated in place each tick
         self._x_prev = None  # last solution: OSQP's warm start when the size matches
         self._R_base_reset = np.eye(3)
         self.options = SolverOptions()
@@ -516,7 +525,10 @@ class SeikoRetargetingQP:
                          float(st.R_contact[:, 2] @ st.wrench[3:]))
             elif st.phase == DISABLING:
                 fn = float(st.R_contact[:, 2] @ st.wrench[3:])
-                if fn <= dt * self._rate(e) + 1e-9:
+                meas = None if wrench_measured is None else wrench_measured.get(e)
+                unloaded = meas is None or self.kind[e] == "plane" or \
+                    float(st.R_contact[:, 2] @ np.asarray(meas)[3:]) <= p.hand_release_force
+                if fn <= dt * self._rate(e) + 1e-9 and unloaded:
                     st.phase, st.wrench, st.switch_time = FREE, np.zeros(6), s.time
                     pe, Re = kin["X"][e]
                     s.filters[e] = CommandFilter.at(pe, Re)
@@ -724,13 +736,9 @@ class SeikoRetargetingQP:
         g = g * D
         A_all = A_all * D[None, :]
         lo, hi = lo / D, hi / D
-        prog = MathematicalProgram()
-        x = prog.NewContinuousVariables(n, "x")
-        prog.AddQuadraticCost(H, g, x, is_convex=True)
-        prog.AddLinearConstraint(A_all, lb_all, ub_all, x)
-        prog.AddBoundingBoxConstraint(lo, hi, x)
         self._tau_pred = tau
         try:
+            prog, x = self._program(tuple(e for e, _, _ in layout), H, g, A_all, lb_all, ub_all, lo, hi)
             guess = self._x_prev if (self._x_prev is not None and self._x_prev.size == n) else None
             res = self.solver.Solve(prog, guess, self.options)
         except RuntimeError as err:  # a malformed problem (e.g. crossed bounds) is a failure
@@ -753,6 +761,24 @@ class SeikoRetargetingQP:
         sol = D * y
         self._tau_pred = tau + T @ sol
         return sol
+
+    def _program(self, key, H, g, A, lb, ub, lo, hi):
+        """The tick's QP: one MathematicalProgram per set of enabled contacts, built once and
+        then updated in place (UpdateCoefficients), so no tick builds a program anew."""
+        entry = self._programs.get(key)
+        if entry is None or entry[4] != A.shape:
+            prog = MathematicalProgram()
+            x = prog.NewContinuousVariables(H.shape[0], "x")
+            cost = prog.AddQuadraticCost(H, g, x, is_convex=True)
+            lin = prog.AddLinearConstraint(A, lb, ub, x)
+            box = prog.AddBoundingBoxConstraint(lo, hi, x)
+            self._programs[key] = (prog, x, cost, lin, A.shape, box)
+            return prog, x
+        prog, x, cost, lin, _, box = entry
+        cost.evaluator().UpdateCoefficients(H, g, 0.0, is_convex=True)
+        lin.evaluator().UpdateCoefficients(A, lb, ub)
+        box.evaluator().set_bounds(lo, hi)
+        return prog, x
 
 
 # ====================================================================== the LeafSystem

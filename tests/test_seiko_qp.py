@@ -155,3 +155,52 @@ def test_failed_qp_holds_last_solution(setup):
     np.testing.assert_array_equal(out.q, s.q)
     for e in s.effectors:
         np.testing.assert_array_equal(out.effectors[e].wrench, s.effectors[e].wrench)
+
+
+def test_release_waits_for_the_measured_force(setup):
+    """Planned force at zero is not enough: a hand still pressed on the surface (measured
+    force above hand_release_force) stays in contact until the surface lets go."""
+    core, s = make(setup, hand_force_target=20.0)
+    cmd = commands(s)
+    pressed = {"right_hand": np.array([0, 0, 0, 0, 0, 25.0])}
+    for _ in range(int(2.5 / core.p.dt)):
+        s = core.step(s, cmd, {"right_hand": 1.0}, pressed)
+    assert s.effectors["right_hand"].wrench[5] > 15.0
+    for _ in range(int(4.0 / core.p.dt)):  # more than the rate limit needs to unload
+        s = core.step(s, cmd, {"right_hand": 0.0}, pressed)
+    st = s.effectors["right_hand"]
+    assert st.phase == DISABLING and st.wrench[5] <= core.p.hand_wrench_rate * core.p.dt + 1e-6
+    light = {"right_hand": np.array([0, 0, 0, 0, 0, 0.5 * core.p.hand_release_force])}
+    s = core.step(s, cmd, {"right_hand": 0.0}, light)
+    assert s.effectors["right_hand"].phase == FREE
+    check_solution(core, s)
+
+
+def test_controller_hand_force_loop_moves_the_hand_along_the_normal(setup):
+    """Measured above planned: the hand's arm command lifts it (and lowers it below)."""
+    from systems.robot_model import EFFECTORS
+    from systems.seiko_controller import SeikoControllerCore, SeikoControllerParams
+
+    scenario, q0 = setup
+    plant = MakeControllerPlant(scenario)
+    ctl = SeikoControllerCore(plant, SeikoControllerParams())
+    effs = list(EFFECTORS)
+    contact = np.array([1.0 if e in ("left_foot", "right_foot", "right_hand") else 0.0 for e in effs])
+    plan = {e: np.zeros(6) for e in effs}
+    plan["right_hand"][5] = 50.0
+    ctx = plant.CreateDefaultContext()
+    frame = plant.GetFrameByName(EFFECTORS["right_hand"][0])
+
+    def hand_z(excess):
+        meas = {e: plan[e].copy() for e in effs}
+        meas["right_hand"][5] += excess
+        xc = ctl.zero_state()
+        for _ in range(100):
+            xc, cmd = ctl.step(xc, q0, np.zeros(len(JOINTS)), contact, plan, meas)
+        q = q0.copy()
+        q[ctl.jq] = cmd
+        plant.SetPositions(ctx, q)
+        return frame.CalcPoseInWorld(ctx).translation()[2]
+
+    z0 = hand_z(0.0)
+    assert hand_z(40.0) > z0 + 5e-4 and hand_z(-40.0) < z0 - 5e-4
