@@ -25,7 +25,7 @@ from diagrams.scenario import load_scenario
 
 log = logging.getLogger("collect")
 
-DEMONSTRATED_TASKS = ("reach", "tbox", "ubox")
+DEMONSTRATED_TASKS = ("reach", "tbox", "ubox", "dishwasher")
 # Recorded columns that the dataset's policy schema already declares.
 POLICY_COLUMNS_PREFIXES = ("left_hand.pose_command", "right_hand.pose_command",
                            "right_hand.contact_command", "right_hand.tau")
@@ -42,6 +42,8 @@ def demonstrator_source(task: str, scenario, seed: int):
 
     if task in ("tbox", "ubox"):
         return _push_source(task, scenario, seed)
+    if task == "dishwasher":
+        return _dishwasher_source(scenario, seed)
 
     def make(builder, parts, integrator):
         from systems.demonstrator_reach import ReachDemonstrator
@@ -95,6 +97,24 @@ def _push_source(task: str, scenario, seed: int):
     return make
 
 
+def _dishwasher_source(scenario, seed: int):
+    def make(builder, parts, integrator):
+        from systems.demonstrator_dishwasher import DishwasherDemonstrator
+
+        demo = builder.AddNamedSystem("demonstrator", DishwasherDemonstrator(
+            seed=seed, timeout=scenario.simulation_duration - 1.0))
+        for tid in tag_ids(scenario):
+            for sig in ("pose", "tau"):
+                builder.Connect(parts.detector.GetOutputPort(f"tag_{tid}.{sig}"),
+                                demo.GetInputPort(f"tag_{tid}.{sig}"))
+        builder.Connect(parts.whole_body.retargeting.GetOutputPort("right_hand.contact_state"),
+                        demo.GetInputPort("right_hand.contact_state"))
+        for hand in ("left_hand", "right_hand"):
+            builder.Connect(integrator.GetOutputPort(f"{hand}.pose_command"), demo.GetInputPort(f"{hand}.pose_command"))
+        return demo
+    return make
+
+
 def run_episode(task: str, seed: int, distribution: str = "in", scenario_file=None) -> dict:
     """One demonstration; returns its frames, scenario YAML and figures."""
     from diagrams.commanders import velocity_commander
@@ -118,6 +138,8 @@ def run_episode(task: str, seed: int, distribution: str = "in", scenario_file=No
         figures.update(metrics.reach_outcome(frames))
     elif task in ("tbox", "ubox"):
         figures.update(metrics.push_outcome(frames, task))
+    elif task == "dishwasher":
+        figures.update(metrics.drawer_outcome(frames))
     return {"frames": frames, "scenario_yaml": yaml_dump_typed(scenario), "seed": seed, "figures": figures}
 
 
@@ -210,4 +232,6 @@ def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int =
     elif task in ("tbox", "ubox"):
         figs["success_fraction"] = round(float(np.mean([r["success"] for r in results])), 3)
         figs["best_distance_median"] = round(float(np.median([r["best_distance"] for r in results])), 3)
+    elif task == "dishwasher":
+        figs["success_fraction"] = round(float(np.mean([r["success"] for r in results])), 3)
     return figs

@@ -31,7 +31,8 @@ TRUTH_FRAMES = {
     "reach": {"left_platform": "reach_platforms::left_top", "right_platform": "reach_platforms::right_top"},
     "tbox": {"box": "tbox::tbox", "target": "tbox_target::target"},
     "ubox": {"box": "ubox::ubox", "target": "ubox_target::target"},
-    "dishwasher": {"upper_drawer": "dishwasher::upper_drawer", "lower_drawer": "dishwasher::lower_drawer"},
+    "dishwasher": {"cabinet": "dishwasher::cabinet", "upper_drawer": "dishwasher::upper_drawer",
+                   "lower_drawer": "dishwasher::lower_drawer"},
 }
 
 # The hands' true poses, for placement metrics.

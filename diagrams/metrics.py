@@ -103,3 +103,29 @@ def push_outcome(frames: dict, shape: str) -> dict:
     best = float(best_overlap_distance(shape, boxes, target, stride=1 if len(boxes) < 10 else 10)[-1])
     return {"success": bool(best < PUSH_SUCCESS_DISTANCE), "best_distance": best,
             "final_distance": overlap_distance(shape, boxes[-1], target)}
+
+
+DRAWER_CLOSED = 0.02  # m: a drawer open less than this is closed
+
+
+def drawer_openings(frames: dict) -> dict:
+    """How far each drawer is pulled out of the cabinet along its x axis (m), (T,) each."""
+    cab = np.atleast_2d(frames["truth.cabinet.pose"])
+    out = {}
+    for name in ("upper_drawer", "lower_drawer"):
+        d = np.atleast_2d(frames[f"truth.{name}.pose"])
+        yaw = np.array([planar_pose(p)[2] for p in cab])
+        out[name] = np.cos(yaw) * (cab[:, 0] - d[:, 0]) + np.sin(yaw) * (cab[:, 1] - d[:, 1])
+    return out
+
+
+def drawer_outcome(frames: dict) -> dict:
+    """Dishwasher: success when both drawers end closed; the upper one must close first."""
+    o = drawer_openings(frames)
+    up, low = o["upper_drawer"], o["lower_drawer"]
+    closed_up, closed_low = up[-1] < DRAWER_CLOSED, low[-1] < DRAWER_CLOSED
+    t_up = int(np.argmax(up < DRAWER_CLOSED)) if np.any(up < DRAWER_CLOSED) else None
+    t_low = int(np.argmax(low < DRAWER_CLOSED)) if np.any(low < DRAWER_CLOSED) else None
+    in_order = t_up is not None and (t_low is None or t_up <= t_low)
+    return {"success": bool(closed_up and closed_low and in_order), "upper_open_m": float(up[-1]),
+            "lower_open_m": float(low[-1])}

@@ -169,3 +169,31 @@ def test_a_push_that_hardly_moved_the_box_reaches_deeper_next_time():
     st2.r_eff = dict(st.r_eff)
     goal1 = d.plan(st2, HOME, kind, pushes)[1].way["right_hand"][0]
     assert goal1[0] > goal0[0]
+
+
+def test_dishwasher_demonstrator_reads_cabinet_and_drawers_from_the_true_tag_frames():
+    """The operator's geometry: the cabinet from its top tag, each drawer's front and
+    opening from its tag (here the tags' true frames, as a perfect camera would see them)."""
+    from diagrams.station import MakeStation, station_plant
+    from systems.demonstrator_dishwasher import LOWER_TAG, TOP_TAG, UPPER_TAG, DishwasherDemonstrator
+
+    scenario = load_scenario(task="dishwasher")
+    scenario.random_seed = 5
+    station = MakeStation(scenario, seed=5)
+    plant = station_plant(station)
+    pc = plant.CreateDefaultContext()  # the drawers open as the scenario sets them
+
+    def tag7(frame):
+        X = plant.GetFrameByName(frame.split("::")[1]).CalcPoseInWorld(pc)
+        return np.r_[X.translation(), X.rotation().ToQuaternion().wxyz()]
+
+    frames = {t.id: t.frame for t in scenario.tags}
+    demo = DishwasherDemonstrator(seed=0)
+    cab = demo.cabinet_from_tag(tag7(frames[TOP_TAG]))
+    X_cab = plant.GetFrameByName("cabinet").CalcPoseInWorld(pc)
+    assert np.allclose(cab[:2], X_cab.translation()[:2], atol=1e-9)
+    assert cab[2] == pytest.approx(X_cab.rotation().ToRollPitchYaw().yaw_angle(), abs=1e-9)
+    for tag, joint in ((UPPER_TAG, "upper_drawer_slide"), (LOWER_TAG, "lower_drawer_slide")):
+        front, opening = demo.drawer_front(cab, tag7(frames[tag]))
+        assert opening == pytest.approx(plant.GetJointByName(joint).get_translation(pc), abs=1e-6)
+    assert "dishwasher" in DEMONSTRATED_TASKS

@@ -1,0 +1,232 @@
+"""Scripted demonstrator of the dishwasher task: close the upper, then the lower drawer.
+
+Like the other demonstrators it acts only through the operator's interface (a twist per hand
+and the right hand's contact request) and sees the scene only through the tag detector: the
+cabinet from the tag on its top, each drawer from the tag on its front. It knows the
+cabinet's geometry relative to those tags (as the operator who set it up does), never the
+true poses.
+
+The plan, as an operator does it (paper §IV-C):
+ 1. look (the top and the upper drawer's tags), then push the upper drawer shut with the
+    left hand, watching its tag, and back off;
+ 2. put the right hand on the cabinet's top near its front edge (contact request 1, wait
+    for SEIKO's contact state): the lower drawer is low and far, the support lets the
+    trunk lean;
+ 3. push the lower drawer shut (its tag shows once the upper drawer is closed), back off;
+ 4. release the support (request 0, wait for the release) and lift the hand.
+Each episode draws from its seed: speeds, waits, where along the front each drawer is
+pushed, the support point, a small tremor, and sometimes a hesitant first push that stops
+short and is pushed again (the recoveries a person makes).
+"""
+from __future__ import annotations
+
+import dataclasses as dc
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem
+
+from systems.robot_model import BALL_RADIUS
+from systems.velocity_integrator import vector_to_pose
+
+# Cabinet geometry (models/scenes/dishwasher.sdf), cabinet frame: floor level at the middle
+# of the front face, x into the cabinet.
+TOP_TAG_IN_CABINET = np.array([0.45, 0.18, 0.85])
+DRAWER_TAG_IN_DRAWER = np.array([-0.0265, -0.06, 0.0535])
+TOP_Z = 0.85  # cabinet top surface
+DRAWER_HALF_WIDTH = 0.28
+TOP_TAG, UPPER_TAG, LOWER_TAG = 3, 4, 5
+HAND_RADIUS = 0.02  # m, left hand's half-thickness along the push
+CLOSED = 0.012  # m: a drawer this little open is closed
+PUSH_PAST = 0.03  # m the push aims past the closed front (the real hand lags its command)
+BACK_OFF = 0.12  # m in front of the drawer before and after a push
+TIMEOUT = 110.0  # s
+
+SETTLE, UPPER, SUPPORT, LOWER, RELEASE, FINISH, DONE = range(7)
+PHASES = ("settle", "upper", "support", "lower", "release", "finish", "done")
+
+
+@dc.dataclass
+class DrawerState:
+    phase: int = SETTLE
+    t_phase: float = 0.0
+    step: int = 0  # within a phase
+    t_step: float = 0.0
+    v: dict = dc.field(default_factory=lambda: {"left_hand": np.zeros(3), "right_hand": np.zeros(3)})
+    goal: dict = dc.field(default_factory=dict)  # hand -> 3-D goal of its command
+    contact: float = 0.0
+    cabinet: np.ndarray | None = None  # (x, y, yaw) seen on the top tag
+    fronts: dict = dc.field(default_factory=dict)  # drawer tag -> (front point, opening) last seen
+    hesitated: bool = False
+    speed: float = 0.1  # m/s, the current cruise (push speed while pushing)
+    done: float = 0.0
+
+
+class DishwasherDemonstrator(LeafSystem):
+    """Inputs  tag_<3,4,5>.pose (7), tag_<3,4,5>.tau (1), left_hand.pose_command (7),
+               right_hand.pose_command (7), right_hand.contact_state (1).
+    Outputs left_hand.velocity_command (6), right_hand.velocity_command (6),
+            right_hand.contact_request (1), done (1), phase (1: index into PHASES)."""
+
+    def __init__(self, *, seed: int, period: float = 0.01, timeout: float = TIMEOUT):
+        super().__init__()
+        rng = np.random.default_rng(seed)
+        self._dt = period
+        self._timeout = timeout
+        self._cruise = rng.uniform(0.10, 0.16)  # m/s
+        self._push_speed = rng.uniform(0.04, 0.07)  # m/s
+        self._settle = rng.uniform(0.8, 2.0)
+        self._hold = rng.uniform(1.0, 2.5)  # s on the support before pushing
+        self._push_y = rng.uniform(0.05, 0.18, 2)  # m left of the drawer's middle, per drawer
+        self._support = np.array([rng.uniform(0.06, 0.10), rng.uniform(-0.24, -0.16)])  # on the top
+        self._hesitant = rng.random() < 0.3
+        self._wobble = rng.uniform(0.0, 0.006, 3), rng.uniform(0.2, 0.6, 3), rng.uniform(0, 2 * np.pi, 3)
+        self._s = self.DeclareAbstractState(AbstractValue.Make(DrawerState()))
+        self._tag_pose = {t: self.DeclareVectorInputPort(f"tag_{t}.pose", 7) for t in (TOP_TAG, UPPER_TAG, LOWER_TAG)}
+        self._tag_tau = {t: self.DeclareVectorInputPort(f"tag_{t}.tau", 1) for t in (TOP_TAG, UPPER_TAG, LOWER_TAG)}
+        self._hand_in = {h: self.DeclareVectorInputPort(f"{h}.pose_command", 7) for h in ("left_hand", "right_hand")}
+        self._contact_in = self.DeclareVectorInputPort("right_hand.contact_state", 1)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
+        deps = {self.all_state_ticket()}
+        for h in ("left_hand", "right_hand"):
+            self.DeclareVectorOutputPort(f"{h}.velocity_command", 6,
+                                         lambda c, o, h=h: o.SetFromVector(np.r_[np.zeros(3), self._st(c).v[h]]),
+                                         prerequisites_of_calc=deps)
+        self.DeclareVectorOutputPort("right_hand.contact_request", 1,
+                                     lambda c, o: o.SetFromVector([self._st(c).contact]), prerequisites_of_calc=deps)
+        self.DeclareVectorOutputPort("done", 1, lambda c, o: o.SetFromVector([self._st(c).done]),
+                                     prerequisites_of_calc=deps)
+        self.DeclareVectorOutputPort("phase", 1, lambda c, o: o.SetFromVector([float(self._st(c).phase)]),
+                                     prerequisites_of_calc=deps)
+
+    def _st(self, context) -> DrawerState:
+        return context.get_abstract_state(self._s).get_value()
+
+    # ------------------------------------------------------------------ what the tags show
+    def _seen(self, context, tag) -> bool:
+        return self._tag_tau[tag].Eval(context)[0] < 1.0
+
+    def cabinet_from_tag(self, tag7) -> np.ndarray:
+        """(x, y, yaw) of the cabinet frame from its top tag's world pose."""
+        X = vector_to_pose(tag7)
+        yaw = float(np.arctan2(X.rotation().matrix()[1, 0], X.rotation().matrix()[0, 0]))
+        c, s = np.cos(yaw), np.sin(yaw)
+        p = X.translation() - np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ TOP_TAG_IN_CABINET
+        return np.array([p[0], p[1], yaw])
+
+    def _axes(self, cabinet):
+        c, s = np.cos(cabinet[2]), np.sin(cabinet[2])
+        return np.array([c, s, 0.0]), np.array([-s, c, 0.0])  # into the cabinet, to its left
+
+    def drawer_front(self, cabinet, tag7) -> tuple[np.ndarray, float]:
+        """World point at the middle of a drawer's front face (at the tag's height band) and
+        how far the drawer is open, from its tag and the cabinet."""
+        ex, ey = self._axes(cabinet)
+        p_tag = np.asarray(tag7[:3], float)
+        origin = p_tag - (DRAWER_TAG_IN_DRAWER[0] * ex + DRAWER_TAG_IN_DRAWER[1] * ey
+                          + np.array([0, 0, DRAWER_TAG_IN_DRAWER[2]]))
+        opening = float(ex @ (np.array([cabinet[0], cabinet[1], 0.0]) - origin))
+        return origin, opening
+
+    def cabinet_point(self, cabinet, x, y, z) -> np.ndarray:
+        ex, ey = self._axes(cabinet)
+        return np.array([cabinet[0], cabinet[1], 0.0]) + x * ex + y * ey + np.array([0, 0, z])
+
+    # ------------------------------------------------------------------ the operator
+    def _push_drawer(self, st, t, hand_now, tag, k, context) -> bool:
+        """Step machine of one drawer push; True once the drawer is closed and the hand back."""
+        if self._seen(context, tag):
+            st.fronts = dict(st.fronts)
+            st.fronts[tag] = self.drawer_front(st.cabinet, self._tag_pose[tag].Eval(context))
+        if tag not in st.fronts:
+            st.goal.pop("left_hand", None)  # wait: the tag has not shown yet (look again)
+            return False
+        # the hand on the drawer may hide its tag: go on from the last sight of it
+        front, opening = st.fronts[tag]
+        ex, ey = self._axes(st.cabinet)
+        at = front + self._push_y[k] * ey - HAND_RADIUS * ex
+        if st.step == 0:  # in front of the drawer
+            st.goal["left_hand"] = at - BACK_OFF * ex
+            if np.linalg.norm(st.goal["left_hand"] - hand_now["left_hand"]) < 0.01:
+                st.step, st.t_step = 1, t
+        elif st.step == 1:  # push, watching the tag
+            short = self._hesitant and not st.hesitated
+            stop = 0.08 if short else CLOSED
+            closed_at = at + opening * ex  # the front once shut
+            st.goal["left_hand"] = closed_at + PUSH_PAST * ex
+            st.speed = self._push_speed
+            # the hand on the front hides the tag near the end: a command that has gone as
+            # far as it goes for a while is a drawer pushed home
+            stalled = np.linalg.norm(st.goal["left_hand"] - hand_now["left_hand"]) < 0.01 \
+                and not self._seen(context, tag) and t - st.t_step > 3.0
+            if opening <= stop or (stalled and not short) or t - st.t_step > 25.0:
+                st.hesitated = st.hesitated or short
+                st.step, st.t_step = (2 if not short else 3), t
+        elif st.step == 3:  # a hesitant operator pauses, then pushes again
+            st.goal["left_hand"] = hand_now["left_hand"].copy()
+            if t - st.t_step > 1.0:
+                st.step, st.t_step = 1, t
+        elif st.step == 2:  # back off
+            st.goal["left_hand"] = at - BACK_OFF * ex
+            if np.linalg.norm(st.goal["left_hand"] - hand_now["left_hand"]) < 0.015:
+                return True
+        return False
+
+    def _update(self, context, state):
+        st = dc.replace(self._st(context))
+        st.v = {h: v.copy() for h, v in st.v.items()}
+        st.goal = dict(st.goal)
+        t = context.get_time()
+        hand_now = {h: self._hand_in[h].Eval(context)[:3] for h in ("left_hand", "right_hand")}
+        contact = self._contact_in.Eval(context)[0] >= 0.5
+        st.speed = self._cruise
+        if self._seen(context, TOP_TAG):
+            st.cabinet = self.cabinet_from_tag(self._tag_pose[TOP_TAG].Eval(context))
+        if st.phase == SETTLE:
+            if t >= self._settle and st.cabinet is not None:
+                st.phase, st.t_phase, st.step = UPPER, t, 0
+        elif st.phase == UPPER:
+            if self._push_drawer(st, t, hand_now, UPPER_TAG, 0, context):
+                st.phase, st.t_phase, st.step = SUPPORT, t, 0
+        elif st.phase == SUPPORT:
+            on = self.cabinet_point(st.cabinet, *self._support, TOP_Z + BALL_RADIUS - 0.004)
+            if st.step == 0:  # above the support point
+                st.goal["right_hand"] = on + [0, 0, 0.08]
+                if np.linalg.norm(st.goal["right_hand"] - hand_now["right_hand"]) < 0.01:
+                    st.step = 1
+            elif st.step == 1:  # down onto the top
+                st.goal["right_hand"], st.speed = on, 0.5 * self._cruise
+                if np.linalg.norm(on - hand_now["right_hand"]) < 0.004:
+                    st.step, st.contact, st.t_step = 2, 1.0, t
+            elif st.step == 2 and contact and t - st.t_step > self._hold:
+                st.phase, st.t_phase, st.step = LOWER, t, 0
+        elif st.phase == LOWER:
+            if self._push_drawer(st, t, hand_now, LOWER_TAG, 1, context):
+                st.phase, st.t_phase, st.step = RELEASE, t, 0
+                st.contact = 0.0
+        elif st.phase == RELEASE:
+            if not contact:  # SEIKO has released the support: lift the hand off the top
+                st.goal["right_hand"] = hand_now["right_hand"] + [0, 0, 0.08]
+                st.phase, st.t_phase = FINISH, t
+        elif st.phase == FINISH:
+            if t - st.t_phase > 2.0:
+                st.phase, st.done = DONE, 1.0
+        if t > self._timeout:
+            st.phase, st.done = DONE, 1.0
+        for h in ("left_hand", "right_hand"):
+            st.v[h] = self._velocity(st, h, hand_now[h], t)
+        state.get_mutable_abstract_state(self._s).set_value(st)
+
+    def _velocity(self, st, hand, now, t) -> np.ndarray:
+        """Cruise toward the hand's goal, slow down near it, a small tremor, smooth changes."""
+        goal = st.goal.get(hand)
+        v = np.zeros(3)
+        if goal is not None and st.phase != DONE:
+            e = goal - now
+            d = float(np.linalg.norm(e))
+            speed = st.speed if hand == "left_hand" else min(st.speed, self._cruise)
+            v = e / max(d, 1e-9) * min(speed, 1.5 * d)
+            a, f, p = self._wobble
+            v = v + a * np.sin(2 * np.pi * f * t + p) * min(1.0, d / 0.05)
+        dv = np.clip(v - st.v[hand], -0.8 * self._dt, 0.8 * self._dt)
+        return st.v[hand] + dv
