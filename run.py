@@ -77,7 +77,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="initial-state ranges: in-distribution or out-of-distribution")
     s.add_argument("--no-meshcat", action="store_true", help="run without the visualiser")
     s.add_argument("--realtime", type=float, default=None,
-                   help="target real-time rate (1.0 = wall clock); default: as fast as possible")
+                   help="target real-time rate (1.0 = wall clock); default: 1.0 in the teleop and "
+                        "shared modes with Meshcat, else as fast as possible")
     s.add_argument("--record-html", default=None, metavar="FILE",
                    help="write a self-contained Meshcat replay to FILE")
     s.add_argument("--policy", default=None, metavar="CKPT", help="policy checkpoint (auto/shared)")

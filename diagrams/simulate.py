@@ -106,6 +106,9 @@ def run_sim(*, task: str, mode: str = "stand", duration: float | None = None, se
     if mode != "stand":
         from diagrams.closed_loop import run_closed_loop
 
+        if realtime is None and meshcat and mode in ("teleop", "shared"):
+            realtime = 1.0  # a person is driving: never faster than the wall clock
+
         return run_closed_loop(scenario=scenario, mode=mode, duration=duration, seed=seed,
                                meshcat=mc if meshcat or record_html else None, realtime=realtime,
                                policy=policy, sampler=sampler, record_html=record_html)
