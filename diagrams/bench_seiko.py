@@ -48,7 +48,7 @@ class SeikoRun:
         self.pc = self.plant.GetMyContextFromRoot(self.ctx)
         self.sc = self.src.GetMyContextFromRoot(self.ctx)
         self.rc = self.wb.retargeting.GetMyContextFromRoot(self.ctx)
-        self.wc = self.wb.wrenches.GetMyContextFromRoot(self.ctx)
+        self.stc = self.station.GetMyContextFromRoot(self.ctx)
         self.start = {h: self.src.pose(self.sc, h) for h in ("left_hand", "right_hand")}
         self.wall = 0.0
 
@@ -74,7 +74,7 @@ class SeikoRun:
         return self.wb.retargeting.GetOutputPort(f"{e}.pose_retargeted").Eval(self.rc)[:3]
 
     def measured_wrench(self, e):
-        return self.wb.wrenches.GetOutputPort(f"{e}.wrench_measured").Eval(self.wc)
+        return self.station.GetOutputPort(f"{e}.wrench_measured").Eval(self.stc)
 
     def seiko_state(self):
         return self.wb.retargeting.state(self.rc)

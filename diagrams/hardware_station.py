@@ -3,6 +3,7 @@
     robot.joint_position_command ─► JointCommandEncoder ─► LCM TALOS_COMMAND (500 Hz)
     LCM TALOS_STATE  ─► RobotStateDecoder ─► robot.state_estimated
     LCM HEAD_CAMERA  ─► LcmImageArrayToImages ─► head_camera.rgb_image, head_camera.depth_image
+    LCM TALOS_WRENCHES ─► WrenchDecoder ─► <effector>.wrench_measured (force-torque sensors)
 
 Everything the controller side needs from the station crosses these ports, so the same
 controller diagram runs against MakeStation(hardware=False) in simulation and against this.
@@ -16,7 +17,8 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubscriberSystem
 from pydrake.systems.sensors import LcmImageArrayToImages
 
-from systems.lcm_robot_interface import JointCommandEncoder, RobotStateDecoder
+from systems.lcm_robot_interface import JointCommandEncoder, RobotStateDecoder, WrenchDecoder
+from systems.robot_model import EFFECTORS
 
 COMMAND_PERIOD = 0.002  # s: 500 Hz, the rate of SEIKO on the robot
 
@@ -38,7 +40,14 @@ def MakeHardwareInterface(scenario, *, initial_state, lcm: DrakeLcm | None = Non
     images = builder.AddNamedSystem("camera_decoder", LcmImageArrayToImages())
     builder.Connect(cam_sub.get_output_port(), images.GetInputPort("image_array_t"))
 
+    wrench_sub = builder.AddNamedSystem("wrench_subscriber", LcmSubscriberSystem.Make(
+        channel="TALOS_WRENCHES", lcm_type=lcmt_robot_state, lcm=lcm))
+    wrenches = builder.AddNamedSystem("wrench_decoder", WrenchDecoder())
+    builder.Connect(wrench_sub.get_output_port(), wrenches.get_input_port())
+
     builder.ExportInput(encoder.get_input_port(), "robot.joint_position_command")
+    for e in EFFECTORS:
+        builder.ExportOutput(wrenches.GetOutputPort(f"{e}.wrench_measured"), f"{e}.wrench_measured")
     builder.ExportOutput(decoder.get_output_port(), "robot.state_estimated")
     builder.ExportOutput(images.GetOutputPort("color_image"), "head_camera.rgb_image")
     builder.ExportOutput(images.GetOutputPort("depth_image"), "head_camera.depth_image")

@@ -124,7 +124,7 @@ def build_loop(scenario: Scenario, *, seed: int, add_commander, meshcat=None) ->
     rec.add("robot.state", station.GetOutputPort("robot.state_estimated"))
     rec.add("robot.joint_position_command", whole_body.controller.GetOutputPort("robot.joint_position_command"))
     for eff in EFFECTORS:
-        rec.add(f"{eff}.wrench_measured", whole_body.wrenches.GetOutputPort(f"{eff}.wrench_measured"))
+        rec.add(f"{eff}.wrench_measured", station.GetOutputPort(f"{eff}.wrench_measured"))
     for name in truth_frames:
         rec.add(f"truth.{name}.pose", truth.GetOutputPort(f"truth.{name}.pose"))
     rec.add("sim.plant_q", station.GetOutputPort("sim.plant_positions"))

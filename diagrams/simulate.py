@@ -16,7 +16,6 @@ from common.errors import UserError
 from diagrams import metrics
 from diagrams.scenario import load_scenario
 from diagrams.station import MakeControllerPlant, MakeStation, station_plant
-from systems.contact_wrenches import EffectorContactWrenches
 from systems.robot_model import EFFECTORS, JOINTS, STIFFNESS
 from systems.static_equilibrium import static_joint_torques
 
@@ -74,14 +73,9 @@ def build_stand(scenario, *, meshcat=None, seed=None):
     plant = station_plant(station)
     hold = builder.AddNamedSystem("posture_hold", ConstantVectorSource(holding_command(plant, scenario)))
     builder.Connect(hold.get_output_port(), station.GetInputPort("robot.joint_position_command"))
-    scene_graph = station.GetSubsystemByName("scene_graph")
-    wrenches = builder.AddNamedSystem("contact_wrenches", EffectorContactWrenches(
-        plant, scene_graph, plant.GetModelInstanceByName("talos")))
-    builder.Connect(station.GetOutputPort("contact_results"), wrenches.GetInputPort("contact_results"))
-    builder.Connect(station.GetOutputPort("body_poses"), wrenches.GetInputPort("body_poses"))
     logs = {"state": LogVectorOutput(station.GetOutputPort("robot.state_estimated"), builder, LOG_PERIOD)}
     for eff in ("left_foot", "right_foot", "right_hand", "left_hand"):
-        logs[f"{eff}.wrench"] = LogVectorOutput(wrenches.GetOutputPort(f"{eff}.wrench_measured"), builder, LOG_PERIOD)
+        logs[f"{eff}.wrench"] = LogVectorOutput(station.GetOutputPort(f"{eff}.wrench_measured"), builder, LOG_PERIOD)
     return builder.Build(), logs
 
 

@@ -7,6 +7,10 @@ controller diagram is wired identically against a simulated or a real robot.
 Exported ports:
   input  robot.joint_position_command   22 joint position commands (order: robot_model.JOINTS)
   output robot.state_estimated          [q (7 base quaternion+position, 22 joints), v (6+22)]
+  output <eff>.wrench_measured          6 per effector (left_foot, right_foot, left_hand,
+                                        right_hand): [torque, force] of the world on the robot
+                                        about the effector origin, world frame (the robot's
+                                        force-torque sensors; here from the contact results)
   output contact_results                (simulation) the plant's contact results
   output query_object, body_poses       (simulation) for cameras and visualisers
   output sim.plant_positions            (simulation) every position of the plant, for replay
@@ -30,7 +34,8 @@ from pydrake.visualization import ApplyVisualizationConfig
 from common.errors import UserError
 from diagrams.camera import ApplyHeadCamera, ApplyTags, ExportCameraPorts
 from diagrams.scenario import Scenario, apply_planar_offset, draw
-from systems.robot_model import JOINTS, PACKAGE_XML
+from systems.contact_wrenches import EffectorContactWrenches
+from systems.robot_model import EFFECTORS, JOINTS, PACKAGE_XML
 
 # The floor is a half space (cheapest contact against the soft soles); Drake warns that half
 # spaces take no part in deformable contact, and this project has no deformable bodies.
@@ -163,6 +168,13 @@ def MakeStation(scenario: Scenario, *, meshcat: Meshcat | None = None, hardware:
     builder.ExportOutput(plant.get_contact_results_output_port(), "contact_results")
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
     builder.ExportOutput(plant.get_body_poses_output_port(), "body_poses")
+    # The effectors' force-torque "sensors": contact wrenches from the contact results, on the
+    # same <eff>.wrench_measured ports as the hardware station's.
+    wrenches = builder.AddNamedSystem("contact_wrenches", EffectorContactWrenches(plant, scene_graph, robot))
+    builder.Connect(plant.get_contact_results_output_port(), wrenches.GetInputPort("contact_results"))
+    builder.Connect(plant.get_body_poses_output_port(), wrenches.GetInputPort("body_poses"))
+    for eff in EFFECTORS:
+        builder.ExportOutput(wrenches.GetOutputPort(f"{eff}.wrench_measured"), f"{eff}.wrench_measured")
     # Every position of the simulated world (robot, boxes, drawers), for recording and replay.
     positions = builder.AddNamedSystem("plant_positions", MatrixGain(
         np.hstack([np.eye(plant.num_positions()), np.zeros((plant.num_positions(), plant.num_velocities()))])))

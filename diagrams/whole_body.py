@@ -3,12 +3,13 @@
     AddWholeBodyController(builder, station, scenario, *, retarget_params=None,
                            controller_params=None, reset_posture=None) -> WholeBody
 
-adds to `builder` (which already holds `station`, a MakeStation diagram):
-  - `contact_wrenches`    EffectorContactWrenches (measured wrenches from contact results)
+adds to `builder` (which already holds `station`, a MakeStation diagram, simulated or
+hardware: only the ports both export are used):
   - `seiko_retargeting`   SeikoRetargeting (systems/seiko_retargeting.py)
   - `seiko_controller`    SeikoController  (systems/seiko_controller.py)
-and wires station -> wrenches -> controller, retargeting -> controller -> station's
-`robot.joint_position_command`, station's `robot.state_estimated` -> both. The command
+and wires the station's `<eff>.wrench_measured` -> controller (and the contact effectors'
+-> retargeting), retargeting -> controller -> station's `robot.joint_position_command`,
+station's `robot.state_estimated` -> both. The command
 inputs of the retargeting (`left_hand.pose_command`, `right_hand.pose_command`,
 `right_hand.contact_command`) are left for the caller to connect (unconnected = hold).
 """
@@ -16,11 +17,9 @@ from __future__ import annotations
 
 import dataclasses as dc
 
-import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder
 
-from diagrams.station import MakeControllerPlant, station_plant
-from systems.contact_wrenches import EffectorContactWrenches
+from diagrams.station import MakeControllerPlant, initial_robot_positions
 from systems.robot_model import CONTACT_EFFECTORS, EFFECTORS
 from systems.seiko_controller import SeikoController, SeikoControllerParams
 from systems.seiko_retargeting import SeikoParams, SeikoRetargeting
@@ -30,7 +29,6 @@ from systems.seiko_retargeting import SeikoParams, SeikoRetargeting
 class WholeBody:
     retargeting: SeikoRetargeting
     controller: SeikoController
-    wrenches: EffectorContactWrenches
 
     def initial_hand_poses(self) -> dict:
         """The hands' pose commands of the initial retargeting state (7 each)."""
@@ -41,19 +39,16 @@ def AddWholeBodyController(builder: DiagramBuilder, station: Diagram, scenario, 
                            retarget_params: SeikoParams | None = None,
                            controller_params: SeikoControllerParams | None = None,
                            reset_posture: dict | None = None) -> WholeBody:
-    plant = station_plant(station)
-    robot = plant.GetModelInstanceByName("talos")
-    q0 = plant.GetPositions(plant.CreateDefaultContext(), robot)
-    rp = retarget_params or SeikoParams(dt=plant.time_step(), **dc.asdict(scenario.seiko))
+    # The robot model alone: the station may be the hardware one, which holds no plant.
+    plant = MakeControllerPlant(scenario)
+    q0 = initial_robot_positions(plant, plant.GetModelInstanceByName("talos"), scenario)
+    # One tick per plant step in simulation (the plant samples its command once per step).
+    rp = retarget_params or SeikoParams(dt=scenario.plant_config.time_step, **dc.asdict(scenario.seiko))
     cp = controller_params or SeikoControllerParams(dt=rp.dt)
     posture = dict(scenario.robot.initial_posture) if reset_posture is None else reset_posture
     retarget = builder.AddNamedSystem("seiko_retargeting", SeikoRetargeting(
         MakeControllerPlant(scenario), q0, rp, posture))
     controller = builder.AddNamedSystem("seiko_controller", SeikoController(MakeControllerPlant(scenario), cp))
-    wrenches = builder.AddNamedSystem("contact_wrenches", EffectorContactWrenches(
-        plant, station.GetSubsystemByName("scene_graph"), robot))
-    builder.Connect(station.GetOutputPort("contact_results"), wrenches.GetInputPort("contact_results"))
-    builder.Connect(station.GetOutputPort("body_poses"), wrenches.GetInputPort("body_poses"))
     state = station.GetOutputPort("robot.state_estimated")
     builder.Connect(state, retarget.GetInputPort("robot_state"))
     builder.Connect(state, controller.GetInputPort("robot_state"))
@@ -61,12 +56,12 @@ def AddWholeBodyController(builder: DiagramBuilder, station: Diagram, scenario, 
         builder.Connect(retarget.GetOutputPort(name), controller.GetInputPort(name))
     for e in EFFECTORS:
         builder.Connect(retarget.GetOutputPort(f"{e}.wrench_planned"), controller.GetInputPort(f"{e}.wrench_planned"))
-        builder.Connect(wrenches.GetOutputPort(f"{e}.wrench_measured"), controller.GetInputPort(f"{e}.wrench_measured"))
+        builder.Connect(station.GetOutputPort(f"{e}.wrench_measured"), controller.GetInputPort(f"{e}.wrench_measured"))
     for e in CONTACT_EFFECTORS:
-        builder.Connect(wrenches.GetOutputPort(f"{e}.wrench_measured"), retarget.GetInputPort(f"{e}.wrench_measured"))
+        builder.Connect(station.GetOutputPort(f"{e}.wrench_measured"), retarget.GetInputPort(f"{e}.wrench_measured"))
     builder.Connect(controller.GetOutputPort("robot.joint_position_command"),
                     station.GetInputPort("robot.joint_position_command"))
-    return WholeBody(retarget, controller, wrenches)
+    return WholeBody(retarget, controller)
 
 
 def build_whole_body(scenario, *, seed=None, meshcat=None, retarget_params=None, controller_params=None,
@@ -94,7 +89,7 @@ def build_whole_body(scenario, *, seed=None, meshcat=None, retarget_params=None,
     if log_period:
         logs["state"] = LogVectorOutput(station.GetOutputPort("robot.state_estimated"), builder, log_period)
         for e in EFFECTORS:
-            logs[f"{e}.wrench"] = LogVectorOutput(wb.wrenches.GetOutputPort(f"{e}.wrench_measured"), builder, log_period)
+            logs[f"{e}.wrench"] = LogVectorOutput(station.GetOutputPort(f"{e}.wrench_measured"), builder, log_period)
             logs[f"{e}.wrench_planned"] = LogVectorOutput(wb.retargeting.GetOutputPort(f"{e}.wrench_planned"),
                                                           builder, log_period)
         logs["status"] = LogVectorOutput(wb.retargeting.GetOutputPort("status"), builder, log_period)

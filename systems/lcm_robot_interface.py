@@ -7,6 +7,10 @@ Protocol (Drake's lcmtypes, so no message compilation is needed):
   base_wy, base_wz, base_vx, base_vy, base_vz, then the joints). Matching is by name, so the
   sender's order does not matter; a message missing a coordinate is an error naming it.
 - `TALOS_COMMAND` (lcmt_robot_state): the 22 joint position commands, named as the joints.
+- `TALOS_WRENCHES` (lcmt_robot_state) from the robot's force-torque sensors: 24 entries
+  named `<effector>:<tx|ty|tz|fx|fy|fz>` (WRENCH_NAMES), the wrench applied by the world on
+  the robot about the effector frame's origin, in the world frame (the simulation's
+  EffectorContactWrenches convention); an effector without a sensor sends zeros.
 """
 from __future__ import annotations
 
@@ -15,11 +19,12 @@ from drake import lcmt_robot_state
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from systems.robot_model import JOINTS
+from systems.robot_model import EFFECTORS, JOINTS
 
 BASE_Q = ["base_qw", "base_qx", "base_qy", "base_qz", "base_x", "base_y", "base_z"]
 BASE_V = ["base_wx", "base_wy", "base_wz", "base_vx", "base_vy", "base_vz"]
 STATE_NAMES = [f"q:{n}" for n in BASE_Q + JOINTS] + [f"v:{n}" for n in BASE_V + JOINTS]
+WRENCH_NAMES = [f"{e}:{c}" for e in EFFECTORS for c in ("tx", "ty", "tz", "fx", "fy", "fz")]
 
 
 def encode_state(x: np.ndarray, utime: int = 0) -> lcmt_robot_state:
@@ -32,13 +37,47 @@ def encode_state(x: np.ndarray, utime: int = 0) -> lcmt_robot_state:
     return msg
 
 
-def decode_state(msg: lcmt_robot_state) -> np.ndarray:
+def _decode(msg: lcmt_robot_state, names: list, channel: str, what: str) -> np.ndarray:
     index = {name: k for k, name in enumerate(msg.joint_name)}
-    missing = [n for n in STATE_NAMES if n not in index]
+    missing = [n for n in names if n not in index]
     if missing:
-        raise ValueError(f"TALOS_STATE message lacks {missing[:3]}{'...' if len(missing) > 3 else ''}: "
-                         f"expected every coordinate named as in systems/lcm_robot_interface.STATE_NAMES")
-    return np.array([msg.joint_position[index[n]] for n in STATE_NAMES])
+        raise ValueError(f"{channel} message lacks {missing[:3]}{'...' if len(missing) > 3 else ''}: "
+                         f"expected {what}")
+    return np.array([msg.joint_position[index[n]] for n in names])
+
+
+def decode_state(msg: lcmt_robot_state) -> np.ndarray:
+    return _decode(msg, STATE_NAMES, "TALOS_STATE",
+                   "every coordinate named as in systems/lcm_robot_interface.STATE_NAMES")
+
+
+def encode_wrenches(wrenches: dict, utime: int = 0) -> lcmt_robot_state:
+    """{effector: 6-vector [torque, force]} as a TALOS_WRENCHES message."""
+    msg = lcmt_robot_state()
+    msg.utime = int(utime)
+    msg.num_joints = len(WRENCH_NAMES)
+    msg.joint_name = list(WRENCH_NAMES)
+    msg.joint_position = [float(v) for e in EFFECTORS for v in np.asarray(wrenches.get(e, np.zeros(6)))]
+    return msg
+
+
+class WrenchDecoder(LeafSystem):
+    """Input lcmt_robot_state (abstract, TALOS_WRENCHES). Outputs <effector>.wrench_measured
+    (6 each). Zero until the first message arrives."""
+
+    def __init__(self):
+        super().__init__()
+        self.DeclareAbstractInputPort("lcmt_robot_state", AbstractValue.Make(lcmt_robot_state()))
+        for k, e in enumerate(EFFECTORS):
+            self.DeclareVectorOutputPort(f"{e}.wrench_measured", 6,
+                                         lambda c, o, k=k: o.SetFromVector(self._wrenches(c)[6 * k:6 * k + 6]))
+
+    def _wrenches(self, context) -> np.ndarray:
+        msg = self.get_input_port().Eval(context)
+        if msg.num_joints == 0:
+            return np.zeros(len(WRENCH_NAMES))
+        return _decode(msg, WRENCH_NAMES, "TALOS_WRENCHES",
+                       "a [torque, force] per effector named as in systems/lcm_robot_interface.WRENCH_NAMES")
 
 
 class RobotStateDecoder(LeafSystem):

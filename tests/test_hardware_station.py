@@ -49,3 +49,34 @@ def test_state_and_commands_cross_lcm():
     station.ForcedPublish(context)
     lcm.HandleSubscriptions(0)
     assert received and list(received[-1].joint_position) == [0.25] * 22
+
+
+def test_wrenches_cross_lcm_and_the_controller_diagram_wires_to_the_hardware_station():
+    from pydrake.systems.framework import DiagramBuilder
+
+    from diagrams.hardware_station import MakeHardwareInterface
+    from diagrams.whole_body import AddWholeBodyController
+    from systems.lcm_robot_interface import encode_wrenches
+
+    scenario = load_scenario(task="reach")
+    lcm = DrakeLcm("memq://")
+    station = MakeHardwareInterface(scenario, initial_state=np.zeros(len(STATE_NAMES)), lcm=lcm)
+    context = station.CreateDefaultContext()
+    assert np.array_equal(station.GetOutputPort("right_hand.wrench_measured").Eval(context), np.zeros(6))
+    sent = {"right_hand": np.array([0, 0, 0, 1.0, -2.0, 80.0]), "left_foot": np.arange(6.0)}
+    lcm.Publish("TALOS_WRENCHES", encode_wrenches(sent).encode())
+    lcm.HandleSubscriptions(0)
+    sub = station.GetSubsystemByName("wrench_subscriber")
+    sub_context = sub.GetMyMutableContextFromRoot(context)
+    sub.CalcForcedUnrestrictedUpdate(sub_context, sub_context.get_mutable_state())
+    for e, w in sent.items():
+        assert np.array_equal(station.GetOutputPort(f"{e}.wrench_measured").Eval(context), w)
+    assert np.array_equal(station.GetOutputPort("left_hand.wrench_measured").Eval(context), np.zeros(6))
+
+    # The very builder of the simulation's controller diagram, against the hardware station.
+    scenario.lcm_url = "memq://"
+    builder = DiagramBuilder()
+    hw = builder.AddNamedSystem("station", MakeStation(scenario, hardware=True))
+    wb = AddWholeBodyController(builder, hw, scenario)
+    diagram = builder.Build()
+    assert diagram.GetSubsystemByName("seiko_controller") is wb.controller
