@@ -197,3 +197,19 @@ def test_dishwasher_demonstrator_reads_cabinet_and_drawers_from_the_true_tag_fra
         front, opening = demo.drawer_front(cab, tag7(frames[tag]))
         assert opening == pytest.approx(plant.GetJointByName(joint).get_translation(pc), abs=1e-6)
     assert "dishwasher" in DEMONSTRATED_TASKS
+
+
+def test_drawer_outcome_needs_both_drawers_closed_upper_first():
+    def pose(x, y=0.1, yaw=0.0):
+        return np.r_[x, y, 0.5, np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
+
+    def frames(up, low):
+        cab = np.stack([pose(0.55)] * len(up))
+        return {"truth.cabinet.pose": cab,
+                "truth.upper_drawer.pose": np.stack([pose(0.55 - u) for u in up]),
+                "truth.lower_drawer.pose": np.stack([pose(0.55 - v) for v in low])}
+
+    ok = metrics.drawer_outcome(frames([0.22, 0.0, 0.0], [0.22, 0.22, 0.005]))
+    assert ok["success"] and ok["upper_open_m"] == pytest.approx(0.0) and ok["lower_open_m"] == pytest.approx(0.005)
+    assert not metrics.drawer_outcome(frames([0.22, 0.0, 0.0], [0.22, 0.22, 0.05]))["success"]
+    assert not metrics.drawer_outcome(frames([0.22, 0.22, 0.0], [0.22, 0.0, 0.0]))["success"]  # lower first
