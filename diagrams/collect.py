@@ -75,6 +75,17 @@ def welded_pose(scenario, scoped_frame: str):
     return X
 
 
+def _connect_operator(builder, parts, integrator, demo, tags) -> None:
+    """A two-hand demonstrator sees the tags, SEIKO's support state and its own commands."""
+    for tid in tags:
+        for sig in ("pose", "tau"):
+            builder.Connect(parts.detector.GetOutputPort(f"tag_{tid}.{sig}"), demo.GetInputPort(f"tag_{tid}.{sig}"))
+    builder.Connect(parts.whole_body.retargeting.GetOutputPort("right_hand.contact_state"),
+                    demo.GetInputPort("right_hand.contact_state"))
+    for hand in ("left_hand", "right_hand"):
+        builder.Connect(integrator.GetOutputPort(f"{hand}.pose_command"), demo.GetInputPort(f"{hand}.pose_command"))
+
+
 def _push_source(task: str, scenario, seed: int):
     """The T-box/U-box pusher; the fixed target comes from the scenario, as the operator knows it."""
     X = welded_pose(scenario, f"{task}_target::target")
@@ -87,12 +98,7 @@ def _push_source(task: str, scenario, seed: int):
         demo = builder.AddNamedSystem("demonstrator", PushDemonstrator(
             tag_id=tid, seed=seed, target_xy_yaw=target, shape=task,
             timeout=scenario.simulation_duration - 1.0))
-        for sig in ("pose", "tau"):
-            builder.Connect(parts.detector.GetOutputPort(f"tag_{tid}.{sig}"), demo.GetInputPort(f"tag_{tid}.{sig}"))
-        builder.Connect(parts.whole_body.retargeting.GetOutputPort("right_hand.contact_state"),
-                        demo.GetInputPort("right_hand.contact_state"))
-        for hand in ("left_hand", "right_hand"):
-            builder.Connect(integrator.GetOutputPort(f"{hand}.pose_command"), demo.GetInputPort(f"{hand}.pose_command"))
+        _connect_operator(builder, parts, integrator, demo, [tid])
         return demo
     return make
 
@@ -103,14 +109,7 @@ def _dishwasher_source(scenario, seed: int):
 
         demo = builder.AddNamedSystem("demonstrator", DishwasherDemonstrator(
             seed=seed, timeout=scenario.simulation_duration - 1.0))
-        for tid in tag_ids(scenario):
-            for sig in ("pose", "tau"):
-                builder.Connect(parts.detector.GetOutputPort(f"tag_{tid}.{sig}"),
-                                demo.GetInputPort(f"tag_{tid}.{sig}"))
-        builder.Connect(parts.whole_body.retargeting.GetOutputPort("right_hand.contact_state"),
-                        demo.GetInputPort("right_hand.contact_state"))
-        for hand in ("left_hand", "right_hand"):
-            builder.Connect(integrator.GetOutputPort(f"{hand}.pose_command"), demo.GetInputPort(f"{hand}.pose_command"))
+        _connect_operator(builder, parts, integrator, demo, tag_ids(scenario))
         return demo
     return make
 

@@ -213,3 +213,15 @@ def test_drawer_outcome_needs_both_drawers_closed_upper_first():
     assert ok["success"] and ok["upper_open_m"] == pytest.approx(0.0) and ok["lower_open_m"] == pytest.approx(0.005)
     assert not metrics.drawer_outcome(frames([0.22, 0.0, 0.0], [0.22, 0.22, 0.05]))["success"]
     assert not metrics.drawer_outcome(frames([0.22, 0.22, 0.0], [0.22, 0.0, 0.0]))["success"]  # lower first
+
+
+@pytest.mark.parametrize("task", ["tbox", "dishwasher"])
+def test_two_hand_demonstrators_wire_into_the_loop(task):
+    from diagrams.commanders import velocity_commander
+    from diagrams.loop import build_loop
+
+    scenario = load_scenario(task=task)
+    loop = build_loop(scenario, seed=0, add_commander=velocity_commander(demonstrator_source(task, scenario, 0)))
+    demo = loop.diagram.GetSubsystemByName("demonstrator")
+    ctx = loop.diagram.CreateDefaultContext()
+    assert demo.GetOutputPort("done").Eval(demo.GetMyContextFromRoot(ctx))[0] == 0.0
