@@ -197,15 +197,16 @@ class SeikoController(LeafSystem):
     def _compute(self, context, xc):
         w_plan = {e: port.Eval(context) for e, port in self._w_plan.items()}
         w_meas = {e: port.Eval(context) for e, port in self._w_meas.items()}
-        return self.core.step(xc, self._q_ret.Eval(context), self._tau.Eval(context),
-                              self._contact.Eval(context), w_plan, w_meas)
+        q_ret, tau, contact = self._q_ret.Eval(context), self._tau.Eval(context), self._contact.Eval(context)
+        t0 = time.perf_counter()  # the controller's own compute (inputs are their sources')
+        out = self.core.step(xc, q_ret, tau, contact, w_plan, w_meas)
+        self.timings_ms.append((time.perf_counter() - t0) * 1e3)
+        return out
 
     def _update(self, context, discrete_state):
-        t0 = time.perf_counter()
         x = context.get_discrete_state(self._x).value()
         xc, cmd = self._compute(context, x[:self.core.nstate])
         discrete_state.get_mutable_vector(self._x).SetFromVector(np.concatenate([xc, cmd]))
-        self.timings_ms.append((time.perf_counter() - t0) * 1e3)
 
     def _update_init(self, context, discrete_state):
         # the first command: flexibility compensation of the (initial) plan, no feedback yet

@@ -895,12 +895,14 @@ class SeikoRetargeting(LeafSystem):
         state.get_mutable_abstract_state(int(self._s)).set_value(s)
 
     def _update(self, context, state):
-        t0 = time.perf_counter()
         s = self._state(context)
         poses = {e: (port.Eval(context) if port.HasValue(context) else None) for e, port in self._pose_in.items()}
         contacts = {e: (port.Eval(context) if port.HasValue(context) else None)
                     for e, port in self._contact_in.items()}
         wrenches = {e: port.Eval(context) for e, port in self._wrench_in.items() if port.HasValue(context)}
+        # SEIKO's own compute: the inputs' evaluation is their sources' (in simulation the
+        # plant's contact results behind wrench_measured; on the robot a sensor read)
+        t0 = time.perf_counter()
         new = self.core.step(s, poses, contacts, wrenches or None)
-        state.get_mutable_abstract_state(int(self._s)).set_value(new)
         self.timings_ms.append((time.perf_counter() - t0) * 1e3)
+        state.get_mutable_abstract_state(int(self._s)).set_value(new)
