@@ -23,10 +23,9 @@ from __future__ import annotations
 import dataclasses as dc
 
 import numpy as np
-from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem
 
 from systems.robot_model import BALL_RADIUS
+from systems.two_hand_operator import TwoHandOperator
 from systems.velocity_integrator import vector_to_pose
 
 # Cabinet geometry (models/scenes/dishwasher.sdf), cabinet frame: floor level at the middle
@@ -62,16 +61,12 @@ class DrawerState:
     done: float = 0.0
 
 
-class DishwasherDemonstrator(LeafSystem):
-    """Inputs  tag_<3,4,5>.pose (7), tag_<3,4,5>.tau (1), left_hand.pose_command (7),
-               right_hand.pose_command (7), right_hand.contact_state (1).
-    Outputs left_hand.velocity_command (6), right_hand.velocity_command (6),
-            right_hand.contact_request (1), done (1), phase (1: index into PHASES)."""
+class DishwasherDemonstrator(TwoHandOperator):
+    """The ports of TwoHandOperator for tags 3, 4, 5, and phase (1: index into PHASES)."""
 
     def __init__(self, *, seed: int, period: float = 0.01, timeout: float = TIMEOUT):
-        super().__init__()
+        super().__init__(tags=(TOP_TAG, UPPER_TAG, LOWER_TAG), initial_state=DrawerState(), period=period)
         rng = np.random.default_rng(seed)
-        self._dt = period
         self._timeout = timeout
         self._cruise = rng.uniform(0.10, 0.16)  # m/s
         self._push_speed = rng.uniform(0.04, 0.07)  # m/s
@@ -81,26 +76,8 @@ class DishwasherDemonstrator(LeafSystem):
         self._support = np.array([rng.uniform(0.06, 0.10), rng.uniform(-0.24, -0.16)])  # on the top
         self._hesitant = rng.random() < 0.3
         self._wobble = rng.uniform(0.0, 0.006, 3), rng.uniform(0.2, 0.6, 3), rng.uniform(0, 2 * np.pi, 3)
-        self._s = self.DeclareAbstractState(AbstractValue.Make(DrawerState()))
-        self._tag_pose = {t: self.DeclareVectorInputPort(f"tag_{t}.pose", 7) for t in (TOP_TAG, UPPER_TAG, LOWER_TAG)}
-        self._tag_tau = {t: self.DeclareVectorInputPort(f"tag_{t}.tau", 1) for t in (TOP_TAG, UPPER_TAG, LOWER_TAG)}
-        self._hand_in = {h: self.DeclareVectorInputPort(f"{h}.pose_command", 7) for h in ("left_hand", "right_hand")}
-        self._contact_in = self.DeclareVectorInputPort("right_hand.contact_state", 1)
-        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
-        deps = {self.all_state_ticket()}
-        for h in ("left_hand", "right_hand"):
-            self.DeclareVectorOutputPort(f"{h}.velocity_command", 6,
-                                         lambda c, o, h=h: o.SetFromVector(np.r_[np.zeros(3), self._st(c).v[h]]),
-                                         prerequisites_of_calc=deps)
-        self.DeclareVectorOutputPort("right_hand.contact_request", 1,
-                                     lambda c, o: o.SetFromVector([self._st(c).contact]), prerequisites_of_calc=deps)
-        self.DeclareVectorOutputPort("done", 1, lambda c, o: o.SetFromVector([self._st(c).done]),
-                                     prerequisites_of_calc=deps)
         self.DeclareVectorOutputPort("phase", 1, lambda c, o: o.SetFromVector([float(self._st(c).phase)]),
-                                     prerequisites_of_calc=deps)
-
-    def _st(self, context) -> DrawerState:
-        return context.get_abstract_state(self._s).get_value()
+                                     prerequisites_of_calc=self._deps)
 
     # ------------------------------------------------------------------ what the tags show
     def _seen(self, context, tag) -> bool:

@@ -33,11 +33,10 @@ import copy
 import dataclasses as dc
 
 import numpy as np
-from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem
 
 from diagrams import metrics
 from systems.robot_model import BALL_RADIUS
+from systems.two_hand_operator import TwoHandOperator
 
 TABLE_Z = 0.75
 # Tag site in the box body frame (models/scenes/{t,u}box.sdf): on top of the bar.
@@ -145,22 +144,19 @@ class DemoState:
     log: list = dc.field(default_factory=list)
 
 
-class PushDemonstrator(LeafSystem):
-    """Inputs  tag_<id>.pose (7), tag_<id>.tau (1), left_hand.pose_command (7),
-               right_hand.pose_command (7), right_hand.contact_state (1).
-    Outputs left_hand.velocity_command (6), right_hand.velocity_command (6),
-            right_hand.contact_request (1), done (1), pushes (1: primitives so far)."""
+class PushDemonstrator(TwoHandOperator):
+    """The ports of TwoHandOperator for one tag, and pushes (1: primitives so far)."""
 
     def __init__(self, *, tag_id: int, seed: int, target_xy_yaw, shape: str = "tbox",
                  period: float = 0.01, timeout: float = TIMEOUT):
-        super().__init__()
         if shape not in SITES:
             raise ValueError(f"shape {shape!r}: expected one of {sorted(SITES)}")
+        super().__init__(tags=[tag_id], initial_state=DemoState(), period=period)
         rng = np.random.default_rng(seed)
+        self._tag = tag_id
         self._rng_seed = seed
         self._shape = shape
         self._target = np.asarray(target_xy_yaw, float)
-        self._dt = period
         self._timeout = timeout
         self._cruise = rng.uniform(0.11, 0.17)  # m/s
         self._push_speed = rng.uniform(0.035, 0.06)  # m/s
@@ -169,26 +165,8 @@ class PushDemonstrator(LeafSystem):
         self._prefer_bar = rng.random() < 0.5  # when either side would do
         self._wobble = rng.uniform(0.0, 0.006, 3), rng.uniform(0.2, 0.6, 3), rng.uniform(0, 2 * np.pi, 3)
         self._settle = rng.uniform(0.5, 1.5)
-        self._s = self.DeclareAbstractState(AbstractValue.Make(DemoState()))
-        self._tag_pose = self.DeclareVectorInputPort(f"tag_{tag_id}.pose", 7)
-        self._tag_tau = self.DeclareVectorInputPort(f"tag_{tag_id}.tau", 1)
-        self._hand_in = {h: self.DeclareVectorInputPort(f"{h}.pose_command", 7) for h in ("left_hand", "right_hand")}
-        self._contact_in = self.DeclareVectorInputPort("right_hand.contact_state", 1)
-        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
-        deps = {self.all_state_ticket()}
-        for h in ("left_hand", "right_hand"):
-            self.DeclareVectorOutputPort(f"{h}.velocity_command", 6,
-                                         lambda c, o, h=h: o.SetFromVector(np.r_[np.zeros(3), self._st(c).v[h]]),
-                                         prerequisites_of_calc=deps)
-        self.DeclareVectorOutputPort("right_hand.contact_request", 1,
-                                     lambda c, o: o.SetFromVector([self._st(c).contact]), prerequisites_of_calc=deps)
-        self.DeclareVectorOutputPort("done", 1, lambda c, o: o.SetFromVector([self._st(c).done]),
-                                     prerequisites_of_calc=deps)
         self.DeclareVectorOutputPort("pushes", 1, lambda c, o: o.SetFromVector([float(self._st(c).pushes)]),
-                                     prerequisites_of_calc=deps)
-
-    def _st(self, context) -> DemoState:
-        return context.get_abstract_state(self._s).get_value()
+                                     prerequisites_of_calc=self._deps)
 
     # ------------------------------------------------------------------ geometry
     def site_world(self, box, name, y_shift=0.0):
@@ -358,8 +336,8 @@ class PushDemonstrator(LeafSystem):
         st = copy.deepcopy(self._st(context))
         t = context.get_time()
         hands = {h: self._hand_in[h].Eval(context)[:3] for h in ("left_hand", "right_hand")}
-        if self._tag_tau.Eval(context)[0] < TAG_FRESH:
-            b = box_from_tag(self._tag_pose.Eval(context))
+        if self._tag_tau[self._tag].Eval(context)[0] < TAG_FRESH:
+            b = box_from_tag(self._tag_pose[self._tag].Eval(context))
             if st.box is None or t - st.seen_at > 0.5:
                 st.box = b
             else:  # smooth the detector's noise, as an eye does
