@@ -8,6 +8,8 @@ and in tests:
 - `lowpass_zero_phase`: a first-order exponential filter run forward then backward over the
   whole (known) trajectory, which removes flow-sampling noise without delay;
 - `blend`: the 0.5 s linear transition from the trajectory being executed into a new one;
+  `hold` and `sample_blend` give that executed trajectory as one when it is the held command
+  (before the first trajectory) or a blend still in progress;
 - `ContactHysteresis`: γ → contact switch command with thresholds and a τ_eff condition
   (paper §III-B).
 
@@ -124,6 +126,23 @@ def blend(old: dict | None, new: dict, t: float, *, t_switch: float, duration: f
                 b = (1 - s) * float(sample_scalar(old["time"], old[key], t)[0]) + s * b
             out[key] = b
     return out
+
+
+def hold(command: dict, t: float) -> dict:
+    """The trajectory that holds `command` (pose and γ entries) from t on."""
+    out = {"time": np.array([t, t + 1.0])}
+    for key, value in command.items():
+        if key.endswith(".pose_command"):
+            out[key] = np.tile(np.asarray(value, float), (2, 1))
+        elif key.endswith(".gamma"):
+            out[key] = np.full(2, float(value))
+    return out
+
+
+def sample_blend(old: dict, new: dict, times: np.ndarray, *, t_switch: float, duration: float = 0.5) -> dict:
+    """`blend(old, new, ...)` sampled at `times`, as a trajectory."""
+    samples = [blend(old, new, float(t), t_switch=t_switch, duration=duration) for t in times]
+    return {"time": np.asarray(times, float)} | {key: np.array([x[key] for x in samples]) for key in samples[0]}
 
 
 @dc.dataclass

@@ -1,9 +1,11 @@
 """Stitches the policy's trajectories into 100 Hz effector commands (paper §III-B, §III-D).
 
 Each new trajectory is checked (finite, inside the workspace), resampled 5 Hz → 100 Hz,
-low-passed without phase lag, and blended in linearly over 0.5 s from the trajectory being
-executed. The contact hysteresis turns γ into contact switch commands. A rejected trajectory
-is reported and ignored: the last good commands are held and SEIKO keeps the robot safe.
+low-passed without phase lag, and blended in linearly over 0.5 s from the commands being
+executed: the held initial command before the first trajectory, the blend itself while one is
+in progress, so no trajectory, the first included, makes the command jump. The contact
+hysteresis turns γ into contact switch commands. A rejected trajectory is reported and
+ignored: the last good commands are held and SEIKO keeps the robot safe.
 """
 from __future__ import annotations
 
@@ -74,9 +76,7 @@ class TrajectoryStitcher(LeafSystem):
                 log.warning("policy trajectory %s rejected (%s): holding the last good command", s["id"], why)
             else:
                 processed = S.smooth(S.resample(knots, 1.0 / self._dt), cutoff_hz=self._cutoff)
-                if s["new"] is not None:
-                    s["old"] = s["new"]
-                s["new"], s["switch"] = processed, t
+                s["old"], s["new"], s["switch"] = self._executing(s, t), processed, t
         command = dict(s["command"])
         if s["new"] is not None:
             blended = S.blend(s["old"] if t < s["switch"] + self._blend else None, s["new"], t,
@@ -90,3 +90,13 @@ class TrajectoryStitcher(LeafSystem):
         s["command"] = command
         state.get_mutable_abstract_state(self._state).set_value(s)
         return EventStatus.Succeeded()
+
+    def _executing(self, s: dict, t: float) -> dict:
+        """The commands being executed from t on, as the trajectory a new one blends from."""
+        if s["new"] is None:  # nothing from the policy yet: the command held since the start
+            return S.hold(s["command"], t)
+        if t >= s["switch"] + self._blend:
+            return s["new"]
+        # Mid-blend: the blend's own course, long enough to cover the next blend.
+        times = t + self._dt * np.arange(int(round(self._blend / self._dt)) + 1)
+        return S.sample_blend(s["old"], s["new"], times, t_switch=s["switch"], duration=self._blend)

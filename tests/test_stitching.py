@@ -94,6 +94,27 @@ def test_no_jump_at_a_trajectory_switch_beyond_the_blend_slope():
     assert steps.max() <= 0.5 * 0.01 / 0.5 + 1e-6  # the blend's slope: 0.5 m over 0.5 s
 
 
+def test_the_first_trajectory_enters_through_the_blend_from_the_held_command():
+    # The held command is x = 0.3; the first trajectory starts 5 cm away.
+    a = dict(knots([0.35, 0.2, 0.9], [0.35, 0.2, 0.9]), id=0)
+    samples = _run_stitcher([(0.0, a)], 1.0)
+    x = np.r_[0.3, [s[0][0] for s in samples]]
+    steps = np.abs(np.diff(x))
+    assert steps.max() <= 0.05 * 0.01 / 0.5 + 1e-6, f"a {steps.max():.4f} m step in one tick"
+    assert x[-1] == pytest.approx(0.35, abs=1e-6)  # on the trajectory after the blend
+
+
+def test_a_trajectory_arriving_mid_blend_enters_from_the_blended_command():
+    a = dict(knots([0.3, 0.2, 0.9], [0.3, 0.2, 0.9]), id=0)
+    b = dict(knots([0.8, 0.2, 0.9], [0.8, 0.2, 0.9], t0=1.0), id=1)
+    c = dict(knots([0.3, 0.2, 0.9], [0.3, 0.2, 0.9], t0=1.25), id=2)  # half-way through a → b
+    samples = _run_stitcher([(0.0, a), (1.0, b), (1.25, c)], 2.5)
+    x = np.array([s[0][0] for s in samples])
+    steps = np.abs(np.diff(x))
+    assert steps.max() <= 0.5 * 0.01 / 0.5 + 1e-6, f"a {steps.max():.4f} m step in one tick"
+    assert x[-1] == pytest.approx(0.3, abs=1e-6)
+
+
 def test_gamma_switches_the_contact_through_the_hysteresis():
     a = dict(knots([0.3, 0.2, 0.9], [0.3, 0.2, 0.9], gamma=1.0), id=0)
     samples = _run_stitcher([(0.0, a)], 1.0)
