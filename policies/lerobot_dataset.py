@@ -17,6 +17,13 @@ metadata last, so a crash at any point leaves the previously recorded episodes r
 (an orphan data file without metadata is overwritten by the next episode). Appends from
 several processes are serialised with a lock file (meta/.lock).
 
+info.json is the one commit point: an episode counts once info.json counts it, and readers
+and the next append take only the first total_episodes rows of meta/episodes. stats.json,
+renamed just before info.json, is derived: the pooled per-episode stats of those rows. No
+order of two renames keeps two files consistent at every crash point, so stats.json carries
+its frame count, and a reader that finds a count other than info.json's (a crash between the
+two renames) recomputes the stats from the committed rows; the next append rewrites it.
+
 Vectors are parquet fixed-size lists (HF `Sequence(length=k)`), one-number features plain
 columns, as LeRobot stores them. Per-frame columns are those of the issue: commands, contact,
 τ, tag poses, the encoded `observation.state` (policies.features.encode_state), `action` =
@@ -194,6 +201,17 @@ def _aggregate_stats(per_episode: list[dict[str, dict[str, list]]]) -> dict:
                      "mean": m.tolist(), "std": np.sqrt(np.maximum(var, 0)).tolist(),
                      "count": [int(tot)]}
     return out
+
+
+def _per_episode_stats(table: pa.Table) -> list[dict[str, dict[str, list]]]:
+    """The stats/<feature>/<k> columns of meta/episodes, one dict per row."""
+    per_ep = [{} for _ in range(table.num_rows)]
+    for c in table.column_names:
+        if c.startswith("stats/"):
+            _, name, k = c.split("/")
+            for i, v in enumerate(table[c].to_pylist()):
+                per_ep[i].setdefault(name, {})[k] = v
+    return per_ep
 
 
 def _tasks_table(tasks: list[str]) -> pa.Table:
@@ -413,13 +431,9 @@ class DatasetWriter:
                 _write_table(self.root / TASKS_PATH, _tasks_table([self.task_name]))
             info = dict(self.info, total_episodes=ep + 1, total_frames=start + T,
                         splits={"train": f"0:{ep + 1}"})
-            stats_cols = [c for c in table.column_names if c.startswith("stats/")]
-            per_ep = [{} for _ in range(table.num_rows)]
-            for c in stats_cols:
-                _, name, k = c.split("/")
-                for i, v in enumerate(table[c].to_pylist()):
-                    per_ep[i].setdefault(name, {})[k] = v
-            _write_json(self.root / STATS_PATH, _aggregate_stats(per_ep))
+            # stats.json runs one episode ahead until info.json is renamed: readers check
+            # its count (see the module docstring)
+            _write_json(self.root / STATS_PATH, _aggregate_stats(_per_episode_stats(table)))
             _write_json(self.root / INFO_PATH, info)   # last: the episode now counts
         return ep
 
@@ -457,7 +471,7 @@ class LeRobotDataset:
     """Read access to a dataset written by DatasetWriter (or any v3 dataset with our keys).
 
     ds = LeRobotDataset(root); ds.num_episodes, ds.num_frames, ds.tag_ids, ds.task_name,
-    ds.fps, ds.features, ds.stats, ds.info; ds.episode(i) → {column: np.ndarray (T, ...)}
+    ds.fps, ds.features, ds.stats (of the committed frames), ds.info; ds.episode(i) → {column: np.ndarray (T, ...)}
     (one-number features as (T,)); ds.episode_meta(i) → {length, scenario_yaml, seed, …}.
     """
 
@@ -472,10 +486,15 @@ class LeRobotDataset:
         if table is None or table.num_rows < n:
             raise UserError(f"dataset '{self.root}': info.json counts {n} episodes but "
                             "meta/episodes has fewer; the metadata is damaged")
+        committed = table.slice(0, n)
         keep = [c for c in table.column_names if not c.startswith("stats/")]
-        self._episodes = table.select(keep).slice(0, n).to_pylist()
+        self._episodes = committed.select(keep).to_pylist()
         stats_path = self.root / STATS_PATH
         self.stats = json.loads(stats_path.read_text()) if stats_path.is_file() else {}
+        if not self.stats or any(st.get("count") != [self.num_frames] for st in self.stats.values()):
+            # a crash between the stats.json and info.json renames: the committed rows decide
+            per_ep = _per_episode_stats(committed)
+            self.stats = _aggregate_stats(per_ep) if per_ep and per_ep[0] else self.stats
 
     task_name = property(lambda self: self.info["task_name"])
     tag_ids = property(lambda self: [int(t) for t in self.info["tag_ids"]])

@@ -1,6 +1,7 @@
 """Dataset writer and reader (policies/lerobot_dataset.py): LeRobot v3 layout, appends, errors."""
 import hashlib
 import json
+import os
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -168,6 +169,50 @@ def test_crash_leftovers_do_not_hide_or_corrupt_recorded_episodes(tmp_path):
     ds = LeRobotDataset(root)
     assert ds.num_episodes == 2
     assert np.allclose(ds.episode(1)[F.pose_column("right_hand")], ep1[F.pose_column("right_hand")])
+
+
+class Crash(Exception):
+    pass
+
+
+@pytest.mark.parametrize("k, file", [(1, "data/chunk-000/file-001.parquet"),
+                                     (2, "meta/episodes/chunk-000/file-000.parquet"),
+                                     (3, "meta/stats.json"), (4, "meta/info.json")])
+def test_a_crash_at_any_file_replacement_leaves_stats_consistent_with_the_count(tmp_path, monkeypatch, k, file):
+    rng = np.random.default_rng(5)
+    root = tmp_path / "ds"
+    eps = [_episode(rng, mode=m, extra=False) for m in (1, -1, 1)]
+    T = len(eps[0][F.pose_column("left_hand")])
+    tau = F.tau_column("right_hand")
+    DatasetWriter(root, task_name="reach", tag_ids=[0]).add_episode(eps[0], scenario_yaml="", seed=0)
+    calls, real_replace = [], os.replace
+
+    def crash_on_kth(src, dst):
+        calls.append(dst)
+        if len(calls) == k:
+            raise Crash(f"crash before replacing {dst}")
+        real_replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", crash_on_kth)
+    with pytest.raises(Crash):
+        DatasetWriter(root, task_name="reach", tag_ids=[0]).add_episode(eps[1], scenario_yaml="", seed=1)
+    monkeypatch.setattr(os, "replace", real_replace)
+    assert calls[-1] == root / file   # the crash hit the file this case is about
+
+    def check(n):
+        ds = LeRobotDataset(root)
+        assert (ds.num_episodes, ds.num_frames, ds.info["total_frames"]) == (n, n * T, n * T)
+        counts = {name: st["count"] for name, st in ds.stats.items()}
+        assert counts and all(c == [n * T] for c in counts.values()), \
+            f"stats count {counts[tau]} frames, num_frames {ds.num_frames}"
+        committed = np.concatenate([e[tau] for e in [eps[0], eps[2]][:n]])
+        assert ds.stats[tau]["mean"][0] == pytest.approx(committed.mean(), rel=1e-5)
+
+    check(1)
+    assert DatasetWriter(root, task_name="reach", tag_ids=[0]).add_episode(
+        eps[2], scenario_yaml="", seed=2) == 1
+    check(2)
+    assert np.allclose(LeRobotDataset(root).episode(1)[tau], eps[2][tau])
 
 
 def test_reader_errors_name_the_dataset(tmp_path):
