@@ -2,7 +2,8 @@
 """The one command line of the project: parses arguments and calls into the packages.
 
 Every subcommand returns a dict of figures; `--json` prints it as one JSON object on the
-last stdout line. Bad input (common.errors.UserError) prints one line and exits with 2.
+last stdout line. Bad input (common.errors.UserError, or arguments argparse refuses) prints
+one `error:` line and exits with 2.
 """
 from __future__ import annotations
 
@@ -61,9 +62,17 @@ def _cmd_train(a):
                  train_config=overrides)
 
 
+class _Parser(argparse.ArgumentParser):
+    """Bad arguments are bad input too: one `error:` line and exit code 2, no usage block."""
+
+    def error(self, message):
+        print(f"error: {' '.join(message.splitlines())}", file=sys.stderr)
+        sys.exit(2)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="run.py", description=__doc__.splitlines()[0])
-    sub = p.add_subparsers(dest="command", required=True)
+    p = _Parser(prog="run.py", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     s = sub.add_parser("sim", help="simulate one task's station (optionally live in Meshcat)")
     s.add_argument("--task", required=True, help=f"one of {', '.join(TASKS)}")

@@ -21,6 +21,19 @@ def assert_clean_error(p, *words):
         assert w in lines[0], lines[0]
 
 
+@pytest.mark.parametrize("args,words", [
+    (["collect", "--episodes", "x"], ["--episodes", "invalid int value", "'x'"]),
+    (["bench", "foo"], ["what", "invalid choice", "'foo'"]),
+])
+def test_argparse_errors_are_one_error_line(args, words):
+    p = run(*args)
+    lines = [l for l in p.stderr.splitlines() if l.strip()]
+    assert p.returncode == 2, p.stderr
+    assert len(lines) == 1 and lines[0].startswith("error: "), p.stderr
+    for w in words:
+        assert w in lines[0], lines[0]
+
+
 def test_unknown_task():
     assert_clean_error(run("sim", "--task", "kitchen", "--no-meshcat"), "kitchen", "reach")
 
