@@ -3,9 +3,12 @@
 1. Sweep: a 10 cm tag on a plate (a free body posed in the context) in front of the head
    camera of the standing robot, at `placements` random poses 0.6–2.0 m from the camera,
    fully in view (corners ≥ 8 px inside the image), facing it within 50°, unoccluded
-   (checked against the rendered depth), any in-plane rotation. Each placement is rendered
-   (colour + depth, default 640×480) and detected by the TagDetector system; errors are
-   against the tag's true world pose. ms_per_frame = render + detection (+ kinematics).
+   (checked against the rendered depth), any in-plane rotation. Each placement is seen in
+   two frames, as the closed loop sees a tag: an acquisition frame (the tag never seen
+   before: the whole 640×480 frame is rendered and searched; search_ms_per_frame), then a
+   tracking frame (only the box around the tag's last pose is rendered and read, as in every
+   later frame of the loop). Accuracy and ms_per_frame = render + detection are the
+   tracking frame's; errors are against the tag's true world pose.
 2. Occlusion: the reach task's station in closed loop (posture hold); the left arm is
    commanded in front of the camera's view of the platform tag and back. τ_tag must grow
    while the tag is hidden and reset on re-detection.
@@ -137,8 +140,9 @@ def sweep(placements: int, seed: int = 0, progress: bool = True) -> dict:
 
     rng = np.random.default_rng(seed)
     pos_err, rot_err, frame_ms, render_ms, detect_ms, dists = [], [], [], [], [], []
-    cpu_ms, noisy_pos, noisy_rot = [], [], []
+    cpu_ms, noisy_pos, noisy_rot, search_ms = [], [], [], []
     detected = occluded = 0
+    unseen = np.array(detector.CreateDefaultContext().get_discrete_state(0).value())
     # Warm up the renderer (first frame builds its pipelines).
     depth_port.Eval(sc), rgb_port.Eval(sc)
     bar = tqdm(total=placements, desc="camera sweep", unit="frame", file=sys.stderr,
@@ -148,7 +152,15 @@ def sweep(placements: int, seed: int = 0, progress: bool = True) -> dict:
         X_CT = _sample_placement(rng, K, info.width(), info.height(), X_WC)
         X_WT = X_WC @ X_CT
         plant.SetFreeBodyPose(pc, plate, X_WT @ tag_frame_offset().inverse())
+        # 1. acquisition: the tag was never seen, so the detector searches the whole frame
+        dc.get_mutable_discrete_state(0).SetFromVector(unseen)
         frames += 1  # a new camera time per frame: τ = 0 iff this frame detected the tag
+        context.SetTime(frames * detector.period)
+        t0 = time.perf_counter()
+        detector.ExecuteForcedEvents(dc)
+        t_search = time.perf_counter() - t0
+        # 2. tracking (the loop's usual frame): only the box around the tag is rendered and read
+        frames += 1
         context.SetTime(frames * detector.period)
         c0, t0 = time.process_time(), time.perf_counter()
         rgb = rgb_port.Eval(sc).data
@@ -164,11 +176,12 @@ def sweep(placements: int, seed: int = 0, progress: bool = True) -> dict:
             continue
         k += 1
         bar.update(1)
+        search_ms.append(1e3 * t_search)
         render_ms.append(1e3 * (t1 - t0))
         detect_ms.append(1e3 * (t2 - t1))
         frame_ms.append(1e3 * (t2 - t0))
         cpu_ms.append(1e3 * (c2 - c0))
-        # Robustness (not timed): the same frame with noisy depth, camera frame errors.
+        # Robustness (not timed): the same box with noisy depth, camera frame errors.
         noisy = depth + (rng.normal(size=depth.shape) * DEPTH_NOISE_AT_1M * depth ** 2).astype(np.float32)
         found = detect_tags(rgb, noisy, info, {BENCH_TAG_ID: BENCH_TAG_SIZE})
         if BENCH_TAG_ID in found:
@@ -195,6 +208,7 @@ def sweep(placements: int, seed: int = 0, progress: bool = True) -> dict:
         "ms_per_frame_p10": round(float(np.percentile(frame_ms, 10)), 2),
         "render_ms": round(float(np.median(render_ms)), 2),
         "detect_ms": round(float(np.median(detect_ms)), 2),
+        "search_ms_per_frame": round(float(np.median(search_ms)), 2),
         "cpu_ms_per_frame": round(float(np.median(cpu_ms)), 2),
         "load_average_1min": round(os.getloadavg()[0], 2),
         "noisy_depth_sigma_at_1m_m": DEPTH_NOISE_AT_1M,

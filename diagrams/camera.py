@@ -20,7 +20,8 @@ import os
 
 import numpy as np
 from pydrake.common.schema import Rotation, Transform
-from pydrake.geometry import GeometryInstance, Mesh, Rgba, Role
+from pydrake.geometry import (GeometryInstance, MakeRenderEngineGl, MakeRenderEngineVtk, Mesh,
+                              RenderEngineGlParams, RenderEngineVtkParams, Rgba, Role)
 from pydrake.lcm import DrakeLcm
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.parsing import GetScopedFrameByName
@@ -30,6 +31,7 @@ from pydrake.systems.sensors import ApplyCameraConfig, CameraConfig
 
 from common.errors import UserError
 from systems.apriltag import FAMILY, TAG_LIFT, check_tag_id, tag_paths
+from systems.roi_rgbd_camera import RoiRgbdCamera
 
 HEAD_CAMERA = "head_camera"
 HEAD_OPTICAL_FRAME = "talos::rgbd_rgb_optical_frame"
@@ -135,15 +137,58 @@ def HideHeadShell(plant: MultibodyPlant, scene_graph) -> int:
     return hidden
 
 
+def _add_renderer(config: CameraConfig, scene_graph) -> None:
+    """The config's render engine in SceneGraph (once per renderer name), as ApplyCameraConfig
+    makes it: its class, the config's background as the clear colour."""
+    if scene_graph.HasRenderer(config.renderer_name):
+        return
+    background = [config.background.r(), config.background.g(), config.background.b()]
+    kind = config.renderer_class
+    if isinstance(kind, RenderEngineVtkParams) or kind in ("", "RenderEngineVtk"):
+        params = kind if isinstance(kind, RenderEngineVtkParams) else RenderEngineVtkParams()
+        params.default_clear_color = background
+        engine = MakeRenderEngineVtk(params)
+    elif isinstance(kind, RenderEngineGlParams) or kind == "RenderEngineGl":
+        params = kind if isinstance(kind, RenderEngineGlParams) else RenderEngineGlParams()
+        params.default_clear_color = config.background
+        engine = MakeRenderEngineGl(params)
+    else:
+        raise UserError(f"scenario: cameras[{config.name!r}].renderer_class: expected "
+                        f"'RenderEngineVtk' or 'RenderEngineGl', got {kind!r}")
+    scene_graph.AddRenderer(config.renderer_name, engine)
+
+
+def _add_head_camera(config: CameraConfig, builder: DiagramBuilder, plant: MultibodyPlant, scene_graph):
+    """The head camera: a RoiRgbdCamera (systems/roi_rgbd_camera.py) on the config's frame."""
+    if not (config.rgb and config.depth):
+        raise UserError(f"scenario: cameras[{HEAD_CAMERA!r}]: the tag camera needs rgb: true "
+                        "and depth: true")
+    if not config.fps > 0:
+        raise UserError(f"scenario: cameras[{HEAD_CAMERA!r}].fps must be > 0, got {config.fps}")
+    try:
+        color_camera, depth_camera = config.MakeCameras()
+        frame = GetScopedFrameByName(plant, config.X_PB.base_frame or "")
+    except (RuntimeError, ValueError) as e:
+        msg = " ".join(str(e).split())
+        raise UserError(f"scenario: cameras[{HEAD_CAMERA!r}]: {msg}") from None
+    _add_renderer(config, scene_graph)
+    X_PB = frame.GetFixedPoseInBodyFrame() @ config.X_PB.GetDeterministicValue()
+    camera = builder.AddNamedSystem(f"rgbd_sensor_{HEAD_CAMERA}", RoiRgbdCamera(
+        plant.GetBodyFrameIdOrThrow(frame.body().index()), X_PB, color_camera, depth_camera))
+    builder.Connect(scene_graph.get_query_output_port(), camera.GetInputPort("query_object"))
+    return camera
+
+
 def ApplyHeadCamera(scenario, builder: DiagramBuilder, plant: MultibodyPlant, scene_graph) -> dict:
-    """Adds a RenderEngineVtk and an RgbdSensor for each scenario camera (default: the head
-    camera) and returns {camera name: RgbdSensor}. No LCM: images stay in the diagram."""
+    """Adds the head camera (a RoiRgbdCamera that renders only the detector's region of
+    interest) and, for every other scenario camera, Drake's RenderEngine + RgbdSensor;
+    returns {camera name: sensor system}. No LCM: images stay in the diagram."""
     if plant.HasModelInstanceNamed(HEAD_OPTICAL_FRAME.split("::")[0]):
         HideHeadShell(plant, scene_graph)
-    configs = dict(scenario.cameras)
-    configs[HEAD_CAMERA] = head_camera_config(scenario)
-    sensors = {}
-    for name, config in configs.items():
+    sensors = {HEAD_CAMERA: _add_head_camera(head_camera_config(scenario), builder, plant, scene_graph)}
+    for name, config in scenario.cameras.items():
+        if name == HEAD_CAMERA:
+            continue
         config = copy.deepcopy(config)
         config.name = name
         try:
@@ -157,10 +202,13 @@ def ApplyHeadCamera(scenario, builder: DiagramBuilder, plant: MultibodyPlant, sc
 
 
 def ExportCameraPorts(builder: DiagramBuilder, sensors: dict) -> None:
-    """Exports `<camera>.rgb_image` and `<camera>.depth_image` (32F) for each camera."""
+    """Exports `<camera>.rgb_image` and `<camera>.depth_image` (32F) for each camera, and the
+    head camera's `<camera>.region_of_interest` input (simulation only: what to render)."""
     for name, sensor in sensors.items():
         builder.ExportOutput(sensor.GetOutputPort("color_image"), f"{name}.rgb_image")
         builder.ExportOutput(sensor.GetOutputPort("depth_image_32f"), f"{name}.depth_image")
+        if sensor.HasInputPort("region_of_interest"):
+            builder.ExportInput(sensor.GetInputPort("region_of_interest"), f"{name}.region_of_interest")
 
 
 def MakeTagDetector(scenario, *, max_tau: float | None = None):
@@ -196,9 +244,13 @@ def MakeTagDetector(scenario, *, max_tau: float | None = None):
                        depth_range=(r.min_depth(), r.max_depth()))
 
 
-def AddTagDetector(builder: DiagramBuilder, station: Diagram, scenario, *, name: str = "tag_detector"):
+def AddTagDetector(builder: DiagramBuilder, station: Diagram, scenario, *, name: str = "tag_detector",
+                   region_of_interest: bool = True):
     """Adds the TagDetector for the scenario's tags, wired to the station's head camera and
-    estimated robot state; returns it (outputs `tag_<id>.pose`, `tag_<id>.tau`)."""
+    estimated robot state (and, on the simulated station, its region of interest to the
+    camera's `head_camera.region_of_interest`); returns it (outputs `tag_<id>.pose`,
+    `tag_<id>.tau`, `region_of_interest`). region_of_interest=False leaves the camera
+    rendering whole frames (tests that move a tag anywhere between two frames)."""
     detector = builder.AddNamedSystem(name, MakeTagDetector(scenario))
     builder.Connect(station.GetOutputPort(f"{HEAD_CAMERA}.rgb_image"),
                     detector.GetInputPort("color_image"))
@@ -206,6 +258,9 @@ def AddTagDetector(builder: DiagramBuilder, station: Diagram, scenario, *, name:
                     detector.GetInputPort("depth_image"))
     builder.Connect(station.GetOutputPort("robot.state_estimated"),
                     detector.GetInputPort("robot_state"))
+    roi = f"{HEAD_CAMERA}.region_of_interest"
+    if region_of_interest and station.HasInputPort(roi):  # simulation: render only what the detector reads
+        builder.Connect(detector.GetOutputPort("region_of_interest"), station.GetInputPort(roi))
     return detector
 
 

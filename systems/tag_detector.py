@@ -17,6 +17,15 @@ Pose of one tag (`estimate_tag_pose`):
   4. the tag frame fitted to the four corners (Kabsch), its normal being the plane's.
   When too few depth pixels are valid (out of the depth range), the tag counts as unseen.
 
+Where it looks (the region of interest, ROI): each frame the detector reads only a box
+around the tags it has seen, at their last world poses projected through the current
+estimated camera pose (grown by a margin for their motion in a frame), and the depth image
+only when a tag was found there. While some tag has gone unseen for `search_after`, one frame
+every `search_period` is read whole, so a tag that moved while unseen is found again. Before
+any tag has been seen, only those search frames are read. The simulated camera renders only
+the box (systems/roi_rgbd_camera.py); a real camera's full frame is cropped at the same box,
+so both give the detector the same pixels.
+
 System (discrete update at the camera rate, everything in its state, no hidden globals):
   inputs   color_image (ImageRgba8U), depth_image (ImageDepth32F, m), robot_state
            ([q, v] of the robot model, floating base first: the station's robot.state_estimated)
@@ -24,6 +33,9 @@ System (discrete update at the camera rate, everything in its state, no hidden g
                           [0, 0, 0, 1, 0, 0, 0] before the first detection)
            tag_<id>.tau   [seconds since the last detection], clamped at `max_tau` (20 s),
                           `max_tau` before the first detection
+           region_of_interest  [u0, v0, width, height] the box the next frame reads, in
+                          pixels ([0, 0, 0, 0]: the whole frame); wire it to the camera's
+                          region_of_interest input so that only this box is rendered
 """
 from __future__ import annotations
 
@@ -37,11 +49,18 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import BasicVector, LeafSystem
 from pydrake.systems.sensors import CameraInfo, ImageDepth32F, ImageRgba8U
 
-from systems.apriltag import aruco_dictionary, check_tag_id, tag_corners_in_tag_frame
+from systems.apriltag import QUAD_HALF, aruco_dictionary, check_tag_id, tag_corners_in_tag_frame
+from systems.roi_rgbd_camera import full_frame, renderable_roi
 
 MAX_TAU = 20.0  # s, the clamp of τ_tag (paper Table I)
 POSE_SIZE = 7
 _STATE_PER_TAG = POSE_SIZE + 2  # pose, time of the last detection, detected-once flag
+# A tag's box grows by this fraction of its projected size, at least ROI_MARGIN_PX pixels:
+# room for a pushed box or a swaying head between two frames.
+ROI_MARGIN = 0.5
+ROI_MARGIN_PX = 12
+SEARCH_AFTER = 0.1  # s unseen before whole frames are searched for a tag
+SEARCH_PERIOD = 0.5  # s between two whole-frame searches
 _NO_POSE = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
 
 
@@ -181,14 +200,17 @@ def estimate_tag_pose(corners_px: np.ndarray, depth: np.ndarray, K: np.ndarray, 
                      num_depth_points=int(ok.sum()))
 
 
-def find_tag_corners(rgb, info: CameraInfo, ids, detector=None) -> typing.Dict[int, np.ndarray]:
+def find_tag_corners(rgb, info: CameraInfo, ids, detector=None, roi=None) -> typing.Dict[int, np.ndarray]:
     """{id: (4, 2) corners in pixels (pixel-centre convention)} of the tags `ids` seen in the
-    colour image rgb ((H, W, 3|4) uint8); the first one of an id seen twice."""
+    colour image rgb ((H, W, 3|4) uint8), searched inside the box roi = (u0, v0, w, h) (the
+    whole image when None); the first one of an id seen twice."""
     import cv2
 
     rgb = check_color_array(rgb, info.width(), info.height())
     detector = detector or make_aruco_detector()
-    gray = cv2.cvtColor(rgb, cv2.COLOR_RGBA2GRAY if rgb.shape[2] == 4 else cv2.COLOR_RGB2GRAY)
+    u0, v0, w, h = full_frame(info) if roi is None else roi
+    crop = rgb[v0:v0 + h, u0:u0 + w]
+    gray = cv2.cvtColor(crop, cv2.COLOR_RGBA2GRAY if rgb.shape[2] == 4 else cv2.COLOR_RGB2GRAY)
     corners, found, _ = detector.detectMarkers(gray)
     out = {}
     if found is None:
@@ -196,17 +218,14 @@ def find_tag_corners(rgb, info: CameraInfo, ids, detector=None) -> typing.Dict[i
     for c, i in zip(corners, np.asarray(found).ravel()):
         i = int(i)
         if i in ids and i not in out:
-            out[i] = c.reshape(4, 2).astype(float) + ARUCO_CORNER_OFFSET_PX
+            out[i] = c.reshape(4, 2).astype(float) + ARUCO_CORNER_OFFSET_PX + [u0, v0]
     return out
 
 
-def detect_tags(rgb, depth, info: CameraInfo, sizes: typing.Dict[int, float], detector=None,
-                depth_range=(0.25, 5.46)) -> typing.Dict[int, Detection]:
-    """Detections {id: Detection} of the tags in `sizes` (id → black-square edge, m).
-
-    rgb: (H, W, 3|4) uint8; depth: (H, W[, 1]) float32 metres, registered to the colour."""
+def tag_poses_from_corners(found: typing.Dict[int, np.ndarray], depth, info: CameraInfo,
+                           sizes: typing.Dict[int, float], depth_range=(0.25, 5.46)) -> typing.Dict[int, Detection]:
+    """Detections {id: Detection} of the tags whose corners were found, posed from the depth."""
     depth = check_depth_array(depth, info.width(), info.height())
-    found = find_tag_corners(rgb, info, sizes, detector)
     out = {}
     K = intrinsics_matrix(info)
     for i, c in found.items():
@@ -215,6 +234,28 @@ def detect_tags(rgb, depth, info: CameraInfo, sizes: typing.Dict[int, float], de
             det.tag_id = i
             out[i] = det
     return out
+
+
+def detect_tags(rgb, depth, info: CameraInfo, sizes: typing.Dict[int, float], detector=None,
+                depth_range=(0.25, 5.46)) -> typing.Dict[int, Detection]:
+    """Detections {id: Detection} of the tags in `sizes` (id → black-square edge, m).
+
+    rgb: (H, W, 3|4) uint8; depth: (H, W[, 1]) float32 metres, registered to the colour."""
+    check_depth_array(depth, info.width(), info.height())
+    found = find_tag_corners(rgb, info, sizes, detector)
+    return tag_poses_from_corners(found, depth, info, sizes, depth_range)
+
+
+def projected_box(X_CT: RigidTransform, size: float, K: np.ndarray):
+    """(u0, v0, u1, v1) pixel box of a tag's printed quad (black square and white margin)
+    seen from camera pose C, or None when part of it is behind the camera."""
+    h = QUAD_HALF * size
+    P = np.array([X_CT @ np.array([sx * h, sy * h, 0.0]) for sx in (-1, 1) for sy in (-1, 1)])
+    if np.any(P[:, 2] < 0.05):
+        return None
+    uv = (K @ P.T).T
+    uv = uv[:, :2] / uv[:, 2:]
+    return (*uv.min(0), *uv.max(0))
 
 
 def pose_to_vector(X: RigidTransform) -> np.ndarray:
@@ -271,10 +312,14 @@ class TagDetector(LeafSystem):
         nx = plant.num_positions() + plant.num_velocities()
         self._state_port = self.DeclareVectorInputPort("robot_state", nx)
 
-        x0 = np.zeros(_STATE_PER_TAG * len(ids))
+        # per tag: pose, time of the last detection, detected-once flag; then the time of the
+        # last whole-frame search (-inf: none yet)
+        x0 = np.zeros(_STATE_PER_TAG * len(ids) + 1)
         for k in range(len(ids)):
             x0[k * _STATE_PER_TAG:k * _STATE_PER_TAG + POSE_SIZE] = _NO_POSE
+        x0[-1] = -np.inf
         self._state_index = self.DeclareDiscreteState(x0)
+        self._K = intrinsics_matrix(info)
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
         # A detection on demand (tests, benchmarks): ExecuteForcedEvents(context).
         self.DeclareForcedDiscreteUpdateEvent(self._update)
@@ -286,9 +331,47 @@ class TagDetector(LeafSystem):
                 f"tag_{tag_id}.tau", 1, lambda c, o, k=k: self._calc_tau(c, o, k),
                 prerequisites_of_calc={self.xd_ticket(), self.time_ticket()})
 
+        self.DeclareVectorOutputPort(
+            "region_of_interest", 4, lambda c, o: o.SetFromVector(self._roi_vector(c)),
+            prerequisites_of_calc={self.xd_ticket(), self.time_ticket(),
+                                   self._state_port.ticket()})
+
     @property
     def tag_ids(self) -> typing.List[int]:
         return list(self._ids)
+
+    def plan_frame(self, context):
+        """What the next frame reads: ("search", whole frame), ("track", box) or ("idle",
+        None) when no tag has been seen yet and no search is due."""
+        x = context.get_discrete_state(self._state_index).value()
+        t = context.get_time()
+        seen = [x[k * _STATE_PER_TAG + POSE_SIZE + 1] > 0.5 for k in range(len(self._ids))]
+        last = [x[k * _STATE_PER_TAG + POSE_SIZE] for k in range(len(self._ids))]
+        missing = any(not s_ or t - l > SEARCH_AFTER + 1e-9 for s_, l in zip(seen, last))
+        if missing and t - x[-1] >= SEARCH_PERIOD - 1e-9:
+            return "search", full_frame(self._info)
+        if not any(seen):
+            return "idle", None
+        X_CW = self.camera_pose_in_world(self._state_port.Eval(context)).inverse()
+        boxes = []
+        for k, tag_id in enumerate(self._ids):
+            if seen[k]:
+                X_WT = vector_to_pose(x[k * _STATE_PER_TAG:k * _STATE_PER_TAG + POSE_SIZE])
+                b = projected_box(X_CW @ X_WT, self._sizes[tag_id], self._K)
+                if b is not None:
+                    boxes.append(b)
+        if not boxes:
+            return "idle", None
+        u0, v0 = min(b[0] for b in boxes), min(b[1] for b in boxes)
+        u1, v1 = max(b[2] for b in boxes), max(b[3] for b in boxes)
+        m_u = max(ROI_MARGIN_PX, ROI_MARGIN * (u1 - u0))
+        m_v = max(ROI_MARGIN_PX, ROI_MARGIN * (v1 - v0))
+        box = (u0 - m_u, v0 - m_v, u1 - u0 + 2 * m_u, v1 - v0 + 2 * m_v)
+        return "track", renderable_roi(box, self._info)
+
+    def _roi_vector(self, context) -> np.ndarray:
+        mode, roi = self.plan_frame(context)
+        return np.zeros(4) if mode != "track" else np.asarray(roi, float)
 
     def camera_pose_in_world(self, robot_state) -> RigidTransform:
         """X_WC from the robot's estimated [q, v] (robot-only kinematics)."""
@@ -309,10 +392,19 @@ class TagDetector(LeafSystem):
         return img.data
 
     def _update(self, context, discrete_state):
-        rgb = self._image(context, self._color_port, "color_image", ImageRgba8U)
-        depth = self._image(context, self._depth_port, "depth_image", ImageDepth32F)
-        detections = detect_tags(rgb, depth, self._info, self._sizes, self._aruco, self._depth_range)
         x = np.array(context.get_discrete_state(self._state_index).value())
+        mode, roi = self.plan_frame(context)
+        if mode == "idle":  # nothing to look at: the camera renders nothing
+            discrete_state.get_mutable_vector(self._state_index).SetFromVector(x)
+            return
+        if mode == "search":
+            x[-1] = context.get_time()
+        rgb = self._image(context, self._color_port, "color_image", ImageRgba8U)
+        found = find_tag_corners(rgb, self._info, self._sizes, self._aruco, roi)
+        detections = {}
+        if found:  # the depth image is read (rendered) only where a tag was found
+            depth = self._image(context, self._depth_port, "depth_image", ImageDepth32F)
+            detections = tag_poses_from_corners(found, depth, self._info, self._sizes, self._depth_range)
         if detections:
             X_WC = self.camera_pose_in_world(self._state_port.Eval(context))
             t = context.get_time()

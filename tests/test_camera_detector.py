@@ -28,7 +28,8 @@ def bench():
     scenario = bench_scenario()
     builder = DiagramBuilder()
     station = builder.AddNamedSystem("station", MakeStation(scenario))
-    detector = AddTagDetector(builder, station, scenario)
+    # whole frames: the tests move the tag anywhere between two frames
+    detector = AddTagDetector(builder, station, scenario, region_of_interest=False)
     diagram = builder.Build()
     context = diagram.CreateDefaultContext()
     plant = station_plant(station)
@@ -217,7 +218,7 @@ def test_dishwasher_lower_drawer_tag_shows_once_the_upper_drawer_is_closed():
 
 # --- bad inputs -------------------------------------------------------------------------
 
-def test_wrong_image_size_is_an_error_naming_the_port():
+def test_wrong_image_size_is_an_error_naming_the_port(bench):
     d = MakeTagDetector(bench_scenario())
     ctx = d.CreateDefaultContext()
     d.GetInputPort("robot_state").FixValue(ctx, np.zeros(d.GetInputPort("robot_state").size()))
@@ -225,7 +226,10 @@ def test_wrong_image_size_is_an_error_naming_the_port():
     d.GetInputPort("depth_image").FixValue(ctx, ImageDepth32F(640, 480))
     with pytest.raises(ValueError, match=r"color_image.*640×480.*320×240"):
         d.ExecuteForcedEvents(ctx)
-    d.GetInputPort("color_image").FixValue(ctx, ImageRgba8U(640, 480))
+    # the depth image is read where a tag is seen: a colour frame with the tag in view
+    place_tag(bench, facing(1.0))
+    sc = bench["station"].GetMyContextFromRoot(bench["context"])
+    d.GetInputPort("color_image").FixValue(ctx, bench["station"].GetOutputPort("head_camera.rgb_image").Eval(sc))
     d.GetInputPort("depth_image").FixValue(ctx, ImageDepth32F(640, 400))
     with pytest.raises(ValueError, match=r"depth_image.*640×480.*640×400"):
         d.ExecuteForcedEvents(ctx)
