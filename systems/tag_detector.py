@@ -46,7 +46,7 @@ import numpy as np
 from pydrake.common.value import Value
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 from pydrake.systems.sensors import CameraInfo, ImageDepth32F, ImageRgba8U
 
 from systems.apriltag import QUAD_HALF, aruco_dictionary, check_tag_id, tag_corners_in_tag_frame
@@ -57,8 +57,8 @@ POSE_SIZE = 7
 _STATE_PER_TAG = POSE_SIZE + 2  # pose, time of the last detection, detected-once flag
 # A tag's box grows by this fraction of its projected size, at least ROI_MARGIN_PX pixels:
 # room for a pushed box or a swaying head between two frames.
-ROI_MARGIN = 0.5
-ROI_MARGIN_PX = 12
+ROI_MARGIN = 0.25
+ROI_MARGIN_PX = 8
 SEARCH_AFTER = 0.1  # s unseen before whole frames are searched for a tag
 SEARCH_PERIOD = 0.5  # s between two whole-frame searches
 _NO_POSE = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
@@ -273,6 +273,18 @@ def vector_to_pose(v) -> RigidTransform:
     return RigidTransform(Quaternion(q), v[:3])
 
 
+class _CameraKinematics:
+    """Cache value: the camera pose and the scratch plant context it was computed in."""
+
+    def __init__(self, plant: MultibodyPlant):
+        self.plant = plant
+        self.plant_context = plant.CreateDefaultContext()
+        self.X_WC = RigidTransform()
+
+    def __deepcopy__(self, memo):  # a cache value is cloned per context: its own scratch
+        return _CameraKinematics(self.plant)
+
+
 class TagDetector(LeafSystem):
     """Detects the configured AprilTags at the camera rate; see the module docstring.
 
@@ -331,6 +343,10 @@ class TagDetector(LeafSystem):
                 f"tag_{tag_id}.tau", 1, lambda c, o, k=k: self._calc_tau(c, o, k),
                 prerequisites_of_calc={self.xd_ticket(), self.time_ticket()})
 
+        self._X_WC_cache = self.DeclareCacheEntry(
+            "X_WC", ValueProducer(allocate=lambda: Value[object](_CameraKinematics(plant)),
+                                  calc=self._calc_X_WC),
+            prerequisites_of_calc={self._state_port.ticket()})
         self.DeclareVectorOutputPort(
             "region_of_interest", 4, lambda c, o: o.SetFromVector(self._roi_vector(c)),
             prerequisites_of_calc={self.xd_ticket(), self.time_ticket(),
@@ -352,7 +368,7 @@ class TagDetector(LeafSystem):
             return "search", full_frame(self._info)
         if not any(seen):
             return "idle", None
-        X_CW = self.camera_pose_in_world(self._state_port.Eval(context)).inverse()
+        X_CW = self._camera_pose(context).inverse()
         boxes = []
         for k, tag_id in enumerate(self._ids):
             if seen[k]:
@@ -378,6 +394,16 @@ class TagDetector(LeafSystem):
         plant_context = self._plant.CreateDefaultContext()  # ~0.2 ms; no shared scratch
         self._plant.SetPositions(plant_context, np.asarray(robot_state)[:self._plant.num_positions()])
         return self._frame.CalcPoseInWorld(plant_context) @ self._X_FC
+
+    def _calc_X_WC(self, context, value):
+        k = value.get_mutable_value()
+        self._plant.SetPositions(k.plant_context, self._state_port.Eval(context)[:self._plant.num_positions()])
+        k.X_WC = self._frame.CalcPoseInWorld(k.plant_context) @ self._X_FC
+
+    def _camera_pose(self, context) -> RigidTransform:
+        """X_WC of this context's robot_state, computed once per state (a cache entry, which
+        also holds the kinematics' scratch plant context)."""
+        return self._X_WC_cache.Eval(context).X_WC
 
     def _image(self, context, port, name: str, kind):
         """The image on `port` (pulling it renders it), checked against the camera's size."""
@@ -406,7 +432,7 @@ class TagDetector(LeafSystem):
             depth = self._image(context, self._depth_port, "depth_image", ImageDepth32F)
             detections = tag_poses_from_corners(found, depth, self._info, self._sizes, self._depth_range)
         if detections:
-            X_WC = self.camera_pose_in_world(self._state_port.Eval(context))
+            X_WC = self._camera_pose(context)
             t = context.get_time()
             for k, tag_id in enumerate(self._ids):
                 if tag_id in detections:
