@@ -57,6 +57,10 @@ def facing(distance, tilt_deg=0.0, spin_deg=0.0, offset=(0.0, 0.0)) -> RigidTran
 
 
 def detect_at(b, t):
+    """One frame at time t (after the fixture's previous frames: a tag placed anew is found
+    by the detector's whole-frame search)."""
+    t += b.setdefault("clock", 0.0)
+    b["clock"] = t
     b["context"].SetTime(t)
     b["detector"].ExecuteForcedEvents(b["dc"])
     d = b["detector"]
@@ -294,3 +298,36 @@ def test_bench_camera_bad_arguments_fail_fast_in_one_line(args, message):
     r = subprocess.run([sys.executable, "run.py", "bench", "camera", *args], cwd=root,
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and message in r.stderr
+
+
+def test_the_camera_renders_only_the_detectors_box_and_its_pixels_are_the_full_frames():
+    """Reach station: after the first (whole-frame) search, the detector asks for a box
+    around the tag; the camera renders only that box, pixel for pixel the full frame's, and
+    the tracked pose equals the whole-frame one."""
+    scenario = load_scenario(task="reach")
+    builder = DiagramBuilder()
+    station = builder.AddNamedSystem("station", MakeStation(scenario))
+    detector = AddTagDetector(builder, station, scenario)
+    context = builder.Build().CreateDefaultContext()
+    sc, dc = station.GetMyContextFromRoot(context), detector.GetMyContextFromRoot(context)
+    roi = detector.GetOutputPort("region_of_interest")
+    assert np.array_equal(roi.Eval(dc), [0, 0, 0, 0])  # nothing seen yet: the whole frame
+    full_rgb = station.GetOutputPort("head_camera.rgb_image").Eval(sc).data.copy()
+    detector.ExecuteForcedEvents(dc)
+    searched = np.array(detector.GetOutputPort("tag_0.pose").Eval(dc))
+    context.SetTime(detector.period)
+    u0, v0, w, h = (int(x) for x in roi.Eval(dc))
+    assert 0 < w * h < 0.1 * 640 * 480, "the tracking box is a small part of the frame"
+    rgb = station.GetOutputPort("head_camera.rgb_image").Eval(sc).data
+    depth = station.GetOutputPort("head_camera.depth_image").Eval(sc).data[:, :, 0]
+    inside = np.zeros(depth.shape, bool)
+    inside[v0:v0 + h, u0:u0 + w] = True
+    assert np.all(np.isnan(depth[~inside])) and np.all(rgb[~inside] == 0), "only the box is rendered"
+    # the same pixels as the full frame (anti-aliasing may differ at the box's edge)
+    diff = np.abs(rgb[v0 + 2:v0 + h - 2, u0 + 2:u0 + w - 2].astype(int)
+                  - full_rgb[v0 + 2:v0 + h - 2, u0 + 2:u0 + w - 2].astype(int))
+    assert diff.max() <= 2
+    detector.ExecuteForcedEvents(dc)
+    assert detector.GetOutputPort("tag_0.tau").Eval(dc)[0] == 0.0
+    tracked = np.array(detector.GetOutputPort("tag_0.pose").Eval(dc))
+    assert np.linalg.norm(tracked[:3] - searched[:3]) < 1e-3
