@@ -323,10 +323,10 @@ def test_the_camera_renders_only_the_detectors_box_and_its_pixels_are_the_full_f
     inside = np.zeros(depth.shape, bool)
     inside[v0:v0 + h, u0:u0 + w] = True
     assert np.all(np.isnan(depth[~inside])) and np.all(rgb[~inside] == 0), "only the box is rendered"
-    # the same pixels as the full frame (anti-aliasing may differ at the box's edge)
-    diff = np.abs(rgb[v0 + 2:v0 + h - 2, u0 + 2:u0 + w - 2].astype(int)
-                  - full_rgb[v0 + 2:v0 + h - 2, u0 + 2:u0 + w - 2].astype(int))
-    assert diff.max() <= 2
+    # the same pixels as the full frame (the anti-aliasing pass may differ near the box's
+    # edge, where it sees no neighbours)
+    diff = np.abs(rgb[v0:v0 + h, u0:u0 + w].astype(int) - full_rgb[v0:v0 + h, u0:u0 + w].astype(int)).max(axis=2)
+    assert np.mean(diff > 2) < 0.01 and diff[8:-8, 8:-8].max() <= 2
     detector.ExecuteForcedEvents(dc)
     assert detector.GetOutputPort("tag_0.tau").Eval(dc)[0] == 0.0
     tracked = np.array(detector.GetOutputPort("tag_0.pose").Eval(dc))
