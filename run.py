@@ -37,6 +37,10 @@ def _cmd_bench(a):
         from diagrams.bench_camera import bench_camera
 
         return bench_camera(save_frame=a.save_frame, placements=a.placements)
+    if a.what == "loop":
+        from diagrams.bench_loop import bench_loop
+
+        return bench_loop(task=a.task, duration=a.duration, seed=a.seed)
     raise AssertionError(a.what)
 
 
@@ -95,7 +99,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_sim)
 
     b = sub.add_parser("bench", help="measure speed and quality figures")
-    b.add_argument("what", choices=("seiko", "camera", "policy"))
+    b.add_argument("what", choices=("seiko", "camera", "policy", "loop"))
+    b.add_argument("--task", choices=TASKS, default="reach", help="loop: the task whose demonstrator runs")
+    b.add_argument("--duration", type=float, default=20.0, help="loop: simulated seconds")
+    b.add_argument("--seed", type=int, default=1, help="loop: the scene and demonstrator seed")
     b.add_argument("--save-frame", default=None, metavar="PATH", help="camera: write a PNG")
     b.add_argument("--placements", type=int, default=60, help="camera: tag placements")
     b.add_argument("--threads", type=int, default=1, help="policy: torch threads")

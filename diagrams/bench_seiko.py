@@ -24,6 +24,7 @@ import time
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
+from common import timing
 from diagrams import metrics
 from diagrams.scenario import SeikoWeights, load_scenario
 from diagrams.station import station_plant
@@ -104,6 +105,7 @@ def bench_seiko(seed: int = 0, verbose: bool = True, reach_offset=(0.0, -0.1, -0
     scenario = load_scenario(task="reach")
     scenario.seiko = SeikoWeights()  # SEIKO's defaults, not the weights the reach task pins
     run = SeikoRun(scenario, seed=seed, retarget_params=retarget_params, controller_params=controller_params)
+    timing.reset()
     say = (lambda *a: print(*a, file=sys.stderr, flush=True)) if verbose else (lambda *a: None)
     top = run.plant.GetFrameByName("left_top").CalcPoseInWorld(run.pc).translation()
     lh0 = run.start["left_hand"][:3]
@@ -164,8 +166,8 @@ def bench_seiko(seed: int = 0, verbose: bool = True, reach_offset=(0.0, -0.1, -0
             f"measured normal force around it: {np.round(fz[max(0, i - 8):i + 6], 1).tolist()}")
     run.command("right_hand", np.r_[contact_xy, top[2] + 0.2])
     run.advance(1.5)
-    ret_ms = np.array(run.wb.retargeting.timings_ms)
-    ctl_ms = np.array(run.wb.controller.timings_ms)
+    ret_ms = np.array(timing.recent_ms("seiko_retargeting"))
+    ctl_ms = np.array(timing.recent_ms("seiko_controller"))
     n = min(len(ret_ms), len(ctl_ms))
     s = run.seiko_state()
     sim_time = run.ctx.get_time()

@@ -26,11 +26,14 @@ import typing
 
 import numpy as np
 from pydrake.common.value import AbstractValue, Value
+
 from pydrake.geometry import (ColorRenderCamera, DepthRenderCamera, FrameId, QueryObject,
                               RenderCameraCore)
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import CameraInfo, ImageDepth32F, ImageRgba8U
+
+from common import timing
 
 Roi = typing.Tuple[int, int, int, int]  # u0, v0, width, height (pixels)
 
@@ -96,25 +99,25 @@ class RoiRgbdCamera(LeafSystem):
         return renderable_roi(self._roi.Eval(context), self._info)
 
     def _calc_color(self, context, output):
-        image = output.get_mutable_value()
-        data = image.mutable_data
-        data[:] = 0
         query = self._query.Eval(context)
         roi = self.roi(context)
-        u0, v0, w, h = roi
-        core = RenderCameraCore(self._color_core.renderer_name(), window_info(self._info, roi),
-                                self._color_core.clipping(), self._color_core.sensor_pose_in_camera_body())
-        window = query.RenderColorImage(ColorRenderCamera(core, False), self._parent, self._X_PB)
-        data[v0:v0 + h, u0:u0 + w] = window.data
+        with timing.timed("camera_render"):
+            data = output.get_mutable_value().mutable_data
+            data[:] = 0
+            u0, v0, w, h = roi
+            core = RenderCameraCore(self._color_core.renderer_name(), window_info(self._info, roi),
+                                    self._color_core.clipping(), self._color_core.sensor_pose_in_camera_body())
+            window = query.RenderColorImage(ColorRenderCamera(core, False), self._parent, self._X_PB)
+            data[v0:v0 + h, u0:u0 + w] = window.data
 
     def _calc_depth(self, context, output):
-        image = output.get_mutable_value()
-        data = image.mutable_data
-        data[:] = np.nan
         query = self._query.Eval(context)
         roi = self.roi(context)
-        u0, v0, w, h = roi
-        core = RenderCameraCore(self._depth_core.renderer_name(), window_info(self._info, roi),
-                                self._depth_core.clipping(), self._depth_core.sensor_pose_in_camera_body())
-        window = query.RenderDepthImage(DepthRenderCamera(core, self._depth_range), self._parent, self._X_PB)
-        data[v0:v0 + h, u0:u0 + w] = window.data
+        with timing.timed("camera_render"):
+            data = output.get_mutable_value().mutable_data
+            data[:] = np.nan
+            u0, v0, w, h = roi
+            core = RenderCameraCore(self._depth_core.renderer_name(), window_info(self._info, roi),
+                                    self._depth_core.clipping(), self._depth_core.sensor_pose_in_camera_body())
+            window = query.RenderDepthImage(DepthRenderCamera(core, self._depth_range), self._parent, self._X_PB)
+            data[v0:v0 + h, u0:u0 + w] = window.data

@@ -21,13 +21,13 @@ gone. Jacobians are evaluated at the retargeted configuration on the robot-only 
 from __future__ import annotations
 
 import dataclasses as dc
-import time
 
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import LeafSystem
 
+from common import timing
 from systems.robot_model import EFFECTORS, HAND_EFFECTORS, JOINTS, STIFFNESS
 
 EFFS = list(EFFECTORS)
@@ -174,7 +174,6 @@ class SeikoController(LeafSystem):
         super().__init__()
         self.core = SeikoControllerCore(plant, params)
         self.params = self.core.p
-        self.timings_ms: list[float] = []
         n = len(JOINTS)
         self._robot_state = self.DeclareVectorInputPort("robot_state", 57)
         self._q_ret = self.DeclareVectorInputPort("robot.positions_retargeted", 29)
@@ -198,10 +197,8 @@ class SeikoController(LeafSystem):
         w_plan = {e: port.Eval(context) for e, port in self._w_plan.items()}
         w_meas = {e: port.Eval(context) for e, port in self._w_meas.items()}
         q_ret, tau, contact = self._q_ret.Eval(context), self._tau.Eval(context), self._contact.Eval(context)
-        t0 = time.perf_counter()  # the controller's own compute (inputs are their sources')
-        out = self.core.step(xc, q_ret, tau, contact, w_plan, w_meas)
-        self.timings_ms.append((time.perf_counter() - t0) * 1e3)
-        return out
+        with timing.timed("seiko_controller"):  # its own compute (inputs are their sources')
+            return self.core.step(xc, q_ret, tau, contact, w_plan, w_meas)
 
     def _update(self, context, discrete_state):
         x = context.get_discrete_state(self._x).value()

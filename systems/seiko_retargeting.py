@@ -31,6 +31,7 @@ from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, OsqpSolver, SolutionResult, SolverOptions
 from pydrake.systems.framework import LeafSystem
 
+from common import timing
 from systems.robot_model import CONTACT_EFFECTORS, EFFECTORS, HALF_SITTING, HAND_EFFECTORS, JOINTS
 from systems.seiko_math import (R_to_quat_wxyz, clamp_norm, cross, exp_so3, log_so3, pose_error,
                                 quat_wxyz_to_R, skew)
@@ -821,7 +822,6 @@ class SeikoRetargeting(LeafSystem):
         super().__init__()
         self.core = SeikoRetargetingQP(plant, params, reset_posture)
         self.params = self.core.p
-        self.timings_ms: list[float] = []  # compute per tick (diagnostic, not state)
         self._state_robot = self.DeclareVectorInputPort("robot_state", 57)
         self._pose_in = {e: self.DeclareVectorInputPort(f"{e}.pose_command", 7) for e in HAND_EFFECTORS}
         self._contact_in = {e: self.DeclareVectorInputPort(f"{e}.contact_command", 1) for e in CONTACT_EFFECTORS}
@@ -902,7 +902,6 @@ class SeikoRetargeting(LeafSystem):
         wrenches = {e: port.Eval(context) for e, port in self._wrench_in.items() if port.HasValue(context)}
         # SEIKO's own compute: the inputs' evaluation is their sources' (in simulation the
         # plant's contact results behind wrench_measured; on the robot a sensor read)
-        t0 = time.perf_counter()
-        new = self.core.step(s, poses, contacts, wrenches or None)
-        self.timings_ms.append((time.perf_counter() - t0) * 1e3)
+        with timing.timed("seiko_retargeting"):
+            new = self.core.step(s, poses, contacts, wrenches or None)
         state.get_mutable_abstract_state(int(self._s)).set_value(new)

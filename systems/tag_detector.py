@@ -49,6 +49,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 from pydrake.systems.sensors import CameraInfo, ImageDepth32F, ImageRgba8U
 
+from common import timing
 from systems.apriltag import QUAD_HALF, aruco_dictionary, check_tag_id, tag_corners_in_tag_frame
 from systems.roi_rgbd_camera import full_frame, renderable_roi
 
@@ -426,11 +427,13 @@ class TagDetector(LeafSystem):
         if mode == "search":
             x[-1] = context.get_time()
         rgb = self._image(context, self._color_port, "color_image", ImageRgba8U)
-        found = find_tag_corners(rgb, self._info, self._sizes, self._aruco, roi)
+        with timing.timed("tag_detection"):
+            found = find_tag_corners(rgb, self._info, self._sizes, self._aruco, roi)
         detections = {}
         if found:  # the depth image is read (rendered) only where a tag was found
             depth = self._image(context, self._depth_port, "depth_image", ImageDepth32F)
-            detections = tag_poses_from_corners(found, depth, self._info, self._sizes, self._depth_range)
+            with timing.timed("tag_detection"):
+                detections = tag_poses_from_corners(found, depth, self._info, self._sizes, self._depth_range)
         if detections:
             X_WC = self._camera_pose(context)
             t = context.get_time()

@@ -1,0 +1,79 @@
+"""`run.py bench loop`: how fast one closed-loop process runs, and where its wall time goes.
+
+The scripted demonstrator's closed loop of a task (the diagram `collect` records), with the
+head camera at the scenario's rate, SEIKO at its tick and the recorder on, simulated for
+`duration` seconds (the episode is not cut short when the demonstrator is done). Every part
+is timed by its own system (common/timing.py): the camera's rendering, the tag detection,
+SEIKO's retargeting and controller; the recorder's logging is timed on the final context
+(its sinks are Drake's C++ loggers: each sample is forced `RECORDER_SAMPLES` times and
+scaled to the 100 Hz rate). `plant_and_rest` is the rest of the wall time: the plant's step,
+the demonstrator, the command integrator, the input evaluations and Drake's dispatch.
+Figures are wall seconds per simulated second; see docs/performance.md.
+"""
+from __future__ import annotations
+
+import os
+import time
+
+from pydrake.systems.analysis import Simulator
+
+from common import timing
+from common.errors import UserError
+from diagrams.scenario import load_scenario
+
+PARTS = ("camera_render", "tag_detection", "seiko_retargeting", "seiko_controller")
+RECORDER_SAMPLES = 20
+
+
+def _recorder_seconds_per_sample(loop, root) -> float:
+    """Wall time of one 100 Hz sample of every recorder sink (inputs already computed)."""
+    sinks = [loop.diagram.GetSubsystemByName(f"log[{name}]") for name in loop.recorder.names]
+    contexts = [s.GetMyContextFromRoot(root) for s in sinks]
+    for s, c in zip(sinks, contexts):  # the inputs' values are cached from here on
+        s.ForcedPublish(c)
+    t0 = time.perf_counter()
+    for _ in range(RECORDER_SAMPLES):
+        for s, c in zip(sinks, contexts):
+            s.ForcedPublish(c)
+    return (time.perf_counter() - t0) / RECORDER_SAMPLES
+
+
+def bench_loop(*, task: str = "reach", duration: float = 20.0, seed: int = 1) -> dict:
+    from diagrams.collect import demonstrator_source, episode_seed
+    from diagrams.commanders import velocity_commander
+    from diagrams.loop import build_loop
+    from systems.recorder import RECORD_PERIOD
+
+    if not duration > 0:
+        raise UserError(f"--duration: expected a number of seconds > 0, got {duration}")
+    scenario = load_scenario(task=task)
+    ep_seed = episode_seed(seed, 0)
+    scenario.random_seed = ep_seed
+    loop = build_loop(scenario, seed=ep_seed,
+                      add_commander=velocity_commander(demonstrator_source(task, scenario, ep_seed)))
+    simulator = Simulator(loop.diagram)
+    root = simulator.get_mutable_context()
+    simulator.Initialize()
+    timing.reset()
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    simulator.AdvanceTo(duration)
+    wall = time.perf_counter() - wall0
+    cpu = time.process_time() - cpu0
+    sim_s = root.get_time()
+    totals = timing.totals()
+    per_s = {p: totals.get(p, (0.0, 0))[0] / sim_s for p in PARTS}
+    per_s["recorder"] = _recorder_seconds_per_sample(loop, root) / RECORD_PERIOD
+    per_s["plant_and_rest"] = max(0.0, wall / sim_s - sum(per_s.values()))
+    calls = {p: totals.get(p, (0.0, 0))[1] for p in PARTS}
+    figs = {"task": task, "sim_s": round(sim_s, 3), "wall_s": round(wall, 2),
+            "real_time_factor": round(sim_s / wall, 3),
+            "cpu_s_per_sim_s": round(cpu / sim_s, 3)}
+    figs.update({p: round(v, 4) for p, v in per_s.items()})
+    figs["camera_and_detection"] = round(per_s["camera_render"] + per_s["tag_detection"], 4)
+    figs["seiko"] = round(per_s["seiko_retargeting"] + per_s["seiko_controller"], 4)
+    figs["camera_renders_per_sim_s"] = round(calls["camera_render"] / sim_s, 1)
+    figs["seiko_ticks_per_sim_s"] = round(calls["seiko_retargeting"] / sim_s, 1)
+    figs["retarget_ms_mean"] = round(1e3 * totals.get("seiko_retargeting", (0, 1))[0] /
+                                     max(1, calls["seiko_retargeting"]), 3)
+    figs["load_average_1min"] = round(os.getloadavg()[0], 2)
+    return figs
