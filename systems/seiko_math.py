@@ -19,20 +19,26 @@ def skew(v) -> np.ndarray:
 
 
 def exp_so3(w) -> np.ndarray:
-    """Rotation matrix of the rotation vector w."""
-    th = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
-    K = skew(w)
-    if th < 1e-9:
-        return np.eye(3) + K
-    s, c = math.sin(th) / th, (1.0 - math.cos(th)) / (th * th)
-    return np.eye(3) + s * K + c * (K @ K)
+    """Rotation matrix of the rotation vector w (Rodrigues, written out: this runs ~10 times
+    per SEIKO tick, where numpy's per-call overhead dominates 3×3 algebra)."""
+    x, y, z = float(w[0]), float(w[1]), float(w[2])
+    th2 = x * x + y * y + z * z
+    if th2 < 1e-18:
+        return np.array([[1.0, -z, y], [z, 1.0, -x], [-y, x, 1.0]])
+    th = math.sqrt(th2)
+    s, c = math.sin(th) / th, (1.0 - math.cos(th)) / th2
+    xx, yy, zz, xy, xz, yz = c * x * x, c * y * y, c * z * z, c * x * y, c * x * z, c * y * z
+    return np.array([[1.0 - yy - zz, xy - s * z, xz + s * y],
+                     [xy + s * z, 1.0 - xx - zz, yz - s * x],
+                     [xz - s * y, yz + s * x, 1.0 - xx - yy]])
 
 
 def log_so3(R) -> np.ndarray:
     """Rotation vector of the rotation matrix R (robust near pi)."""
-    cos = max(-1.0, min(1.0, 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)))
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+    cos = max(-1.0, min(1.0, 0.5 * (r00 + r11 + r22 - 1.0)))
     th = math.acos(cos)
-    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    v = np.array([r21 - r12, r02 - r20, r10 - r01])
     if th < 1e-6:
         return 0.5 * v
     if th > math.pi - 1e-4:

@@ -33,6 +33,7 @@ from pydrake.systems.framework import LeafSystem
 
 from common import timing
 from systems.robot_model import CONTACT_EFFECTORS, EFFECTORS, HALF_SITTING, HAND_EFFECTORS, JOINTS
+from systems.seiko_qp import EMPTY, SeikoQpSolver
 from systems.seiko_math import (R_to_quat_wxyz, clamp_norm, cross, exp_so3, log_so3, pose_error,
                                 quat_wxyz_to_R, skew)
 
@@ -176,6 +177,9 @@ class SeikoState:
     last_ok: bool = True
     last_rejected: bool = False
     command_clamped: bool = False
+    # the last QP's active set and solution, per set of enabled contacts (the solver's warm start)
+    qp_warm_start: dict = dc.field(default_factory=dict)
+    qp_method: str = ""
 
     def __deepcopy__(self, memo):  # Drake clones abstract state with deepcopy: keep it cheap
         return self.copy()
@@ -187,7 +191,7 @@ class SeikoState:
                           dict(self.last_contact_command), self.tau.copy(), self.dtau.copy(), self.dv_prev.copy(),
                           self.time, self.ticks,
                           self.qp_failures, self.rejected_commands, self.last_ok,
-                          self.last_rejected, self.command_clamped)
+                          self.last_rejected, self.command_clamped, dict(self.qp_warm_start), self.qp_method)
 
 
 def contact_rows(kind: str, p: SeikoParams):
@@ -230,6 +234,7 @@ class SeikoRetargetingQP:
         joints = [plant.GetJointByName(j, robot) for j in JOINTS]
         self.jv = np.array([j.velocity_start() for j in joints])
         self.jq = np.array([j.position_start() for j in joints])
+        self._q_of_v = dict(zip(self.jv.tolist(), self.jq.tolist()))  # joint velocity -> position index
         self.q_lo = np.array([j.position_lower_limits()[0] for j in joints])
         self.q_hi = np.array([j.position_upper_limits()[0] for j in joints])
         self.v_max = np.array([j.velocity_upper_limits()[0] for j in joints])
@@ -244,8 +249,20 @@ class SeikoRetargetingQP:
                                  self.p.w_posture_legs if j.startswith("leg") else self.p.w_posture
                                  for j in JOINTS])
         self.last_failure = None
-        self._programs = {}  # enabled contacts -> the QP, updated in place each tick
-        self._x_prev = None  # last solution: OSQP's warm start when the size matches
+        self._solvers = {}  # enabled contacts -> SeikoQpSolver (warm-start data is in the state)
+        self._D = {}  # enabled contacts -> the variables' scale
+        # constant parts of the QP
+        p = self.p
+        self._cone = {kind: contact_rows(kind, p) for kind in ("plane", "point")}
+        self._diag_v = (np.arange(self.nv), np.arange(self.nv))
+        self._H_diag_v = np.full(self.nv, p.w_velocity + p.w_acceleration)
+        self._H_diag_v[self.jv] += self._w_post
+        self._H_diag_v[0:3] += p.w_base_rot
+        self._foot_target = np.array([0, 0, 0, 0, 0, -self.mg[2] / 2.0])
+        self._foot_wrench_weights = p.w_wrench * np.array([1, 1, 1, 1, 1, 0.01])
+        self._vel_step = p.velocity_scale * self.v_max * p.dt
+        self._q_lo_m = self.q_lo + p.joint_limit_margin
+        self._q_hi_m = self.q_hi - p.joint_limit_margin
         self._R_base_reset = np.eye(3)
         self.options = SolverOptions()
         if self.p.solver == "clarabel":
@@ -341,15 +358,21 @@ class SeikoRetargetingQP:
         """Finite-difference columns of d tau / dv at s.q with the current wrenches."""
         plant, ctx, W = self.plant, self.ctx_fd, self._W
         eps = 1e-4
-        active = [(e, st.wrench) for e, st in s.effectors.items() if st.phase != FREE]
+        active = [(self.frames[e], st.wrench) for e, st in s.effectors.items() if st.phase != FREE]
+        zero = np.zeros(3)
         for c in columns:
-            dv = np.zeros(self.nv)
-            dv[c] = eps
-            plant.SetPositions(ctx, self._displaced(s.q, dv))
+            if c < 6:
+                dv = np.zeros(self.nv)
+                dv[c] = eps
+                q = self._displaced(s.q, dv)
+            else:  # a joint: only its coordinate moves
+                q = s.q.copy()
+                q[self._q_of_v[c]] += eps
+            plant.SetPositions(ctx, q)
             gen = plant.CalcGravityGeneralizedForces(ctx)
-            for e, w in active:
-                gen = gen + plant.CalcJacobianSpatialVelocity(ctx, JacobianWrtVariable.kV, self.frames[e],
-                                                              np.zeros(3), W, W).T @ w
+            for frame, w in active:
+                gen = gen + plant.CalcJacobianSpatialVelocity(ctx, JacobianWrtVariable.kV, frame,
+                                                              zero, W, W).T @ w
             s.dtau[:, c] = (-gen[self.jv] - tau) / eps
 
     def _force_range(self, e):
@@ -546,7 +569,7 @@ class SeikoRetargetingQP:
                 pe, Re = kin["X"][e]
                 s.filters[e] = CommandFilter.at(pe, Re)
         # -- the QP
-        x = self._solve(s, kin, wrench_measured)
+        x, tau_pred = self._solve(s, kin, wrench_measured)
         if x is None:
             s.dv_prev = np.zeros(self.nv)
             s.qp_failures += 1
@@ -557,7 +580,7 @@ class SeikoRetargetingQP:
         else:
             s.last_ok = True
             self._integrate(s, x)
-            s.tau = self._tau_pred
+            s.tau = tau_pred
         self.last_solve_ms = (time.perf_counter() - t0) * 1e3
         return s
 
@@ -577,21 +600,45 @@ class SeikoRetargetingQP:
             else:
                 s.effectors[e].wrench[3:] = s.effectors[e].wrench[3:] + x[k:k + 3]
 
-    def _solve(self, s: SeikoState, kin: dict, wrench_measured) -> np.ndarray | None:
+    # ------------------------------------------------------------------ the tick's QP
+    def _solve(self, s: SeikoState, kin: dict, wrench_measured):
+        """(the tick's x = [dv, dλ] or None on failure, the predicted joint torques)."""
+        layout, n = self._wrench_layout(s.effectors)
+        tau = self.joint_torques(kin, s.effectors)
+        T = self._torque_rows(s, kin, layout, n, tau)
+        local = {e: self._to_local(e, s.effectors[e]) for e, _, _ in layout}
+        H, g = self._costs(s, kin, layout, n, T, tau, local, wrench_measured)
+        A, lb, ub = self._constraints(s, kin, layout, n, T, tau, local)
+        lo, hi = self._bounds(s, layout, n)
+        y, key = self._solve_scaled(s, layout, H, g, A, lb, ub, lo, hi)
+        if y is None:
+            return None, tau
+        x = self._D[key] * y
+        return x, tau + T @ x
+
+    def _torque_rows(self, s, kin, layout, n, tau) -> np.ndarray:
+        """T with tau' = tau + T x: d tau / dv (finite differences, a few columns refreshed
+        per tick) on dv and -(J_i^T)[joints] on each dλ_i."""
+        T = np.zeros((len(JOINTS), n))
+        nc = self.p.fd_columns_per_tick
+        if nc > 0:
+            start = (s.ticks * nc) % len(self.fd_columns)
+            cols = [self.fd_columns[(start + i) % len(self.fd_columns)] for i in range(nc)]
+            self.refresh_dtau(s, tau, cols)
+            T[:, :self.nv] = s.dtau
+        for e, k, m in layout:
+            Jt = kin["J"][e].T[self.jv]
+            T[:, k:k + m] = -Jt if m == 6 else -Jt[:, 3:]
+        return T
+
+    def _costs(self, s, kin, layout, n, T, tau, local, wrench_measured):
+        """H, g of sum_i w_i ||A_i x - r_i||^2 (times 2, OSQP's ½ xᵀHx + gᵀx)."""
         p, dt, nv = self.p, self.p.dt, self.nv
         effs = s.effectors
-        layout, n = self._wrench_layout(effs)
-        # ---- costs: sum_i w_i ||A_i x - r_i||^2
         H = np.zeros((n, n))
         g = np.zeros(n)
-
-        def add(w, cols, A, r):
-            # cols: slice of x that A acts on
-            WA = w[:, None] * A if np.ndim(w) else w * A
-            H[cols, cols] += A.T @ WA
-            g[cols] -= WA.T @ r
-
-        vs = slice(0, nv)
+        Hv = H[:nv, :nv]  # a view
+        # free effectors track their filtered commands (a free foot its frozen pose)
         for e in EFFECTORS:
             st = effs[e]
             if st.phase != FREE:
@@ -608,178 +655,143 @@ class SeikoRetargetingQP:
                 wr, wp = p.w_foot_rot, p.w_foot_pos
             err[:3] = clamp_norm(err[:3], p.pose_clamp_rot)
             err[3:] = clamp_norm(err[3:], p.pose_clamp_pos)
-            add(np.array([wr] * 3 + [wp] * 3), vs, kin["J"][e], err)
-        qj = s.q[self.jq]
-        post = np.clip(self.q_reset - qj, -p.posture_clamp, p.posture_clamp)
-        H[self.jv, self.jv] += self._w_post
-        g[self.jv] -= self._w_post * post
-        # pelvis kept upright (toward the reset orientation): bend at the torso and hips
+            J = kin["J"][e]
+            WJ = np.array([wr, wr, wr, wp, wp, wp])[:, None] * J
+            Hv += J.T @ WJ
+            g[:nv] -= WJ.T @ err
+        # posture (joints toward the reset posture, pelvis upright), velocity, acceleration
+        post = np.clip(self.q_reset - s.q[self.jq], -p.posture_clamp, p.posture_clamp)
         e_base = clamp_norm(log_so3(self._R_base_reset @ quat_wxyz_to_R(s.q[:4]).T), p.posture_clamp)
-        H[0:3, 0:3] += p.w_base_rot * np.eye(3)
+        Hv[self._diag_v] += self._H_diag_v
+        g[self.jv] -= self._w_post * post
         g[0:3] -= p.w_base_rot * e_base
-        H[np.arange(nv), np.arange(nv)] += p.w_velocity
-        # joint-space "acceleration": the displacement changes smoothly from tick to tick
-        H[np.arange(nv), np.arange(nv)] += p.w_acceleration
         g[:nv] -= p.w_acceleration * s.dv_prev
-        add(p.w_momentum, vs, kin["Jcom"], np.zeros(3))
-        # torques: tau' = tau + T x, T = -(J_i^T)[joints] on each dλ_i
-        tau = self.joint_torques(kin, effs)
-        T = np.zeros((len(JOINTS), n))
-        nc = p.fd_columns_per_tick
-        if nc > 0:
-            start = (s.ticks * nc) % len(self.fd_columns)
-            cols = [self.fd_columns[(start + i) % len(self.fd_columns)] for i in range(nc)]
-            self.refresh_dtau(s, tau, cols)
-            T[:, :nv] = s.dtau
-        for e, k, m in layout:
-            Jt = kin["J"][e].T[self.jv]
-            T[:, k:k + m] = -Jt if m == 6 else -Jt[:, 3:]
+        Jcom = kin["Jcom"]
+        Hv += p.w_momentum * (Jcom.T @ Jcom)
+        # next-step joint torques (small)
         H += p.w_torque * (T.T @ T)
         g += p.w_torque * (T.T @ tau)
         # wrenches toward their targets
         for e, k, m in layout:
-            st = effs[e]
-            w_cur = st.wrench if m == 6 else st.wrench[3:]
-            target = np.zeros(m)
-            weight = p.w_wrench
-            if st.phase == DISABLING:
-                # one rate-limited step toward zero per tick (no sudden urge to unload)
-                weight = p.w_wrench_disable
-                nrm = float(np.linalg.norm(w_cur))
-                target = w_cur * max(0.0, 1.0 - dt * self._rate(e) / nrm) if nrm > 0 else np.zeros(m)
-            elif self.kind[e] == "point":
-                fn_target = p.hand_force_target
-                if wrench_measured is not None and e in wrench_measured:
-                    fn_meas = float(st.R_contact[:, 2] @ np.asarray(wrench_measured[e])[3:])
-                    fn_plan = float(st.R_contact[:, 2] @ st.wrench[3:])
-                    if fn_meas < 0.5 * fn_plan - p.hand_force_gate:
-                        # the measured force does not follow (hand in the air?): no more load
-                        fn_target = min(fn_target, fn_plan)
-                target = st.R_contact[:, 2] * fn_target
-            sl = slice(k, k + m)
-            if self.kind[e] == "plane" and st.phase != DISABLING:
-                # feet: tangential forces and torques toward zero (centred CoP); the normal
-                # force is left to the equilibrium (a tiny pull toward an even split)
-                L = self._to_local(e, st)
-                wv = weight * np.array([1, 1, 1, 1, 1, 0.01])
-                target = L.T @ np.array([0, 0, 0, 0, 0, -self.mg[2] / 2.0])
-                LW = L.T * wv
-                H[sl, sl] += LW @ L
-                g[sl] -= LW @ (L @ (target - w_cur))
-            else:
-                if self.kind[e] == "point" and st.phase != DISABLING:
-                    weight = p.w_wrench_hand
-                H[sl, sl] += weight * np.eye(m)
-                g[sl] -= weight * (target - w_cur)
-        H = 2.0 * H
-        g = 2.0 * g
-        # ---- constraints
+            self._wrench_cost(s, e, k, m, H, g, local[e], wrench_measured)
+        return 2.0 * H, 2.0 * g
+
+    def _wrench_cost(self, s, e, k, m, H, g, L, wrench_measured) -> None:
+        p, dt = self.p, self.p.dt
+        st = s.effectors[e]
+        w_cur = st.wrench if m == 6 else st.wrench[3:]
+        sl = slice(k, k + m)
+        if self.kind[e] == "plane" and st.phase != DISABLING:
+            # feet: tangential forces and torques toward zero (centred CoP); the normal
+            # force is left to the equilibrium (a tiny pull toward an even split)
+            target = L.T @ self._foot_target
+            LW = L.T * self._foot_wrench_weights
+            H[sl, sl] += LW @ L
+            g[sl] -= LW @ (L @ (target - w_cur))
+            return
+        if st.phase == DISABLING:
+            # one rate-limited step toward zero per tick (no sudden urge to unload)
+            weight = p.w_wrench_disable
+            nrm = float(np.linalg.norm(w_cur))
+            target = w_cur * max(0.0, 1.0 - dt * self._rate(e) / nrm) if nrm > 0 else np.zeros(m)
+        else:  # an enabled hand: its normal force toward the target
+            weight = p.w_wrench_hand
+            fn_target = p.hand_force_target
+            if wrench_measured is not None and e in wrench_measured:
+                fn_meas = float(st.R_contact[:, 2] @ np.asarray(wrench_measured[e])[3:])
+                fn_plan = float(st.R_contact[:, 2] @ st.wrench[3:])
+                if fn_meas < 0.5 * fn_plan - p.hand_force_gate:
+                    # the measured force does not follow (hand in the air?): no more load
+                    fn_target = min(fn_target, fn_plan)
+            target = st.R_contact[:, 2] * fn_target
+        H[sl, sl] += weight * np.eye(m)
+        g[sl] -= weight * (target - w_cur)
+
+    def _constraints(self, s, kin, layout, n, T, tau, local):
+        """lb <= A x <= ub: the equilibrium, the contacts held where they are, the contact
+        wrench cones on λ + dλ, the joint torque limits."""
+        p, dt, nv = self.p, self.p.dt, self.nv
         rows_A, rows_lb, rows_ub = [], [], []
-        Aeq, beq = self._equilibrium_rows(kin, effs, layout, n)
+        Aeq, beq = self._equilibrium_rows(kin, s.effectors, layout, n)
         rows_A.append(Aeq); rows_lb.append(beq); rows_ub.append(beq)
         for e, k, m in layout:
-            st = effs[e]
-            J = kin["J"][e]
+            st = s.effectors[e]
             pe, Re = kin["X"][e]
             err = pose_error(st.p_contact, st.R_contact, pe, Re)
             err[:3] = clamp_norm(err[:3], p.pose_clamp_rot)
             err[3:] = clamp_norm(err[3:], p.pose_clamp_pos)
             A = np.zeros((m, n))
-            if m == 6:
-                A[:, :nv] = J
-                rows_A.append(A); rows_lb.append(err); rows_ub.append(err)
-            else:
-                A[:, :nv] = J[3:]
-                rows_A.append(A); rows_lb.append(err[3:]); rows_ub.append(err[3:])
-            # contact wrench cone on λ + dλ
-            L = self._to_local(e, st)
+            A[:, :nv] = kin["J"][e] if m == 6 else kin["J"][e][3:]
+            rows_A.append(A)
+            rows_lb.append(err if m == 6 else err[3:])
+            rows_ub.append(rows_lb[-1])
+            # contact wrench cone on λ + dλ, and the normal force range
+            L = local[e]
             w_cur = st.wrench if m == 6 else st.wrench[3:]
-            C = contact_rows(self.kind[e], p) @ L
+            C = self._cone[self.kind[e]] @ L
             A = np.zeros((C.shape[0] + 1, n))
             A[:-1, k:k + m] = C
             A[-1, k:k + m] = L[-1]
             cur = A[:, k:k + m] @ w_cur
             fn = cur[-1]
-            fmin, fmax = self._force_range(e)
-            lo_n = min(st.fmin, fn + dt * self._rate(e))
-            if st.phase == DISABLING:
-                lo_n = 0.0
+            fmax = self._force_range(e)[1]
+            lo_n = 0.0 if st.phase == DISABLING else min(st.fmin, fn + dt * self._rate(e))
             hi_n = max(fmax, fn - dt * self._rate(e))
-            lb = np.concatenate([np.full(C.shape[0], -np.inf), [lo_n]]) - cur
+            lb = np.empty(C.shape[0] + 1)
+            lb[:-1] = -np.inf
+            lb[-1] = lo_n - fn
             # C (w + dw) <= 0; a row already violated (solver tolerance) may not get worse
-            ub = np.concatenate([np.maximum(-cur[:-1], 0.0), [hi_n - fn]])
+            ub = np.empty(C.shape[0] + 1)
+            ub[:-1] = np.maximum(-cur[:-1], 0.0)
+            ub[-1] = hi_n - fn
             rows_A.append(A); rows_lb.append(lb); rows_ub.append(ub)
         lim = p.torque_scale * self.effort
         rows_A.append(T)
         rows_lb.append(np.minimum(-lim, tau) - tau)
         rows_ub.append(np.maximum(lim, tau) - tau)
-        A_all = np.vstack(rows_A)
-        lb_all = np.concatenate(rows_lb)
-        ub_all = np.concatenate(rows_ub)
-        # ---- variable bounds
+        return np.vstack(rows_A), np.concatenate(rows_lb), np.concatenate(rows_ub)
+
+    def _bounds(self, s, layout, n):
+        """lo <= x <= hi: base and joint velocities, joint limits, wrench rates."""
+        p, dt = self.p, self.p.dt
         lo = np.empty(n)
         hi = np.empty(n)
         bv = p.base_velocity_limit * dt
         lo[:6], hi[:6] = -bv, bv
-        vel = p.velocity_scale * self.v_max * dt
-        m_ = p.joint_limit_margin
-        lo_j = np.minimum(np.maximum(self.q_lo + m_ - qj, -vel), 0.0)
-        hi_j = np.maximum(np.minimum(self.q_hi - m_ - qj, vel), 0.0)
-        lo[self.jv], hi[self.jv] = lo_j, hi_j
+        qj = s.q[self.jq]
+        lo[self.jv] = np.minimum(np.maximum(self._q_lo_m - qj, -self._vel_step), 0.0)
+        hi[self.jv] = np.maximum(np.minimum(self._q_hi_m - qj, self._vel_step), 0.0)
         for e, k, m in layout:
             r = self._rate(e) * dt
             lo[k:k + m], hi[k:k + m] = -r, r
-        # change of variables x = D y: wrench rates in units of wrench_scale N per tick,
-        # so both blocks have similar magnitudes (OSQP converges much faster)
-        D = np.ones(n)
-        D[nv:] = p.wrench_scale
-        H = H * D[:, None] * D[None, :]
-        g = g * D
-        A_all = A_all * D[None, :]
-        lo, hi = lo / D, hi / D
-        self._tau_pred = tau
-        try:
-            prog, x = self._program(tuple(e for e, _, _ in layout), H, g, A_all, lb_all, ub_all, lo, hi)
-            guess = self._x_prev if (self._x_prev is not None and self._x_prev.size == n) else None
-            res = self.solver.Solve(prog, guess, self.options)
-        except RuntimeError as err:  # a malformed problem (e.g. crossed bounds) is a failure
-            self.last_failure = str(err).splitlines()[0]
-            return None
-        if not res.is_success():
-            self.last_failure = res.get_solution_result()
-            # OSQP out of iterations at a nearly feasible point: take the iterate (the
-            # residual is corrected on the next tick); anything else is a failure
-            accept = False
-            if self.p.solver == "osqp" and self.last_failure == SolutionResult.kIterationLimit:
-                d = res.get_solver_details()
-                accept = d.primal_res < self.p.osqp_accept_primal_res
-            if not accept:
-                return None
-        y = res.GetSolution(x)
-        if not np.all(np.isfinite(y)):
-            return None
-        self._x_prev = y
-        sol = D * y
-        self._tau_pred = tau + T @ sol
-        return sol
+        return lo, hi
 
-    def _program(self, key, H, g, A, lb, ub, lo, hi):
-        """The tick's QP: one MathematicalProgram per set of enabled contacts, built once and
-        then updated in place (UpdateCoefficients), so no tick builds a program anew."""
-        entry = self._programs.get(key)
-        if entry is None or entry[4] != A.shape:
-            prog = MathematicalProgram()
-            x = prog.NewContinuousVariables(H.shape[0], "x")
-            cost = prog.AddQuadraticCost(H, g, x, is_convex=True)
-            lin = prog.AddLinearConstraint(A, lb, ub, x)
-            box = prog.AddBoundingBoxConstraint(lo, hi, x)
-            self._programs[key] = (prog, x, cost, lin, A.shape, box)
-            return prog, x
-        prog, x, cost, lin, _, box = entry
-        cost.evaluator().UpdateCoefficients(H, g, 0.0, is_convex=True)
-        lin.evaluator().UpdateCoefficients(A, lb, ub)
-        box.evaluator().set_bounds(lo, hi)
-        return prog, x
+    def _solve_scaled(self, s, layout, H, g, A, lb, ub, lo, hi):
+        """Solves the QP in the variables y = x / D (wrench rates in units of wrench_scale N
+        per tick: both blocks of similar magnitude, which the solvers converge on faster),
+        warm-started from this state's last active set; returns (y or None, the key)."""
+        key = tuple(e for e, _, _ in layout)
+        n = H.shape[0]
+        D = self._D.get(key)
+        if D is None:
+            D = self._D[key] = np.ones(n)
+            D[self.nv:] = self.p.wrench_scale
+        solver = self._solvers.get(key)
+        if solver is None:
+            p = self.p
+            solver = self._solvers[key] = SeikoQpSolver(
+                n, osqp_eps=p.osqp_eps, osqp_max_iter=p.osqp_max_iter,
+                osqp_accept_primal_res=p.osqp_accept_primal_res)
+        warm = s.qp_warm_start.get(key)
+        sol = solver.solve(H * np.outer(D, D), g * D, A * D, lb, ub, lo / D, hi / D,
+                           active_set=warm[0] if warm else EMPTY, guess=warm[1] if warm else None)
+        s.qp_method = sol.method
+        if sol.y is None:
+            self.last_failure = sol.failure
+            s.qp_warm_start.pop(key, None)
+            return None, key
+        s.qp_warm_start = {key: (sol.active_set, sol.y)}
+        return sol.y, key
 
 
 # ====================================================================== the LeafSystem

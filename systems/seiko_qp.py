@@ -1,0 +1,195 @@
+"""SEIKO's QP solver: a hot-started active set on Drake's equality-constrained QP solver,
+with OSQP behind it.
+
+SEIKO's QP changes little from one tick to the next, and so does the set of its inequality
+constraints that hold with equality (the active set). Like the QuadProg solver of SEIKO's
+own implementation, an active-set method exploits that: the equality-constrained QP of the
+last tick's active set (MathematicalProgram, solved by Drake's EqConstrainedQP solver, one
+KKT solve) is solved first; when its solution satisfies every other constraint and every
+active constraint's multiplier has the right sign, it is the exact optimum (the KKT
+conditions of a convex QP hold). Otherwise the most violated constraint enters the set, or
+the constraint with the most wrong-signed multiplier leaves it, and the solve repeats, up to
+`max_iterations`. Past that, or when the equality-constrained problem is singular (a
+degenerate active set, e.g. a contact whose every friction row is active at zero force),
+OSQP solves the QP from scratch and its solution's active set seeds the next tick.
+
+The QP: min ½ yᵀHy + gᵀy  s.t.  lb ≤ A y ≤ ub (rows with lb = ub are equalities),
+lo ≤ y ≤ hi. The active set is returned with the solution, to be kept in the caller's state.
+"""
+from __future__ import annotations
+
+import dataclasses as dc
+import typing
+
+import numpy as np
+from pydrake.solvers import (ChooseBestSolver, MakeSolver, MathematicalProgram, OsqpSolver,
+                             SolutionResult, SolverOptions)
+
+ActiveSet = typing.Tuple[typing.Tuple[typing.Tuple[int, int], ...], typing.Tuple[typing.Tuple[int, int], ...]]
+EMPTY: ActiveSet = ((), ())
+
+
+@dc.dataclass
+class QpSolution:
+    y: typing.Optional[np.ndarray]  # None: no solution (the caller holds)
+    active_set: ActiveSet  # ((row, side), ...), ((variable, side), ...); side -1 lower, +1 upper
+    method: str  # "active_set" (exact), "osqp" or "failed"
+    iterations: int = 0
+    failure: object = None
+
+
+class SeikoQpSolver:
+    """One solver per problem shape (number of variables); see the module docstring."""
+
+    def __init__(self, n: int, *, osqp_eps: float = 1e-4, osqp_max_iter: int = 1000,
+                 osqp_accept_primal_res: float = 1e-3, max_iterations: int = 6,
+                 primal_tol: float = 1e-8, dual_tol: float = 1e-9, active_tol: float = 1e-6):
+        self.n = n
+        self.max_iterations = max_iterations
+        self.primal_tol, self.dual_tol, self.active_tol = primal_tol, dual_tol, active_tol
+        self.accept_primal_res = osqp_accept_primal_res
+        # the equality-constrained QP of the working set, updated in place
+        self._eqp = MathematicalProgram()
+        self._ey = self._eqp.NewContinuousVariables(n, "y")
+        self._ecost = self._eqp.AddQuadraticCost(np.eye(n), np.zeros(n), self._ey, is_convex=True)
+        self._econ = self._eqp.AddLinearEqualityConstraint(np.eye(1, n), np.zeros(1), self._ey)
+        self._eqp_solver = MakeSolver(ChooseBestSolver(self._eqp))  # Drake's EqConstrainedQP
+        # the full QP for OSQP, built on first use and then updated in place
+        self._qp = None
+        self._osqp = OsqpSolver()
+        self._options = SolverOptions()
+        sid = self._osqp.solver_id()
+        for k, v in (("eps_abs", osqp_eps), ("eps_rel", osqp_eps), ("max_iter", osqp_max_iter),
+                     ("polishing", 1), ("verbose", 0)):
+            self._options.SetOption(sid, k, v)
+        self._eye = np.eye(n)
+
+    # ------------------------------------------------------------------ active set
+    def _solve_working_set(self, A_eq, b_eq, A, lb, ub, lo, hi, rows, bounds):
+        A_w = [A_eq]
+        b_w = [b_eq]
+        if rows:
+            idx = [i for i, _ in rows]
+            A_w.append(A[idx])
+            b_w.append(np.array([ub[i] if s > 0 else lb[i] for i, s in rows]))
+        if bounds:
+            idx = [j for j, _ in bounds]
+            A_w.append(self._eye[idx])
+            b_w.append(np.array([hi[j] if s > 0 else lo[j] for j, s in bounds]))
+        A_w = np.vstack(A_w)
+        self._econ.evaluator().UpdateCoefficients(A_w, np.concatenate(b_w))
+        result = self._eqp_solver.Solve(self._eqp)
+        if not result.is_success():
+            return None, None
+        y = result.GetSolution(self._ey)
+        if not np.all(np.isfinite(y)):
+            return None, None
+        # the multipliers from stationarity, H y + g = A_wᵀ λ (Drake's sign convention), by
+        # the normal equations: several times cheaper here than GetDualSolution
+        r = A_w @ (self._H @ y + self._g)
+        try:
+            lam = np.linalg.solve(A_w @ A_w.T, r)
+        except np.linalg.LinAlgError:  # dependent rows: the least-norm multipliers
+            lam = np.linalg.lstsq(A_w.T, self._H @ y + self._g, rcond=None)[0]
+        return y, lam[len(b_eq):]
+
+    def _active_set(self, H, g, A, lb, ub, lo, hi, start: ActiveSet):
+        eq = lb == ub
+        A_eq, b_eq = A[eq], lb[eq]
+        m = len(lb)
+        rows = [(i, s) for i, s in start[0] if i < m and not eq[i]]
+        bounds = [(j, s) for j, s in start[1] if j < self.n]
+        self._ecost.evaluator().UpdateCoefficients(H, g, 0.0, is_convex=True)
+        self._H, self._g = H, g
+        for it in range(1, self.max_iterations + 1):
+            y, lam = self._solve_working_set(A_eq, b_eq, A, lb, ub, lo, hi, rows, bounds)
+            if y is None:
+                return None, it
+            # primal: the most violated constraint outside the working set
+            Ay = A @ y
+            tol_r = self.primal_tol * (1.0 + np.abs(np.where(np.isfinite(lb), lb, 0.0)))
+            v_lo = lb - Ay - tol_r
+            v_hi = Ay - ub - tol_r
+            v_lo[eq] = v_hi[eq] = -np.inf
+            b_lo = lo - y - self.primal_tol
+            b_hi = y - hi - self.primal_tol
+            for i, _ in rows:
+                v_lo[i] = v_hi[i] = -np.inf
+            for j, _ in bounds:
+                b_lo[j] = b_hi[j] = -np.inf
+            worst = [(v_lo.max(initial=-np.inf), 0, -1), (v_hi.max(initial=-np.inf), 0, 1),
+                     (b_lo.max(), 1, -1), (b_hi.max(), 1, 1)]
+            viol, kind, side = max(worst)
+            if viol > 0.0:
+                arr = (v_lo if side < 0 else v_hi) if kind == 0 else (b_lo if side < 0 else b_hi)
+                (rows if kind == 0 else bounds).append((int(np.argmax(arr)), side))
+                continue
+            # dual: a multiplier of the wrong sign (lower-active must be >= 0, upper <= 0)
+            sides = np.array([s for _, s in rows] + [s for _, s in bounds], float)
+            if len(sides):
+                wrong = lam * sides  # > 0 is the wrong sign
+                k = int(np.argmax(wrong))
+                if wrong[k] > self.dual_tol:
+                    if k < len(rows):
+                        rows.pop(k)
+                    else:
+                        bounds.pop(k - len(rows))
+                    continue
+            return y, it, (tuple(sorted(rows)), tuple(sorted(bounds)))
+        return None, self.max_iterations
+
+    # ------------------------------------------------------------------ OSQP
+    def _solve_osqp(self, H, g, A, lb, ub, lo, hi, guess):
+        if self._qp is None or self._qp[4] != A.shape:
+            prog = MathematicalProgram()
+            y = prog.NewContinuousVariables(self.n, "y")
+            cost = prog.AddQuadraticCost(H, g, y, is_convex=True)
+            lin = prog.AddLinearConstraint(A, lb, ub, y)
+            box = prog.AddBoundingBoxConstraint(lo, hi, y)
+            self._qp = (prog, y, cost, lin, A.shape, box)
+        else:
+            prog, y, cost, lin, _, box = self._qp
+            cost.evaluator().UpdateCoefficients(H, g, 0.0, is_convex=True)
+            lin.evaluator().UpdateCoefficients(A, lb, ub)
+            box.evaluator().set_bounds(lo, hi)
+        prog, y = self._qp[0], self._qp[1]
+        result = self._osqp.Solve(prog, guess, self._options)
+        if not result.is_success():
+            # out of iterations at a nearly feasible point: take the iterate (the residual is
+            # corrected on the next tick); anything else is a failure
+            failure = result.get_solution_result()
+            if not (failure == SolutionResult.kIterationLimit and
+                    result.get_solver_details().primal_res < self.accept_primal_res):
+                return None, failure
+        sol = result.GetSolution(y)
+        return (sol, None) if np.all(np.isfinite(sol)) else (None, "non-finite solution")
+
+    def _active_of(self, y, A, lb, ub, lo, hi) -> ActiveSet:
+        """The inequalities that hold (within active_tol) at OSQP's solution."""
+        Ay = A @ y
+        ineq = lb != ub
+        with np.errstate(invalid="ignore"):
+            at_lo = ineq & np.isfinite(lb) & (Ay - lb <= self.active_tol * (1 + np.abs(lb)))
+            at_hi = ineq & np.isfinite(ub) & (ub - Ay <= self.active_tol * (1 + np.abs(ub)))
+        rows = [(int(i), -1) for i in np.nonzero(at_lo)[0]] + [(int(i), 1) for i in np.nonzero(at_hi & ~at_lo)[0]]
+        b_lo = y - lo <= self.active_tol
+        b_hi = (hi - y <= self.active_tol) & ~b_lo
+        bounds = [(int(j), -1) for j in np.nonzero(b_lo)[0]] + [(int(j), 1) for j in np.nonzero(b_hi)[0]]
+        return tuple(sorted(rows)), tuple(sorted(bounds))
+
+    # ------------------------------------------------------------------ public
+    def solve(self, H, g, A, lb, ub, lo, hi, *, active_set: ActiveSet = EMPTY,
+              guess: np.ndarray | None = None) -> QpSolution:
+        try:
+            out = self._active_set(H, g, A, lb, ub, lo, hi, active_set)
+            if len(out) == 3:
+                y, it, working = out
+                return QpSolution(y, working, "active_set", it)
+            iterations = out[1]
+            y, failure = self._solve_osqp(H, g, A, lb, ub, lo, hi, guess)
+        except RuntimeError as err:  # a malformed problem (e.g. crossed bounds) is a failure
+            return QpSolution(None, EMPTY, "failed", 0, str(err).splitlines()[0])
+        if y is None:
+            return QpSolution(None, EMPTY, "failed", iterations, failure)
+        # the next tick starts from OSQP's active set (and refines it exactly)
+        return QpSolution(y, self._active_of(y, A, lb, ub, lo, hi), "osqp", iterations)
