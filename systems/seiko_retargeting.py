@@ -497,15 +497,21 @@ class SeikoRetargetingQP:
 
         pose_commands: {hand: 7-vector}; contact_commands: {contact effector: 0/1};
         wrench_measured: {contact effector: 6-vector} or None (no force gating)."""
+        s = state.copy()
+        self.advance(s, pose_commands, contact_commands, wrench_measured)
+        return s
+
+    def advance(self, s: SeikoState, pose_commands: dict, contact_commands: dict,
+                wrench_measured: dict | None = None) -> None:
+        """`step` in place: advances `s` itself by one tick (the system's update does this on
+        the copy of the state that Drake hands it)."""
         t0 = time.perf_counter()
         p, dt = self.p, self.p.dt
-        s = state.copy()
         s.ticks += 1
         s.time += dt
         s.last_rejected = False
         s.command_clamped = False
         kin = self.kinematics(s.q)
-        self._kin = kin
         # -- input validation: NaN/inf/degenerate commands are rejected, the last valid held
         for e in HAND_EFFECTORS:
             cmd = pose_commands.get(e)
@@ -582,7 +588,6 @@ class SeikoRetargetingQP:
             self._integrate(s, x)
             s.tau = tau_pred
         self.last_solve_ms = (time.perf_counter() - t0) * 1e3
-        return s
 
     def _integrate(self, s: SeikoState, x: np.ndarray) -> None:
         dv = x[:self.nv]
@@ -914,6 +919,7 @@ class SeikoRetargeting(LeafSystem):
         wrenches = {e: port.Eval(context) for e, port in self._wrench_in.items() if port.HasValue(context)}
         # SEIKO's own compute: the inputs' evaluation is their sources' (in simulation the
         # plant's contact results behind wrench_measured; on the robot a sensor read)
+        # Drake hands the update a copy of the state: it is advanced in place
+        new = state.get_mutable_abstract_state(int(self._s)).get_mutable_value()
         with timing.timed("seiko_retargeting"):
-            new = self.core.step(s, poses, contacts, wrenches or None)
-        state.get_mutable_abstract_state(int(self._s)).set_value(new)
+            self.core.advance(new, poses, contacts, wrenches or None)
