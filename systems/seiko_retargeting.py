@@ -25,11 +25,11 @@ import time
 import typing
 
 import numpy as np
-from pydrake.common.value import AbstractValue
+from pydrake.common.value import AbstractValue, Value
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, OsqpSolver, SolutionResult, SolverOptions
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from common import timing
 from systems.robot_model import CONTACT_EFFECTORS, EFFECTORS, HALF_SITTING, HAND_EFFECTORS, JOINTS
@@ -179,7 +179,10 @@ class SeikoState:
     command_clamped: bool = False
     # the last QP's active set and solution, per set of enabled contacts (the solver's warm start)
     qp_warm_start: dict = dc.field(default_factory=dict)
-    qp_method: str = ""
+    qp_method: str = ""  # how the last QP was solved: active_set, osqp or failed
+    qp_failure: object = None  # why the last failed QP failed
+    solve_ms: float = 0.0  # the last tick's compute time (the status port reports it)
+    R_base_reset: np.ndarray = dc.field(default_factory=lambda: np.eye(3))  # upright pelvis target
 
     def __deepcopy__(self, memo):  # Drake clones abstract state with deepcopy: keep it cheap
         return self.copy()
@@ -191,7 +194,8 @@ class SeikoState:
                           dict(self.last_contact_command), self.tau.copy(), self.dtau.copy(), self.dv_prev.copy(),
                           self.time, self.ticks,
                           self.qp_failures, self.rejected_commands, self.last_ok,
-                          self.last_rejected, self.command_clamped, dict(self.qp_warm_start), self.qp_method)
+                          self.last_rejected, self.command_clamped, dict(self.qp_warm_start), self.qp_method,
+                          self.qp_failure, self.solve_ms, self.R_base_reset)
 
 
 def contact_rows(kind: str, p: SeikoParams):
@@ -248,7 +252,6 @@ class SeikoRetargetingQP:
         self._w_post = np.array([self.p.w_posture_torso if j.startswith("torso") else
                                  self.p.w_posture_legs if j.startswith("leg") else self.p.w_posture
                                  for j in JOINTS])
-        self.last_failure = None
         self._solvers = {}  # enabled contacts -> SeikoQpSolver (warm-start data is in the state)
         self._D = {}  # enabled contacts -> the variables' scale
         # constant parts of the QP
@@ -263,7 +266,6 @@ class SeikoRetargetingQP:
         self._vel_step = p.velocity_scale * self.v_max * p.dt
         self._q_lo_m = self.q_lo + p.joint_limit_margin
         self._q_hi_m = self.q_hi - p.joint_limit_margin
-        self._R_base_reset = np.eye(3)
         self.options = SolverOptions()
         if self.p.solver == "clarabel":
             self.solver = ClarabelSolver()
@@ -277,7 +279,6 @@ class SeikoRetargetingQP:
             self.options.SetOption(sid, "verbose", 0)
         else:
             raise ValueError(f"SeikoParams.solver must be 'osqp' or 'clarabel', got {self.p.solver!r}")
-        self.last_solve_ms = 0.0
         self._W = plant.world_frame()
         self._kin = None
         self.ctx_fd = plant.CreateDefaultContext()
@@ -323,7 +324,7 @@ class SeikoRetargetingQP:
         kin = self.kinematics(q)
         R0 = quat_wxyz_to_R(np.asarray(q[:4], float))
         yaw = math.atan2(R0[1, 0], R0[0, 0])
-        self._R_base_reset = exp_so3(np.array([0.0, 0.0, yaw]))  # upright, initial heading
+        R_base_reset = exp_so3(np.array([0.0, 0.0, yaw]))  # upright, initial heading
         effs, filters, last = {}, {}, {}
         for e in EFFECTORS:
             p, R = kin["X"][e]
@@ -341,7 +342,7 @@ class SeikoRetargetingQP:
             effs[e].wrench = w
         state = SeikoState(q=np.array(q, float), effectors=effs, filters=filters, last_command=last,
                            last_contact_command={e: float(effs[e].phase != FREE) for e in CONTACT_EFFECTORS},
-                           time=time)
+                           time=time, R_base_reset=R_base_reset)
         state.tau = self.joint_torques(kin, effs)
         self.refresh_dtau(state, state.tau, self.fd_columns)
         return state
@@ -582,12 +583,12 @@ class SeikoRetargetingQP:
             s.last_ok = False
             if s.qp_failures <= 5 or s.qp_failures % 500 == 0:
                 log.warning("SEIKO: retargeting QP failed at t=%.3f s (%s); holding the last solution "
-                            "(%d failures)", s.time, self.last_failure, s.qp_failures)
+                            "(%d failures)", s.time, s.qp_failure, s.qp_failures)
         else:
             s.last_ok = True
             self._integrate(s, x)
             s.tau = tau_pred
-        self.last_solve_ms = (time.perf_counter() - t0) * 1e3
+        s.solve_ms = (time.perf_counter() - t0) * 1e3
 
     def _integrate(self, s: SeikoState, x: np.ndarray) -> None:
         dv = x[:self.nv]
@@ -666,7 +667,7 @@ class SeikoRetargetingQP:
             g[:nv] -= WJ.T @ err
         # posture (joints toward the reset posture, pelvis upright), velocity, acceleration
         post = np.clip(self.q_reset - s.q[self.jq], -p.posture_clamp, p.posture_clamp)
-        e_base = clamp_norm(log_so3(self._R_base_reset @ quat_wxyz_to_R(s.q[:4]).T), p.posture_clamp)
+        e_base = clamp_norm(log_so3(s.R_base_reset @ quat_wxyz_to_R(s.q[:4]).T), p.posture_clamp)
         Hv[self._diag_v] += self._H_diag_v
         g[self.jv] -= self._w_post * post
         g[0:3] -= p.w_base_rot * e_base
@@ -792,7 +793,7 @@ class SeikoRetargetingQP:
                            active_set=warm[0] if warm else EMPTY, guess=warm[1] if warm else None)
         s.qp_method = sol.method
         if sol.y is None:
-            self.last_failure = sol.failure
+            s.qp_failure = sol.failure
             s.qp_warm_start.pop(key, None)
             return None, key
         s.qp_warm_start = {key: (sol.active_set, sol.y)}
@@ -802,6 +803,18 @@ class SeikoRetargetingQP:
 # ====================================================================== the LeafSystem
 STATUS_FIELDS = ("ticks", "qp_failures", "rejected_commands", "last_qp_ok", "last_command_rejected",
                  "command_clamped", "solve_ms", "right_hand_phase")
+
+
+class _Poses:
+    """Cache value: the effector poses and the scratch plant context they were computed in."""
+
+    def __init__(self, plant: MultibodyPlant):
+        self.plant = plant
+        self.plant_context = plant.CreateDefaultContext()
+        self.poses = {}
+
+    def __deepcopy__(self, memo):  # a cache value is cloned per context: its own scratch
+        return _Poses(self.plant)
 
 
 class SeikoRetargeting(LeafSystem):
@@ -847,9 +860,12 @@ class SeikoRetargeting(LeafSystem):
         self._s = self.DeclareAbstractState(AbstractValue.Make(self._default))
         self.DeclarePeriodicUnrestrictedUpdateEvent(self.params.dt, 0.0, self._update)
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
-        self._fk_ctx = plant.CreateDefaultContext()
-        self._fk_memo = (None, None)
         st = {self.abstract_state_ticket(self._s)}
+        # the effectors' retargeted poses, once per state (a cache entry with its own
+        # scratch plant context)
+        self._poses_cache = self.DeclareCacheEntry(
+            "effector poses", ValueProducer(allocate=lambda: Value[object](_Poses(plant)), calc=self._calc_poses),
+            prerequisites_of_calc=st)
         effs = list(EFFECTORS)
         for k, e in enumerate(effs):
             self.DeclareVectorOutputPort(f"{e}.contact_state", 1,
@@ -885,23 +901,19 @@ class SeikoRetargeting(LeafSystem):
         return self._state(context)
 
     def _poses(self, context) -> dict:
-        s = self._state(context)
-        key = (id(s), s.ticks)
-        if self._fk_memo[0] == key:
-            return self._fk_memo[1]
-        plant = self.core.plant
-        plant.SetPositions(self._fk_ctx, s.q)
-        out = {}
+        return self._poses_cache.Eval(context).poses
+
+    def _calc_poses(self, context, value):
+        cache = value.get_mutable_value()
+        self.core.plant.SetPositions(cache.plant_context, self._state(context).q)
         for e, f in self.core.frames.items():
-            X = f.CalcPoseInWorld(self._fk_ctx)
-            out[e] = np.concatenate([X.translation(), R_to_quat_wxyz(X.rotation().matrix())])
-        self._fk_memo = (key, out)
-        return out
+            X = f.CalcPoseInWorld(cache.plant_context)
+            cache.poses[e] = np.concatenate([X.translation(), R_to_quat_wxyz(X.rotation().matrix())])
 
     def _calc_status(self, context, out):
         s = self._state(context)
         out.SetFromVector([s.ticks, s.qp_failures, s.rejected_commands, float(s.last_ok),
-                           float(s.last_rejected), float(s.command_clamped), self.core.last_solve_ms,
+                           float(s.last_rejected), float(s.command_clamped), s.solve_ms,
                            float(s.effectors["right_hand"].phase)])
 
     def _initialize(self, context, state):

@@ -204,3 +204,39 @@ def test_controller_hand_force_loop_moves_the_hand_along_the_normal(setup):
 
     z0 = hand_z(0.0)
     assert hand_z(40.0) > z0 + 5e-4 and hand_z(-40.0) < z0 - 5e-4
+
+
+def test_two_contexts_of_one_retargeting_system_do_not_interfere(setup):
+    """The system keeps everything in its Context: two contexts stepped in turn with
+    different commands each end where they end when run alone."""
+    from pydrake.systems.analysis import Simulator
+
+    from systems.seiko_retargeting import SeikoRetargeting
+
+    scenario, q0 = setup
+    system = SeikoRetargeting(MakeControllerPlant(scenario), q0, SeikoParams(),
+                              dict(scenario.robot.initial_posture))
+    start = system.state(system.CreateDefaultContext()).last_command
+
+    def context_for(dx, contact):
+        context = system.CreateDefaultContext()
+        for hand in ("left_hand", "right_hand"):
+            cmd = start[hand].copy()
+            cmd[:3] += dx if hand == "left_hand" else [0.05, 0.0, -0.1]
+            system.GetInputPort(f"{hand}.pose_command").FixValue(context, cmd)
+        system.GetInputPort("right_hand.contact_command").FixValue(context, [contact])
+        return Simulator(system, context)
+
+    def result(sim):
+        s = system.state(sim.get_context())
+        return np.concatenate([s.q, s.effectors["right_hand"].wrench,
+                               system.GetOutputPort("left_hand.pose_retargeted").Eval(sim.get_context())])
+
+    alone = context_for([0.1, 0.0, -0.05], 0.0)
+    alone.AdvanceTo(0.4)
+    a, b = context_for([0.1, 0.0, -0.05], 0.0), context_for([-0.05, 0.1, 0.0], 1.0)
+    for t in np.arange(0.02, 0.4 + 1e-9, 0.02):
+        a.AdvanceTo(t)
+        b.AdvanceTo(t)
+    assert np.array_equal(result(a), result(alone))
+    assert not np.allclose(result(b), result(alone)), "the second context followed its own commands"
