@@ -12,6 +12,7 @@ from pydrake.multibody.plant import ContactResults, MultibodyPlant
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from systems.robot_model import EFFECTORS
+from systems.seiko_math import cross
 
 # Collision geometry of each effector in the derived model (tools/derive_talos.py).
 EFFECTOR_GEOMETRY = {
@@ -63,12 +64,15 @@ class EffectorContactWrenches(LeafSystem):
         results: ContactResults = self._contact_port.Eval(context)
         poses = self._poses_port.Eval(context)
         wrenches = np.zeros((len(self._effectors), 6))
-        origins = [(poses[b] @ X_BF).translation() for b, X_BF in self._frames]
+        origins = {}  # of the effectors in contact only
 
         def add(gid, torque_C, force, p_C):
             k = self._geometry_to_effector.get(gid)
             if k is not None:
-                wrenches[k, :3] += torque_C + np.cross(p_C - origins[k], force)
+                if k not in origins:
+                    b, X_BF = self._frames[k]
+                    origins[k] = poses[b].multiply(X_BF.translation())
+                wrenches[k, :3] += torque_C + cross(p_C - origins[k], force)  # np.cross: 10× slower here
                 wrenches[k, 3:] += force
 
         for i in range(results.num_hydroelastic_contacts()):
