@@ -134,12 +134,17 @@ class CommandFilter:
 
 
 def _bang_bang(err: np.ndarray, vel: np.ndarray, vmax: float, amax: float, dt: float):
-    """Per-axis time-optimal approach of an error to zero: returns (step, new velocity)."""
-    v_des = np.sign(err) * np.minimum(vmax, np.sqrt(2.0 * amax * np.abs(err)))
-    # never overshoot within one tick
-    v_des = np.where(np.abs(v_des) * dt > np.abs(err), err / dt, v_des)
-    dv = np.clip(v_des - vel, -amax * dt, amax * dt)
-    v_new = vel + dv
+    """Per-axis time-optimal approach of an error to zero: returns (step, new velocity).
+    (Plain floats: three axes, where numpy's per-call overhead would dominate.)"""
+    out = []
+    da = amax * dt
+    for e, v in zip(err.tolist(), vel.tolist()):
+        a = abs(e)
+        v_des = math.copysign(min(vmax, math.sqrt(2.0 * amax * a)), e) if e != 0.0 else 0.0
+        if abs(v_des) * dt > a:  # never overshoot within one tick
+            v_des = e / dt
+        out.append(v + min(da, max(-da, v_des - v)))
+    v_new = np.array(out)
     return v_new * dt, v_new
 
 
