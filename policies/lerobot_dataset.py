@@ -45,6 +45,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from common.errors import UserError
+from common.io import read_json_object, reading, writing
 from policies import features as F
 
 CODEBASE_VERSION = "v3.0"
@@ -106,13 +107,18 @@ def _raw_policy_columns(tag_ids) -> list[str]:
 
 # ----------------------------------------------------------------------------- file helpers
 def _fsync_write(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f"{path.name}.tmp{os.getpid()}")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)   # atomic on POSIX: readers see the old or the new file, never half
+    with writing(path, "file"):           # a full disk or a read-only mount: one error line
+        path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            with open(tmp, "wb") as f:
+                f.write(data)
+                f.flush()
+                os.fsync(f.fileno())
+        except OSError:
+            tmp.unlink(missing_ok=True)
+            raise
+        os.replace(tmp, path)   # atomic on POSIX: readers see the old or the new file, never half
 
 
 def _write_json(path: Path, obj) -> None:
@@ -127,8 +133,10 @@ def _write_table(path: Path, table: pa.Table) -> None:
 
 @contextmanager
 def _locked(root: Path):
-    (root / "meta").mkdir(parents=True, exist_ok=True)
-    with open(root / "meta" / ".lock", "w") as f:
+    with writing(root / "meta" / ".lock", "dataset lock file"):
+        (root / "meta").mkdir(parents=True, exist_ok=True)
+        f = open(root / "meta" / ".lock", "w")
+    with f:
         fcntl.flock(f, fcntl.LOCK_EX)
         try:
             yield
@@ -150,10 +158,7 @@ def _read_info(root: Path) -> dict:
     if not path.is_file():
         raise UserError(f"dataset '{root}': no {INFO_PATH}; expected a LeRobotDataset v3 "
                         "directory written by this project's recorder")
-    try:
-        info = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise UserError(f"dataset '{root}': {INFO_PATH} is not valid JSON ({e})") from None
+    info = read_json_object(path, "dataset metadata")
     if info.get("codebase_version") != CODEBASE_VERSION:
         raise UserError(f"dataset '{root}': codebase_version {info.get('codebase_version')!r}, "
                         f"expected {CODEBASE_VERSION!r} (LeRobotDataset v3)")
@@ -164,14 +169,27 @@ def _read_info(root: Path) -> dict:
     if info["schema_version"] != SCHEMA_VERSION:
         raise UserError(f"dataset '{root}': schema_version {info['schema_version']}, "
                         f"this code reads {SCHEMA_VERSION}")
+    for key, kind in (("features", dict), ("tag_ids", list), ("total_episodes", int),
+                      ("total_frames", int), ("fps", int), ("data_path", str)):
+        if not isinstance(info.get(key), kind) or isinstance(info.get(key), bool):
+            raise UserError(f"dataset metadata '{path}': '{key}' is {info.get(key)!r}, expected "
+                            f"{_KINDS[kind]}")
     return info
+
+
+_KINDS = {dict: "an object", list: "a list", int: "an integer", str: "a string"}
+
+
+def _read_table(path: Path, **kw) -> pa.Table:
+    with reading(path, "dataset file"):
+        return pq.read_table(path, **kw)
 
 
 def _read_episodes_table(root: Path) -> pa.Table | None:
     files = sorted((root / "meta" / "episodes").glob("*/*.parquet"))
     if not files:
         return None
-    return pa.concat_tables([pq.read_table(f) for f in files])
+    return pa.concat_tables([_read_table(f) for f in files])
 
 
 def _episode_stats(columns: Mapping[str, np.ndarray]) -> dict[str, dict[str, list]]:
@@ -230,6 +248,16 @@ def _tasks_table(tasks: list[str]) -> pa.Table:
     return pa.table({"task_index": list(range(len(tasks))), "task": tasks}, schema=schema)
 
 
+def is_empty_dataset_dir(root: str | os.PathLike) -> bool:
+    """True when `root` holds no episode and nothing else: missing, empty, or only what a
+    first append killed before its commit leaves (data/ and meta/ without info.json)."""
+    root = Path(root)
+    if not root.exists():
+        return True
+    return root.is_dir() and not (root / INFO_PATH).exists() and \
+        all(p.name in ("data", "meta") and p.is_dir() for p in root.iterdir())
+
+
 def _damaged(root: Path):
     raise UserError(f"dataset '{root}': info.json counts more episodes than meta/episodes "
                     "holds; the metadata is damaged, nothing was written")
@@ -263,9 +291,12 @@ class DatasetWriter:
         for name, spec in (extra_features or {}).items():
             self.features[name] = self._extra_feature(name, spec)
         self.info = self._new_info(robot_type)
+        if self.root.exists() and not self.root.is_dir():
+            raise UserError(f"dataset directory '{self.root}' is an existing file: expected a "
+                            "new or an existing dataset directory")
         if (self.root / INFO_PATH).is_file():
             self._check_same_schema(_read_info(self.root))
-        elif self.root.exists() and any(self.root.iterdir()):
+        elif not is_empty_dataset_dir(self.root):
             raise UserError(f"dataset directory '{self.root}' is not empty and holds no "
                             f"{INFO_PATH}: expected a new or an existing dataset directory")
 
@@ -490,7 +521,10 @@ class LeRobotDataset:
         keep = [c for c in table.column_names if not c.startswith("stats/")]
         self._episodes = committed.select(keep).to_pylist()
         stats_path = self.root / STATS_PATH
-        self.stats = json.loads(stats_path.read_text()) if stats_path.is_file() else {}
+        try:
+            self.stats = read_json_object(stats_path, "dataset stats")
+        except UserError:   # derived data: recomputed below, rewritten by the next append
+            self.stats = {}
         if not self.stats or any(st.get("count") != [self.num_frames] for st in self.stats.values()):
             # a crash between the stats.json and info.json renames: the committed rows decide
             per_ep = _per_episode_stats(committed)
@@ -522,7 +556,7 @@ class LeRobotDataset:
             raise UserError(f"column(s) {unknown} not in dataset '{self.root}'")
         path = self.root / self.info["data_path"].format(
             chunk_index=meta["data/chunk_index"], file_index=meta["data/file_index"])
-        table = pq.read_table(path, columns=sorted(set(names) | {"episode_index"}))
+        table = _read_table(path, columns=sorted(set(names) | {"episode_index"}))
         ep_col = table["episode_index"].to_numpy()
         rows = np.flatnonzero(ep_col == i)          # v3 files may pack several episodes
         if len(rows) != meta["length"]:

@@ -1,0 +1,135 @@
+"""Reading the user's files and checking output paths: one place for the ways they go wrong.
+
+A file that is missing, unreadable, truncated or of the wrong kind is bad input, not a bug:
+`reading(path, what)` turns the known failure classes (OSError, JSON that does not parse,
+pyarrow's errors for a corrupt parquet file, safetensors' errors) into one UserError that
+names the file and what was wrong. Anything else keeps its traceback.
+
+    with reading(path, "dataset file"):
+        table = pq.read_table(path)
+    info = read_json_object(path, "dataset metadata")
+    check_output_dir(out, "--out")          # before any simulation or training
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+
+from common.errors import UserError
+
+
+def _one_line(e: BaseException) -> str:
+    return " ".join(str(e).split())
+
+
+def _reason(e: BaseException, path) -> str:
+    """What was wrong with a file, from the exception its reader raised."""
+    if isinstance(e, json.JSONDecodeError):
+        return f"is not valid JSON ({e.msg} at line {e.lineno} column {e.colno})"
+    if isinstance(e, UnicodeDecodeError):
+        return "is not UTF-8 text"
+    if isinstance(e, FileNotFoundError):
+        return "not found"
+    if isinstance(e, OSError) and e.strerror:
+        return f"cannot be read ({e.strerror})"
+    kind = type(e).__module__.split(".")[0]
+    if kind == "pyarrow":         # "Could not open Parquet input source '<path>': <why>"
+        why = _one_line(e).split(f"'{path}': ")[-1]
+        return f"is not a readable parquet file ({why})"
+    if kind == "safetensors" or type(e).__name__ == "SafetensorError":
+        return f"is not a valid safetensors file ({_one_line(e)})"
+    return f"cannot be read ({_one_line(e)})"
+
+
+def _file_errors() -> tuple[type[BaseException], ...]:
+    """The exception classes of a broken file, from the readers that are installed.
+
+    Evaluated only when an exception is matched, so importing this module imports neither
+    pyarrow nor safetensors."""
+    errors: list[type[BaseException]] = [OSError, json.JSONDecodeError, UnicodeDecodeError]
+    try:
+        import pyarrow as pa
+
+        errors.append(pa.ArrowException)
+    except ImportError:
+        pass
+    try:
+        from safetensors import SafetensorError
+
+        errors.append(SafetensorError)
+    except ImportError:
+        pass
+    return tuple(errors)
+
+
+@contextmanager
+def reading(path: str | os.PathLike, what: str):
+    """Raise UserError "<what> '<path>' <what was wrong>" for the known failures of the block."""
+    try:
+        yield
+    except UserError:
+        raise
+    except _file_errors() as e:
+        raise UserError(f"{what} '{path}' {_reason(e, path)}") from None
+
+
+def read_json_object(path: str | os.PathLike, what: str) -> dict:
+    """The JSON object in `path`; UserError when it is missing, corrupt or not an object."""
+    with reading(path, what):
+        obj = json.loads(Path(path).read_text())
+    if not isinstance(obj, dict):
+        raise UserError(f"{what} '{path}': expected a JSON object, got "
+                        f"{_JSON_TYPES.get(type(obj), type(obj).__name__)}")
+    return obj
+
+
+_JSON_TYPES = {list: "a list", str: "a string", int: "a number", float: "a number",
+               bool: "a boolean", type(None): "null"}
+
+
+@contextmanager
+def writing(path: str | os.PathLike, what: str):
+    """Raise UserError naming the file when the block cannot write it (full disk, read-only)."""
+    try:
+        yield
+    except OSError as e:
+        raise UserError(f"cannot write {what} '{path}': {e.strerror or _one_line(e)}") from None
+
+
+def _check_writable(directory: Path, what: str, path: Path) -> None:
+    # An unnamed temporary file: permission bits alone do not tell (root ignores them, a
+    # read-only mount does not show in them), and nothing is left behind.
+    try:
+        with tempfile.TemporaryFile(dir=directory):
+            pass
+    except OSError as e:
+        raise UserError(f"{what} '{path}': cannot write in '{directory}' "
+                        f"({e.strerror or _one_line(e)})") from None
+
+
+def check_output_dir(path: str | os.PathLike, what: str) -> None:
+    """UserError unless `path` is, or can be created as, a directory this process can write.
+
+    Called before the work whose results go there, so that a bad --out costs nothing."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise UserError(f"{what} '{path}' is an existing file: expected a directory")
+    parent = path
+    while not parent.exists():              # the directory that would hold the new ones
+        parent = parent.parent
+    if not parent.is_dir():
+        raise UserError(f"{what} '{path}': '{parent}' is a file, expected a directory")
+    _check_writable(parent, what, path)
+
+
+def check_output_file(path: str | os.PathLike, what: str) -> None:
+    """UserError unless `path` can be written as a file (its directory exists, is writable)."""
+    path = Path(path)
+    if path.is_dir():
+        raise UserError(f"{what} '{path}' is a directory: expected a file name")
+    if not path.parent.is_dir():
+        raise UserError(f"{what} '{path}': directory '{path.parent}' does not exist")
+    _check_writable(path.parent, what, path)
