@@ -8,6 +8,11 @@
 
 Each file is written to a temporary name and renamed (policies.lerobot_dataset._fsync_write),
 train_state first, so an interrupted save leaves the previous checkpoint usable.
+
+Both weight files carry, in their metadata, the hash of the config's architecture and
+sampling fields (RunConfig.config_hash) and those fields themselves: a config.json edited
+after training (another method, horizon, stride, fps, …) is refused on load, naming what
+differs, instead of running the weights wrongly.
 """
 from __future__ import annotations
 
@@ -21,6 +26,7 @@ from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
 from common.errors import UserError
+from common.io import reading
 from policies.config import RunConfig
 from policies.lerobot_dataset import _fsync_write
 from policies.model import ConditionalUnet1D
@@ -43,20 +49,54 @@ def write_safetensors(path: Path, tensors: dict[str, torch.Tensor], metadata: di
 
 def read_safetensors(path: Path) -> tuple[dict[str, torch.Tensor], dict[str, str]]:
     path = Path(path)
-    try:
+    with reading(path, "checkpoint file"):
         data = path.read_bytes()
-    except FileNotFoundError:
-        raise UserError(f"checkpoint file '{path}' not found") from None
     try:
         tensors = st_load(data)
         header_len = int.from_bytes(data[:8], "little")
         meta = json.loads(data[8:8 + header_len]).get("__metadata__", {}) or {}
-    except (SafetensorError, ValueError, json.JSONDecodeError) as e:
-        raise UserError(f"checkpoint file '{path}' is not a valid safetensors file ({e})") from None
+    except (SafetensorError, ValueError, AttributeError) as e:  # JSONDecodeError is a ValueError
+        raise UserError(f"checkpoint file '{path}' is not a valid safetensors file "
+                        f"({' '.join(str(e).split())})") from None
     if meta.get("format") != FORMAT:
         raise UserError(f"checkpoint file '{path}': format {meta.get('format')!r}, expected "
                         f"{FORMAT!r}")
     return tensors, meta
+
+
+def config_metadata(cfg: RunConfig) -> dict[str, str]:
+    """What a weight file records of the config it was trained with."""
+    return {"method": cfg.method, "config_hash": cfg.config_hash(),
+            "config": json.dumps(cfg.hashed_config(), sort_keys=True)}
+
+
+def _flat(d, prefix=""):
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out |= _flat(v, f"{prefix}{k}.")
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def check_config_matches(cfg: RunConfig, meta: dict[str, str], *, config: Path,
+                         weights: Path) -> None:
+    """UserError unless `config` is the config the weights in `weights` were trained with."""
+    saved = meta.get("config_hash")
+    if saved is None or saved == cfg.config_hash():
+        return      # (checkpoints written before the hash carry none: nothing to compare)
+    try:
+        trained = _flat(json.loads(meta.get("config", "")))
+    except (ValueError, AttributeError):
+        trained = {}
+    now = _flat(cfg.hashed_config())
+    diffs = [f"{k} {now.get(k)!r}, trained with {trained.get(k)!r}"
+             for k in sorted(set(now) | set(trained)) if now.get(k) != trained.get(k)]
+    what = "; ".join(diffs[:3]) + ("; …" if len(diffs) > 3 else "") if diffs else \
+        f"config hash {cfg.config_hash()[:12]}, the weights' {saved[:12]}"
+    raise UserError(f"checkpoint config '{config}' and weights '{weights.name}' do not match "
+                    f"({what}): the config was edited after training; restore it or train again")
 
 
 def save_model(ckpt: Path, ema_model: torch.nn.Module, normalizer: Normalizer, *,
@@ -64,7 +104,7 @@ def save_model(ckpt: Path, ema_model: torch.nn.Module, normalizer: Normalizer, *
     tensors = dict(ema_model.state_dict())
     tensors.update({f"normalizer.{k}": torch.from_numpy(v.copy())
                     for k, v in normalizer.to_arrays().items()})
-    write_safetensors(Path(ckpt) / MODEL, tensors, {"method": cfg.method, "epoch": str(epoch)})
+    write_safetensors(Path(ckpt) / MODEL, tensors, {**config_metadata(cfg), "epoch": str(epoch)})
 
 
 def load_state_dict_checked(model: torch.nn.Module, sd: dict[str, torch.Tensor], source) -> None:
@@ -89,7 +129,8 @@ def load_model(ckpt: str | Path, *, device: str | torch.device = "cpu"
         raise UserError(f"checkpoint '{ckpt}': no such directory (expected the --out of "
                         "`run.py train`)")
     cfg = RunConfig.load(ckpt / CONFIG)
-    tensors, _ = read_safetensors(ckpt / MODEL)
+    tensors, meta = read_safetensors(ckpt / MODEL)
+    check_config_matches(cfg, meta, config=ckpt / CONFIG, weights=ckpt / MODEL)
     norm_t = {k[len("normalizer."):]: v.numpy() for k, v in tensors.items()
               if k.startswith("normalizer.")}
     try:

@@ -7,17 +7,26 @@ schedule with warm-up, squared-cosine noise schedule).
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from common.errors import UserError
+from common.io import read_json_object
 from policies import features as F
 
 CONFIG_SCHEMA = 1
 METHODS = ("flow", "ddpm", "supervised")
 DEFAULT_SAMPLER = {"flow": "flow:20", "ddpm": "ddpm:100", "supervised": "supervised"}
+BETA_SCHEDULES = ("squaredcos_cap_v2", "linear")
+PREDICTIONS = ("sample", "epsilon")
+# What the weights and their sampling depend on: the checkpoint's hash covers these fields
+# (`train` is how the weights were made, and --resume may raise its epochs).
+HASHED_FIELDS = ("method", "task_name", "tag_ids", "model", "diffusion", "flow", "effectors",
+                 "contact_effectors", "fps", "stride", "tau_max")
 
 
 @dataclass
@@ -90,6 +99,74 @@ class RunConfig:
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
+    def hashed_config(self) -> dict[str, Any]:
+        """The architecture and sampling fields, as JSON would give them back."""
+        d = self.to_dict()
+        return json.loads(json.dumps({k: d[k] for k in HASHED_FIELDS}))
+
+    def config_hash(self) -> str:
+        """sha256 of hashed_config(): saved with the weights, compared on load."""
+        text = json.dumps(self.hashed_config(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()
+
+    def validate(self, source: str = "config") -> None:
+        """UserError naming `source` and the field unless the network can be built from it,
+        runs on this code's state and action encodings, and can be sampled."""
+        def fail(msg):
+            raise UserError(f"{source}: {msg}")
+
+        def positive_int(name, v):
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                fail(f"{name} {v!r}: expected an integer ≥ 1")
+
+        if self.method not in METHODS:
+            fail(f"method {self.method!r}, expected one of {METHODS}")
+        if not isinstance(self.task_name, str) or not self.task_name:
+            fail(f"task_name {self.task_name!r}: expected a task name")
+        if not isinstance(self.tag_ids, list) or not all(
+                isinstance(t, int) and not isinstance(t, bool) for t in self.tag_ids):
+            fail(f"tag_ids {self.tag_ids!r}: expected a list of tag ids")
+        for name, want in (("effectors", F.EFFECTORS), ("contact_effectors", F.CONTACT_EFFECTORS)):
+            if list(getattr(self, name)) != list(want):
+                fail(f"{name} {getattr(self, name)}: this code encodes {list(want)}")
+        m = self.model
+        for name in ("state_dim", "action_dim", "horizon", "kernel_size", "n_groups",
+                     "time_embed_dim"):
+            positive_int(f"model.{name}", getattr(m, name))
+        if not m.down_dims:
+            fail("model.down_dims is empty: expected the channels of each level")
+        for c in m.down_dims:
+            positive_int("model.down_dims entry", c)
+        if m.state_dim != F.state_dim(len(self.tag_ids)):
+            fail(f"tag_ids {self.tag_ids} give a state of {F.state_dim(len(self.tag_ids))} "
+                 f"numbers (20 + 10 × {len(self.tag_ids)} tags), model.state_dim is "
+                 f"{m.state_dim}")
+        if m.action_dim != F.ACTION_DIM:
+            fail(f"model.action_dim {m.action_dim}: the action encoding has {F.ACTION_DIM}")
+        if any(c % m.n_groups for c in m.down_dims):
+            fail(f"model.n_groups {m.n_groups} does not divide the channels of every level, "
+                 f"model.down_dims {list(m.down_dims)} (group norm needs it)")
+        levels = 2 ** (len(m.down_dims) - 1)
+        if m.horizon % levels:
+            fail(f"model.horizon {m.horizon}: the {len(m.down_dims) - 1} down-samplings need a "
+                 f"multiple of {levels}")
+        if m.kernel_size % 2 == 0:
+            fail(f"model.kernel_size {m.kernel_size}: expected an odd size (length-preserving)")
+        if m.time_embed_dim % 2 or m.time_embed_dim < 4:
+            fail(f"model.time_embed_dim {m.time_embed_dim}: expected an even number ≥ 4")
+        positive_int("fps", self.fps)
+        positive_int("stride", self.stride)
+        positive_int("diffusion.train_steps", self.diffusion.train_steps)
+        if self.diffusion.beta_schedule not in BETA_SCHEDULES:
+            fail(f"diffusion.beta_schedule {self.diffusion.beta_schedule!r}: expected one of "
+                 f"{BETA_SCHEDULES}")
+        if self.diffusion.prediction not in PREDICTIONS:
+            fail(f"diffusion.prediction {self.diffusion.prediction!r}: expected one of "
+                 f"{PREDICTIONS}")
+        for name, v in (("tau_max", self.tau_max), ("flow.time_scale", self.flow.time_scale)):
+            if not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+                fail(f"{name} {v!r}: expected a finite number > 0")
+
     @classmethod
     def from_dict(cls, d: dict[str, Any], *, source: str = "config") -> "RunConfig":
         try:
@@ -103,10 +180,9 @@ class RunConfig:
             train.betas = tuple(train.betas)
             cfg = cls(model=model, train=train, diffusion=DiffusionConfig(**d.pop("diffusion")),
                       flow=FlowConfig(**d.pop("flow")), **d)
-        except (KeyError, TypeError) as e:
+        except (KeyError, TypeError, AttributeError) as e:
             raise UserError(f"{source}: not a policy configuration ({e})") from None
-        if cfg.method not in METHODS:
-            raise UserError(f"{source}: method {cfg.method!r}, expected one of {METHODS}")
+        cfg.validate(source)
         return cfg
 
     def save(self, path: Path, **extra) -> None:
@@ -118,11 +194,6 @@ class RunConfig:
     @classmethod
     def load(cls, path: Path) -> "RunConfig":
         path = Path(path)
-        try:
-            d = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise UserError(f"checkpoint config '{path}' not found") from None
-        except json.JSONDecodeError as e:
-            raise UserError(f"checkpoint config '{path}': invalid JSON ({e})") from None
+        d = read_json_object(path, "checkpoint config")
         d.pop("status", None)
-        return cls.from_dict(d, source=str(path))
+        return cls.from_dict(d, source=f"checkpoint config '{path}'")

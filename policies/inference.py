@@ -146,6 +146,7 @@ class Policy:
             raise UserError("device 'cuda': no CUDA GPU is available here; use cpu")
         if device not in ("cpu", "cuda"):
             raise UserError(f"device {device!r}: expected cpu or cuda")
+        cfg.validate("policy configuration")  # state_dim follows tag_ids, and so on
         self.cfg, self.normalizer = cfg, normalizer
         self.device = torch.device(device)
         self.model = model.to(self.device).eval().requires_grad_(False)
@@ -202,9 +203,9 @@ class Policy:
         tag_ids = [int(t) for t in tag_ids]
         if len(tag_ids) != len(self.cfg.tag_ids):
             raise UserError(f"policy trained with {len(self.cfg.tag_ids)} tag(s) "
-                            f"{self.cfg.tag_ids}, the scenario has {len(tag_ids)} tag(s) {tag_ids}: "
-                            f"its state would have {F.state_dim(len(tag_ids))} numbers, the "
-                            f"network expects {self.state_dim}")
+                            f"{self.cfg.tag_ids} (a state of {self.state_dim} numbers), the "
+                            f"scenario has {len(tag_ids)} tag(s) {tag_ids} (a state of "
+                            f"{F.state_dim(len(tag_ids))})")
         if tag_ids != self.cfg.tag_ids:
             raise UserError(f"policy trained with tags {self.cfg.tag_ids}, the scenario has "
                             f"{tag_ids}: same count, but the state order would differ")

@@ -27,6 +27,7 @@ import torch  # noqa: E402
 from tqdm import tqdm
 
 from common.errors import UserError
+from common.io import check_output_dir, read_json_object
 from policies import checkpoint as ck
 from policies import features as F
 from policies.config import METHODS, DiffusionConfig, ModelConfig, RunConfig, TrainConfig
@@ -92,7 +93,7 @@ def _save(out: Path, cfg: RunConfig, model, ema: EMA, opt, normalizer, *, epoch:
     tensors["rng.torch"] = tgen.get_state()
     meta = {"epoch": str(epoch), "step": str(step), "ema_updates": str(ema.updates),
             "numpy_rng": json.dumps(rng.bit_generator.state),
-            "optim_param_groups": json.dumps(osd["param_groups"]), "method": cfg.method}
+            "optim_param_groups": json.dumps(osd["param_groups"]), **ck.config_metadata(cfg)}
     # resume state first, inference weights second, config last: each rename is atomic and a
     # crash in between leaves files that are each consistent on their own
     ck.write_safetensors(out / ck.TRAIN_STATE, tensors, meta)
@@ -100,8 +101,9 @@ def _save(out: Path, cfg: RunConfig, model, ema: EMA, opt, normalizer, *, epoch:
     cfg.save(out / ck.CONFIG, status=status)
 
 
-def _load_train_state(out: Path, model, ema: EMA, opt, tgen: torch.Generator):
+def _load_train_state(out: Path, cfg: RunConfig, model, ema: EMA, opt, tgen: torch.Generator):
     tensors, meta = ck.read_safetensors(out / ck.TRAIN_STATE)
+    ck.check_config_matches(cfg, meta, config=out / ck.CONFIG, weights=out / ck.TRAIN_STATE)
     ck.load_state_dict_checked(model, {k[6:]: v for k, v in tensors.items()
                                        if k.startswith("model.")}, out)
     ck.load_state_dict_checked(ema.model, {k[4:]: v for k, v in tensors.items()
@@ -136,8 +138,10 @@ def _new_config(ds: LeRobotDataset, method: str, *, epochs, batch_size, seed, mo
     if batch_size is not None:
         tcfg.batch_size = batch_size
     tcfg.seed = seed
-    return RunConfig(method=method, task_name=ds.task_name, tag_ids=ds.tag_ids, model=mcfg,
-                     train=tcfg, diffusion=dcfg, dataset=str(Path(dataset).resolve()))
+    cfg = RunConfig(method=method, task_name=ds.task_name, tag_ids=ds.tag_ids, model=mcfg,
+                    train=tcfg, diffusion=dcfg, dataset=str(Path(dataset).resolve()))
+    cfg.validate("training configuration")
+    return cfg
 
 
 def train(dataset: str, method: str, out: str, epochs: int | None = None, device: str = "cpu",
@@ -159,6 +163,7 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
             raise UserError(f"{name} {v}: expected a positive integer")
     dev = _device(device)
     out = Path(out)
+    check_output_dir(out, "--out")      # before the training run, not after it
     ds = LeRobotDataset(dataset)
     if resume:
         if not (out / ck.TRAIN_STATE).is_file():
@@ -197,7 +202,7 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
     epoch, step = 0, 0
     if resume:
         _, _, normalizer = ck.load_model(out, device="cpu")
-        epoch, step, rng = _load_train_state(out, model, ema, opt, tgen)
+        epoch, step, rng = _load_train_state(out, cfg, model, ema, opt, tgen)
     else:
         a_lo, a_hi = data.action_range()
         normalizer = Normalizer.fit(state_min=data.states.min(0), state_max=data.states.max(0),
@@ -222,7 +227,7 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
               status=status)
 
     if epoch >= last_epoch:             # resumed a run that is already complete
-        old = json.loads((out / ck.CONFIG).read_text()).get("status", {})
+        old = read_json_object(out / ck.CONFIG, "checkpoint config").get("status", {})
         return {"method": method, "checkpoint": str(out), "epochs": epoch,
                 "epochs_target": tc.epochs, "steps": step,
                 "final_loss": old.get("last_epoch_loss"), "seconds": 0.0, "frames": n,
