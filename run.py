@@ -10,9 +10,104 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
+import os
 import sys
 
 TASKS = ("reach", "tbox", "ubox", "dishwasher")
+SEED_MAX = 2**32 - 1        # numpy's seeds (SeedSequence, default_rng) are in 0..2**32 - 1
+
+
+# Argument types: each argument is checked where it is parsed, so bad input fails before any
+# work starts; an ArgumentTypeError becomes `error: --name: message` (see _Parser).
+def _integer(text: str, *, lo: int, hi: int | None = None, what: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid int value: {text!r} (expected {what})") from None
+    if value < lo or (hi is not None and value > hi):
+        raise argparse.ArgumentTypeError(f"expected {what}, got {value}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    return _integer(text, lo=1, what="an integer ≥ 1")
+
+
+def _index(text: str) -> int:
+    return _integer(text, lo=0, what="an integer ≥ 0")
+
+
+def _seed(text: str) -> int:
+    return _integer(text, lo=0, hi=SEED_MAX, what=f"a seed in 0..{SEED_MAX}")
+
+
+def _positive(text: str, what: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid float value: {text!r} (expected {what})") from None
+    if not (math.isfinite(value) and value > 0):    # float() accepts nan and inf
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text}")
+    return value
+
+
+def _seconds(text: str) -> float:
+    return _positive(text, "a finite number of seconds > 0")
+
+
+def _rate(text: str) -> float:
+    return _positive(text, "a finite number > 0")
+
+
+def _checked(check, what: str):
+    """An argparse type from a common.io check: its UserError becomes argparse's message."""
+    def parse(text: str) -> str:
+        from common.errors import UserError
+
+        try:
+            check(text, what)
+        except UserError as e:
+            raise argparse.ArgumentTypeError(str(e).removeprefix(f"{what} ")) from None
+        return text
+    parse.__name__ = what
+    return parse
+
+
+def _need_file(path: str, what: str) -> None:
+    from common.errors import UserError
+
+    if not os.path.isfile(path):
+        raise UserError(f"{what} '{path}'" + (" is a directory: expected a file"
+                                               if os.path.isdir(path) else ": no such file"))
+
+
+def _need_dir(path: str, what: str) -> None:
+    from common.errors import UserError
+
+    if not os.path.isdir(path):
+        raise UserError(f"{what} '{path}'" + (" is a file: expected a directory"
+                                               if os.path.exists(path) else ": no such directory"))
+
+
+def _existing_file(what):
+    return _checked(_need_file, what)
+
+
+def _existing_dir(what):
+    return _checked(_need_dir, what)
+
+
+def _output_dir(what):
+    from common.io import check_output_dir
+
+    return _checked(check_output_dir, what)
+
+
+def _output_file(what):
+    from common.io import check_output_file
+
+    return _checked(check_output_file, what)
 
 
 def _cmd_sim(a):
@@ -66,7 +161,9 @@ class _Parser(argparse.ArgumentParser):
     """Bad arguments are bad input too: one `error:` line and exit code 2, no usage block."""
 
     def error(self, message):
-        print(f"error: {' '.join(message.splitlines())}", file=sys.stderr)
+        # "argument --seed: expected …" reads as "--seed: expected …"
+        message = " ".join(message.splitlines()).removeprefix("argument ")
+        print(f"error: {message}", file=sys.stderr)
         sys.exit(2)
 
 
@@ -75,57 +172,69 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     s = sub.add_parser("sim", help="simulate one task's station (optionally live in Meshcat)")
-    s.add_argument("--task", required=True, help=f"one of {', '.join(TASKS)}")
+    s.add_argument("--task", required=True, choices=TASKS, metavar="TASK",
+                   help=f"one of {', '.join(TASKS)}")
     s.add_argument("--mode", default="stand", choices=("stand", "teleop", "auto", "shared"),
                    help="stand: hold the initial posture; teleop: drive the hands; "
                         "auto/shared: policy in the loop")
-    s.add_argument("--duration", type=float, default=10.0, help="simulated seconds")
-    s.add_argument("--seed", type=int, default=0, help="seed of the randomised initial state")
-    s.add_argument("--scenario", default=None, help="scenario YAML (default: the task's)")
+    s.add_argument("--duration", type=_seconds, default=None,
+                   help="simulated seconds (default: the scenario's simulation_duration)")
+    s.add_argument("--seed", type=_seed, default=0, help="seed of the randomised initial state")
+    s.add_argument("--scenario", type=_existing_file("--scenario"), default=None,
+                   help="scenario YAML (default: the task's)")
     s.add_argument("--distribution", default="in", choices=("in", "out"),
                    help="initial-state ranges: in-distribution or out-of-distribution")
     s.add_argument("--no-meshcat", action="store_true", help="run without the visualiser")
-    s.add_argument("--realtime", type=float, default=None,
+    s.add_argument("--realtime", type=_rate, default=None,
                    help="target real-time rate (1.0 = wall clock); default: 1.0 in the teleop and "
                         "shared modes with Meshcat, else as fast as possible")
-    s.add_argument("--record-html", default=None, metavar="FILE",
-                   help="write a self-contained Meshcat replay to FILE")
-    s.add_argument("--policy", default=None, metavar="CKPT", help="policy checkpoint (auto/shared)")
+    s.add_argument("--record-html", type=_output_file("--record-html"), default=None,
+                   metavar="FILE", help="write a self-contained Meshcat replay to FILE")
+    s.add_argument("--policy", type=_existing_dir("--policy"), default=None, metavar="CKPT",
+                   help="policy checkpoint (auto/shared)")
     s.add_argument("--sampler", default=None, help="flow:N, ddpm:N, ddim:N or supervised")
     s.set_defaults(func=_cmd_sim)
 
     b = sub.add_parser("bench", help="measure speed and quality figures")
     b.add_argument("what", choices=("seiko", "camera", "policy"))
-    b.add_argument("--save-frame", default=None, metavar="PATH", help="camera: write a PNG")
-    b.add_argument("--placements", type=int, default=60, help="camera: tag placements")
-    b.add_argument("--threads", type=int, default=1, help="policy: torch threads")
+    b.add_argument("--save-frame", type=_output_file("--save-frame"), default=None,
+                   metavar="PATH", help="camera: write a PNG")
+    b.add_argument("--placements", type=_positive_int, default=60, help="camera: tag placements")
+    b.add_argument("--threads", type=_positive_int, default=1, help="policy: torch threads")
     b.set_defaults(func=_cmd_bench)
 
     c = sub.add_parser("collect", help="record demonstrations by the scripted demonstrator")
-    c.add_argument("--task", required=True, help=f"one of {', '.join(TASKS)}")
-    c.add_argument("--episodes", type=int, required=True)
-    c.add_argument("--out", required=True, help="dataset directory (appended to)")
-    c.add_argument("--seed", type=int, default=0)
-    c.add_argument("--workers", type=int, default=1)
+    c.add_argument("--task", required=True, choices=TASKS, metavar="TASK",
+                   help=f"one of {', '.join(TASKS)}")
+    c.add_argument("--episodes", type=_positive_int, required=True,
+                   help="episodes of this --seed the dataset should hold; a rerun records "
+                        "only the missing ones")
+    c.add_argument("--out", type=_output_dir("--out"), required=True,
+                   help="dataset directory (appended to)")
+    c.add_argument("--seed", type=_seed, default=0)
+    c.add_argument("--workers", type=_positive_int, default=1)
     c.set_defaults(func=_cmd_collect)
 
     r = sub.add_parser("replay", help="watch a recorded episode again in Meshcat")
-    r.add_argument("dataset")
-    r.add_argument("--episode", type=int, default=0)
-    r.add_argument("--record-html", default=None, metavar="FILE")
+    r.add_argument("dataset", type=_existing_dir("dataset"))
+    r.add_argument("--episode", type=_index, default=0)
+    r.add_argument("--record-html", type=_output_file("--record-html"), default=None,
+                   metavar="FILE")
     r.add_argument("--no-meshcat", action="store_true")
     r.set_defaults(func=_cmd_replay)
 
     t = sub.add_parser("train", help="train a policy on a dataset")
-    t.add_argument("--dataset", required=True)
+    t.add_argument("--dataset", type=_existing_dir("--dataset"), required=True)
     t.add_argument("--method", required=True, choices=("flow", "ddpm", "supervised"))
-    t.add_argument("--out", required=True, metavar="CKPT", help="checkpoint directory")
-    t.add_argument("--epochs", type=int, default=None)
-    t.add_argument("--batch-size", type=int, default=None)
-    t.add_argument("--lr", type=float, default=None, help="peak learning rate (default 1e-4, the paper's)")
+    t.add_argument("--out", type=_output_dir("--out"), required=True, metavar="CKPT",
+                   help="checkpoint directory")
+    t.add_argument("--epochs", type=_positive_int, default=None)
+    t.add_argument("--batch-size", type=_positive_int, default=None)
+    t.add_argument("--lr", type=_rate, default=None,
+                   help="peak learning rate (default 1e-4, the paper's)")
     t.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
     t.add_argument("--resume", action="store_true", help="continue from CKPT's last state")
-    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--seed", type=_seed, default=0)
     t.set_defaults(func=_cmd_train)
 
     for sp in (s, b, c, r, t):
@@ -137,7 +246,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     from common.errors import UserError
 
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as e:     # bad arguments (or --help): main returns the exit code
+        return e.code
     # Progress and per-episode lines go to stderr; stdout stays the figures.
     logging.basicConfig(stream=sys.stderr, level=logging.WARNING, format="%(name)s: %(message)s")
     logging.getLogger("collect").setLevel(logging.INFO)

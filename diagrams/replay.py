@@ -17,6 +17,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.visualization import ApplyVisualizationConfig
 
 from common.errors import UserError
+from common.io import check_output_file
 from diagrams.scenario import Scenario
 from diagrams.station import ApplyRobot, ApplySceneDirectives, MakeParser, SampleScene
 
@@ -28,12 +29,18 @@ def replay(*, dataset: str, episode: int = 0, record_html: str | None = None, me
 
     if not os.path.isdir(dataset):
         raise UserError(f"dataset directory {dataset!r} not found")
+    if record_html:
+        check_output_file(record_html, "--record-html")
     ds = LeRobotDataset(dataset)
     if not 0 <= episode < len(ds):
         raise UserError(f"--episode {episode}: the dataset has episodes 0..{len(ds) - 1}")
     meta = ds.episode_meta(episode)
     frames = ds.episode(episode, columns=["timestamp", "sim.plant_q"])
-    scenario = yaml_load_typed(schema=Scenario, data=meta["scenario_yaml"])
+    try:
+        scenario = yaml_load_typed(schema=Scenario, data=meta["scenario_yaml"])
+    except (RuntimeError, ValueError, TypeError) as e:   # Drake's YAML errors
+        raise UserError(f"dataset '{dataset}': episode {episode}'s scenario_yaml is not a "
+                        f"scenario ({' '.join(str(e).split())})") from None
 
     builder = DiagramBuilder()
     plant, _ = AddMultibodyPlant(scenario.plant_config, builder)
@@ -45,10 +52,13 @@ def replay(*, dataset: str, episode: int = 0, record_html: str | None = None, me
     if q.shape[1] != plant.num_positions():
         raise UserError(f"episode {episode}: recorded plant positions have {q.shape[1]} values, "
                         f"its scenario's plant has {plant.num_positions()}")
-    mc = make_meshcat()
+    # Meshcat serves the live view and records the HTML replay; without either nothing is
+    # drawn (ApplyVisualizationConfig would start a server of its own when given none)
+    mc = make_meshcat() if (meshcat or record_html) else None
     if meshcat:
         print(f"Meshcat: {mc.web_url()}", file=sys.stderr)
-    ApplyVisualizationConfig(scenario.visualization, builder, meshcat=mc)
+    if mc is not None:
+        ApplyVisualizationConfig(scenario.visualization, builder, meshcat=mc)
     diagram = builder.Build()
     context = diagram.CreateDefaultContext()
     plant_context = plant.GetMyMutableContextFromRoot(context)

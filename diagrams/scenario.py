@@ -183,12 +183,14 @@ def validate_scenario(s: Scenario, where: str = "scenario") -> None:
         raise UserError(f"{where}: task {s.task!r} is not one of {', '.join(TASKS)}")
     if s.distribution not in ("in", "out"):
         raise UserError(f"{where}: distribution {s.distribution!r} must be 'in' or 'out'")
-    if s.simulation_duration <= 0:
-        raise UserError(f"{where}: simulation_duration must be > 0, got {s.simulation_duration}")
+    if not (np.isfinite(s.simulation_duration) and s.simulation_duration > 0):
+        raise UserError(f"{where}: simulation_duration must be a finite number of seconds > 0, "
+                        f"got {s.simulation_duration}")
     unknown = sorted(set(s.robot.initial_posture) - set(JOINTS))
     if unknown:
         raise UserError(f"{where}: robot.initial_posture names unknown joints {unknown}; "
                         f"expected names among the 22 controlled joints, e.g. {JOINTS[0]!r}")
+    check_randomized_models(s, scene_models(s), where)
     for r in s.randomization:
         for name, rng in (("in_distribution", r.in_distribution), ("out_of_distribution", r.out_of_distribution)):
             if rng is not None and (len(rng.min) != 3 or len(rng.max) != 3):
@@ -202,6 +204,26 @@ def validate_scenario(s: Scenario, where: str = "scenario") -> None:
     from diagrams.camera import validate_tags  # 36h11 ids, unique, sizes > 0
 
     validate_tags(s, where)
+
+
+def scene_models(s: Scenario) -> typing.Optional[typing.Set[str]]:
+    """Names of the models the directives add; None when nested directives may add more."""
+    if any(d.add_directives is not None for d in s.directives):
+        return None
+    names = {d.add_model.name for d in s.directives if d.add_model is not None}
+    return names | {d.add_model_instance.name for d in s.directives
+                    if d.add_model_instance is not None}
+
+
+def check_randomized_models(s: Scenario, models: typing.Optional[typing.Collection[str]],
+                            where: str = "scenario") -> None:
+    """A randomised model that is not in the scene would be ignored: refuse it instead."""
+    if models is None:
+        return
+    for r in s.randomization:
+        if r.model not in models:
+            raise UserError(f"{where}: randomization names model {r.model!r}, which is not in "
+                            f"the scene: expected one of {sorted(models)}")
 
 
 def draw(rng: np.random.Generator, *, inner: Range, outer: typing.Optional[Range], distribution: str) -> np.ndarray:

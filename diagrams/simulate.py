@@ -1,7 +1,6 @@
 """`run.py sim`: build one task's diagram, simulate it, report figures."""
 from __future__ import annotations
 
-import os
 import sys
 import time
 
@@ -13,6 +12,7 @@ from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 from tqdm import tqdm
 
 from common.errors import UserError
+from common.io import check_output_file
 from diagrams import metrics
 from diagrams.scenario import load_scenario
 from diagrams.station import MakeControllerPlant, MakeStation, station_plant
@@ -83,17 +83,19 @@ def run_sim(*, task: str, mode: str = "stand", duration: float | None = None, se
             scenario_file: str | None = None, meshcat: bool = True, realtime: float | None = None,
             record_html: str | None = None, policy: str | None = None, sampler: str | None = None,
             distribution: str = "in") -> dict:
+    if mode in ("stand", "teleop") and (policy or sampler):
+        given = " and ".join(n for n, v in (("--policy", policy), ("--sampler", sampler)) if v)
+        raise UserError(f"{given}: used by --mode auto and shared only, not --mode {mode}")
+    if duration is not None and not (np.isfinite(duration) and duration > 0):
+        raise UserError(f"--duration: expected a finite number of seconds > 0, got {duration}")
+    if record_html:
+        check_output_file(record_html, "--record-html")
     scenario = load_scenario(task=task, filename=scenario_file)
     if scenario_file is not None and scenario.task != task:
         raise UserError(f"--task {task} does not match the scenario file's task {scenario.task!r}")
     scenario.distribution = distribution
+    # the scenario says how long its task takes; --duration overrides it
     duration = scenario.simulation_duration if duration is None else duration
-    if duration <= 0:
-        raise UserError(f"--duration must be > 0 seconds, got {duration}")
-    if record_html:
-        parent = os.path.dirname(os.path.abspath(record_html))
-        if not os.path.isdir(parent):
-            raise UserError(f"--record-html: directory {parent!r} does not exist")
     mc = make_meshcat() if (meshcat or record_html) else None
     if mc is not None and meshcat:
         print(f"Meshcat: {mc.web_url()}", file=sys.stderr)

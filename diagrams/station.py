@@ -26,6 +26,7 @@ from pydrake.geometry import Meshcat
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.parsing import Parser, ProcessModelDirectives, ModelDirectives
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant
+from pydrake.multibody.tree import ModelInstanceIndex
 from pydrake.common.schema import Transform
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import MatrixGain
@@ -33,7 +34,7 @@ from pydrake.visualization import ApplyVisualizationConfig
 
 from common.errors import UserError
 from diagrams.camera import ApplyHeadCamera, ApplyTags, ExportCameraPorts
-from diagrams.scenario import Scenario, apply_planar_offset, draw
+from diagrams.scenario import Scenario, apply_planar_offset, check_randomized_models, draw
 from systems.contact_wrenches import EffectorContactWrenches
 from systems.robot_model import EFFECTORS, JOINTS, PACKAGE_XML
 
@@ -95,6 +96,9 @@ def ApplySceneDirectives(scenario: Scenario, plant: MultibodyPlant, parser: Pars
     # Drake warns that half-space floors take no part in deformable contact; we have none.
     _parse_guard("scenario directives", lambda: ProcessModelDirectives(
         ModelDirectives(directives=directives), plant, parser))
+    # models added by nested directives are known only now (validate_scenario checks the rest)
+    check_randomized_models(scenario, [plant.GetModelInstanceName(ModelInstanceIndex(i))
+                                       for i in range(plant.num_model_instances())])
     for name, offset in draws.items():
         if name in welded or not plant.HasModelInstanceNamed(name):
             continue  # effector offsets and welded models are handled elsewhere

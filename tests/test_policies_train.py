@@ -107,7 +107,7 @@ def test_training_bad_input_is_one_clear_line(dataset, flow_ckpt, tmp_path, caps
         (["--dataset", str(dataset), "--method", "ddpm", "--out", str(flow_ckpt), "--resume"],
          "--method flow"),
         (["--dataset", str(dataset), "--method", "flow", "--out", str(tmp_path / "o"),
-          "--epochs", "0"], "--epochs 0"),
+          "--epochs", "0"], "--epochs: expected an integer ≥ 1, got 0"),
     ]
     if not torch.cuda.is_available():
         cases.append((["--dataset", str(dataset), "--method", "flow", "--out",
