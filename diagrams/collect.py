@@ -1,9 +1,13 @@
 """`run.py collect`: demonstrations by the scripted demonstrator, recorded as a dataset.
 
-Each episode: a fresh scene drawn from (seed, episode), the demonstrator driving SEIKO
+Each episode: a fresh scene drawn from episode_seed(seed, e), the demonstrator driving SEIKO
 through the operator's interface, every signal logged at 100 Hz, the episode appended to the
 LeRobot v3 dataset with its scenario and seed. Episodes run in worker processes when asked;
 the parent process alone writes, one episode at a time, so the dataset is never half-written.
+
+`--episodes N --seed S` asks for the N episodes of seed S in the dataset: those whose seed
+the dataset already records are not run again, so rerunning a command after a crash finishes
+its job without recording an episode twice, and another --seed adds its own N.
 """
 from __future__ import annotations
 
@@ -19,6 +23,7 @@ from pydrake.systems.framework import EventStatus
 from tqdm import tqdm
 
 from common.errors import UserError
+from common.io import check_output_dir
 from diagrams import metrics
 from diagrams.camera import tag_ids
 from diagrams.scenario import load_scenario
@@ -32,7 +37,14 @@ POLICY_COLUMNS_PREFIXES = ("left_hand.pose_command", "right_hand.pose_command",
 
 
 def episode_seed(seed: int, episode: int) -> int:
+    """The scene seed of episode `episode` of `--seed seed` (what the dataset records)."""
     return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0])
+
+
+def missing_episodes(seed: int, episodes: int, recorded_seeds) -> list[int]:
+    """Indices e < episodes of `--seed seed` whose episode the dataset does not hold yet."""
+    recorded = {int(s) for s in recorded_seeds}
+    return [e for e in range(episodes) if episode_seed(seed, e) not in recorded]
 
 
 def demonstrator_source(task: str, scenario, seed: int):
@@ -163,25 +175,29 @@ def _extra_features(frames: dict, tag_list) -> dict:
             for name, a in frames.items() if name not in policy and name != "timestamp"}
 
 
-def _check_existing(out: str, task: str, tags) -> None:
-    """Fail before simulating anything when `out` holds another task's dataset."""
-    import json
+def _recorded_seeds(out: str, task: str, tags) -> list[int]:
+    """Seeds of the episodes `out` holds, in order; fails before simulating anything when
+    `out` holds another task's dataset, damaged metadata or other files."""
     import os
 
-    info = os.path.join(out, "meta", "info.json")
-    if os.path.isfile(info):
-        with open(info) as f:
-            meta = json.load(f)
-        if meta.get("task_name") != task or list(meta.get("tag_ids", [])) != list(tags):
-            raise UserError(f"--out {out!r} holds a dataset of task {meta.get('task_name')!r} with tags "
-                            f"{meta.get('tag_ids')}: expected task {task!r} with tags {list(tags)} "
+    from policies.lerobot_dataset import INFO_PATH, LeRobotDataset, is_empty_dataset_dir
+
+    if os.path.isfile(os.path.join(out, INFO_PATH)):
+        ds = LeRobotDataset(out)
+        if ds.task_name != task or ds.tag_ids != list(tags):
+            raise UserError(f"--out {out!r} holds a dataset of task {ds.task_name!r} with tags "
+                            f"{ds.tag_ids}: expected task {task!r} with tags {list(tags)} "
                             "(nothing was written)")
-    elif os.path.isdir(out) and os.listdir(out):
+        return [int(ds.episode_meta(i)["seed"]) for i in range(len(ds))]
+    if not is_empty_dataset_dir(out):
         raise UserError(f"--out {out!r} is a non-empty directory without a dataset: expected a new "
                         "or an existing dataset directory (nothing was written)")
+    return []
 
 
 def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int = 1) -> dict:
+    """Record the episodes of `--seed seed` that the dataset `out` lacks; returns figures of
+    the episodes recorded now and the dataset's episode count."""
     from policies.lerobot_dataset import DatasetWriter
 
     scenario = load_scenario(task=task)
@@ -191,13 +207,20 @@ def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int =
         raise UserError(f"--episodes must be ≥ 1, got {episodes}")
     if workers < 1:
         raise UserError(f"--workers must be ≥ 1, got {workers}")
+    if not 0 <= seed < 2**32:
+        raise UserError(f"--seed: expected a seed in 0..{2**32 - 1}, got {seed}")
+    check_output_dir(out, "--out")
     tags = tag_ids(scenario)
-    _check_existing(out, task, tags)
-    jobs = [(task, episode_seed(seed, e)) for e in range(episodes)]
+    recorded = _recorded_seeds(out, task, tags)
+    todo = missing_episodes(seed, episodes, recorded)
+    if len(todo) < episodes:
+        log.info("%s already holds %d of the %d episodes of --seed %d; recording the other %d",
+                 out, episodes - len(todo), episodes, seed, len(todo))
+    jobs = [(task, episode_seed(seed, e)) for e in todo]
     writer = None
     results = []
     wall0 = time.perf_counter()
-    bar = tqdm(total=episodes, desc=f"collect {task}", unit="episode", file=sys.stderr,
+    bar = tqdm(total=len(jobs), desc=f"collect {task}", unit="episode", file=sys.stderr,
                disable=not sys.stderr.isatty())
     pool = mp.get_context("spawn").Pool(workers) if workers > 1 else None
     try:
@@ -206,9 +229,10 @@ def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int =
             if writer is None:  # the schema is known once the first episode has run
                 writer = DatasetWriter(out, task_name=task, tag_ids=tags,
                                        extra_features=_extra_features(ep["frames"], tags))
-            writer.add_episode(ep["frames"], scenario_yaml=ep["scenario_yaml"], seed=ep["seed"])
+            index = writer.add_episode(ep["frames"], scenario_yaml=ep["scenario_yaml"],
+                                       seed=ep["seed"])
             results.append(ep["figures"] | {"sim_s": len(ep["frames"]["timestamp"]) * 0.01})
-            log.info("episode %d (seed %d): %s", len(results) - 1, ep["seed"],
+            log.info("dataset episode %d (seed %d): %s", index, ep["seed"],
                      ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
                                for k, v in ep["figures"].items()))
             bar.update(1)
@@ -218,9 +242,13 @@ def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int =
             pool.close()
             pool.join()
     wall = time.perf_counter() - wall0
-    figs = {"episodes": len(results), "total_s": round(sum(r["sim_s"] for r in results), 2),
+    figs = {"episodes": len(results), "already_recorded": episodes - len(todo),
+            "dataset_episodes": len(_recorded_seeds(out, task, tags)),
+            "total_s": round(sum(r["sim_s"] for r in results), 2),
             "fell_count": sum(r["fell"] for r in results),
             "sim_s_per_wall_s": round(sum(r["sim_s"] for r in results) / wall, 3), "out": out}
+    if not results:
+        return figs
     if task == "reach":
         figs["success_fraction"] = round(float(np.mean([r["success"] for r in results])), 3)
         figs["left_fraction"] = round(float(np.mean([r["platform"] == 0 for r in results])), 3)
