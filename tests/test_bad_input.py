@@ -1,0 +1,393 @@
+"""Bad input never costs work (issue 16): every command gives one `error:` line and exit code
+2 before it starts, leaves the dataset or checkpoint as it was, and collect resumes.
+
+The datasets and checkpoints are tiny and written directly (policies.synthetic, a one-epoch
+training of a small network); nothing here runs the simulator except two short checks.
+"""
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from common.errors import UserError
+from diagrams.collect import episode_seed, missing_episodes
+from policies.lerobot_dataset import DatasetWriter, LeRobotDataset
+from policies.synthetic import reach_episode
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SMALL = {"down_dims": (8, 16, 16), "time_embed_dim": 16, "n_groups": 4}
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning",
+                                        "ignore::torch.jit.TracerWarning")
+
+
+def run(*args, timeout=120):
+    t0 = time.perf_counter()
+    p = subprocess.run([sys.executable, "run.py", *map(str, args)], cwd=ROOT,
+                       capture_output=True, text=True, timeout=timeout)
+    p.seconds = time.perf_counter() - t0
+    return p
+
+
+def error_line(p) -> str:
+    """The one `error:` line of a refused command (exit 2, no traceback)."""
+    assert p.returncode == 2, (p.returncode, p.stderr)
+    assert "Traceback" not in p.stderr, p.stderr
+    lines = [l for l in p.stderr.splitlines() if l.startswith("error:")]
+    assert len(lines) == 1, p.stderr
+    return lines[0]
+
+
+def digest(root) -> str:
+    h = hashlib.sha256()
+    for p in sorted(root.rglob("*")):
+        if p.is_file():
+            h.update(p.relative_to(root).as_posix().encode())
+            h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+@pytest.fixture(scope="module")
+def dataset_src(tmp_path_factory):
+    """Two synthetic reach episodes, with the plant positions replay reads (the robot's 29)."""
+    root = tmp_path_factory.mktemp("src") / "reach"
+    rng = np.random.default_rng(0)
+    w = DatasetWriter(root, task_name="reach", tag_ids=[0],
+                      extra_features={"sim.plant_q": ((29,), None, "float64")})
+    for i, mode in enumerate((1, -1)):
+        ep = reach_episode(rng, mode=mode, wait_s=0.3, move_s=0.5, hold_s=0.2)
+        ep["sim.plant_q"] = np.zeros((len(ep["right_hand.tau"]), 29))
+        w.add_episode(ep, scenario_yaml=f"random_seed: {i}\n", seed=i)
+    return root
+
+
+@pytest.fixture(scope="module")
+def ckpt_src(dataset_src, tmp_path_factory):
+    from policies.train import train
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    out = tmp_path_factory.mktemp("src") / "flow"
+    train(str(dataset_src), "flow", str(out), epochs=1, model_config=SMALL, progress=False)
+    torch.set_num_threads(before)
+    return out
+
+
+@pytest.fixture
+def readonly_dir(tmp_path):
+    """A directory nobody can write in, root included (immutable), or skip."""
+    d = tmp_path / "readonly"
+    d.mkdir()
+    d.chmod(0o555)
+    probe = d / "probe"
+    try:
+        probe.touch()
+    except OSError:
+        pass
+    else:                                   # root ignores the mode bits
+        probe.unlink()
+        if subprocess.run(["chattr", "+i", str(d)], capture_output=True).returncode != 0:
+            pytest.skip("cannot make a read-only directory here")
+    yield d
+    subprocess.run(["chattr", "-i", str(d)], capture_output=True)
+    d.chmod(0o755)
+
+
+# -- corruptions of a copy of the dataset or checkpoint ------------------------------------
+def _truncate(path):
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+
+
+def _edit_config(**changes):
+    def edit(ckpt):
+        cfg = json.loads((ckpt / "config.json").read_text())
+        for key, value in changes.items():
+            *parents, leaf = key.split(".")
+            d = cfg
+            for k in parents:
+                d = d[k]
+            d[leaf] = value
+        (ckpt / "config.json").write_text(json.dumps(cfg))
+    return edit
+
+
+DATA = "data/chunk-000/file-000.parquet"
+EPISODES = "meta/episodes/chunk-000/file-000.parquet"
+INFO = "meta/info.json"
+
+# (id, what the case starts from, how it is broken, command, words of the error line).
+# In commands, D is the dataset, C the checkpoint, T a fresh directory. Every case must end
+# in exit code 2 with one error line that names the input, and leave D or C unchanged.
+CASES = [
+    ("sim-duration-nan", None, None, ["sim", "--task", "reach", "--duration", "nan"],
+     ["--duration", "expected a finite number of seconds > 0", "nan"]),
+    ("sim-duration-inf", None, None, ["sim", "--task", "reach", "--duration", "inf"],
+     ["--duration", "inf"]),
+    ("sim-duration-negative", None, None, ["sim", "--task", "reach", "--duration", "-1"],
+     ["--duration", "-1"]),
+    ("sim-seed-negative", None, None, ["sim", "--task", "reach", "--seed", "-1"],
+     ["--seed", "0..4294967295", "-1"]),
+    ("collect-seed-negative", "dataset", None,
+     ["collect", "--task", "reach", "--episodes", "1", "--out", "D", "--seed", "-1"],
+     ["--seed", "-1"]),
+    ("train-seed-negative", "dataset", None,
+     ["train", "--dataset", "D", "--method", "flow", "--out", "T", "--seed", "-1"],
+     ["--seed", "-1"]),
+    ("train-seed-too-large", "dataset", None,
+     ["train", "--dataset", "D", "--method", "flow", "--out", "T", "--seed", str(2**32)],
+     ["--seed", str(2**32)]),
+    ("train-info-not-an-object", "dataset", lambda d: (d / INFO).write_text("[1, 2]\n"),
+     ["train", "--dataset", "D", "--method", "flow", "--out", "T"],
+     [INFO, "expected a JSON object, got a list"]),
+    ("replay-info-not-an-object", "dataset", lambda d: (d / INFO).write_text('"reach"\n'),
+     ["replay", "D", "--no-meshcat"], [INFO, "expected a JSON object, got a string"]),
+    ("train-truncated-data", "dataset", lambda d: _truncate(d / DATA),
+     ["train", "--dataset", "D", "--method", "flow", "--out", "T"],
+     [DATA, "not a readable parquet file"]),
+    ("replay-truncated-data", "dataset", lambda d: _truncate(d / DATA),
+     ["replay", "D", "--no-meshcat"], [DATA, "not a readable parquet file"]),
+    ("train-truncated-episodes", "dataset", lambda d: _truncate(d / EPISODES),
+     ["train", "--dataset", "D", "--method", "flow", "--out", "T"],
+     [EPISODES, "not a readable parquet file"]),
+    ("replay-truncated-episodes", "dataset", lambda d: _truncate(d / EPISODES),
+     ["replay", "D", "--no-meshcat"], [EPISODES, "not a readable parquet file"]),
+    ("collect-truncated-info", "dataset", lambda d: _truncate(d / INFO),
+     ["collect", "--task", "reach", "--episodes", "1", "--out", "D"],
+     [INFO, "not valid JSON"]),
+    ("collect-truncated-episodes", "dataset", lambda d: _truncate(d / EPISODES),
+     ["collect", "--task", "reach", "--episodes", "1", "--out", "D"],
+     [EPISODES, "not a readable parquet file"]),
+    ("collect-out-is-a-file", "dataset", None,
+     ["collect", "--task", "reach", "--episodes", "1", "--out", "D/meta/info.json"],
+     ["--out", INFO, "existing file"]),
+    ("train-out-is-a-file", "dataset", None,
+     ["train", "--dataset", "D", "--method", "flow", "--out", "D/meta/info.json"],
+     ["--out", INFO, "existing file"]),
+    ("ckpt-config-a-list", "ckpt", lambda c: (c / "config.json").write_text("[]\n"),
+     ["sim", "--task", "reach", "--mode", "auto", "--policy", "C", "--no-meshcat"],
+     ["config.json", "expected a JSON object, got a list"]),
+    ("resume-config-a-list", "ckpt", lambda c: (c / "config.json").write_text("[]\n"),
+     ["train", "--dataset", "DS", "--method", "flow", "--out", "C", "--resume"],
+     ["config.json", "expected a JSON object, got a list"]),
+    ("ckpt-config-truncated", "ckpt", lambda c: _truncate(c / "config.json"),
+     ["sim", "--task", "reach", "--mode", "auto", "--policy", "C", "--no-meshcat"],
+     ["config.json", "not valid JSON"]),
+    ("ckpt-n-groups", "ckpt", _edit_config(**{"model.n_groups": 5}),
+     ["sim", "--task", "reach", "--mode", "auto", "--policy", "C", "--no-meshcat"],
+     ["config.json", "n_groups 5 does not divide the channels"]),
+    ("ckpt-tags-vs-state-dim", "ckpt", _edit_config(tag_ids=[0, 1]),
+     ["sim", "--task", "reach", "--mode", "auto", "--policy", "C", "--no-meshcat"],
+     ["config.json", "tag_ids [0, 1] give a state of 40 numbers", "state_dim is 30"]),
+    ("ckpt-other-method", "ckpt", _edit_config(method="ddpm"),
+     ["sim", "--task", "reach", "--mode", "auto", "--policy", "C", "--no-meshcat"],
+     ["config.json", "do not match", "method 'ddpm', trained with 'flow'"]),
+    ("ckpt-edited-horizon", "ckpt", _edit_config(**{"model.horizon": 16}),
+     ["sim", "--task", "reach", "--mode", "auto", "--policy", "C", "--no-meshcat"],
+     ["config.json", "model.horizon 16, trained with 32"]),
+    ("ckpt-edited-stride", "ckpt", _edit_config(stride=10),
+     ["sim", "--task", "reach", "--mode", "auto", "--policy", "C", "--no-meshcat"],
+     ["config.json", "stride 10, trained with 20"]),
+    ("ckpt-edited-fps", "ckpt", _edit_config(fps=50),
+     ["sim", "--task", "reach", "--mode", "auto", "--policy", "C", "--no-meshcat"],
+     ["config.json", "fps 50, trained with 100"]),
+    ("resume-edited-method", "ckpt", _edit_config(method="ddpm"),
+     ["train", "--dataset", "DS", "--method", "ddpm", "--out", "C", "--resume"],
+     ["config.json", "do not match", "method 'ddpm'"]),
+    ("ckpt-truncated-weights", "ckpt", lambda c: _truncate(c / "model.safetensors"),
+     ["sim", "--task", "reach", "--mode", "auto", "--policy", "C", "--no-meshcat"],
+     ["model.safetensors", "safetensors"]),
+    ("stand-with-policy", "ckpt", None,
+     ["sim", "--task", "reach", "--policy", "C", "--no-meshcat"],
+     ["--policy", "--mode stand"]),
+    ("stand-with-sampler", None, None,
+     ["sim", "--task", "reach", "--mode", "stand", "--sampler", "flow:5", "--no-meshcat"],
+     ["--sampler", "--mode stand"]),
+]
+
+
+@pytest.mark.parametrize("start, break_it, args, words", [c[1:] for c in CASES],
+                         ids=[c[0] for c in CASES])
+def test_bad_input_is_one_error_line_and_changes_nothing(
+        start, break_it, args, words, dataset_src, ckpt_src, tmp_path):
+    target = None
+    if start == "dataset":
+        target = tmp_path / "D"
+        shutil.copytree(dataset_src, target)
+    elif start == "ckpt":
+        target = tmp_path / "C"
+        shutil.copytree(ckpt_src, target)
+    if break_it:
+        break_it(target)
+    before = digest(target) if target else None
+    names = {"D": tmp_path / "D", "C": tmp_path / "C", "T": tmp_path / "T", "DS": dataset_src}
+    argv = [a.replace("D/", f"{tmp_path / 'D'}/") if a.startswith("D/") else names.get(a, a)
+            for a in args]
+    line = error_line(run(*argv))
+    for w in words:
+        assert w in line, line
+    if target:
+        assert digest(target) == before, "the command changed its input"
+    assert not (tmp_path / "T").exists()
+
+
+@pytest.mark.parametrize("command", ["collect", "train"])
+def test_out_on_a_read_only_location_fails_before_any_work(command, readonly_dir, dataset_src):
+    out = readonly_dir / "out"
+    args = (["collect", "--task", "reach", "--episodes", "1", "--out", out] if command == "collect"
+            else ["train", "--dataset", dataset_src, "--method", "flow", "--out", out])
+    p = run(*args)
+    line = error_line(p)
+    assert "--out" in line and str(out) in line and "cannot write" in line, line
+    assert p.seconds < 5, p.seconds
+    assert not out.exists()
+
+
+def test_out_on_an_existing_file_fails_within_5_s(tmp_path):
+    f = tmp_path / "notes.txt"
+    f.write_text("keep me\n")
+    p = run("collect", "--task", "reach", "--episodes", "3", "--out", f)
+    assert "existing file" in error_line(p) and p.seconds < 5, (p.stderr, p.seconds)
+    assert f.read_text() == "keep me\n"
+
+
+def test_randomization_of_a_model_not_in_the_scene_is_refused(tmp_path):
+    text = open(os.path.join(ROOT, "diagrams/scenarios/reach.yaml")).read()
+    assert "- model: reach_platforms" in text
+    f = tmp_path / "typo.yaml"
+    f.write_text(text.replace("- model: reach_platforms", "- model: reach_platform"))
+    line = error_line(run("sim", "--task", "reach", "--scenario", f, "--no-meshcat"))
+    assert str(f) in line and "randomization" in line and "'reach_platform'" in line, line
+
+
+def test_the_scenario_duration_is_the_default(tmp_path):
+    text = open(os.path.join(ROOT, "diagrams/scenarios/reach.yaml")).read()
+    f = tmp_path / "short.yaml"
+    f.write_text(text.replace("simulation_duration: 20.0", "simulation_duration: 0.2"))
+    p = run("sim", "--task", "reach", "--scenario", f, "--no-meshcat", "--json")
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout.splitlines()[-1])["sim_time_s"] == pytest.approx(0.2)
+
+
+def test_replay_without_meshcat_starts_no_server(tmp_path):
+    from pydrake.common.yaml import yaml_dump_typed
+    from pydrake.multibody.plant import AddMultibodyPlant
+    from pydrake.systems.framework import DiagramBuilder
+
+    from diagrams.scenario import load_scenario
+    from diagrams.station import ApplyRobot, ApplySceneDirectives, MakeParser, SampleScene
+
+    scenario = load_scenario(task="reach")
+    plant, _ = AddMultibodyPlant(scenario.plant_config, DiagramBuilder())
+    parser = MakeParser(plant)
+    ApplyRobot(scenario, plant, parser)
+    ApplySceneDirectives(scenario, plant, parser, SampleScene(scenario, 3))
+    plant.Finalize()
+    q0 = plant.GetPositions(plant.CreateDefaultContext())
+    ep = reach_episode(np.random.default_rng(0), mode=1, wait_s=0.1, move_s=0.1, hold_s=0.1)
+    ep["sim.plant_q"] = np.tile(q0, (len(ep["right_hand.tau"]), 1))
+    DatasetWriter(tmp_path / "ds", task_name="reach", tag_ids=[0],
+                  extra_features={"sim.plant_q": ((len(q0),), None, "float64")}).add_episode(
+        ep, scenario_yaml=yaml_dump_typed(scenario), seed=3)
+    p = run("replay", tmp_path / "ds", "--no-meshcat", "--json")
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout.splitlines()[-1])["frames"] == len(ep["right_hand.tau"])
+    assert "Meshcat" not in p.stderr, p.stderr      # neither our URL line nor Drake's server
+
+
+def test_a_consistent_checkpoint_loads_and_states_the_real_tag_mismatch(ckpt_src):
+    from policies.inference import Policy
+
+    p = Policy.load(ckpt_src, seed=0, jit=False)
+    with pytest.raises(UserError) as e:
+        p.check_compatible([0, 1])
+    msg = str(e.value)
+    assert "1 tag(s) [0] (a state of 30 numbers)" in msg and "[0, 1] (a state of 40)" in msg, msg
+
+
+# -- collect resumes ------------------------------------------------------------------------
+def test_missing_episodes_are_those_whose_seed_is_not_recorded():
+    s = [episode_seed(5, e) for e in range(4)]
+    assert len(set(s)) == 4
+    assert missing_episodes(5, 3, []) == [0, 1, 2]
+    assert missing_episodes(5, 3, [s[0]]) == [1, 2]          # killed during episode 2
+    assert missing_episodes(5, 3, s[:3]) == []               # done: a rerun records nothing
+    assert missing_episodes(5, 4, s[:3]) == [3]              # asking for more adds the rest
+    assert missing_episodes(6, 2, s) == [0, 1]               # another seed adds its own
+
+
+# run.py with the simulation replaced by synthetic episodes (same columns), so that a real
+# SIGKILL in the middle of an episode costs a second rather than minutes
+FAKE_COLLECT = r"""
+import os, signal, sys
+import numpy as np
+import diagrams.collect as collect
+import run
+from policies.synthetic import reach_episode
+
+kill_in = int(sys.argv[1])      # index within this run of the episode killed midway, -1: none
+started = []
+
+def fake_episode(task, seed, distribution="in", scenario_file=None):
+    started.append(seed)
+    if len(started) - 1 == kill_in:
+        os.kill(os.getpid(), signal.SIGKILL)
+    frames = reach_episode(np.random.default_rng(seed), mode=1 if seed % 2 else -1,
+                           wait_s=0.1, move_s=0.2, hold_s=0.1)
+    frames["timestamp"] = (np.arange(len(frames["right_hand.tau"])) / 100).astype(np.float32)
+    return {"frames": frames, "scenario_yaml": f"random_seed: {seed}\n", "seed": seed,
+            "figures": {"fell": False, "success": True, "platform": 0, "placement_error_m": 0.01}}
+
+collect.run_episode = fake_episode
+sys.exit(run.main(sys.argv[2:]))
+"""
+
+
+def fake_collect(kill_in, *args):
+    return subprocess.run([sys.executable, "-c", FAKE_COLLECT, str(kill_in), "collect",
+                           "--task", "reach", *map(str, args), "--json"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+
+
+def test_collect_killed_during_episode_2_then_rerun_records_each_seed_once(tmp_path):
+    D = tmp_path / "D"
+    cmd = ["--episodes", 3, "--out", D, "--seed", 5]
+    first = fake_collect(1, *cmd)
+    assert first.returncode == -9, first.stderr                      # SIGKILL
+    assert "dataset episode 0 (seed" in first.stderr
+    assert LeRobotDataset(D).num_episodes == 1
+    again = fake_collect(-1, *cmd)                                   # the same command
+    assert again.returncode == 0, again.stderr
+    assert "already holds 1 of the 3 episodes of --seed 5" in again.stderr
+    assert "dataset episode 1 (seed" in again.stderr and "dataset episode 2 (seed" in again.stderr
+    fig = json.loads(again.stdout.splitlines()[-1])
+    assert (fig["episodes"], fig["already_recorded"], fig["dataset_episodes"]) == (2, 1, 3)
+    ds = LeRobotDataset(D)
+    seeds = [ds.episode_meta(i)["seed"] for i in range(len(ds))]
+    assert seeds == [episode_seed(5, e) for e in range(3)] and len(set(seeds)) == 3
+    before = digest(D)
+    done = fake_collect(-1, *cmd)                                    # nothing left to do
+    fig = json.loads(done.stdout.splitlines()[-1])
+    assert (fig["episodes"], fig["dataset_episodes"]) == (0, 3) and digest(D) == before
+    other = fake_collect(-1, "--episodes", 2, "--out", D, "--seed", 6)   # another seed adds 2
+    assert json.loads(other.stdout.splitlines()[-1])["dataset_episodes"] == 5
+
+
+def test_collect_rerun_of_a_finished_command_records_nothing(tmp_path):
+    """The real run.py collect (no fake): the episode of --seed 5 is there, nothing runs."""
+    D = tmp_path / "D"
+    ep = reach_episode(np.random.default_rng(0), mode=1, wait_s=0.1, move_s=0.1, hold_s=0.1)
+    DatasetWriter(D, task_name="reach", tag_ids=[0]).add_episode(
+        ep, scenario_yaml="random_seed: 0\n", seed=episode_seed(5, 0))
+    before = digest(D)
+    p = run("collect", "--task", "reach", "--episodes", 1, "--out", D, "--seed", 5, "--json")
+    assert p.returncode == 0, p.stderr
+    fig = json.loads(p.stdout.splitlines()[-1])
+    assert (fig["episodes"], fig["already_recorded"], fig["dataset_episodes"]) == (0, 1, 1)
+    assert digest(D) == before and p.seconds < 30
