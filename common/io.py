@@ -121,7 +121,7 @@ def check_output_dir(path: str | os.PathLike, what: str) -> None:
     while not parent.exists():              # the directory that would hold the new ones
         parent = parent.parent
     if not parent.is_dir():
-        raise UserError(f"{what} '{path}': '{parent}' is a file, expected a directory")
+        raise UserError(f"{what} '{path}': '{parent}' is a file: expected a directory")
     _check_writable(parent, what, path)
 
 
