@@ -286,9 +286,9 @@ def test_cli_reports_a_bad_tag_id_in_one_line(tmp_path):
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--save-frame", "/no/such/dir/frame.png"], "--save-frame: directory '/no/such/dir' does not exist"),
+    (["--save-frame", "/no/such/dir/frame.png"], "--save-frame: '/no/such/dir/frame.png': directory '/no/such/dir' does not exist"),
     (["--save-frame", "frame.jpg"], "must end in .png"),
-    (["--placements", "0"], "--placements must be ≥ 1"),
+    (["--placements", "0"], "--placements: expected an integer ≥ 1, got 0"),
 ])
 def test_bench_camera_bad_arguments_fail_fast_in_one_line(args, message):
     import subprocess

@@ -18,7 +18,9 @@ def test_same_port_names_as_the_simulated_station():
     scenario.lcm_url = "memq://"
     hw_in, hw_out = ports(MakeStation(scenario, hardware=True))
     sim_in, sim_out = ports(MakeStation(scenario))
-    assert hw_in == sim_in
+    # the simulated camera renders only the detector's region of interest; a real camera
+    # sends whole frames
+    assert hw_in == sim_in - {"head_camera.region_of_interest"}
     assert hw_out <= sim_out  # the simulation adds only its sim-only outputs
     assert {"robot.state_estimated", "head_camera.rgb_image", "head_camera.depth_image"} <= hw_out
 
