@@ -230,3 +230,42 @@ def test_reader_errors_name_the_dataset(tmp_path):
     (root / "meta/info.json").write_text(json.dumps({**info, "codebase_version": "v2.1"}))
     with pytest.raises(UserError, match="v2.1"):
         LeRobotDataset(root)
+
+
+def _append_worker(root, seed, n, barrier):
+    rng = np.random.default_rng(seed)
+    eps = [_episode(rng) for _ in range(n)]
+    barrier.wait()  # both processes append at the same moment
+    w = DatasetWriter(root, task_name="reach", tag_ids=[0], extra_features=EXTRA)
+    for i, ep in enumerate(eps):
+        w.add_episode(ep, scenario_yaml=f"seed: {seed}\n", seed=seed * 100 + i)
+
+
+def test_two_processes_appending_at_once_lose_nothing(tmp_path):
+    """The writer's lock serialises appends: every episode of both processes is committed
+    once, with consecutive indices, and the stats count every frame."""
+    import multiprocessing as mp
+
+    root = tmp_path / "ds"
+    DatasetWriter(root, task_name="reach", tag_ids=[0], extra_features=EXTRA).add_episode(
+        _episode(np.random.default_rng(9)), scenario_yaml="seed: 9\n", seed=9)
+    ctx = mp.get_context("spawn")
+    barrier = ctx.Barrier(2)
+    procs = [ctx.Process(target=_append_worker, args=(str(root), s, 3, barrier)) for s in (1, 2)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(120)
+        assert p.exitcode == 0
+    ds = LeRobotDataset(root)
+    assert ds.num_episodes == 7
+    seeds = sorted(ds.episode_meta(i)["seed"] for i in range(7))
+    assert seeds == [9, 100, 101, 102, 200, 201, 202]
+    starts = [ds.episode_meta(i)["dataset_from_index"] for i in range(7)]
+    ends = [ds.episode_meta(i)["dataset_to_index"] for i in range(7)]
+    assert starts[0] == 0 and all(s == e for s, e in zip(starts[1:], ends[:-1]))
+    for i in range(7):
+        assert np.array_equal(ds.episode(i, columns=["episode_index"])["episode_index"],
+                              np.full(ds.episode_meta(i)["length"], i))
+    on_disk = json.loads((root / "meta" / "stats.json").read_text())
+    assert all(st["count"] == [ds.num_frames] for st in on_disk.values())

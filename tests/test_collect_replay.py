@@ -1,0 +1,54 @@
+"""`run.py collect` and `run.py replay` end to end: one scripted reach demonstration
+through the whole closed loop (camera, detector, SEIKO, recorder), written and read back."""
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from policies import features as F
+from policies.lerobot_dataset import LeRobotDataset
+
+ROOT = os.path.join(os.path.dirname(__file__), "..")
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    out = tmp_path_factory.mktemp("collect") / "reach1"
+    r = subprocess.run([sys.executable, "run.py", "collect", "--task", "reach", "--episodes", "1",
+                        "--seed", "3", "--out", str(out), "--json"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return out, json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def test_one_collected_reach_episode_is_a_consistent_dataset(dataset):
+    out, figures = dataset
+    assert figures["episodes"] == 1 and figures["fell_count"] == 0
+    ds = LeRobotDataset(out)
+    assert ds.num_episodes == 1 and ds.task_name == "reach"
+    ep = ds.episode(0)
+    T = ds.episode_meta(0)["length"]
+    assert T > 100
+    policy = [*[F.pose_column(e) for e in F.EFFECTORS], *[F.contact_column(e) for e in F.CONTACT_EFFECTORS],
+              *[F.tau_column(e) for e in F.CONTACT_EFFECTORS],
+              *[c for t in ds.tag_ids for c in (F.tag_pose_column(t), F.tag_tau_column(t))],
+              "observation.state", "action"]
+    for name in policy:
+        assert np.all(np.isfinite(ep[name])), name
+    for eff in F.CONTACT_EFFECTORS:
+        assert set(np.unique(ep[F.contact_column(eff)])) <= {0.0, 1.0}
+        assert set(np.unique(ep[f"{eff}.contact_state"])) <= {0.0, 1.0}
+    # the policy's input of every row is the encoding of that row's signals
+    assert np.allclose(ep["observation.state"], F.encode_state(ep, tag_ids=ds.tag_ids), atol=1e-5)
+    # the camera saw the platform tag during the episode
+    assert np.min(ep[F.tag_tau_column(ds.tag_ids[0])]) < 0.05
+
+
+def test_replay_of_the_episode_without_meshcat_exits_0(dataset):
+    out, _ = dataset
+    r = subprocess.run([sys.executable, "run.py", "replay", str(out), "--episode", "0", "--no-meshcat"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
