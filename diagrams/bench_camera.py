@@ -249,8 +249,10 @@ def occluding_arm_command(scenario, q_robot: np.ndarray, hold: np.ndarray, targe
     return cmd
 
 
-def occlusion_test(save_frame: str | None = None) -> dict:
-    """Left hand in front of the reach tag and back; τ must grow while hidden, then reset."""
+def occlusion_run(save_frame: str | None = None) -> dict:
+    """Left hand in front of the reach tag for 2 s and back, in closed loop (posture hold).
+
+    Returns {"seen", "hidden", "back": [(t, τ, pose 7)] per camera frame of each phase}."""
     from diagrams.simulate import holding_command
 
     scenario = load_scenario(task="reach")
@@ -267,6 +269,7 @@ def occlusion_test(save_frame: str | None = None) -> dict:
     dc = detector.GetMyContextFromRoot(context)
     tag = scenario.tags[0]
     tau_port = detector.GetOutputPort(f"tag_{tag.id}.tau")
+    pose_port = detector.GetOutputPort(f"tag_{tag.id}.pose")
     config = head_camera_config(scenario)
     X_WCam = GetScopedFrameByName(plant, config.X_PB.base_frame).CalcPoseInWorld(pc) @ \
         config.X_PB.GetDeterministicValue()
@@ -279,17 +282,29 @@ def occlusion_test(save_frame: str | None = None) -> dict:
     def run(until, log):
         while context.get_time() < until - 1e-9:
             sim.AdvanceTo(min(until, context.get_time() + detector.period))
-            log.append((context.get_time(), float(tau_port.Eval(dc)[0])))
+            log.append((context.get_time(), float(tau_port.Eval(dc)[0]), np.array(pose_port.Eval(dc))))
 
     seen, hidden, back = [], [], []
     run(0.5, seen)
-    if save_frame:
-        _save_png(station.GetOutputPort(f"{HEAD_CAMERA}.rgb_image").Eval(
-            station.GetMyContextFromRoot(context)), save_frame)
+    if save_frame:  # the whole view (the loop's camera renders only the detector's box)
+        view = MakeStation(scenario)
+        view_context = view.CreateDefaultContext()
+        station_plant(view).SetPositions(station_plant(view).GetMyContextFromRoot(view_context),
+                                         plant.GetPositions(pc))
+        _save_png(view.GetOutputPort(f"{HEAD_CAMERA}.rgb_image").Eval(view_context), save_frame)
     source.get_mutable_source_value(source.GetMyContextFromRoot(context)).set_value(occlude)
     run(2.5, hidden)
     source.get_mutable_source_value(source.GetMyContextFromRoot(context)).set_value(hold)
     run(4.0, back)
+    return {"seen": seen, "hidden": hidden, "back": back}
+
+
+def occlusion_test(save_frame: str | None = None) -> dict:
+    """Left hand in front of the reach tag and back; τ must grow while hidden, then reset."""
+    logs = occlusion_run(save_frame)
+    seen = [(t, tau) for t, tau, _ in logs["seen"]]
+    hidden = [(t, tau) for t, tau, _ in logs["hidden"]]
+    back = [(t, tau) for t, tau, _ in logs["back"]]
     hidden_tail = [tau for t, tau in hidden if t >= 1.5]
     growing = len(hidden_tail) > 2 and all(b > a for a, b in zip(hidden_tail, hidden_tail[1:]))
     ok = (seen[-1][1] < 0.1 and growing and hidden[-1][1] > 1.0 and back[-1][1] < 0.1)
