@@ -44,6 +44,17 @@ def test_zero_phase_lowpass_keeps_the_ends_and_removes_noise():
     # No lag: a ramp stays a ramp.
     ramp = np.linspace(0, 1, 200)
     assert np.allclose(S.lowpass_zero_phase(ramp, dt=0.01, cutoff_hz=2.0), ramp, atol=1e-12)
+    # No lag: a Gaussian bump keeps its peak sample and stays symmetric about it. A forward-only
+    # filter at 2 Hz would move the peak ~6 samples (60 ms) later, a backward-only one earlier.
+    t = 0.01 * np.arange(401)
+    for centre in (1.5, 2.37):
+        bump = np.exp(-(t - centre) ** 2 / (2 * 0.15 ** 2))
+        y = S.lowpass_zero_phase(bump, dt=0.01, cutoff_hz=2.0)
+        peak = int(np.argmax(bump))
+        assert int(np.argmax(y)) == peak
+        assert y.max() < 0.9 * bump.max()  # it was filtered, not passed through
+        k = np.arange(1, 60)
+        assert np.allclose(y[peak + k], y[peak - k], atol=0.02 * y.max())
 
 
 @pytest.mark.parametrize("c_prev,gamma,tau,expected", [
