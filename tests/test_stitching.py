@@ -126,10 +126,61 @@ def test_a_trajectory_arriving_mid_blend_enters_from_the_blended_command():
     assert x[-1] == pytest.approx(0.3, abs=1e-6)
 
 
+def _run_hysteresis(tau_of, ticks=500):
+    """One trajectory whose γ goes 1 → 0.5 → 0, through the stitcher, with τ chosen per tick by
+    tau_of(tick, ticks since the last contact switch). Returns rows (τ, γ, contact), one per
+    100 Hz update: the τ fixed before a tick is the one that tick's update read."""
+    a = dict(knots([0.3, 0.2, 0.9], [0.3, 0.2, 0.9]), id=0)
+    a["right_hand.gamma"] = np.interp(a["time"], [0, 2.0, 2.4, 2.8, 3.2, 6.2], [1, 1, 0.5, 0.5, 0, 0])
+    start = {"left_hand": np.r_[0.3, 0.2, 0.9, IDENTITY], "right_hand": np.r_[0.3, -0.2, 0.9, IDENTITY]}
+    st = TrajectoryStitcher(initial_poses=start,
+                            hysteresis=S.ContactHysteresis(enable=0.8, disable=0.2, tau_min=2.0))
+    sim = Simulator(st)
+    c = sim.get_mutable_context()
+    st.GetInputPort("trajectory").FixValue(c, a)
+    rows, last_switch = [], 0
+    for k in range(ticks):
+        tau = tau_of(k, k - last_switch)
+        st.GetInputPort("right_hand.tau").FixValue(c, [tau])
+        sim.AdvanceTo(round(0.01 * (k + 1), 6))
+        rows.append((tau, st.GetOutputPort("right_hand.gamma").Eval(c)[0],
+                     st.GetOutputPort("right_hand.contact_command").Eval(c)[0]))
+        if len(rows) > 1 and rows[-1][2] != rows[-2][2]:
+            last_switch = k
+    return np.array(rows)
+
+
+def _switch_rows(rows):
+    return list(np.flatnonzero(np.diff(rows[:, 2]) != 0) + 1)
+
+
 def test_gamma_switches_the_contact_through_the_hysteresis():
-    a = dict(knots([0.3, 0.2, 0.9], [0.3, 0.2, 0.9], gamma=1.0), id=0)
-    samples = _run_stitcher([(0.0, a)], 1.0)
-    assert samples[-1][1] == 1.0
+    # τ well above tau_min: the contact follows γ through the thresholds, exactly at them.
+    rows = _run_hysteresis(lambda k, since: 10.0)
+    tau, gamma, contact = rows.T
+    assert gamma[0] == 0 and gamma[100:180].min() > 0.99 and np.abs(gamma[260] - 0.5) < 0.05
+    on, off = _switch_rows(rows)
+    assert contact[on] == 1 and contact[off] == 0 and contact[0] == 0
+    assert gamma[on] >= 0.8 > gamma[on - 1]  # enabled on the first row with γ ≥ 0.8
+    assert gamma[off] <= 0.2 < gamma[off - 1]  # disabled on the first row with γ ≤ 0.2
+    assert 0.2 < gamma[on:off].min() < 0.6  # γ = 0.5 on the way kept the contact
+    assert contact[-1] == 0
+
+    # τ below tau_min throughout: γ crosses both thresholds and the contact never changes.
+    rows = _run_hysteresis(lambda k, since: 1.99)
+    assert rows[:, 1].max() > 0.99 and rows[:, 1].min() < 0.01
+    assert np.all(rows[:, 2] == 0)
+
+    # τ the time since the start or the last switch (below tau_min, then above): each switch
+    # waits for the row where τ reaches tau_min exactly, although γ crossed its threshold earlier.
+    rows = _run_hysteresis(lambda k, since: since / 100)
+    tau, gamma, contact = rows.T
+    on, off = _switch_rows(rows)
+    assert on == 200 and tau[on] == 2.0 and tau[on - 1] < 2.0 and gamma[on] > 0.9
+    assert gamma[50:on].min() >= 0.8  # γ was above the enable threshold well before
+    assert gamma[on:off].min() <= 0.2 and np.flatnonzero(gamma[on:] <= 0.2)[0] < off - on - 50
+    assert tau[off] == 2.0 and tau[off - 1] < 2.0 and gamma[off] < 0.01
+    assert contact[on] == 1 and contact[off] == 0
 
 
 def test_nan_or_out_of_workspace_trajectory_holds_the_last_good_command():
