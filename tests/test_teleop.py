@@ -39,17 +39,61 @@ def test_linear_and_angular_velocity_integrate():
     assert contact[0] == 0 and tau[0] > 0.9
 
 
+def _phases(phases):
+    """Integrator + contact timer driven through phases of (seconds, left twist, contact
+    request); returns (left pose, contact command, τ) at the end of each phase."""
+    b = DiagramBuilder()
+    X0 = RigidTransform(RollPitchYaw(0, 0, 0), [0.3, 0.2, 0.9])
+    integ = b.AddSystem(VelocityCommandIntegrator(initial_poses={"left_hand": X0, "right_hand": X0}))
+    timer = b.AddSystem(ContactTimer("right_hand"))
+    b.Connect(integ.GetOutputPort("right_hand.contact_command"), timer.get_input_port())
+    d = b.Build()
+    sim = Simulator(d)
+    c = sim.get_mutable_context()
+    ic, tc = integ.GetMyContextFromRoot(c), timer.GetMyContextFromRoot(c)
+    integ.GetInputPort("right_hand.velocity_command").FixValue(ic, np.zeros(6))
+    out, t = [], 0.0
+    for seconds, twist, request in phases:
+        integ.GetInputPort("left_hand.velocity_command").FixValue(ic, np.asarray(twist, float))
+        integ.GetInputPort("right_hand.contact_request").FixValue(ic, [request])
+        t = round(t + seconds, 6)
+        sim.AdvanceTo(t)
+        out.append((integ.GetOutputPort("left_hand.pose_command").Eval(ic).copy(),
+                    integ.GetOutputPort("right_hand.contact_command").Eval(ic)[0],
+                    timer.GetOutputPort("right_hand.tau").Eval(tc)[0]))
+    return out
+
+
 def test_speed_is_clamped_and_nan_is_ignored():
+    # 10 m/s along x for 1 s: the hand moves at the 0.3 m/s limit, not less, not more.
     left, *_ = _integrate(np.array([0, 0, 0, 10.0, 0, 0]), 0.0, 1.0)
-    assert left[0] - 0.3 < 0.31  # 0.3 m/s limit
-    left, *_ = _integrate(np.array([np.nan] * 6), 0.0, 0.5)
-    assert np.allclose(left[:3], [0.3, 0.2, 0.9])
+    assert 0.28 < left[0] - 0.3 < 0.31
+    assert np.allclose(left[1:3], [0.2, 0.9], atol=1e-9)
+    # The limit is on the speed (the norm), the direction is kept.
+    left, *_ = _integrate(np.array([0, 0, 0, 10.0, -10.0, 0]), 0.0, 1.0)
+    step = left[:3] - [0.3, 0.2, 0.9]
+    assert 0.28 < np.linalg.norm(step) < 0.31
+    assert np.allclose(step / np.linalg.norm(step), [np.sqrt(0.5), -np.sqrt(0.5), 0], atol=1e-6)
+    # 10 rad/s about z: the hand turns at the 1.5 rad/s limit.
+    left, *_ = _integrate(np.array([0, 0, 10.0, 0, 0, 0]), 0.0, 0.5)
+    assert 0.70 < RollPitchYaw(vector_to_pose(left).rotation()).yaw_angle() < 0.76
+    # A NaN twist (one component is enough) holds the pose; a good twist afterwards moves
+    # the hand again from where it was held.
+    (held, *_), (moved, *_) = _phases([(0.5, [0, 0, 0, 0.2, np.nan, 0], 0.0),
+                                       (0.5, [0, 0, 0, 0.2, 0, 0], 0.0)])
+    assert np.all(np.isfinite(held)) and np.allclose(held[:3], [0.3, 0.2, 0.9], atol=1e-12)
+    assert 0.09 < moved[0] - 0.3 < 0.101 and np.allclose(moved[1:3], [0.2, 0.9], atol=1e-9)
 
 
 def test_contact_request_switches_the_command_and_resets_tau():
-    _, _, contact, tau = _integrate(np.zeros(6), 1.0, 0.5)
-    assert contact[0] == 1.0
-    assert tau[0] < 0.5  # reset at the switch (first tick), counting since then
+    (_, c0, tau0), (_, c1, tau1), (_, c2, tau2) = _phases([
+        (2.0, np.zeros(6), 0.0),  # no switch: τ counts from the start
+        (0.5, np.zeros(6), 1.0),  # switch on at t = 2 s: τ restarts (never reset would be 2.5 s)
+        (1.0, np.zeros(6), 0.0),  # switch off at t = 2.5 s: τ restarts again (3.5 s or 1.5 s)
+    ])
+    assert c0 == 0.0 and 1.9 < tau0 <= 2.0
+    assert c1 == 1.0 and 0.4 < tau1 < 0.55
+    assert c2 == 0.0 and 0.9 < tau2 < 1.05
 
 
 def test_meshcat_teleop_declares_its_ports():
