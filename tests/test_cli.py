@@ -1,7 +1,10 @@
 """run.py: bad input gives one clear error line and exit code 2; the replay file is written."""
+import base64
 import os
+import re
 import subprocess
 import sys
+from html.parser import HTMLParser
 
 import pytest
 
@@ -69,4 +72,62 @@ def test_record_html_writes_a_self_contained_replay(tmp_path):
     html = out.read_text()
     assert html.lstrip().lower().startswith("<!doctype html") or "<html" in html[:2000].lower()
     assert "animation" in html.lower() or "set_animation" in html
-    assert "http://" not in html.split("<script")[0]  # no remote page needed to open it
+    _assert_self_contained(html)
+
+
+# The only absolute URLs Drake's bundled MeshCat viewer may carry: XML namespaces, and links
+# that nothing fetches when the file is opened (a link shown when WebXR is unavailable, a
+# console hint, a comment, the VR-controller models fetched only inside a VR session, and the
+# default server address of the viewer's connect(), which a static page never calls).
+_NAMESPACE = re.compile(r"^https?://www\.w3\.org/")
+_ANCHOR = 'A.href="https://immersiveweb.dev/"'
+_VIEWER_LINKS = {
+    "https://immersiveweb.dev/",
+    "https://developer.mozilla.org/en-US/docs/Web/Security/Secure_Contexts",
+    "https://beej.us/blog/data/javascript-gamepad/",
+    "https://cdn.jsdelivr.net/npm/@webxr-input-profiles/assets@1.0/dist/profiles",
+    "ws://${location.host}",
+}
+# A reference that a browser loads: src=/href= and CSS url() / @import, ES imports, fetch, to an
+# absolute (scheme://) or protocol-relative (//host) address.
+_LOADS = [
+    re.compile(r"""\b(?:src|href)\s*=\s*["'`]?\s*(?:[a-z][a-z0-9+.-]*:)?//""", re.I),
+    re.compile(r"""url\(\s*["']?\s*(?:[a-z][a-z0-9+.-]*:)?//""", re.I),
+    re.compile(r"""@import\s+(?:url\()?\s*["']?\s*(?:[a-z][a-z0-9+.-]*:)?//""", re.I),
+    re.compile(r"""\bimport\s*(?:\(|[\w{}*,\s]+\bfrom\s*)\s*["'`]\s*(?:[a-z][a-z0-9+.-]*:)?//"""),
+    re.compile(r"""\bfetch\(\s*["'`]\s*(?:[a-z][a-z0-9+.-]*:)?//"""),
+]
+
+
+def _assert_self_contained(html: str):
+    """Nothing outside the file is needed to open it and play the recording."""
+    # The markup (script bodies are not markup): no element loads anything from elsewhere.
+    refs = []
+
+    class Tags(HTMLParser):
+        def handle_starttag(self, tag, attrs):
+            refs.extend((tag, k, v) for k, v in attrs if k in ("src", "href", "data", "poster") and v)
+            if tag == "link":
+                refs.append((tag, "link", dict(attrs).get("href")))
+
+    Tags().feed(html)
+    assert [r for r in refs if not str(r[2]).startswith("data:")] == []
+    # Whole file: every absolute URL is a namespace or one of the viewer's own inert links...
+    urls = set(re.findall(r"""(?:https?|wss?|file)://[^\s"'`<>()\\]*""", html))
+    assert {u for u in urls if not _NAMESPACE.match(u)} <= _VIEWER_LINKS, urls
+    assert "localhost" not in html.replace("support localhost and allowlists", "")
+    assert "viewer.connect(" not in html and html.count("new WebSocket(") <= 1  # no live server
+    # ...and none sits where a browser would load it (the VR profiles are a JS string field).
+    # (The WebXR hint is an <a> the viewer builds: a link to click, loaded by nobody.)
+    for pattern in _LOADS:
+        loads = [html[m.start() - 2:m.end() + 40] for m in pattern.finditer(html)]
+        assert [x for x in loads if _ANCHOR not in x] == [], pattern.pattern
+    assert html.count(_ANCHOR) == html.count('createElement("a");return!1===window.isSecureContext')
+    # The recording itself is inlined: data: URIs whose decoded commands point nowhere else.
+    payloads = re.findall(r'fetch\("data:application/octet-binary;base64,([A-Za-z0-9+/=]+)"\)', html)
+    assert len(payloads) > 10
+    decoded = b"".join(base64.b64decode(p) for p in payloads)
+    assert b"set_animation" in decoded
+    assert b"map_Kd tag36h11_0.png" in decoded and b"data:image/png;base64," in decoded  # the tag texture
+    for scheme in (b"http://", b"https://", b"file://", b"localhost"):
+        assert scheme not in decoded, scheme
