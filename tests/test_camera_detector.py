@@ -8,7 +8,7 @@ import pytest
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.parsing import GetScopedFrameByName
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder, EventStatus
 from pydrake.systems.primitives import ConstantVectorSource
 from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
 
@@ -164,8 +164,11 @@ def test_camera_to_world_uses_the_estimated_robot_state_not_ground_truth(bench):
 
 
 def test_detector_runs_at_the_camera_rate_in_closed_loop():
-    """Reach station, posture hold, 0.3 s: the platform tag is tracked at 30 Hz."""
+    """Reach station, posture hold, 0.3 s: the platform tag is detected on every frame of the
+    scenario's head camera (30 Hz), so τ never exceeds one camera frame."""
     scenario = load_scenario(task="reach")
+    fps = head_camera_config(scenario).fps
+    assert fps == 30.0  # the documented head camera (Femto Bolt-class, 30 Hz)
     builder = DiagramBuilder()
     station = builder.AddNamedSystem("station", MakeStation(scenario))
     plant = station_plant(station)
@@ -173,11 +176,26 @@ def test_detector_runs_at_the_camera_rate_in_closed_loop():
     builder.Connect(hold.get_output_port(), station.GetInputPort("robot.joint_position_command"))
     detector = AddTagDetector(builder, station, scenario)
     sim = Simulator(builder.Build())
+    tau_port = detector.GetOutputPort("tag_0.tau")
+    samples = []  # (t, τ) after every simulator step
+
+    def monitor(root):
+        samples.append((root.get_time(), tau_port.Eval(detector.GetMyContextFromRoot(root))[0]))
+        return EventStatus.Succeeded()
+
+    sim.set_monitor(monitor)
     sim.AdvanceTo(0.3)
+    t, tau = np.array(samples).T
+    assert t[0] == 0.0 and tau[0] == MAX_TAU  # at initialisation, before the first frame
+    t, tau = t[1:], tau[1:]
+    assert len(t) > 30 and t[0] > 0 and t[-1] == pytest.approx(0.3)
+    assert np.all(tau >= 0.0) and tau.max() <= 1.0 / fps + 1e-6, "a camera frame went undetected"
+    # the detection times (t - τ): one per camera frame, 1/fps apart, from t = 0
+    detections = np.unique(np.round(t - tau, 6))
+    assert detections[0] == 0.0 and len(detections) == int(0.3 * fps + 1e-6)
+    assert np.allclose(np.diff(detections), 1.0 / fps, atol=1e-6)
     ctx = sim.get_context()
     dc = detector.GetMyContextFromRoot(ctx)
-    tau = detector.GetOutputPort("tag_0.tau").Eval(dc)[0]
-    assert 0.0 <= tau <= detector.period + 1e-9
     X = vector_to_pose(detector.GetOutputPort("tag_0.pose").Eval(dc))
     pc = plant.GetMyContextFromRoot(ctx)
     X_true = GetScopedFrameByName(plant, "reach_platforms::tag_site").CalcPoseInWorld(pc) @ tag_frame_offset()
