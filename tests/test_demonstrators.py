@@ -215,13 +215,45 @@ def test_drawer_outcome_needs_both_drawers_closed_upper_first():
     assert not metrics.drawer_outcome(frames([0.22, 0.22, 0.0], [0.22, 0.0, 0.0]))["success"]  # lower first
 
 
-@pytest.mark.parametrize("task", ["tbox", "dishwasher"])
-def test_two_hand_demonstrators_wire_into_the_loop(task):
+@pytest.mark.parametrize("task, target, hands", [
+    ("tbox", "box", ("left_hand", "right_hand")),  # both hands go round the box to push it
+    ("dishwasher", "upper_drawer", ("left_hand",)),  # the left hand goes to close the upper drawer
+])
+def test_two_hand_demonstrators_wire_into_the_loop(task, target, hands):
+    """3 s of the closed loop (camera, detector, demonstrator, integrator, SEIKO, robot): the
+    demonstrator sees its tags, and the commanded and the real hands move toward the task."""
     from diagrams.commanders import velocity_commander
     from diagrams.loop import build_loop
 
     scenario = load_scenario(task=task)
     loop = build_loop(scenario, seed=0, add_commander=velocity_commander(demonstrator_source(task, scenario, 0)))
+    sim = Simulator(loop.diagram)
+    ctx = sim.get_mutable_context()
     demo = loop.diagram.GetSubsystemByName("demonstrator")
-    ctx = loop.diagram.CreateDefaultContext()
-    assert demo.GetOutputPort("done").Eval(demo.GetMyContextFromRoot(ctx))[0] == 0.0
+    integ = loop.commands.systems["integrator"]
+    truth = loop.diagram.GetSubsystemByName("ground_truth")
+
+    def out(system, port):
+        return np.array(system.GetOutputPort(port).Eval(system.GetMyContextFromRoot(ctx)))
+
+    def distances():
+        goal = out(truth, f"truth.{target}.pose")[:3]
+        return {h: (np.linalg.norm(out(integ, f"{h}.pose_command")[:3] - goal),
+                    np.linalg.norm(out(truth, f"truth.{h}.pose")[:3] - goal)) for h in hands}
+
+    sim.Initialize()
+    start = distances()
+    samples = []
+    for k in range(1, 13):
+        sim.AdvanceTo(0.25 * k)
+        samples.append(distances())
+        assert out(demo, "done")[0] == 0.0
+    tid = scenario.tags[0].id
+    assert out(loop.parts.detector, f"tag_{tid}.tau")[0] < 0.1  # the demonstrator's tag is tracked
+    for h in hands:
+        commanded = np.array([start[h][0]] + [s[h][0] for s in samples])
+        real = np.array([start[h][1]] + [s[h][1] for s in samples])
+        assert commanded[-1] < commanded[0] - 0.07, (h, commanded.round(3))
+        assert np.all(np.diff(commanded) < 0.005), (h, commanded.round(3))  # toward it, not about
+        assert real[-1] < real[0] - 0.05, (h, real.round(3))  # SEIKO takes the real hand there
+        assert np.all(np.diff(real) < 0.01), (h, real.round(3))
