@@ -17,13 +17,140 @@ def test_robot_stands_five_seconds(task):
     assert 0.98 <= figures["foot_force_over_weight"] <= 1.02
 
 
+# The exported ports as documented (diagrams/station.py's docstring, README "The station",
+# diagrams/camera.ExportCameraPorts): name -> (input?, size of a vector port or the value type
+# of an abstract one, simulation only?).
+def _documented_ports():
+    from pydrake.geometry import QueryObject
+    from pydrake.multibody.plant import ContactResults
+    from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
+
+    ports = {"robot.joint_position_command": (True, 22, False),
+             "head_camera.region_of_interest": (True, 4, True),
+             "robot.state_estimated": (False, (7 + 22) + (6 + 22), False),
+             "contact_results": (False, ContactResults, True),
+             "query_object": (False, QueryObject, True),
+             "body_poses": (False, list, True),
+             "sim.plant_positions": (False, None, True),  # every position of the plant
+             "head_camera.rgb_image": (False, ImageRgba8U, False),
+             "head_camera.depth_image": (False, ImageDepth32F, False)}
+    for eff in ("left_foot", "right_foot", "left_hand", "right_hand"):
+        ports[f"{eff}.wrench_measured"] = (False, 6, False)
+    return ports
+
+
+def _check_ports(station, documented, *, plant_positions=None):
+    from pydrake.systems.framework import PortDataType
+
+    have = {}
+    for i in range(station.num_input_ports()):
+        have[station.get_input_port(i).get_name()] = (True, station.get_input_port(i))
+    for i in range(station.num_output_ports()):
+        have[station.get_output_port(i).get_name()] = (False, station.get_output_port(i))
+    assert set(have) == set(documented)
+    for name, (is_input, kind, _) in documented.items():
+        port = have[name][1]
+        assert have[name][0] == is_input, name
+        if kind is None:
+            kind = plant_positions
+        if isinstance(kind, int):
+            assert port.get_data_type() == PortDataType.kVectorValued and port.size() == kind, name
+        else:
+            assert port.get_data_type() == PortDataType.kAbstractValued, name
+            assert isinstance(port.Allocate().get_value(), kind), name
+
+
 def test_station_exports_the_same_port_names_as_documented():
-    station = MakeStation(load_scenario(task="reach"))
-    inputs = {station.get_input_port(i).get_name() for i in range(station.num_input_ports())}
-    outputs = {station.get_output_port(i).get_name() for i in range(station.num_output_ports())}
-    assert "robot.joint_position_command" in inputs
-    assert {"robot.state_estimated", "contact_results"} <= outputs
-    assert station.GetInputPort("robot.joint_position_command").size() == 22
+    from pydrake.math import RigidTransform
+
+    scenario = load_scenario(task="reach")
+    scenario.lcm_url = "memq://"
+    documented = _documented_ports()
+    sim = MakeStation(scenario)
+    plant = station_plant(sim)
+    _check_ports(sim, documented, plant_positions=plant.num_positions())
+    ctx = sim.CreateDefaultContext()
+    poses = sim.GetOutputPort("body_poses").Eval(ctx)
+    assert len(poses) == plant.num_bodies() and all(isinstance(X, RigidTransform) for X in poses)
+    for name in ("head_camera.rgb_image", "head_camera.depth_image"):
+        image = sim.GetOutputPort(name).Eval(ctx)
+        assert (image.width(), image.height()) == (640, 480), name
+    # The hardware interface: the same names, sizes and types, less the simulation-only ones.
+    hardware = MakeStation(scenario, hardware=True)
+    _check_ports(hardware, {k: v for k, v in documented.items() if not v[2]})
+    hctx = hardware.CreateDefaultContext()
+    assert np.allclose(hardware.GetOutputPort("robot.state_estimated").Eval(hctx),
+                       sim.GetOutputPort("robot.state_estimated").Eval(ctx), atol=1e-9)
+
+
+@pytest.mark.parametrize("compress", [
+    True,
+    pytest.param(False, marks=pytest.mark.xfail(strict=True, reason=(
+        "Drake 1.51's LcmImageArrayToImages copies only the first quarter of an uncompressed "
+        "Depth32F image (rows 120..479 arrive as 0): bytes vs pixels"))),
+])
+def test_hardware_camera_images_over_lcm_feed_the_tag_detector(compress):
+    """A frame of the simulated head camera, published as lcmt_image_array on HEAD_CAMERA,
+    comes out of the hardware station pixel for pixel, and the TagDetector finds the tag in it."""
+    from pydrake.lcm import DrakeLcm
+    from pydrake.multibody.parsing import GetScopedFrameByName
+    from drake import lcmt_image_array
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.lcm import LcmPublisherSystem
+    from pydrake.systems.sensors import ImageToLcmImageArrayT, PixelType
+
+    from diagrams.camera import MakeTagDetector, tag_frame_offset
+    from diagrams.hardware_station import MakeHardwareInterface
+    from systems.tag_detector import vector_to_pose
+
+    scenario = load_scenario(task="reach")
+    sim = MakeStation(scenario)
+    ctx = sim.CreateDefaultContext()
+    rgb = sim.GetOutputPort("head_camera.rgb_image").Eval(ctx)
+    depth = sim.GetOutputPort("head_camera.depth_image").Eval(ctx)
+    state = sim.GetOutputPort("robot.state_estimated").Eval(ctx)
+
+    lcm = DrakeLcm("memq://")
+    hardware = MakeHardwareInterface(scenario, initial_state=np.asarray(state), lcm=lcm)
+    hctx = hardware.CreateDefaultContext()
+    # The camera's side: images → lcmt_image_array → HEAD_CAMERA.
+    builder = DiagramBuilder()
+    encoder = builder.AddSystem(ImageToLcmImageArrayT(do_compress=compress))
+    encoder.DeclareImageInputPort[PixelType.kRgba8U]("color")
+    encoder.DeclareImageInputPort[PixelType.kDepth32F]("depth")
+    publisher = builder.AddSystem(LcmPublisherSystem.Make(
+        channel="HEAD_CAMERA", lcm_type=lcmt_image_array, lcm=lcm, use_cpp_serializer=True))
+    builder.Connect(encoder.get_output_port(), publisher.get_input_port())
+    camera = builder.Build()
+    cctx = camera.CreateDefaultContext()
+    encoder.GetInputPort("color").FixValue(encoder.GetMyContextFromRoot(cctx), rgb)
+    encoder.GetInputPort("depth").FixValue(encoder.GetMyContextFromRoot(cctx), depth)
+    received = []
+    lcm.Subscribe("HEAD_CAMERA", lambda data: received.append(lcmt_image_array.decode(data)))
+    camera.ForcedPublish(cctx)
+    lcm.HandleSubscriptions(0)
+    assert len(received) == 1 and received[0].num_images == 2
+    sub = hardware.GetSubsystemByName("camera_subscriber")
+    sctx = sub.GetMyMutableContextFromRoot(hctx)
+    sub.CalcForcedUnrestrictedUpdate(sctx, sctx.get_mutable_state())  # as the LCM event would
+    got_rgb = hardware.GetOutputPort("head_camera.rgb_image").Eval(hctx)
+    got_depth = hardware.GetOutputPort("head_camera.depth_image").Eval(hctx)
+    assert np.array_equal(got_rgb.data, rgb.data)
+    assert np.array_equal(got_depth.data, depth.data, equal_nan=True)
+
+    detector = MakeTagDetector(scenario)
+    dctx = detector.CreateDefaultContext()
+    detector.GetInputPort("color_image").FixValue(dctx, got_rgb)
+    detector.GetInputPort("depth_image").FixValue(dctx, got_depth)
+    detector.GetInputPort("robot_state").FixValue(dctx, hardware.GetOutputPort("robot.state_estimated").Eval(hctx))
+    detector.ExecuteForcedEvents(dctx)
+    tid = scenario.tags[0].id
+    assert detector.GetOutputPort(f"tag_{tid}.tau").Eval(dctx)[0] == 0.0
+    plant = station_plant(sim)
+    X_true = GetScopedFrameByName(plant, scenario.tags[0].frame).CalcPoseInWorld(
+        plant.GetMyContextFromRoot(ctx)) @ tag_frame_offset()
+    X = vector_to_pose(detector.GetOutputPort(f"tag_{tid}.pose").Eval(dctx))
+    assert np.linalg.norm(X.translation() - X_true.translation()) < 0.01
 
 
 def test_randomisation_is_seeded_and_out_of_distribution_excludes_training_range():
