@@ -18,8 +18,9 @@ def test_same_port_names_as_the_simulated_station():
     scenario.lcm_url = "memq://"
     hw_in, hw_out = ports(MakeStation(scenario, hardware=True))
     sim_in, sim_out = ports(MakeStation(scenario))
-    assert hw_in == sim_in
-    assert hw_out <= sim_out  # the simulation adds only its sim-only outputs
+    # the simulation adds only its sim-only ports (what the camera renders; ground truth)
+    assert hw_in == sim_in - {"head_camera.region_of_interest"}
+    assert hw_out == sim_out - {"contact_results", "query_object", "body_poses", "sim.plant_positions"}
     assert {"robot.state_estimated", "head_camera.rgb_image", "head_camera.depth_image"} <= hw_out
 
 
