@@ -319,7 +319,14 @@ class PushDemonstrator(TwoHandOperator):
         c1 = st.box[:2] + rot2(st.box[2]) @ np.array(p)
         return float((c1 - c0) @ u)
 
-    def _learn(self, st: DemoState, box_before, box_after) -> None:
+    @property
+    def style(self) -> dict:
+        """This episode's operator style, drawn from the seed: cruise and push speeds (m/s),
+        push gain, pause after a push (s)."""
+        return {"cruise": self._cruise, "push_speed": self._push_speed, "gain": self._gain,
+                "pause": self._pause}
+
+    def learn(self, st: DemoState, box_before, box_after) -> None:
         """How far did each push site move along its push? Adjust that hand's offset."""
         for hand, (name, d_cmd) in st.push.items():
             c0, u = self.site_world(box_before, name)
@@ -386,7 +393,7 @@ class PushDemonstrator(TwoHandOperator):
                         st.pushes += 1
             elif t - st.seen_at < TAG_FRESH and t - st.t_step > 0.6:  # look, then decide
                 if st.push is not None:
-                    self._learn(st, st.push_box, st.box)
+                    self.learn(st, st.push_box, st.box)
                     st.push = None
                 dist = seen_distance(self._shape, st.box, self._target)
                 kind, pushes = self.choose(st.box)

@@ -149,7 +149,7 @@ def test_system_starts_still_and_ends_at_the_timeout():
 
 def test_episodes_differ_by_seed():
     a, b = _demo(seed=1), _demo(seed=2)
-    assert (a._cruise, a._push_speed, a._gain) != (b._cruise, b._push_speed, b._gain)
+    assert a.style != b.style and a.style == _demo(seed=1).style
     with pytest.raises(ValueError):
         _demo(shape="cylinder")
 
@@ -162,7 +162,7 @@ def test_a_push_that_hardly_moved_the_box_reaches_deeper_next_time():
     st = _state(box)
     st.push = {h: (n, d.push_distance(dist)) for h, (n, dist, _) in pushes.items()}
     r0 = st.r_eff["right_hand"]
-    d._learn(st, box, box + [0.0003, 0.0, 0.0])
+    d.learn(st, box, box + [0.0003, 0.0, 0.0])
     assert st.r_eff["right_hand"] < r0
     goal0 = d.plan(_state(box), HOME, kind, pushes)[1].way["right_hand"][0]
     st2 = _state(box)

@@ -33,24 +33,74 @@ def commands(state, dl=None, dr=None):
     return cmd
 
 
-def check_solution(core, s, tol=1.0):
-    """Equilibrium, torque limits, friction, CoP and normal-force bounds at state s."""
-    p = core.p
-    kin = core.kinematics(s.q)
-    res = core.equilibrium_residual(kin, s.effectors)
-    assert np.all(np.abs(res) < tol), f"floating-base equilibrium residual {res}"
-    tau = core.joint_torques(kin, s.effectors)
-    assert np.all(np.abs(tau) <= p.torque_scale * core.effort + 0.05 * core.effort), "torque limit"
+# SEIKO's documented limits (docs/seiko.md), checked against SeikoParams' defaults below
+TORQUE_SCALE, FRICTION, COP_X, COP_Y = 0.65, 0.6, 0.04, 0.03
+NORMAL_FORCE = {"plane": (100.0, 1000.0), "point": (10.0, 150.0)}  # N: feet, ball hand
+
+
+def test_the_documented_limits_are_the_defaults():
+    p = SeikoParams()
+    assert (p.torque_scale, p.friction, p.cop_x, p.cop_y) == (TORQUE_SCALE, FRICTION, COP_X, COP_Y)
+    assert (tuple(p.foot_force), tuple(p.hand_force)) == (NORMAL_FORCE["plane"], NORMAL_FORCE["point"])
+
+
+def joint_torques_and_limits(core, s):
+    """τ = −(g(q) + Σ Jᵢᵀ wᵢ) on the joints, computed here from Drake (gravity forces and
+    Jacobians on a fresh context of the robot plant), and 0.65 × the actuators' effort."""
+    from pydrake.multibody.tree import JacobianWrtVariable
+
+    from systems.robot_model import EFFECTORS
+
+    plant = core.plant
+    robot = plant.GetModelInstanceByName("talos")
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, s.q)
+    W = plant.world_frame()
+    gen = plant.CalcGravityGeneralizedForces(context)
+    for e, st in s.effectors.items():
+        if st.phase != FREE:
+            frame = plant.GetFrameByName(EFFECTORS[e][0], robot)
+            J = plant.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV, frame, np.zeros(3), W, W)
+            gen = gen + J.T @ st.wrench
+    joints = [plant.GetJointByName(j, robot) for j in JOINTS]
+    effort = {plant.get_joint_actuator(i).joint().name(): plant.get_joint_actuator(i).effort_limit()
+              for i in plant.GetJointActuatorIndices(robot)}
+    tau = -gen[[j.velocity_start() for j in joints]]
+    return tau, TORQUE_SCALE * np.array([effort[j] for j in JOINTS])
+
+
+def limit_ratios(core, s) -> dict:
+    """How close state s is to each limit (1 = on the bound), per limit and effector."""
+    tau, lim = joint_torques_and_limits(core, s)
+    out = {"torque": float(np.max(np.abs(tau) / lim))}
     for e, st in s.effectors.items():
         if st.phase == FREE:
             continue
         tl, fl = st.R_contact.T @ st.wrench[:3], st.R_contact.T @ st.wrench[3:]
-        fmin, fmax = core._force_range(e)
-        assert fl[2] >= (st.fmin if st.phase == ENABLED else 0.0) - tol and fl[2] <= fmax + tol, (e, fl)
-        assert abs(fl[0]) <= p.friction * fl[2] + 1e-2 and abs(fl[1]) <= p.friction * fl[2] + 1e-2, (e, fl)
+        out[f"{e}.friction"] = max(abs(fl[0]), abs(fl[1])) / (FRICTION * fl[2])
         if core.kind[e] == "plane":
-            assert abs(tl[0]) <= p.cop_y * fl[2] + 1e-2, (e, "CoP y", tl, fl)
-            assert abs(tl[1]) <= p.cop_x * fl[2] + 1e-2, (e, "CoP x", tl, fl)
+            out[f"{e}.cop_x"] = abs(tl[1]) / (COP_X * fl[2])
+            out[f"{e}.cop_y"] = abs(tl[0]) / (COP_Y * fl[2])
+    return out
+
+
+def check_solution(core, s, tol=1.0):
+    """Equilibrium, torque limits, friction, CoP and normal-force bounds at state s."""
+    kin = core.kinematics(s.q)
+    res = core.equilibrium_residual(kin, s.effectors)
+    assert np.all(np.abs(res) < tol), f"floating-base equilibrium residual {res}"
+    tau, lim = joint_torques_and_limits(core, s)
+    assert np.all(np.abs(tau) <= lim * 1.01 + 0.05), "torque limit"
+    for e, st in s.effectors.items():
+        if st.phase == FREE:
+            continue
+        tl, fl = st.R_contact.T @ st.wrench[:3], st.R_contact.T @ st.wrench[3:]
+        fmin, fmax = NORMAL_FORCE[core.kind[e]]
+        assert fl[2] >= (st.fmin if st.phase == ENABLED else 0.0) - tol and fl[2] <= fmax + tol, (e, fl)
+        assert abs(fl[0]) <= FRICTION * fl[2] + 1e-2 and abs(fl[1]) <= FRICTION * fl[2] + 1e-2, (e, fl)
+        if core.kind[e] == "plane":
+            assert abs(tl[0]) <= COP_Y * fl[2] + 1e-2, (e, "CoP y", tl, fl)
+            assert abs(tl[1]) <= COP_X * fl[2] + 1e-2, (e, "CoP x", tl, fl)
         else:
             assert np.allclose(st.wrench[:3], 0.0)
 
@@ -62,9 +112,38 @@ def test_initial_state_is_in_equilibrium(setup):
     assert fz == pytest.approx(core.mass * 9.81, rel=1e-6)
 
 
+@pytest.mark.parametrize("push, support, saturated", [
+    # forward and down with the hand support: the torque limits, the feet's CoP-x and the
+    # support's friction saturate
+    ([0.8, -0.1, -0.3], 1.0, ("torque", "left_foot.cop_x", "right_foot.cop_x", "right_hand.friction")),
+    # far to the left without support: the CoP-y bound of both feet
+    ([0.0, 0.8, -0.2], 0.0, ("torque", "left_foot.cop_y", "right_foot.cop_y")),
+])
+def test_every_limit_holds_and_is_reached_when_pushed(setup, push, support, saturated):
+    """The left hand pushed out of reach: every tick's solution keeps the equilibrium and the
+    documented limits, and the push does drive the named limits onto their bounds. (The
+    feet's friction is never reached: with no external horizontal load their tangential
+    forces are internal forces, which the wrench cost keeps near zero.)"""
+    core, s = make(setup, hand_force_target=60.0)
+    s = core.step(s, commands(s), {"right_hand": support})
+    cmd = commands(s, dl=push)
+    reached = {}
+    for k in range(600):
+        s = core.step(s, cmd, {"right_hand": support})
+        for name, r in limit_ratios(core, s).items():
+            reached[name] = max(reached.get(name, 0.0), r)
+        if k % 50 == 0:
+            check_solution(core, s)
+    check_solution(core, s)
+    assert s.qp_failures == 0
+    for name in saturated:
+        assert reached[name] > 0.98, (name, reached)
+    assert all(r < 1.02 for r in reached.values()), reached
+
+
 def test_solutions_satisfy_constraints_while_saturating(setup):
-    """Left hand pushed far forward and down, right hand in contact (planned): every tick's
-    solution keeps the equilibrium, torque, friction and CoP constraints."""
+    """Left hand pushed far forward and down, right hand in contact (planned): the hand
+    reaches further, and the QP's torque prediction matches the next state's torques."""
     core, s = make(setup, hand_force_target=60.0)
     s = core.step(s, commands(s), {"right_hand": 1.0})
     assert s.effectors["right_hand"].phase == ENABLED
@@ -72,14 +151,12 @@ def test_solutions_satisfy_constraints_while_saturating(setup):
     x0 = core.kinematics(s.q)["X"]["left_hand"][0][0]
     for k in range(600):
         s = core.step(s, cmd, {"right_hand": 1.0})
-        if k % 50 == 0:
-            check_solution(core, s)
     check_solution(core, s)
     assert s.qp_failures == 0
     assert core.kinematics(s.q)["X"]["left_hand"][0][0] > x0 + 0.2
     # the torque prediction of the QP matches the torques at the next state
     s2 = core.step(s, cmd, {"right_hand": 1.0})
-    tau_next = core.joint_torques(core.kinematics(s2.q), s2.effectors)
+    tau_next, _ = joint_torques_and_limits(core, s2)
     assert np.max(np.abs(tau_next - s2.tau)) < 1.0
 
 
