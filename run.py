@@ -60,6 +60,17 @@ def _rate(text: str) -> float:
     return _positive(text, "a finite number > 0")
 
 
+def _sampler(text: str) -> str:
+    """The syntax of a sampler (flow:N, ddpm:N, ddim:N, supervised); whether it fits the
+    checkpoint's method is checked when the checkpoint loads."""
+    kind, sep, n = text.strip().lower().partition(":")
+    ok = (kind == "supervised" and not sep) or (kind in ("flow", "ddpm", "ddim") and n.isdigit() and int(n) >= 1)
+    if not ok:
+        raise argparse.ArgumentTypeError(f"expected flow:N, ddpm:N, ddim:N (N an integer ≥ 1) "
+                                         f"or supervised, got {text!r}")
+    return text
+
+
 def _checked(check, what: str):
     """An argparse type from a common.io check: its UserError becomes argparse's message."""
     def parse(text: str) -> str:
@@ -196,7 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
                    metavar="FILE", help="write a self-contained Meshcat replay to FILE")
     s.add_argument("--policy", type=_existing_dir("--policy"), default=None, metavar="CKPT",
                    help="policy checkpoint (auto/shared)")
-    s.add_argument("--sampler", default=None, help="flow:N, ddpm:N, ddim:N or supervised")
+    s.add_argument("--sampler", type=_sampler, default=None, help="flow:N, ddpm:N, ddim:N or supervised")
     s.set_defaults(func=_cmd_sim)
 
     b = sub.add_parser("bench", help="measure speed and quality figures")

@@ -209,6 +209,9 @@ CASES = [
     ("stand-with-sampler", None, None,
      ["sim", "--task", "reach", "--mode", "stand", "--sampler", "flow:5", "--no-meshcat"],
      ["--sampler", "--mode stand"]),
+    ("bad-sampler-syntax", None, None,
+     ["sim", "--task", "reach", "--mode", "auto", "--sampler", "flow:x", "--no-meshcat"],
+     ["--sampler", "flow:N", "'flow:x'"]),
 ]
 
 
