@@ -25,7 +25,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 
 from common import timing
-from diagrams import metrics
+from common import metrics
 from diagrams.scenario import SeikoWeights, load_scenario
 from diagrams.station import station_plant
 from diagrams.whole_body import build_whole_body

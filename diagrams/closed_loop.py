@@ -3,7 +3,7 @@
 teleop: a person drives the hands from the Meshcat page (keyboard or gamepad), paced at
         real time; auto: the policy drives everything; shared: the person drives the left
         hand, the policy the right hand and its contact.
-The figures come from the recorded signals (diagrams/metrics.py), as for any other run.
+The figures come from the recorded signals (common/metrics.py), as for any other run.
 """
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 
 from common.errors import UserError
-from diagrams import metrics
+from common import metrics
 from diagrams.commanders import policy_commander, shared_commander, velocity_commander
 from diagrams.loop import build_loop
 from diagrams.simulate import simulate_for

@@ -24,7 +24,7 @@ from tqdm import tqdm
 
 from common.errors import UserError
 from common.io import check_output_dir
-from diagrams import metrics
+from common import metrics
 from diagrams.camera import tag_ids
 from diagrams.scenario import load_scenario
 

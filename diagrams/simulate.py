@@ -13,7 +13,7 @@ from tqdm import tqdm
 
 from common.errors import UserError
 from common.io import check_output_file
-from diagrams import metrics
+from common import metrics
 from diagrams.scenario import load_scenario
 from diagrams.station import MakeControllerPlant, MakeStation, station_plant
 from systems.robot_model import EFFECTORS, JOINTS, STIFFNESS

@@ -34,7 +34,7 @@ import dataclasses as dc
 
 import numpy as np
 
-from diagrams import metrics
+from common import metrics
 from systems.robot_model import BALL_RADIUS
 from systems.two_hand_operator import TwoHandOperator
 

@@ -6,7 +6,7 @@ import pytest
 from pydrake.systems.analysis import Simulator
 from shapely.geometry import LineString
 
-from diagrams import metrics
+from common import metrics
 from diagrams.collect import DEMONSTRATED_TASKS, demonstrator_source, welded_pose
 from diagrams.scenario import load_scenario
 from systems.demonstrator_tbox import (BALL_RADIUS, SITES, SUPPORT_Z, TAG_IN_BOX, X_FAR, DemoState,

@@ -2,7 +2,7 @@
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
-from diagrams import metrics
+from common import metrics
 from diagrams.commanders import policy_commander
 from diagrams.loop import build_loop
 from diagrams.scenario import load_scenario

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from diagrams import metrics
+from common import metrics
 from diagrams.scenario import TASKS, load_scenario
 from diagrams.simulate import run_sim
 from diagrams.station import MakeStation, SampleScene, station_plant
