@@ -1,17 +1,20 @@
 """The head RGB-D camera, the AprilTags in the scenes, and the tag detector's wiring.
 
-Builder functions in the style of Drake's ApplyXConfig (DESIGN §2, §6):
+Builder functions in the style of Drake's ApplyXConfig (docs/camera.md):
   ApplyTags(scenario, plant)                 a textured tag quad on each scenario tag frame
                                              (before plant.Finalize())
   ApplyHeadCamera(scenario, builder, plant, scene_graph)
-                                             RenderEngineVtk + RgbdSensor per scenario camera
-                                             (a default "head_camera" when none is declared)
+                                             the head camera (a RoiRgbdCamera on RenderEngineVtk,
+                                             a default "head_camera" when none is declared);
+                                             Drake's RgbdSensor for any other scenario camera
   AddTagDetector(builder, station, scenario) the TagDetector wired to the station's camera
-                                             images and estimated robot state
+                                             images, estimated robot state and (simulation)
+                                             the camera's region of interest
 
 The station exports `head_camera.rgb_image` (Rgba8U) and `head_camera.depth_image` (Depth32F,
-metres), the names a hardware station exports too. RgbdSensor is pull-based: nothing is
-rendered unless something evaluates those ports (the detector, at the camera rate).
+metres), the names a hardware station exports too. The camera is pull-based: nothing is
+rendered unless something evaluates those ports (the detector, at the camera rate), and then
+only the box on `head_camera.region_of_interest` (simulation only).
 """
 from __future__ import annotations
 
