@@ -11,7 +11,8 @@ conditions of a convex QP hold). Otherwise the most violated constraint enters t
 the constraint with the most wrong-signed multiplier leaves it, and the solve repeats, up to
 `max_iterations`. Past that, or when the equality-constrained problem is singular (a
 degenerate active set, e.g. a contact whose every friction row is active at zero force),
-OSQP solves the QP from scratch and its solution's active set seeds the next tick.
+OSQP (or Clarabel: SeikoParams.solver) solves the QP from scratch and its solution's active set
+seeds the next tick.
 
 The QP: min ½ yᵀHy + gᵀy  s.t.  lb ≤ A y ≤ ub (rows with lb = ub are equalities),
 lo ≤ y ≤ hi. The active set is returned with the solution, to be kept in the caller's state.
@@ -22,8 +23,8 @@ import dataclasses as dc
 import typing
 
 import numpy as np
-from pydrake.solvers import (ChooseBestSolver, MakeSolver, MathematicalProgram, OsqpSolver,
-                             SolutionResult, SolverOptions)
+from pydrake.solvers import (ChooseBestSolver, ClarabelSolver, MakeSolver, MathematicalProgram,
+                             OsqpSolver, SolutionResult, SolverOptions)
 
 ActiveSet = typing.Tuple[typing.Tuple[typing.Tuple[int, int], ...], typing.Tuple[typing.Tuple[int, int], ...]]
 EMPTY: ActiveSet = ((), ())
@@ -33,18 +34,35 @@ EMPTY: ActiveSet = ((), ())
 class QpSolution:
     y: typing.Optional[np.ndarray]  # None: no solution (the caller holds)
     active_set: ActiveSet  # ((row, side), ...), ((variable, side), ...); side -1 lower, +1 upper
-    method: str  # "active_set" (exact), "osqp" or "failed"
+    method: str  # "active_set" (exact), the fallback's name ("osqp", "clarabel") or "failed"
     iterations: int = 0
     failure: object = None
 
 
-class SeikoQpSolver:
-    """One solver per problem shape (number of variables); see the module docstring."""
+def make_qp_solver(name: str = "osqp", *, osqp_eps: float = 1e-4, osqp_max_iter: int = 1000):
+    """(solver, options) for SEIKO's general QPs: "osqp" (with polishing; bounded iterations
+    keep a tick's time bounded) or "clarabel" (SeikoParams.solver)."""
+    options = SolverOptions()
+    if name == "clarabel":
+        return ClarabelSolver(), options
+    if name != "osqp":
+        raise ValueError(f"SeikoParams.solver must be 'osqp' or 'clarabel', got {name!r}")
+    solver = OsqpSolver()
+    for k, v in (("eps_abs", osqp_eps), ("eps_rel", osqp_eps), ("max_iter", osqp_max_iter),
+                 ("polishing", 1), ("verbose", 0)):
+        options.SetOption(solver.solver_id(), k, v)
+    return solver, options
 
-    def __init__(self, n: int, *, osqp_eps: float = 1e-4, osqp_max_iter: int = 1000,
+
+class SeikoQpSolver:
+    """One solver per problem shape (number of variables); see the module docstring.
+    `fallback` names the solver behind the active set (make_qp_solver)."""
+
+    def __init__(self, n: int, *, fallback: str = "osqp", osqp_eps: float = 1e-4, osqp_max_iter: int = 1000,
                  osqp_accept_primal_res: float = 1e-3, max_iterations: int = 6,
                  primal_tol: float = 1e-8, dual_tol: float = 1e-9, active_tol: float = 1e-6):
         self.n = n
+        self.fallback = fallback
         self.max_iterations = max_iterations
         self.primal_tol, self.dual_tol, self.active_tol = primal_tol, dual_tol, active_tol
         self.accept_primal_res = osqp_accept_primal_res
@@ -54,14 +72,9 @@ class SeikoQpSolver:
         self._ecost = self._eqp.AddQuadraticCost(np.eye(n), np.zeros(n), self._ey, is_convex=True)
         self._econ = self._eqp.AddLinearEqualityConstraint(np.eye(1, n), np.zeros(1), self._ey)
         self._eqp_solver = MakeSolver(ChooseBestSolver(self._eqp))  # Drake's EqConstrainedQP
-        # the full QP for OSQP, built on first use and then updated in place
+        # the full QP for the fallback solver, built on first use and then updated in place
         self._qp = None
-        self._osqp = OsqpSolver()
-        self._options = SolverOptions()
-        sid = self._osqp.solver_id()
-        for k, v in (("eps_abs", osqp_eps), ("eps_rel", osqp_eps), ("max_iter", osqp_max_iter),
-                     ("polishing", 1), ("verbose", 0)):
-            self._options.SetOption(sid, k, v)
+        self._solver, self._options = make_qp_solver(fallback, osqp_eps=osqp_eps, osqp_max_iter=osqp_max_iter)
         self._eye = np.eye(n)
 
     # ------------------------------------------------------------------ active set
@@ -101,13 +114,13 @@ class SeikoQpSolver:
         bounds = [(j, s) for j, s in start[1] if j < self.n]
         self._ecost.evaluator().UpdateCoefficients(H, g, 0.0, is_convex=True)
         self._H, self._g = H, g
+        tol_r = self.primal_tol * (1.0 + np.abs(np.where(np.isfinite(lb), lb, 0.0)))
         for it in range(1, self.max_iterations + 1):
             y, lam = self._solve_working_set(A_eq, b_eq, A, lb, ub, lo, hi, rows, bounds)
             if y is None:
                 return None, it
             # primal: the most violated constraint outside the working set
             Ay = A @ y
-            tol_r = self.primal_tol * (1.0 + np.abs(np.where(np.isfinite(lb), lb, 0.0)))
             v_lo = lb - Ay - tol_r
             v_hi = Ay - ub - tol_r
             v_lo[eq] = v_hi[eq] = -np.inf
@@ -138,8 +151,8 @@ class SeikoQpSolver:
             return y, it, (tuple(sorted(rows)), tuple(sorted(bounds)))
         return None, self.max_iterations
 
-    # ------------------------------------------------------------------ OSQP
-    def _solve_osqp(self, H, g, A, lb, ub, lo, hi, guess):
+    # ------------------------------------------------------------------ fallback
+    def _solve_fallback(self, H, g, A, lb, ub, lo, hi, guess):
         if self._qp is None or self._qp[4] != A.shape:
             prog = MathematicalProgram()
             y = prog.NewContinuousVariables(self.n, "y")
@@ -153,12 +166,12 @@ class SeikoQpSolver:
             lin.evaluator().UpdateCoefficients(A, lb, ub)
             box.evaluator().set_bounds(lo, hi)
         prog, y = self._qp[0], self._qp[1]
-        result = self._osqp.Solve(prog, guess, self._options)
+        result = self._solver.Solve(prog, guess, self._options)
         if not result.is_success():
             # out of iterations at a nearly feasible point: take the iterate (the residual is
             # corrected on the next tick); anything else is a failure
             failure = result.get_solution_result()
-            if not (failure == SolutionResult.kIterationLimit and
+            if not (self.fallback == "osqp" and failure == SolutionResult.kIterationLimit and
                     result.get_solver_details().primal_res < self.accept_primal_res):
                 return None, failure
         sol = result.GetSolution(y)
@@ -186,10 +199,10 @@ class SeikoQpSolver:
                 y, it, working = out
                 return QpSolution(y, working, "active_set", it)
             iterations = out[1]
-            y, failure = self._solve_osqp(H, g, A, lb, ub, lo, hi, guess)
+            y, failure = self._solve_fallback(H, g, A, lb, ub, lo, hi, guess)
         except RuntimeError as err:  # a malformed problem (e.g. crossed bounds) is a failure
             return QpSolution(None, EMPTY, "failed", 0, str(err).splitlines()[0])
         if y is None:
             return QpSolution(None, EMPTY, "failed", iterations, failure)
         # the next tick starts from OSQP's active set (and refines it exactly)
-        return QpSolution(y, self._active_of(y, A, lb, ub, lo, hi), "osqp", iterations)
+        return QpSolution(y, self._active_of(y, A, lb, ub, lo, hi), self.fallback, iterations)

@@ -25,15 +25,16 @@ import time
 import typing
 
 import numpy as np
-from pydrake.common.value import AbstractValue, Value
+from pydrake.common.value import AbstractValue
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
-from pydrake.solvers import ClarabelSolver, MathematicalProgram, OsqpSolver, SolutionResult, SolverOptions
-from pydrake.systems.framework import LeafSystem, ValueProducer
+from pydrake.solvers import MathematicalProgram
+from pydrake.systems.framework import LeafSystem
 
 from common import timing
 from systems.robot_model import CONTACT_EFFECTORS, EFFECTORS, HALF_SITTING, HAND_EFFECTORS, JOINTS
-from systems.seiko_qp import EMPTY, SeikoQpSolver
+from systems.plant_scratch import DeclarePlantScratchCache
+from systems.seiko_qp import EMPTY, SeikoQpSolver, make_qp_solver
 from systems.seiko_math import (R_to_quat_wxyz, clamp_norm, cross, exp_so3, log_so3, pose_error,
                                 quat_wxyz_to_R, skew)
 
@@ -107,7 +108,7 @@ class SeikoParams:
     # --- solver ---
     fd_columns_per_tick: int = 3  # columns of d tau/dq refreshed per tick (25 in all)
     wrench_scale: float = 40.0  # N: unit of the wrench-rate variables in the solver
-    solver: str = "osqp"  # "osqp" or "clarabel"
+    solver: str = "osqp"  # "osqp" or "clarabel": behind the active set, and the initial wrenches
     osqp_eps: float = 1e-4  # with polishing; bounded iterations keep the tick time bounded
     osqp_max_iter: int = 1000
     osqp_accept_primal_res: float = 1e-3  # an iteration-limited iterate below this is used
@@ -271,21 +272,9 @@ class SeikoRetargetingQP:
         self._vel_step = p.velocity_scale * self.v_max * p.dt
         self._q_lo_m = self.q_lo + p.joint_limit_margin
         self._q_hi_m = self.q_hi - p.joint_limit_margin
-        self.options = SolverOptions()
-        if self.p.solver == "clarabel":
-            self.solver = ClarabelSolver()
-        elif self.p.solver == "osqp":
-            self.solver = OsqpSolver()
-            sid = self.solver.solver_id()
-            self.options.SetOption(sid, "eps_abs", self.p.osqp_eps)
-            self.options.SetOption(sid, "eps_rel", self.p.osqp_eps)
-            self.options.SetOption(sid, "max_iter", self.p.osqp_max_iter)
-            self.options.SetOption(sid, "polishing", 1)
-            self.options.SetOption(sid, "verbose", 0)
-        else:
-            raise ValueError(f"SeikoParams.solver must be 'osqp' or 'clarabel', got {self.p.solver!r}")
+        # the one-off QP of the initial wrenches; each tick's QP has its SeikoQpSolver
+        self.solver, self.options = make_qp_solver(p.solver, osqp_eps=p.osqp_eps, osqp_max_iter=p.osqp_max_iter)
         self._W = plant.world_frame()
-        self._kin = None
         self.ctx_fd = plant.CreateDefaultContext()
         # columns of d tau / dv that matter: base rotation (gravity direction) and joints;
         # a base translation changes no joint torque
@@ -791,7 +780,7 @@ class SeikoRetargetingQP:
         if solver is None:
             p = self.p
             solver = self._solvers[key] = SeikoQpSolver(
-                n, osqp_eps=p.osqp_eps, osqp_max_iter=p.osqp_max_iter,
+                n, fallback=p.solver, osqp_eps=p.osqp_eps, osqp_max_iter=p.osqp_max_iter,
                 osqp_accept_primal_res=p.osqp_accept_primal_res)
         warm = s.qp_warm_start.get(key)
         sol = solver.solve(H * np.outer(D, D), g * D, A * D, lb, ub, lo / D, hi / D,
@@ -808,18 +797,6 @@ class SeikoRetargetingQP:
 # ====================================================================== the LeafSystem
 STATUS_FIELDS = ("ticks", "qp_failures", "rejected_commands", "last_qp_ok", "last_command_rejected",
                  "command_clamped", "solve_ms", "right_hand_phase")
-
-
-class _Poses:
-    """Cache value: the effector poses and the scratch plant context they were computed in."""
-
-    def __init__(self, plant: MultibodyPlant):
-        self.plant = plant
-        self.plant_context = plant.CreateDefaultContext()
-        self.poses = {}
-
-    def __deepcopy__(self, memo):  # a cache value is cloned per context: its own scratch
-        return _Poses(self.plant)
 
 
 class SeikoRetargeting(LeafSystem):
@@ -868,9 +845,7 @@ class SeikoRetargeting(LeafSystem):
         st = {self.abstract_state_ticket(self._s)}
         # the effectors' retargeted poses, once per state (a cache entry with its own
         # scratch plant context)
-        self._poses_cache = self.DeclareCacheEntry(
-            "effector poses", ValueProducer(allocate=lambda: Value[object](_Poses(plant)), calc=self._calc_poses),
-            prerequisites_of_calc=st)
+        self._poses_cache = DeclarePlantScratchCache(self, "effector poses", plant, self._calc_poses, st)
         effs = list(EFFECTORS)
         for k, e in enumerate(effs):
             self.DeclareVectorOutputPort(f"{e}.contact_state", 1,
@@ -906,14 +881,15 @@ class SeikoRetargeting(LeafSystem):
         return self._state(context)
 
     def _poses(self, context) -> dict:
-        return self._poses_cache.Eval(context).poses
+        return self._poses_cache.Eval(context).value
 
-    def _calc_poses(self, context, value):
-        cache = value.get_mutable_value()
-        self.core.plant.SetPositions(cache.plant_context, self._state(context).q)
+    def _calc_poses(self, context, scratch):
+        self.core.plant.SetPositions(scratch.plant_context, self._state(context).q)
+        poses = {}
         for e, f in self.core.frames.items():
-            X = f.CalcPoseInWorld(cache.plant_context)
-            cache.poses[e] = np.concatenate([X.translation(), R_to_quat_wxyz(X.rotation().matrix())])
+            X = f.CalcPoseInWorld(scratch.plant_context)
+            poses[e] = np.concatenate([X.translation(), R_to_quat_wxyz(X.rotation().matrix())])
+        scratch.value = poses
 
     def _calc_status(self, context, out):
         s = self._state(context)

@@ -51,6 +51,7 @@ from pydrake.systems.sensors import CameraInfo, ImageDepth32F, ImageRgba8U
 
 from common import timing
 from systems.apriltag import QUAD_HALF, aruco_dictionary, check_tag_id, tag_corners_in_tag_frame
+from systems.plant_scratch import DeclarePlantScratchCache
 from systems.roi_rgbd_camera import full_frame, renderable_roi
 
 MAX_TAU = 20.0  # s, the clamp of τ_tag (paper Table I)
@@ -274,18 +275,6 @@ def vector_to_pose(v) -> RigidTransform:
     return RigidTransform(Quaternion(q), v[:3])
 
 
-class _CameraKinematics:
-    """Cache value: the camera pose and the scratch plant context it was computed in."""
-
-    def __init__(self, plant: MultibodyPlant):
-        self.plant = plant
-        self.plant_context = plant.CreateDefaultContext()
-        self.X_WC = RigidTransform()
-
-    def __deepcopy__(self, memo):  # a cache value is cloned per context: its own scratch
-        return _CameraKinematics(self.plant)
-
-
 class TagDetector(LeafSystem):
     """Detects the configured AprilTags at the camera rate; see the module docstring.
 
@@ -344,14 +333,17 @@ class TagDetector(LeafSystem):
                 f"tag_{tag_id}.tau", 1, lambda c, o, k=k: self._calc_tau(c, o, k),
                 prerequisites_of_calc={self.xd_ticket(), self.time_ticket()})
 
-        self._X_WC_cache = self.DeclareCacheEntry(
-            "X_WC", ValueProducer(allocate=lambda: Value[object](_CameraKinematics(plant)),
-                                  calc=self._calc_X_WC),
-            prerequisites_of_calc={self._state_port.ticket()})
+        self._X_WC_cache = DeclarePlantScratchCache(self, "X_WC", plant, self._calc_X_WC,
+                                                    {self._state_port.ticket()})
+        # the next frame's plan, once per (state, time, robot state): the camera reads it on
+        # the region_of_interest port, the update to decide what to read
+        self._plan_cache = self.DeclareCacheEntry(
+            "frame plan", ValueProducer(allocate=lambda: Value[object](("idle", None)),
+                                        calc=lambda c, v: v.set_value(self._plan_frame(c))),
+            prerequisites_of_calc={self.xd_ticket(), self.time_ticket(), self._state_port.ticket()})
         self.DeclareVectorOutputPort(
             "region_of_interest", 4, lambda c, o: o.SetFromVector(self._roi_vector(c)),
-            prerequisites_of_calc={self.xd_ticket(), self.time_ticket(),
-                                   self._state_port.ticket()})
+            prerequisites_of_calc={self._plan_cache.ticket()})
 
     @property
     def tag_ids(self) -> typing.List[int]:
@@ -360,6 +352,9 @@ class TagDetector(LeafSystem):
     def plan_frame(self, context):
         """What the next frame reads: ("search", whole frame), ("track", box) or ("idle",
         None) when no tag has been seen yet and no search is due."""
+        return self._plan_cache.Eval(context)
+
+    def _plan_frame(self, context):
         x = context.get_discrete_state(self._state_index).value()
         t = context.get_time()
         seen = [x[k * _STATE_PER_TAG + POSE_SIZE + 1] > 0.5 for k in range(len(self._ids))]
@@ -390,21 +385,15 @@ class TagDetector(LeafSystem):
         mode, roi = self.plan_frame(context)
         return np.zeros(4) if mode != "track" else np.asarray(roi, float)
 
-    def camera_pose_in_world(self, robot_state) -> RigidTransform:
-        """X_WC from the robot's estimated [q, v] (robot-only kinematics)."""
-        plant_context = self._plant.CreateDefaultContext()  # ~0.2 ms; no shared scratch
-        self._plant.SetPositions(plant_context, np.asarray(robot_state)[:self._plant.num_positions()])
-        return self._frame.CalcPoseInWorld(plant_context) @ self._X_FC
-
-    def _calc_X_WC(self, context, value):
-        k = value.get_mutable_value()
-        self._plant.SetPositions(k.plant_context, self._state_port.Eval(context)[:self._plant.num_positions()])
-        k.X_WC = self._frame.CalcPoseInWorld(k.plant_context) @ self._X_FC
+    def _calc_X_WC(self, context, scratch):
+        self._plant.SetPositions(scratch.plant_context,
+                                 self._state_port.Eval(context)[:self._plant.num_positions()])
+        scratch.value = self._frame.CalcPoseInWorld(scratch.plant_context) @ self._X_FC
 
     def _camera_pose(self, context) -> RigidTransform:
-        """X_WC of this context's robot_state, computed once per state (a cache entry, which
-        also holds the kinematics' scratch plant context)."""
-        return self._X_WC_cache.Eval(context).X_WC
+        """X_WC from this context's estimated robot state (robot-only kinematics), computed
+        once per state."""
+        return self._X_WC_cache.Eval(context).value
 
     def _image(self, context, port, name: str, kind):
         """The image on `port` (pulling it renders it), checked against the camera's size."""
