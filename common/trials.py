@@ -1,0 +1,197 @@
+"""Evaluation trials as records: one JSON line per trial, summaries and the paper's plots.
+
+Pure Python (numpy, matplotlib): the evaluation runner (diagrams/evaluate.py) writes the
+records, anything can read them. A trial log is append-only: each record is one line written
+with a single write and fsynced, so a run stopped at any moment loses at most the trial it
+was running, and a rerun skips the trials already recorded (docs/evaluation.md).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from common.errors import UserError
+
+TRIALS_FILE = "trials.jsonl"
+SUMMARY_FILE = "summary.json"
+
+
+class TrialLog:
+    """The append-only JSONL file of one evaluation's trials, keyed by seed."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+
+    def records(self) -> list[dict]:
+        """Every complete record. A last line cut short by a crash is ignored (its trial
+        reruns); a malformed line elsewhere is an error naming the file and the line."""
+        if not self.path.is_file():
+            return []
+        lines = self.path.read_text().splitlines()
+        out = []
+        for k, line in enumerate(lines):
+            if not line.strip():
+                continue
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:
+                if k == len(lines) - 1:
+                    break  # the trial being written when the run stopped
+                raise UserError(f"{self.path}: line {k + 1} is not a JSON trial record") from None
+            if not isinstance(rec, dict) or "seed" not in rec:
+                raise UserError(f"{self.path}: line {k + 1}: expected a trial record with a 'seed'")
+            out.append(rec)
+        return out
+
+    def done_seeds(self) -> set[int]:
+        return {int(r["seed"]) for r in self.records()}
+
+    def append(self, record: dict) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._drop_partial_tail()
+        line = (json.dumps(record, allow_nan=False) + "\n").encode()
+        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        try:
+            os.write(fd, line)
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+    def _drop_partial_tail(self) -> None:
+        """A crash mid-write leaves a last line without its newline: cut it before appending,
+        so the next record starts on a line of its own (complete records are never touched)."""
+        if not self.path.is_file() or self.path.stat().st_size == 0:
+            return
+        data = self.path.read_bytes()
+        if data.endswith(b"\n"):
+            return
+        with open(self.path, "r+b") as f:
+            f.truncate(data.rfind(b"\n") + 1)
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % Wilson score interval of a success rate (sound at 0 and n successes)."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def _quartiles(values) -> tuple[float | None, float | None, float | None]:
+    v = np.asarray([x for x in values if x is not None], float)
+    if v.size == 0:
+        return None, None, None
+    q1, med, q3 = np.percentile(v, [25, 50, 75])
+    return float(med), float(q1), float(q3)
+
+
+def summarize(task: str, records: list[dict]) -> dict:
+    """The figures of one evaluation (one task, sampler and distribution) over its trials.
+
+    A trial that raised counts as a failure and is listed in `errors`."""
+    ok = [r for r in records if r.get("error") is None]
+    n = len(records)
+    wins = sum(bool(r.get("success")) for r in records)
+    lo, hi = wilson_interval(wins, n)
+    ms = [r["inference_ms_median"] for r in ok if r.get("inference_ms_median") is not None]
+    out = {"trials": n, "success_rate": round(wins / n, 4) if n else None,
+           "success_ci95": [round(lo, 4), round(hi, 4)], "errors": n - len(ok),
+           "fell": sum(bool(r.get("fell")) for r in ok),
+           "inference_ms_median": round(float(np.median(ms)), 2) if ms else None,
+           "wall_s": round(sum(float(r.get("wall_s", 0.0)) for r in records), 1)}
+    if task == "reach":
+        made = [100.0 * r["placement_error_m"] for r in ok if r.get("contact_enabled")]
+        med, q1, q3 = _quartiles(made)
+        out |= {"contact_made": len(made),
+                "placement_error_cm_median": _round(med), "placement_error_cm_q1": _round(q1),
+                "placement_error_cm_q3": _round(q3)}
+    elif task in ("tbox", "ubox"):
+        med, q1, q3 = _quartiles(r.get("overlap_distance_best") for r in ok)
+        out |= {"overlap_distance_median": _round(med), "overlap_distance_q1": _round(q1),
+                "overlap_distance_q3": _round(q3)}
+    return out
+
+
+def _round(x, nd=4):
+    return None if x is None else round(float(x), nd)
+
+
+def success_by_time(records: list[dict], horizon: float, step: float = 1.0):
+    """(t, fraction of trials that have succeeded by t): the T-box figure's upper plot."""
+    t = np.arange(0.0, horizon + 1e-9, step)
+    times = np.array([r["success_time_s"] if r.get("success_time_s") is not None else np.inf
+                      for r in records], float)
+    frac = (times[None, :] <= t[:, None]).mean(axis=1) if len(records) else np.zeros_like(t)
+    return t, frac
+
+
+def best_distance_over_time(records: list[dict], horizon: float, step: float = 1.0):
+    """(t, median, q1, q3) of each trial's best overlap distance so far, a trial that ended
+    early keeping its last value: the T-box figure's lower plot."""
+    t = np.arange(0.0, horizon + 1e-9, step)
+    rows = []
+    for r in records:
+        trace = r.get("overlap_best_trace")  # 1 Hz samples from t = 0
+        if trace:
+            trace = np.asarray(trace, float)
+            idx = np.minimum((t / step).astype(int), len(trace) - 1)
+            rows.append(trace[idx])
+    if not rows:
+        nan = np.full_like(t, np.nan)
+        return t, nan, nan, nan
+    q1, med, q3 = np.percentile(np.stack(rows), [25, 50, 75], axis=0)
+    return t, med, q1, q3
+
+
+def plot_reach(evals: dict[str, list[dict]], path: str | Path) -> None:
+    """Placement error over the trials that made contact, one box per evaluation, with the
+    8 cm success threshold (the paper's reach figure)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = list(evals)
+    data = [[100.0 * r["placement_error_m"] for r in evals[k]
+             if r.get("error") is None and r.get("contact_enabled")] or [np.nan] for k in labels]
+    fig, ax = plt.subplots(figsize=(1.4 * len(labels) + 2, 3.6))
+    ax.boxplot(data, showfliers=True)
+    ax.set_xticks(range(1, len(labels) + 1), labels, rotation=20)
+    ax.axhline(8.0, color="tab:red", ls="--", lw=1, label="success threshold (8 cm)")
+    ax.set_ylabel("placement error (cm)")
+    ax.legend(loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_push(evals: dict[str, list[dict]], path: str | Path, *, horizon: float = 300.0) -> None:
+    """Fraction of trials succeeded by time t, and the best overlap distance so far (median
+    and quartiles), one line per evaluation (the paper's T-box figure)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(6.5, 6), sharex=True)
+    for label, recs in evals.items():
+        t, frac = success_by_time(recs, horizon)
+        top.plot(t, frac, label=label)
+        t, med, q1, q3 = best_distance_over_time(recs, horizon)
+        line, = bottom.plot(t, med, label=label)
+        bottom.fill_between(t, q1, q3, color=line.get_color(), alpha=0.2)
+    top.set_ylabel("success rate by t")
+    top.set_ylim(0, 1.02)
+    top.legend(loc="upper left")
+    bottom.axhline(0.3, color="tab:red", ls="--", lw=1)
+    bottom.set_ylabel("best overlap distance")
+    bottom.set_xlabel("time (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

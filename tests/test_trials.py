@@ -1,0 +1,88 @@
+"""Trial records: append-only, crash-tolerant, resumable; summaries and plots (common/trials.py)."""
+import json
+
+import numpy as np
+import pytest
+
+from common.errors import UserError
+from common.trials import (TrialLog, best_distance_over_time, plot_push, plot_reach, success_by_time,
+                           summarize, wilson_interval)
+
+
+def _reach(seed, contact, err_m, success=None, **kw):
+    return {"seed": seed, "error": None, "contact_enabled": contact, "placement_error_m": err_m,
+            "success": contact and err_m < 0.08 if success is None else success, "fell": False,
+            "inference_ms_median": 10.0 + seed, "wall_s": 2.0, **kw}
+
+
+def test_log_appends_and_skips_recorded_seeds(tmp_path):
+    log = TrialLog(tmp_path / "e" / "trials.jsonl")
+    assert log.records() == [] and log.done_seeds() == set()
+    for s in (3, 5):
+        log.append(_reach(s, True, 0.02))
+    assert log.done_seeds() == {3, 5}
+    assert [r["seed"] for r in TrialLog(log.path).records()] == [3, 5]
+
+
+def test_a_line_cut_short_by_a_crash_is_dropped_and_never_the_records_before(tmp_path):
+    log = TrialLog(tmp_path / "trials.jsonl")
+    log.append(_reach(1, True, 0.02))
+    with open(log.path, "a") as f:
+        f.write('{"seed": 2, "succ')  # the process died mid-write
+    assert log.done_seeds() == {1}  # seed 2 will rerun
+    log.append(_reach(2, False, 0.3))
+    assert [r["seed"] for r in log.records()] == [1, 2]
+    assert all(json.loads(line) for line in log.path.read_text().splitlines())
+
+
+def test_a_corrupt_line_inside_the_log_is_an_error_naming_it(tmp_path):
+    p = tmp_path / "trials.jsonl"
+    p.write_text('{"seed": 1}\nnot json\n{"seed": 3}\n')
+    with pytest.raises(UserError, match=r"trials.jsonl: line 2"):
+        TrialLog(p).records()
+
+
+def test_wilson_interval_brackets_the_rate_even_at_the_ends():
+    lo, hi = wilson_interval(0, 30)
+    assert lo == 0.0 and 0.08 < hi < 0.13
+    lo, hi = wilson_interval(30, 30)
+    assert hi == 1.0 and 0.87 < lo < 0.92
+    lo, hi = wilson_interval(15, 30)
+    assert lo < 0.5 < hi
+
+
+def test_reach_summary_counts_errors_as_failures_and_errors_over_contact_trials():
+    recs = [_reach(0, True, 0.01), _reach(1, True, 0.03), _reach(2, True, 0.05), _reach(3, True, 0.12),
+            _reach(4, False, 0.40), {"seed": 5, "error": "RuntimeError: boom", "success": False, "wall_s": 1.0}]
+    s = summarize("reach", recs)
+    assert s["trials"] == 6 and s["errors"] == 1 and s["contact_made"] == 4
+    assert s["success_rate"] == pytest.approx(3 / 6, abs=1e-4)
+    # placement error only over the 4 trials that made contact: 1, 3, 5, 12 cm
+    assert s["placement_error_cm_median"] == pytest.approx(4.0)
+    assert s["placement_error_cm_q1"] == pytest.approx(2.5)
+    assert s["placement_error_cm_q3"] == pytest.approx(6.75)
+    assert s["inference_ms_median"] == pytest.approx(12.0)
+
+
+def test_push_curves_from_hand_made_traces():
+    recs = [{"seed": 0, "error": None, "success": True, "success_time_s": 2.0,
+             "overlap_distance_best": 0.2, "overlap_best_trace": [0.9, 0.5, 0.2]},
+            {"seed": 1, "error": None, "success": False, "success_time_s": None,
+             "overlap_distance_best": 0.6, "overlap_best_trace": [0.9, 0.8, 0.7, 0.6, 0.6]}]
+    t, frac = success_by_time(recs, horizon=4.0)
+    assert list(frac) == [0.0, 0.0, 0.5, 0.5, 0.5]
+    t, med, q1, q3 = best_distance_over_time(recs, horizon=4.0)
+    # the first trial ended at 2 s and keeps its last value (0.2)
+    np.testing.assert_allclose(med, [0.9, 0.65, 0.45, 0.4, 0.4])
+    assert np.all(q1 <= med) and np.all(med <= q3)
+    s = summarize("tbox", recs)
+    assert s["success_rate"] == 0.5 and s["overlap_distance_median"] == pytest.approx(0.4)
+
+
+def test_plots_are_written(tmp_path):
+    plot_reach({"flow:20/in": [_reach(0, True, 0.02), _reach(1, True, 0.04)],
+                "supervised/in": [_reach(0, False, 0.3)]}, tmp_path / "reach.png")
+    plot_push({"flow:20": [{"seed": 0, "success_time_s": 1.0, "overlap_best_trace": [0.5, 0.2]}]},
+              tmp_path / "tbox.png", horizon=3.0)
+    for name in ("reach.png", "tbox.png"):
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
