@@ -129,3 +129,28 @@ def drawer_outcome(frames: dict) -> dict:
     in_order = t_up is not None and (t_low is None or t_up <= t_low)
     return {"success": bool(closed_up and closed_low and in_order), "upper_open_m": float(up[-1]),
             "lower_open_m": float(low[-1])}
+
+
+BOX_HEIGHT = 0.10  # m, both boxes (models/scenes/{t,u}box.sdf); their body frame is on the bottom face
+BOX_TOP_MARGIN = 0.015  # m above the top face that still counts as touching it
+
+
+def box_top_touch_index(shape: str, box_poses: np.ndarray, effector_points: dict) -> int | None:
+    """First sample at which an effector's lowest point lies over the box's outline and no
+    higher than BOX_TOP_MARGIN above its top face: the robot touching the top of the box, the
+    paper's stopping rule for T-box trials (§IV-B). `effector_points` maps an effector to its
+    (T, 3) lowest points in the world. None when it never happens."""
+    boxes = np.atleast_2d(box_poses)
+    xyyaw = np.array([planar_pose(b) for b in boxes])
+    c, s = np.cos(xyyaw[:, 2]), np.sin(xyyaw[:, 2])
+    top = boxes[:, 2] + BOX_HEIGHT
+    touch = np.zeros(len(boxes), bool)
+    for pts in effector_points.values():
+        pts = np.atleast_2d(pts)
+        dx, dy = pts[:, 0] - xyyaw[:, 0], pts[:, 1] - xyyaw[:, 1]
+        bx, by = c * dx + s * dy, -s * dx + c * dy  # the point in the box's frame
+        over = np.zeros(len(boxes), bool)
+        for cx, cy, sx, sy in BOX_RECTANGLES[shape]:
+            over |= (np.abs(bx - cx) <= sx / 2) & (np.abs(by - cy) <= sy / 2)
+        touch |= over & (pts[:, 2] <= top + BOX_TOP_MARGIN) & (pts[:, 2] > top - BOX_HEIGHT / 2)
+    return int(np.argmax(touch)) if touch.any() else None

@@ -86,3 +86,20 @@ def test_plots_are_written(tmp_path):
               tmp_path / "tbox.png", horizon=3.0)
     for name in ("reach.png", "tbox.png"):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_box_top_touch_from_hand_made_signals():
+    from common.metrics import box_top_touch_index
+
+    T = 6
+    box = np.tile([0.5, 0.0, 0.75, 1.0, 0.0, 0.0, 0.0], (T, 1))  # the body frame is on the bottom face
+    away = np.tile([0.5, 0.5, 0.95], (T, 1))
+    on_top = away.copy()
+    on_top[4:] = [0.57, 0.0, 0.855]  # over the bar, 5 mm above its top at z = 0.85
+    beside = np.tile([0.62, 0.0, 0.80], (T, 1))  # pushing the bar's face, below its top
+    above = np.tile([0.57, 0.0, 0.90], (T, 1))  # over the bar, 5 cm above it
+    assert box_top_touch_index("tbox", box, {"left_hand": away, "right_hand": on_top}) == 4
+    assert box_top_touch_index("tbox", box, {"left_hand": beside, "right_hand": above}) is None
+    yawed = np.tile([0.5, 0.0, 0.75, np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4)], (T, 1))
+    assert box_top_touch_index("tbox", yawed, {"h": np.tile([0.5, 0.07, 0.85], (T, 1))}) == 0
+    assert box_top_touch_index("tbox", yawed, {"h": np.tile([0.57, 0.0, 0.85], (T, 1))}) is None
