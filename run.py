@@ -14,7 +14,6 @@ import math
 import os
 import sys
 
-TASKS = ("reach", "tbox", "ubox", "dishwasher")
 SEED_MAX = 2**32 - 1        # numpy's seeds (SeedSequence, default_rng) are in 0..2**32 - 1
 
 
@@ -122,7 +121,7 @@ def _output_file(what):
 
 
 def _cmd_sim(a):
-    from diagrams.simulate import run_sim
+    from diagrams.sim import run_sim
 
     return run_sim(task=a.task, mode=a.mode, duration=a.duration, seed=a.seed,
                    scenario_file=a.scenario, meshcat=not a.no_meshcat, realtime=a.realtime,
@@ -183,12 +182,15 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from diagrams.tasks import task_names  # the task registry (diagrams/tasks/)
+
+    tasks = task_names()
     p = _Parser(prog="run.py", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     s = sub.add_parser("sim", help="simulate one task's station (optionally live in Meshcat)")
-    s.add_argument("--task", required=True, choices=TASKS, metavar="TASK",
-                   help=f"one of {', '.join(TASKS)}")
+    s.add_argument("--task", required=True, choices=tasks, metavar="TASK",
+                   help=f"one of {', '.join(tasks)}")
     s.add_argument("--mode", default="stand", choices=("stand", "teleop", "auto", "shared"),
                    help="stand: hold the initial posture; teleop: drive the hands; "
                         "auto/shared: policy in the loop")
@@ -212,7 +214,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bench", help="measure speed and quality figures")
     b.add_argument("what", choices=("seiko", "camera", "policy", "loop"))
-    b.add_argument("--task", choices=TASKS, default="reach", help="loop: the task whose demonstrator runs")
+    b.add_argument("--task", choices=tasks, default="reach", help="loop: the task whose demonstrator runs")
     b.add_argument("--duration", type=_seconds, default=20.0, help="loop: simulated seconds")
     b.add_argument("--seed", type=_seed, default=1, help="loop: the scene and demonstrator seed")
     b.add_argument("--save-frame", type=_output_file("--save-frame"), default=None,
@@ -222,8 +224,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.set_defaults(func=_cmd_bench)
 
     c = sub.add_parser("collect", help="record demonstrations by the scripted demonstrator")
-    c.add_argument("--task", required=True, choices=TASKS, metavar="TASK",
-                   help=f"one of {', '.join(TASKS)}")
+    c.add_argument("--task", required=True, choices=tasks, metavar="TASK",
+                   help=f"one of {', '.join(tasks)}")
     c.add_argument("--episodes", type=_positive_int, required=True,
                    help="episodes of this --seed the dataset should hold; a rerun records "
                         "only the missing ones")

@@ -129,3 +129,25 @@ def drawer_outcome(frames: dict) -> dict:
     in_order = t_up is not None and (t_low is None or t_up <= t_low)
     return {"success": bool(closed_up and closed_low and in_order), "upper_open_m": float(up[-1]),
             "lower_open_m": float(low[-1])}
+
+
+def fell_recorded(frames: dict) -> bool:
+    """`fell` on a recording's estimated robot state ([quaternion wxyz, position, …])."""
+    state = np.atleast_2d(frames["robot.state"])
+    return fell(state[:, 4:7], state[:, 0:4])
+
+
+def contact_held_s(frames: dict, effector: str = "right_hand") -> float:
+    """How long the effector's contact has been on without a break at the end of the
+    recording (s); 0 when it is off at the end."""
+    on = np.ravel(np.atleast_2d(frames[f"{effector}.contact_state"])[:, 0]) >= 0.5
+    t = np.ravel(frames["timestamp"])
+    if not on.size or not on[-1]:
+        return 0.0
+    off = np.flatnonzero(~on)
+    return float(t[-1] - t[off[-1] + 1 if off.size else 0])
+
+
+def drawers_closed(frames: dict) -> bool:
+    """Both drawers closed at the end of the recording."""
+    return all(o[-1] < DRAWER_CLOSED for o in drawer_openings(frames).values())

@@ -15,6 +15,7 @@
 """
 from __future__ import annotations
 
+import dataclasses
 import os
 import sys
 import time
@@ -34,6 +35,7 @@ from tqdm import tqdm
 from common.errors import UserError
 from diagrams.camera import (AddTagDetector, HEAD_CAMERA, head_camera_config,
                              tag_frame_offset)
+from diagrams.loop_builder import holding_command
 from diagrams.scenario import Scenario, load_scenario
 from diagrams.station import MakeControllerPlant, MakeStation, station_plant
 from systems.apriltag import QUAD_HALF
@@ -116,100 +118,147 @@ def _sample_placement(rng, K, width, height, X_WC: RigidTransform):
     raise RuntimeError("no valid tag placement found")
 
 
-def sweep(placements: int, seed: int = 0, progress: bool = True) -> dict:
-    scenario = bench_scenario()
+@dataclasses.dataclass
+class _SweepRig:
+    """The sweep's standing robot and tag plate, with the contexts and ports it reads."""
+
+    context: object
+    plant: object
+    pc: object          # the plant's context
+    dc: object          # the detector's context
+    sc: object          # the station's context
+    detector: object
+    plate: object       # the tag plate's body
+    info: object        # the colour camera's CameraInfo
+    K: np.ndarray       # its intrinsics matrix
+    X_WC: RigidTransform  # the camera's true pose (bench only: to place the tag in view)
+    rgb_port: object
+    depth_port: object
+    pose_port: object
+    tau_port: object
+    unseen: np.ndarray  # the detector's state before any detection
+
+
+def _sweep_rig(scenario) -> _SweepRig:
     builder, station, detector = _build(scenario)
     diagram = builder.Build()
     context = diagram.CreateDefaultContext()
     plant = station_plant(station)
     pc = plant.GetMyContextFromRoot(context)
-    dc = detector.GetMyContextFromRoot(context)
-    sc = station.GetMyContextFromRoot(context)
-    plate = plant.GetBodyByName("plate", plant.GetModelInstanceByName("tag_plate"))
     config = head_camera_config(scenario)
     color_camera, _ = config.MakeCameras()
     info = color_camera.core().intrinsics()
-    K = intrinsics_matrix(info)
-    # Ground truth (bench only): the camera's true pose, to place the tag in its view.
     X_WC = GetScopedFrameByName(plant, config.X_PB.base_frame).CalcPoseInWorld(pc) @ \
         config.X_PB.GetDeterministicValue() @ config.X_BC.GetDeterministicValue()
-    rgb_port = station.GetOutputPort(f"{HEAD_CAMERA}.rgb_image")
-    depth_port = station.GetOutputPort(f"{HEAD_CAMERA}.depth_image")
-    pose_port = detector.GetOutputPort(f"tag_{BENCH_TAG_ID}.pose")
-    tau_port = detector.GetOutputPort(f"tag_{BENCH_TAG_ID}.tau")
+    return _SweepRig(
+        context=context, plant=plant, pc=pc, dc=detector.GetMyContextFromRoot(context),
+        sc=station.GetMyContextFromRoot(context), detector=detector,
+        plate=plant.GetBodyByName("plate", plant.GetModelInstanceByName("tag_plate")),
+        info=info, K=intrinsics_matrix(info), X_WC=X_WC,
+        rgb_port=station.GetOutputPort(f"{HEAD_CAMERA}.rgb_image"),
+        depth_port=station.GetOutputPort(f"{HEAD_CAMERA}.depth_image"),
+        pose_port=detector.GetOutputPort(f"tag_{BENCH_TAG_ID}.pose"),
+        tau_port=detector.GetOutputPort(f"tag_{BENCH_TAG_ID}.tau"),
+        unseen=np.array(detector.CreateDefaultContext().get_discrete_state(0).value()))
 
+
+def _see_placement(rig: _SweepRig, X_CT: RigidTransform, frames: int):
+    """Poses the plate at X_CT and runs the acquisition frame, then the tracking frame.
+
+    Returns (search s, render s, detect s, cpu s, rgb, depth): the wall seconds of the
+    acquisition frame, of the tracking frame's render and detection, its CPU seconds, and
+    the tracking frame's images."""
+    X_WT = rig.X_WC @ X_CT
+    rig.plant.SetFreeBodyPose(rig.pc, rig.plate, X_WT @ tag_frame_offset().inverse())
+    # 1. acquisition: the tag was never seen, so the detector searches the whole frame
+    rig.dc.get_mutable_discrete_state(0).SetFromVector(rig.unseen)
+    # a new camera time per frame: τ = 0 iff this frame detected the tag
+    rig.context.SetTime((frames + 1) * rig.detector.period)
+    t0 = time.perf_counter()
+    rig.detector.ExecuteForcedEvents(rig.dc)
+    t_search = time.perf_counter() - t0
+    # 2. tracking (the loop's usual frame): only the box around the tag is rendered and read
+    rig.context.SetTime((frames + 2) * rig.detector.period)
+    c0, t0 = time.process_time(), time.perf_counter()
+    rgb = rig.rgb_port.Eval(rig.sc).data
+    depth = rig.depth_port.Eval(rig.sc).data[:, :, 0]
+    t1 = time.perf_counter()
+    rig.detector.ExecuteForcedEvents(rig.dc)
+    t2, c2 = time.perf_counter(), time.process_time()
+    return t_search, t1 - t0, t2 - t1, c2 - c0, rgb, depth
+
+
+def _occluded(rig: _SweepRig, X_CT: RigidTransform, depth) -> bool:
+    """The robot's hands are at the image's bottom: the true depth at the tag's centre."""
+    c = rig.K @ X_CT.translation()
+    u, v = int(round(c[0] / c[2])), int(round(c[1] / c[2]))
+    return not abs(float(depth[v, u]) - X_CT.translation()[2]) < 0.01
+
+
+def _score(rig: _SweepRig, rng, X_CT: RigidTransform, rgb, depth, m: dict) -> None:
+    """Appends the placement's errors to `m`: with noisy depth (camera frame; not timed) and,
+    when the tracking frame detected the tag, the detector's (world frame)."""
+    noisy = depth + (rng.normal(size=depth.shape) * DEPTH_NOISE_AT_1M * depth ** 2).astype(np.float32)
+    found = detect_tags(rgb, noisy, rig.info, {BENCH_TAG_ID: BENCH_TAG_SIZE})
+    if BENCH_TAG_ID in found:
+        X = found[BENCH_TAG_ID].X_CT
+        m["noisy_pos"].append(float(np.linalg.norm(X.translation() - X_CT.translation())))
+        m["noisy_rot"].append(_rotation_error_deg(X.rotation(), X_CT.rotation()))
+    m["dists"].append(float(np.linalg.norm(X_CT.translation())))
+    if rig.tau_port.Eval(rig.dc)[0] == 0.0:
+        X_WT = rig.X_WC @ X_CT
+        X = vector_to_pose(rig.pose_port.Eval(rig.dc))
+        m["pos_err"].append(float(np.linalg.norm(X.translation() - X_WT.translation())))
+        m["rot_err"].append(_rotation_error_deg(X.rotation(), X_WT.rotation()))
+
+
+def sweep(placements: int, seed: int = 0, progress: bool = True) -> dict:
+    rig = _sweep_rig(bench_scenario())
     rng = np.random.default_rng(seed)
-    pos_err, rot_err, frame_ms, render_ms, detect_ms, dists = [], [], [], [], [], []
-    cpu_ms, noisy_pos, noisy_rot, search_ms = [], [], [], []
-    detected = occluded = 0
-    unseen = np.array(detector.CreateDefaultContext().get_discrete_state(0).value())
+    m = {k: [] for k in ("pos_err", "rot_err", "frame_ms", "render_ms", "detect_ms", "dists",
+                         "cpu_ms", "noisy_pos", "noisy_rot", "search_ms")}
+    occluded = 0
     # Warm up the renderer (first frame builds its pipelines).
-    depth_port.Eval(sc), rgb_port.Eval(sc)
+    rig.depth_port.Eval(rig.sc), rig.rgb_port.Eval(rig.sc)
     bar = tqdm(total=placements, desc="camera sweep", unit="frame", file=sys.stderr,
                disable=not (progress and sys.stderr.isatty()))
     k = frames = 0
     while k < placements:
-        X_CT = _sample_placement(rng, K, info.width(), info.height(), X_WC)
-        X_WT = X_WC @ X_CT
-        plant.SetFreeBodyPose(pc, plate, X_WT @ tag_frame_offset().inverse())
-        # 1. acquisition: the tag was never seen, so the detector searches the whole frame
-        dc.get_mutable_discrete_state(0).SetFromVector(unseen)
-        frames += 1  # a new camera time per frame: τ = 0 iff this frame detected the tag
-        context.SetTime(frames * detector.period)
-        t0 = time.perf_counter()
-        detector.ExecuteForcedEvents(dc)
-        t_search = time.perf_counter() - t0
-        # 2. tracking (the loop's usual frame): only the box around the tag is rendered and read
-        frames += 1
-        context.SetTime(frames * detector.period)
-        c0, t0 = time.process_time(), time.perf_counter()
-        rgb = rgb_port.Eval(sc).data
-        depth = depth_port.Eval(sc).data[:, :, 0]
-        t1 = time.perf_counter()
-        detector.ExecuteForcedEvents(dc)
-        t2, c2 = time.perf_counter(), time.process_time()
-        # Unoccluded? (the robot's hands are at the image's bottom): true depth at the centre.
-        c = K @ X_CT.translation()
-        u, v = int(round(c[0] / c[2])), int(round(c[1] / c[2]))
-        if not abs(float(depth[v, u]) - X_CT.translation()[2]) < 0.01:
+        X_CT = _sample_placement(rng, rig.K, rig.info.width(), rig.info.height(), rig.X_WC)
+        t_search, t_render, t_detect, t_cpu, rgb, depth = _see_placement(rig, X_CT, frames)
+        frames += 2
+        if _occluded(rig, X_CT, depth):
             occluded += 1
             continue
         k += 1
         bar.update(1)
-        search_ms.append(1e3 * t_search)
-        render_ms.append(1e3 * (t1 - t0))
-        detect_ms.append(1e3 * (t2 - t1))
-        frame_ms.append(1e3 * (t2 - t0))
-        cpu_ms.append(1e3 * (c2 - c0))
-        # Robustness (not timed): the same box with noisy depth, camera frame errors.
-        noisy = depth + (rng.normal(size=depth.shape) * DEPTH_NOISE_AT_1M * depth ** 2).astype(np.float32)
-        found = detect_tags(rgb, noisy, info, {BENCH_TAG_ID: BENCH_TAG_SIZE})
-        if BENCH_TAG_ID in found:
-            X = found[BENCH_TAG_ID].X_CT
-            noisy_pos.append(float(np.linalg.norm(X.translation() - X_CT.translation())))
-            noisy_rot.append(_rotation_error_deg(X.rotation(), X_CT.rotation()))
-        dists.append(float(np.linalg.norm(X_CT.translation())))
-        if tau_port.Eval(dc)[0] == 0.0:
-            detected += 1
-            X = vector_to_pose(pose_port.Eval(dc))
-            pos_err.append(float(np.linalg.norm(X.translation() - X_WT.translation())))
-            rot_err.append(_rotation_error_deg(X.rotation(), X_WT.rotation()))
+        m["search_ms"].append(1e3 * t_search)
+        m["render_ms"].append(1e3 * t_render)
+        m["detect_ms"].append(1e3 * t_detect)
+        m["frame_ms"].append(1e3 * (t_render + t_detect))
+        m["cpu_ms"].append(1e3 * t_cpu)
+        _score(rig, rng, X_CT, rgb, depth, m)
     bar.close()
-    pos_err, rot_err = np.array(pos_err), np.array(rot_err)
+    return _sweep_figures(m, placements, occluded, rig.info)
+
+
+def _sweep_figures(m: dict, placements: int, occluded: int, info) -> dict:
+    pos_err, rot_err, frame_ms = np.array(m["pos_err"]), np.array(m["rot_err"]), m["frame_ms"]
+    noisy_pos, noisy_rot, dists = m["noisy_pos"], m["noisy_rot"], m["dists"]
     return {
         "placements": placements,
-        "detected": detected,
-        "detect_rate": round(detected / placements, 4),
+        "detected": len(pos_err),
+        "detect_rate": round(len(pos_err) / placements, 4),
         "pos_err_m_median": round(float(np.median(pos_err)), 5) if len(pos_err) else None,
         "pos_err_m_p90": round(float(np.percentile(pos_err, 90)), 5) if len(pos_err) else None,
         "rot_err_deg_median": round(float(np.median(rot_err)), 3) if len(rot_err) else None,
         "rot_err_deg_p90": round(float(np.percentile(rot_err, 90)), 3) if len(rot_err) else None,
         "ms_per_frame": round(float(np.median(frame_ms)), 2),
         "ms_per_frame_p10": round(float(np.percentile(frame_ms, 10)), 2),
-        "render_ms": round(float(np.median(render_ms)), 2),
-        "detect_ms": round(float(np.median(detect_ms)), 2),
-        "search_ms_per_frame": round(float(np.median(search_ms)), 2),
-        "cpu_ms_per_frame": round(float(np.median(cpu_ms)), 2),
+        "render_ms": round(float(np.median(m["render_ms"])), 2),
+        "detect_ms": round(float(np.median(m["detect_ms"])), 2),
+        "search_ms_per_frame": round(float(np.median(m["search_ms"])), 2),
+        "cpu_ms_per_frame": round(float(np.median(m["cpu_ms"])), 2),
         "load_average_1min": round(os.getloadavg()[0], 2),
         "noisy_depth_sigma_at_1m_m": DEPTH_NOISE_AT_1M,
         "noisy_depth_pos_err_m_median": round(float(np.median(noisy_pos)), 5) if noisy_pos else None,
@@ -253,8 +302,6 @@ def occlusion_run(save_frame: str | None = None) -> dict:
     """Left hand in front of the reach tag for 2 s and back, in closed loop (posture hold).
 
     Returns {"seen", "hidden", "back": [(t, τ, pose 7)] per camera frame of each phase}."""
-    from diagrams.simulate import holding_command
-
     scenario = load_scenario(task="reach")
     builder, station, detector = _build(scenario)
     plant = station_plant(station)

@@ -19,7 +19,9 @@ from pydrake.systems.analysis import Simulator
 
 from common import timing
 from common.errors import UserError
+from diagrams.collect import demonstration_loop, episode_seed
 from diagrams.scenario import load_scenario
+from systems.recorder import RECORD_PERIOD
 
 PARTS = ("camera_render", "tag_detection", "seiko_retargeting", "seiko_controller")
 RECORDER_SAMPLES = 20
@@ -39,18 +41,12 @@ def _recorder_seconds_per_sample(loop, root) -> float:
 
 
 def bench_loop(*, task: str = "reach", duration: float = 20.0, seed: int = 1) -> dict:
-    from diagrams.collect import demonstrator_source, episode_seed
-    from diagrams.commanders import velocity_commander
-    from diagrams.loop import build_loop
-    from systems.recorder import RECORD_PERIOD
-
     if not duration > 0:
         raise UserError(f"--duration: expected a number of seconds > 0, got {duration}")
     scenario = load_scenario(task=task)
     ep_seed = episode_seed(seed, 0)
     scenario.random_seed = ep_seed
-    loop = build_loop(scenario, seed=ep_seed,
-                      add_commander=velocity_commander(demonstrator_source(task, scenario, ep_seed)))
+    loop = demonstration_loop(scenario, ep_seed)
     simulator = Simulator(loop.diagram)
     root = simulator.get_mutable_context()
     simulator.Initialize()

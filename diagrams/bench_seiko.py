@@ -1,5 +1,5 @@
 """`run.py bench seiko`: SEIKO's compute time and a physical benchmark in the simulated
-reach station (DESIGN §5; issue 3), with SEIKO's default weights.
+reach station (docs/seiko.md), with SEIKO's default weights.
 
 Script (one simulation, seed 0, in-distribution platforms):
  1. double support: the left hand, at a pose forward and 0.4 m down (the trunk must lean),
@@ -100,25 +100,21 @@ class SeikoRun:
         return float(np.mean(xs[-5:]))
 
 
-def bench_seiko(seed: int = 0, verbose: bool = True, reach_offset=(0.0, -0.1, -0.4),
-                retarget_params=None, controller_params=None) -> dict:
-    scenario = load_scenario(task="reach")
-    scenario.seiko = SeikoWeights()  # SEIKO's defaults, not the weights the reach task pins
-    run = SeikoRun(scenario, seed=seed, retarget_params=retarget_params, controller_params=controller_params)
-    timing.reset()
-    say = (lambda *a: print(*a, file=sys.stderr, flush=True)) if verbose else (lambda *a: None)
-    top = run.plant.GetFrameByName("left_top").CalcPoseInWorld(run.pc).translation()
-    lh0 = run.start["left_hand"][:3]
-    reach_pose = lh0 + np.asarray(reach_offset, float)  # forward and down: the torso must lean
+def _double_support_reach(run: SeikoRun, reach_pose, lh0, say) -> float:
+    """Step 1: the double-support reach, then the left hand back to its start."""
     run.command("left_hand", reach_pose)
     run.advance(2.0)
     x_double = run.push_forward(reach_pose)
     say(f"double support: left hand x = {x_double:.3f}")
     run.command("left_hand", lh0)  # back to the start pose: the support is placed standing upright
     run.advance(3.0)
-    # right hand onto the platform: up, over, down, enable
+    return x_double
+
+
+def _place_support(run: SeikoRun, top, contact_xy, say) -> tuple[float, float]:
+    """Step 2: the right hand onto the platform (up, over, down, enable) and the force ramp;
+    returns the steady measured and planned normal forces (N)."""
     rh0 = run.start["right_hand"][:3]
-    contact_xy = top[:2].copy()  # the platform's centre
     run.command("right_hand", np.array([rh0[0], rh0[1], top[2] + 0.2]))
     run.advance(1.5)
     run.command("right_hand", np.r_[contact_xy, top[2] + BALL_RADIUS + 0.04])
@@ -136,6 +132,11 @@ def bench_seiko(seed: int = 0, verbose: bool = True, reach_offset=(0.0, -0.1, -0
     f_meas, f_plan = float(np.mean(meas[5, last])), float(np.mean(plan[5, last]))
     say(f"support: measured {f_meas:.1f} N, planned {f_plan:.1f} N, controller "
         f"offsets {run.wb.controller.GetMyContextFromRoot(run.ctx).get_discrete_state(0).value()[18:24].round(1)}")
+    return f_meas, f_plan
+
+
+def _supported_reach(run: SeikoRun, reach_pose, lh0, say) -> float:
+    """Step 3: the supported reach, then the left hand back upright before the release."""
     run.command("left_hand", reach_pose)
     run.advance(3.0)
     x_support = run.push_forward(reach_pose)
@@ -144,7 +145,12 @@ def bench_seiko(seed: int = 0, verbose: bool = True, reach_offset=(0.0, -0.1, -0
     run.advance(3.0)
     run.command("left_hand", lh0)  # upright again before the release
     run.advance(5.0)
-    # release
+    return x_support
+
+
+def _release(run: SeikoRun, top, contact_xy, say) -> tuple[float | None, float]:
+    """Step 4: disable the contact; returns (seconds to the release or None, the largest
+    10 ms step of the measured normal force from the request on)."""
     t_dis = run.ctx.get_time()
     # disable and lift: the pose command is ignored until the release, then the hand rises
     run.command("right_hand", np.r_[contact_xy, top[2] + BALL_RADIUS + 0.03], contact=0.0)
@@ -166,6 +172,24 @@ def bench_seiko(seed: int = 0, verbose: bool = True, reach_offset=(0.0, -0.1, -0
             f"measured normal force around it: {np.round(fz[max(0, i - 8):i + 6], 1).tolist()}")
     run.command("right_hand", np.r_[contact_xy, top[2] + 0.2])
     run.advance(1.5)
+    return (None if t_rel is None else t_rel - t_dis), release_step
+
+
+def bench_seiko(seed: int = 0, verbose: bool = True, reach_offset=(0.0, -0.1, -0.4),
+                retarget_params=None, controller_params=None) -> dict:
+    scenario = load_scenario(task="reach")
+    scenario.seiko = SeikoWeights()  # SEIKO's defaults, not the weights the reach task pins
+    run = SeikoRun(scenario, seed=seed, retarget_params=retarget_params, controller_params=controller_params)
+    timing.reset()
+    say = (lambda *a: print(*a, file=sys.stderr, flush=True)) if verbose else (lambda *a: None)
+    top = run.plant.GetFrameByName("left_top").CalcPoseInWorld(run.pc).translation()
+    contact_xy = top[:2].copy()  # the platform's centre
+    lh0 = run.start["left_hand"][:3]
+    reach_pose = lh0 + np.asarray(reach_offset, float)  # forward and down: the torso must lean
+    x_double = _double_support_reach(run, reach_pose, lh0, say)
+    f_meas, f_plan = _place_support(run, top, contact_xy, say)
+    x_support = _supported_reach(run, reach_pose, lh0, say)
+    release_s, release_step = _release(run, top, contact_xy, say)
     ret_ms = np.array(timing.recent_ms("seiko_retargeting"))
     ctl_ms = np.array(timing.recent_ms("seiko_controller"))
     n = min(len(ret_ms), len(ctl_ms))
@@ -182,7 +206,7 @@ def bench_seiko(seed: int = 0, verbose: bool = True, reach_offset=(0.0, -0.1, -0
         "support_force_n": round(f_meas, 2),
         "support_force_planned_n": round(f_plan, 2),
         "force_tracking_rel_err": round(abs(f_meas - f_plan) / max(f_plan, 1e-9), 4),
-        "release_s": round(t_rel - t_dis, 2) if t_rel is not None else None,
+        "release_s": round(release_s, 2) if release_s is not None else None,
         "release_max_step_n": round(release_step, 3),
         "qp_failures": int(s.qp_failures),
         "rejected_commands": int(s.rejected_commands),

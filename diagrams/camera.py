@@ -33,12 +33,15 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.sensors import ApplyCameraConfig, CameraConfig
 
 from common.errors import UserError
-from systems.apriltag import FAMILY, TAG_LIFT, check_tag_id, tag_paths
+from diagrams.robot_plant import MakeControllerPlant
+from diagrams.scenario import validate_tags
+from systems.apriltag import FAMILY, TAG_LIFT, tag_paths
 from systems.roi_rgbd_camera import RoiRgbdCamera
+from systems.tag_detector import MAX_TAU, TagDetector
 
 HEAD_CAMERA = "head_camera"
 HEAD_OPTICAL_FRAME = "talos::rgbd_rgb_optical_frame"
-# The neck is locked (DESIGN §4): the camera is mounted looking this far down (deg) from the
+# The neck is locked (docs/architecture.md §Robot model): the camera is mounted looking this far down (deg) from the
 # optical frame's forward axis, so the workspace in front of the robot is in view.
 HEAD_PITCH_DOWN_DEG = 58.0
 # Visual meshes of the head shell, which encloses the camera's optical frame in the derived
@@ -76,25 +79,6 @@ def head_camera_config(scenario) -> CameraConfig:
         c.name = HEAD_CAMERA
         return c
     return default_head_camera_config()
-
-
-def validate_tags(scenario, where: str = "scenario") -> None:
-    """Tag ids in the 36h11 family and unique, sizes > 0; errors name the scenario field."""
-    seen = set()
-    for k, tag in enumerate(scenario.tags):
-        field = f"{where}: tags[{k}].id"
-        try:
-            tag_id = check_tag_id(tag.id, field)
-        except ValueError as e:
-            raise UserError(str(e)) from None
-        if tag_id in seen:
-            raise UserError(f"{field}: tag id {tag_id} is declared twice (ids must be unique)")
-        seen.add(tag_id)
-        if not tag.size > 0:
-            raise UserError(f"{where}: tags[{k}].size must be > 0 m, got {tag.size}")
-        if "::" not in tag.frame:
-            raise UserError(f"{where}: tags[{k}].frame {tag.frame!r} must be a scoped frame "
-                            "name 'model::frame'")
 
 
 def tag_frame_offset() -> RigidTransform:
@@ -217,9 +201,6 @@ def ExportCameraPorts(builder: DiagramBuilder, sensors: dict) -> None:
 def MakeTagDetector(scenario, *, max_tau: float | None = None):
     """The TagDetector of the scenario's tags and head camera, with its own robot-only plant
     (the controllers' model: camera → world from the estimated state, never ground truth)."""
-    from diagrams.station import MakeControllerPlant
-    from systems.tag_detector import MAX_TAU, TagDetector
-
     validate_tags(scenario)
     config = head_camera_config(scenario)
     if not (config.rgb and config.depth):
@@ -265,8 +246,3 @@ def AddTagDetector(builder: DiagramBuilder, station: Diagram, scenario, *, name:
     if region_of_interest and station.HasInputPort(roi):  # simulation: render only what the detector reads
         builder.Connect(detector.GetOutputPort("region_of_interest"), station.GetInputPort(roi))
     return detector
-
-
-def tag_ids(scenario) -> list:
-    """The scenario's tag ids, in its order (used by the loop, the commanders and collect)."""
-    return [t.id for t in scenario.tags]

@@ -25,12 +25,13 @@ from tqdm import tqdm
 from common.errors import UserError
 from common.io import check_output_dir
 from common import metrics
-from diagrams.camera import tag_ids
-from diagrams.scenario import load_scenario
+from diagrams.commanders import velocity_commander
+from diagrams.loop_builder import build_loop
+from diagrams.scenario import load_scenario, tag_ids
+from diagrams.tasks import get_task
 
 log = logging.getLogger("collect")
 
-DEMONSTRATED_TASKS = ("reach", "tbox", "ubox", "dishwasher")
 # Recorded columns that the dataset's policy schema already declares.
 POLICY_COLUMNS_PREFIXES = ("left_hand.pose_command", "right_hand.pose_command",
                            "right_hand.contact_command", "right_hand.tau")
@@ -47,95 +48,18 @@ def missing_episodes(seed: int, episodes: int, recorded_seeds) -> list[int]:
     return [e for e in range(episodes) if episode_seed(seed, e) not in recorded]
 
 
-def demonstrator_source(task: str, scenario, seed: int):
-    """The scripted demonstrator of a task, as a velocity source (diagrams/commanders.py)."""
-    if task not in DEMONSTRATED_TASKS:
-        raise UserError(f"--task {task}: the scripted demonstrator covers {', '.join(DEMONSTRATED_TASKS)}")
-
-    if task in ("tbox", "ubox"):
-        return _push_source(task, scenario, seed)
-    if task == "dishwasher":
-        return _dishwasher_source(scenario, seed)
-
-    def make(builder, parts, integrator):
-        from systems.demonstrator_reach import ReachDemonstrator
-
-        tid = tag_ids(scenario)[0]
-        demo = builder.AddNamedSystem("demonstrator", ReachDemonstrator(tag_id=tid, seed=seed))
-        for sig in ("pose", "tau"):
-            builder.Connect(parts.detector.GetOutputPort(f"tag_{tid}.{sig}"), demo.GetInputPort(f"tag_{tid}.{sig}"))
-        builder.Connect(parts.whole_body.retargeting.GetOutputPort("right_hand.contact_state"),
-                        demo.GetInputPort("right_hand.contact_state"))
-        builder.Connect(integrator.GetOutputPort("right_hand.pose_command"),
-                        demo.GetInputPort("right_hand.pose_command"))
-        return demo
-    return make
-
-
-def welded_pose(scenario, scoped_frame: str):
-    """World pose of a frame welded (through a chain of welds) in the scenario's directives."""
-    from pydrake.math import RigidTransform
-
-    welds = {d.add_weld.child: d.add_weld for d in scenario.directives if d.add_weld}
-    X, child = RigidTransform(), scoped_frame
-    while child in welds:
-        weld = welds[child]
-        X_PC = weld.X_PC.GetDeterministicValue() if weld.X_PC else RigidTransform()
-        X, child = X_PC @ X, weld.parent
-    if child != "world":
-        raise UserError(f"{scoped_frame}: not welded to the world in the scenario")
-    return X
-
-
-def _connect_operator(builder, parts, integrator, demo, tags) -> None:
-    """A two-hand demonstrator sees the tags, SEIKO's support state and its own commands."""
-    for tid in tags:
-        for sig in ("pose", "tau"):
-            builder.Connect(parts.detector.GetOutputPort(f"tag_{tid}.{sig}"), demo.GetInputPort(f"tag_{tid}.{sig}"))
-    builder.Connect(parts.whole_body.retargeting.GetOutputPort("right_hand.contact_state"),
-                    demo.GetInputPort("right_hand.contact_state"))
-    for hand in ("left_hand", "right_hand"):
-        builder.Connect(integrator.GetOutputPort(f"{hand}.pose_command"), demo.GetInputPort(f"{hand}.pose_command"))
-
-
-def _push_source(task: str, scenario, seed: int):
-    """The T-box/U-box pusher; the fixed target comes from the scenario, as the operator knows it."""
-    X = welded_pose(scenario, f"{task}_target::target")
-    target = np.r_[X.translation()[:2], X.rotation().ToRollPitchYaw().yaw_angle()]
-
-    def make(builder, parts, integrator):
-        from systems.demonstrator_tbox import PushDemonstrator
-
-        tid = tag_ids(scenario)[0]
-        demo = builder.AddNamedSystem("demonstrator", PushDemonstrator(
-            tag_id=tid, seed=seed, target_xy_yaw=target, shape=task,
-            timeout=scenario.simulation_duration - 1.0))
-        _connect_operator(builder, parts, integrator, demo, [tid])
-        return demo
-    return make
-
-
-def _dishwasher_source(scenario, seed: int):
-    def make(builder, parts, integrator):
-        from systems.demonstrator_dishwasher import DishwasherDemonstrator
-
-        demo = builder.AddNamedSystem("demonstrator", DishwasherDemonstrator(
-            seed=seed, timeout=scenario.simulation_duration - 1.0))
-        _connect_operator(builder, parts, integrator, demo, tag_ids(scenario))
-        return demo
-    return make
+def demonstration_loop(scenario, seed: int):
+    """The closed loop of the task's scripted demonstrator (what an episode records)."""
+    source = get_task(scenario.task).demonstrator_source(scenario, seed)
+    return build_loop(scenario, seed=seed, add_commander=velocity_commander(source))
 
 
 def run_episode(task: str, seed: int, distribution: str = "in", scenario_file=None) -> dict:
     """One demonstration; returns its frames, scenario YAML and figures."""
-    from diagrams.commanders import velocity_commander
-    from diagrams.loop import build_loop
-
     scenario = load_scenario(task=task, filename=scenario_file)
     scenario.random_seed = seed
     scenario.distribution = distribution
-    loop = build_loop(scenario, seed=seed,
-                      add_commander=velocity_commander(demonstrator_source(task, scenario, seed)))
+    loop = demonstration_loop(scenario, seed)
     simulator = Simulator(loop.diagram)
     root = simulator.get_mutable_context()
     stop_when_done(simulator, loop)
@@ -143,14 +67,8 @@ def run_episode(task: str, seed: int, distribution: str = "in", scenario_file=No
     simulator.AdvanceTo(scenario.simulation_duration)
     wall = time.perf_counter() - wall0
     frames = loop.recorder.frames(root)
-    state = frames["robot.state"]
-    figures = {"fell": metrics.fell(state[:, 4:7], state[:, 0:4]), "sim_s": float(root.get_time()), "wall_s": wall}
-    if task == "reach":
-        figures.update(metrics.reach_outcome(frames))
-    elif task in ("tbox", "ubox"):
-        figures.update(metrics.push_outcome(frames, task))
-    elif task == "dishwasher":
-        figures.update(metrics.drawer_outcome(frames))
+    figures = {"fell": metrics.fell_recorded(frames), "sim_s": float(root.get_time()), "wall_s": wall}
+    figures.update(get_task(task).outcome(frames))
     return {"frames": frames, "scenario_yaml": yaml_dump_typed(scenario), "seed": seed, "figures": figures}
 
 
@@ -201,8 +119,8 @@ def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int =
     from policies.lerobot_dataset import DatasetWriter
 
     scenario = load_scenario(task=task)
-    if task not in DEMONSTRATED_TASKS:
-        raise UserError(f"--task {task}: the scripted demonstrator covers {', '.join(DEMONSTRATED_TASKS)}")
+    spec = get_task(task)
+    spec.require_demonstrator()
     if episodes < 1:
         raise UserError(f"--episodes must be ≥ 1, got {episodes}")
     if workers < 1:
@@ -249,16 +167,5 @@ def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int =
             "sim_s_per_wall_s": round(sum(r["sim_s"] for r in results) / wall, 3), "out": out}
     if not results:
         return figs
-    if task == "reach":
-        figs["success_fraction"] = round(float(np.mean([r["success"] for r in results])), 3)
-        figs["left_fraction"] = round(float(np.mean([r["platform"] == 0 for r in results])), 3)
-        errs = [r["placement_error_m"] for r in results if r["success"]]
-        if errs:
-            q1, med, q3 = np.percentile(errs, [25, 50, 75])
-            figs["placement_error_m_median_q1_q3"] = [round(float(v), 4) for v in (med, q1, q3)]
-    elif task in ("tbox", "ubox"):
-        figs["success_fraction"] = round(float(np.mean([r["success"] for r in results])), 3)
-        figs["best_distance_median"] = round(float(np.median([r["best_distance"] for r in results])), 3)
-    elif task == "dishwasher":
-        figs["success_fraction"] = round(float(np.mean([r["success"] for r in results])), 3)
-    return figs
+    figs["success_fraction"] = round(float(np.mean([r["success"] for r in results])), 3)
+    return figs | spec.summary(results)

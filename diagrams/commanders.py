@@ -1,4 +1,4 @@
-"""Commanders: who decides the effector commands of a loop (diagrams/loop.py).
+"""Commanders: who decides the effector commands of a loop (diagrams/loop_builder.py).
 
 - `velocity_commander(make_source)`: a velocity source (Meshcat keys/gamepad, SpaceMouse, the
   scripted demonstrator) integrated into pose commands — teleoperation and demonstrations;
@@ -8,8 +8,8 @@
 """
 from __future__ import annotations
 
-from diagrams.camera import tag_ids
-from diagrams.loop import Commands, LoopParts
+from diagrams.loop_builder import Commands, LoopParts
+from diagrams.scenario import tag_ids
 from policies import stitching as S
 from systems.policy_runner import PolicyRunner
 from systems.robot_model import CONTACT_EFFECTORS, HAND_EFFECTORS

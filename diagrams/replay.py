@@ -18,14 +18,15 @@ from pydrake.visualization import ApplyVisualizationConfig
 
 from common.errors import UserError
 from common.io import check_output_file
+from diagrams.robot_plant import ApplyRobot, MakeParser
 from diagrams.scenario import Scenario
-from diagrams.station import ApplyRobot, ApplySceneDirectives, MakeParser, SampleScene
+from diagrams.simulator_tools import make_meshcat, save_recording
+from diagrams.station import ApplySceneDirectives, SampleScene
 
 
 def replay(*, dataset: str, episode: int = 0, record_html: str | None = None, meshcat: bool = True,
            realtime: float = 1.0) -> dict:
     from policies.lerobot_dataset import LeRobotDataset  # pyarrow only
-    from diagrams.simulate import make_meshcat
 
     if not os.path.isdir(dataset):
         raise UserError(f"dataset directory {dataset!r} not found")
@@ -73,9 +74,6 @@ def replay(*, dataset: str, episode: int = 0, record_html: str | None = None, me
         if meshcat and not record_html and realtime:
             time.sleep(max(0.0, (t[k] - t[0]) / realtime - (time.perf_counter() - wall0)))
     if record_html:
-        mc.StopRecording()
-        mc.PublishRecording()
-        with open(record_html, "w") as f:
-            f.write(mc.StaticHtml())
+        save_recording(mc, record_html)
     return {"episode": episode, "frames": len(t), "duration_s": round(float(t[-1] - t[0]), 2),
             **({"record_html": record_html} if record_html else {})}

@@ -17,11 +17,12 @@ from pydrake.systems.sensors import CameraConfig
 from pydrake.visualization import VisualizationConfig
 
 from common.errors import UserError
+from diagrams.tasks import get_task, task_names
+from systems.apriltag import check_tag_id
 from systems.robot_model import HALF_SITTING, JOINTS
 from systems.seiko_retargeting import SeikoParams
 
 SCENARIO_DIR = os.path.join(os.path.dirname(__file__), "scenarios")
-TASKS = ("reach", "tbox", "ubox", "dishwasher")
 
 
 @dc.dataclass
@@ -103,7 +104,7 @@ class SeikoWeights:
 class Scenario:
     """Everything needed to build and run one task's station."""
 
-    # Task name: reach, tbox, ubox or dishwasher.
+    # Task name: one of diagrams/tasks' (reach, tbox, ubox, dishwasher).
     task: str = "reach"
     # Seed of the initial-state randomisation (overridden by --seed).
     random_seed: int = 0
@@ -138,9 +139,8 @@ class Scenario:
 
 
 def scenario_path(task: str) -> str:
-    if task not in TASKS:
-        raise UserError(f"unknown task {task!r}: expected one of {', '.join(TASKS)}")
-    return os.path.join(SCENARIO_DIR, f"{task}.yaml")
+    """The task's own scenario file (diagrams/scenarios/<task>.yaml)."""
+    return os.path.join(SCENARIO_DIR, f"{get_task(task).name}.yaml")
 
 
 def load_scenario(*, task: typing.Optional[str] = None, filename: typing.Optional[str] = None) -> Scenario:
@@ -179,8 +179,8 @@ def _failing_field(filename: str) -> typing.Optional[str]:
 
 
 def validate_scenario(s: Scenario, where: str = "scenario") -> None:
-    if s.task not in TASKS:
-        raise UserError(f"{where}: task {s.task!r} is not one of {', '.join(TASKS)}")
+    if s.task not in task_names():
+        raise UserError(f"{where}: task {s.task!r} is not one of {', '.join(task_names())}")
     if s.distribution not in ("in", "out"):
         raise UserError(f"{where}: distribution {s.distribution!r} must be 'in' or 'out'")
     if not (np.isfinite(s.simulation_duration) and s.simulation_duration > 0):
@@ -201,9 +201,31 @@ def validate_scenario(s: Scenario, where: str = "scenario") -> None:
             if rng is not None and (len(rng.min) != 3 or len(rng.max) != 3):
                 raise UserError(f"{where}: effector_start of {e.effector!r}: {name} needs 3 "
                                 "values (dx, dy, dz) in min and max")
-    from diagrams.camera import validate_tags  # 36h11 ids, unique, sizes > 0
-
     validate_tags(s, where)
+
+
+def validate_tags(scenario: Scenario, where: str = "scenario") -> None:
+    """Tag ids in the 36h11 family and unique, sizes > 0; errors name the scenario field."""
+    seen = set()
+    for k, tag in enumerate(scenario.tags):
+        field = f"{where}: tags[{k}].id"
+        try:
+            tag_id = check_tag_id(tag.id, field)
+        except ValueError as e:
+            raise UserError(str(e)) from None
+        if tag_id in seen:
+            raise UserError(f"{field}: tag id {tag_id} is declared twice (ids must be unique)")
+        seen.add(tag_id)
+        if not tag.size > 0:
+            raise UserError(f"{where}: tags[{k}].size must be > 0 m, got {tag.size}")
+        if "::" not in tag.frame:
+            raise UserError(f"{where}: tags[{k}].frame {tag.frame!r} must be a scoped frame "
+                            "name 'model::frame'")
+
+
+def tag_ids(scenario: Scenario) -> typing.List[int]:
+    """The scenario's tag ids, in its order (the loop, the commanders, collect)."""
+    return [t.id for t in scenario.tags]
 
 
 def scene_models(s: Scenario) -> typing.Optional[typing.Set[str]]:

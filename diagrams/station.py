@@ -26,7 +26,7 @@ import logging
 import numpy as np
 from pydrake.geometry import Meshcat
 from pydrake.math import RigidTransform, RollPitchYaw
-from pydrake.multibody.parsing import Parser, ProcessModelDirectives, ModelDirectives
+from pydrake.multibody.parsing import ModelDirectives, Parser, ProcessModelDirectives
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex
 from pydrake.common.schema import Transform
@@ -36,39 +36,18 @@ from pydrake.visualization import ApplyVisualizationConfig
 
 from common.errors import UserError
 from diagrams.camera import ApplyHeadCamera, ApplyTags, ExportCameraPorts
+from diagrams.hardware_station import MakeHardwareInterface
+from diagrams.robot_plant import (ApplyRobot, MakeControllerPlant, MakeParser,  # noqa: F401 (re-exported)
+                                  initial_robot_positions, parse_guard)
 from diagrams.scenario import Scenario, apply_planar_offset, check_randomized_models, draw
 from systems.contact_wrenches import EffectorContactWrenches
-from systems.robot_model import EFFECTORS, JOINTS, PACKAGE_XML
+from systems.robot_model import EFFECTORS, JOINTS
 
 # The floor is a half space (cheapest contact against the soft soles); Drake warns that half
 # spaces take no part in deformable contact, and this project has no deformable bodies.
 # Meshcat does not draw half spaces either; the floor has a box for its visual.
 _QUIET = ("half spaces are not currently supported for deformable", "does not display HalfSpace")
 logging.getLogger("drake").addFilter(lambda record: not any(q in record.getMessage() for q in _QUIET))
-
-
-def MakeParser(plant: MultibodyPlant) -> Parser:
-    parser = Parser(plant)
-    parser.package_map().AddPackageXml(PACKAGE_XML)
-    return parser
-
-
-def _parse_guard(what: str, fn):
-    """Turns Drake's parsing errors (missing file, bad XML) into one line naming the file."""
-    try:
-        return fn()
-    except RuntimeError as e:
-        msg = " ".join(str(e).split())
-        raise UserError(f"cannot load {what}: {msg}") from None
-
-
-def ApplyRobot(scenario: Scenario, plant: MultibodyPlant, parser: Parser):
-    """Adds the robot; returns its model instance."""
-    (robot,) = _parse_guard(scenario.robot.model, lambda: parser.AddModels(url=scenario.robot.model))
-    missing = [j for j in JOINTS if not plant.HasJointNamed(j, robot)]
-    if missing:
-        raise UserError(f"robot model {scenario.robot.model!r} lacks joints {missing}")
-    return robot
 
 
 def SampleScene(scenario: Scenario, seed: int) -> dict:
@@ -96,7 +75,7 @@ def ApplySceneDirectives(scenario: Scenario, plant: MultibodyPlant, parser: Pars
                 welded.add(child_model)
         directives.append(d)
     # Drake warns that half-space floors take no part in deformable contact; we have none.
-    _parse_guard("scenario directives", lambda: ProcessModelDirectives(
+    parse_guard("scenario directives", lambda: ProcessModelDirectives(
         ModelDirectives(directives=directives), plant, parser))
     # models added by nested directives are known only now (validate_scenario checks the rest)
     check_randomized_models(scenario, [plant.GetModelInstanceName(ModelInstanceIndex(i))
@@ -107,24 +86,6 @@ def ApplySceneDirectives(scenario: Scenario, plant: MultibodyPlant, parser: Pars
         for body_index in plant.GetBodyIndices(plant.GetModelInstanceByName(name)):
             body = plant.get_body(body_index)
             plant.SetDefaultFloatingBaseBodyPose(body, apply_planar_offset(plant.GetDefaultFloatingBaseBodyPose(body), offset))
-
-
-def initial_robot_positions(plant: MultibodyPlant, robot, scenario: Scenario) -> np.ndarray:
-    """Robot q (base + joints) in the initial posture with both soles flat on z = 0."""
-    context = plant.CreateDefaultContext()
-    for name in scenario.robot.initial_posture:
-        if not plant.HasJointNamed(name, robot):
-            raise UserError(f"robot.initial_posture names an unknown joint {name!r}")
-    for j in JOINTS:
-        plant.GetJointByName(j, robot).set_angle(context, scenario.robot.initial_posture.get(j, 0.0))
-    x, y, yaw = scenario.robot.base_xy_yaw
-    base = plant.GetBodyByName("base_link", robot)
-    X_WB = RigidTransform(RollPitchYaw(0, 0, np.deg2rad(yaw)), [x, y, 0.0])
-    plant.SetFreeBodyPose(context, base, X_WB)
-    sole = plant.GetFrameByName("left_sole_link", robot).CalcPoseInWorld(context)
-    X_WB.set_translation(X_WB.translation() - [0, 0, sole.translation()[2]])
-    plant.SetFreeBodyPose(context, base, X_WB)
-    return plant.GetPositions(context, robot)
 
 
 def ApplySceneJointPositions(scenario: Scenario, plant: MultibodyPlant) -> None:
@@ -142,8 +103,6 @@ def MakeStation(scenario: Scenario, *, meshcat: Meshcat | None = None, hardware:
     """Builds the station diagram; the same exported port names for sim and hardware."""
     seed = scenario.random_seed if seed is None else seed
     if hardware:
-        from diagrams.hardware_station import MakeHardwareInterface
-
         plant = MakeControllerPlant(scenario)
         context = plant.CreateDefaultContext()
         plant.SetPositions(context, initial_robot_positions(plant, plant.GetModelInstanceByName("talos"), scenario))
@@ -196,11 +155,3 @@ def MakeStation(scenario: Scenario, *, meshcat: Meshcat | None = None, hardware:
 
 def station_plant(station: Diagram) -> MultibodyPlant:
     return station.GetSubsystemByName("plant")
-
-
-def MakeControllerPlant(scenario: Scenario) -> MultibodyPlant:
-    """The robot alone (no scene), for the controllers' kinematics and dynamics."""
-    plant = MultibodyPlant(0.0)
-    ApplyRobot(scenario, plant, MakeParser(plant))
-    plant.Finalize()
-    return plant

@@ -1,0 +1,217 @@
+"""The diagrams the runners simulate: a task's closed loop (build_loop) and the stand (build_stand).
+
+A closed loop is a commander in front of SEIKO, the tag camera behind
+(docs/architecture.md §The diagram):
+
+    commander ──► SEIKO retargeting ─► SEIKO controller ─► station ─► head camera
+      ▲   (pose + contact commands)                                        │
+      └──────────────── tag detector (tag poses, τ_tag) ◄──────────────────┘
+
+A commander is what decides the effector commands: a velocity source (teleop devices or the
+scripted demonstrator) through the command integrator, the policy through the stitcher, or
+both through the shared-autonomy mixer (diagrams/commanders.py). Whatever it is, the same
+signals reach SEIKO and the recorder, so demonstrations and policy rollouts are logged alike.
+"""
+from __future__ import annotations
+
+import dataclasses as dc
+import typing
+
+import numpy as np
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
+
+from diagrams.camera import AddTagDetector
+from diagrams.robot_plant import MakeControllerPlant
+from diagrams.scenario import Scenario, tag_ids
+from diagrams.station import MakeStation, SampleScene, station_plant
+from diagrams.tasks import get_task
+from diagrams.whole_body import AddWholeBodyController
+from systems.contact_timer import ContactTimer
+from systems.ground_truth import TruePoses
+from systems.recorder import SignalRecorder
+from systems.robot_model import CONTACT_EFFECTORS, EFFECTORS, HAND_EFFECTORS, JOINTS, STIFFNESS
+from systems.static_equilibrium import static_joint_torques
+
+LOG_PERIOD = 0.01  # s: the stand's logging rate, the high-level rate (100 Hz) of every signal
+
+# The hands' true poses, for placement metrics (the task's own truth frames come from diagrams/tasks).
+ROBOT_TRUTH_FRAMES = {"left_hand": "talos::left_hand_tool", "right_hand": "talos::right_hand_ball"}
+
+
+@dc.dataclass
+class LoopParts:
+    """What a commander may read and must know when it is added."""
+
+    scenario: Scenario
+    seed: int
+    station: object
+    whole_body: object
+    detector: object
+    timers: dict  # contact effector -> ContactTimer (its input = the final contact command)
+    start_poses: dict  # hand -> RigidTransform where its command starts
+    meshcat: object = None
+
+
+@dc.dataclass
+class Commands:
+    """What a commander returns: the final command ports and its own signals to record."""
+
+    pose: typing.Dict[str, OutputPort]  # hand -> 7-D pose command
+    contact: typing.Dict[str, OutputPort]  # contact effector -> 1-D switch command
+    record: typing.Dict[str, OutputPort] = dc.field(default_factory=dict)
+    done: typing.Optional[OutputPort] = None  # 1-D, > 0.5 ends the episode
+    systems: typing.Dict[str, object] = dc.field(default_factory=dict)
+
+
+@dc.dataclass
+class Loop:
+    diagram: object
+    parts: LoopParts
+    commands: Commands
+    recorder: SignalRecorder
+
+
+def start_poses(scenario: Scenario, seed: int) -> dict:
+    """Hand command start poses: the reset posture's hand poses plus the scenario's offsets."""
+    plant = MakeControllerPlant(scenario)
+    context = plant.CreateDefaultContext()
+    station = station_plant(MakeStation(scenario, seed=seed))  # its default q has the base placed
+    q = station.GetPositions(station.CreateDefaultContext(), station.GetModelInstanceByName("talos"))
+    plant.SetPositions(context, q)
+    draws = SampleScene(scenario, seed)
+    poses = {}
+    for hand in HAND_EFFECTORS:
+        X = plant.GetFrameByName(EFFECTORS[hand][0]).CalcPoseInWorld(context)
+        offset = draws.get(hand)
+        poses[hand] = X if offset is None else RigidTransform(X.rotation(), X.translation() + offset)
+    return poses
+
+
+def build_loop(scenario: Scenario, *, seed: int, add_commander, meshcat=None) -> Loop:
+    """Builds a task's closed loop around the commander that `add_commander` adds.
+
+    .. pydrake_system::
+
+        name: closed loop
+        input_ports: []
+        output_ports: []
+
+    A closed diagram: no port is exported. It holds the `station` (MakeStation), SEIKO
+    (`seiko_retargeting`, `seiko_controller`), the `tag_detector`, one
+    `<effector>_contact_timer` per contact effector, the `ground_truth` poses of the task's
+    truth frames (diagrams/tasks) and the hands, the commander's systems and one recorder
+    sink `log[<signal>]` per recorded signal (docs/architecture.md §Data).
+
+    Args:
+        scenario: the task's scenario (diagrams/scenario.py).
+        seed: the scene seed (randomised poses and hand start offsets).
+        add_commander: `add_commander(builder, parts: LoopParts) -> Commands` adds the
+            systems that decide the commands (diagrams/commanders.py).
+        meshcat: Drake's Meshcat to draw the station in, or None.
+    Returns the Loop (diagram, parts, commands, recorder).
+    """
+    builder = DiagramBuilder()
+    station = builder.AddNamedSystem("station", MakeStation(scenario, meshcat=meshcat, seed=seed))
+    whole_body = AddWholeBodyController(builder, station, scenario)
+    detector = AddTagDetector(builder, station, scenario)
+    timers = {e: builder.AddNamedSystem(f"{e}_contact_timer", ContactTimer(e)) for e in CONTACT_EFFECTORS}
+    parts = LoopParts(scenario, seed, station, whole_body, detector, timers, start_poses(scenario, seed), meshcat)
+    commands = add_commander(builder, parts)
+    retarget = whole_body.retargeting
+    for hand in HAND_EFFECTORS:
+        builder.Connect(commands.pose[hand], retarget.GetInputPort(f"{hand}.pose_command"))
+    for eff in CONTACT_EFFECTORS:
+        builder.Connect(commands.contact[eff], retarget.GetInputPort(f"{eff}.contact_command"))
+        builder.Connect(commands.contact[eff], timers[eff].get_input_port())
+
+    plant = station_plant(station)
+    truth_frames = dict(get_task(scenario.task).truth_frames) | ROBOT_TRUTH_FRAMES
+    truth = builder.AddNamedSystem("ground_truth", TruePoses(
+        {name: _frame(plant, scoped) for name, scoped in truth_frames.items()}))
+    builder.Connect(station.GetOutputPort("body_poses"), truth.get_input_port())
+    rec = _record(builder, parts, commands, truth, truth_frames)
+    return Loop(builder.Build(), parts, commands, rec)
+
+
+def _record(builder, parts: LoopParts, commands: Commands, truth, truth_frames) -> SignalRecorder:
+    """The recorder of every signal a dataset episode holds, in the recorded order."""
+    station, retarget, timers = parts.station, parts.whole_body.retargeting, parts.timers
+    rec = SignalRecorder(builder)
+    for hand in HAND_EFFECTORS:
+        rec.add(f"{hand}.pose_command", commands.pose[hand])
+        rec.add(f"{hand}.pose_retargeted", retarget.GetOutputPort(f"{hand}.pose_retargeted"))
+    for eff in CONTACT_EFFECTORS:
+        rec.add(f"{eff}.contact_command", commands.contact[eff])
+        rec.add(f"{eff}.contact_state", retarget.GetOutputPort(f"{eff}.contact_state"))
+        rec.add(f"{eff}.tau", timers[eff].get_output_port())
+    for tid in tag_ids(parts.scenario):
+        rec.add(f"tag_{tid}.pose", parts.detector.GetOutputPort(f"tag_{tid}.pose"))
+        rec.add(f"tag_{tid}.tau", parts.detector.GetOutputPort(f"tag_{tid}.tau"))
+    rec.add("robot.state", station.GetOutputPort("robot.state_estimated"))
+    rec.add("robot.joint_position_command",
+            parts.whole_body.controller.GetOutputPort("robot.joint_position_command"))
+    for eff in EFFECTORS:
+        rec.add(f"{eff}.wrench_measured", station.GetOutputPort(f"{eff}.wrench_measured"))
+    for name in truth_frames:
+        rec.add(f"truth.{name}.pose", truth.GetOutputPort(f"truth.{name}.pose"))
+    rec.add("sim.plant_q", station.GetOutputPort("sim.plant_positions"))
+    for name, port in commands.record.items():
+        rec.add(name, port)
+    return rec
+
+
+def _frame(plant, scoped: str):
+    model, _, name = scoped.partition("::")
+    instance = plant.GetModelInstanceByName(model)
+    if plant.HasFrameNamed(name, instance):
+        return plant.GetFrameByName(name, instance)
+    return plant.GetBodyByName(name, instance).body_frame()
+
+
+def holding_command(station_plant_, scenario) -> np.ndarray:
+    """Joint commands that hold the initial posture against gravity (flexibility offset).
+
+    Computed on the robot-only model (as a controller would), feet as the only contacts."""
+    plant = MakeControllerPlant(scenario)
+    context = plant.CreateDefaultContext()
+    robot = plant.GetModelInstanceByName("talos")
+    q_station = station_plant_.GetPositions(station_plant_.CreateDefaultContext(),
+                                            station_plant_.GetModelInstanceByName("talos"))
+    plant.SetPositions(context, robot, q_station)
+    frames = [plant.GetFrameByName(EFFECTORS[e][0], robot) for e in ("left_foot", "right_foot")]
+    v_index = [plant.GetJointByName(j, robot).velocity_start() for j in JOINTS]
+    q = np.array([plant.GetJointByName(j, robot).get_angle(context) for j in JOINTS])
+    return q + static_joint_torques(plant, context, frames, v_index) / STIFFNESS
+
+
+def build_stand(scenario: Scenario, *, meshcat=None, seed=None) -> typing.Tuple[Diagram, dict]:
+    """Builds the stand: the station holding the initial posture (no SEIKO, no camera).
+
+    .. pydrake_system::
+
+        name: stand
+        input_ports: []
+        output_ports: []
+
+    A closed diagram: the `station` (MakeStation) and a `posture_hold` constant source of
+    holding_command's joint commands into `robot.joint_position_command`. The stand mode of
+    `run.py sim`, also the base of the other modes' tests.
+
+    Args:
+        scenario: the task's scenario.
+        meshcat: Drake's Meshcat to draw the station in, or None.
+        seed: the scene seed (None: the scenario's random_seed).
+    Returns (diagram, logs): Drake VectorLogSinks at LOG_PERIOD, `state` (the estimated
+    robot state) and `<foot or hand>.wrench` (the measured effector wrenches).
+    """
+    builder = DiagramBuilder()
+    station = builder.AddNamedSystem("station", MakeStation(scenario, meshcat=meshcat, seed=seed))
+    plant = station_plant(station)
+    hold = builder.AddNamedSystem("posture_hold", ConstantVectorSource(holding_command(plant, scenario)))
+    builder.Connect(hold.get_output_port(), station.GetInputPort("robot.joint_position_command"))
+    logs = {"state": LogVectorOutput(station.GetOutputPort("robot.state_estimated"), builder, LOG_PERIOD)}
+    for eff in ("left_foot", "right_foot", "right_hand", "left_hand"):
+        logs[f"{eff}.wrench"] = LogVectorOutput(station.GetOutputPort(f"{eff}.wrench_measured"), builder, LOG_PERIOD)
+    return builder.Build(), logs

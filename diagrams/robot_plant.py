@@ -1,0 +1,67 @@
+"""The robot model alone: its parser, its plant and its initial positions.
+
+The station adds the robot with these; the controllers (SEIKO, the tag detector) build their
+own robot-only plant with MakeControllerPlant, the model a controller on the real robot has
+(docs/architecture.md §Robot model).
+"""
+from __future__ import annotations
+
+import numpy as np
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import MultibodyPlant
+
+from common.errors import UserError
+from diagrams.scenario import Scenario
+from systems.robot_model import JOINTS, PACKAGE_XML
+
+
+def MakeParser(plant: MultibodyPlant) -> Parser:
+    """A parser that knows the project's models package (package://multisupport_models)."""
+    parser = Parser(plant)
+    parser.package_map().AddPackageXml(PACKAGE_XML)
+    return parser
+
+
+def parse_guard(what: str, fn):
+    """Turns Drake's parsing errors (missing file, bad XML) into one line naming the file."""
+    try:
+        return fn()
+    except RuntimeError as e:
+        msg = " ".join(str(e).split())
+        raise UserError(f"cannot load {what}: {msg}") from None
+
+
+def ApplyRobot(scenario: Scenario, plant: MultibodyPlant, parser: Parser):
+    """Adds the robot; returns its model instance."""
+    (robot,) = parse_guard(scenario.robot.model, lambda: parser.AddModels(url=scenario.robot.model))
+    missing = [j for j in JOINTS if not plant.HasJointNamed(j, robot)]
+    if missing:
+        raise UserError(f"robot model {scenario.robot.model!r} lacks joints {missing}")
+    return robot
+
+
+def initial_robot_positions(plant: MultibodyPlant, robot, scenario: Scenario) -> np.ndarray:
+    """Robot q (base + joints) in the initial posture with both soles flat on z = 0."""
+    context = plant.CreateDefaultContext()
+    for name in scenario.robot.initial_posture:
+        if not plant.HasJointNamed(name, robot):
+            raise UserError(f"robot.initial_posture names an unknown joint {name!r}")
+    for j in JOINTS:
+        plant.GetJointByName(j, robot).set_angle(context, scenario.robot.initial_posture.get(j, 0.0))
+    x, y, yaw = scenario.robot.base_xy_yaw
+    base = plant.GetBodyByName("base_link", robot)
+    X_WB = RigidTransform(RollPitchYaw(0, 0, np.deg2rad(yaw)), [x, y, 0.0])
+    plant.SetFreeBodyPose(context, base, X_WB)
+    sole = plant.GetFrameByName("left_sole_link", robot).CalcPoseInWorld(context)
+    X_WB.set_translation(X_WB.translation() - [0, 0, sole.translation()[2]])
+    plant.SetFreeBodyPose(context, base, X_WB)
+    return plant.GetPositions(context, robot)
+
+
+def MakeControllerPlant(scenario: Scenario) -> MultibodyPlant:
+    """The robot alone (no scene), for the controllers' kinematics and dynamics."""
+    plant = MultibodyPlant(0.0)
+    ApplyRobot(scenario, plant, MakeParser(plant))
+    plant.Finalize()
+    return plant

@@ -1,0 +1,173 @@
+"""`run.py sim`: build one task's diagram, simulate it, report figures.
+
+stand:  the station holds the initial posture (diagrams/loop_builder.build_stand);
+teleop: a person drives the hands from the Meshcat page (keyboard or gamepad);
+auto:   the policy drives everything;
+shared: the person drives the left hand, the policy the right hand and its contact.
+The closed-loop modes' figures come from the recorded signals through the task's own
+figures (diagrams/tasks), as for any other run.
+"""
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+
+from common import metrics
+from common.errors import UserError
+from common.io import check_output_file
+from diagrams.commanders import policy_commander, shared_commander, velocity_commander
+from diagrams.loop_builder import build_loop, build_stand
+from diagrams.scenario import load_scenario
+from diagrams.simulator_tools import make_meshcat, simulate_for
+from diagrams.station import station_plant
+from diagrams.tasks import get_task
+from policies import stitching as S
+from systems.command_visualizer import CommandVisualizer
+from systems.meshcat_teleop import MeshcatTeleop
+from systems.robot_model import CONTACT_EFFECTORS, HAND_EFFECTORS
+
+MODES = ("stand", "teleop", "auto", "shared")
+OPERATOR_MODES = ("teleop", "shared")  # a person drives some effectors from the Meshcat page
+
+
+def default_realtime(mode: str, realtime: float | None, meshcat) -> float | None:
+    """The real-time rate of a run: the asked one, else 1.0 when a person drives from Meshcat
+    (never faster than the wall clock), else None (as fast as possible)."""
+    if realtime is None and meshcat is not None and mode in OPERATOR_MODES:
+        return 1.0
+    return realtime
+
+
+def run_sim(*, task: str, mode: str = "stand", duration: float | None = None, seed: int = 0,
+            scenario_file: str | None = None, meshcat: bool = True, realtime: float | None = None,
+            record_html: str | None = None, policy: str | None = None, sampler: str | None = None,
+            distribution: str = "in") -> dict:
+    """Simulates `task` in `mode` for `duration` s (default: the scenario's); `meshcat` serves
+    the live view, `record_html` writes a replay; returns the run's figures."""
+    if mode in ("stand", "teleop") and (policy or sampler):
+        given = " and ".join(n for n, v in (("--policy", policy), ("--sampler", sampler)) if v)
+        raise UserError(f"{given}: used by --mode auto and shared only, not --mode {mode}")
+    if duration is not None and not (np.isfinite(duration) and duration > 0):
+        raise UserError(f"--duration: expected a finite number of seconds > 0, got {duration}")
+    if record_html:
+        check_output_file(record_html, "--record-html")
+    scenario = load_scenario(task=task, filename=scenario_file)
+    if scenario_file is not None and scenario.task != task:
+        raise UserError(f"--task {task} does not match the scenario file's task {scenario.task!r}")
+    scenario.distribution = distribution
+    # the scenario says how long its task takes; --duration overrides it
+    duration = scenario.simulation_duration if duration is None else duration
+    mc = make_meshcat() if (meshcat or record_html) else None
+    if mc is not None and meshcat:
+        print(f"Meshcat: {mc.web_url()}", file=sys.stderr)
+    realtime = default_realtime(mode, realtime, mc)
+    if mode != "stand":
+        return run_closed_loop(scenario=scenario, mode=mode, duration=duration, seed=seed, meshcat=mc,
+                               realtime=realtime, policy=policy, sampler=sampler, record_html=record_html)
+    return run_stand(scenario, duration=duration, seed=seed, meshcat=mc, show=meshcat,
+                     realtime=realtime, record_html=record_html)
+
+
+def run_stand(scenario, *, duration: float, seed: int, meshcat=None, show: bool = True,
+              realtime: float | None = None, record_html: str | None = None) -> dict:
+    """The stand mode: the posture hold's fall, drift and foot-force figures."""
+    diagram, logs = build_stand(scenario, meshcat=meshcat, seed=seed)
+    simulator = Simulator(diagram)
+    wall = simulate_for(simulator, duration, realtime=realtime, desc=f"sim {scenario.task}",
+                        meshcat=meshcat, record_html=record_html, show=show)
+    context = simulator.get_mutable_context()
+    station = diagram.GetSubsystemByName("station")
+    plant = station_plant(station)
+    robot = plant.GetModelInstanceByName("talos")
+    pc = plant.GetMyContextFromRoot(context)
+    state = logs["state"].FindLog(context).data().T  # (T, nq + nv)
+    base_quat, base_pos = state[:, 0:4], state[:, 4:7]
+    cr = station.GetOutputPort("contact_results").Eval(station.GetMyContextFromRoot(context))
+    t = logs["left_foot.wrench"].FindLog(context).sample_times()
+    last = t >= t[-1] - 1.0
+    fz = sum(logs[f"{s}.wrench"].FindLog(context).data()[5, last] for s in ("left_foot", "right_foot"))
+    weight = plant.CalcTotalMass(pc, [robot]) * 9.81
+    return {
+        "task": scenario.task,
+        "mode": "stand",
+        "seed": seed,
+        "sim_time_s": round(float(context.get_time()), 3),
+        "fell": metrics.fell(base_pos, base_quat),
+        "base_drift_m": round(metrics.base_drift(base_pos), 5),
+        "real_time_factor": round(float(context.get_time()) / wall, 2),
+        "hydroelastic_contacts": cr.num_hydroelastic_contacts(),
+        "foot_force_over_weight": round(float(np.mean(fz)) / weight, 4),
+        **({"record_html": record_html} if record_html else {}),
+    }
+
+
+def _meshcat_source(meshcat):
+    def make(builder, parts, integrator):
+        return builder.AddNamedSystem("meshcat_teleop", MeshcatTeleop(meshcat))
+    return make
+
+
+def load_policy(path: str, sampler: str | None):
+    from policies.inference import Policy  # torch only when a policy is used
+
+    return Policy.load(path, sampler=sampler)
+
+
+def _commander(mode: str, meshcat, *, policy, sampler, hysteresis, realtime):
+    """The commander of a closed-loop mode (diagrams/commanders.py)."""
+    if mode in ("auto", "shared") and not policy:
+        raise UserError(f"--mode {mode} needs --policy CKPT (a checkpoint written by run.py train)")
+    if mode in OPERATOR_MODES and meshcat is None:
+        raise UserError(f"--mode {mode} needs Meshcat for the operator: drop --no-meshcat")
+    if mode == "teleop":
+        return velocity_commander(_meshcat_source(meshcat))
+    pol = load_policy(policy, sampler)
+    if mode == "auto":
+        return policy_commander(pol, hysteresis=hysteresis, realtime=bool(realtime))
+    return shared_commander(pol, _meshcat_source(meshcat), hysteresis=hysteresis, realtime=bool(realtime))
+
+
+def _with_view(commander, meshcat):
+    """The commander plus, with Meshcat, the command visualiser of its commands."""
+    def add(builder, parts):
+        commands = commander(builder, parts)
+        if meshcat is not None:
+            view = builder.AddNamedSystem("command_visualizer", CommandVisualizer(meshcat))
+            for h in HAND_EFFECTORS:
+                builder.Connect(commands.pose[h], view.GetInputPort(f"{h}.pose_command"))
+            for e in CONTACT_EFFECTORS:
+                builder.Connect(parts.whole_body.retargeting.GetOutputPort(f"{e}.contact_state"),
+                                view.GetInputPort(f"{e}.contact_state"))
+        return commands
+    return add
+
+
+def run_closed_loop(*, scenario, mode: str, duration: float, seed: int, meshcat=None,
+                    realtime: float | None = None, policy: str | None = None, sampler: str | None = None,
+                    hysteresis: S.ContactHysteresis | None = None, record_html: str | None = None) -> dict:
+    """The teleop, auto and shared modes; `realtime` as run_sim decided it."""
+    commander = _commander(mode, meshcat, policy=policy, sampler=sampler, hysteresis=hysteresis,
+                           realtime=realtime)
+    loop = build_loop(scenario, seed=seed, add_commander=_with_view(commander, meshcat), meshcat=meshcat)
+    simulator = Simulator(loop.diagram)
+    wall = simulate_for(simulator, duration, realtime=realtime, desc=f"sim {scenario.task} {mode}",
+                        meshcat=meshcat, record_html=record_html)
+    root = simulator.get_context()
+    frames = loop.recorder.frames(root)
+    figures = {"task": scenario.task, "mode": mode, "seed": seed,
+               "sim_time_s": round(float(root.get_time()), 3),
+               "real_time_factor": round(float(root.get_time()) / wall, 3),
+               "fell": metrics.fell_recorded(frames)}
+    figures |= get_task(scenario.task).figures(frames)
+    runner = loop.commands.systems.get("policy")
+    if runner is not None:
+        ms = runner.inference_ms(runner.GetMyContextFromRoot(root))
+        figures |= {"inference_ms_median": round(float(np.median(ms)), 2) if ms else None,
+                    "inferences": len(ms),
+                    "rejected_trajectories": int(frames["policy.rejected_trajectories"][-1, 0])}
+    retarget = loop.parts.whole_body.retargeting
+    status = retarget.GetOutputPort("status").Eval(retarget.GetMyContextFromRoot(root))
+    figures["seiko_status"] = [float(v) for v in status]
+    return figures

@@ -1,0 +1,45 @@
+"""Helpers every runner shares: Meshcat, advancing a Simulator, and the HTML replay."""
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+from pydrake.geometry import Meshcat, MeshcatParams
+from pydrake.systems.analysis import Simulator
+from tqdm import tqdm
+
+PROGRESS_STEP = 0.1  # s of simulated time per progress-bar tick
+
+
+def make_meshcat() -> Meshcat:
+    """Drake's Meshcat, bound to localhost only (Drake's default is every interface)."""
+    return Meshcat(MeshcatParams(host="localhost"))
+
+
+def save_recording(meshcat: Meshcat, path: str) -> None:
+    """Ends Meshcat's recording and writes it as a self-contained HTML replay to `path`."""
+    meshcat.StopRecording()
+    meshcat.PublishRecording()
+    with open(path, "w") as f:
+        f.write(meshcat.StaticHtml())
+
+
+def simulate_for(simulator: Simulator, duration: float, *, realtime=None, desc="sim",
+                 meshcat=None, record_html=None, show=True) -> float:
+    """Advances `duration` simulated seconds with a progress bar; records a Meshcat replay to
+    `record_html` if asked. Returns the wall-clock seconds of the simulation itself."""
+    if realtime:
+        simulator.set_target_realtime_rate(realtime)
+    simulator.Initialize()
+    if record_html:
+        meshcat.StartRecording(set_visualizations_while_recording=show)
+    wall0 = time.perf_counter()
+    steps = max(1, int(np.ceil(duration / PROGRESS_STEP)))
+    for k in tqdm(range(1, steps + 1), desc=desc, unit="×0.1s", file=sys.stderr,
+                  disable=not sys.stderr.isatty()):
+        simulator.AdvanceTo(min(duration, k * PROGRESS_STEP))
+    wall = time.perf_counter() - wall0
+    if record_html:
+        save_recording(meshcat, record_html)
+    return wall

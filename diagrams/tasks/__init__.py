@@ -1,0 +1,84 @@
+"""The task registry: one module per task family in this package declares its tasks.
+
+A task module (reach.py, push.py, dishwasher.py) holds a module-level `TASKS` tuple of
+`Task`s; this package finds the modules itself (pkgutil), so adding a task is its scenario
+YAML in diagrams/scenarios/, its module here and (with a scripted demonstrator) its LeafSystem
+in systems/ — see docs/architecture.md §Adding a task. Modules whose name starts with "_"
+are helpers, not tasks.
+
+Everything a Task computes from a run reads the recorded frames only (common/metrics.py),
+so the same rules score a simulation, a dataset episode or a hardware log.
+"""
+from __future__ import annotations
+
+import dataclasses as dc
+import functools
+import importlib
+import pkgutil
+import typing
+
+from common.errors import UserError
+
+Frames = typing.Mapping[str, typing.Any]   # recorded signal name -> (T, n) array (systems/recorder.py)
+# demonstrator(scenario, seed) -> make_source(builder, parts, integrator), the velocity
+# source that diagrams/commanders.velocity_commander wires in front of the integrator
+DemonstratorMaker = typing.Callable[[typing.Any, int], typing.Callable]
+
+
+@dc.dataclass(frozen=True)
+class Task:
+    """What the diagrams, the runners and the CLI need to know about one task."""
+
+    # The --task name, also the name of its scenario YAML (diagrams/scenarios/<name>.yaml).
+    name: str
+    # Recorded ground-truth frames, recorded name -> scoped plant frame; metrics only, never the policy's input.
+    truth_frames: typing.Mapping[str, str]
+    # The figures `run.py sim` reports for one run, from its frames (pure).
+    figures: typing.Callable[[Frames], dict]
+    # One demonstration's outcome as `run.py collect` logs it, from its frames (pure).
+    outcome: typing.Callable[[Frames], dict]
+    # Whether the trial's outcome is decided, from the frames recorded so far (pure).
+    decided: typing.Callable[[Frames], bool]
+    # The scripted demonstrator, or None when the task has none.
+    demonstrator: typing.Optional[DemonstratorMaker] = None
+    # Dataset-level figures of `run.py collect` from the episodes' outcomes, beyond success_fraction.
+    summary: typing.Callable[[typing.Sequence[dict]], dict] = lambda outcomes: {}
+
+    def require_demonstrator(self) -> None:
+        """UserError, naming the tasks that have one, when this task has no scripted demonstrator."""
+        if self.demonstrator is None:
+            names = ", ".join(n for n in task_names() if get_task(n).demonstrator is not None)
+            raise UserError(f"--task {self.name}: no scripted demonstrator; the tasks with one "
+                            f"are {names}")
+
+    def demonstrator_source(self, scenario, seed: int):
+        """The scripted demonstrator as a velocity source maker (diagrams/commanders.py)."""
+        self.require_demonstrator()
+        return self.demonstrator(scenario, seed)
+
+
+@functools.cache
+def _registry() -> typing.Dict[str, Task]:
+    tasks: typing.Dict[str, Task] = {}
+    for info in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name):
+        if info.name.startswith("_"):
+            continue
+        module = importlib.import_module(f"{__name__}.{info.name}")
+        for task in getattr(module, "TASKS", ()):
+            if task.name in tasks:
+                raise RuntimeError(f"task {task.name!r} is declared twice (diagrams/tasks/{info.name}.py)")
+            tasks[task.name] = task
+    return tasks
+
+
+def task_names() -> typing.Tuple[str, ...]:
+    """Every registered task name, sorted (the order --help and the errors list them in)."""
+    return tuple(sorted(_registry()))
+
+
+def get_task(name: str) -> Task:
+    """The task called `name`; UserError naming it and the known names otherwise."""
+    task = _registry().get(name)
+    if task is None:
+        raise UserError(f"unknown task {name!r}: expected one of {', '.join(task_names())}")
+    return task

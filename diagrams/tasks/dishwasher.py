@@ -1,0 +1,28 @@
+"""The dishwasher task: close the upper drawer, then the lower one, with both hands.
+
+Success: both drawers end closed, the upper one first (common/metrics.drawer_outcome).
+"""
+from __future__ import annotations
+
+from common import metrics
+from diagrams.tasks import Task
+from diagrams.tasks._operator import connect_operator
+from systems.demonstrator_dishwasher import DishwasherDemonstrator
+
+
+def _demonstrator(scenario, seed: int):
+    def make(builder, parts, integrator):
+        demo = builder.AddNamedSystem("demonstrator", DishwasherDemonstrator(
+            seed=seed, timeout=scenario.simulation_duration - 1.0))
+        connect_operator(builder, parts, integrator, demo, tags=[t.id for t in scenario.tags])
+        return demo
+    return make
+
+
+TASKS = (Task(
+    name="dishwasher",
+    truth_frames={"cabinet": "dishwasher::cabinet", "upper_drawer": "dishwasher::upper_drawer",
+                  "lower_drawer": "dishwasher::lower_drawer"},
+    # `run.py sim` reports no dishwasher figure beyond the fall (as before the registry).
+    figures=lambda frames: {}, outcome=metrics.drawer_outcome, decided=metrics.drawers_closed,
+    demonstrator=_demonstrator),)

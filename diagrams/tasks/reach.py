@@ -1,0 +1,52 @@
+"""The reach task (paper §IV-A): put the right ball hand on one of two platforms and lean on it.
+
+Success: the contact is enabled and the ball rests within 8 cm of a platform's top centre
+(common/metrics.reach_outcome). The demonstrator picks the platform at random (bimodal data).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from common import metrics
+from diagrams.tasks import Task
+from diagrams.tasks._operator import connect_operator
+from systems.demonstrator_reach import ReachDemonstrator
+
+# The trial is decided once the support has been held this long (s).
+CONTACT_HOLD_S = 2.0
+
+
+def _demonstrator(scenario, seed: int):
+    def make(builder, parts, integrator):
+        tid = scenario.tags[0].id
+        demo = builder.AddNamedSystem("demonstrator", ReachDemonstrator(tag_id=tid, seed=seed))
+        connect_operator(builder, parts, integrator, demo, tags=[tid], hands=["right_hand"])
+        return demo
+    return make
+
+
+def _figures(frames) -> dict:
+    out = metrics.reach_outcome(frames)
+    return {"contact_enabled": out["contact_enabled"], "success": out["success"],
+            "placement_error_m": round(out["placement_error_m"], 4), "platform": out["platform"]}
+
+
+def _decided(frames) -> bool:
+    return metrics.contact_held_s(frames, "right_hand") >= CONTACT_HOLD_S
+
+
+def _summary(outcomes) -> dict:
+    figs = {"left_fraction": round(float(np.mean([r["platform"] == 0 for r in outcomes])), 3)}
+    errs = [r["placement_error_m"] for r in outcomes if r["success"]]
+    if errs:
+        q1, med, q3 = np.percentile(errs, [25, 50, 75])
+        figs["placement_error_m_median_q1_q3"] = [round(float(v), 4) for v in (med, q1, q3)]
+    return figs
+
+
+TASKS = (Task(
+    name="reach",
+    truth_frames={"left_platform": "reach_platforms::left_top",
+                  "right_platform": "reach_platforms::right_top"},
+    figures=_figures, outcome=metrics.reach_outcome, decided=_decided,
+    demonstrator=_demonstrator, summary=_summary),)
