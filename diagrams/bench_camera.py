@@ -20,6 +20,7 @@ import os
 import sys
 import time
 
+import cv2
 import numpy as np
 from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.common.yaml import yaml_load_typed
@@ -364,8 +365,6 @@ def occlusion_test(save_frame: str | None = None) -> dict:
 
 
 def _save_png(image, path: str) -> None:
-    import cv2
-
     rgb = np.array(image.data[:, :, :3], copy=True)
     if not cv2.imwrite(path, cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)):
         raise UserError(f"--save-frame: cannot write {path!r}")

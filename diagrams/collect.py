@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import multiprocessing as mp
+import os
 import sys
 import time
 
@@ -96,8 +97,6 @@ def _extra_features(frames: dict, tag_list) -> dict:
 def _recorded_seeds(out: str, task: str, tags) -> list[int]:
     """Seeds of the episodes `out` holds, in order; fails before simulating anything when
     `out` holds another task's dataset, damaged metadata or other files."""
-    import os
-
     from policies.lerobot_dataset import INFO_PATH, LeRobotDataset, is_empty_dataset_dir
 
     if os.path.isfile(os.path.join(out, INFO_PATH)):

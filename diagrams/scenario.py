@@ -9,6 +9,7 @@ import os
 import typing
 
 import numpy as np
+import yaml
 from pydrake.common.yaml import yaml_load_typed
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.parsing import ModelDirective
@@ -161,8 +162,6 @@ def load_scenario(*, task: typing.Optional[str] = None, filename: typing.Optiona
 
 def _failing_field(filename: str) -> typing.Optional[str]:
     """The top-level field that fails to load on its own (Drake's type errors name no field)."""
-    import yaml
-
     try:
         with open(filename) as f:
             raw = yaml.safe_load(f)

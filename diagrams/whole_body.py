@@ -18,9 +18,12 @@ from __future__ import annotations
 import dataclasses as dc
 
 from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput
 
-from diagrams.station import MakeControllerPlant, initial_robot_positions
-from systems.robot_model import CONTACT_EFFECTORS, EFFECTORS
+from diagrams.robot_plant import MakeControllerPlant, initial_robot_positions
+from diagrams.station import MakeStation
+from systems.pose_command_source import PoseCommandSource
+from systems.robot_model import CONTACT_EFFECTORS, EFFECTORS, HAND_EFFECTORS
 from systems.seiko_controller import SeikoController, SeikoControllerParams
 from systems.seiko_retargeting import SeikoParams, SeikoRetargeting
 
@@ -69,12 +72,6 @@ def build_whole_body(scenario, *, seed=None, meshcat=None, retarget_params=None,
     """Station + SEIKO + a PoseCommandSource holding the initial hand poses (the teleop
     mode's minimal command source). Returns (diagram, parts) with parts a dict of the
     station, the WholeBody systems, the source and the loggers (when log_period is set)."""
-    from pydrake.systems.primitives import LogVectorOutput
-
-    from diagrams.station import MakeStation
-    from systems.pose_command_source import PoseCommandSource
-    from systems.robot_model import HAND_EFFECTORS
-
     builder = DiagramBuilder()
     station = builder.AddNamedSystem("station", MakeStation(scenario, meshcat=meshcat, seed=seed))
     wb = AddWholeBodyController(builder, station, scenario, retarget_params=retarget_params,

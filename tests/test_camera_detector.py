@@ -16,9 +16,10 @@ from common.errors import UserError
 from diagrams.bench_camera import BENCH_TAG_ID, BENCH_TAG_SIZE, bench_scenario
 from diagrams.camera import (AddTagDetector, MakeTagDetector, head_camera_config,
                              tag_frame_offset)
-from diagrams.scenario import TASKS, load_scenario
-from diagrams.simulate import holding_command
+from diagrams.loop_builder import holding_command
+from diagrams.scenario import load_scenario
 from diagrams.station import MakeStation, station_plant
+from diagrams.tasks import task_names
 from systems.tag_detector import MAX_TAU, detect_tags, vector_to_pose
 
 
@@ -203,7 +204,7 @@ def test_detector_runs_at_the_camera_rate_in_closed_loop():
 
 
 def test_every_task_station_exports_the_camera_and_its_tags_are_in_view():
-    for task in TASKS:
+    for task in task_names():
         scenario = load_scenario(task=task)
         station = MakeStation(scenario)
         ctx = station.CreateDefaultContext()

@@ -7,8 +7,9 @@ from pydrake.systems.analysis import Simulator
 from shapely.geometry import LineString
 
 from common import metrics
-from diagrams.collect import DEMONSTRATED_TASKS, demonstrator_source, welded_pose
 from diagrams.scenario import load_scenario
+from diagrams.tasks import get_task, task_names
+from diagrams.tasks.push import welded_pose
 from systems.demonstrator_tbox import (BALL_RADIUS, SITES, SUPPORT_Z, TAG_IN_BOX, X_FAR, DemoState,
                                        PushDemonstrator, box_error, box_from_tag, rot2, seen_distance)
 
@@ -44,9 +45,9 @@ def test_target_and_tasks_come_from_the_scenario():
     scenario = load_scenario(task="tbox")
     X = welded_pose(scenario, "tbox_target::target")
     assert np.allclose(X.translation()[:2], TARGET[:2])
-    assert {"tbox", "ubox"} <= set(DEMONSTRATED_TASKS)
+    assert {"tbox", "ubox"} <= set(task_names())
     for task in ("tbox", "ubox"):
-        assert callable(demonstrator_source(task, load_scenario(task=task), 0))
+        assert callable(get_task(task).demonstrator_source(load_scenario(task=task), 0))
 
 
 def test_start_range_is_never_already_solved_and_stays_on_the_table():
@@ -196,7 +197,7 @@ def test_dishwasher_demonstrator_reads_cabinet_and_drawers_from_the_true_tag_fra
     for tag, joint in ((UPPER_TAG, "upper_drawer_slide"), (LOWER_TAG, "lower_drawer_slide")):
         front, opening = demo.drawer_front(cab, tag7(frames[tag]))
         assert opening == pytest.approx(plant.GetJointByName(joint).get_translation(pc), abs=1e-6)
-    assert "dishwasher" in DEMONSTRATED_TASKS
+    assert get_task("dishwasher").demonstrator is not None
 
 
 def test_drawer_outcome_needs_both_drawers_closed_upper_first():
@@ -223,10 +224,10 @@ def test_two_hand_demonstrators_wire_into_the_loop(task, target, hands):
     """3 s of the closed loop (camera, detector, demonstrator, integrator, SEIKO, robot): the
     demonstrator sees its tags, and the commanded and the real hands move toward the task."""
     from diagrams.commanders import velocity_commander
-    from diagrams.loop import build_loop
+    from diagrams.loop_builder import build_loop
 
     scenario = load_scenario(task=task)
-    loop = build_loop(scenario, seed=0, add_commander=velocity_commander(demonstrator_source(task, scenario, 0)))
+    loop = build_loop(scenario, seed=0, add_commander=velocity_commander(get_task(task).demonstrator_source(scenario, 0)))
     sim = Simulator(loop.diagram)
     ctx = sim.get_mutable_context()
     demo = loop.diagram.GetSubsystemByName("demonstrator")

@@ -4,7 +4,7 @@ from pydrake.systems.analysis import Simulator
 
 from common import metrics
 from diagrams.commanders import policy_commander
-from diagrams.loop import build_loop
+from diagrams.loop_builder import build_loop
 from diagrams.scenario import load_scenario
 from policies import features as F
 

@@ -3,12 +3,13 @@ import numpy as np
 import pytest
 
 from common import metrics
-from diagrams.scenario import TASKS, load_scenario
-from diagrams.simulate import run_sim
+from diagrams.scenario import load_scenario
+from diagrams.sim import run_sim
 from diagrams.station import MakeStation, SampleScene, station_plant
+from diagrams.tasks import task_names
 
 
-@pytest.mark.parametrize("task", TASKS)
+@pytest.mark.parametrize("task", task_names())
 def test_robot_stands_five_seconds(task):
     figures = run_sim(task=task, mode="stand", duration=5.0, meshcat=False)
     assert figures["fell"] is False

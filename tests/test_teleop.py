@@ -97,7 +97,7 @@ def test_contact_request_switches_the_command_and_resets_tau():
 
 
 def test_meshcat_teleop_declares_its_ports():
-    from diagrams.simulate import make_meshcat
+    from diagrams.simulator_tools import make_meshcat
 
     meshcat = make_meshcat()
     teleop = MeshcatTeleop(meshcat)
