@@ -232,9 +232,31 @@ def AddTagDetector(builder: DiagramBuilder, station: Diagram, scenario, *, name:
                    region_of_interest: bool = True):
     """Adds the TagDetector for the scenario's tags, wired to the station's head camera and
     estimated robot state (and, on the simulated station, its region of interest to the
-    camera's `head_camera.region_of_interest`); returns it (outputs `tag_<id>.pose`,
-    `tag_<id>.tau`, `region_of_interest`). region_of_interest=False leaves the camera
-    rendering whole frames (tests that move a tag anywhere between two frames)."""
+    camera's `head_camera.region_of_interest`); returns it.
+
+    .. pydrake_system::
+
+        name: tag_detector
+        input_ports:
+        - color_image
+        - depth_image
+        - robot_state
+        output_ports:
+        - tag_<id>.pose
+        - tag_<id>.tau
+        - region_of_interest
+
+    One `tag_<id>.pose` (7: world position, quaternion wxyz) and `tag_<id>.tau` (1: seconds
+    since the tag was last seen) per scenario tag (docs/camera.md).
+
+    Args:
+        builder: the builder that already holds `station`.
+        station: a MakeStation diagram, simulated or hardware.
+        scenario: the task's scenario (its tags and head camera).
+        name: the detector's system name.
+        region_of_interest: False leaves the camera rendering whole frames (tests that move
+            a tag anywhere between two frames).
+    """
     detector = builder.AddNamedSystem(name, MakeTagDetector(scenario))
     builder.Connect(station.GetOutputPort(f"{HEAD_CAMERA}.rgb_image"),
                     detector.GetInputPort("color_image"))

@@ -24,6 +24,30 @@ COMMAND_PERIOD = 0.002  # s: 500 Hz, the rate of SEIKO on the robot
 
 
 def MakeHardwareInterface(scenario, *, initial_state, lcm: DrakeLcm | None = None) -> Diagram:
+    """Builds the hardware-interface station: the real robot over LCM.
+
+    .. pydrake_system::
+
+        name: station
+        input_ports:
+        - robot.joint_position_command
+        output_ports:
+        - left_foot.wrench_measured
+        - right_foot.wrench_measured
+        - left_hand.wrench_measured
+        - right_hand.wrench_measured
+        - robot.state_estimated
+        - head_camera.rgb_image
+        - head_camera.depth_image
+
+    The same names, sizes and units as MakeStation's (diagrams/station.py).
+
+    Args:
+        scenario: the task's scenario (its lcm_url, unless `lcm` is given).
+        initial_state: the robot state [q, v] `robot.state_estimated` holds until the
+            first TALOS_STATE message arrives.
+        lcm: the LCM interface to use (tests pass a memq:// one), or None for scenario.lcm_url.
+    """
     builder = DiagramBuilder()
     lcm = lcm or DrakeLcm(scenario.lcm_url)
     builder.AddNamedSystem("lcm", LcmInterfaceSystem(lcm))

@@ -99,13 +99,41 @@ def ApplySceneJointPositions(scenario: Scenario, plant: MultibodyPlant) -> None:
 
 def MakeStation(scenario: Scenario, *, meshcat: Meshcat | None = None, hardware: bool = False,
                 seed: int | None = None) -> Diagram:
-    """Builds the station diagram; the same exported port names for sim and hardware."""
+    """Builds the station diagram; the same exported port names for sim and hardware.
+
+    .. pydrake_system::
+
+        name: station
+        input_ports:
+        - robot.joint_position_command
+        - head_camera.region_of_interest (simulation)
+        output_ports:
+        - robot.state_estimated
+        - left_foot.wrench_measured
+        - right_foot.wrench_measured
+        - left_hand.wrench_measured
+        - right_hand.wrench_measured
+        - head_camera.rgb_image
+        - head_camera.depth_image
+        - contact_results (simulation)
+        - query_object (simulation)
+        - body_poses (simulation)
+        - sim.plant_positions (simulation)
+
+    The ports' sizes, frames and units are in this module's docstring; a scenario camera
+    other than the head camera adds its own `<camera>.rgb_image` and `<camera>.depth_image`.
+
+    Args:
+        scenario: the task's scenario (robot, scene directives, tags, cameras, plant config).
+        meshcat: Drake's Meshcat to draw the simulated station in (scenario.visualization),
+            or None. Unused by the hardware station.
+        hardware: True for the hardware-interface station over LCM at scenario.lcm_url
+            (diagrams/hardware_station.py), False for the simulation.
+        seed: the scene seed of the randomised poses (None: scenario.random_seed).
+    """
     seed = scenario.random_seed if seed is None else seed
     if hardware:
-        plant = MakeControllerPlant(scenario)
-        context = plant.CreateDefaultContext()
-        plant.SetPositions(context, initial_robot_positions(plant, plant.GetModelInstanceByName("talos"), scenario))
-        return MakeHardwareInterface(scenario, initial_state=plant.GetPositionsAndVelocities(context))
+        return _MakeHardwareStation(scenario)
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
     parser = MakeParser(plant)
@@ -118,16 +146,7 @@ def MakeStation(scenario: Scenario, *, meshcat: Meshcat | None = None, hardware:
     plant.SetDefaultPositions(robot, q0)
     ApplySceneJointPositions(scenario, plant)
 
-    # Position commands in, desired state [q_d, v_d = 0] to the plant's PD actuators.
-    n = len(JOINTS)
-    actuator_joints = [plant.get_joint_actuator(i).joint().name() for i in plant.GetJointActuatorIndices(robot)]
-    order = [JOINTS.index(name) for name in actuator_joints]
-    D = np.zeros((2 * n, n))
-    D[np.arange(n), order] = 1.0
-    to_desired = builder.AddNamedSystem("joint_command_to_desired_state", MatrixGain(D))
-    builder.Connect(to_desired.get_output_port(), plant.get_desired_state_input_port(robot))
-
-    builder.ExportInput(to_desired.get_input_port(), "robot.joint_position_command")
+    _ExportJointCommandInput(builder, plant, robot)
     builder.ExportOutput(plant.get_state_output_port(robot), "robot.state_estimated")
     builder.ExportOutput(plant.get_contact_results_output_port(), "contact_results")
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
@@ -150,6 +169,27 @@ def MakeStation(scenario: Scenario, *, meshcat: Meshcat | None = None, hardware:
     diagram = builder.Build()
     diagram.set_name("station")
     return diagram
+
+
+def _MakeHardwareStation(scenario: Scenario) -> Diagram:
+    """The hardware-interface station, its state estimate starting in the initial posture."""
+    plant = MakeControllerPlant(scenario)
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, initial_robot_positions(plant, plant.GetModelInstanceByName("talos"), scenario))
+    return MakeHardwareInterface(scenario, initial_state=plant.GetPositionsAndVelocities(context))
+
+
+def _ExportJointCommandInput(builder: DiagramBuilder, plant: MultibodyPlant, robot) -> None:
+    """Position commands in (robot_model.JOINTS order), desired state [q_d, v_d = 0] to the
+    plant's PD actuators (in the plant's actuator order)."""
+    n = len(JOINTS)
+    actuator_joints = [plant.get_joint_actuator(i).joint().name() for i in plant.GetJointActuatorIndices(robot)]
+    order = [JOINTS.index(name) for name in actuator_joints]
+    D = np.zeros((2 * n, n))
+    D[np.arange(n), order] = 1.0
+    to_desired = builder.AddNamedSystem("joint_command_to_desired_state", MatrixGain(D))
+    builder.Connect(to_desired.get_output_port(), plant.get_desired_state_input_port(robot))
+    builder.ExportInput(to_desired.get_input_port(), "robot.joint_position_command")
 
 
 def station_plant(station: Diagram) -> MultibodyPlant:

@@ -42,6 +42,57 @@ def AddWholeBodyController(builder: DiagramBuilder, station: Diagram, scenario, 
                            retarget_params: SeikoParams | None = None,
                            controller_params: SeikoControllerParams | None = None,
                            reset_posture: dict | None = None) -> WholeBody:
+    """Adds SEIKO's retargeting and controller to `builder` and wires them to `station`.
+
+    .. pydrake_system::
+
+        name: seiko_retargeting
+        input_ports:
+        - robot_state
+        - left_hand.pose_command
+        - right_hand.pose_command
+        - right_hand.contact_command
+        - right_hand.wrench_measured
+        output_ports:
+        - <effector>.contact_state
+        - <effector>.contact_phase
+        - <effector>.pose_retargeted
+        - <effector>.wrench_planned
+        - robot.positions_retargeted
+        - joint_positions_retargeted
+        - joint_torques_planned
+        - contact_states
+        - status
+
+    .. pydrake_system::
+
+        name: seiko_controller
+        input_ports:
+        - robot_state
+        - robot.positions_retargeted
+        - joint_torques_planned
+        - contact_states
+        - <effector>.wrench_planned
+        - <effector>.wrench_measured
+        output_ports:
+        - robot.joint_position_command
+
+    <effector> is each of left_foot, right_foot, left_hand, right_hand. Every input is
+    connected here except the retargeting's pose and contact commands,
+    which the caller connects (unconnected: hold); see this module's docstring and
+    docs/seiko.md.
+
+    Args:
+        builder: the builder that already holds `station`.
+        station: a MakeStation diagram, simulated or hardware (only the ports both export).
+        scenario: the task's scenario (robot model, initial posture, SEIKO weights, time step).
+        retarget_params: SEIKO's retargeting parameters (default: the scenario's weights at
+            one tick per plant step).
+        controller_params: the controller's parameters (default: at the retargeting's dt).
+        reset_posture: joint name -> rad, the posture SEIKO is pulled toward (default: the
+            scenario's initial posture).
+    Returns the WholeBody (retargeting, controller).
+    """
     # The robot model alone: the station may be the hardware one, which holds no plant.
     plant = MakeControllerPlant(scenario)
     q0 = initial_robot_positions(plant, plant.GetModelInstanceByName("talos"), scenario)
