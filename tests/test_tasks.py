@@ -1,0 +1,102 @@
+"""The task registry (diagrams/tasks/) and the diagrams/ import graph."""
+import ast
+import os
+import pathlib
+
+import numpy as np
+import pytest
+
+from common.errors import UserError
+from diagrams.scenario import SCENARIO_DIR, load_scenario
+from diagrams.tasks import get_task, task_names
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+
+
+def test_every_task_has_its_scenario_and_its_rules():
+    assert set(task_names()) == {"reach", "tbox", "ubox", "dishwasher"}
+    for name in task_names():
+        task = get_task(name)
+        assert task.name == name and os.path.isfile(os.path.join(SCENARIO_DIR, f"{name}.yaml"))
+        assert load_scenario(task=name).task == name
+        assert task.truth_frames and callable(task.figures) and callable(task.decided)
+
+
+def test_an_unknown_task_names_the_input_and_the_known_ones():
+    with pytest.raises(UserError, match=r"'kitchen'.*dishwasher, reach, tbox, ubox"):
+        get_task("kitchen")
+    with pytest.raises(UserError, match="kitchen"):
+        load_scenario(task="kitchen")
+
+
+def _standing(T):
+    state = np.zeros((T, 57))
+    state[:, 0] = 1.0      # upright base quaternion
+    state[:, 6] = 1.0      # base height
+    return state
+
+
+def test_reach_is_decided_when_the_contact_has_been_held_2_s():
+    t = np.arange(0, 5.0, 0.01)
+    on = (t >= 2.5).astype(float)[:, None]
+    frames = {"timestamp": t, "right_hand.contact_state": on, "robot.state": _standing(len(t))}
+    assert get_task("reach").decided(frames)                       # held 2.49 s at t = 4.99
+    assert not get_task("reach").decided({k: v[:400] for k, v in frames.items()})  # 1.49 s
+    off = dict(frames, **{"right_hand.contact_state": 1.0 - on})
+    assert not get_task("reach").decided(off)
+
+
+def test_push_is_decided_by_a_fall():
+    state = _standing(300)
+    frames = {"timestamp": np.arange(300) * 0.01, "robot.state": state}
+    assert not get_task("tbox").decided(frames)
+    state[200:, 6] = 0.5  # the base dropped 0.5 m
+    assert get_task("ubox").decided(frames)
+
+
+def test_dishwasher_is_decided_when_both_drawers_are_closed():
+    def pose(x):
+        return np.r_[x, 0.1, 0.5, 1.0, 0, 0, 0]
+
+    def frames(up, low):
+        return {"truth.cabinet.pose": np.stack([pose(0.55)] * len(up)),
+                "truth.upper_drawer.pose": np.stack([pose(0.55 - u) for u in up]),
+                "truth.lower_drawer.pose": np.stack([pose(0.55 - v) for v in low])}
+
+    assert get_task("dishwasher").decided(frames([0.2, 0.0], [0.2, 0.01]))
+    assert not get_task("dishwasher").decided(frames([0.2, 0.0], [0.2, 0.1]))
+
+
+def _diagrams_import_graph():
+    modules = {}
+    for p in sorted((ROOT / "diagrams").rglob("*.py")):
+        parts = p.relative_to(ROOT).with_suffix("").parts
+        modules[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = p
+    graph = {}
+    for name, p in modules.items():
+        deps = set()
+        for node in ast.walk(ast.parse(p.read_text())):
+            if isinstance(node, ast.Import):
+                deps |= {a.name for a in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                deps |= {node.module} | {f"{node.module}.{a.name}" for a in node.names}
+        graph[name] = {d for d in deps if d in modules and d != name}
+    return graph
+
+
+def test_diagrams_modules_import_no_cycle():
+    """Every import counts, at the top or inside a function: none may close a cycle."""
+    graph, done, path = _diagrams_import_graph(), set(), []
+
+    def visit(module):
+        path.append(module)
+        for dep in sorted(graph[module]):
+            assert dep not in path, f"import cycle: {' -> '.join(path[path.index(dep):] + [dep])}"
+            if dep not in done:
+                visit(dep)
+        path.pop()
+        done.add(module)
+
+    for module in sorted(graph):
+        if module not in done:
+            visit(module)
