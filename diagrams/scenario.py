@@ -105,7 +105,7 @@ class SeikoWeights:
 class Scenario:
     """Everything needed to build and run one task's station."""
 
-    # Task name: one of diagrams/tasks' (reach, tbox, ubox, dishwasher).
+    # Task name, one of the registry's (diagrams/tasks/).
     task: str = "reach"
     # Seed of the initial-state randomisation (overridden by --seed).
     random_seed: int = 0

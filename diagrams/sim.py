@@ -28,7 +28,6 @@ from systems.command_visualizer import CommandVisualizer
 from systems.meshcat_teleop import MeshcatTeleop
 from systems.robot_model import CONTACT_EFFECTORS, HAND_EFFECTORS
 
-MODES = ("stand", "teleop", "auto", "shared")
 OPERATOR_MODES = ("teleop", "shared")  # a person drives some effectors from the Meshcat page
 
 

@@ -31,7 +31,7 @@ class Task:
 
     # The --task name, also the name of its scenario YAML (diagrams/scenarios/<name>.yaml).
     name: str
-    # Recorded ground-truth frames, recorded name -> scoped plant frame; metrics only, never the policy's input.
+    # Ground-truth frames to record, name -> scoped plant frame: for metrics, never the policy.
     truth_frames: typing.Mapping[str, str]
     # The figures `run.py sim` reports for one run, from its frames (pure).
     figures: typing.Callable[[Frames], dict]
