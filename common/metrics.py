@@ -154,3 +154,25 @@ def box_top_touch_index(shape: str, box_poses: np.ndarray, effector_points: dict
             over |= (np.abs(bx - cx) <= sx / 2) & (np.abs(by - cy) <= sy / 2)
         touch |= over & (pts[:, 2] <= top + BOX_TOP_MARGIN) & (pts[:, 2] > top - BOX_HEIGHT / 2)
     return int(np.argmax(touch)) if touch.any() else None
+
+
+def fell_recorded(frames: dict) -> bool:
+    """`fell` on a recording's estimated robot state ([quaternion wxyz, position, …])."""
+    state = np.atleast_2d(frames["robot.state"])
+    return fell(state[:, 4:7], state[:, 0:4])
+
+
+def contact_held_s(frames: dict, effector: str = "right_hand") -> float:
+    """How long the effector's contact has been on without a break at the end of the
+    recording (s); 0 when it is off at the end."""
+    on = np.ravel(np.atleast_2d(frames[f"{effector}.contact_state"])[:, 0]) >= 0.5
+    t = np.ravel(frames["timestamp"])
+    if not on.size or not on[-1]:
+        return 0.0
+    off = np.flatnonzero(~on)
+    return float(t[-1] - t[off[-1] + 1 if off.size else 0])
+
+
+def drawers_closed(frames: dict) -> bool:
+    """Both drawers closed at the end of the recording."""
+    return all(o[-1] < DRAWER_CLOSED for o in drawer_openings(frames).values())

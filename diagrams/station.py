@@ -25,8 +25,7 @@ import logging
 
 import numpy as np
 from pydrake.geometry import Meshcat
-from pydrake.math import RigidTransform, RollPitchYaw
-from pydrake.multibody.parsing import Parser, ProcessModelDirectives, ModelDirectives
+from pydrake.multibody.parsing import ModelDirectives, Parser, ProcessModelDirectives
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex
 from pydrake.common.schema import Transform
@@ -36,39 +35,18 @@ from pydrake.visualization import ApplyVisualizationConfig
 
 from common.errors import UserError
 from diagrams.camera import ApplyHeadCamera, ApplyTags, ExportCameraPorts
+from diagrams.hardware_station import MakeHardwareInterface
+from diagrams.robot_plant import (ApplyRobot, MakeControllerPlant, MakeParser,  # noqa: F401 (re-exported)
+                                  initial_robot_positions, parse_guard)
 from diagrams.scenario import Scenario, apply_planar_offset, check_randomized_models, draw
 from systems.contact_wrenches import EffectorContactWrenches
-from systems.robot_model import EFFECTORS, JOINTS, PACKAGE_XML
+from systems.robot_model import EFFECTORS, JOINTS
 
 # The floor is a half space (cheapest contact against the soft soles); Drake warns that half
 # spaces take no part in deformable contact, and this project has no deformable bodies.
 # Meshcat does not draw half spaces either; the floor has a box for its visual.
 _QUIET = ("half spaces are not currently supported for deformable", "does not display HalfSpace")
 logging.getLogger("drake").addFilter(lambda record: not any(q in record.getMessage() for q in _QUIET))
-
-
-def MakeParser(plant: MultibodyPlant) -> Parser:
-    parser = Parser(plant)
-    parser.package_map().AddPackageXml(PACKAGE_XML)
-    return parser
-
-
-def _parse_guard(what: str, fn):
-    """Turns Drake's parsing errors (missing file, bad XML) into one line naming the file."""
-    try:
-        return fn()
-    except RuntimeError as e:
-        msg = " ".join(str(e).split())
-        raise UserError(f"cannot load {what}: {msg}") from None
-
-
-def ApplyRobot(scenario: Scenario, plant: MultibodyPlant, parser: Parser):
-    """Adds the robot; returns its model instance."""
-    (robot,) = _parse_guard(scenario.robot.model, lambda: parser.AddModels(url=scenario.robot.model))
-    missing = [j for j in JOINTS if not plant.HasJointNamed(j, robot)]
-    if missing:
-        raise UserError(f"robot model {scenario.robot.model!r} lacks joints {missing}")
-    return robot
 
 
 def SampleScene(scenario: Scenario, seed: int) -> dict:
@@ -96,7 +74,7 @@ def ApplySceneDirectives(scenario: Scenario, plant: MultibodyPlant, parser: Pars
                 welded.add(child_model)
         directives.append(d)
     # Drake warns that half-space floors take no part in deformable contact; we have none.
-    _parse_guard("scenario directives", lambda: ProcessModelDirectives(
+    parse_guard("scenario directives", lambda: ProcessModelDirectives(
         ModelDirectives(directives=directives), plant, parser))
     # models added by nested directives are known only now (validate_scenario checks the rest)
     check_randomized_models(scenario, [plant.GetModelInstanceName(ModelInstanceIndex(i))
@@ -107,24 +85,6 @@ def ApplySceneDirectives(scenario: Scenario, plant: MultibodyPlant, parser: Pars
         for body_index in plant.GetBodyIndices(plant.GetModelInstanceByName(name)):
             body = plant.get_body(body_index)
             plant.SetDefaultFloatingBaseBodyPose(body, apply_planar_offset(plant.GetDefaultFloatingBaseBodyPose(body), offset))
-
-
-def initial_robot_positions(plant: MultibodyPlant, robot, scenario: Scenario) -> np.ndarray:
-    """Robot q (base + joints) in the initial posture with both soles flat on z = 0."""
-    context = plant.CreateDefaultContext()
-    for name in scenario.robot.initial_posture:
-        if not plant.HasJointNamed(name, robot):
-            raise UserError(f"robot.initial_posture names an unknown joint {name!r}")
-    for j in JOINTS:
-        plant.GetJointByName(j, robot).set_angle(context, scenario.robot.initial_posture.get(j, 0.0))
-    x, y, yaw = scenario.robot.base_xy_yaw
-    base = plant.GetBodyByName("base_link", robot)
-    X_WB = RigidTransform(RollPitchYaw(0, 0, np.deg2rad(yaw)), [x, y, 0.0])
-    plant.SetFreeBodyPose(context, base, X_WB)
-    sole = plant.GetFrameByName("left_sole_link", robot).CalcPoseInWorld(context)
-    X_WB.set_translation(X_WB.translation() - [0, 0, sole.translation()[2]])
-    plant.SetFreeBodyPose(context, base, X_WB)
-    return plant.GetPositions(context, robot)
 
 
 def ApplySceneJointPositions(scenario: Scenario, plant: MultibodyPlant) -> None:
@@ -139,15 +99,41 @@ def ApplySceneJointPositions(scenario: Scenario, plant: MultibodyPlant) -> None:
 
 def MakeStation(scenario: Scenario, *, meshcat: Meshcat | None = None, hardware: bool = False,
                 seed: int | None = None) -> Diagram:
-    """Builds the station diagram; the same exported port names for sim and hardware."""
+    """Builds the station diagram; the same exported port names for sim and hardware.
+
+    .. pydrake_system::
+
+        name: station
+        input_ports:
+        - robot.joint_position_command
+        - head_camera.region_of_interest (simulation)
+        output_ports:
+        - robot.state_estimated
+        - left_foot.wrench_measured
+        - right_foot.wrench_measured
+        - left_hand.wrench_measured
+        - right_hand.wrench_measured
+        - head_camera.rgb_image
+        - head_camera.depth_image
+        - contact_results (simulation)
+        - query_object (simulation)
+        - body_poses (simulation)
+        - sim.plant_positions (simulation)
+
+    The ports' sizes, frames and units are in this module's docstring; a scenario camera
+    other than the head camera adds its own `<camera>.rgb_image` and `<camera>.depth_image`.
+
+    Args:
+        scenario: the task's scenario (robot, scene directives, tags, cameras, plant config).
+        meshcat: Drake's Meshcat to draw the simulated station in (scenario.visualization),
+            or None. Unused by the hardware station.
+        hardware: True for the hardware-interface station over LCM at scenario.lcm_url
+            (diagrams/hardware_station.py), False for the simulation.
+        seed: the scene seed of the randomised poses (None: scenario.random_seed).
+    """
     seed = scenario.random_seed if seed is None else seed
     if hardware:
-        from diagrams.hardware_station import MakeHardwareInterface
-
-        plant = MakeControllerPlant(scenario)
-        context = plant.CreateDefaultContext()
-        plant.SetPositions(context, initial_robot_positions(plant, plant.GetModelInstanceByName("talos"), scenario))
-        return MakeHardwareInterface(scenario, initial_state=plant.GetPositionsAndVelocities(context))
+        return _MakeHardwareStation(scenario)
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
     parser = MakeParser(plant)
@@ -160,16 +146,7 @@ def MakeStation(scenario: Scenario, *, meshcat: Meshcat | None = None, hardware:
     plant.SetDefaultPositions(robot, q0)
     ApplySceneJointPositions(scenario, plant)
 
-    # Position commands in, desired state [q_d, v_d = 0] to the plant's PD actuators.
-    n = len(JOINTS)
-    actuator_joints = [plant.get_joint_actuator(i).joint().name() for i in plant.GetJointActuatorIndices(robot)]
-    order = [JOINTS.index(name) for name in actuator_joints]
-    D = np.zeros((2 * n, n))
-    D[np.arange(n), order] = 1.0
-    to_desired = builder.AddNamedSystem("joint_command_to_desired_state", MatrixGain(D))
-    builder.Connect(to_desired.get_output_port(), plant.get_desired_state_input_port(robot))
-
-    builder.ExportInput(to_desired.get_input_port(), "robot.joint_position_command")
+    _ExportJointCommandInput(builder, plant, robot)
     builder.ExportOutput(plant.get_state_output_port(robot), "robot.state_estimated")
     builder.ExportOutput(plant.get_contact_results_output_port(), "contact_results")
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
@@ -194,13 +171,26 @@ def MakeStation(scenario: Scenario, *, meshcat: Meshcat | None = None, hardware:
     return diagram
 
 
+def _MakeHardwareStation(scenario: Scenario) -> Diagram:
+    """The hardware-interface station, its state estimate starting in the initial posture."""
+    plant = MakeControllerPlant(scenario)
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, initial_robot_positions(plant, plant.GetModelInstanceByName("talos"), scenario))
+    return MakeHardwareInterface(scenario, initial_state=plant.GetPositionsAndVelocities(context))
+
+
+def _ExportJointCommandInput(builder: DiagramBuilder, plant: MultibodyPlant, robot) -> None:
+    """Position commands in (robot_model.JOINTS order), desired state [q_d, v_d = 0] to the
+    plant's PD actuators (in the plant's actuator order)."""
+    n = len(JOINTS)
+    actuator_joints = [plant.get_joint_actuator(i).joint().name() for i in plant.GetJointActuatorIndices(robot)]
+    order = [JOINTS.index(name) for name in actuator_joints]
+    D = np.zeros((2 * n, n))
+    D[np.arange(n), order] = 1.0
+    to_desired = builder.AddNamedSystem("joint_command_to_desired_state", MatrixGain(D))
+    builder.Connect(to_desired.get_output_port(), plant.get_desired_state_input_port(robot))
+    builder.ExportInput(to_desired.get_input_port(), "robot.joint_position_command")
+
+
 def station_plant(station: Diagram) -> MultibodyPlant:
     return station.GetSubsystemByName("plant")
-
-
-def MakeControllerPlant(scenario: Scenario) -> MultibodyPlant:
-    """The robot alone (no scene), for the controllers' kinematics and dynamics."""
-    plant = MultibodyPlant(0.0)
-    ApplyRobot(scenario, plant, MakeParser(plant))
-    plant.Finalize()
-    return plant

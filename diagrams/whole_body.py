@@ -18,9 +18,12 @@ from __future__ import annotations
 import dataclasses as dc
 
 from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput
 
-from diagrams.station import MakeControllerPlant, initial_robot_positions
-from systems.robot_model import CONTACT_EFFECTORS, EFFECTORS
+from diagrams.robot_plant import MakeControllerPlant, initial_robot_positions
+from diagrams.station import MakeStation
+from systems.pose_command_source import PoseCommandSource
+from systems.robot_model import CONTACT_EFFECTORS, EFFECTORS, HAND_EFFECTORS
 from systems.seiko_controller import SeikoController, SeikoControllerParams
 from systems.seiko_retargeting import SeikoParams, SeikoRetargeting
 
@@ -39,6 +42,57 @@ def AddWholeBodyController(builder: DiagramBuilder, station: Diagram, scenario, 
                            retarget_params: SeikoParams | None = None,
                            controller_params: SeikoControllerParams | None = None,
                            reset_posture: dict | None = None) -> WholeBody:
+    """Adds SEIKO's retargeting and controller to `builder` and wires them to `station`.
+
+    .. pydrake_system::
+
+        name: seiko_retargeting
+        input_ports:
+        - robot_state
+        - left_hand.pose_command
+        - right_hand.pose_command
+        - right_hand.contact_command
+        - right_hand.wrench_measured
+        output_ports:
+        - <effector>.contact_state
+        - <effector>.contact_phase
+        - <effector>.pose_retargeted
+        - <effector>.wrench_planned
+        - robot.positions_retargeted
+        - joint_positions_retargeted
+        - joint_torques_planned
+        - contact_states
+        - status
+
+    .. pydrake_system::
+
+        name: seiko_controller
+        input_ports:
+        - robot_state
+        - robot.positions_retargeted
+        - joint_torques_planned
+        - contact_states
+        - <effector>.wrench_planned
+        - <effector>.wrench_measured
+        output_ports:
+        - robot.joint_position_command
+
+    <effector> is each of left_foot, right_foot, left_hand, right_hand. Every input is
+    connected here except the retargeting's pose and contact commands,
+    which the caller connects (unconnected: hold); see this module's docstring and
+    docs/seiko.md.
+
+    Args:
+        builder: the builder that already holds `station`.
+        station: a MakeStation diagram, simulated or hardware (only the ports both export).
+        scenario: the task's scenario (robot model, initial posture, SEIKO weights, time step).
+        retarget_params: SEIKO's retargeting parameters (default: the scenario's weights at
+            one tick per plant step).
+        controller_params: the controller's parameters (default: at the retargeting's dt).
+        reset_posture: joint name -> rad, the posture SEIKO is pulled toward (default: the
+            scenario's initial posture).
+    Returns the WholeBody (retargeting, controller).
+    """
     # The robot model alone: the station may be the hardware one, which holds no plant.
     plant = MakeControllerPlant(scenario)
     q0 = initial_robot_positions(plant, plant.GetModelInstanceByName("talos"), scenario)
@@ -69,12 +123,6 @@ def build_whole_body(scenario, *, seed=None, meshcat=None, retarget_params=None,
     """Station + SEIKO + a PoseCommandSource holding the initial hand poses (the teleop
     mode's minimal command source). Returns (diagram, parts) with parts a dict of the
     station, the WholeBody systems, the source and the loggers (when log_period is set)."""
-    from pydrake.systems.primitives import LogVectorOutput
-
-    from diagrams.station import MakeStation
-    from systems.pose_command_source import PoseCommandSource
-    from systems.robot_model import HAND_EFFECTORS
-
     builder = DiagramBuilder()
     station = builder.AddNamedSystem("station", MakeStation(scenario, meshcat=meshcat, seed=seed))
     wb = AddWholeBodyController(builder, station, scenario, retarget_params=retarget_params,
