@@ -1,5 +1,8 @@
 """AprilTag assets: the committed files are what the generator writes, and the textured quad
 reaches both the camera (RenderEngineVtk) and Meshcat with its texture."""
+import base64
+import re
+
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
@@ -29,7 +32,9 @@ def test_meshcat_receives_the_tag_texture():
     Simulator(station).Initialize()
     path = "/drake/illustration/reach_platforms/platforms/reach_platforms/tag36h11_0"
     assert meshcat.HasPath(path)
-    packed = meshcat._GetPackedObject(path)
+    # StaticHtml (public) embeds every scene message base64-encoded: the tag's set_object.
+    messages = [base64.b64decode(b) for b in re.findall(r"base64,([A-Za-z0-9+/=]+)", meshcat.StaticHtml())]
+    (packed,) = [m for m in messages if path.encode() in m and b"set_object" in m]
     # The MTL with its map_Kd, and the PNG itself shipped as a resource.
     assert b"map_Kd tag36h11_0.png" in packed
     assert b"data:image/png;base64,iVBOR" in packed

@@ -1,0 +1,46 @@
+"""Every scenario YAML on disk loads with the project's loader and builds its station.
+
+Parametrised over diagrams/scenarios/*.yaml as found, so a new task's YAML is covered without
+editing this file. One station build takes about a second.
+"""
+import pathlib
+import time
+
+import pytest
+
+from diagrams.scenario import load_scenario
+from diagrams.station import MakeStation, station_plant
+from systems.robot_model import EFFECTORS, JOINTS
+
+SCENARIOS = sorted((pathlib.Path(__file__).resolve().parents[1] / "diagrams" / "scenarios").glob("*.yaml"))
+# The ports the controller side wires to (docs/architecture.md §Ports).
+PORTS = ["robot.state_estimated", "contact_results", "sim.plant_positions",
+         "head_camera.rgb_image", "head_camera.depth_image"] + \
+        [f"{e}.wrench_measured" for e in EFFECTORS]
+
+
+def test_there_are_scenarios():
+    assert SCENARIOS
+
+
+@pytest.mark.parametrize("path", SCENARIOS, ids=[p.stem for p in SCENARIOS])
+def test_scenario_loads_and_builds_its_station(path):
+    scenario = load_scenario(filename=str(path))
+    # load_scenario(task=...) finds a task's file by its name
+    assert scenario.task == path.stem
+    t0 = time.perf_counter()
+    station = MakeStation(scenario)
+    context = station.CreateDefaultContext()
+    assert time.perf_counter() - t0 < 20.0  # ~1 s here; minutes would mean a broken scene
+    plant = station_plant(station)
+    robot = plant.GetModelInstanceByName("talos")
+    assert all(plant.HasJointNamed(j, robot) for j in JOINTS)
+    assert station.GetInputPort("robot.joint_position_command").size() == len(JOINTS)
+    for name in PORTS:
+        station.GetOutputPort(name)  # raises naming the port if it is missing
+    q = station.GetOutputPort("sim.plant_positions").Eval(context)
+    assert len(q) == plant.num_positions()
+    # the robot starts standing: soles on the floor
+    plant_context = plant.GetMyContextFromRoot(context)
+    sole = plant.GetFrameByName("left_sole_link", robot).CalcPoseInWorld(plant_context)
+    assert abs(sole.translation()[2]) < 1e-9
