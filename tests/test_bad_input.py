@@ -14,7 +14,6 @@ import time
 
 import numpy as np
 import pytest
-import torch
 
 from common.errors import UserError
 from diagrams.collect import episode_seed, missing_episodes
@@ -68,14 +67,11 @@ def dataset_src(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def ckpt_src(dataset_src, tmp_path_factory):
+def ckpt_src(dataset_src, tmp_path_factory, one_thread):
     from policies.train import train
 
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
     out = tmp_path_factory.mktemp("src") / "flow"
     train(str(dataset_src), "flow", str(out), epochs=1, model_config=SMALL, progress=False)
-    torch.set_num_threads(before)
     return out
 
 

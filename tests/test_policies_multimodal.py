@@ -12,7 +12,6 @@ import warnings
 
 import numpy as np
 import pytest
-import torch
 
 from policies import features as F
 from policies.inference import Policy
@@ -26,6 +25,7 @@ TRAIN = {"lr": 5e-3, "warmup_steps": 50}
 BATCH = 32                       # 8 episodes × 80 frames: 20 steps per epoch
 EPOCHS = {"flow": 30, "ddpm": 30, "supervised": 10}
 SAMPLES = 200
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 @pytest.fixture(scope="module")
@@ -33,15 +33,6 @@ def dataset(tmp_path_factory):
     root = tmp_path_factory.mktemp("bimodal") / "reach"
     write_reach_dataset(root, episodes=8, **EPISODE)
     return root
-
-
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    # one thread: predictable time when other jobs share the two cores
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 def _landing(policy: Policy) -> np.ndarray:

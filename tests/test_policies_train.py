@@ -14,19 +14,10 @@ from policies.inference import Policy
 from policies.synthetic import reach_episode, write_reach_dataset
 from policies.train import train
 
-pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning",
-                                        "ignore::torch.jit.TracerWarning")
+pytestmark = [pytest.mark.filterwarnings("ignore::DeprecationWarning",
+                                         "ignore::torch.jit.TracerWarning"),
+              pytest.mark.usefixtures("one_thread")]  # tests/conftest.py
 SMALL = {"down_dims": (8, 16, 16), "time_embed_dim": 16, "n_groups": 4}
-
-
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    # torch is already imported, so training cannot make OpenMP wait passively: with two
-    # threads a busy machine would slow these tests 10-30x; one thread keeps them steady
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="module")

@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """Derive the Drake model of Talos in models/talos/ from PyPI's example-robot-data.
 
-Why a derived model (DESIGN §4): Drake cannot read talos_data's STL meshes, and its grippers
-use <mimic> on joints that we lock anyway. This script, run once (its output is committed):
+Why a derived model (docs/architecture.md §Robot model): Drake cannot read talos_data's STL
+meshes, and its grippers use <mimic> on joints that we lock anyway. This script, run once (its output is committed):
 
 - keeps the 22 joints the paper controls (legs 2x6, torso 2, arms 1-4 each side) and locks
   all others (neck, forearm roll, wrists, grippers) at zero;
@@ -35,7 +35,8 @@ ACTUATED = (
     + ["torso_1_joint", "torso_2_joint"]
     + [f"arm_{s}_{i}_joint" for s in ("left", "right") for i in range(1, 5)]
 )
-# Position-control stiffness (Nm/rad) = SEIKO's joint flexibility model (DESIGN §4).
+# Position-control stiffness (Nm/rad) = SEIKO's joint flexibility model
+# (docs/architecture.md §Robot model).
 STIFFNESS = {"leg": 5000.0, "torso": 10000.0, "arm_1": 10000.0, "arm_2": 10000.0,
              "arm_3": 5000.0, "arm_4": 10000.0}
 # Links replaced by the ball hand (the real robot's right forearm end is 3D-printed).
