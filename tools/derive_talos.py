@@ -2,7 +2,8 @@
 """Derive the Drake model of Talos in models/talos/ from PyPI's example-robot-data.
 
 Why a derived model (docs/architecture.md §Robot model): Drake cannot read talos_data's STL
-meshes, and its grippers use <mimic> on joints that we lock anyway. This script, run once (its output is committed):
+meshes, and its grippers use <mimic> on joints that we lock anyway. This script, run once
+(its output is committed):
 
 - keeps the 22 joints the paper controls (legs 2x6, torso 2, arms 1-4 each side) and locks
   all others (neck, forearm roll, wrists, grippers) at zero;
