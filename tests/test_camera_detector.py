@@ -202,6 +202,7 @@ def test_detector_runs_at_the_camera_rate_in_closed_loop():
     assert np.linalg.norm(X.translation() - X_true.translation()) < 0.01
 
 
+@pytest.mark.slow
 def test_every_task_station_exports_the_camera_and_its_tags_are_in_view():
     for task in TASKS:
         scenario = load_scenario(task=task)

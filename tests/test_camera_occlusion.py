@@ -1,10 +1,12 @@
 """The tag camera in closed loop: a hand in front of the tag hides it (τ grows, the pose is
 held), and the tag is found again as soon as the hand has left."""
 import numpy as np
+import pytest
 
 from diagrams.bench_camera import occlusion_run
 
 
+@pytest.mark.slow
 def test_a_palm_over_the_tag_hides_it_and_the_pose_is_held_until_it_reappears():
     logs = occlusion_run()
     t_seen, tau_seen, pose_seen = logs["seen"][-1]

@@ -11,6 +11,8 @@ import pytest
 from policies import features as F
 from policies.lerobot_dataset import LeRobotDataset
 
+pytestmark = pytest.mark.slow  # a whole collected episode
+
 ROOT = os.path.join(os.path.dirname(__file__), "..")
 
 

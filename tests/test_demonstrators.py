@@ -215,6 +215,7 @@ def test_drawer_outcome_needs_both_drawers_closed_upper_first():
     assert not metrics.drawer_outcome(frames([0.22, 0.22, 0.0], [0.22, 0.0, 0.0]))["success"]  # lower first
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task, target, hands", [
     ("tbox", "box", ("left_hand", "right_hand")),  # both hands go round the box to push it
     ("dishwasher", "upper_drawer", ("left_hand",)),  # the left hand goes to close the upper drawer

@@ -241,6 +241,7 @@ def _append_worker(root, seed, n, barrier):
         w.add_episode(ep, scenario_yaml=f"seed: {seed}\n", seed=seed * 100 + i)
 
 
+@pytest.mark.slow
 def test_two_processes_appending_at_once_lose_nothing(tmp_path):
     """The writer's lock serialises appends: every episode of both processes is committed
     once, with consecutive indices, and the stats count every frame."""

@@ -25,7 +25,8 @@ TRAIN = {"lr": 5e-3, "warmup_steps": 50}
 BATCH = 32                       # 8 episodes × 80 frames: 20 steps per epoch
 EPOCHS = {"flow": 30, "ddpm": 30, "supervised": 10}
 SAMPLES = 200
-pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
+pytestmark = [pytest.mark.slow,  # trainings of tens of seconds
+              pytest.mark.usefixtures("one_thread")]  # tests/conftest.py
 
 
 @pytest.fixture(scope="module")

@@ -1,5 +1,6 @@
 """The policy in the closed loop: a broken policy output cannot make the robot fall."""
 import numpy as np
+import pytest
 from pydrake.systems.analysis import Simulator
 
 from common import metrics
@@ -30,6 +31,7 @@ class BrokenPolicy:
         return a
 
 
+@pytest.mark.slow
 def test_nan_or_out_of_workspace_policy_output_is_held_and_the_robot_stands():
     scenario = load_scenario(task="reach")
     policy = BrokenPolicy()

@@ -112,6 +112,7 @@ def test_initial_state_is_in_equilibrium(setup):
     assert fz == pytest.approx(core.mass * 9.81, rel=1e-6)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("push, support, saturated", [
     # forward and down with the hand support: the torque limits, the feet's CoP-x and the
     # support's friction saturate
@@ -195,6 +196,7 @@ def test_unreachable_command_is_clamped_and_balanced(setup):
     check_solution(core, s)
 
 
+@pytest.mark.slow
 def test_disable_under_load_waits_for_zero_force(setup):
     core, s = make(setup, hand_force_target=30.0)
     cmd = commands(s)
@@ -234,6 +236,7 @@ def test_failed_qp_holds_last_solution(setup):
         np.testing.assert_array_equal(out.effectors[e].wrench, s.effectors[e].wrench)
 
 
+@pytest.mark.slow
 def test_release_waits_for_the_measured_force(setup):
     """Planned force at zero is not enough: a hand still pressed on the surface (measured
     force above hand_release_force) stays in contact until the surface lets go."""

@@ -8,6 +8,8 @@ from diagrams.scenario import load_scenario
 from systems.robot_model import BALL_RADIUS
 from systems.seiko_retargeting import FREE, SeikoParams
 
+pytestmark = pytest.mark.slow  # multi-second simulations
+
 
 @pytest.fixture(scope="module")
 def scenario():

@@ -8,6 +8,7 @@ from diagrams.simulate import run_sim
 from diagrams.station import MakeStation, SampleScene, station_plant
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task", TASKS)
 def test_robot_stands_five_seconds(task):
     figures = run_sim(task=task, mode="stand", duration=5.0, meshcat=False)

@@ -154,6 +154,7 @@ def _switch_rows(rows):
     return list(np.flatnonzero(np.diff(rows[:, 2]) != 0) + 1)
 
 
+@pytest.mark.slow
 def test_gamma_switches_the_contact_through_the_hysteresis():
     # τ well above tau_min: the contact follows γ through the thresholds, exactly at them.
     rows = _run_hysteresis(lambda k, since: 10.0)
