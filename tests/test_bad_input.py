@@ -269,6 +269,7 @@ def test_randomization_of_a_model_not_in_the_scene_is_refused(tmp_path):
     assert str(f) in line and "randomization" in line and "'reach_platform'" in line, line
 
 
+@pytest.mark.slow
 def test_the_scenario_duration_is_the_default(tmp_path):
     text = open(os.path.join(ROOT, "diagrams/scenarios/reach.yaml")).read()
     f = tmp_path / "short.yaml"
@@ -278,6 +279,7 @@ def test_the_scenario_duration_is_the_default(tmp_path):
     assert json.loads(p.stdout.splitlines()[-1])["sim_time_s"] == pytest.approx(0.2)
 
 
+@pytest.mark.slow
 def test_replay_without_meshcat_starts_no_server(tmp_path):
     from pydrake.common.yaml import yaml_dump_typed
     from pydrake.multibody.plant import AddMultibodyPlant
@@ -358,6 +360,7 @@ def fake_collect(kill_in, *args):
                           capture_output=True, text=True, timeout=120)
 
 
+@pytest.mark.slow
 def test_collect_killed_during_episode_2_then_rerun_records_each_seed_once(tmp_path):
     D = tmp_path / "D"
     cmd = ["--episodes", 3, "--out", D, "--seed", 5]
@@ -382,6 +385,7 @@ def test_collect_killed_during_episode_2_then_rerun_records_each_seed_once(tmp_p
     assert json.loads(other.stdout.splitlines()[-1])["dataset_episodes"] == 5
 
 
+@pytest.mark.slow
 def test_collect_rerun_of_a_finished_command_records_nothing(tmp_path):
     """The real run.py collect (no fake): the episode of --seed 5 is there, nothing runs."""
     D = tmp_path / "D"

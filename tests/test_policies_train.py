@@ -40,6 +40,7 @@ def _state(tags=(0,)):
     return F.encode_state({k: v[0] for k, v in ep.items()}, tag_ids=list(tags))
 
 
+@pytest.mark.slow
 def test_run_py_train_end_to_end_then_predict(dataset, tmp_path, capsys):
     out = tmp_path / "ckpt"
     rc = run.main(["train", "--dataset", str(dataset), "--method", "ddpm", "--out", str(out),
@@ -144,6 +145,7 @@ def test_inference_refuses_bad_states_and_mismatched_scenarios(flow_ckpt):
         Policy.load(flow_ckpt, device="tpu")
 
 
+@pytest.mark.slow
 def test_predictions_are_seeded_and_jit_matches_eager(flow_ckpt):
     s = _state()
     a = Policy.load(flow_ckpt, seed=3).predict(s)
@@ -194,6 +196,7 @@ def test_damaged_or_mismatched_checkpoints_are_refused(flow_ckpt, tmp_path):
         Policy.load(d)
 
 
+@pytest.mark.slow
 def test_bench_policy_reports_the_issue_keys():
     from policies.bench import bench_policy
 
