@@ -215,8 +215,17 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize("start, break_it, args, words", [c[1:] for c in CASES],
-                         ids=[c[0] for c in CASES])
+# Measured > 3 s each: the command imports torch and reads the checkpoint or the dataset.
+SLOW_CASES = {"train-info-not-an-object", "train-truncated-data", "train-truncated-episodes",
+              "ckpt-config-a-list", "resume-config-a-list", "ckpt-config-truncated", "ckpt-n-groups",
+              "ckpt-tags-vs-state-dim", "ckpt-other-method", "ckpt-edited-horizon",
+              "ckpt-edited-stride", "ckpt-edited-fps", "resume-edited-method",
+              "ckpt-truncated-weights"}
+
+
+@pytest.mark.parametrize("start, break_it, args, words",
+                         [pytest.param(*c[1:], id=c[0], marks=[pytest.mark.slow] * (c[0] in SLOW_CASES))
+                          for c in CASES])
 def test_bad_input_is_one_error_line_and_changes_nothing(
         start, break_it, args, words, dataset_src, ckpt_src, tmp_path):
     target = None

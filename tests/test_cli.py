@@ -65,6 +65,7 @@ def test_missing_mesh_names_the_file(tmp_path):
                        "nothere.obj")
 
 
+@pytest.mark.slow
 def test_record_html_writes_a_self_contained_replay(tmp_path):
     out = tmp_path / "replay.html"
     p = run("sim", "--task", "reach", "--duration", "0.3", "--no-meshcat", "--record-html", str(out), "--json")
