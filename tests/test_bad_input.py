@@ -14,7 +14,6 @@ import time
 
 import numpy as np
 import pytest
-import torch
 
 from common.errors import UserError
 from diagrams.collect import episode_seed, missing_episodes
@@ -68,14 +67,11 @@ def dataset_src(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def ckpt_src(dataset_src, tmp_path_factory):
+def ckpt_src(dataset_src, tmp_path_factory, one_thread):
     from policies.train import train
 
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
     out = tmp_path_factory.mktemp("src") / "flow"
     train(str(dataset_src), "flow", str(out), epochs=1, model_config=SMALL, progress=False)
-    torch.set_num_threads(before)
     return out
 
 
@@ -219,8 +215,17 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize("start, break_it, args, words", [c[1:] for c in CASES],
-                         ids=[c[0] for c in CASES])
+# Measured > 3 s each: the command imports torch and reads the checkpoint or the dataset.
+SLOW_CASES = {"train-info-not-an-object", "train-truncated-data", "train-truncated-episodes",
+              "ckpt-config-a-list", "resume-config-a-list", "ckpt-config-truncated", "ckpt-n-groups",
+              "ckpt-tags-vs-state-dim", "ckpt-other-method", "ckpt-edited-horizon",
+              "ckpt-edited-stride", "ckpt-edited-fps", "resume-edited-method",
+              "ckpt-truncated-weights"}
+
+
+@pytest.mark.parametrize("start, break_it, args, words",
+                         [pytest.param(*c[1:], id=c[0], marks=[pytest.mark.slow] * (c[0] in SLOW_CASES))
+                          for c in CASES])
 def test_bad_input_is_one_error_line_and_changes_nothing(
         start, break_it, args, words, dataset_src, ckpt_src, tmp_path):
     target = None
@@ -273,6 +278,7 @@ def test_randomization_of_a_model_not_in_the_scene_is_refused(tmp_path):
     assert str(f) in line and "randomization" in line and "'reach_platform'" in line, line
 
 
+@pytest.mark.slow
 def test_the_scenario_duration_is_the_default(tmp_path):
     text = open(os.path.join(ROOT, "diagrams/scenarios/reach.yaml")).read()
     f = tmp_path / "short.yaml"
@@ -282,6 +288,7 @@ def test_the_scenario_duration_is_the_default(tmp_path):
     assert json.loads(p.stdout.splitlines()[-1])["sim_time_s"] == pytest.approx(0.2)
 
 
+@pytest.mark.slow
 def test_replay_without_meshcat_starts_no_server(tmp_path):
     from pydrake.common.yaml import yaml_dump_typed
     from pydrake.multibody.plant import AddMultibodyPlant
@@ -362,6 +369,7 @@ def fake_collect(kill_in, *args):
                           capture_output=True, text=True, timeout=120)
 
 
+@pytest.mark.slow
 def test_collect_killed_during_episode_2_then_rerun_records_each_seed_once(tmp_path):
     D = tmp_path / "D"
     cmd = ["--episodes", 3, "--out", D, "--seed", 5]
@@ -386,6 +394,7 @@ def test_collect_killed_during_episode_2_then_rerun_records_each_seed_once(tmp_p
     assert json.loads(other.stdout.splitlines()[-1])["dataset_episodes"] == 5
 
 
+@pytest.mark.slow
 def test_collect_rerun_of_a_finished_command_records_nothing(tmp_path):
     """The real run.py collect (no fake): the episode of --seed 5 is there, nothing runs."""
     D = tmp_path / "D"

@@ -14,19 +14,10 @@ from policies.inference import Policy
 from policies.synthetic import reach_episode, write_reach_dataset
 from policies.train import train
 
-pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning",
-                                        "ignore::torch.jit.TracerWarning")
+pytestmark = [pytest.mark.filterwarnings("ignore::DeprecationWarning",
+                                         "ignore::torch.jit.TracerWarning"),
+              pytest.mark.usefixtures("one_thread")]  # tests/conftest.py
 SMALL = {"down_dims": (8, 16, 16), "time_embed_dim": 16, "n_groups": 4}
-
-
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    # torch is already imported, so training cannot make OpenMP wait passively: with two
-    # threads a busy machine would slow these tests 10-30x; one thread keeps them steady
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="module")
@@ -49,6 +40,7 @@ def _state(tags=(0,)):
     return F.encode_state({k: v[0] for k, v in ep.items()}, tag_ids=list(tags))
 
 
+@pytest.mark.slow
 def test_run_py_train_end_to_end_then_predict(dataset, tmp_path, capsys):
     out = tmp_path / "ckpt"
     rc = run.main(["train", "--dataset", str(dataset), "--method", "ddpm", "--out", str(out),
@@ -153,6 +145,7 @@ def test_inference_refuses_bad_states_and_mismatched_scenarios(flow_ckpt):
         Policy.load(flow_ckpt, device="tpu")
 
 
+@pytest.mark.slow
 def test_predictions_are_seeded_and_jit_matches_eager(flow_ckpt):
     s = _state()
     a = Policy.load(flow_ckpt, seed=3).predict(s)
@@ -203,6 +196,7 @@ def test_damaged_or_mismatched_checkpoints_are_refused(flow_ckpt, tmp_path):
         Policy.load(d)
 
 
+@pytest.mark.slow
 def test_bench_policy_reports_the_issue_keys():
     from policies.bench import bench_policy
 

@@ -9,6 +9,7 @@ from diagrams.station import MakeStation, SampleScene, station_plant
 from diagrams.tasks import task_names
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task", task_names())
 def test_robot_stands_five_seconds(task):
     figures = run_sim(task=task, mode="stand", duration=5.0, meshcat=False)
