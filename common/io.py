@@ -9,9 +9,18 @@ names the file and what was wrong. Anything else keeps its traceback.
         table = pq.read_table(path)
     info = read_json_object(path, "dataset metadata")
     check_output_dir(out, "--out")          # before any simulation or training
+
+Writing goes through one atomic path, so that a crash leaves the old file or the new one,
+never half of it (the dataset's commit order and the checkpoint's rely on it):
+
+    write_atomic(path, data)                # bytes: temporary name, fsync, rename
+    write_json(path, obj)
+    write_parquet(path, table)              # snappy, as LeRobot writes them
+    table = read_parquet(path, "dataset file", columns=[...])
 """
 from __future__ import annotations
 
+import io
 import json
 import os
 import tempfile
@@ -97,6 +106,48 @@ def writing(path: str | os.PathLike, what: str):
         yield
     except OSError as e:
         raise UserError(f"cannot write {what} '{path}': {e.strerror or _one_line(e)}") from None
+
+
+def write_atomic(path: str | os.PathLike, data: bytes) -> None:
+    """Write `data` to a temporary name beside `path`, fsync it and rename it over `path`
+    (atomic on POSIX: readers see the old or the new file, never half); UserError naming the
+    file when it cannot be written."""
+    path = Path(path)
+    tmp = path.with_name(f"{path.name}.tmp{os.getpid()}")
+    with writing(path, "file"):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            with open(tmp, "wb") as f:
+                f.write(data)
+                f.flush()
+                os.fsync(f.fileno())
+        except OSError:
+            tmp.unlink(missing_ok=True)
+            raise
+        os.replace(tmp, path)
+
+
+def write_json(path: str | os.PathLike, obj) -> None:
+    """`obj` as indented JSON, atomically (write_atomic)."""
+    write_atomic(path, (json.dumps(obj, indent=2) + "\n").encode())
+
+
+def write_parquet(path: str | os.PathLike, table) -> None:
+    """A pyarrow table as a snappy parquet file, atomically (write_atomic)."""
+    import pyarrow.parquet as pq      # here, so that importing this module does not load pyarrow
+
+    sink = io.BytesIO()
+    pq.write_table(table, sink, compression="snappy")
+    write_atomic(path, sink.getvalue())
+
+
+def read_parquet(path: str | os.PathLike, what: str, **kw):
+    """pyarrow.parquet.read_table(path, **kw); UserError naming `what` for a missing or
+    corrupt file."""
+    import pyarrow.parquet as pq
+
+    with reading(path, what):
+        return pq.read_table(path, **kw)
 
 
 def _check_writable(directory: Path, what: str, path: Path) -> None:

@@ -180,15 +180,15 @@ def _recorded_seeds(out: str, task: str, tags) -> list[int]:
     `out` holds another task's dataset, damaged metadata or other files."""
     import os
 
-    from policies.lerobot_dataset import INFO_PATH, LeRobotDataset, is_empty_dataset_dir
+    from policies.dataset import INFO_PATH, DatasetReader, is_empty_dataset_dir
 
     if os.path.isfile(os.path.join(out, INFO_PATH)):
-        ds = LeRobotDataset(out)
+        ds = DatasetReader(out)
         if ds.task_name != task or ds.tag_ids != list(tags):
             raise UserError(f"--out {out!r} holds a dataset of task {ds.task_name!r} with tags "
                             f"{ds.tag_ids}: expected task {task!r} with tags {list(tags)} "
                             "(nothing was written)")
-        return [int(ds.episode_meta(i)["seed"]) for i in range(len(ds))]
+        return [int(ds.episode_meta(i)["seed"]) for i in range(ds.num_episodes)]
     if not is_empty_dataset_dir(out):
         raise UserError(f"--out {out!r} is a non-empty directory without a dataset: expected a new "
                         "or an existing dataset directory (nothing was written)")
@@ -198,7 +198,7 @@ def _recorded_seeds(out: str, task: str, tags) -> list[int]:
 def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int = 1) -> dict:
     """Record the episodes of `--seed seed` that the dataset `out` lacks; returns figures of
     the episodes recorded now and the dataset's episode count."""
-    from policies.lerobot_dataset import DatasetWriter
+    from policies.dataset import DatasetWriter
 
     scenario = load_scenario(task=task)
     if task not in DEMONSTRATED_TASKS:

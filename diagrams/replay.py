@@ -24,16 +24,16 @@ from diagrams.station import ApplyRobot, ApplySceneDirectives, MakeParser, Sampl
 
 def replay(*, dataset: str, episode: int = 0, record_html: str | None = None, meshcat: bool = True,
            realtime: float = 1.0) -> dict:
-    from policies.lerobot_dataset import LeRobotDataset  # pyarrow only
+    from policies.dataset import DatasetReader  # pyarrow only
     from diagrams.simulate import make_meshcat
 
     if not os.path.isdir(dataset):
         raise UserError(f"dataset directory {dataset!r} not found")
     if record_html:
         check_output_file(record_html, "--record-html")
-    ds = LeRobotDataset(dataset)
-    if not 0 <= episode < len(ds):
-        raise UserError(f"--episode {episode}: the dataset has episodes 0..{len(ds) - 1}")
+    ds = DatasetReader(dataset)
+    if not 0 <= episode < ds.num_episodes:
+        raise UserError(f"--episode {episode}: the dataset has episodes 0..{ds.num_episodes - 1}")
     meta = ds.episode_meta(episode)
     frames = ds.episode(episode, columns=["timestamp", "sim.plant_q"])
     try:

@@ -6,7 +6,7 @@
   train_state.safetensors  everything --resume needs: raw and EMA weights, AdamW moments,
                            torch RNG state; epoch, step and numpy RNG state in its metadata
 
-Each file is written to a temporary name and renamed (policies.lerobot_dataset._fsync_write),
+Each file is written to a temporary name and renamed (common.io.write_atomic),
 train_state first, so an interrupted save leaves the previous checkpoint usable.
 
 Both weight files carry, in their metadata, the hash of the config's architecture and
@@ -26,9 +26,8 @@ from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
 from common.errors import UserError
-from common.io import reading
+from common.io import reading, write_atomic
 from policies.config import RunConfig
-from policies.lerobot_dataset import _fsync_write
 from policies.model import ConditionalUnet1D
 from policies.normalizer import Normalizer
 
@@ -43,7 +42,7 @@ def _cpu(t: torch.Tensor) -> torch.Tensor:
 
 
 def write_safetensors(path: Path, tensors: dict[str, torch.Tensor], metadata: dict[str, str]):
-    _fsync_write(Path(path), st_save({k: _cpu(v) for k, v in tensors.items()},
+    write_atomic(Path(path), st_save({k: _cpu(v) for k, v in tensors.items()},
                                      metadata={"format": FORMAT, **metadata}))
 
 

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from common.errors import UserError
-from common.io import read_json_object
+from common.io import read_json_object, write_json
 from policies import features as F
 
 CONFIG_SCHEMA = 1
@@ -187,9 +187,7 @@ class RunConfig:
 
     def save(self, path: Path, **extra) -> None:
         """Write as JSON; `extra` (e.g. training status) is stored beside, not read back."""
-        from policies.lerobot_dataset import _write_json
-
-        _write_json(Path(path), {**self.to_dict(), **extra})
+        write_json(Path(path), {**self.to_dict(), **extra})
 
     @classmethod
     def load(cls, path: Path) -> "RunConfig":

@@ -11,11 +11,11 @@ import numpy as np
 
 from common.errors import UserError
 from policies import features as F
-from policies.lerobot_dataset import LeRobotDataset
+from policies.dataset import DatasetReader
 
 
 class TrainingSet:
-    def __init__(self, ds: LeRobotDataset, *, horizon: int = F.HORIZON, stride: int = F.STRIDE):
+    def __init__(self, ds: DatasetReader, *, horizon: int = F.HORIZON, stride: int = F.STRIDE):
         if ds.num_episodes == 0:
             raise UserError(f"dataset '{ds.root}' holds no episode: record some first")
         if ds.fps != F.FPS:

@@ -61,7 +61,7 @@ def reach_episode(rng: np.random.Generator, *, mode: int, tag_ids: Sequence[int]
 def write_reach_dataset(root, *, episodes: int, tag_ids: Sequence[int] = (0,), seed: int = 0,
                         **episode_kw) -> None:
     """Write `episodes` bimodal reach episodes (modes alternate) with DatasetWriter."""
-    from policies.lerobot_dataset import DatasetWriter
+    from policies.dataset import DatasetWriter
 
     rng = np.random.default_rng(seed)
     writer = DatasetWriter(root, task_name="reach", tag_ids=list(tag_ids))

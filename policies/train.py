@@ -32,7 +32,7 @@ from policies import checkpoint as ck
 from policies import features as F
 from policies.config import METHODS, DiffusionConfig, ModelConfig, RunConfig, TrainConfig
 from policies.data import TrainingSet
-from policies.lerobot_dataset import LeRobotDataset
+from policies.dataset import DatasetReader
 from policies.methods import make_method
 from policies.model import ConditionalUnet1D, count_parameters
 from policies.normalizer import Normalizer
@@ -121,7 +121,7 @@ def _load_train_state(out: Path, cfg: RunConfig, model, ema: EMA, opt, tgen: tor
     return int(meta["epoch"]), int(meta["step"]), rng
 
 
-def _new_config(ds: LeRobotDataset, method: str, *, epochs, batch_size, seed, model_config,
+def _new_config(ds: DatasetReader, method: str, *, epochs, batch_size, seed, model_config,
                 train_config, diffusion_config, dataset) -> RunConfig:
     try:
         mcfg = ModelConfig(**{"state_dim": F.state_dim(len(ds.tag_ids)), **(model_config or {})})
@@ -164,7 +164,7 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
     dev = _device(device)
     out = Path(out)
     check_output_dir(out, "--out")      # before the training run, not after it
-    ds = LeRobotDataset(dataset)
+    ds = DatasetReader(dataset)
     if resume:
         if not (out / ck.TRAIN_STATE).is_file():
             raise UserError(f"--resume: '{out}' holds no {ck.TRAIN_STATE} to continue from")

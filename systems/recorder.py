@@ -2,7 +2,7 @@
 
 A small set of Drake VectorLogSinks (the samples live in the simulator's context, so there is
 no hidden state and nothing to reset between episodes), plus the mapping to dataset columns.
-Writing goes through policies.lerobot_dataset.DatasetWriter, which appends each episode
+Writing goes through policies.dataset.DatasetWriter, which appends each episode
 atomically, so a crash mid-episode never touches the episodes already written.
 """
 from __future__ import annotations

@@ -18,7 +18,7 @@ import torch
 
 from common.errors import UserError
 from diagrams.collect import episode_seed, missing_episodes
-from policies.lerobot_dataset import DatasetWriter, LeRobotDataset
+from policies.dataset import DatasetReader, DatasetWriter
 from policies.synthetic import reach_episode
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -368,15 +368,15 @@ def test_collect_killed_during_episode_2_then_rerun_records_each_seed_once(tmp_p
     first = fake_collect(1, *cmd)
     assert first.returncode == -9, first.stderr                      # SIGKILL
     assert "dataset episode 0 (seed" in first.stderr
-    assert LeRobotDataset(D).num_episodes == 1
+    assert DatasetReader(D).num_episodes == 1
     again = fake_collect(-1, *cmd)                                   # the same command
     assert again.returncode == 0, again.stderr
     assert "already holds 1 of the 3 episodes of --seed 5" in again.stderr
     assert "dataset episode 1 (seed" in again.stderr and "dataset episode 2 (seed" in again.stderr
     fig = json.loads(again.stdout.splitlines()[-1])
     assert (fig["episodes"], fig["already_recorded"], fig["dataset_episodes"]) == (2, 1, 3)
-    ds = LeRobotDataset(D)
-    seeds = [ds.episode_meta(i)["seed"] for i in range(len(ds))]
+    ds = DatasetReader(D)
+    seeds = [ds.episode_meta(i)["seed"] for i in range(ds.num_episodes)]
     assert seeds == [episode_seed(5, e) for e in range(3)] and len(set(seeds)) == 3
     before = digest(D)
     done = fake_collect(-1, *cmd)                                    # nothing left to do

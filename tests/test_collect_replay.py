@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from policies import features as F
-from policies.lerobot_dataset import LeRobotDataset
+from policies.dataset import DatasetReader
 
 ROOT = os.path.join(os.path.dirname(__file__), "..")
 
@@ -27,7 +27,7 @@ def dataset(tmp_path_factory):
 def test_one_collected_reach_episode_is_a_consistent_dataset(dataset):
     out, figures = dataset
     assert figures["episodes"] == 1 and figures["fell_count"] == 0
-    ds = LeRobotDataset(out)
+    ds = DatasetReader(out)
     assert ds.num_episodes == 1 and ds.task_name == "reach"
     ep = ds.episode(0)
     T = ds.episode_meta(0)["length"]

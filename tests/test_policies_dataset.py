@@ -1,4 +1,4 @@
-"""Dataset writer and reader (policies/lerobot_dataset.py): LeRobot v3 layout, appends, errors."""
+"""Dataset writer and reader (policies/dataset/): LeRobot v3 layout, appends, errors."""
 import hashlib
 import json
 import os
@@ -9,7 +9,7 @@ import pytest
 
 from common.errors import UserError
 from policies import features as F
-from policies.lerobot_dataset import DatasetWriter, LeRobotDataset
+from policies.dataset import DatasetReader, DatasetWriter
 from policies.synthetic import reach_episode
 
 EXTRA = {"robot.q": ((3,), ["a", "b", "c"], "float64"), "contact.force": ((1,), None)}
@@ -40,7 +40,7 @@ def test_write_read_round_trip_and_lerobot_layout(tmp_path):
     eps = [_episode(rng, mode=m) for m in (1, -1, 1)]
     for i, ep in enumerate(eps):
         assert w.add_episode(ep, scenario_yaml=f"seed: {i}\n", seed=100 + i) == i
-    ds = LeRobotDataset(root)
+    ds = DatasetReader(root)
     assert (ds.num_episodes, ds.task_name, ds.tag_ids, ds.fps) == (3, "reach", [0], 100)
     T = len(eps[0]["timestamp"] if "timestamp" in eps[0] else eps[0][F.pose_column("left_hand")])
     assert ds.num_frames == 3 * T
@@ -145,7 +145,7 @@ def test_bad_episode_is_refused_and_earlier_episodes_stay_intact(tmp_path, break
     with pytest.raises(UserError, match=match):
         w.add_episode(bad, scenario_yaml="", seed=1)
     assert _digest(root) == before
-    ds = LeRobotDataset(root)
+    ds = DatasetReader(root)
     assert ds.num_episodes == 1
     assert np.allclose(ds.episode(0)[F.pose_column("right_hand")], first[F.pose_column("right_hand")])
     assert w.add_episode(_episode(rng), scenario_yaml="", seed=2) == 1     # still appendable
@@ -160,13 +160,13 @@ def test_crash_leftovers_do_not_hide_or_corrupt_recorded_episodes(tmp_path):
     # a crash while writing episode 1: half a temporary file and an orphan data file
     (root / "data/chunk-000/file-001.parquet.tmp999").write_bytes(b"PAR1 half")
     (root / "data/chunk-000/file-001.parquet").write_bytes(b"garbage")
-    ds = LeRobotDataset(root)
+    ds = DatasetReader(root)
     assert ds.num_episodes == 1
     assert np.allclose(ds.episode(0)[F.tau_column("right_hand")], ep0[F.tau_column("right_hand")])
     ep1 = _episode(rng, mode=-1, extra=False)
     assert DatasetWriter(root, task_name="reach", tag_ids=[0]).add_episode(
         ep1, scenario_yaml="", seed=1) == 1
-    ds = LeRobotDataset(root)
+    ds = DatasetReader(root)
     assert ds.num_episodes == 2
     assert np.allclose(ds.episode(1)[F.pose_column("right_hand")], ep1[F.pose_column("right_hand")])
 
@@ -200,7 +200,7 @@ def test_a_crash_at_any_file_replacement_leaves_stats_consistent_with_the_count(
     assert calls[-1] == root / file   # the crash hit the file this case is about
 
     def check(n):
-        ds = LeRobotDataset(root)
+        ds = DatasetReader(root)
         assert (ds.num_episodes, ds.num_frames, ds.info["total_frames"]) == (n, n * T, n * T)
         counts = {name: st["count"] for name, st in ds.stats.items()}
         assert counts and all(c == [n * T] for c in counts.values()), \
@@ -212,24 +212,24 @@ def test_a_crash_at_any_file_replacement_leaves_stats_consistent_with_the_count(
     assert DatasetWriter(root, task_name="reach", tag_ids=[0]).add_episode(
         eps[2], scenario_yaml="", seed=2) == 1
     check(2)
-    assert np.allclose(LeRobotDataset(root).episode(1)[tau], eps[2][tau])
+    assert np.allclose(DatasetReader(root).episode(1)[tau], eps[2][tau])
 
 
 def test_reader_errors_name_the_dataset(tmp_path):
     with pytest.raises(UserError, match="no such directory"):
-        LeRobotDataset(tmp_path / "missing")
+        DatasetReader(tmp_path / "missing")
     (tmp_path / "empty").mkdir()
     with pytest.raises(UserError, match="info.json"):
-        LeRobotDataset(tmp_path / "empty")
+        DatasetReader(tmp_path / "empty")
     root = tmp_path / "ds"
     DatasetWriter(root, task_name="reach", tag_ids=[0]).add_episode(
         _episode(np.random.default_rng(4), extra=False), scenario_yaml="", seed=0)
     with pytest.raises(UserError, match="episode 3"):
-        LeRobotDataset(root).episode(3)
+        DatasetReader(root).episode(3)
     info = json.loads((root / "meta/info.json").read_text())
     (root / "meta/info.json").write_text(json.dumps({**info, "codebase_version": "v2.1"}))
     with pytest.raises(UserError, match="v2.1"):
-        LeRobotDataset(root)
+        DatasetReader(root)
 
 
 def _append_worker(root, seed, n, barrier):
@@ -257,7 +257,7 @@ def test_two_processes_appending_at_once_lose_nothing(tmp_path):
     for p in procs:
         p.join(120)
         assert p.exitcode == 0
-    ds = LeRobotDataset(root)
+    ds = DatasetReader(root)
     assert ds.num_episodes == 7
     seeds = sorted(ds.episode_meta(i)["seed"] for i in range(7))
     assert seeds == [9, 100, 101, 102, 200, 201, 202]

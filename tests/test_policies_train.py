@@ -222,9 +222,8 @@ def test_policies_never_import_drake():
     import sys
 
     code = ("import sys, pkgutil, importlib, policies\n"
-            "for m in pkgutil.iter_modules(policies.__path__):\n"
-            "    importlib.import_module('policies.' + m.name)\n"
-            "import policies.lerobot_dataset\n"
+            "for m in pkgutil.walk_packages(policies.__path__, 'policies.'):\n"
+            "    importlib.import_module(m.name)\n"
             "print('pydrake' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
