@@ -241,9 +241,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-meshcat", action="store_true")
     r.set_defaults(func=_cmd_replay)
 
+    from policies.methods import METHODS  # the method registry: names only, no torch import
+
     t = sub.add_parser("train", help="train a policy on a dataset")
     t.add_argument("--dataset", type=_existing_dir("--dataset"), required=True)
-    t.add_argument("--method", required=True, choices=("flow", "ddpm", "supervised"))
+    t.add_argument("--method", required=True, choices=METHODS)
     t.add_argument("--out", type=_output_dir("--out"), required=True, metavar="CKPT",
                    help="checkpoint directory")
     t.add_argument("--epochs", type=_positive_int, default=None)

@@ -1,4 +1,6 @@
-"""`python run.py bench policy`: inference speed of the four samplers (paper Table of §IV-A).
+"""`python run.py bench policy`: inference speed of every sampler of every method at the
+paper's step counts (policies/methods: flow:20, ddpm:100, ddim:20, supervised; paper Table of
+§IV-A), as figures `<kind><steps>_ms_median`.
 
 A random-initialised network of the paper's size for one tag (state 30, action 13), batch 1,
 `threads` torch threads, full Policy.predict calls (numpy in and out, normalisation and
@@ -13,15 +15,12 @@ import time
 import numpy as np
 import torch
 
-from policies import features as F
+from policies import features
 from policies.config import ModelConfig, RunConfig
 from policies.inference import Policy
+from policies.methods import paper_samplers
 from policies.model import ConditionalUnet1D, count_parameters
 from policies.normalizer import Normalizer
-
-SAMPLERS = (("flow20_ms_median", "flow", "flow:20"), ("ddpm100_ms_median", "ddpm", "ddpm:100"),
-            ("ddim20_ms_median", "ddpm", "ddim:20"),
-            ("supervised_ms_median", "supervised", "supervised"))
 
 
 def bench_policy(*, threads: int = 1, runs: int = 50, warmup: int = 10, seed: int = 0) -> dict:
@@ -32,11 +31,12 @@ def bench_policy(*, threads: int = 1, runs: int = 50, warmup: int = 10, seed: in
     torch.set_num_threads(threads)
     try:
         torch.manual_seed(seed)
-        mcfg = ModelConfig(state_dim=F.state_dim(1))
+        mcfg = ModelConfig(state_dim=features.state_dim(1))
         model = ConditionalUnet1D(mcfg)
         state = np.random.default_rng(seed).normal(size=mcfg.state_dim)
         figures = {"params": count_parameters(model)}
-        for key, method, spec in SAMPLERS:
+        for method, spec in paper_samplers():
+            key = spec.replace(":", "") + "_ms_median"      # e.g. flow20_ms_median
             cfg = RunConfig(method=method, task_name="bench", tag_ids=[0], model=mcfg)
             policy = Policy(cfg, model, Normalizer.identity(mcfg.state_dim), sampler=spec,
                             seed=seed, threads=None)

@@ -16,11 +16,10 @@ from typing import Any
 
 from common.errors import UserError
 from common.io import read_json_object, write_json
-from policies import features as F
+from policies import methods
+from policies import features
 
 CONFIG_SCHEMA = 1
-METHODS = ("flow", "ddpm", "supervised")
-DEFAULT_SAMPLER = {"flow": "flow:20", "ddpm": "ddpm:100", "supervised": "supervised"}
 BETA_SCHEDULES = ("squaredcos_cap_v2", "linear")
 PREDICTIONS = ("sample", "epsilon")
 # What the weights and their sampling depend on: the checkpoint's hash covers these fields
@@ -33,9 +32,9 @@ HASHED_FIELDS = ("method", "task_name", "tag_ids", "model", "diffusion", "flow",
 class ModelConfig:
     """ConditionalUnet1D size. time_embed_dim 88 gives 666,373 parameters for one tag (the
     paper reports 666,029; see policies/model.py for why 88)."""
-    state_dim: int = F.state_dim(1)
-    action_dim: int = F.ACTION_DIM
-    horizon: int = F.HORIZON
+    state_dim: int = features.state_dim(1)
+    action_dim: int = features.ACTION_DIM
+    horizon: int = features.HORIZON
     down_dims: tuple[int, ...] = (32, 64, 64)
     kernel_size: int = 5
     n_groups: int = 8
@@ -84,17 +83,17 @@ class RunConfig:
     train: TrainConfig = field(default_factory=TrainConfig)
     diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
     flow: FlowConfig = field(default_factory=FlowConfig)
-    effectors: list[str] = field(default_factory=lambda: list(F.EFFECTORS))
-    contact_effectors: list[str] = field(default_factory=lambda: list(F.CONTACT_EFFECTORS))
-    fps: int = F.FPS
-    stride: int = F.STRIDE
-    tau_max: float = F.TAU_MAX
+    effectors: list[str] = field(default_factory=lambda: list(features.EFFECTORS))
+    contact_effectors: list[str] = field(default_factory=lambda: list(features.CONTACT_EFFECTORS))
+    fps: int = features.FPS
+    stride: int = features.STRIDE
+    tau_max: float = features.TAU_MAX
     dataset: str = ""
     schema_version: int = CONFIG_SCHEMA
 
     @property
     def default_sampler(self) -> str:
-        return DEFAULT_SAMPLER[self.method]
+        return methods.default_sampler(self.method)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -119,14 +118,15 @@ class RunConfig:
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 fail(f"{name} {v!r}: expected an integer ≥ 1")
 
-        if self.method not in METHODS:
-            fail(f"method {self.method!r}, expected one of {METHODS}")
+        if self.method not in methods.METHODS:
+            fail(f"method {self.method!r}, expected one of {methods.METHODS}")
         if not isinstance(self.task_name, str) or not self.task_name:
             fail(f"task_name {self.task_name!r}: expected a task name")
         if not isinstance(self.tag_ids, list) or not all(
                 isinstance(t, int) and not isinstance(t, bool) for t in self.tag_ids):
             fail(f"tag_ids {self.tag_ids!r}: expected a list of tag ids")
-        for name, want in (("effectors", F.EFFECTORS), ("contact_effectors", F.CONTACT_EFFECTORS)):
+        for name, want in (("effectors", features.EFFECTORS),
+                           ("contact_effectors", features.CONTACT_EFFECTORS)):
             if list(getattr(self, name)) != list(want):
                 fail(f"{name} {getattr(self, name)}: this code encodes {list(want)}")
         m = self.model
@@ -137,12 +137,12 @@ class RunConfig:
             fail("model.down_dims is empty: expected the channels of each level")
         for c in m.down_dims:
             positive_int("model.down_dims entry", c)
-        if m.state_dim != F.state_dim(len(self.tag_ids)):
-            fail(f"tag_ids {self.tag_ids} give a state of {F.state_dim(len(self.tag_ids))} "
+        if m.state_dim != features.state_dim(len(self.tag_ids)):
+            fail(f"tag_ids {self.tag_ids} give a state of {features.state_dim(len(self.tag_ids))} "
                  f"numbers (20 + 10 × {len(self.tag_ids)} tags), model.state_dim is "
                  f"{m.state_dim}")
-        if m.action_dim != F.ACTION_DIM:
-            fail(f"model.action_dim {m.action_dim}: the action encoding has {F.ACTION_DIM}")
+        if m.action_dim != features.ACTION_DIM:
+            fail(f"model.action_dim {m.action_dim}: the action encoding has {features.ACTION_DIM}")
         if any(c % m.n_groups for c in m.down_dims):
             fail(f"model.n_groups {m.n_groups} does not divide the channels of every level, "
                  f"model.down_dims {list(m.down_dims)} (group norm needs it)")

@@ -10,43 +10,45 @@ from __future__ import annotations
 import numpy as np
 
 from common.errors import UserError
-from policies import features as F
+from policies import features
 from policies.dataset import DatasetReader
 
 
 class TrainingSet:
-    def __init__(self, ds: DatasetReader, *, horizon: int = F.HORIZON, stride: int = F.STRIDE):
+    def __init__(self, ds: DatasetReader, *, horizon: int = features.HORIZON,
+                 stride: int = features.STRIDE):
         if ds.num_episodes == 0:
             raise UserError(f"dataset '{ds.root}' holds no episode: record some first")
-        if ds.fps != F.FPS:
+        if ds.fps != features.FPS:
             raise UserError(f"dataset '{ds.root}' recorded at {ds.fps} Hz: the policy "
-                            f"encoding expects {F.FPS} Hz")
+                            f"encoding expects {features.FPS} Hz")
         self.tag_ids = ds.tag_ids
-        cols = ["observation.state"] + [F.pose_column(e) for e in F.EFFECTORS] \
-            + [F.contact_column(e) for e in F.CONTACT_EFFECTORS]
+        cols = ["observation.state"] + [features.pose_column(e) for e in features.EFFECTORS] \
+            + [features.contact_column(e) for e in features.CONTACT_EFFECTORS]
         states, poses, contact, future = [], [], [], []
         start = 0
         for i in range(ds.num_episodes):
             ep = ds.episode(i, columns=cols)
             T = len(ep["observation.state"])
             states.append(ep["observation.state"])
-            poses.append(np.stack([ep[F.pose_column(e)] for e in F.EFFECTORS], 1))
-            contact.append(np.stack([ep[F.contact_column(e)] for e in F.CONTACT_EFFECTORS], 1))
-            future.append(start + F.chunk_indices(T, horizon=horizon, stride=stride))
+            poses.append(np.stack([ep[features.pose_column(e)] for e in features.EFFECTORS], 1))
+            contact.append(np.stack([ep[features.contact_column(e)]
+                                     for e in features.CONTACT_EFFECTORS], 1))
+            future.append(start + features.chunk_indices(T, horizon=horizon, stride=stride))
             start += T
         self.states = np.concatenate(states).astype(np.float32)
-        if self.states.shape[1] != F.state_dim(len(self.tag_ids)):
+        if self.states.shape[1] != features.state_dim(len(self.tag_ids)):
             raise UserError(f"dataset '{ds.root}': observation.state has {self.states.shape[1]}"
-                            f" numbers, expected {F.state_dim(len(self.tag_ids))} for tags "
+                            f" numbers, expected {features.state_dim(len(self.tag_ids))} for tags "
                             f"{self.tag_ids}")
         if not np.all(np.isfinite(self.states)):
             raise UserError(f"dataset '{ds.root}': observation.state holds NaN or inf")
         poses = np.concatenate(poses).astype(np.float64)
         self.pos = poses[..., :3]
-        self.rot = F.quat_to_matrix(poses[..., 3:])
+        self.rot = features.quat_to_matrix(poses[..., 3:])
         self.contact = np.concatenate(contact).astype(np.float64)
         self.future = np.concatenate(future)
-        self.tag_tau = F.state_layout(len(self.tag_ids))["tag_tau"]
+        self.tag_tau = features.state_layout(len(self.tag_ids))["tag_tau"]
 
     def __len__(self) -> int:
         return len(self.states)
@@ -54,11 +56,11 @@ class TrainingSet:
     def actions(self, idx: np.ndarray) -> np.ndarray:
         """(len(idx), horizon, 13) float64 action chunks of frames idx."""
         fut = self.future[idx]
-        return F.relative_actions(self.pos[idx], self.rot[idx], self.pos[fut], self.rot[fut],
+        return features.relative_actions(self.pos[idx], self.rot[idx], self.pos[fut], self.rot[fut],
                                   self.contact[fut])
 
     def action_range(self, chunk: int = 4096) -> tuple[np.ndarray, np.ndarray]:
-        lo = np.full(F.ACTION_DIM, np.inf)
+        lo = np.full(features.ACTION_DIM, np.inf)
         hi = -lo
         for s in range(0, len(self), chunk):
             a = self.actions(np.arange(s, min(s + chunk, len(self))))
@@ -73,6 +75,6 @@ class TrainingSet:
         if tau_tag_aug_prob > 0 and len(self.tag_tau):
             # occlusion robustness (paper §III-B): the pose stays, its age becomes random
             hit = rng.random((len(idx), len(self.tag_tau))) < tau_tag_aug_prob
-            rnd = rng.uniform(0.0, F.TAU_MAX, hit.shape).astype(np.float32)
+            rnd = rng.uniform(0.0, features.TAU_MAX, hit.shape).astype(np.float32)
             s[:, self.tag_tau] = np.where(hit, rnd, s[:, self.tag_tau])
         return s, self.actions(idx)

@@ -14,21 +14,23 @@ convolution kernel directly. Tracing falls back to eager mode where torch.jit fa
 """
 from __future__ import annotations
 
+import copy
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as tF
+import torch.nn.functional as F
 from torch import nn
 
 from common.errors import UserError
 from policies import checkpoint as ck
-from policies import features as F
+from policies import features
 from policies.config import RunConfig
+from policies.device import torch_device
 from policies.methods import make_method, parse_sampler
-from policies.model import ConditionalUnet1D
+from policies.model import ConditionalUnet1D, UNetTrunk, unet_forward
 from policies.normalizer import Normalizer
 
 
@@ -53,64 +55,49 @@ class _Conv(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if _thnn_conv2d is not None:
             return _thnn_conv2d(x, self.weight, self.kernel, self.bias, self.stride, self.padding)
-        return tF.conv2d(x, self.weight, self.bias, self.stride, self.padding)
+        return F.conv2d(x, self.weight, self.bias, self.stride, self.padding)
 
 
-class _ConvBlock(nn.Module):
-    def __init__(self, block):
+class _ConvTranspose(nn.Module):
+    """A ConvTranspose1d run as a (1, k) 2-D transposed convolution (the layout of _Conv)."""
+
+    def __init__(self, conv: nn.ConvTranspose1d):
         super().__init__()
-        self.conv, self.norm = _Conv(block.conv), block.norm
+        self.register_buffer("weight", conv.weight.detach().unsqueeze(2).contiguous())
+        self.register_buffer("bias", conv.bias.detach().clone())
+        self.stride = (1, conv.stride[0])
+        self.padding = (0, conv.padding[0])
+        self.output_padding = (0, conv.output_padding[0])
 
-    def forward(self, x):
-        return tF.mish(self.norm(self.conv(x)))
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.conv_transpose2d(x, self.weight, self.bias, stride=self.stride,
+                                  padding=self.padding, output_padding=self.output_padding)
 
 
-class _ResidualBlock(nn.Module):
-    def __init__(self, rb):
-        super().__init__()
-        self.block0, self.block1 = _ConvBlock(rb.block0), _ConvBlock(rb.block1)
-        self.residual = _Conv(rb.residual) if isinstance(rb.residual, nn.Conv1d) else nn.Identity()
-        self.offset, self.cout = rb.offset, rb.cout
-
-    def forward(self, x, film):
-        o, c = self.offset, self.cout
-        h = torch.addcmul(film[:, o + c:o + 2 * c], self.block0(x), film[:, o:o + c])
-        return self.block1(h) + self.residual(x)
+def _direct_convs(module: nn.Module) -> None:
+    """Replace, in place, every 1-D (transposed) convolution below `module` by its 2-D call."""
+    for name, child in module.named_children():
+        if isinstance(child, nn.Conv1d):
+            setattr(module, name, _Conv(child))
+        elif isinstance(child, nn.ConvTranspose1d):
+            setattr(module, name, _ConvTranspose(child))
+        else:
+            _direct_convs(child)
 
 
 class CpuTrunk(nn.Module):
-    """UNetTrunk for CPU inference: the same weights and operations on (B, C, 1, L) tensors,
-    so that every convolution goes straight to ATen's kernel (about 10 % faster at batch 1).
-    Built from a trained trunk; tests check it matches the original."""
+    """UNetTrunk for CPU inference: a copy of a trained trunk whose convolutions run on
+    (B, C, 1, L) tensors, so that each goes straight to ATen's kernel (about 10 % faster at
+    batch 1). Same weights and operations in the same order (unet_forward); tests check it
+    matches the original."""
 
-    def __init__(self, trunk):
+    def __init__(self, trunk: UNetTrunk):
         super().__init__()
-        self.down = nn.ModuleList(nn.ModuleList([
-            _ResidualBlock(r0), _ResidualBlock(r1),
-            _Conv(d) if isinstance(d, nn.Conv1d) else nn.Identity()]) for r0, r1, d in trunk.down)
-        self.mid = nn.ModuleList(_ResidualBlock(r) for r in trunk.mid)
-        self.up = nn.ModuleList(nn.ModuleList([_ResidualBlock(r0), _ResidualBlock(r1)])
-                                for r0, r1, _ in trunk.up)
-        for i, (_, _, u) in enumerate(trunk.up):
-            self.register_buffer(f"up{i}_weight", u.weight.detach().unsqueeze(2).contiguous())
-            self.register_buffer(f"up{i}_bias", u.bias.detach().clone())
-        self.final0, self.final1 = _ConvBlock(trunk.final[0]), _Conv(trunk.final[1])
+        self.trunk = copy.deepcopy(trunk).requires_grad_(False)
+        _direct_convs(self.trunk)
 
     def forward(self, x: torch.Tensor, film: torch.Tensor) -> torch.Tensor:
-        film = film[:, :, None, None]
-        x = x.unsqueeze(2)
-        skips = []
-        for r0, r1, down in self.down:
-            x = r1(r0(x, film), film)
-            skips.append(x)
-            x = down(x)
-        for r in self.mid:
-            x = r(x, film)
-        for i, (r0, r1) in enumerate(self.up):
-            x = torch.cat([x, skips.pop()], dim=1)
-            x = tF.conv_transpose2d(r1(r0(x, film), film), getattr(self, f"up{i}_weight"),
-                                    getattr(self, f"up{i}_bias"), stride=(1, 2), padding=(0, 1))
-        return self.final1(self.final0(x)).squeeze(2)
+        return unet_forward(self.trunk, x.unsqueeze(2), film[:, :, None, None]).squeeze(2)
 
 
 class _Film:
@@ -142,13 +129,9 @@ class Policy:
             if threads < 1:
                 raise UserError(f"threads {threads}: expected a positive integer or None")
             torch.set_num_threads(int(threads))
-        if device == "cuda" and not torch.cuda.is_available():
-            raise UserError("device 'cuda': no CUDA GPU is available here; use cpu")
-        if device not in ("cpu", "cuda"):
-            raise UserError(f"device {device!r}: expected cpu or cuda")
+        self.device = torch_device(device)
         cfg.validate("policy configuration")  # state_dim follows tag_ids, and so on
         self.cfg, self.normalizer = cfg, normalizer
-        self.device = torch.device(device)
         self.model = model.to(self.device).eval().requires_grad_(False)
         self._method = make_method(cfg)
         self._jit = jit
@@ -158,7 +141,7 @@ class Policy:
             self.generator.seed()
         else:
             self.generator.manual_seed(int(seed))
-        self._names = F.state_names(cfg.tag_ids)
+        self._names = features.state_names(cfg.tag_ids)
         self.sampler = sampler or cfg.default_sampler
 
     @classmethod
@@ -170,10 +153,7 @@ class Policy:
         ddpm:100, supervised); seed: of the sampling noise (None: random); threads: torch
         CPU threads to use (process-wide; None leaves torch's setting).
         """
-        if device not in ("cpu", "cuda"):
-            raise UserError(f"device {device!r}: expected cpu or cuda")
-        if device == "cuda" and not torch.cuda.is_available():
-            raise UserError("device 'cuda': no CUDA GPU is available here; use cpu")
+        torch_device(device)            # before the checkpoint is read
         cfg, model, normalizer = ck.load_model(ckpt, device=device)
         return cls(cfg, model, normalizer, sampler=sampler, device=device, seed=seed, jit=jit,
                    threads=threads)
@@ -205,7 +185,7 @@ class Policy:
             raise UserError(f"policy trained with {len(self.cfg.tag_ids)} tag(s) "
                             f"{self.cfg.tag_ids} (a state of {self.state_dim} numbers), the "
                             f"scenario has {len(tag_ids)} tag(s) {tag_ids} (a state of "
-                            f"{F.state_dim(len(tag_ids))})")
+                            f"{features.state_dim(len(tag_ids))})")
         if tag_ids != self.cfg.tag_ids:
             raise UserError(f"policy trained with tags {self.cfg.tag_ids}, the scenario has "
                             f"{tag_ids}: same count, but the state order would differ")
@@ -272,4 +252,4 @@ class Policy:
 
     def predict_commands(self, state: np.ndarray) -> dict[str, np.ndarray]:
         """predict + features.decode_action: absolute poses (wxyz) and γ per step."""
-        return F.decode_action(self.predict(state), state)
+        return features.decode_action(self.predict(state), state)

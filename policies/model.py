@@ -117,18 +117,25 @@ class UNetTrunk(nn.Module):
                                    nn.Conv1d(start, cfg.action_dim, 1))
 
     def forward(self, x: torch.Tensor, film: torch.Tensor) -> torch.Tensor:
-        film = film.unsqueeze(-1)       # once here rather than twice in every block
-        skips = []
-        for res0, res1, down in self.down:
-            x = res1(res0(x, film), film)
-            skips.append(x)
-            x = down(x)
-        for res in self.mid:
-            x = res(x, film)
-        for res0, res1, up in self.up:
-            x = torch.cat([x, skips.pop()], dim=1)
-            x = up(res1(res0(x, film), film))
-        return self.final(x)
+        # unsqueezed once here rather than twice in every block
+        return unet_forward(self, x, film.unsqueeze(-1))
+
+
+def unet_forward(trunk: nn.Module, x: torch.Tensor, film: torch.Tensor) -> torch.Tensor:
+    """The U-Net's data flow through `trunk`'s down, mid, up and final modules, with `film`
+    already shaped to broadcast over x's trailing dimensions. Shared by UNetTrunk and
+    policies/inference.py's CpuTrunk, which differ only in the layout of their tensors."""
+    skips = []
+    for res0, res1, down in trunk.down:
+        x = res1(res0(x, film), film)
+        skips.append(x)
+        x = down(x)
+    for res in trunk.mid:
+        x = res(x, film)
+    for res0, res1, up in trunk.up:
+        x = torch.cat([x, skips.pop()], dim=1)
+        x = up(res1(res0(x, film), film))
+    return trunk.final(x)
 
 
 class ConditionalUnet1D(nn.Module):

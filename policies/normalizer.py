@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from policies import features as F
+from policies import features
 
 POSITION_FLOOR = 0.05   # m
 ROTVEC_FLOOR = 0.05     # rad
@@ -32,19 +32,19 @@ class Normalizer:
     def fit(cls, *, state_min, state_max, action_min, action_max, n_tags: int) -> "Normalizer":
         """From per-number minima and maxima of the training states (D,) and actions (13,)."""
         lo_s, hi_s = np.array(state_min, np.float64), np.array(state_max, np.float64)
-        lay = F.state_layout(n_tags)
+        lay = features.state_layout(n_tags)
         floor_s = np.zeros_like(lo_s)
         floor_s[np.concatenate([lay["effector_position"], lay["tag_position"]])] = POSITION_FLOOR
         for key, (lo, hi) in (("effector_rot6d", (-1, 1)), ("tag_rot6d", (-1, 1)),
-                              ("contact", (0, 1)), ("tau_eff", (0, F.TAU_MAX)),
-                              ("tag_tau", (0, F.TAU_MAX))):
+                              ("contact", (0, 1)), ("tau_eff", (0, features.TAU_MAX)),
+                              ("tag_tau", (0, features.TAU_MAX))):
             lo_s[lay[key]], hi_s[lay[key]] = lo, hi
         lo_a, hi_a = np.array(action_min, np.float64), np.array(action_max, np.float64)
         floor_a = np.zeros_like(lo_a)
-        for i in range(len(F.EFFECTORS)):
+        for i in range(len(features.EFFECTORS)):
             floor_a[6 * i:6 * i + 3] = POSITION_FLOOR
             floor_a[6 * i + 3:6 * i + 6] = ROTVEC_FLOOR
-        g = slice(6 * len(F.EFFECTORS), F.ACTION_DIM)
+        g = slice(6 * len(features.EFFECTORS), features.ACTION_DIM)
         lo_a[g], hi_a[g] = 0.0, 1.0
 
         def affine(lo, hi, floor):
@@ -54,7 +54,7 @@ class Normalizer:
         return cls(*affine(lo_s, hi_s, floor_s), *affine(lo_a, hi_a, floor_a))
 
     @classmethod
-    def identity(cls, state_dim: int, action_dim: int = F.ACTION_DIM) -> "Normalizer":
+    def identity(cls, state_dim: int, action_dim: int = features.ACTION_DIM) -> "Normalizer":
         return cls(np.zeros(state_dim), np.ones(state_dim), np.zeros(action_dim),
                    np.ones(action_dim))
 

@@ -11,7 +11,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from policies import features as F
+from policies import features
 
 LEFT_START = np.array([0.35, 0.25, 1.0])
 RIGHT_START = np.array([0.35, -0.25, 1.0])
@@ -33,7 +33,7 @@ def reach_episode(rng: np.random.Generator, *, mode: int, tag_ids: Sequence[int]
     tau0 is the right hand's τ at the start (20: no switch seen yet; a smaller value, as
     after a recent contact release, lets τ tell the time during the wait).
     """
-    fps = F.FPS
+    fps = features.FPS
     n_wait, n_move, n_hold = (int(round(s * fps)) for s in (wait_s, move_s, hold_s))
     T = n_wait + n_move + n_hold
     t = np.arange(T) / fps
@@ -49,12 +49,12 @@ def reach_episode(rng: np.random.Generator, *, mode: int, tag_ids: Sequence[int]
     switch = n_wait + n_move + int(0.3 * fps)
     contact = (np.arange(T) >= switch).astype(np.float32)
     tau = np.where(contact > 0, (np.arange(T) - switch) / fps, np.minimum(20.0, tau0 + t))
-    cols = {F.pose_column("left_hand"): left, F.pose_column("right_hand"): right,
-            F.contact_column("right_hand"): contact, F.tau_column("right_hand"): tau}
+    cols = {features.pose_column("left_hand"): left, features.pose_column("right_hand"): right,
+            features.contact_column("right_hand"): contact, features.tau_column("right_hand"): tau}
     for k, tid in enumerate(tag_ids):
         pos = np.array([0.6, -0.25 + 0.3 * k, 0.8]) + rng.normal(0, tag_noise, (T, 3))
-        cols[F.tag_pose_column(tid)] = np.concatenate([pos, _quat_z(np.full(T, 0.1 * k))], 1)
-        cols[F.tag_tau_column(tid)] = (t % (1 / 30)).astype(np.float64)   # 30 Hz detections
+        cols[features.tag_pose_column(tid)] = np.concatenate([pos, _quat_z(np.full(T, 0.1 * k))], 1)
+        cols[features.tag_tau_column(tid)] = (t % (1 / 30)).astype(np.float64)   # 30 Hz detections
     return {k: v.astype(np.float32) for k, v in cols.items()}
 
 

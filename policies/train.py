@@ -29,11 +29,12 @@ from tqdm import tqdm
 from common.errors import UserError
 from common.io import check_output_dir, read_json_object
 from policies import checkpoint as ck
-from policies import features as F
-from policies.config import METHODS, DiffusionConfig, ModelConfig, RunConfig, TrainConfig
+from policies import features
+from policies.config import DiffusionConfig, ModelConfig, RunConfig, TrainConfig
 from policies.data import TrainingSet
+from policies.device import torch_device
 from policies.dataset import DatasetReader
-from policies.methods import make_method
+from policies.methods import METHODS, make_method
 from policies.model import ConditionalUnet1D, count_parameters
 from policies.normalizer import Normalizer
 
@@ -68,17 +69,6 @@ def lr_factor(step: int, *, warmup: int, total: int) -> float:
         return (step + 1) / warmup
     progress = (step - warmup) / max(1, total - warmup)
     return 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress)))
-
-
-def _device(device: str) -> torch.device:
-    if device == "cuda":
-        if not torch.cuda.is_available():
-            raise UserError("--device cuda: no CUDA GPU is available here (torch "
-                            f"{torch.__version__}); use --device cpu")
-        return torch.device("cuda")
-    if device != "cpu":
-        raise UserError(f"--device {device!r}: expected cpu or cuda")
-    return torch.device("cpu")
 
 
 def _save(out: Path, cfg: RunConfig, model, ema: EMA, opt, normalizer, *, epoch: int,
@@ -124,15 +114,16 @@ def _load_train_state(out: Path, cfg: RunConfig, model, ema: EMA, opt, tgen: tor
 def _new_config(ds: DatasetReader, method: str, *, epochs, batch_size, seed, model_config,
                 train_config, diffusion_config, dataset) -> RunConfig:
     try:
-        mcfg = ModelConfig(**{"state_dim": F.state_dim(len(ds.tag_ids)), **(model_config or {})})
+        mcfg = ModelConfig(**{"state_dim": features.state_dim(len(ds.tag_ids)),
+                              **(model_config or {})})
         mcfg.down_dims = tuple(mcfg.down_dims)
         tcfg = TrainConfig(**(train_config or {}))
         dcfg = DiffusionConfig(**(diffusion_config or {}))
     except TypeError as e:
         raise UserError(f"training configuration: {e}") from None
-    if mcfg.state_dim != F.state_dim(len(ds.tag_ids)):
+    if mcfg.state_dim != features.state_dim(len(ds.tag_ids)):
         raise UserError(f"model state_dim {mcfg.state_dim}: the dataset's {len(ds.tag_ids)} "
-                        f"tag(s) give {F.state_dim(len(ds.tag_ids))}")
+                        f"tag(s) give {features.state_dim(len(ds.tag_ids))}")
     if epochs is not None:
         tcfg.epochs = epochs
     if batch_size is not None:
@@ -161,7 +152,7 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
                     ("stop_after_epochs", stop_after_epochs)):
         if v is not None and v < 1:
             raise UserError(f"{name} {v}: expected a positive integer")
-    dev = _device(device)
+    dev = torch_device(device, "--device")
     out = Path(out)
     check_output_dir(out, "--out")      # before the training run, not after it
     ds = DatasetReader(dataset)

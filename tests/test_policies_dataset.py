@@ -8,7 +8,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from common.errors import UserError
-from policies import features as F
+from policies import features
 from policies.dataset import DatasetReader, DatasetWriter
 from policies.synthetic import reach_episode
 
@@ -18,7 +18,7 @@ EXTRA = {"robot.q": ((3,), ["a", "b", "c"], "float64"), "contact.force": ((1,), 
 def _episode(rng, mode=1, T_hold=0.5, extra=True):
     ep = reach_episode(rng, mode=mode, wait_s=0.3, move_s=0.5, hold_s=T_hold)
     if extra:
-        T = len(ep[F.pose_column("left_hand")])
+        T = len(ep[features.pose_column("left_hand")])
         ep["robot.q"] = rng.normal(size=(T, 3))
         ep["contact.force"] = rng.normal(size=(T, 1))
     return ep
@@ -42,7 +42,7 @@ def test_write_read_round_trip_and_lerobot_layout(tmp_path):
         assert w.add_episode(ep, scenario_yaml=f"seed: {i}\n", seed=100 + i) == i
     ds = DatasetReader(root)
     assert (ds.num_episodes, ds.task_name, ds.tag_ids, ds.fps) == (3, "reach", [0], 100)
-    T = len(eps[0]["timestamp"] if "timestamp" in eps[0] else eps[0][F.pose_column("left_hand")])
+    T = len(eps[0]["timestamp"] if "timestamp" in eps[0] else eps[0][features.pose_column("left_hand")])
     assert ds.num_frames == 3 * T
     got = ds.episode(1)
     for k, v in eps[1].items():
@@ -51,8 +51,8 @@ def test_write_read_round_trip_and_lerobot_layout(tmp_path):
     assert np.array_equal(got["index"], np.arange(T, 2 * T))
     assert np.array_equal(got["episode_index"], np.full(T, 1))
     assert np.allclose(got["timestamp"], np.arange(T) / 100)
-    assert np.allclose(got["observation.state"], F.encode_state(eps[1], tag_ids=[0]), atol=1e-6)
-    assert np.allclose(got["action"][:, 7:14], eps[1][F.pose_column("right_hand")])
+    assert np.allclose(got["observation.state"], features.encode_state(eps[1], tag_ids=[0]), atol=1e-6)
+    assert np.allclose(got["action"][:, 7:14], eps[1][features.pose_column("right_hand")])
     meta = ds.episode_meta(2)
     assert (meta["scenario_yaml"], meta["seed"], meta["length"]) == ("seed: 2\n", 102, T)
     assert (meta["dataset_from_index"], meta["dataset_to_index"]) == (2 * T, 3 * T)
@@ -72,7 +72,7 @@ def test_write_read_round_trip_and_lerobot_layout(tmp_path):
         assert (ft["shape"] == [1]) == (not hasattr(typ, "list_size")), name
         if ft["shape"] != [1]:
             assert typ.list_size == ft["shape"][0]
-    assert info["features"]["observation.state"]["names"] == F.state_names([0])
+    assert info["features"]["observation.state"]["names"] == features.state_names([0])
     ep_table = pq.read_table(root / "meta/episodes/chunk-000/file-000.parquet")
     for col in ("episode_index", "length", "tasks", "dataset_from_index", "dataset_to_index",
                 "data/chunk_index", "data/file_index", "scenario_yaml", "seed"):
@@ -81,8 +81,8 @@ def test_write_read_round_trip_and_lerobot_layout(tmp_path):
     assert tasks.to_pydict() == {"task_index": [0], "task": ["reach"]}
     assert json.loads(tasks.schema.metadata[b"pandas"])["index_columns"] == ["task"]
     stats = json.loads((root / "meta/stats.json").read_text())
-    all_tau = np.concatenate([e[F.tau_column("right_hand")] for e in eps])
-    st = stats[F.tau_column("right_hand")]
+    all_tau = np.concatenate([e[features.tau_column("right_hand")] for e in eps])
+    st = stats[features.tau_column("right_hand")]
     assert st["count"] == [3 * T]
     assert st["mean"][0] == pytest.approx(all_tau.mean(), rel=1e-5)
     assert st["std"][0] == pytest.approx(all_tau.std(), rel=1e-4)
@@ -124,14 +124,14 @@ def test_append_with_another_task_or_schema_fails_and_writes_nothing(tmp_path):
 
 
 @pytest.mark.parametrize("break_it, match", [
-    (lambda ep: ep.pop(F.tag_tau_column(0)), "tag_0.tau"),
+    (lambda ep: ep.pop(features.tag_tau_column(0)), "tag_0.tau"),
     (lambda ep: ep.__setitem__("surprise", np.zeros(len(ep["robot.q"]))), "surprise"),
-    (lambda ep: ep[F.pose_column("right_hand")].__setitem__((5, 0), np.nan), "NaN"),
-    (lambda ep: ep.__setitem__(F.pose_column("left_hand"), ep[F.pose_column("left_hand")][:, :6]),
+    (lambda ep: ep[features.pose_column("right_hand")].__setitem__((5, 0), np.nan), "NaN"),
+    (lambda ep: ep.__setitem__(features.pose_column("left_hand"), ep[features.pose_column("left_hand")][:, :6]),
      "left_hand.pose_command"),
     (lambda ep: ep.__setitem__("robot.q", ep["robot.q"][:-1]), "lengths"),
-    (lambda ep: ep[F.contact_column("right_hand")].__setitem__(3, 0.5), "0/1"),
-    (lambda ep: ep[F.tag_pose_column(0)].__setitem__((2, slice(3, 7)), 0.0), "quaternion"),
+    (lambda ep: ep[features.contact_column("right_hand")].__setitem__(3, 0.5), "0/1"),
+    (lambda ep: ep[features.tag_pose_column(0)].__setitem__((2, slice(3, 7)), 0.0), "quaternion"),
 ])
 def test_bad_episode_is_refused_and_earlier_episodes_stay_intact(tmp_path, break_it, match):
     rng = np.random.default_rng(2)
@@ -147,7 +147,7 @@ def test_bad_episode_is_refused_and_earlier_episodes_stay_intact(tmp_path, break
     assert _digest(root) == before
     ds = DatasetReader(root)
     assert ds.num_episodes == 1
-    assert np.allclose(ds.episode(0)[F.pose_column("right_hand")], first[F.pose_column("right_hand")])
+    assert np.allclose(ds.episode(0)[features.pose_column("right_hand")], first[features.pose_column("right_hand")])
     assert w.add_episode(_episode(rng), scenario_yaml="", seed=2) == 1     # still appendable
 
 
@@ -162,13 +162,13 @@ def test_crash_leftovers_do_not_hide_or_corrupt_recorded_episodes(tmp_path):
     (root / "data/chunk-000/file-001.parquet").write_bytes(b"garbage")
     ds = DatasetReader(root)
     assert ds.num_episodes == 1
-    assert np.allclose(ds.episode(0)[F.tau_column("right_hand")], ep0[F.tau_column("right_hand")])
+    assert np.allclose(ds.episode(0)[features.tau_column("right_hand")], ep0[features.tau_column("right_hand")])
     ep1 = _episode(rng, mode=-1, extra=False)
     assert DatasetWriter(root, task_name="reach", tag_ids=[0]).add_episode(
         ep1, scenario_yaml="", seed=1) == 1
     ds = DatasetReader(root)
     assert ds.num_episodes == 2
-    assert np.allclose(ds.episode(1)[F.pose_column("right_hand")], ep1[F.pose_column("right_hand")])
+    assert np.allclose(ds.episode(1)[features.pose_column("right_hand")], ep1[features.pose_column("right_hand")])
 
 
 class Crash(Exception):
@@ -182,8 +182,8 @@ def test_a_crash_at_any_file_replacement_leaves_stats_consistent_with_the_count(
     rng = np.random.default_rng(5)
     root = tmp_path / "ds"
     eps = [_episode(rng, mode=m, extra=False) for m in (1, -1, 1)]
-    T = len(eps[0][F.pose_column("left_hand")])
-    tau = F.tau_column("right_hand")
+    T = len(eps[0][features.pose_column("left_hand")])
+    tau = features.tau_column("right_hand")
     DatasetWriter(root, task_name="reach", tag_ids=[0]).add_episode(eps[0], scenario_yaml="", seed=0)
     calls, real_replace = [], os.replace
 

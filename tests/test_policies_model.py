@@ -6,8 +6,8 @@ import pytest
 import torch
 
 from policies.config import ModelConfig, RunConfig
-from policies.ddpm import DDPM, make_betas
-from policies.flow import FlowMatching
+from policies.methods.ddpm import DDPM, make_betas
+from policies.methods.flow import FlowMatching
 from policies.inference import CpuTrunk
 from policies.model import ConditionalUnet1D, count_parameters
 

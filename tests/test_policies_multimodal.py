@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch
 
-from policies import features as F
+from policies import features
 from policies.inference import Policy
 from policies.synthetic import MODE_OFFSET_Y, reach_episode, write_reach_dataset
 from policies.train import train
@@ -48,7 +48,7 @@ def _landing(policy: Policy) -> np.ndarray:
     """Where each sampled trajectory takes the right hand: its mean y offset over the last
     2 s of the 6.4 s horizon (the data hold still there at ±0.3 m)."""
     ep = reach_episode(np.random.default_rng(7), mode=1, **EPISODE)
-    state = F.encode_state({k: v[0] for k, v in ep.items()}, tag_ids=[0])
+    state = features.encode_state({k: v[0] for k, v in ep.items()}, tag_ids=[0])
     a = policy.predict_batch(np.tile(state, (SAMPLES, 1)))
     assert np.all(np.isfinite(a))
     dy = a[:, -10:, 6 + 1]                 # right hand (effector 1) position y, last 10 steps

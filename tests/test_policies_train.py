@@ -9,7 +9,7 @@ from safetensors.torch import load_file
 
 import run
 from common.errors import UserError
-from policies import features as F
+from policies import features
 from policies.inference import Policy
 from policies.synthetic import reach_episode, write_reach_dataset
 from policies.train import train
@@ -46,7 +46,7 @@ def flow_ckpt(dataset, tmp_path_factory):
 
 def _state(tags=(0,)):
     ep = reach_episode(np.random.default_rng(5), mode=1, tag_ids=tags)
-    return F.encode_state({k: v[0] for k, v in ep.items()}, tag_ids=list(tags))
+    return features.encode_state({k: v[0] for k, v in ep.items()}, tag_ids=list(tags))
 
 
 def test_run_py_train_end_to_end_then_predict(dataset, tmp_path, capsys):
@@ -164,7 +164,7 @@ def test_predictions_are_seeded_and_jit_matches_eager(flow_ckpt):
     batch = p.predict_batch(np.stack([s, s, s]))
     assert batch.shape == (3, 32, 13) and not np.allclose(batch[0], batch[1])   # stochastic
     cmds = p.predict_commands(s)
-    assert cmds[F.pose_column("right_hand")].shape == (32, 7)
+    assert cmds[features.pose_column("right_hand")].shape == (32, 7)
 
 
 def test_damaged_or_mismatched_checkpoints_are_refused(flow_ckpt, tmp_path):

@@ -13,8 +13,11 @@ from policies.config import RunConfig
 
 
 class FlowMatching:
-    name = "flow"
-    sampler_kinds = ("flow",)
+    samplers = {"flow": 20}          # the paper's 20 Euler steps
+
+    @staticmethod
+    def max_steps(cfg: RunConfig) -> int:
+        return 1000                  # t is continuous: any count works; more is only slower
 
     def __init__(self, cfg: RunConfig):
         self.time_scale = float(cfg.flow.time_scale)
@@ -44,3 +47,6 @@ class EulerPlan:
         for i in range(self.steps):
             z.add_(trunk(z, film[i]), alpha=self.dt)
         return z
+
+
+METHOD = FlowMatching

@@ -31,8 +31,11 @@ def make_betas(train_steps: int, schedule: str) -> np.ndarray:
 
 
 class DDPM:
-    name = "ddpm"
-    sampler_kinds = ("ddpm", "ddim")
+    samplers = {"ddpm": 100, "ddim": 20}     # plain DDPM, and the paper's DDIM with 20 steps
+
+    @staticmethod
+    def max_steps(cfg: RunConfig) -> int:
+        return cfg.diffusion.train_steps     # both sample on a subset of the training steps
 
     def __init__(self, cfg: RunConfig):
         self.train_steps = int(cfg.diffusion.train_steps)
@@ -147,3 +150,6 @@ class DDIMPlan(_Plan):
             y = self._y(z, out, i)
             z = torch.add(y.mul_(self.k_y[i]), eps, alpha=self.k_eps[i])
         return z
+
+
+METHOD = DDPM

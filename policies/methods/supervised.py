@@ -13,8 +13,11 @@ from policies.config import RunConfig
 
 
 class Supervised:
-    name = "supervised"
-    sampler_kinds = ("supervised",)
+    samplers = {"supervised": None}  # one network evaluation, no step count
+
+    @staticmethod
+    def max_steps(cfg: RunConfig) -> int:
+        return 1
 
     def __init__(self, cfg: RunConfig):
         pass
@@ -35,3 +38,6 @@ class DirectPlan:
 
     def run(self, trunk, film: torch.Tensor, shape, *, generator, device) -> torch.Tensor:
         return trunk(torch.zeros(shape, device=device), film[0])
+
+
+METHOD = Supervised

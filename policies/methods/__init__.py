@@ -1,0 +1,94 @@
+"""The training methods, one module each in this package: the registry that the run config,
+the CLI, the sampler parser, training, inference and the benchmark all read.
+
+A method is a module policies/methods/<name>.py (the name is what --method, config.json and
+the checkpoint's hash say) whose `METHOD` is a class with
+
+    samplers        {kind: steps}: the sampler kinds it supports, each with the step count
+                    the paper samples with (None: the kind takes no count); the first is the
+                    method's default sampler
+    max_steps(cfg)  the largest step count its samplers accept for a configuration
+    __init__(cfg), loss(model, state, action, *, generator), plan(kind, steps)
+
+Adding a method is adding its module (with its tests, and docs/policies.md): nothing else
+lists methods. Names are found without importing the modules, so run.py's --method choices
+and RunConfig.validate cost no torch import.
+
+Sampler specs: 'flow:N' (Flow Matching, N Euler steps), 'ddpm:N' and 'ddim:N' (on a DDPM
+checkpoint, N ≤ its training steps), 'supervised'.
+"""
+from __future__ import annotations
+
+import importlib
+import pkgutil
+
+from common.errors import UserError
+
+METHODS: tuple[str, ...] = tuple(sorted(m.name for m in pkgutil.iter_modules(__path__)
+                                        if not m.name.startswith("_")))
+
+
+def method_class(name: str):
+    """The class that --method `name` trains (UserError for a name that is not a method)."""
+    if name not in METHODS:
+        raise UserError(f"method {name!r}: expected one of {', '.join(METHODS)}")
+    return importlib.import_module(f"{__name__}.{name}").METHOD
+
+
+def make_method(cfg):
+    """The method of a RunConfig, built for its configuration."""
+    return method_class(cfg.method)(cfg)
+
+
+def spec(kind: str, steps) -> str:
+    """'ddim', 20 → 'ddim:20'; a kind without a step count is its own spec."""
+    return kind if steps is None else f"{kind}:{steps}"
+
+
+def default_sampler(method: str) -> str:
+    kind, steps = next(iter(method_class(method).samplers.items()))
+    return spec(kind, steps)
+
+
+def paper_samplers() -> list[tuple[str, str]]:
+    """(method, sampler spec) for every sampler kind of every method, at the paper's steps."""
+    return [(name, spec(kind, steps)) for name in METHODS
+            for kind, steps in method_class(name).samplers.items()]
+
+
+def _forms(kinds) -> list[str]:
+    """['ddpm:N', 'ddim:N', …] for the given {kind: steps}."""
+    return [spec(k, None if steps is None else "N") for k, steps in kinds.items()]
+
+
+def _syntax(kinds) -> str:
+    """'ddpm:N, ddim:N, flow:N or supervised' for the given {kind: steps}."""
+    forms = _forms(kinds)
+    return ", ".join(forms[:-1]) + " or " + forms[-1]
+
+
+def parse_sampler(spec_text: str, cfg) -> tuple[str, int]:
+    """'ddim:20' → ('ddim', 20), checked against the checkpoint's method."""
+    every = {k: s for name in METHODS for k, s in method_class(name).samplers.items()}
+    if not isinstance(spec_text, str) or not spec_text:
+        raise UserError(f"sampler {spec_text!r}: expected {_syntax(every)}")
+    kind, _, n = spec_text.strip().lower().partition(":")
+    method = method_class(cfg.method)
+    if kind not in every:
+        raise UserError(f"sampler {spec_text!r}: expected {_syntax(every)}")
+    if kind not in method.samplers:
+        raise UserError(f"sampler {spec_text!r} does not fit a {cfg.method} checkpoint: "
+                        f"expected {' or '.join(_forms(method.samplers))}")
+    if method.samplers[kind] is None:
+        if n:
+            raise UserError(f"sampler {spec_text!r}: '{kind}' takes no step count")
+        return kind, 1
+    limit = method.max_steps(cfg)
+    try:
+        steps = int(n)
+    except ValueError:
+        steps = -1
+    if not 1 <= steps <= limit:
+        raise UserError(f"sampler {spec_text!r}: expected {kind}:N with N an integer in "
+                        f"1..{limit}")
+    return kind, steps
