@@ -1,6 +1,6 @@
 """One configuration per training run, saved as config.json inside the checkpoint.
 
-Defaults follow the paper's Table I and DESIGN §7 where they say something, and Diffusion
+Defaults follow the paper's Table I and docs/policies.md where they say something, and Diffusion
 Policy's low-dimensional U-Net recipe otherwise (AdamW betas/weight decay, EMA power, cosine
 schedule with warm-up, squared-cosine noise schedule).
 """
@@ -58,7 +58,7 @@ class TrainConfig:
 
 @dataclass
 class DiffusionConfig:
-    train_steps: int = 100        # DDPM steps (DESIGN §7)
+    train_steps: int = 100        # DDPM steps (docs/policies.md §Network and methods)
     beta_schedule: str = "squaredcos_cap_v2"
     clip_sample: bool = True      # data are normalised to [-1, 1]
     # network output: "sample" (the clean trajectory, Diffusion Policy's prediction_type

@@ -1,4 +1,4 @@
-"""Policy observation s_k and action a_k encoding (paper §III-B and Table I, DESIGN §7).
+"""Policy observation s_k and action a_k encoding (paper §III-B and Table I, docs/policies.md §Encoding).
 
 numpy only: the recorder, the policy system and the stitcher use this module without torch.
 
@@ -27,7 +27,8 @@ Action a_k, shape (HORIZON=32, 13): step j is the command STRIDE × j frames (0.
     per effector: position difference p_future − p_current (3, world frame),
                   axis-angle of R_current^T R_future (3, in the current command's frame)
     per contact effector: γ = the future contact command (1, 0/1 in the data; the
-                  network's continuous output goes through the hysteresis of DESIGN §7)
+                  network's continuous output goes through policies/stitching.py's
+                  ContactHysteresis)
 
 so step 0 is zero for the poses ("trajectories start at zero"). Beyond the end of an
 episode the last frame is repeated (the robot holds its final command).
