@@ -1,14 +1,18 @@
-"""U-Net size and structure, the fast CPU trunk, and the samplers' arithmetic."""
+"""U-Net size and structure, the fast CPU trunk, the method registry, and the samplers'
+arithmetic."""
 import math
 
 import numpy as np
 import pytest
 import torch
 
+import run
+from common.errors import UserError
+from policies import methods
 from policies.config import ModelConfig, RunConfig
+from policies.inference import CpuTrunk
 from policies.methods.ddpm import DDPM, make_betas
 from policies.methods.flow import FlowMatching
-from policies.inference import CpuTrunk
 from policies.model import ConditionalUnet1D, count_parameters
 
 
@@ -131,3 +135,32 @@ def test_ddpm_and_ddim_steps_follow_the_textbook_formulas(prediction):
             else:                   # DDIM, η = 0 (Song et al. eq. 12), the network's ε
                 z = math.sqrt(ab_prev) * x0 + math.sqrt(1 - ab_prev) * e
         assert torch.allclose(out.double(), z, atol=1e-4), (kind, n)
+
+
+def test_the_registry_is_the_one_list_of_methods(tmp_path, capsys):
+    assert methods.METHODS == ("ddpm", "flow", "supervised")
+    assert methods.paper_samplers() == [("ddpm", "ddpm:100"), ("ddpm", "ddim:20"),
+                                        ("flow", "flow:20"), ("supervised", "supervised")]
+    m = _model(down_dims=(8, 16, 16), time_embed_dim=16, n_groups=4)
+    state, action = torch.randn(4, 30), torch.randn(4, 32, 13)
+    for name in methods.METHODS:
+        cfg = RunConfig(method=name, task_name="reach", tag_ids=[0], model=m.cfg)
+        cfg.validate()
+        impl = methods.make_method(cfg)
+        loss = impl.loss(m, state, action)
+        assert loss.ndim == 0 and torch.isfinite(loss)
+        for kind, steps in methods.method_class(name).samplers.items():
+            assert methods.parse_sampler(methods.spec(kind, steps), cfg) == (kind, steps or 1)
+            assert impl.plan(kind, steps or 1).steps == (steps or 1)
+        assert methods.parse_sampler(cfg.default_sampler, cfg)[0] == \
+            next(iter(methods.method_class(name).samplers))
+        other = [spec.partition(":")[0] for _, spec in methods.paper_samplers()]
+        other = [k for k in other if k not in methods.method_class(name).samplers]
+        for kind in other:
+            with pytest.raises(UserError, match=f"does not fit a {name} checkpoint"):
+                methods.parse_sampler(f"{kind}:5" if kind != "supervised" else kind, cfg)
+    with pytest.raises(UserError, match="method 'nope'"):
+        RunConfig(method="nope", task_name="reach", tag_ids=[0], model=m.cfg).validate()
+    rc = run.main(["train", "--dataset", str(tmp_path), "--method", "nope", "--out",
+                   str(tmp_path / "ckpt")])      # the CLI's choices are the registry's
+    assert rc != 0 and "(choose from 'ddpm', 'flow', 'supervised')" in capsys.readouterr().err
