@@ -1,8 +1,8 @@
 """One configuration per training run, saved as config.json inside the checkpoint.
 
-Defaults follow the paper's Table I and docs/policies.md where they say something, and Diffusion
-Policy's low-dimensional U-Net recipe otherwise (AdamW betas/weight decay, EMA power, cosine
-schedule with warm-up, squared-cosine noise schedule).
+Defaults follow the paper's Table I and docs/policies.md where they say something, and
+Diffusion Policy's low-dimensional U-Net recipe otherwise (AdamW betas/weight decay, EMA
+power, cosine schedule with warm-up, squared-cosine noise schedule).
 """
 from __future__ import annotations
 
@@ -16,8 +16,7 @@ from typing import Any
 
 from common.errors import UserError
 from common.io import read_json_object, write_json
-from policies import methods
-from policies import features
+from policies import features, methods
 
 CONFIG_SCHEMA = 1
 BETA_SCHEDULES = ("squaredcos_cap_v2", "linear")

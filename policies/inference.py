@@ -149,9 +149,10 @@ class Policy:
              seed: int | None = None, jit: bool = True, threads: int | None = 1) -> "Policy":
         """Load a checkpoint directory written by `run.py train`.
 
-        sampler: 'flow:N', 'ddpm:N', 'ddim:N' or 'supervised' (default: the method's: flow:20,
-        ddpm:100, supervised); seed: of the sampling noise (None: random); threads: torch
-        CPU threads to use (process-wide; None leaves torch's setting).
+        sampler: one of the checkpoint method's samplers, e.g. 'flow:20', 'ddim:20'
+        (default: the method's first, policies/methods); seed: of the sampling noise (None:
+        random); threads: torch CPU threads to use (process-wide; None leaves torch's
+        setting).
         """
         torch_device(device)            # before the checkpoint is read
         cfg, model, normalizer = ck.load_model(ckpt, device=device)
