@@ -122,11 +122,32 @@ def _output_file(what):
 
 def _cmd_sim(a):
     from diagrams.sim import run_sim
+    from diagrams.simulator_tools import make_meshcat, serve_replay
 
-    return run_sim(task=a.task, mode=a.mode, duration=a.duration, seed=a.seed,
-                   scenario_file=a.scenario, meshcat=not a.no_meshcat, realtime=a.realtime,
-                   record_html=a.record_html, policy=a.policy, sampler=a.sampler,
-                   distribution=a.distribution)
+    live = not a.no_meshcat
+    meshcat = make_meshcat() if live or a.record_html else None
+    figures = run_sim(task=a.task, mode=a.mode, duration=a.duration, seed=a.seed,
+                      scenario_file=a.scenario, meshcat=meshcat, live=live, realtime=a.realtime,
+                      record_html=a.record_html, policy=a.policy, sampler=a.sampler,
+                      distribution=a.distribution)
+    if live and not a.exit:
+        a.after_figures = lambda: serve_replay(meshcat)  # the page stays up with the replay
+    return figures
+
+
+def _cmd_eval(a):
+    from diagrams.evaluate import evaluate
+
+    return evaluate(task=a.task, policy=a.policy, sampler=a.sampler, trials=a.trials,
+                    distribution=a.distribution, seed_base=a.seed_base, workers=a.workers,
+                    ray=a.ray, out=a.out, max_duration=a.duration)
+
+
+def _cmd_experiment(a):
+    from diagrams.experiment import experiment
+
+    return experiment(study=a.study, out=a.out, workers=a.workers, ray=a.ray, epochs=a.epochs,
+                      trials=a.trials, demonstrations=a.demonstrations, device=a.device)
 
 
 def _cmd_bench(a):
@@ -202,13 +223,17 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--distribution", default="in", choices=("in", "out"),
                    help="initial-state ranges: in-distribution or out-of-distribution")
     s.add_argument("--no-meshcat", action="store_true", help="run without the visualiser")
+    s.add_argument("--exit", action="store_true",
+                   help="exit when the run ends (default with Meshcat: the page stays up with "
+                        "the run as a replay until Ctrl-C)")
     s.add_argument("--realtime", type=_rate, default=None,
-                   help="target real-time rate (1.0 = wall clock); default: 1.0 in the teleop and "
-                        "shared modes with Meshcat, else as fast as possible")
+                   help="target real-time rate (1.0 = wall clock); default: 1.0 with Meshcat, "
+                        "else as fast as possible")
     s.add_argument("--record-html", type=_output_file("--record-html"), default=None,
                    metavar="FILE", help="write a self-contained Meshcat replay to FILE")
     s.add_argument("--policy", type=_existing_dir("--policy"), default=None, metavar="CKPT",
-                   help="policy checkpoint (auto/shared)")
+                   help="policy checkpoint (auto/shared; default: the task's shipped policy, "
+                        "models/policies/<task>_flow)")
     s.add_argument("--sampler", type=_sampler, default=None, help="flow:N, ddpm:N, ddim:N or supervised")
     s.set_defaults(func=_cmd_sim)
 
@@ -259,7 +284,41 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--seed", type=_seed, default=0)
     t.set_defaults(func=_cmd_train)
 
-    for sp in (s, b, c, r, t):
+    e = sub.add_parser("eval", help="evaluate a policy over seeded trials")
+    e.add_argument("--task", required=True, choices=tasks, metavar="TASK",
+                   help=f"one of {', '.join(tasks)}")
+    e.add_argument("--policy", type=_existing_dir("--policy"), required=True, metavar="CKPT")
+    e.add_argument("--sampler", type=_sampler, default=None,
+                   help="flow:N, ddpm:N, ddim:N or supervised (default: the method's)")
+    e.add_argument("--trials", type=_positive_int, required=True)
+    e.add_argument("--distribution", default="in", choices=("in", "out"))
+    e.add_argument("--seed-base", type=_seed, default=0,
+                   help="trial k uses seed SEED_BASE + k (its scene and the policy's noise)")
+    e.add_argument("--workers", type=_positive_int, default=1, help="local worker processes")
+    e.add_argument("--ray", default=None, metavar="ADDRESS",
+                   help="run the trials as Ray tasks on this cluster ('auto': the local one)")
+    e.add_argument("--duration", type=_seconds, default=None,
+                   help="cap each trial at this many simulated seconds (default: the task's horizon)")
+    e.add_argument("--out", type=_output_dir("--out"), required=True,
+                   help="directory of the trial records (a rerun skips the recorded trials)")
+    e.set_defaults(func=_cmd_eval)
+
+    x = sub.add_parser("experiment", help="the paper's study: collect, train, evaluate, report")
+    x.add_argument("study", choices=("reach", "tbox"))
+    x.add_argument("--out", type=_output_dir("--out"), required=True,
+                   help="study directory (a rerun continues where it stopped)")
+    x.add_argument("--workers", type=_positive_int, default=1)
+    x.add_argument("--ray", default=None, metavar="ADDRESS")
+    x.add_argument("--epochs", type=_positive_int, default=None,
+                   help="training epochs of every method (default: training's default)")
+    x.add_argument("--trials", type=_positive_int, default=None,
+                   help="trials per method and distribution (default: the paper's 100; T-box 30)")
+    x.add_argument("--demonstrations", type=_positive_int, default=None,
+                   help="demonstrations to collect (default: the paper's 86 reach, 68 T-box)")
+    x.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
+    x.set_defaults(func=_cmd_experiment)
+
+    for sp in (s, b, c, r, t, e, x):
         sp.add_argument("--json", action="store_true",
                         help="print the figures as one JSON object on the last line")
     return p
@@ -274,7 +333,8 @@ def main(argv=None) -> int:
         return e.code
     # Progress and per-episode lines go to stderr; stdout stays the figures.
     logging.basicConfig(stream=sys.stderr, level=logging.WARNING, format="%(name)s: %(message)s")
-    logging.getLogger("collect").setLevel(logging.INFO)
+    for name in ("collect", "eval"):
+        logging.getLogger(name).setLevel(logging.INFO)
     try:
         figures = args.func(args) or {}
     except UserError as e:
@@ -288,6 +348,10 @@ def main(argv=None) -> int:
     else:
         for k, v in figures.items():
             print(f"{k}: {v}")
+    after = getattr(args, "after_figures", None)  # e.g. the sim's Meshcat page staying up
+    if after is not None:
+        sys.stdout.flush()
+        after()
     return 0
 
 

@@ -135,6 +135,31 @@ BOX_HEIGHT = 0.10  # m, both boxes (models/scenes/{t,u}box.sdf); their body fram
 BOX_TOP_MARGIN = 0.015  # m above the top face that still counts as touching it
 
 
+# The left hand's collision box in its tool frame (models/talos/talos.sdf, left_hand_box):
+# centre offset and half extents (m).
+LEFT_HAND_BOX_CENTRE = np.array([0.0, 0.0, 0.03])
+LEFT_HAND_BOX_HALF = np.array([0.035, 0.045, 0.06])
+
+
+def quat_to_matrix(q_wxyz: np.ndarray) -> np.ndarray:
+    """(T, 3, 3) rotation matrices of (T, 4) unit quaternions wxyz."""
+    w, x, y, z = np.atleast_2d(q_wxyz).T
+    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+                     np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+                     np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], 1)
+
+
+def effector_lowest_points(frames: dict) -> dict:
+    """Each hand's lowest point in the world over a recording, (T, 3) each, from the true hand
+    poses: the right ball's bottom; the left hand box's centre, lowered to its lowest corner."""
+    right = np.atleast_2d(frames["truth.right_hand.pose"])[:, :3] - [0.0, 0.0, BALL_RADIUS]
+    left_pose = np.atleast_2d(frames["truth.left_hand.pose"])
+    R = quat_to_matrix(left_pose[:, 3:7])
+    centre = left_pose[:, :3] + R @ LEFT_HAND_BOX_CENTRE
+    centre[:, 2] -= np.abs(R[:, 2, :]) @ LEFT_HAND_BOX_HALF
+    return {"left_hand": centre, "right_hand": right}
+
+
 def box_top_touch_index(shape: str, box_poses: np.ndarray, effector_points: dict) -> int | None:
     """First sample at which an effector's lowest point lies over the box's outline and no
     higher than BOX_TOP_MARGIN above its top face: the robot touching the top of the box, the

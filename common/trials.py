@@ -104,7 +104,7 @@ def summarize(task: str, records: list[dict]) -> dict:
            "success_ci95": [round(lo, 4), round(hi, 4)], "errors": n - len(ok),
            "fell": sum(bool(r.get("fell")) for r in ok),
            "inference_ms_median": round(float(np.median(ms)), 2) if ms else None,
-           "wall_s": round(sum(float(r.get("wall_s", 0.0)) for r in records), 1)}
+           "trials_wall_s": round(sum(float(r.get("wall_s", 0.0)) for r in records), 1)}
     if task == "reach":
         made = [100.0 * r["placement_error_m"] for r in ok if r.get("contact_enabled")]
         med, q1, q3 = _quartiles(made)

@@ -9,6 +9,7 @@ figures (diagrams/tasks), as for any other run.
 """
 from __future__ import annotations
 
+import os
 import sys
 
 import numpy as np
@@ -20,7 +21,7 @@ from common.io import check_output_file
 from diagrams.commanders import policy_commander, shared_commander, velocity_commander
 from diagrams.loop_builder import build_loop, build_stand
 from diagrams.scenario import load_scenario
-from diagrams.simulator_tools import make_meshcat, simulate_for
+from diagrams.simulator_tools import simulate_for
 from diagrams.station import station_plant
 from diagrams.tasks import get_task
 from policies import stitching as S
@@ -29,22 +30,29 @@ from systems.meshcat_teleop import MeshcatTeleop
 from systems.robot_model import CONTACT_EFFECTORS, HAND_EFFECTORS
 
 OPERATOR_MODES = ("teleop", "shared")  # a person drives some effectors from the Meshcat page
+# The policies the project ships, one checkpoint directory per task (models/policies/README.md).
+SHIPPED_POLICIES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                                "models", "policies")
 
 
-def default_realtime(mode: str, realtime: float | None, meshcat) -> float | None:
-    """The real-time rate of a run: the asked one, else 1.0 when a person drives from Meshcat
-    (never faster than the wall clock), else None (as fast as possible)."""
-    if realtime is None and meshcat is not None and mode in OPERATOR_MODES:
+def default_realtime(realtime: float | None, *, live: bool) -> float | None:
+    """The real-time rate of a run: the asked one, else 1.0 whenever someone watches it live
+    in Meshcat (a person sees the robot move at its real speed), else None (as fast as it goes)."""
+    if realtime is None and live:
         return 1.0
     return realtime
 
 
 def run_sim(*, task: str, mode: str = "stand", duration: float | None = None, seed: int = 0,
-            scenario_file: str | None = None, meshcat: bool = True, realtime: float | None = None,
-            record_html: str | None = None, policy: str | None = None, sampler: str | None = None,
-            distribution: str = "in") -> dict:
-    """Simulates `task` in `mode` for `duration` s (default: the scenario's); `meshcat` serves
-    the live view, `record_html` writes a replay; returns the run's figures."""
+            scenario_file: str | None = None, meshcat=None, live: bool = True,
+            realtime: float | None = None, record_html: str | None = None, policy: str | None = None,
+            sampler: str | None = None, distribution: str = "in") -> dict:
+    """Simulates `task` in `mode` for `duration` s (default: the scenario's); returns the
+    run's figures.
+
+    meshcat: a Meshcat (diagrams/simulator_tools.make_meshcat) or None; live: whether someone
+    watches it now (else it only records `record_html`). A live run is recorded, so its page
+    offers the run as a replay afterwards (simulator_tools.serve_replay)."""
     if mode in ("stand", "teleop") and (policy or sampler):
         given = " and ".join(n for n, v in (("--policy", policy), ("--sampler", sampler)) if v)
         raise UserError(f"{given}: used by --mode auto and shared only, not --mode {mode}")
@@ -52,30 +60,45 @@ def run_sim(*, task: str, mode: str = "stand", duration: float | None = None, se
         raise UserError(f"--duration: expected a finite number of seconds > 0, got {duration}")
     if record_html:
         check_output_file(record_html, "--record-html")
+    if record_html and meshcat is None:
+        raise UserError("--record-html needs a Meshcat to record into (internal: pass meshcat)")
+    live = live and meshcat is not None
     scenario = load_scenario(task=task, filename=scenario_file)
     if scenario_file is not None and scenario.task != task:
         raise UserError(f"--task {task} does not match the scenario file's task {scenario.task!r}")
     scenario.distribution = distribution
     # the scenario says how long its task takes; --duration overrides it
     duration = scenario.simulation_duration if duration is None else duration
-    mc = make_meshcat() if (meshcat or record_html) else None
-    if mc is not None and meshcat:
-        print(f"Meshcat: {mc.web_url()}", file=sys.stderr)
-    realtime = default_realtime(mode, realtime, mc)
+    if live:
+        print(f"Meshcat: {meshcat.web_url()}", file=sys.stderr)
+    if mode in ("auto", "shared") and not policy:
+        policy = shipped_policy(task, mode)
+    realtime = default_realtime(realtime, live=live)
+    view = meshcat if live else None  # a recording-only Meshcat draws nothing live
+    run = dict(duration=duration, seed=seed, meshcat=meshcat, live=live, realtime=realtime,
+               record_html=record_html)
     if mode != "stand":
-        return run_closed_loop(scenario=scenario, mode=mode, duration=duration, seed=seed, meshcat=mc,
-                               realtime=realtime, policy=policy, sampler=sampler, record_html=record_html)
-    return run_stand(scenario, duration=duration, seed=seed, meshcat=mc, show=meshcat,
-                     realtime=realtime, record_html=record_html)
+        return run_closed_loop(scenario=scenario, mode=mode, policy=policy, sampler=sampler,
+                               operator_view=view, **run)
+    return run_stand(scenario, **run)
 
 
-def run_stand(scenario, *, duration: float, seed: int, meshcat=None, show: bool = True,
+def shipped_policy(task: str, mode: str) -> str:
+    """The policy shipped for `task` (models/policies/<task>_flow), the default of --policy."""
+    path = os.path.join(SHIPPED_POLICIES, f"{task}_flow")
+    if not os.path.isfile(os.path.join(path, "config.json")):
+        raise UserError(f"--mode {mode} needs --policy CKPT: no policy is shipped for task "
+                        f"{task!r} (expected {path}); train one with run.py train")
+    return path
+
+
+def run_stand(scenario, *, duration: float, seed: int, meshcat=None, live: bool = False,
               realtime: float | None = None, record_html: str | None = None) -> dict:
     """The stand mode: the posture hold's fall, drift and foot-force figures."""
     diagram, logs = build_stand(scenario, meshcat=meshcat, seed=seed)
     simulator = Simulator(diagram)
     wall = simulate_for(simulator, duration, realtime=realtime, desc=f"sim {scenario.task}",
-                        meshcat=meshcat, record_html=record_html, show=show)
+                        meshcat=meshcat, live=live, record_html=record_html)
     context = simulator.get_mutable_context()
     station = diagram.GetSubsystemByName("station")
     plant = station_plant(station)
@@ -144,15 +167,17 @@ def _with_view(commander, meshcat):
 
 
 def run_closed_loop(*, scenario, mode: str, duration: float, seed: int, meshcat=None,
-                    realtime: float | None = None, policy: str | None = None, sampler: str | None = None,
+                    live: bool = False, operator_view=None, realtime: float | None = None,
+                    policy: str | None = None, sampler: str | None = None,
                     hysteresis: S.ContactHysteresis | None = None, record_html: str | None = None) -> dict:
-    """The teleop, auto and shared modes; `realtime` as run_sim decided it."""
-    commander = _commander(mode, meshcat, policy=policy, sampler=sampler, hysteresis=hysteresis,
+    """The teleop, auto and shared modes; `realtime` as run_sim decided it; `operator_view`
+    the live Meshcat a person drives from (teleop, shared), if any."""
+    commander = _commander(mode, operator_view, policy=policy, sampler=sampler, hysteresis=hysteresis,
                            realtime=realtime)
     loop = build_loop(scenario, seed=seed, add_commander=_with_view(commander, meshcat), meshcat=meshcat)
     simulator = Simulator(loop.diagram)
     wall = simulate_for(simulator, duration, realtime=realtime, desc=f"sim {scenario.task} {mode}",
-                        meshcat=meshcat, record_html=record_html)
+                        meshcat=meshcat, live=live, record_html=record_html)
     root = simulator.get_context()
     frames = loop.recorder.frames(root)
     figures = {"task": scenario.task, "mode": mode, "seed": seed,

@@ -26,14 +26,17 @@ def save_recording(meshcat: Meshcat, path: str) -> None:
 
 
 def simulate_for(simulator: Simulator, duration: float, *, realtime=None, desc="sim",
-                 meshcat=None, record_html=None, show=True) -> float:
-    """Advances `duration` simulated seconds with a progress bar; records a Meshcat replay to
-    `record_html` if asked. Returns the wall-clock seconds of the simulation itself."""
+                 meshcat=None, live: bool = False, record_html=None) -> float:
+    """Advances `duration` simulated seconds with a progress bar. A live or `record_html`
+    run is recorded in Meshcat: published on the page at the end (its playback controls
+    replay it) and written to `record_html` if asked. Returns the wall-clock seconds of the
+    simulation itself."""
     if realtime:
         simulator.set_target_realtime_rate(realtime)
     simulator.Initialize()
-    if record_html:
-        meshcat.StartRecording(set_visualizations_while_recording=show)
+    record = meshcat is not None and (live or bool(record_html))
+    if record:
+        meshcat.StartRecording(set_visualizations_while_recording=live)
     wall0 = time.perf_counter()
     steps = max(1, int(np.ceil(duration / PROGRESS_STEP)))
     for k in tqdm(range(1, steps + 1), desc=desc, unit="×0.1s", file=sys.stderr,
@@ -42,4 +45,18 @@ def simulate_for(simulator: Simulator, duration: float, *, realtime=None, desc="
     wall = time.perf_counter() - wall0
     if record_html:
         save_recording(meshcat, record_html)
+    elif record:
+        meshcat.StopRecording()
+        meshcat.PublishRecording()
     return wall
+
+
+def serve_replay(meshcat: Meshcat) -> None:
+    """Keeps the page up, with the recorded run under its playback controls, until Ctrl-C."""
+    print(f"Meshcat: the run is over; replay it at {meshcat.web_url()} (Animations > play). "
+          "Ctrl-C exits.", file=sys.stderr, flush=True)
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        pass

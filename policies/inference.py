@@ -137,12 +137,17 @@ class Policy:
         self._jit = jit
         self._traced: dict[int, object] = {}
         self.generator = torch.Generator(device=self.device)
+        self.reseed(seed)
+        self._names = features.state_names(cfg.tag_ids)
+        self.sampler = sampler or cfg.default_sampler
+
+    def reseed(self, seed: int | None) -> None:
+        """Restart the sampling noise from `seed` (None: a random one), e.g. at each
+        evaluation trial, so a trial's seed fixes the policy's noise as well as its scene."""
         if seed is None:
             self.generator.seed()
         else:
             self.generator.manual_seed(int(seed))
-        self._names = features.state_names(cfg.tag_ids)
-        self.sampler = sampler or cfg.default_sampler
 
     @classmethod
     def load(cls, ckpt: str | Path, *, sampler: str | None = None, device: str = "cpu",

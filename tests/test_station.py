@@ -12,7 +12,7 @@ from diagrams.tasks import task_names
 @pytest.mark.slow
 @pytest.mark.parametrize("task", task_names())
 def test_robot_stands_five_seconds(task):
-    figures = run_sim(task=task, mode="stand", duration=5.0, meshcat=False)
+    figures = run_sim(task=task, mode="stand", duration=5.0, meshcat=None)
     assert figures["fell"] is False
     assert figures["base_drift_m"] < 0.005
     assert figures["hydroelastic_contacts"] >= 2

@@ -43,6 +43,17 @@ class Task:
     demonstrator: typing.Optional[DemonstratorMaker] = None
     # Dataset-level figures of `run.py collect` from the episodes' outcomes, beyond success_fraction.
     summary: typing.Callable[[typing.Sequence[dict]], dict] = lambda outcomes: {}
+    # Simulated seconds after which an evaluation trial ends undecided (the paper's horizons).
+    trial_horizon_s: float = 20.0
+    # One evaluation trial's record from its frames (pure): `figures` plus what the task's
+    # plots need (e.g. the T-box's best-distance trace); None: `figures` alone.
+    trial_record: typing.Optional[typing.Callable[[Frames], dict]] = None
+    # plot(evals, path): the task's figure over evaluations {label: trial records}, or None.
+    plot: typing.Optional[typing.Callable[[typing.Mapping[str, list], typing.Any], None]] = None
+
+    def record(self, frames: Frames) -> dict:
+        """An evaluation trial's figures (common/trials.py stores them)."""
+        return (self.trial_record or self.figures)(frames)
 
     def require_demonstrator(self) -> None:
         """UserError, naming the tasks that have one, when this task has no scripted demonstrator."""

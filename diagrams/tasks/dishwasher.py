@@ -23,6 +23,5 @@ TASKS = (Task(
     name="dishwasher",
     truth_frames={"cabinet": "dishwasher::cabinet", "upper_drawer": "dishwasher::upper_drawer",
                   "lower_drawer": "dishwasher::lower_drawer"},
-    # `run.py sim` reports no dishwasher figure beyond the fall (as before the registry).
-    figures=lambda frames: {}, outcome=metrics.drawer_outcome, decided=metrics.drawers_closed,
-    demonstrator=_demonstrator),)
+    figures=metrics.drawer_outcome, outcome=metrics.drawer_outcome, decided=metrics.drawers_closed,
+    demonstrator=_demonstrator, trial_horizon_s=120.0),)

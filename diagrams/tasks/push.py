@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.math import RigidTransform
 
-from common import metrics
+from common import metrics, trials
 from common.errors import UserError
 from diagrams.tasks import Task
 from diagrams.tasks._operator import connect_operator
@@ -48,6 +48,25 @@ def _push_task(shape: str) -> Task:
         return {"overlap_distance_best": round(float(best[-1]), 4),
                 "success": bool(best[-1] < metrics.PUSH_SUCCESS_DISTANCE)}
 
+    def decided(frames) -> bool:
+        """A fall, or the robot touching the top of the box (the paper's stopping rule)."""
+        return metrics.fell_recorded(frames) or metrics.box_top_touch_index(
+            shape, frames["truth.box.pose"], metrics.effector_lowest_points(frames)) is not None
+
+    def trial_record(frames) -> dict:
+        """The figures, when the trial first succeeded, and the best distance at 1 Hz (the
+        paper's T-box figure)."""
+        best = metrics.best_overlap_distance(shape, frames["truth.box.pose"], frames["truth.target.pose"][0])
+        t = np.ravel(frames["timestamp"])
+        won = np.flatnonzero(best < metrics.PUSH_SUCCESS_DISTANCE)
+        per_second = np.searchsorted(t, np.arange(0.0, t[-1] + 1e-9, 1.0))
+        touch = metrics.box_top_touch_index(shape, frames["truth.box.pose"],
+                                            metrics.effector_lowest_points(frames))
+        return figures(frames) | {
+            "success_time_s": round(float(t[won[0]]), 2) if won.size else None,
+            "box_top_touched": touch is not None,
+            "overlap_best_trace": [round(float(best[min(k, len(best) - 1)]), 4) for k in per_second]}
+
     def summary(outcomes) -> dict:
         return {"best_distance_median": round(float(np.median([r["best_distance"] for r in outcomes])), 3)}
 
@@ -55,9 +74,9 @@ def _push_task(shape: str) -> Task:
         name=shape,
         truth_frames={"box": f"{shape}::{shape}", "target": f"{shape}_target::target"},
         figures=figures, outcome=lambda frames: metrics.push_outcome(frames, shape),
-        # A fall decides the trial; the box-top rule will come with the evaluation.
-        decided=metrics.fell_recorded,
-        demonstrator=demonstrator, summary=summary)
+        decided=decided, demonstrator=demonstrator, summary=summary,
+        trial_horizon_s=300.0, trial_record=trial_record,  # paper §IV-B: 300 s trials
+        plot=lambda evals, path: trials.plot_push(evals, path, horizon=300.0))
 
 
 TASKS = (_push_task("tbox"), _push_task("ubox"))

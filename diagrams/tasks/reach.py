@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from common import metrics
+from common import metrics, trials
 from diagrams.tasks import Task
 from diagrams.tasks._operator import connect_operator
 from systems.demonstrator_reach import ReachDemonstrator
@@ -49,4 +49,6 @@ TASKS = (Task(
     truth_frames={"left_platform": "reach_platforms::left_top",
                   "right_platform": "reach_platforms::right_top"},
     figures=_figures, outcome=metrics.reach_outcome, decided=_decided,
-    demonstrator=_demonstrator, summary=_summary),)
+    demonstrator=_demonstrator, summary=_summary,
+    trial_horizon_s=20.0,  # paper §IV-A: otherwise the trial ends when the contact is held 2 s
+    plot=trials.plot_reach),)

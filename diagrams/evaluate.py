@@ -1,0 +1,191 @@
+"""`run.py eval`: a policy's trials on a task, recorded one by one, summarised and plotted.
+
+Trial k uses seed B + k, which fixes the scene draw and the policy's own sampling noise, so
+any trial can be rerun exactly (`sim --mode auto --seed S` reruns it live). A trial ends
+when the task's rule says its outcome is decided (diagrams/tasks/), else at the task's
+horizon. Trials run in local worker processes, or as Ray tasks on a running cluster; the
+parent alone appends each finished trial to `trials.jsonl`, so a rerun on the same directory
+skips the trials already recorded (common/trials.py, docs/evaluation.md).
+"""
+from __future__ import annotations
+
+import json
+import logging
+import multiprocessing as mp
+import os
+import sys
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from common.errors import UserError
+from common.io import check_output_dir
+from common import metrics, trials as T
+from diagrams.tasks import get_task
+
+log = logging.getLogger("eval")
+
+CHECK_PERIOD = 0.5  # s of simulated time between two looks at the trial-end rule
+EVAL_FILE = "eval.json"  # what the directory's trials are trials of
+
+_POLICIES: dict = {}  # per process: a loaded policy per (checkpoint, sampler)
+
+
+def _policy(path: str, sampler: str | None):
+    from policies.inference import Policy  # torch only where a trial runs
+
+    key = (os.path.abspath(path), sampler)
+    if key not in _POLICIES:
+        _POLICIES[key] = Policy.load(path, sampler=sampler)
+    return _POLICIES[key]
+
+
+def run_trial(*, task: str, policy: str, sampler: str | None, distribution: str, seed: int,
+              mode: str = "auto", max_duration: float | None = None) -> dict:
+    """One trial; returns its record. An exception inside it becomes a failed record with
+    its error, so one bad trial never ends an evaluation."""
+    wall0 = time.perf_counter()
+    try:
+        return _run_trial(task=task, policy=policy, sampler=sampler, distribution=distribution,
+                          seed=seed, mode=mode, max_duration=max_duration) | {"wall_s": round(time.perf_counter() - wall0, 2)}
+    except Exception as e:  # noqa: BLE001 — recorded, not swallowed: the record carries it
+        log.warning("trial seed %d failed: %s", seed, traceback.format_exc(limit=3))
+        return {"seed": seed, "task": task, "success": False, "fell": None,
+                "error": f"{type(e).__name__}: {e}", "wall_s": round(time.perf_counter() - wall0, 2)}
+
+
+def _run_trial(*, task, policy, sampler, distribution, seed, mode, max_duration) -> dict:
+    from pydrake.systems.analysis import Simulator
+
+    from diagrams.commanders import policy_commander
+    from diagrams.loop_builder import build_loop
+    from diagrams.scenario import load_scenario
+
+    spec = get_task(task)
+    scenario = load_scenario(task=task)
+    scenario.random_seed = seed
+    scenario.distribution = distribution
+    pol = _policy(policy, sampler)
+    pol.reseed(seed)
+    if mode != "auto":
+        raise UserError(f"--mode {mode}: eval runs --mode auto only for now")
+    loop = build_loop(scenario, seed=seed, add_commander=policy_commander(pol))
+    simulator = Simulator(loop.diagram)
+    simulator.Initialize()
+    root = simulator.get_context()
+    horizon = spec.trial_horizon_s if max_duration is None else min(max_duration, spec.trial_horizon_s)
+    ended_by = "horizon"
+    t = 0.0
+    while t < horizon - 1e-9:
+        t = min(horizon, t + CHECK_PERIOD)
+        simulator.AdvanceTo(t)
+        frames = loop.recorder.frames(root)
+        if spec.decided(frames):
+            ended_by = "decided"
+            break
+    runner = loop.commands.systems["policy"]
+    ms = runner.inference_ms(runner.GetMyContextFromRoot(root))
+    record = {"seed": seed, "task": task, "error": None, "ended_by": ended_by,
+              "fell": metrics.fell_recorded(frames),
+              "sim_time_s": round(float(root.get_time()), 3),
+              "inferences": len(ms),
+              "inference_ms_median": round(float(np.median(ms)), 2) if ms else None}
+    return record | spec.record(frames)
+
+
+def _worker(job: dict) -> dict:
+    return run_trial(**job)
+
+
+def _eval_meta(task, policy, sampler, distribution, mode) -> dict:
+    return {"task": task, "policy": os.path.abspath(policy), "sampler": sampler,
+            "distribution": distribution, "mode": mode}
+
+
+def _check_meta(out: Path, meta: dict) -> None:
+    """A directory holds the trials of one evaluation: never mix two evaluations' records."""
+    path = out / EVAL_FILE
+    if path.is_file():
+        old = json.loads(path.read_text())
+        diff = {k: (old.get(k), v) for k, v in meta.items() if old.get(k) != v}
+        if diff:
+            raise UserError(f"--out {str(out)!r} holds the trials of another evaluation "
+                            f"({', '.join(f'{k} {a!r}, not {b!r}' for k, (a, b) in diff.items())}): "
+                            "expected a new directory or the same evaluation (nothing was run)")
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(meta, indent=1) + "\n")
+
+
+def _run_jobs(jobs: list[dict], *, workers: int, ray: str | None):
+    """Yields each finished trial's record, in the order they finish."""
+    if ray:
+        yield from _run_on_ray(jobs, ray)
+        return
+    if workers == 1:
+        yield from map(_worker, jobs)
+        return
+    with mp.get_context("spawn").Pool(workers) as pool:
+        yield from pool.imap_unordered(_worker, jobs)
+
+
+def _run_on_ray(jobs: list[dict], address: str):
+    try:
+        import ray
+    except ImportError:
+        raise UserError("--ray needs Ray: pip install 'talos-multisupport[cluster]'") from None
+    ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
+    remote = ray.remote(num_cpus=1)(run_trial)
+    pending = [remote.remote(**job) for job in jobs]
+    while pending:
+        done, pending = ray.wait(pending, num_returns=1)
+        yield ray.get(done[0])
+
+
+def evaluate(*, task: str, policy: str, sampler: str | None = None, trials: int,
+             distribution: str = "in", seed_base: int = 0, workers: int = 1,
+             ray: str | None = None, out: str, mode: str = "auto",
+             max_duration: float | None = None) -> dict:
+    """Runs the trials of seeds seed_base … seed_base + trials − 1 that `out` lacks, then
+    writes `summary.json` and the plot; returns the summary. `max_duration` caps each trial
+    (simulated s) below the task's horizon, for quick looks; it is part of what `out` records."""
+    spec = get_task(task)
+    if trials < 1:
+        raise UserError(f"--trials must be ≥ 1, got {trials}")
+    if workers < 1:
+        raise UserError(f"--workers must be ≥ 1, got {workers}")
+    check_output_dir(out, "--out")
+    out_dir = Path(out)
+    _check_meta(out_dir, _eval_meta(task, policy, sampler, distribution, mode) | {"max_duration": max_duration})
+    trial_log = T.TrialLog(out_dir / T.TRIALS_FILE)
+    seeds = list(range(seed_base, seed_base + trials))
+    done = trial_log.done_seeds()
+    jobs = [dict(task=task, policy=policy, sampler=sampler, distribution=distribution, seed=s,
+                 mode=mode, max_duration=max_duration) for s in seeds if s not in done]
+    if len(jobs) < trials:
+        log.info("%s already holds %d of the %d trials; running the other %d",
+                 out, trials - len(jobs), trials, len(jobs))
+    wall0 = time.perf_counter()
+    bar = tqdm(total=trials, initial=trials - len(jobs), desc=f"eval {task}", unit="trial",
+               file=sys.stderr, disable=not sys.stderr.isatty())
+    with bar:
+        for record in _run_jobs(jobs, workers=workers, ray=ray):
+            trial_log.append(record)
+            bar.update(1)
+    wanted = set(seeds)
+    records = sorted((r for r in trial_log.records() if r["seed"] in wanted), key=lambda r: r["seed"])
+    summary = {"task": task, "sampler": sampler or _policy_default_sampler(policy),
+               "distribution": distribution, "mode": mode, "policy": policy,
+               "seed_base": seed_base} | T.summarize(task, records)
+    summary["wall_s"] = round(time.perf_counter() - wall0, 1)  # this command's, resumed runs included only in trials_wall_s
+    (out_dir / T.SUMMARY_FILE).write_text(json.dumps(summary, indent=1) + "\n")
+    if spec.plot is not None:
+        spec.plot({f"{summary['sampler']}/{distribution}": records}, out_dir / f"{task}.png")
+    return summary
+
+
+def _policy_default_sampler(policy: str) -> str:
+    return _policy(policy, None).sampler

@@ -1,0 +1,201 @@
+"""`run.py experiment reach|tbox`: the paper's simulated study, end to end and resumable.
+
+Stages, each resumable where it stopped (docs/evaluation.md):
+1. collect the paper's number of scripted demonstrations (86 reach, 68 T-box) into
+   DIR/dataset (a rerun records only the missing episodes);
+2. train flow, DDPM (which serves DDPM-100 and DDIM-20) and supervised with the same network
+   and the same budget into DIR/checkpoints/<method> (a rerun resumes the checkpoint);
+3. evaluate each sampler, reach in and out of distribution, into DIR/evals/<name>/ (a rerun
+   skips the trials recorded);
+4. write DIR/summary.json, DIR/trials.jsonl (every trial, labelled), the plots and
+   DIR/REPORT.md beside the paper's figures.
+DIR/dataset and DIR/checkpoints are large and rebuilt by a rerun; the trial records, the
+summaries and the report are what a study commits (under results/<task>/).
+"""
+from __future__ import annotations
+
+import dataclasses as dc
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+from common.errors import UserError
+from common.io import check_output_dir
+from common import trials as T
+
+STAGES_FILE = "stages.json"
+
+
+@dc.dataclass(frozen=True)
+class Arm:
+    """One evaluated method: the sampler of a trained method's checkpoint."""
+
+    name: str  # the label in tables and plots
+    method: str  # the checkpoint it samples (policies/methods.py)
+    sampler: str  # flow:N, ddpm:N, ddim:N or supervised
+
+
+ARMS = (Arm("Flow 20 steps", "flow", "flow:20"), Arm("DDPM 100 steps", "ddpm", "ddpm:100"),
+        Arm("DDIM 20 steps", "ddpm", "ddim:20"), Arm("Supervised", "supervised", "supervised"))
+
+
+@dc.dataclass(frozen=True)
+class Study:
+    """One of the paper's simulated studies."""
+
+    task: str
+    demonstrations: int  # the paper's count
+    distributions: tuple  # evaluated scene distributions
+    trials: int  # per arm and distribution
+    paper: dict  # the paper's figures per arm: (success in, median [q1, q3] in, success out, ...)
+
+
+PAPER_REACH = {  # paper Fig. 4's table: success rate, placement error median [Q1, Q3] cm, ms
+    "Flow 20 steps": {"in": (0.99, 1.4, 1.0, 2.1), "out": (0.78, 3.4, 1.9, 5.7), "ms": "35±4"},
+    "DDPM 100 steps": {"in": (1.00, 1.5, 0.9, 1.8), "out": (0.69, 4.0, 2.4, 5.9), "ms": "178±12"},
+    "DDIM 20 steps": {"in": (1.00, 1.4, 0.9, 2.0), "out": (0.67, 3.9, 2.7, 6.1), "ms": "39±4"},
+    "Supervised": {"in": (0.92, 4.1, 2.6, 5.3), "out": (0.52, 7.6, 4.3, 12.3), "ms": "3±1"},
+}
+STUDIES = {
+    "reach": Study("reach", 86, ("in", "out"), 100, PAPER_REACH),
+    # the paper gives its T-box success rates only in a figure; ordering Flow ≥ DDPM ≥ DDIM > supervised
+    "tbox": Study("tbox", 68, ("in",), 30, {}),
+}
+DEMO_SEED = 1  # `collect --seed` of the study's demonstrations
+EVAL_SEED_BASE = {"in": 10_000, "out": 20_000}  # seeds never used by the demonstrations' draws
+
+
+def eval_name(arm: Arm, distribution: str) -> str:
+    return f"{arm.sampler.replace(':', '')}_{distribution}"
+
+
+class _Stages:
+    """Wall time and completion of each stage, kept in DIR/stages.json across reruns."""
+
+    def __init__(self, out: Path):
+        self.path = out / STAGES_FILE
+        self.data = json.loads(self.path.read_text()) if self.path.is_file() else {}
+
+    def run(self, name: str, fn):
+        t0 = time.perf_counter()
+        result = fn()
+        entry = self.data.setdefault(name, {"wall_s": 0.0})
+        entry["wall_s"] = round(entry["wall_s"] + time.perf_counter() - t0, 1)
+        entry["done"] = True
+        self.path.write_text(json.dumps(self.data, indent=1) + "\n")
+        return result
+
+
+def experiment(*, study: str, out: str, workers: int = 1, ray: str | None = None,
+               epochs: int | None = None, trials: int | None = None, device: str = "cpu",
+               demonstrations: int | None = None) -> dict:
+    """Runs (or resumes) the whole study; returns summary.json's content. `epochs`,
+    `trials` and `demonstrations` override the study's budget (tests use small ones)."""
+    from diagrams.collect import collect
+    from diagrams.evaluate import evaluate
+    from policies.train import train
+
+    if study not in STUDIES:
+        raise UserError(f"experiment {study!r}: expected one of {', '.join(STUDIES)}")
+    spec = STUDIES[study]
+    check_output_dir(out, "--out")
+    root = Path(out)
+    root.mkdir(parents=True, exist_ok=True)
+    stages = _Stages(root)
+    n_demo = demonstrations or spec.demonstrations
+    n_trials = trials or spec.trials
+    dataset = str(root / "dataset")
+    stages.run("collect", lambda: collect(task=spec.task, episodes=n_demo, out=dataset,
+                                          seed=DEMO_SEED, workers=workers))
+    methods = sorted({a.method for a in ARMS})
+    for method in methods:
+        ckpt = root / "checkpoints" / method
+        resume = (ckpt / "train_state.safetensors").is_file()
+        stages.run(f"train {method}", lambda: train(dataset, method, str(ckpt), epochs=epochs,
+                                                    device=device, resume=resume))
+    summaries, labelled = {}, []
+    for arm in ARMS:
+        for dist in spec.distributions:
+            name = eval_name(arm, dist)
+            s = stages.run(f"eval {name}", lambda: evaluate(
+                task=spec.task, policy=str(root / "checkpoints" / arm.method), sampler=arm.sampler,
+                trials=n_trials, distribution=dist, seed_base=EVAL_SEED_BASE[dist],
+                workers=workers, ray=ray, out=str(root / "evals" / name)))
+            summaries[f"{arm.sampler}/{dist}"] = s
+            for r in T.TrialLog(root / "evals" / name / T.TRIALS_FILE).records():
+                labelled.append(r | {"arm": arm.name, "sampler": arm.sampler, "distribution": dist})
+    (root / T.SUMMARY_FILE).write_text(json.dumps(summaries, indent=1) + "\n")
+    with open(root / T.TRIALS_FILE, "w") as f:
+        f.writelines(json.dumps(r) + "\n" for r in labelled)
+    _plots(spec, root, labelled)
+    (root / "REPORT.md").write_text(report(spec, summaries, stages.data, n_demo=n_demo,
+                                           n_trials=n_trials, epochs=epochs))
+    return summaries
+
+
+def _plots(spec: Study, root: Path, records: list[dict]) -> None:
+    for dist in spec.distributions:
+        evals = {a.name: [r for r in records if r["arm"] == a.name and r["distribution"] == dist]
+                 for a in ARMS}
+        if spec.task == "reach":
+            T.plot_reach(evals, root / f"reach_{dist}.png")
+        else:
+            T.plot_push(evals, root / f"{spec.task}_{dist}.png")
+
+
+def _machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return f"{os.cpu_count()} CPU cores ({cpu}), {platform.system()} {platform.release()}"
+
+
+def _fmt_err(s: dict) -> str:
+    if s.get("placement_error_cm_median") is None:
+        return "–"
+    return (f"{s['placement_error_cm_median']:.1f} [{s['placement_error_cm_q1']:.1f}, "
+            f"{s['placement_error_cm_q3']:.1f}]")
+
+
+def _fmt_rate(s: dict) -> str:
+    lo, hi = s["success_ci95"]
+    return f"{100 * s['success_rate']:.0f} % [{100 * lo:.0f}, {100 * hi:.0f}]"
+
+
+def report(spec: Study, summaries: dict, stages: dict, *, n_demo: int, n_trials: int,
+           epochs: int | None) -> str:
+    """REPORT.md: the paper-style table beside the paper's figures, the plots, the stages."""
+    lines = [f"# The {spec.task} study", "",
+             f"`python run.py experiment {spec.task}`: {n_demo} scripted demonstrations, "
+             f"{n_trials} trials per method and distribution, "
+             f"{'the default' if epochs is None else epochs} training epochs. Machine: {_machine()}.",
+             "Success rates carry their 95 % Wilson interval in brackets.", ""]
+    dists = spec.distributions
+    head = "| method | inference ms (paper) | " + " | ".join(
+        f"success {d} | placement error cm {d} | paper {d}" if spec.task == "reach" else
+        f"success {d} | best overlap distance median {d}" for d in dists) + " |"
+    lines += [head, "|" + "---|" * (2 + (3 if spec.task == "reach" else 2) * len(dists))]
+    for arm in ARMS:
+        paper = spec.paper.get(arm.name, {})
+        cells = [arm.name]
+        ms = [summaries[f"{arm.sampler}/{d}"].get("inference_ms_median") for d in dists]
+        cells.append(f"{ms[0]} ({paper.get('ms', '–')})")
+        for d in dists:
+            s = summaries[f"{arm.sampler}/{d}"]
+            cells.append(_fmt_rate(s))
+            if spec.task == "reach":
+                cells.append(_fmt_err(s))
+                p = paper.get(d)
+                cells.append(f"{100 * p[0]:.0f} %, {p[1]} [{p[2]}, {p[3]}]" if p else "–")
+            else:
+                cells.append(str(s.get("overlap_distance_median")))
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", *[f"![{spec.task} {d}]({spec.task}_{d}.png)" for d in dists], "",
+              "## Stages", "", "| stage | wall s |", "|---|---|"]
+    lines += [f"| {k} | {v['wall_s']} |" for k, v in stages.items()]
+    return "\n".join(lines) + "\n"

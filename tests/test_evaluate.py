@@ -1,0 +1,76 @@
+"""`run.py eval`: seeded trials of a real (tiny) trained policy in the closed loop, recorded,
+resumed, refused when mixed, and run on a local Ray cluster."""
+import json
+
+import numpy as np
+import pytest
+
+from common.errors import UserError
+from common.trials import TrialLog
+from diagrams.evaluate import evaluate
+from policies.dataset import DatasetWriter
+from policies.synthetic import reach_episode
+
+SMALL = {"down_dims": (8, 16, 16), "time_embed_dim": 16, "n_groups": 4}
+pytestmark = [pytest.mark.slow,
+              pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::torch.jit.TracerWarning")]
+
+
+@pytest.fixture(scope="module")
+def tiny_policy(tmp_path_factory, one_thread):
+    """A one-epoch flow policy on two synthetic reach episodes: real weights, real sampling."""
+    from policies.train import train
+
+    root = tmp_path_factory.mktemp("eval")
+    rng = np.random.default_rng(0)
+    w = DatasetWriter(root / "data", task_name="reach", tag_ids=[0])
+    for i, mode in enumerate((1, -1)):
+        w.add_episode(reach_episode(rng, mode=mode, wait_s=0.3, move_s=0.5, hold_s=0.2),
+                      scenario_yaml=f"random_seed: {i}\n", seed=i)
+    train(str(root / "data"), "flow", str(root / "flow"), epochs=1, model_config=SMALL, progress=False)
+    return str(root / "flow")
+
+
+def test_trials_are_recorded_summarised_and_a_rerun_runs_only_the_missing(tiny_policy, tmp_path):
+    out = tmp_path / "eval"
+    s = evaluate(task="reach", policy=tiny_policy, trials=2, seed_base=7, out=str(out), max_duration=1.0)
+    assert s["trials"] == 2 and s["errors"] == 0 and s["sampler"] == "flow:20"
+    for key in ("success_rate", "placement_error_cm_median", "placement_error_cm_q1",
+                "placement_error_cm_q3", "inference_ms_median", "wall_s"):
+        assert key in s
+    recs = TrialLog(out / "trials.jsonl").records()
+    assert [r["seed"] for r in recs] == [7, 8]
+    for r in recs:
+        assert r["error"] is None and r["sim_time_s"] == pytest.approx(1.0)
+        assert r["inferences"] == 1 and r["ended_by"] == "horizon" and r["fell"] is False
+    assert json.loads((out / "summary.json").read_text())["trials"] == 2
+    assert (out / "reach.png").read_bytes()[:4] == b"\x89PNG"
+
+    again = evaluate(task="reach", policy=tiny_policy, trials=3, seed_base=7, out=str(out), max_duration=1.0)
+    after = TrialLog(out / "trials.jsonl").records()
+    assert [r["seed"] for r in after] == [7, 8, 9] and after[:2] == recs  # 7 and 8 were not rerun
+    assert again["trials"] == 3
+
+    with pytest.raises(UserError, match="another evaluation.*sampler"):
+        evaluate(task="reach", policy=tiny_policy, sampler="flow:5", trials=2, seed_base=7,
+                 out=str(out), max_duration=1.0)
+
+
+def test_a_trial_is_reproducible_from_its_seed(tiny_policy, tmp_path):
+    a = evaluate(task="reach", policy=tiny_policy, trials=1, seed_base=11, out=str(tmp_path / "a"), max_duration=0.6)
+    b = evaluate(task="reach", policy=tiny_policy, trials=1, seed_base=11, out=str(tmp_path / "b"), max_duration=0.6)
+    ra, rb = (TrialLog(tmp_path / d / "trials.jsonl").records()[0] for d in "ab")
+    assert ra["placement_error_m"] == rb["placement_error_m"]
+    assert a["placement_error_cm_median"] == b["placement_error_cm_median"]
+
+
+def test_the_ray_path_on_a_local_cluster(tiny_policy, tmp_path):
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        s = evaluate(task="reach", policy=tiny_policy, trials=2, seed_base=3, out=str(tmp_path),
+                     ray="auto", max_duration=0.6)
+    finally:
+        ray.shutdown()
+    assert s["trials"] == 2 and s["errors"] == 0
+    assert sorted(r["seed"] for r in TrialLog(tmp_path / "trials.jsonl").records()) == [3, 4]
