@@ -46,12 +46,26 @@ def test_reach_is_decided_when_the_contact_has_been_held_2_s():
     assert not get_task("reach").decided(off)
 
 
+def _push_frames(n):
+    up = [1.0, 0.0, 0.0, 0.0]
+    return {"timestamp": np.arange(n) * 0.01, "robot.state": _standing(n),
+            "truth.box.pose": np.tile([0.5, 0.0, 0.75, *up], (n, 1)),
+            "truth.left_hand.pose": np.tile([0.4, 0.4, 1.0, *up], (n, 1)),
+            "truth.right_hand.pose": np.tile([0.4, -0.4, 1.0, *up], (n, 1))}
+
+
 def test_push_is_decided_by_a_fall():
-    state = _standing(300)
-    frames = {"timestamp": np.arange(300) * 0.01, "robot.state": state}
+    frames = _push_frames(300)
     assert not get_task("tbox").decided(frames)
-    state[200:, 6] = 0.5  # the base dropped 0.5 m
+    frames["robot.state"][200:, 6] = 0.5  # the base dropped 0.5 m
     assert get_task("ubox").decided(frames)
+
+
+def test_push_is_decided_when_a_hand_touches_the_top_of_the_box():
+    frames = _push_frames(300)
+    frames["truth.right_hand.pose"][250:, :3] = [0.57, 0.0, 0.85 + 0.05 + 0.005]  # ball 5 mm over the bar
+    assert get_task("tbox").decided(frames)
+    assert not get_task("tbox").decided({k: v[:250] for k, v in frames.items()})
 
 
 def test_dishwasher_is_decided_when_both_drawers_are_closed():
