@@ -33,7 +33,6 @@ from systems.velocity_integrator import vector_to_pose
 TOP_TAG_IN_CABINET = np.array([0.45, 0.18, 0.85])
 DRAWER_TAG_IN_DRAWER = np.array([-0.0265, -0.06, 0.0535])
 TOP_Z = 0.85  # cabinet top surface
-DRAWER_HALF_WIDTH = 0.28
 TOP_TAG, UPPER_TAG, LOWER_TAG = 3, 4, 5
 HAND_RADIUS = 0.02  # m, left hand's half-thickness along the push
 CLOSED = 0.012  # m: a drawer this little open is closed

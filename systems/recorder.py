@@ -11,7 +11,7 @@ import numpy as np
 from pydrake.systems.framework import DiagramBuilder, OutputPort
 from pydrake.systems.primitives import LogVectorOutput
 
-RECORD_PERIOD = 0.01  # s (100 Hz, DESIGN §9)
+RECORD_PERIOD = 0.01  # s (100 Hz, docs/architecture.md §Data)
 
 
 class SignalRecorder:

@@ -6,12 +6,12 @@ frames, the joint stiffness of the position controller, the standing posture.
 from __future__ import annotations
 
 import os
+import typing
 
 import numpy as np
 
 MODELS_DIR = os.path.normpath(os.path.join(os.path.dirname(__file__), "..", "models"))
 PACKAGE_XML = os.path.join(MODELS_DIR, "package.xml")
-TALOS_URL = "package://multisupport_models/talos/talos.sdf"
 
 LEG_JOINTS = [f"leg_{s}_{i}_joint" for s in ("left", "right") for i in range(1, 7)]
 TORSO_JOINTS = ["torso_1_joint", "torso_2_joint"]
@@ -20,7 +20,7 @@ ARM_JOINTS = [f"arm_{s}_{i}_joint" for s in ("left", "right") for i in range(1, 
 JOINTS = LEG_JOINTS + TORSO_JOINTS + ARM_JOINTS
 
 # Effector name -> (frame of the model, contact kind). Plane contacts carry a 6-D wrench,
-# point contacts a 3-D force (DESIGN §3, §5).
+# point contacts a 3-D force (docs/architecture.md §Robot model, docs/seiko.md).
 EFFECTORS = {
     "left_foot": ("left_sole_link", "plane"),
     "right_foot": ("right_sole_link", "plane"),
@@ -31,13 +31,30 @@ HAND_EFFECTORS = ("left_hand", "right_hand")
 # Effectors that may switch contact in these tasks (the left hand only manipulates).
 CONTACT_EFFECTORS = ("right_hand",)
 BALL_RADIUS = 0.05  # m, radius of the right ball hand (tools/derive_talos.py)
-SOLE_HALF_SIZE = (0.105, 0.065)  # m, half length/width of the sole pads
-# Collision geometry names of the robot that may touch the world.
-SOLE_GEOMETRIES = ("left_sole", "right_sole")
+
+
+class RobotSizes(typing.NamedTuple):
+    """Vector sizes of the robot-only plant: positions (base quaternion wxyz, base position,
+    joints), velocities (base [w, v], joints), state = [q; v], and the controlled joints."""
+
+    nq: int
+    nv: int
+    nx: int
+    joints: int
+
+
+def robot_sizes(plant) -> RobotSizes:
+    """The sizes of `plant`, checked against JOINTS: the one place the SEIKO systems get
+    their port and state sizes from (a floating base and the 22 JOINTS: 29, 28, 57)."""
+    nq, nv = plant.num_positions(), plant.num_velocities()
+    if (nq, nv) != (7 + len(JOINTS), 6 + len(JOINTS)):
+        raise ValueError(f"expected the robot-only plant (a floating base and {len(JOINTS)} joints), "
+                         f"got {nq} positions and {nv} velocities")
+    return RobotSizes(nq, nv, nq + nv, len(JOINTS))
 
 
 def joint_stiffness(joint: str) -> float:
-    """Position-control stiffness (Nm/rad) = SEIKO's joint flexibility model (DESIGN §4)."""
+    """Position-control stiffness (Nm/rad) = SEIKO's joint flexibility model (docs/architecture.md §Robot model)."""
     if joint.startswith("leg"):
         return 5000.0
     if joint.startswith("torso"):

@@ -1,4 +1,4 @@
-"""SEIKO controller (DESIGN §5): joint-flexibility compensation with contact-force feedback.
+"""SEIKO controller (docs/seiko.md): joint-flexibility compensation with contact-force feedback.
 
 The plant's joints are PD position servos, tau = K (theta_cmd - theta) (+ damping), with K the
 SEIKO stiffness (robot_model.STIFFNESS). To realise the planned torques the command is offset:

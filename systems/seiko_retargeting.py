@@ -1,4 +1,4 @@
-"""SEIKO whole-body retargeting (DESIGN §5, paper §III-E): one QP per tick.
+"""SEIKO whole-body retargeting (docs/seiko.md, paper §III-E): one QP per tick.
 
 `SeikoRetargetingQP` is the pure-Python core (no Drake system): it keeps a retargeted robot
 configuration q and the planned contact wrenches, and advances them each tick by solving
@@ -42,12 +42,11 @@ log = logging.getLogger("seiko")
 
 GRAVITY = 9.81
 FREE, ENABLED, DISABLING = 0, 1, 2  # contact phases of an effector
-PHASE_NAMES = {FREE: "free", ENABLED: "enabled", DISABLING: "disabling"}
 
 
 @dc.dataclass
 class SeikoParams:
-    """Parameters of the retargeting (DESIGN §5 values unless noted)."""
+    """Parameters of the retargeting (the values of docs/seiko.md unless noted)."""
 
     dt: float = 0.004  # s, one tick (the plant step in simulation; 0.002 on the robot)
     # --- costs (weighted least squares) ---

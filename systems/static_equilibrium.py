@@ -2,7 +2,7 @@
 
 Used to command a posture that is *held* rather than sagged: with joint flexibility
 tau = K (theta_cmd - theta), holding theta needs theta_cmd = theta + K^-1 tau, where tau are
-the joint torques of the static equilibrium g(q) = S tau + J^T lambda (DESIGN §5).
+the joint torques of the static equilibrium g(q) = S tau + J^T lambda (docs/seiko.md).
 """
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """AprilTag 36h11 detector on the head RGB-D camera: world poses of the tags and τ_tag.
 
-The policy and the demonstrator see the scene only through this system (DESIGN §6, paper
+The policy and the demonstrator see the scene only through this system (docs/camera.md, paper
 §III-A): tags are detected in the colour image (OpenCV's aruco AprilTag 36h11 dictionary),
 their 3-D pose comes from the depth image, and camera → world goes through the robot's
 *estimated* kinematics (a robot-only plant fed with `robot_state`), never ground truth.
@@ -52,6 +52,7 @@ from pydrake.systems.sensors import CameraInfo, ImageDepth32F, ImageRgba8U
 from common import timing
 from systems.apriltag import QUAD_HALF, aruco_dictionary, check_tag_id, tag_corners_in_tag_frame
 from systems.plant_scratch import DeclarePlantScratchCache
+from systems.poses import pose_to_vector, vector_to_pose
 from systems.roi_rgbd_camera import full_frame, renderable_roi
 
 MAX_TAU = 20.0  # s, the clamp of τ_tag (paper Table I)
@@ -260,21 +261,6 @@ def projected_box(X_CT: RigidTransform, size: float, K: np.ndarray):
     return (*uv.min(0), *uv.max(0))
 
 
-def pose_to_vector(X: RigidTransform) -> np.ndarray:
-    q = X.rotation().ToQuaternion().wxyz()
-    if q[0] < 0:
-        q = -q
-    return np.concatenate([X.translation(), q])
-
-
-def vector_to_pose(v) -> RigidTransform:
-    from pydrake.common.eigen_geometry import Quaternion
-
-    v = np.asarray(v, float)
-    q = v[3:7] / np.linalg.norm(v[3:7])
-    return RigidTransform(Quaternion(q), v[:3])
-
-
 class TagDetector(LeafSystem):
     """Detects the configured AprilTags at the camera rate; see the module docstring.
 
@@ -429,7 +415,7 @@ class TagDetector(LeafSystem):
             for k, tag_id in enumerate(self._ids):
                 if tag_id in detections:
                     s = k * _STATE_PER_TAG
-                    x[s:s + POSE_SIZE] = pose_to_vector(X_WC @ detections[tag_id].X_CT)
+                    x[s:s + POSE_SIZE] = pose_to_vector(X_WC @ detections[tag_id].X_CT, qw_nonnegative=True)
                     x[s + POSE_SIZE] = t
                     x[s + POSE_SIZE + 1] = 1.0
         discrete_state.get_mutable_vector(self._state_index).SetFromVector(x)

@@ -9,22 +9,14 @@ and clamps them.
 from __future__ import annotations
 
 import numpy as np
-from pydrake.common.eigen_geometry import AngleAxis, Quaternion
+from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from systems.poses import pose_to_vector, vector_to_pose
+
 MAX_LINEAR_SPEED = 0.3  # m/s: beyond SEIKO's own 0.2 m/s filter, so SEIKO stays in charge
 MAX_ANGULAR_SPEED = 1.5  # rad/s
-
-
-def pose_to_vector(X: RigidTransform) -> np.ndarray:
-    """[x, y, z, qw, qx, qy, qz] of a pose."""
-    return np.r_[X.translation(), X.rotation().ToQuaternion().wxyz()]
-
-
-def vector_to_pose(x: np.ndarray) -> RigidTransform:
-    q = np.asarray(x[3:7], float)
-    return RigidTransform(Quaternion(q / np.linalg.norm(q)), np.asarray(x[:3], float))
 
 
 class VelocityCommandIntegrator(LeafSystem):
