@@ -59,6 +59,13 @@ class DrawerState:
     speed: float = 0.1  # m/s, the current cruise (push speed while pushing)
     done: float = 0.0
 
+    def copy(self) -> "DrawerState":
+        """A copy of the dicts a tick changes; the arrays are shared (only ever replaced)."""
+        return dc.replace(self, v=dict(self.v), goal=dict(self.goal), fronts=dict(self.fronts))
+
+    def __deepcopy__(self, memo):  # Drake clones abstract state with deepcopy: keep it cheap
+        return self.copy()
+
 
 class DishwasherDemonstrator(TwoHandOperator):
     """The ports of TwoHandOperator for tags 3, 4, 5, and phase (1: index into PHASES)."""
@@ -112,7 +119,6 @@ class DishwasherDemonstrator(TwoHandOperator):
     def _push_drawer(self, st, t, hand_now, tag, k, context) -> bool:
         """Step machine of one drawer push; True once the drawer is closed and the hand back."""
         if self._seen(context, tag):
-            st.fronts = dict(st.fronts)
             st.fronts[tag] = self.drawer_front(st.cabinet, self._tag_pose[tag].Eval(context))
         if tag not in st.fronts:
             st.goal.pop("left_hand", None)  # wait: the tag has not shown yet (look again)
@@ -149,11 +155,10 @@ class DishwasherDemonstrator(TwoHandOperator):
         return False
 
     def _update(self, context, state):
-        st = dc.replace(self._st(context))
-        st.v = {h: v.copy() for h, v in st.v.items()}
-        st.goal = dict(st.goal)
+        # Drake hands the update its own copy of the state (DrawerState.copy): changed in place
+        st = state.get_mutable_abstract_state(self._s).get_mutable_value()
         t = context.get_time()
-        hand_now = {h: self._hand_in[h].Eval(context)[:3] for h in ("left_hand", "right_hand")}
+        hand_now = {h: self._hand_in[h].Eval(context)[:3].copy() for h in ("left_hand", "right_hand")}
         contact = self._contact_in.Eval(context)[0] >= 0.5
         st.speed = self._cruise
         if self._seen(context, TOP_TAG):
@@ -191,7 +196,6 @@ class DishwasherDemonstrator(TwoHandOperator):
             st.phase, st.done = DONE, 1.0
         for h in ("left_hand", "right_hand"):
             st.v[h] = self._velocity(st, h, hand_now[h], t)
-        state.get_mutable_abstract_state(self._s).set_value(st)
 
     def _velocity(self, st, hand, now, t) -> np.ndarray:
         """Cruise toward the hand's goal, slow down near it, a small tremor, smooth changes."""

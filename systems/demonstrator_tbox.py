@@ -29,7 +29,6 @@ or at the timeout.
 """
 from __future__ import annotations
 
-import copy
 import dataclasses as dc
 
 import numpy as np
@@ -123,6 +122,10 @@ class Step:
     dwell: float = 0.0  # s held at the end
     tag: str = ""
 
+    def copy(self) -> "Step":
+        """A copy whose waypoint lists and speeds may change (the points are only replaced)."""
+        return dc.replace(self, way={h: list(w) for h, w in self.way.items()}, speed=dict(self.speed))
+
 
 @dc.dataclass
 class DemoState:
@@ -141,7 +144,17 @@ class DemoState:
     started: bool = False
     checking: float = -1.0  # time the final check began
     done: float = 0.0
-    log: list = dc.field(default_factory=list)
+    # the decisions so far (for debugging): a tuple, extended by a new tuple, so copies share it
+    log: tuple = ()
+
+    def copy(self) -> "DemoState":
+        """A copy of what a tick changes in place (lists, dicts, the plan's steps); the arrays
+        and tuples are shared: the update only ever replaces them."""
+        return dc.replace(self, steps=[step.copy() for step in self.steps], v=dict(self.v),
+                          r_eff=dict(self.r_eff), post=dict(self.post))
+
+    def __deepcopy__(self, memo):  # Drake clones abstract state with deepcopy: keep it cheap
+        return self.copy()
 
 
 class PushDemonstrator(TwoHandOperator):
@@ -340,9 +353,26 @@ class PushDemonstrator(TwoHandOperator):
 
     # ------------------------------------------------------------------ the loop
     def _update(self, context, state):
-        st = copy.deepcopy(self._st(context))
+        # Drake hands the update its own copy of the state (DemoState.copy): changed in place
+        st = state.get_mutable_abstract_state(self._s).get_mutable_value()
         t = context.get_time()
-        hands = {h: self._hand_in[h].Eval(context)[:3] for h in ("left_hand", "right_hand")}
+        hands = {h: self._hand_in[h].Eval(context)[:3].copy() for h in ("left_hand", "right_hand")}
+        self._look(context, st, t)
+        contact = self._contact_in.Eval(context)[0]
+        goals = {}
+        if st.done < 0.5:
+            if t > self._timeout:
+                st.done = 1.0
+            elif not st.started:
+                self._start(st, t, hands)
+            elif st.steps:
+                goals = self._follow_step(st, t, hands, contact)
+            elif t - st.seen_at < TAG_FRESH and t - st.t_step > 0.6:  # look, then decide
+                self._decide(st, t, hands)
+        self._move_hands(st, t, hands, goals)
+
+    def _look(self, context, st: DemoState, t: float) -> None:
+        """The box seen on the tag, smoothed while it stays in view."""
         if self._tag_tau[self._tag].Eval(context)[0] < TAG_FRESH:
             b = box_from_tag(self._tag_pose[self._tag].Eval(context))
             if st.box is None or t - st.seen_at > 0.5:
@@ -351,66 +381,71 @@ class PushDemonstrator(TwoHandOperator):
                 a = 0.1
                 st.box = np.r_[(1 - a) * st.box[:2] + a * b[:2], st.box[2] + a * wrap(b[2] - st.box[2])]
             st.seen_at = t
-        contact = self._contact_in.Eval(context)[0]
+
+    def _start(self, st: DemoState, t: float, hands: dict) -> None:
+        """After settling, once the box is seen: the hands lift to push height and go home."""
+        if t >= self._settle and st.box is not None:
+            homes = self.homes(st.box)
+            lift = {h: np.r_[hands[h][:2], HAND_Z[h]] for h in hands}
+            st.steps = [Step(way={h: [lift[h], homes[h]] for h in hands},
+                             speed={h: self._cruise for h in hands}, dwell=0.3, tag="start")]
+            st.started, st.t_step = True, t
+
+    def _follow_step(self, st: DemoState, t: float, hands: dict, contact: float) -> dict:
+        """Advances the current step of the plan; returns the hands' (goal, speed)."""
+        step = st.steps[0]
+        if step.contact is not None and st.contact != step.contact:
+            st.contact = step.contact
+        if step.tag.endswith(":push") and st.push and t - st.seen_at < TAG_FRESH:
+            for h, (name, d_cmd) in st.push.items():
+                if h in step.way and h in st.post and self._site_progress(st, h, name) >= d_cmd - STOP_EARLY:
+                    step.way[h] = [st.post[h]]  # far enough: back off at once
+                    step.speed[h] = self._cruise
         goals = {}
-        if st.done < 0.5:
-            if t > self._timeout:
+        reached = True
+        for h, way in step.way.items():
+            while len(way) > 1 and np.linalg.norm(way[0] - hands[h]) < 0.01:
+                way.pop(0)  # pass intermediate waypoints without stopping
+            goals[h] = (way[0], step.speed[h])
+            if np.linalg.norm(way[0] - hands[h]) > 0.003 or len(way) > 1:
+                reached = False
+        if step.wait == "on" and contact < 0.5 or step.wait == "off" and contact >= 0.5:
+            reached = False
+        if not reached:
+            st.reached_at = -1.0
+        elif st.reached_at < 0:
+            st.reached_at = t
+        elif t - st.reached_at >= step.dwell:
+            st.steps.pop(0)
+            st.reached_at = -1.0
+            st.t_step = t
+            if step.tag.endswith(":push"):
+                st.pushes += 1
+        return goals
+
+    def _decide(self, st: DemoState, t: float, hands: dict) -> None:
+        """Learns from the last push, then plans the next one, or checks that the box is done."""
+        if st.push is not None:
+            self.learn(st, st.push_box, st.box)
+            st.push = None
+        dist = seen_distance(self._shape, st.box, self._target)
+        kind, pushes = self.choose(st.box)
+        if dist < DONE_DISTANCE or kind == "done":
+            if st.checking < 0:
+                st.checking = t
+            elif t - st.checking > 1.0:
                 st.done = 1.0
-            elif not st.started:
-                if t >= self._settle and st.box is not None:
-                    homes = self.homes(st.box)
-                    lift = {h: np.r_[hands[h][:2], HAND_Z[h]] for h in hands}
-                    st.steps = [Step(way={h: [lift[h], homes[h]] for h in hands},
-                                     speed={h: self._cruise for h in hands}, dwell=0.3, tag="start")]
-                    st.started, st.t_step = True, t
-            elif st.steps:
-                step = st.steps[0]
-                if step.contact is not None and st.contact != step.contact:
-                    st.contact = step.contact
-                if step.tag.endswith(":push") and st.push and t - st.seen_at < TAG_FRESH:
-                    for h, (name, d_cmd) in st.push.items():
-                        if h in step.way and h in st.post and self._site_progress(st, h, name) >= d_cmd - STOP_EARLY:
-                            step.way[h] = [st.post[h]]  # far enough: back off at once
-                            step.speed[h] = self._cruise
-                reached = True
-                for h, way in step.way.items():
-                    while len(way) > 1 and np.linalg.norm(way[0] - hands[h]) < 0.01:
-                        way.pop(0)  # pass intermediate waypoints without stopping
-                    goals[h] = (way[0], step.speed[h])
-                    if np.linalg.norm(way[0] - hands[h]) > 0.003 or len(way) > 1:
-                        reached = False
-                if step.wait == "on" and contact < 0.5 or step.wait == "off" and contact >= 0.5:
-                    reached = False
-                if not reached:
-                    st.reached_at = -1.0
-                elif st.reached_at < 0:
-                    st.reached_at = t
-                elif t - st.reached_at >= step.dwell:
-                    st.steps.pop(0)
-                    st.reached_at = -1.0
-                    st.t_step = t
-                    if step.tag.endswith(":push"):
-                        st.pushes += 1
-            elif t - st.seen_at < TAG_FRESH and t - st.t_step > 0.6:  # look, then decide
-                if st.push is not None:
-                    self.learn(st, st.push_box, st.box)
-                    st.push = None
-                dist = seen_distance(self._shape, st.box, self._target)
-                kind, pushes = self.choose(st.box)
-                if dist < DONE_DISTANCE or kind == "done":
-                    if st.checking < 0:
-                        st.checking = t
-                    elif t - st.checking > 1.0:
-                        st.done = 1.0
-                else:
-                    st.checking = -1.0
-                    st.log.append((round(t, 2), kind, {h: (n, round(d, 4)) for h, (n, d, _) in pushes.items()},
-                                   np.round(st.box, 4).tolist(), round(dist, 3)))
-                    st.steps = self.plan(st, hands, kind, pushes)
-                    st.push = {h: (n, self.push_distance(d)) for h, (n, d, _) in pushes.items() if n != "back"}
-                    st.push_box = st.box.copy()
-                    st.t_step = t
-        # Velocities: toward each hand's goal, cruise then slow down, smooth accelerations.
+            return
+        st.checking = -1.0
+        st.log = st.log + ((round(t, 2), kind, {h: (n, round(d, 4)) for h, (n, d, _) in pushes.items()},
+                            np.round(st.box, 4).tolist(), round(dist, 3)),)
+        st.steps = self.plan(st, hands, kind, pushes)
+        st.push = {h: (n, self.push_distance(d)) for h, (n, d, _) in pushes.items() if n != "back"}
+        st.push_box = st.box.copy()
+        st.t_step = t
+
+    def _move_hands(self, st: DemoState, t: float, hands: dict, goals: dict) -> None:
+        """Velocities: toward each hand's goal, cruise then slow down, smooth accelerations."""
         a, f, p = self._wobble
         for h in ("left_hand", "right_hand"):
             v = np.zeros(3)
@@ -421,4 +456,3 @@ class PushDemonstrator(TwoHandOperator):
                 v = e / max(d, 1e-9) * min(vmax, 1.5 * d)
                 v += a * np.sin(2 * np.pi * f * t + p) * min(1.0, d / 0.05)
             st.v[h] = st.v[h] + np.clip(v - st.v[h], -0.8 * self._dt, 0.8 * self._dt)
-        state.get_mutable_abstract_state(self._s).set_value(st)

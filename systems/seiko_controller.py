@@ -28,7 +28,7 @@ from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import LeafSystem
 
 from common import timing
-from systems.robot_model import EFFECTORS, HAND_EFFECTORS, JOINTS, STIFFNESS
+from systems.robot_model import EFFECTORS, HAND_EFFECTORS, JOINTS, STIFFNESS, robot_sizes
 
 EFFS = list(EFFECTORS)
 # Regulated wrench components (world frame; the contact surfaces here are horizontal):
@@ -71,6 +71,8 @@ class SeikoControllerCore:
     def __init__(self, plant: MultibodyPlant, params: SeikoControllerParams | None = None):
         self.plant = plant
         self.p = params or SeikoControllerParams()
+        self.sizes = robot_sizes(plant)
+        # scratch (set to the retargeted q at every step before use): the state is in xc
         self.ctx = plant.CreateDefaultContext()
         robot = plant.GetModelInstanceByName("talos")
         self.frames = {e: plant.GetFrameByName(EFFECTORS[e][0], robot) for e in EFFS}
@@ -174,9 +176,10 @@ class SeikoController(LeafSystem):
         super().__init__()
         self.core = SeikoControllerCore(plant, params)
         self.params = self.core.p
-        n = len(JOINTS)
-        self._robot_state = self.DeclareVectorInputPort("robot_state", 57)
-        self._q_ret = self.DeclareVectorInputPort("robot.positions_retargeted", 29)
+        sizes = self.core.sizes
+        n = sizes.joints
+        self._robot_state = self.DeclareVectorInputPort("robot_state", sizes.nx)
+        self._q_ret = self.DeclareVectorInputPort("robot.positions_retargeted", sizes.nq)
         self._tau = self.DeclareVectorInputPort("joint_torques_planned", n)
         self._contact = self.DeclareVectorInputPort("contact_states", len(EFFS))
         self._w_plan = {e: self.DeclareVectorInputPort(f"{e}.wrench_planned", 6) for e in EFFS}

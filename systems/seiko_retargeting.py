@@ -32,7 +32,7 @@ from pydrake.solvers import MathematicalProgram
 from pydrake.systems.framework import LeafSystem
 
 from common import timing
-from systems.robot_model import CONTACT_EFFECTORS, EFFECTORS, HALF_SITTING, HAND_EFFECTORS, JOINTS
+from systems.robot_model import CONTACT_EFFECTORS, EFFECTORS, HALF_SITTING, HAND_EFFECTORS, JOINTS, robot_sizes
 from systems.plant_scratch import DeclarePlantScratchCache
 from systems.seiko_qp import EMPTY, SeikoQpSolver, make_qp_solver
 from systems.seiko_math import (R_to_quat_wxyz, clamp_norm, cross, exp_so3, log_so3, pose_error,
@@ -171,10 +171,10 @@ class SeikoState:
     filters: typing.Dict[str, CommandFilter]
     last_command: typing.Dict[str, np.ndarray]  # last valid pose command (7) per hand
     last_contact_command: typing.Dict[str, float]
-    tau: np.ndarray = dc.field(default_factory=lambda: np.zeros(len(JOINTS)))
+    tau: np.ndarray  # planned joint torques (22)
     # d tau / d v (22 x 28), refreshed a few columns per tick by finite differences
-    dtau: np.ndarray = dc.field(default_factory=lambda: np.zeros((len(JOINTS), 28)))
-    dv_prev: np.ndarray = dc.field(default_factory=lambda: np.zeros(28))  # last tick's dv
+    dtau: np.ndarray
+    dv_prev: np.ndarray  # last tick's dv (28)
     time: float = 0.0
     ticks: int = 0
     qp_failures: int = 0
@@ -193,14 +193,13 @@ class SeikoState:
         return self.copy()
 
     def copy(self) -> "SeikoState":
-        return SeikoState(self.q.copy(), {k: v.copy() for k, v in self.effectors.items()},
-                          {k: v.copy() for k, v in self.filters.items()},
-                          {k: v.copy() for k, v in self.last_command.items()},
-                          dict(self.last_contact_command), self.tau.copy(), self.dtau.copy(), self.dv_prev.copy(),
-                          self.time, self.ticks,
-                          self.qp_failures, self.rejected_commands, self.last_ok,
-                          self.last_rejected, self.command_clamped, dict(self.qp_warm_start), self.qp_method,
-                          self.qp_failure, self.solve_ms, self.R_base_reset)
+        """A copy sharing nothing that a tick changes in place (R_base_reset and the warm
+        starts' entries are only ever replaced)."""
+        return dc.replace(self, q=self.q.copy(), effectors={k: v.copy() for k, v in self.effectors.items()},
+                          filters={k: v.copy() for k, v in self.filters.items()},
+                          last_command={k: v.copy() for k, v in self.last_command.items()},
+                          last_contact_command=dict(self.last_contact_command), tau=self.tau.copy(),
+                          dtau=self.dtau.copy(), dv_prev=self.dv_prev.copy(), qp_warm_start=dict(self.qp_warm_start))
 
 
 def contact_rows(kind: str, p: SeikoParams):
@@ -233,11 +232,15 @@ class SeikoRetargetingQP:
                  reset_posture: dict | None = None):
         self.plant = plant
         self.p = params or SeikoParams()
+        # Scratch, not state: the plant contexts (self.ctx, self.ctx_fd) and the per-shape
+        # solvers (self._solvers) are fully set by every use before they are read. Whatever a
+        # tick hands to the next is in SeikoState (the system's Context), so two contexts of
+        # one system never see each other (tests/test_two_contexts.py).
         self.ctx = plant.CreateDefaultContext()
         robot = plant.GetModelInstanceByName("talos")
         self.robot = robot
-        self.nq, self.nv = plant.num_positions(), plant.num_velocities()
-        assert self.nq == 29 and self.nv == 28, "expects the robot-only plant (floating base + 22 joints)"
+        self.sizes = robot_sizes(plant)  # the robot-only plant (floating base + 22 joints)
+        self.nq, self.nv = self.sizes.nq, self.sizes.nv
         self.frames = {e: plant.GetFrameByName(EFFECTORS[e][0], robot) for e in EFFECTORS}
         self.kind = {e: EFFECTORS[e][1] for e in EFFECTORS}
         joints = [plant.GetJointByName(j, robot) for j in JOINTS]
@@ -294,21 +297,22 @@ class SeikoRetargetingQP:
         kin["Jcom"] = plant.CalcJacobianCenterOfMassTranslationalVelocity(ctx, JacobianWrtVariable.kV, W, W)
         return kin
 
-    def joint_torques(self, kin: dict, effectors: dict) -> np.ndarray:
-        """tau = -(g + sum J_i^T w_i) on the joint rows (static equilibrium, torques eliminated)."""
+    @staticmethod
+    def _generalized_forces(kin: dict, effectors: dict) -> np.ndarray:
+        """g(q) + sum J_i^T w_i over the contacts (the static equilibrium's left side)."""
         gen = kin["g"].copy()
         for e, st in effectors.items():
             if st.phase != FREE:
                 gen += kin["J"][e].T @ st.wrench
-        return -gen[self.jv]
+        return gen
+
+    def joint_torques(self, kin: dict, effectors: dict) -> np.ndarray:
+        """tau = -(g + sum J_i^T w_i) on the joint rows (static equilibrium, torques eliminated)."""
+        return -self._generalized_forces(kin, effectors)[self.jv]
 
     def equilibrium_residual(self, kin: dict, effectors: dict) -> np.ndarray:
         """Floating-base rows of g(q) + J^T λ (6: torque about the base origin, force)."""
-        gen = kin["g"].copy()
-        for e, st in effectors.items():
-            if st.phase != FREE:
-                gen += kin["J"][e].T @ st.wrench
-        return gen[:6]
+        return self._generalized_forces(kin, effectors)[:6]
 
     # ------------------------------------------------------------------ state
     def initial_state(self, q: np.ndarray, contacts=("left_foot", "right_foot"), time: float = 0.0) -> SeikoState:
@@ -335,8 +339,8 @@ class SeikoRetargetingQP:
             effs[e].wrench = w
         state = SeikoState(q=np.array(q, float), effectors=effs, filters=filters, last_command=last,
                            last_contact_command={e: float(effs[e].phase != FREE) for e in CONTACT_EFFECTORS},
-                           time=time, R_base_reset=R_base_reset)
-        state.tau = self.joint_torques(kin, effs)
+                           tau=self.joint_torques(kin, effs), dtau=np.zeros((len(JOINTS), self.nv)),
+                           dv_prev=np.zeros(self.nv), time=time, R_base_reset=R_base_reset)
         self.refresh_dtau(state, state.tau, self.fd_columns)
         return state
 
@@ -500,13 +504,21 @@ class SeikoRetargetingQP:
         """`step` in place: advances `s` itself by one tick (the system's update does this on
         the copy of the state that Drake hands it)."""
         t0 = time.perf_counter()
-        p, dt = self.p, self.p.dt
         s.ticks += 1
-        s.time += dt
+        s.time += self.p.dt
         s.last_rejected = False
         s.command_clamped = False
         kin = self.kinematics(s.q)
-        # -- input validation: NaN/inf/degenerate commands are rejected, the last valid held
+        self._take_pose_commands(s, pose_commands)
+        self._take_contact_commands(s, contact_commands)
+        for e in CONTACT_EFFECTORS:
+            self._switch_contact(s, e, kin, wrench_measured)
+        self._filter_free_hands(s, kin)
+        self._solve_tick(s, kin, wrench_measured)
+        s.solve_ms = (time.perf_counter() - t0) * 1e3
+
+    def _take_pose_commands(self, s: SeikoState, pose_commands: dict) -> None:
+        """Input validation: a NaN/inf/degenerate command is rejected, the last valid held."""
         for e in HAND_EFFECTORS:
             cmd = pose_commands.get(e)
             if cmd is None:
@@ -520,6 +532,9 @@ class SeikoRetargetingQP:
                     log.warning("SEIKO: rejected %s.pose_command %s (not finite or zero quaternion); "
                                 "holding the last valid command (%d rejected so far)",
                                 e, np.asarray(cmd).tolist(), s.rejected_commands)
+
+    def _take_contact_commands(self, s: SeikoState, contact_commands: dict) -> None:
+        """A non-finite contact command is rejected and the last one held; else >= 0.5 is on."""
         for e in CONTACT_EFFECTORS:
             c = contact_commands.get(e)
             if c is None:
@@ -532,43 +547,49 @@ class SeikoRetargetingQP:
                             s.last_contact_command[e])
             else:
                 s.last_contact_command[e] = 1.0 if c >= 0.5 else 0.0
-        # -- contact switching
-        for e in CONTACT_EFFECTORS:
-            st = s.effectors[e]
-            want = s.last_contact_command[e] >= 0.5
-            if want and st.phase == FREE:
+
+    def _switch_contact(self, s: SeikoState, e: str, kin: dict, wrench_measured) -> None:
+        """Effector e's contact phase after its command (FREE -> ENABLED -> DISABLING -> FREE)."""
+        p, dt = self.p, self.p.dt
+        st = s.effectors[e]
+        want = s.last_contact_command[e] >= 0.5
+        if want and st.phase == FREE:
+            pe, Re = kin["X"][e]
+            st.phase, st.p_contact, st.R_contact = ENABLED, pe.copy(), np.eye(3)
+            st.wrench, st.fmin, st.switch_time = np.zeros(6), 0.0, s.time
+            log.info("SEIKO: %s contact enabled at %s", e, np.round(pe, 3).tolist())
+        elif want and st.phase == DISABLING:
+            st.phase = ENABLED  # disable withdrawn: ramp the minimum up again
+        elif not want and st.phase == ENABLED:
+            st.phase, st.fmin = DISABLING, 0.0
+            log.info("SEIKO: %s contact disabling (normal force %.1f N)", e,
+                     float(st.R_contact[:, 2] @ st.wrench[3:]))
+        elif st.phase == DISABLING:
+            fn = float(st.R_contact[:, 2] @ st.wrench[3:])
+            meas = None if wrench_measured is None else wrench_measured.get(e)
+            unloaded = meas is None or self.kind[e] == "plane" or \
+                float(st.R_contact[:, 2] @ np.asarray(meas)[3:]) <= p.hand_release_force
+            if fn <= dt * self._rate(e) + 1e-9 and unloaded:
+                st.phase, st.wrench, st.switch_time = FREE, np.zeros(6), s.time
                 pe, Re = kin["X"][e]
-                st.phase, st.p_contact, st.R_contact = ENABLED, pe.copy(), np.eye(3)
-                st.wrench, st.fmin, st.switch_time = np.zeros(6), 0.0, s.time
-                log.info("SEIKO: %s contact enabled at %s", e, np.round(pe, 3).tolist())
-            elif want and st.phase == DISABLING:
-                st.phase = ENABLED  # disable withdrawn: ramp the minimum up again
-            elif not want and st.phase == ENABLED:
-                st.phase, st.fmin = DISABLING, 0.0
-                log.info("SEIKO: %s contact disabling (normal force %.1f N)", e,
-                         float(st.R_contact[:, 2] @ st.wrench[3:]))
-            elif st.phase == DISABLING:
-                fn = float(st.R_contact[:, 2] @ st.wrench[3:])
-                meas = None if wrench_measured is None else wrench_measured.get(e)
-                unloaded = meas is None or self.kind[e] == "plane" or \
-                    float(st.R_contact[:, 2] @ np.asarray(meas)[3:]) <= p.hand_release_force
-                if fn <= dt * self._rate(e) + 1e-9 and unloaded:
-                    st.phase, st.wrench, st.switch_time = FREE, np.zeros(6), s.time
-                    pe, Re = kin["X"][e]
-                    s.filters[e] = CommandFilter.at(pe, Re)
-                    s.last_command[e] = np.concatenate([pe, R_to_quat_wxyz(Re)])
-                    log.info("SEIKO: %s contact released", e)
-            if st.phase == ENABLED:
-                nominal = self._force_range(e)[0]
-                st.fmin = min(nominal, st.fmin + dt * self._rate(e))
-        # -- command filtering for free hands
+                s.filters[e] = CommandFilter.at(pe, Re)
+                s.last_command[e] = np.concatenate([pe, R_to_quat_wxyz(Re)])
+                log.info("SEIKO: %s contact released", e)
+        if st.phase == ENABLED:
+            nominal = self._force_range(e)[0]
+            st.fmin = min(nominal, st.fmin + dt * self._rate(e))
+
+    def _filter_free_hands(self, s: SeikoState, kin: dict) -> None:
+        """A free hand's command through its filter; a hand in contact resets its filter."""
         for e in HAND_EFFECTORS:
             if s.effectors[e].phase == FREE:
                 self.filter_command(s, e, s.last_command[e], kin["X"][e])
             else:
                 pe, Re = kin["X"][e]
                 s.filters[e] = CommandFilter.at(pe, Re)
-        # -- the QP
+
+    def _solve_tick(self, s: SeikoState, kin: dict, wrench_measured) -> None:
+        """The tick's QP; its solution integrated, or on failure the last solution held."""
         x, tau_pred = self._solve(s, kin, wrench_measured)
         if x is None:
             s.dv_prev = np.zeros(self.nv)
@@ -581,7 +602,6 @@ class SeikoRetargetingQP:
             s.last_ok = True
             self._integrate(s, x)
             s.tau = tau_pred
-        s.solve_ms = (time.perf_counter() - t0) * 1e3
 
     def _integrate(self, s: SeikoState, x: np.ndarray) -> None:
         dv = x[:self.nv]
@@ -833,7 +853,8 @@ class SeikoRetargeting(LeafSystem):
         super().__init__()
         self.core = SeikoRetargetingQP(plant, params, reset_posture)
         self.params = self.core.p
-        self._state_robot = self.DeclareVectorInputPort("robot_state", 57)
+        sizes = self.core.sizes
+        self._state_robot = self.DeclareVectorInputPort("robot_state", sizes.nx)
         self._pose_in = {e: self.DeclareVectorInputPort(f"{e}.pose_command", 7) for e in HAND_EFFECTORS}
         self._contact_in = {e: self.DeclareVectorInputPort(f"{e}.contact_command", 1) for e in CONTACT_EFFECTORS}
         self._wrench_in = {e: self.DeclareVectorInputPort(f"{e}.wrench_measured", 6) for e in CONTACT_EFFECTORS}
@@ -859,12 +880,12 @@ class SeikoRetargeting(LeafSystem):
             self.DeclareVectorOutputPort(f"{e}.wrench_planned", 6,
                                          lambda c, o, e=e: o.SetFromVector(self._state(c).effectors[e].wrench),
                                          prerequisites_of_calc=st)
-        self.DeclareVectorOutputPort("robot.positions_retargeted", 29,
+        self.DeclareVectorOutputPort("robot.positions_retargeted", sizes.nq,
                                      lambda c, o: o.SetFromVector(self._state(c).q), prerequisites_of_calc=st)
-        self.DeclareVectorOutputPort("joint_positions_retargeted", len(JOINTS),
+        self.DeclareVectorOutputPort("joint_positions_retargeted", sizes.joints,
                                      lambda c, o: o.SetFromVector(self._state(c).q[self.core.jq]),
                                      prerequisites_of_calc=st)
-        self.DeclareVectorOutputPort("joint_torques_planned", len(JOINTS),
+        self.DeclareVectorOutputPort("joint_torques_planned", sizes.joints,
                                      lambda c, o: o.SetFromVector(self._state(c).tau), prerequisites_of_calc=st)
         self.DeclareVectorOutputPort("contact_states", len(effs),
                                      lambda c, o: o.SetFromVector(
@@ -900,7 +921,7 @@ class SeikoRetargeting(LeafSystem):
         if not self._state_robot.HasValue(context):
             return
         x = self._state_robot.Eval(context)
-        s = self.core.initial_state(np.asarray(x[:29], float), time=context.get_time())
+        s = self.core.initial_state(np.asarray(x[:self.core.nq], float), time=context.get_time())
         state.get_mutable_abstract_state(int(self._s)).set_value(s)
 
     def _update(self, context, state):

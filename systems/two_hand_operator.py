@@ -9,6 +9,9 @@ Outputs left_hand.velocity_command (6), right_hand.velocity_command (6) ([w, v]:
 
 A subclass keeps its whole state in one abstract value (a dataclass with fields `v` per
 hand, `contact` and `done`) and implements `_update(context, state)`, run every `period`.
+Drake copies that value (with deepcopy) into the `state` it hands the update, and back:
+the dataclass makes its `__deepcopy__` a cheap copy of what a tick changes in place, and
+the update changes the copy it is handed (no copy of its own).
 """
 from __future__ import annotations
 
