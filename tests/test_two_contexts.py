@@ -48,8 +48,9 @@ def _simulator(loop, *, other: bool) -> Simulator:
 
 
 def _result(loop, simulator) -> dict:
-    """What the loop's parts hold and output at the end: every discrete state, SEIKO's state
-    and the outputs of SEIKO, the controller, the detector and the demonstrator."""
+    """What the loop's parts hold and output now: every discrete state, SEIKO's state, the
+    demonstrator's seen box and plan, and outputs of SEIKO, the controller, the detector and
+    the demonstrator (through ports and the systems' public state readers)."""
     context = simulator.get_context()
     diagram = loop.diagram
     retargeting = loop.parts.whole_body.retargeting
@@ -67,6 +68,9 @@ def _result(loop, simulator) -> dict:
            for name, (s, p) in ports.items()}
     out["discrete_state"] = np.concatenate([context.get_discrete_state(i).CopyToVector()
                                             for i in range(context.num_discrete_state_groups())])
+    seen = demonstrator.GetMyContextFromRoot(context).get_abstract_state(0).get_value()
+    out["demonstrator.box_seen"] = np.array(seen.box if seen.box is not None else [])
+    out["demonstrator.plan"] = np.array([p for step in seen.steps for way in step.way.values() for p in way]).ravel()
     seiko = retargeting.state(retargeting.GetMyContextFromRoot(context))
     out["seiko.q"] = seiko.q.copy()
     out["seiko.ticks"] = np.array([seiko.ticks, seiko.qp_failures])
@@ -75,17 +79,21 @@ def _result(loop, simulator) -> dict:
 
 def test_two_contexts_of_the_loop_advanced_in_turn_match_each_run_alone():
     loop = _loop()
+    times = np.arange(INTERVAL, DURATION + 1e-9, INTERVAL)
     alone = _simulator(loop, other=False)
-    alone.AdvanceTo(DURATION)
-    expected = _result(loop, alone)
+    expected_at = []
+    for t in times:
+        alone.AdvanceTo(t)
+        expected_at.append(_result(loop, alone))
     first, second = _simulator(loop, other=False), _simulator(loop, other=True)
-    for t in np.arange(INTERVAL, DURATION + 1e-9, INTERVAL):
+    for t, expected in zip(times, expected_at):
         first.AdvanceTo(t)
         second.AdvanceTo(t)
-    got, other = _result(loop, first), _result(loop, second)
-    for name, value in expected.items():
-        assert np.array_equal(got[name], value), name
+        got = _result(loop, first)
+        for name, value in expected.items():
+            assert np.array_equal(got[name], value), f"{name} at t = {t:.2f} s"
+    expected, other = expected_at[-1], _result(loop, second)
     assert np.linalg.norm(expected["demonstrator.left_v"]) > 1e-3, "the demonstrator moves the hands in the run"
     assert expected["seiko.ticks"][0] >= DURATION / 0.004 - 1 and expected["seiko.ticks"][1] == 0
-    for name in ("seiko.q", "controller.command", "detector.tag", "demonstrator.left_v"):
+    for name in ("seiko.q", "controller.command", "detector.tag", "demonstrator.box_seen", "demonstrator.left_v"):
         assert not np.array_equal(other[name], expected[name]), f"{name}: the second context ran its own loop"
