@@ -1,5 +1,8 @@
 """AprilTag assets: the committed files are what the generator writes, and the textured quad
 reaches both the camera (RenderEngineVtk) and Meshcat with its texture."""
+import base64
+import re
+
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
@@ -29,10 +32,13 @@ def test_meshcat_receives_the_tag_texture():
     Simulator(station).Initialize()
     path = "/drake/illustration/reach_platforms/platforms/reach_platforms/tag36h11_0"
     assert meshcat.HasPath(path)
-    packed = meshcat._GetPackedObject(path)
+    # The viewer commands, as Meshcat's public StaticHtml embeds them (base64 data URLs).
+    commands = [base64.b64decode(data) for data in
+                re.findall(r"data:application/octet-binary;base64,([A-Za-z0-9+/=]+)", meshcat.StaticHtml())]
+    packed = [c for c in commands if b"set_object" in c and path.encode() in c]
+    assert packed, "the tag's object reaches Meshcat"
     # The MTL with its map_Kd, and the PNG itself shipped as a resource.
-    assert b"map_Kd tag36h11_0.png" in packed
-    assert b"data:image/png;base64,iVBOR" in packed
+    assert any(b"map_Kd tag36h11_0.png" in c and b"data:image/png;base64,iVBOR" in c for c in packed)
 
 
 def test_the_camera_sees_the_tag_texture():
