@@ -66,7 +66,9 @@ class SeikoQpSolver:
         self.max_iterations = max_iterations
         self.primal_tol, self.dual_tol, self.active_tol = primal_tol, dual_tol, active_tol
         self.accept_primal_res = osqp_accept_primal_res
-        # the equality-constrained QP of the working set, updated in place
+        # Scratch, not state: the equality-constrained QP of the working set and the
+        # fallback's QP are updated in place by every solve before it is solved; the active
+        # set a solve starts from is the caller's (in SeikoState, the system's Context).
         self._eqp = MathematicalProgram()
         self._ey = self._eqp.NewContinuousVariables(n, "y")
         self._ecost = self._eqp.AddQuadraticCost(np.eye(n), np.zeros(n), self._ey, is_convex=True)
@@ -78,7 +80,7 @@ class SeikoQpSolver:
         self._eye = np.eye(n)
 
     # ------------------------------------------------------------------ active set
-    def _solve_working_set(self, A_eq, b_eq, A, lb, ub, lo, hi, rows, bounds):
+    def _solve_working_set(self, H, g, A_eq, b_eq, A, lb, ub, lo, hi, rows, bounds):
         A_w = [A_eq]
         b_w = [b_eq]
         if rows:
@@ -99,11 +101,11 @@ class SeikoQpSolver:
             return None, None
         # the multipliers from stationarity, H y + g = A_wᵀ λ (Drake's sign convention), by
         # the normal equations: several times cheaper here than GetDualSolution
-        r = A_w @ (self._H @ y + self._g)
+        r = A_w @ (H @ y + g)
         try:
             lam = np.linalg.solve(A_w @ A_w.T, r)
         except np.linalg.LinAlgError:  # dependent rows: the least-norm multipliers
-            lam = np.linalg.lstsq(A_w.T, self._H @ y + self._g, rcond=None)[0]
+            lam = np.linalg.lstsq(A_w.T, H @ y + g, rcond=None)[0]
         return y, lam[len(b_eq):]
 
     def _active_set(self, H, g, A, lb, ub, lo, hi, start: ActiveSet):
@@ -113,10 +115,9 @@ class SeikoQpSolver:
         rows = [(i, s) for i, s in start[0] if i < m and not eq[i]]
         bounds = [(j, s) for j, s in start[1] if j < self.n]
         self._ecost.evaluator().UpdateCoefficients(H, g, 0.0, is_convex=True)
-        self._H, self._g = H, g
         tol_r = self.primal_tol * (1.0 + np.abs(np.where(np.isfinite(lb), lb, 0.0)))
         for it in range(1, self.max_iterations + 1):
-            y, lam = self._solve_working_set(A_eq, b_eq, A, lb, ub, lo, hi, rows, bounds)
+            y, lam = self._solve_working_set(H, g, A_eq, b_eq, A, lb, ub, lo, hi, rows, bounds)
             if y is None:
                 return None, it
             # primal: the most violated constraint outside the working set
