@@ -5,7 +5,6 @@ it. Before the first switch τ grows from the start of the episode.
 """
 from __future__ import annotations
 
-import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 TAU_MAX = 20.0  # s, the paper's clamp

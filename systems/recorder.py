@@ -7,7 +7,6 @@ atomically, so a crash mid-episode never touches the episodes already written.
 """
 from __future__ import annotations
 
-import numpy as np
 from pydrake.systems.framework import DiagramBuilder, OutputPort
 from pydrake.systems.primitives import LogVectorOutput
 

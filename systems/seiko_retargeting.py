@@ -652,7 +652,7 @@ class SeikoRetargetingQP:
 
     def _costs(self, s, kin, layout, n, T, tau, local, wrench_measured):
         """H, g of sum_i w_i ||A_i x - r_i||^2 (times 2, OSQP's ½ xᵀHx + gᵀx)."""
-        p, dt, nv = self.p, self.p.dt, self.nv
+        p, nv = self.p, self.nv
         effs = s.effectors
         H = np.zeros((n, n))
         g = np.zeros(n)
@@ -925,7 +925,6 @@ class SeikoRetargeting(LeafSystem):
         state.get_mutable_abstract_state(int(self._s)).set_value(s)
 
     def _update(self, context, state):
-        s = self._state(context)
         poses = {e: (port.Eval(context) if port.HasValue(context) else None) for e, port in self._pose_in.items()}
         contacts = {e: (port.Eval(context) if port.HasValue(context) else None)
                     for e, port in self._contact_in.items()}

@@ -190,7 +190,6 @@ def estimate_tag_pose(corners_px: np.ndarray, depth: np.ndarray, K: np.ndarray, 
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     pts = np.column_stack([(us - cx) * z / fx, (vs - cy) * z / fy, z])
     n, d, rms = _fit_plane(pts)
-    num_points = len(z)
     rays = np.column_stack([(corners[:, 0] - cx) / fx, (corners[:, 1] - cy) / fy, np.ones(4)])
     denom = rays @ n
     if np.any(np.abs(denom) < 1e-6):
