@@ -6,9 +6,8 @@ import re
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
-from diagrams.scenario import load_scenario
-from diagrams.simulator_tools import make_meshcat
-from diagrams.tasks import task_names
+from diagrams.scenario import TASKS, load_scenario
+from diagrams.simulate import make_meshcat
 from diagrams.station import MakeStation
 from systems.apriltag import tag_image, tag_mtl_text, tag_obj_text, tag_paths
 
@@ -16,7 +15,7 @@ from systems.apriltag import tag_image, tag_mtl_text, tag_obj_text, tag_paths
 def test_committed_tag_assets_are_the_generated_ones():
     import cv2
 
-    for task in task_names():
+    for task in TASKS:
         for tag in load_scenario(task=task).tags:
             paths = tag_paths(tag.id)
             png = cv2.imread(paths["png"], cv2.IMREAD_GRAYSCALE)
@@ -33,12 +32,13 @@ def test_meshcat_receives_the_tag_texture():
     Simulator(station).Initialize()
     path = "/drake/illustration/reach_platforms/platforms/reach_platforms/tag36h11_0"
     assert meshcat.HasPath(path)
-    # StaticHtml (public) embeds every scene message base64-encoded: the tag's set_object.
-    messages = [base64.b64decode(b) for b in re.findall(r"base64,([A-Za-z0-9+/=]+)", meshcat.StaticHtml())]
-    (packed,) = [m for m in messages if path.encode() in m and b"set_object" in m]
+    # The viewer commands, as Meshcat's public StaticHtml embeds them (base64 data URLs).
+    commands = [base64.b64decode(data) for data in
+                re.findall(r"data:application/octet-binary;base64,([A-Za-z0-9+/=]+)", meshcat.StaticHtml())]
+    packed = [c for c in commands if b"set_object" in c and path.encode() in c]
+    assert packed, "the tag's object reaches Meshcat"
     # The MTL with its map_Kd, and the PNG itself shipped as a resource.
-    assert b"map_Kd tag36h11_0.png" in packed
-    assert b"data:image/png;base64,iVBOR" in packed
+    assert any(b"map_Kd tag36h11_0.png" in c and b"data:image/png;base64,iVBOR" in c for c in packed)
 
 
 def test_the_camera_sees_the_tag_texture():
