@@ -6,8 +6,9 @@ import re
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
-from diagrams.scenario import TASKS, load_scenario
-from diagrams.simulate import make_meshcat
+from diagrams.scenario import load_scenario
+from diagrams.simulator_tools import make_meshcat
+from diagrams.tasks import task_names
 from diagrams.station import MakeStation
 from systems.apriltag import tag_image, tag_mtl_text, tag_obj_text, tag_paths
 
@@ -15,7 +16,7 @@ from systems.apriltag import tag_image, tag_mtl_text, tag_obj_text, tag_paths
 def test_committed_tag_assets_are_the_generated_ones():
     import cv2
 
-    for task in TASKS:
+    for task in task_names():
         for tag in load_scenario(task=task).tags:
             paths = tag_paths(tag.id)
             png = cv2.imread(paths["png"], cv2.IMREAD_GRAYSCALE)

@@ -13,7 +13,7 @@ from pydrake.systems.analysis import Simulator
 
 from diagrams.collect import demonstrator_source
 from diagrams.commanders import velocity_commander
-from diagrams.loop import build_loop
+from diagrams.loop_builder import build_loop
 from diagrams.scenario import load_scenario
 from diagrams.station import station_plant
 
