@@ -11,7 +11,7 @@ import numpy as np
 from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 
-from diagrams.collect import demonstrator_source
+from diagrams.tasks import get_task
 from diagrams.commanders import velocity_commander
 from diagrams.loop_builder import build_loop
 from diagrams.scenario import load_scenario
@@ -25,7 +25,7 @@ SEED = 0
 def _loop():
     scenario = load_scenario(task="tbox")
     return build_loop(scenario, seed=SEED,
-                      add_commander=velocity_commander(demonstrator_source("tbox", scenario, SEED)))
+                      add_commander=velocity_commander(get_task("tbox").demonstrator_source(scenario, SEED)))
 
 
 def _simulator(loop, *, other: bool) -> Simulator:
