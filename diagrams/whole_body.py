@@ -35,7 +35,7 @@ class WholeBody:
 
     def initial_hand_poses(self) -> dict:
         """The hands' pose commands of the initial retargeting state (7 each)."""
-        return {e: v.copy() for e, v in self.retargeting._default.last_command.items()}
+        return {e: v.copy() for e, v in self.retargeting.default_state().last_command.items()}
 
 
 def AddWholeBodyController(builder: DiagramBuilder, station: Diagram, scenario, *,

@@ -15,7 +15,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import EventStatus, LeafSystem
 
-from policies import features as F
+from policies import features
 
 
 class PolicyRunner(LeafSystem):
@@ -32,14 +32,14 @@ class PolicyRunner(LeafSystem):
         self._tags = list(tag_ids)
         self._realtime = realtime
         self._inputs = {}
-        for hand in F.EFFECTORS:
-            self._inputs[F.pose_column(hand)] = self.DeclareVectorInputPort(F.pose_column(hand), 7)
-        for eff in F.CONTACT_EFFECTORS:
-            self._inputs[F.contact_column(eff)] = self.DeclareVectorInputPort(F.contact_column(eff), 1)
-            self._inputs[F.tau_column(eff)] = self.DeclareVectorInputPort(F.tau_column(eff), 1)
+        for hand in features.EFFECTORS:
+            self._inputs[features.pose_column(hand)] = self.DeclareVectorInputPort(features.pose_column(hand), 7)
+        for eff in features.CONTACT_EFFECTORS:
+            self._inputs[features.contact_column(eff)] = self.DeclareVectorInputPort(features.contact_column(eff), 1)
+            self._inputs[features.tau_column(eff)] = self.DeclareVectorInputPort(features.tau_column(eff), 1)
         for tid in self._tags:
-            self._inputs[F.tag_pose_column(tid)] = self.DeclareVectorInputPort(F.tag_pose_column(tid), 7)
-            self._inputs[F.tag_tau_column(tid)] = self.DeclareVectorInputPort(F.tag_tau_column(tid), 1)
+            self._inputs[features.tag_pose_column(tid)] = self.DeclareVectorInputPort(features.tag_pose_column(tid), 7)
+            self._inputs[features.tag_tau_column(tid)] = self.DeclareVectorInputPort(features.tag_tau_column(tid), 1)
         # Abstract state: {'active': traj | None, 'pending': traj | None, 'ms': [..], 'next_id': n}
         self._state = self.DeclareAbstractState(AbstractValue.Make(
             {"active": None, "pending": None, "ms": [], "next_id": 0}))
@@ -60,7 +60,7 @@ class PolicyRunner(LeafSystem):
         """Runs the network before the simulation starts, so the first inference of a trial
         is timed like the others (the first calls trace and allocate)."""
         pose = np.array([0.3, 0.0, 0.9, 1.0, 0.0, 0.0, 0.0])
-        signals = {name: (pose.copy() if port.size() == 7 else np.array([F.TAU_MAX if "tau" in name else 0.0]))
+        signals = {name: (pose.copy() if port.size() == 7 else np.array([features.TAU_MAX if "tau" in name else 0.0]))
                    for name, port in self._inputs.items()}
         for _ in range(runs):
             self._predict(signals, 0.0)
@@ -72,11 +72,11 @@ class PolicyRunner(LeafSystem):
         return {name: port.Eval(context).copy() for name, port in self._inputs.items()}
 
     def _predict(self, signals: dict, t0: float) -> tuple[dict, float]:
-        state = F.encode_state({k: v if len(v) > 1 else v[0] for k, v in signals.items()}, tag_ids=self._tags)
+        state = features.encode_state({k: v if len(v) > 1 else v[0] for k, v in signals.items()}, tag_ids=self._tags)
         wall = time.perf_counter()
         action = self._policy.predict(state)
         ms = (time.perf_counter() - wall) * 1e3
-        traj = F.decode_action(action, state)
+        traj = features.decode_action(action, state)
         traj["time"] = t0 + traj["time"]
         return traj, ms
 

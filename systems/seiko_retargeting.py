@@ -893,6 +893,10 @@ class SeikoRetargeting(LeafSystem):
                                      prerequisites_of_calc=st)
         self.DeclareVectorOutputPort("status", len(STATUS_FIELDS), self._calc_status, prerequisites_of_calc=st)
 
+
+    def default_state(self):
+        """The SeikoState a new context starts from (the reset posture; a copy)."""
+        return self._default.copy()
     def _state(self, context) -> SeikoState:
         return context.get_abstract_state(int(self._s)).get_value()
 

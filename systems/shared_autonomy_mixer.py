@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pydrake.systems.framework import LeafSystem
 
-from policies import features as F
+from policies import features
 
 
 class SharedAutonomyMixer(LeafSystem):
@@ -14,12 +14,12 @@ class SharedAutonomyMixer(LeafSystem):
 
     def __init__(self, *, operator_effectors=("left_hand",)):
         super().__init__()
-        unknown = set(operator_effectors) - set(F.EFFECTORS)
+        unknown = set(operator_effectors) - set(features.EFFECTORS)
         if unknown:
-            raise ValueError(f"operator effectors {sorted(unknown)}: expected some of {F.EFFECTORS}")
+            raise ValueError(f"operator effectors {sorted(unknown)}: expected some of {features.EFFECTORS}")
         self._operator = set(operator_effectors)
-        ports = [(F.pose_column(h), h, 7) for h in F.EFFECTORS] + \
-                [(F.contact_column(e), e, 1) for e in F.CONTACT_EFFECTORS]
+        ports = [(features.pose_column(h), h, 7) for h in features.EFFECTORS] + \
+                [(features.contact_column(e), e, 1) for e in features.CONTACT_EFFECTORS]
         for name, eff, size in ports:
             src = self.DeclareVectorInputPort(
                 f"{'operator' if eff in self._operator else 'policy'}.{name}", size)

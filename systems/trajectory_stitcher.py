@@ -15,7 +15,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import EventStatus, LeafSystem
 
-from policies import features as F
+from policies import features
 from policies import stitching as S
 
 log = logging.getLogger(__name__)
@@ -38,18 +38,18 @@ class TrajectoryStitcher(LeafSystem):
         self._hyst = hysteresis or S.ContactHysteresis()
         self._blend, self._cutoff, self._dt = blend_s, cutoff_hz, period
         self._ws = (np.asarray(workspace_min, float), np.asarray(workspace_max, float))
-        command = {F.pose_column(h): np.asarray(initial_poses[h], float) for h in F.EFFECTORS}
-        command |= {F.contact_column(e): 0.0 for e in F.CONTACT_EFFECTORS}
-        command |= {f"{e}.gamma": 0.0 for e in F.CONTACT_EFFECTORS}
+        command = {features.pose_column(h): np.asarray(initial_poses[h], float) for h in features.EFFECTORS}
+        command |= {features.contact_column(e): 0.0 for e in features.CONTACT_EFFECTORS}
+        command |= {f"{e}.gamma": 0.0 for e in features.CONTACT_EFFECTORS}
         self._state = self.DeclareAbstractState(AbstractValue.Make(
             {"old": None, "new": None, "switch": 0.0, "id": None, "command": command, "rejected": 0}))
         self._traj = self.DeclareAbstractInputPort("trajectory", AbstractValue.Make(None))
-        self._tau = {e: self.DeclareVectorInputPort(F.tau_column(e), 1) for e in F.CONTACT_EFFECTORS}
+        self._tau = {e: self.DeclareVectorInputPort(features.tau_column(e), 1) for e in features.CONTACT_EFFECTORS}
         self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
         ticket = {self.abstract_state_ticket(self._state)}
-        for key, size in [(F.pose_column(h), 7) for h in F.EFFECTORS] + \
-                [(F.contact_column(e), 1) for e in F.CONTACT_EFFECTORS] + \
-                [(f"{e}.gamma", 1) for e in F.CONTACT_EFFECTORS]:
+        for key, size in [(features.pose_column(h), 7) for h in features.EFFECTORS] + \
+                [(features.contact_column(e), 1) for e in features.CONTACT_EFFECTORS] + \
+                [(f"{e}.gamma", 1) for e in features.CONTACT_EFFECTORS]:
             self.DeclareVectorOutputPort(
                 key, size, lambda c, out, key=key: out.SetFromVector(
                     np.atleast_1d(c.get_abstract_state(self._state).get_value()["command"][key])),
@@ -83,10 +83,10 @@ class TrajectoryStitcher(LeafSystem):
                               t_switch=s["switch"], duration=self._blend)
             for key, value in blended.items():
                 command[key] = value
-            for eff in F.CONTACT_EFFECTORS:
+            for eff in features.CONTACT_EFFECTORS:
                 tau = float(self._tau[eff].Eval(context)[0])
-                command[F.contact_column(eff)] = self._hyst(
-                    s["command"][F.contact_column(eff)], command[f"{eff}.gamma"], tau)
+                command[features.contact_column(eff)] = self._hyst(
+                    s["command"][features.contact_column(eff)], command[f"{eff}.gamma"], tau)
         s["command"] = command
         state.get_mutable_abstract_state(self._state).set_value(s)
         return EventStatus.Succeeded()

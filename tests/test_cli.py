@@ -132,3 +132,40 @@ def _assert_self_contained(html: str):
     assert b"map_Kd tag36h11_0.png" in decoded and b"data:image/png;base64," in decoded  # the tag texture
     for scheme in (b"http://", b"https://", b"file://", b"localhost"):
         assert scheme not in decoded, scheme
+
+
+@pytest.mark.slow
+def test_a_live_run_keeps_its_page_up_with_the_replay_until_ctrl_c():
+    """The first run a person tries: the page is there after the run, until Ctrl-C."""
+    import signal
+    import time
+    import urllib.request
+
+    p = subprocess.Popen([sys.executable, "run.py", "sim", "--task", "reach", "--duration", "0.3"],
+                         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        url = None
+        for line in p.stderr:
+            m = re.search(r"replay it at (http://\S+) ", line)
+            if m:
+                url = m.group(1)
+                break
+        assert url, "the run says where its replay is"
+        time.sleep(1.0)
+        assert p.poll() is None, "the process stays up after the run"
+        with urllib.request.urlopen(url, timeout=10) as page:
+            assert page.status == 200 and b"meshcat" in page.read().lower()
+        p.send_signal(signal.SIGINT)
+        out, _ = p.communicate(timeout=30)
+        assert p.returncode == 0 and "fell: False" in out
+    finally:
+        if p.poll() is None:
+            p.kill()
+
+
+@pytest.mark.slow
+def test_exit_ends_a_live_run_at_its_end():
+    p = subprocess.run([sys.executable, "run.py", "sim", "--task", "reach", "--duration", "0.3", "--exit",
+                        "--json"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert "Meshcat: http://localhost" in p.stderr and "replay it at" not in p.stderr

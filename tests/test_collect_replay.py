@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from policies import features as F
+from policies import features
 from policies.dataset import DatasetReader
 
 pytestmark = pytest.mark.slow  # a whole collected episode
@@ -34,19 +34,19 @@ def test_one_collected_reach_episode_is_a_consistent_dataset(dataset):
     ep = ds.episode(0)
     T = ds.episode_meta(0)["length"]
     assert T > 100
-    policy = [*[F.pose_column(e) for e in F.EFFECTORS], *[F.contact_column(e) for e in F.CONTACT_EFFECTORS],
-              *[F.tau_column(e) for e in F.CONTACT_EFFECTORS],
-              *[c for t in ds.tag_ids for c in (F.tag_pose_column(t), F.tag_tau_column(t))],
+    policy = [*[features.pose_column(e) for e in features.EFFECTORS], *[features.contact_column(e) for e in features.CONTACT_EFFECTORS],
+              *[features.tau_column(e) for e in features.CONTACT_EFFECTORS],
+              *[c for t in ds.tag_ids for c in (features.tag_pose_column(t), features.tag_tau_column(t))],
               "observation.state", "action"]
     for name in policy:
         assert np.all(np.isfinite(ep[name])), name
-    for eff in F.CONTACT_EFFECTORS:
-        assert set(np.unique(ep[F.contact_column(eff)])) <= {0.0, 1.0}
+    for eff in features.CONTACT_EFFECTORS:
+        assert set(np.unique(ep[features.contact_column(eff)])) <= {0.0, 1.0}
         assert set(np.unique(ep[f"{eff}.contact_state"])) <= {0.0, 1.0}
     # the policy's input of every row is the encoding of that row's signals
-    assert np.allclose(ep["observation.state"], F.encode_state(ep, tag_ids=ds.tag_ids), atol=1e-5)
+    assert np.allclose(ep["observation.state"], features.encode_state(ep, tag_ids=ds.tag_ids), atol=1e-5)
     # the camera saw the platform tag during the episode
-    assert np.min(ep[F.tag_tau_column(ds.tag_ids[0])]) < 0.05
+    assert np.min(ep[features.tag_tau_column(ds.tag_ids[0])]) < 0.05
 
 
 def test_replay_of_the_episode_without_meshcat_exits_0(dataset):

@@ -7,7 +7,7 @@ from common import metrics
 from diagrams.commanders import policy_commander
 from diagrams.loop_builder import build_loop
 from diagrams.scenario import load_scenario
-from policies import features as F
+from policies import features
 
 
 class BrokenPolicy:
@@ -22,11 +22,11 @@ class BrokenPolicy:
 
     def predict(self, state):
         self.calls += 1
-        a = np.zeros((F.HORIZON, F.ACTION_DIM))
+        a = np.zeros((features.HORIZON, features.ACTION_DIM))
         if self.calls % 2:
             a[3:] = np.nan
         else:
-            a[:, 0] = np.linspace(0, 5.0, F.HORIZON)
+            a[:, 0] = np.linspace(0, 5.0, features.HORIZON)
             a[:, 12] = 1.0
         return a
 
