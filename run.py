@@ -140,14 +140,15 @@ def _cmd_eval(a):
 
     return evaluate(task=a.task, policy=a.policy, sampler=a.sampler, trials=a.trials,
                     distribution=a.distribution, seed_base=a.seed_base, workers=a.workers,
-                    ray=a.ray, out=a.out, max_duration=a.duration)
+                    ray=a.ray, out=a.out, max_duration=a.duration, tau_min=a.tau_min)
 
 
 def _cmd_experiment(a):
     from diagrams.experiment import experiment
 
     return experiment(study=a.study, out=a.out, workers=a.workers, ray=a.ray, epochs=a.epochs,
-                      trials=a.trials, demonstrations=a.demonstrations, device=a.device)
+                      trials=a.trials, demonstrations=a.demonstrations, device=a.device,
+                      tau_min=a.tau_min, ddpm_prediction=a.ddpm_prediction)
 
 
 def _cmd_bench(a):
@@ -187,9 +188,10 @@ def _cmd_train(a):
     from policies.train import train
 
     overrides = {"lr": a.lr} if a.lr is not None else None
+    diffusion = {"prediction": a.ddpm_prediction} if a.ddpm_prediction else None
     return train(dataset=a.dataset, method=a.method, out=a.out, epochs=a.epochs,
                  device=a.device, resume=a.resume, seed=a.seed, batch_size=a.batch_size,
-                 train_config=overrides)
+                 train_config=overrides, diffusion_config=diffusion)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -281,6 +283,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="peak learning rate (default 1e-4, the paper's)")
     t.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
     t.add_argument("--resume", action="store_true", help="continue from CKPT's last state")
+    t.add_argument("--ddpm-prediction", default=None, choices=("sample", "epsilon"),
+                   help="ddpm: the network predicts the clean trajectory (default) or the noise "
+                        "(the paper's vanilla DDPM)")
     t.add_argument("--seed", type=_seed, default=0)
     t.set_defaults(func=_cmd_train)
 
@@ -299,6 +304,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run the trials as Ray tasks on this cluster ('auto': the local one)")
     e.add_argument("--duration", type=_seconds, default=None,
                    help="cap each trial at this many simulated seconds (default: the task's horizon)")
+    e.add_argument("--tau-min", type=_seconds, default=None,
+                   help="contact hysteresis: s since the last switch before the next (default 2; "
+                        "the paper's 20, docs/evaluation.md)")
     e.add_argument("--out", type=_output_dir("--out"), required=True,
                    help="directory of the trial records (a rerun skips the recorded trials)")
     e.set_defaults(func=_cmd_eval)
@@ -316,6 +324,9 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--demonstrations", type=_positive_int, default=None,
                    help="demonstrations to collect (default: the paper's 86 reach, 68 T-box)")
     x.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
+    x.add_argument("--tau-min", type=_seconds, default=None, help="as eval --tau-min")
+    x.add_argument("--ddpm-prediction", default=None, choices=("sample", "epsilon"),
+                   help="as train --ddpm-prediction")
     x.set_defaults(func=_cmd_experiment)
 
     for sp in (s, b, c, r, t, e, x):

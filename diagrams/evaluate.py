@@ -25,6 +25,7 @@ from common.errors import UserError
 from common.io import check_output_dir
 from common import metrics, trials as T
 from diagrams.tasks import get_task
+from policies.stitching import ContactHysteresis
 
 log = logging.getLogger("eval")
 
@@ -44,20 +45,21 @@ def _policy(path: str, sampler: str | None):
 
 
 def run_trial(*, task: str, policy: str, sampler: str | None, distribution: str, seed: int,
-              mode: str = "auto", max_duration: float | None = None) -> dict:
+              mode: str = "auto", max_duration: float | None = None,
+              tau_min: float | None = None) -> dict:
     """One trial; returns its record. An exception inside it becomes a failed record with
     its error, so one bad trial never ends an evaluation."""
     wall0 = time.perf_counter()
     try:
         return _run_trial(task=task, policy=policy, sampler=sampler, distribution=distribution,
-                          seed=seed, mode=mode, max_duration=max_duration) | {"wall_s": round(time.perf_counter() - wall0, 2)}
+                          seed=seed, mode=mode, max_duration=max_duration, tau_min=tau_min) | {"wall_s": round(time.perf_counter() - wall0, 2)}
     except Exception as e:  # noqa: BLE001 — recorded, not swallowed: the record carries it
         log.warning("trial seed %d failed: %s", seed, traceback.format_exc(limit=3))
         return {"seed": seed, "task": task, "success": False, "fell": None,
                 "error": f"{type(e).__name__}: {e}", "wall_s": round(time.perf_counter() - wall0, 2)}
 
 
-def _run_trial(*, task, policy, sampler, distribution, seed, mode, max_duration) -> dict:
+def _run_trial(*, task, policy, sampler, distribution, seed, mode, max_duration, tau_min) -> dict:
     from pydrake.systems.analysis import Simulator
 
     from diagrams.commanders import policy_commander
@@ -72,7 +74,8 @@ def _run_trial(*, task, policy, sampler, distribution, seed, mode, max_duration)
     pol.reseed(seed)
     if mode != "auto":
         raise UserError(f"--mode {mode}: eval runs --mode auto only for now")
-    loop = build_loop(scenario, seed=seed, add_commander=policy_commander(pol))
+    hysteresis = None if tau_min is None else ContactHysteresis(tau_min=tau_min)
+    loop = build_loop(scenario, seed=seed, add_commander=policy_commander(pol, hysteresis=hysteresis))
     simulator = Simulator(loop.diagram)
     simulator.Initialize()
     root = simulator.get_context()
@@ -148,7 +151,7 @@ def _run_on_ray(jobs: list[dict], address: str):
 def evaluate(*, task: str, policy: str, sampler: str | None = None, trials: int,
              distribution: str = "in", seed_base: int = 0, workers: int = 1,
              ray: str | None = None, out: str, mode: str = "auto",
-             max_duration: float | None = None) -> dict:
+             max_duration: float | None = None, tau_min: float | None = None) -> dict:
     """Runs the trials of seeds seed_base … seed_base + trials − 1 that `out` lacks, then
     writes `summary.json` and the plot; returns the summary. `max_duration` caps each trial
     (simulated s) below the task's horizon, for quick looks; it is part of what `out` records."""
@@ -159,12 +162,12 @@ def evaluate(*, task: str, policy: str, sampler: str | None = None, trials: int,
         raise UserError(f"--workers must be ≥ 1, got {workers}")
     check_output_dir(out, "--out")
     out_dir = Path(out)
-    _check_meta(out_dir, _eval_meta(task, policy, sampler, distribution, mode) | {"max_duration": max_duration})
+    _check_meta(out_dir, _eval_meta(task, policy, sampler, distribution, mode) | {"max_duration": max_duration, "tau_min": tau_min})
     trial_log = T.TrialLog(out_dir / T.TRIALS_FILE)
     seeds = list(range(seed_base, seed_base + trials))
     done = trial_log.done_seeds()
     jobs = [dict(task=task, policy=policy, sampler=sampler, distribution=distribution, seed=s,
-                 mode=mode, max_duration=max_duration) for s in seeds if s not in done]
+                 mode=mode, max_duration=max_duration, tau_min=tau_min) for s in seeds if s not in done]
     if len(jobs) < trials:
         log.info("%s already holds %d of the %d trials; running the other %d",
                  out, trials - len(jobs), trials, len(jobs))

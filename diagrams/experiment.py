@@ -90,7 +90,8 @@ class _Stages:
 
 def experiment(*, study: str, out: str, workers: int = 1, ray: str | None = None,
                epochs: int | None = None, trials: int | None = None, device: str = "cpu",
-               demonstrations: int | None = None) -> dict:
+               demonstrations: int | None = None, tau_min: float | None = None,
+               ddpm_prediction: str | None = None) -> dict:
     """Runs (or resumes) the whole study; returns summary.json's content. `epochs`,
     `trials` and `demonstrations` override the study's budget (tests use small ones)."""
     from diagrams.collect import collect
@@ -113,8 +114,10 @@ def experiment(*, study: str, out: str, workers: int = 1, ray: str | None = None
     for method in methods:
         ckpt = root / "checkpoints" / method
         resume = (ckpt / "train_state.safetensors").is_file()
+        diffusion = {"prediction": ddpm_prediction} if ddpm_prediction and not resume else None
         stages.run(f"train {method}", lambda: train(dataset, method, str(ckpt), epochs=epochs,
-                                                    device=device, resume=resume))
+                                                    device=device, resume=resume,
+                                                    diffusion_config=diffusion))
     summaries, labelled = {}, []
     for arm in ARMS:
         for dist in spec.distributions:
@@ -122,7 +125,7 @@ def experiment(*, study: str, out: str, workers: int = 1, ray: str | None = None
             s = stages.run(f"eval {name}", lambda: evaluate(
                 task=spec.task, policy=str(root / "checkpoints" / arm.method), sampler=arm.sampler,
                 trials=n_trials, distribution=dist, seed_base=EVAL_SEED_BASE[dist],
-                workers=workers, ray=ray, out=str(root / "evals" / name)))
+                workers=workers, ray=ray, out=str(root / "evals" / name), tau_min=tau_min))
             summaries[f"{arm.sampler}/{dist}"] = s
             for r in T.TrialLog(root / "evals" / name / T.TRIALS_FILE).records():
                 labelled.append(r | {"arm": arm.name, "sampler": arm.sampler, "distribution": dist})

@@ -103,3 +103,20 @@ def test_box_top_touch_from_hand_made_signals():
     yawed = np.tile([0.5, 0.0, 0.75, np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4)], (T, 1))
     assert box_top_touch_index("tbox", yawed, {"h": np.tile([0.5, 0.07, 0.85], (T, 1))}) == 0
     assert box_top_touch_index("tbox", yawed, {"h": np.tile([0.57, 0.0, 0.85], (T, 1))}) is None
+
+
+def test_the_study_report_puts_each_arm_beside_the_paper():
+    from diagrams.experiment import ARMS, STUDIES, report
+
+    def summ(rate, med):
+        return {"trials": 100, "success_rate": rate, "success_ci95": [rate - 0.05, min(1.0, rate + 0.05)],
+                "placement_error_cm_median": med, "placement_error_cm_q1": med - 0.5,
+                "placement_error_cm_q3": med + 0.5, "inference_ms_median": 12.0}
+
+    summaries = {f"{a.sampler}/{d}": summ(0.9, 2.0) for a in ARMS for d in ("in", "out")}
+    text = report(STUDIES["reach"], summaries, {"collect": {"wall_s": 10.0, "done": True}},
+                  n_demo=86, n_trials=100, epochs=4)
+    rows = [line for line in text.splitlines() if line.startswith("| Flow 20 steps")]
+    assert len(rows) == 1 and "99 %, 1.4 [1.0, 2.1]" in rows[0] and "78 %, 3.4 [1.9, 5.7]" in rows[0]
+    assert "90 % [85, 95]" in rows[0] and "2.0 [1.5, 2.5]" in rows[0]
+    assert "| collect | 10.0 |" in text and "86 scripted demonstrations" in text
