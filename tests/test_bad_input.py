@@ -212,6 +212,23 @@ CASES = [
     ("bad-sampler-syntax", None, None,
      ["sim", "--task", "reach", "--mode", "auto", "--sampler", "flow:x", "--no-meshcat"],
      ["--sampler", "flow:N", "'flow:x'"]),
+    ("auto-without-a-shipped-policy", None, None,
+     ["sim", "--task", "dishwasher", "--mode", "auto", "--no-meshcat"],
+     ["--policy", "no policy is shipped for task 'dishwasher'"]),
+    ("eval-trials-zero", "ckpt", None,
+     ["eval", "--task", "reach", "--policy", "C", "--trials", "0", "--out", "T"],
+     ["--trials", "0"]),
+    ("eval-missing-policy", None, None,
+     ["eval", "--task", "reach", "--policy", "C", "--trials", "2", "--out", "T"],
+     ["--policy", "no such directory"]),
+    ("eval-unknown-task", "ckpt", None,
+     ["eval", "--task", "kitchen", "--policy", "C", "--trials", "2", "--out", "T"],
+     ["--task", "kitchen"]),
+    ("eval-seed-base-negative", "ckpt", None,
+     ["eval", "--task", "reach", "--policy", "C", "--trials", "2", "--seed-base", "-1", "--out", "T"],
+     ["--seed-base", "-1"]),
+    ("experiment-unknown-study", None, None, ["experiment", "kitchen", "--out", "T"],
+     ["study", "kitchen"]),
 ]
 
 
