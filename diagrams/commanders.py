@@ -45,8 +45,9 @@ def velocity_commander(make_source):
     return add
 
 
-def _add_policy(builder, parts: LoopParts, policy, *, hysteresis, realtime):
-    runner = builder.AddNamedSystem("policy", PolicyRunner(policy, tag_ids=tag_ids(parts.scenario), realtime=realtime))
+def _add_policy(builder, parts: LoopParts, policy, *, hysteresis, realtime, latency=None):
+    runner = builder.AddNamedSystem("policy", PolicyRunner(policy, tag_ids=tag_ids(parts.scenario),
+                                                           realtime=realtime, latency=latency))
     stitcher = builder.AddNamedSystem("stitcher", TrajectoryStitcher(
         initial_poses={h: pose_to_vector(X) for h, X in parts.start_poses.items()}, hysteresis=hysteresis))
     builder.Connect(runner.GetOutputPort("trajectory"), stitcher.GetInputPort("trajectory"))
@@ -70,9 +71,13 @@ def _feed_back(builder, runner, pose: dict, contact: dict):
         builder.Connect(contact[eff], runner.GetInputPort(f"{eff}.contact_command"))
 
 
-def policy_commander(policy, *, hysteresis: S.ContactHysteresis | None = None, realtime: bool = False):
+def policy_commander(policy, *, hysteresis: S.ContactHysteresis | None = None, realtime: bool = False,
+                     latency: float | None = None):
+    """`latency`: a fixed simulated inference latency (s), for exactly repeatable trials;
+    None takes the measured compute time (systems/policy_runner.py)."""
     def add(builder, parts: LoopParts) -> Commands:
-        runner, stitcher, record = _add_policy(builder, parts, policy, hysteresis=hysteresis, realtime=realtime)
+        runner, stitcher, record = _add_policy(builder, parts, policy, hysteresis=hysteresis,
+                                               realtime=realtime, latency=latency)
         pose = {h: stitcher.GetOutputPort(f"{h}.pose_command") for h in HAND_EFFECTORS}
         contact = {e: stitcher.GetOutputPort(f"{e}.contact_command") for e in CONTACT_EFFECTORS}
         _feed_back(builder, runner, pose, contact)

@@ -30,6 +30,10 @@ from policies.stitching import ContactHysteresis
 log = logging.getLogger("eval")
 
 CHECK_PERIOD = 0.5  # s of simulated time between two looks at the trial-end rule
+# s of simulated time from an inference's start to its trajectory taking effect, the same for
+# every method and machine so that a seed reruns a trial exactly (the measured compute time
+# is recorded apart, as inference_ms); the paper's CPU timings are 3-178 ms.
+TRIAL_LATENCY = 0.05
 EVAL_FILE = "eval.json"  # what the directory's trials are trials of
 
 _POLICIES: dict = {}  # per process: a loaded policy per (checkpoint, sampler)
@@ -75,7 +79,8 @@ def _run_trial(*, task, policy, sampler, distribution, seed, mode, max_duration,
     if mode != "auto":
         raise UserError(f"--mode {mode}: eval runs --mode auto only for now")
     hysteresis = None if tau_min is None else ContactHysteresis(tau_min=tau_min)
-    loop = build_loop(scenario, seed=seed, add_commander=policy_commander(pol, hysteresis=hysteresis))
+    loop = build_loop(scenario, seed=seed, add_commander=policy_commander(
+        pol, hysteresis=hysteresis, latency=TRIAL_LATENCY))
     simulator = Simulator(loop.diagram)
     simulator.Initialize()
     root = simulator.get_context()

@@ -25,12 +25,15 @@ class PolicyRunner(LeafSystem):
             plus 'id', 'inference_start' and 'active_from'), inference_ms (1: the last one)."""
 
     def __init__(self, policy, *, tag_ids, period: float = 4.0, first_inference: float = 0.5,
-                 realtime: bool = False, tick: float = 0.01):
+                 realtime: bool = False, tick: float = 0.01, latency: float | None = None):
         super().__init__()
         policy.check_compatible(tag_ids)
         self._policy = policy
         self._tags = list(tag_ids)
         self._realtime = realtime
+        # Simulated time from an inference's start to its trajectory taking effect: None, the
+        # measured compute time (wall-clock dependent); a number makes a rerun exact.
+        self._latency = latency
         self._inputs = {}
         for hand in features.EFFECTORS:
             self._inputs[features.pose_column(hand)] = self.DeclareVectorInputPort(features.pose_column(hand), 7)
@@ -92,7 +95,8 @@ class PolicyRunner(LeafSystem):
                 self._job.start()
         else:
             traj, ms = self._predict(signals, t)
-            traj.update(id=s["next_id"], inference_start=t, active_from=t + ms / 1e3)
+            delay = ms / 1e3 if self._latency is None else self._latency
+            traj.update(id=s["next_id"], inference_start=t, active_from=t + delay)
             s.update(pending=traj, ms=s["ms"] + [ms], next_id=s["next_id"] + 1)
         state.get_mutable_abstract_state(self._state).set_value(s)
         return EventStatus.Succeeded()

@@ -114,3 +114,9 @@ def test_diagrams_modules_import_no_cycle():
     for module in sorted(graph):
         if module not in done:
             visit(module)
+
+
+def test_the_u_box_carries_the_t_box_tag_so_a_t_box_policy_runs_on_it():
+    from diagrams.scenario import load_scenario, tag_ids
+
+    assert tag_ids(load_scenario(task="ubox")) == tag_ids(load_scenario(task="tbox"))

@@ -37,7 +37,7 @@ randomization:
   # x, y (m) and yaw (deg) of the box on the table
   in_distribution: {min: [-0.025, -0.08, -20.0], max: [0.025, 0.08, 20.0]}
 tags:
-- id: 2
+- id: 1
   frame: ubox::tag_site
   size: 0.06
 # SEIKO's weights when this task's demonstrator was tuned and its demonstrations recorded
