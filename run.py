@@ -307,8 +307,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--tau-min", type=_seconds, default=None,
                    help="contact hysteresis: s since the last switch before the next (default 2; "
                         "the paper's 20, docs/evaluation.md)")
-    e.add_argument("--out", type=_output_dir("--out"), required=True,
-                   help="directory of the trial records (a rerun skips the recorded trials)")
+    e.add_argument("--out", type=_output_dir("--out"), default=None,
+                   help="directory of the trial records (a rerun skips the recorded trials); "
+                        "default out/eval/<task>/<checkpoint>-<sampler>-<distribution>-<seed base>")
     e.set_defaults(func=_cmd_eval)
 
     x = sub.add_parser("experiment", help="the paper's study: collect, train, evaluate, report")

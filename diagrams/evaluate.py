@@ -155,7 +155,7 @@ def _run_on_ray(jobs: list[dict], address: str):
 
 def evaluate(*, task: str, policy: str, sampler: str | None = None, trials: int,
              distribution: str = "in", seed_base: int = 0, workers: int = 1,
-             ray: str | None = None, out: str, mode: str = "auto",
+             ray: str | None = None, out: str | None = None, mode: str = "auto",
              max_duration: float | None = None, tau_min: float | None = None) -> dict:
     """Runs the trials of seeds seed_base … seed_base + trials − 1 that `out` lacks, then
     writes `summary.json` and the plot; returns the summary. `max_duration` caps each trial
@@ -165,6 +165,8 @@ def evaluate(*, task: str, policy: str, sampler: str | None = None, trials: int,
         raise UserError(f"--trials must be ≥ 1, got {trials}")
     if workers < 1:
         raise UserError(f"--workers must be ≥ 1, got {workers}")
+    if out is None:
+        out = default_out(task, policy, sampler, distribution, seed_base)
     check_output_dir(out, "--out")
     out_dir = Path(out)
     _check_meta(out_dir, _eval_meta(task, policy, sampler, distribution, mode) | {"max_duration": max_duration, "tau_min": tau_min})
@@ -183,16 +185,28 @@ def evaluate(*, task: str, policy: str, sampler: str | None = None, trials: int,
         for record in _run_jobs(jobs, workers=workers, ray=ray):
             trial_log.append(record)
             bar.update(1)
+            log.info("trial seed %d: %s", record["seed"], ", ".join(
+                f"{k} {v}" for k, v in record.items()
+                if k in ("success", "error", "fell", "ended_by", "sim_time_s", "wall_s",
+                         "placement_error_m", "overlap_distance_best")))
     wanted = set(seeds)
     records = sorted((r for r in trial_log.records() if r["seed"] in wanted), key=lambda r: r["seed"])
     summary = {"task": task, "sampler": sampler or _policy_default_sampler(policy),
                "distribution": distribution, "mode": mode, "policy": policy,
-               "seed_base": seed_base} | T.summarize(task, records)
+               "seed_base": seed_base, "out": str(out_dir)} | T.summarize(task, records)
     summary["wall_s"] = round(time.perf_counter() - wall0, 1)  # this command's, resumed runs included only in trials_wall_s
     (out_dir / T.SUMMARY_FILE).write_text(json.dumps(summary, indent=1) + "\n")
     if spec.plot is not None:
         spec.plot({f"{summary['sampler']}/{distribution}": records}, out_dir / f"{task}.png")
     return summary
+
+
+def default_out(task: str, policy: str, sampler: str | None, distribution: str, seed_base: int) -> str:
+    """Where an evaluation's records go without --out: one directory per evaluation, so the
+    same command run again resumes it."""
+    name = os.path.basename(os.path.normpath(policy))
+    return os.path.join("out", "eval", task, f"{name}-{(sampler or 'default').replace(':', '')}-"
+                                             f"{distribution}-{seed_base}")
 
 
 def _policy_default_sampler(policy: str) -> str:
