@@ -20,7 +20,7 @@ import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--use-gl=swiftshader", "--enable-unsafe-swiftshader",
-                  "--hide-scrollbars", "--window-size=1280,800", "--virtual-time-budget=8000"]
+                  "--hide-scrollbars", "--window-size=1280,800", "--timeout=10000"]
 
 
 def main() -> int:
