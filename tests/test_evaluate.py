@@ -74,3 +74,14 @@ def test_the_ray_path_on_a_local_cluster(tiny_policy, tmp_path):
         ray.shutdown()
     assert s["trials"] == 2 and s["errors"] == 0
     assert sorted(r["seed"] for r in TrialLog(tmp_path / "trials.jsonl").records()) == [3, 4]
+
+
+def test_the_shipped_reach_policy_loads_and_is_the_default_of_auto_mode():
+    from diagrams.sim import run_sim, shipped_policy
+    from policies.inference import Policy
+
+    path = shipped_policy("reach", "auto")
+    policy = Policy.load(path)
+    assert policy.method == "flow" and policy.tag_ids == [0] and policy.sampler == "flow:20"
+    figures = run_sim(task="reach", mode="auto", duration=0.6, seed=500, meshcat=None)
+    assert figures["inferences"] == 1 and figures["fell"] is False  # the first inference at 0.5 s
