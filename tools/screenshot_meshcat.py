@@ -6,6 +6,11 @@
 
 Starts `run.py sim <args> --exit`, reads the Meshcat URL it prints, waits `--after` wall
 seconds and lets Debian's Chromium (apt install chromium) render the page, then stops the run.
+
+Measured here (2 slow cores): on a finished run's page the shot takes ~9 s and shows the
+whole scene; mid-run, while the simulation keeps both cores busy, Chromium's virtual-time
+budget did not finish within 180 s, and a plain --timeout caught the page before Talos's
+meshes had arrived. Shoot a finished run (`--after` longer than the run) until that is solved.
 """
 from __future__ import annotations
 
@@ -20,7 +25,7 @@ import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--use-gl=swiftshader", "--enable-unsafe-swiftshader",
-                  "--hide-scrollbars", "--window-size=1280,800", "--timeout=10000"]
+                  "--hide-scrollbars", "--window-size=1280,800", "--virtual-time-budget=8000"]
 
 
 def main() -> int:
