@@ -1,16 +1,17 @@
 #!/usr/bin/env python3
-"""A headless-Chromium screenshot of a live `run.py sim` Meshcat page, taken mid-run.
+"""A headless-Chromium screenshot of a live `run.py sim` Meshcat page.
 
-    python tools/screenshot_meshcat.py --out docs/reach_live.png --after 12 -- \\
-        --task reach --mode auto --seed 3 --duration 20
+    python tools/screenshot_meshcat.py --out docs/reach_live.png -- \\
+        --task reach --mode auto --seed 500 --duration 14
 
-Starts `run.py sim <args> --exit`, reads the Meshcat URL it prints, waits `--after` wall
-seconds and lets Debian's Chromium (apt install chromium) render the page, then stops the run.
+Starts `run.py sim <args>`, reads the Meshcat URL it prints, waits until the run is over
+(or `--after` wall seconds) and lets Debian's Chromium (apt install chromium) render the page, then stops the run.
 
-Measured here (2 slow cores): on a finished run's page the shot takes ~9 s and shows the
-whole scene; mid-run, while the simulation keeps both cores busy, Chromium's virtual-time
-budget did not finish within 180 s, and a plain --timeout caught the page before Talos's
-meshes had arrived. Shoot a finished run (`--after` longer than the run) until that is solved.
+Measured here (2 slow cores, 2026-12-15): the page of a finished 2 s stand run rendered in
+~9 s with the whole scene. Mid-run, and on the page of a finished 14 s policy run (whose
+recorded animation plays), Chromium's virtual-time budget did not finish within 180 s while
+other jobs kept both cores busy; a plain --timeout caught the page before Talos's meshes had
+arrived. Not yet a dependable shot of a policy run.
 """
 from __future__ import annotations
 
@@ -31,7 +32,9 @@ CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--use-gl=swiftshader", "--enabl
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", required=True, help="PNG to write")
-    p.add_argument("--after", type=float, default=10.0, help="wall seconds after the URL appears")
+    p.add_argument("--after", type=float, default=None,
+                   help="wall seconds after the URL appears (default: once the run is over, "
+                        "its page showing the last state)")
     p.add_argument("sim_args", nargs=argparse.REMAINDER, help="-- then the arguments of run.py sim")
     a = p.parse_args()
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -39,7 +42,7 @@ def main() -> int:
         print("error: no chromium on PATH (apt install chromium)", file=sys.stderr)
         return 2
     args = [x for x in a.sim_args if x != "--"]
-    sim = subprocess.Popen([sys.executable, os.path.join(ROOT, "run.py"), "sim", *args, "--exit"],
+    sim = subprocess.Popen([sys.executable, os.path.join(ROOT, "run.py"), "sim", *args],
                            stderr=subprocess.PIPE, text=True, cwd=ROOT)
     url = None
     try:
@@ -52,9 +55,14 @@ def main() -> int:
         if url is None:
             print("error: the run printed no Meshcat URL", file=sys.stderr)
             return 1
+        if a.after is None:
+            for line in sim.stderr:
+                sys.stderr.write(line)
+                if "the run is over" in line:
+                    break
         # keep draining the run's stderr so it never blocks on a full pipe
         threading.Thread(target=lambda: [sys.stderr.write(x) for x in sim.stderr], daemon=True).start()
-        time.sleep(a.after)
+        time.sleep(a.after or 1.0)
         out = os.path.abspath(a.out)
         subprocess.run([chromium, *CHROMIUM_FLAGS, f"--screenshot={out}", url], check=True,
                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=180)
