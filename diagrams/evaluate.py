@@ -9,6 +9,7 @@ skips the trials already recorded (common/trials.py, docs/evaluation.md).
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import multiprocessing as mp
@@ -109,8 +110,18 @@ def _worker(job: dict) -> dict:
 
 
 def _eval_meta(task, policy, sampler, distribution, mode) -> dict:
-    return {"task": task, "policy": os.path.abspath(policy), "sampler": sampler,
-            "distribution": distribution, "mode": mode}
+    """What an evaluation directory's trials are trials of. The policy is named by its path as
+    given (for people) and identified by its weights' sha256 (the same checkpoint moved or on
+    another machine is the same evaluation)."""
+    from policies.checkpoint import MODEL  # the weights file of a checkpoint directory
+
+    weights = Path(policy) / MODEL
+    digest = hashlib.sha256(weights.read_bytes()).hexdigest() if weights.is_file() else None
+    return {"task": task, "policy": os.path.normpath(policy), "policy_sha256": digest,
+            "sampler": sampler, "distribution": distribution, "mode": mode}
+
+
+IDENTITY_EXEMPT = ("policy",)  # the path is a label: the weights' digest identifies the policy
 
 
 def _check_meta(out: Path, meta: dict) -> None:
@@ -118,7 +129,8 @@ def _check_meta(out: Path, meta: dict) -> None:
     path = out / EVAL_FILE
     if path.is_file():
         old = json.loads(path.read_text())
-        diff = {k: (old.get(k), v) for k, v in meta.items() if old.get(k) != v}
+        diff = {k: (old.get(k), v) for k, v in meta.items()
+                if k not in IDENTITY_EXEMPT and old.get(k) != v}
         if diff:
             raise UserError(f"--out {str(out)!r} holds the trials of another evaluation "
                             f"({', '.join(f'{k} {a!r}, not {b!r}' for k, (a, b) in diff.items())}): "

@@ -130,9 +130,20 @@ def _new_config(ds: DatasetReader, method: str, *, epochs, batch_size, seed, mod
         tcfg.batch_size = batch_size
     tcfg.seed = seed
     cfg = RunConfig(method=method, task_name=ds.task_name, tag_ids=ds.tag_ids, model=mcfg,
-                    train=tcfg, diffusion=dcfg, dataset=str(Path(dataset).resolve()))
+                    train=tcfg, diffusion=dcfg, dataset=_dataset_label(dataset))
     cfg.validate("training configuration")
     return cfg
+
+
+def _dataset_label(dataset: str) -> str:
+    """How config.json names its data: relative to the working directory when inside it,
+    else the directory's name — never a machine's absolute path, since checkpoints are
+    shipped (the dataset's own metadata identifies it)."""
+    path = Path(dataset).resolve()
+    try:
+        return str(path.relative_to(Path.cwd()))
+    except ValueError:
+        return path.name
 
 
 def train(dataset: str, method: str, out: str, epochs: int | None = None, device: str = "cpu",
