@@ -166,8 +166,10 @@ def box_top_touch_index(shape: str, box_poses: np.ndarray, effector_points: dict
     paper's stopping rule for T-box trials (§IV-B). `effector_points` maps an effector to its
     (T, 3) lowest points in the world. None when it never happens."""
     boxes = np.atleast_2d(box_poses)
-    xyyaw = np.array([planar_pose(b) for b in boxes])
-    c, s = np.cos(xyyaw[:, 2]), np.sin(xyyaw[:, 2])
+    w, qx, qy, qz = boxes[:, 3:7].T  # yaw as planar_pose computes it, for every sample at once
+    yaw = np.arctan2(2 * (w * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+    xyyaw = np.c_[boxes[:, 0], boxes[:, 1], yaw]
+    c, s = np.cos(yaw), np.sin(yaw)
     top = boxes[:, 2] + BOX_HEIGHT
     touch = np.zeros(len(boxes), bool)
     for pts in effector_points.values():

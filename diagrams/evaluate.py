@@ -77,8 +77,6 @@ def _run_trial(*, task, policy, sampler, distribution, seed, mode, max_duration,
     scenario.distribution = distribution
     pol = _policy(policy, sampler)
     pol.reseed(seed)
-    if mode != "auto":
-        raise UserError(f"--mode {mode}: eval runs --mode auto only for now")
     hysteresis = None if tau_min is None else ContactHysteresis(tau_min=tau_min)
     loop = build_loop(scenario, seed=seed, add_commander=policy_commander(
         pol, hysteresis=hysteresis, latency=TRIAL_LATENCY))
@@ -173,6 +171,8 @@ def evaluate(*, task: str, policy: str, sampler: str | None = None, trials: int,
     writes `summary.json` and the plot; returns the summary. `max_duration` caps each trial
     (simulated s) below the task's horizon, for quick looks; it is part of what `out` records."""
     spec = get_task(task)
+    if mode != "auto":
+        raise UserError(f"mode {mode!r}: eval runs the autonomous mode ('auto') only for now")
     if trials < 1:
         raise UserError(f"--trials must be ≥ 1, got {trials}")
     if workers < 1:
