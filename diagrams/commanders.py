@@ -1,13 +1,14 @@
 """Commanders: who decides the effector commands of a loop (diagrams/loop_builder.py).
 
-- `velocity_commander(make_source)`: a velocity source (Meshcat keys/gamepad, SpaceMouse, the
-  scripted demonstrator) integrated into pose commands — teleoperation and demonstrations;
+- `velocity_commander(make_source)`: a velocity source (a teleop device, `device_source`, or
+  the scripted demonstrator) integrated into pose commands — teleoperation and demonstrations;
 - `policy_commander(policy)`: the policy runner and the stitcher — autonomous mode;
 - `shared_commander(policy, make_source)`: both, the operator's effectors from the source,
   the others (contacts included) from the policy — shared autonomy.
 """
 from __future__ import annotations
 
+from common.errors import UserError
 from diagrams.loop_builder import Commands, LoopParts
 from diagrams.scenario import tag_ids
 from policies import stitching as S
@@ -16,6 +17,50 @@ from systems.robot_model import CONTACT_EFFECTORS, HAND_EFFECTORS
 from systems.shared_autonomy_mixer import SharedAutonomyMixer
 from systems.trajectory_stitcher import TrajectoryStitcher
 from systems.velocity_integrator import VelocityCommandIntegrator, pose_to_vector
+
+# The teleop devices of `run.py sim --device` (docs/architecture.md §Data flow, step 1).
+DEVICES = ("keyboard", "gamepad", "spacemouse")
+
+
+def device_reader(device: str, meshcat=None):
+    """The raw reading of a teleop device, made once per run (it adds the Meshcat buttons,
+    opens the SpaceMice): the `reader` that device_source's systems call every tick."""
+    if device == "keyboard":
+        from systems.meshcat_teleop import meshcat_clicks
+
+        return meshcat_clicks(meshcat)
+    if device == "gamepad":
+        return meshcat.GetGamepad
+    if device == "spacemouse":
+        from systems.spacemouse_teleop import open_devices
+
+        return open_devices()
+    raise UserError(f"--device {device!r}: expected one of {', '.join(DEVICES)}")
+
+
+def device_source(device: str, reader):
+    """make_source for velocity_commander / shared_commander: the LeafSystem of `device`
+    (systems/meshcat_teleop.py, gamepad_teleop.py, spacemouse_teleop.py) reading `reader`
+    (device_reader, or synthetic readings in tests). Every device has the same ports."""
+    from systems.gamepad_teleop import GamepadTeleop
+    from systems.meshcat_teleop import MeshcatTeleop
+    from systems.spacemouse_teleop import SpaceMouseTeleop
+
+    make = {"keyboard": lambda: MeshcatTeleop(read_clicks=reader),
+            "gamepad": lambda: GamepadTeleop(reader),
+            "spacemouse": lambda: SpaceMouseTeleop(reader)}
+    if device not in make:
+        raise UserError(f"--device {device!r}: expected one of {', '.join(DEVICES)}")
+
+    def add(builder, parts, integrator):
+        return builder.AddNamedSystem("teleop_device", make[device]())
+    return add
+
+
+def velocity_signals() -> list:
+    """The signals a velocity source adds to the record (every velocity commander's)."""
+    return ([f"{h}.velocity_command" for h in HAND_EFFECTORS]
+            + [f"{e}.contact_request" for e in CONTACT_EFFECTORS])
 
 
 def _add_velocity_source(builder, parts: LoopParts, make_source):
@@ -26,8 +71,7 @@ def _add_velocity_source(builder, parts: LoopParts, make_source):
         builder.Connect(source.GetOutputPort(f"{hand}.velocity_command"), integ.GetInputPort(f"{hand}.velocity_command"))
     for eff in CONTACT_EFFECTORS:
         builder.Connect(source.GetOutputPort(f"{eff}.contact_request"), integ.GetInputPort(f"{eff}.contact_request"))
-    record = {f"{h}.velocity_command": source.GetOutputPort(f"{h}.velocity_command") for h in HAND_EFFECTORS}
-    record |= {f"{e}.contact_request": source.GetOutputPort(f"{e}.contact_request") for e in CONTACT_EFFECTORS}
+    record = {name: source.GetOutputPort(name) for name in velocity_signals()}
     return source, integ, record
 
 

@@ -1,65 +1,66 @@
-"""Teleoperation with 3Dconnexion SpaceMice (the paper's devices), one per hand.
+"""Teleoperation with two 3Dconnexion SpaceMice (the paper's devices, §III-A), one per hand,
+both at once. The same outputs as every teleop device (TwoHandDevice).
 
 Optional: needs `pip install -e ".[spacemouse]"` (pyspacemouse) and the devices plugged in.
-Same outputs as MeshcatTeleop. The left button of the right-hand device toggles the contact.
+Each device's six axes (x, y, z, roll, pitch, yaw in [-1, 1]) are its hand's world-frame
+twist [roll, pitch, yaw, x, y, z] scaled by SPEED; the first button of the right hand's
+device toggles the right hand's contact request (once per press).
 """
 from __future__ import annotations
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, LeafSystem
 
 from common.errors import UserError
+from systems.two_hand_operator import HANDS, MEMORY, TwoHandDevice, deadzone, toggle_on_press
 
 SPEED = (0.6, 0.15)  # rad/s and m/s at full deflection
 DEADZONE = 0.05
+EXTRA = "spacemouse"  # the optional extra of pyproject.toml that installs pyspacemouse
 
 
-def open_devices(count: int):
+def import_pyspacemouse():
+    """pyspacemouse, or a UserError naming the optional extra that installs it."""
     try:
         import pyspacemouse  # optional extra
     except ImportError:
-        raise UserError("SpaceMouse teleop needs the optional extra: pip install -e '.[spacemouse]'") from None
-    devices = []
+        raise UserError(f"--device spacemouse needs the optional extra '{EXTRA}' (pyspacemouse): "
+                        f"pip install -e '.[{EXTRA}]'") from None
+    return pyspacemouse
+
+
+def open_devices(count: int = len(HANDS)):
+    """The readers of `count` SpaceMice (left hand first): each a callable returning the
+    device's state (x, y, z, roll, pitch, yaw, buttons)."""
+    pyspacemouse = import_pyspacemouse()
+    readers = []
     for k in range(count):
         dev = pyspacemouse.open(DeviceNumber=k)
         if not dev:
-            raise UserError(f"SpaceMouse #{k} not found: expected {count} device(s) plugged in")
-        devices.append(dev)
-    return devices
+            raise UserError(f"--device spacemouse: SpaceMouse #{k} not found: expected {count} "
+                            "devices plugged in (one per hand)")
+        readers.append(dev.read)
+    return readers
 
 
-class SpaceMouseTeleop(LeafSystem):
-    """Outputs <hand>.velocity_command (6) per hand, right_hand.contact_request (1)."""
+class SpaceMouseTeleop(TwoHandDevice):
+    """Outputs <hand>.velocity_command (6) for each hand and right_hand.contact_request (1).
 
-    def __init__(self, *, hands=("left_hand", "right_hand"), period: float = 0.01, devices=None):
-        super().__init__()
-        self._hands = list(hands)
-        self._devices = devices if devices is not None else open_devices(len(self._hands))
-        n = 6 * len(self._hands)
-        self._state = self.DeclareDiscreteState(BasicVector(np.zeros(n + 2)))  # twists, contact, button
-        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
-        for k, h in enumerate(self._hands):
-            self.DeclareVectorOutputPort(
-                f"{h}.velocity_command", 6,
-                lambda c, out, k=k: out.SetFromVector(c.get_discrete_state(self._state).value()[6 * k:6 * k + 6]),
-                prerequisites_of_calc={self.xd_ticket()})
-        self.DeclareVectorOutputPort(
-            "right_hand.contact_request", 1,
-            lambda c, out: out.SetFromVector([c.get_discrete_state(self._state).value()[n]]),
-            prerequisites_of_calc={self.xd_ticket()})
+    readers: one callable per hand (left, right) returning its device's state, an object
+    with x, y, z, roll, pitch, yaw and buttons (pyspacemouse's state tuple); None opens the
+    plugged-in devices (open_devices)."""
 
-    def _update(self, context, discrete_state):
-        x = context.get_discrete_state(self._state).value().copy()
-        n = 6 * len(self._hands)
+    def __init__(self, readers=None, *, period: float = 0.01):
+        self._readers = list(readers) if readers is not None else open_devices()
+        if len(self._readers) != len(HANDS):
+            raise UserError(f"SpaceMouse teleop: {len(self._readers)} device readers, expected "
+                            f"{len(HANDS)} (one per hand: {', '.join(HANDS)})")
+        super().__init__(memory=[0.0], period=period)   # memory: the button down at the last tick
+
+    def _read(self, x: np.ndarray) -> None:
         w, v = SPEED
-        for k, dev in enumerate(self._devices):
-            s = dev.read()
-            axes = np.array([s.roll, s.pitch, s.yaw, s.x, s.y, s.z], float)
-            axes[np.abs(axes) < DEADZONE] = 0.0
+        for k, read in enumerate(self._readers):
+            s = read()
+            axes = deadzone([s.roll, s.pitch, s.yaw, s.x, s.y, s.z], DEADZONE)
             x[6 * k:6 * k + 6] = np.r_[w * axes[:3], v * axes[3:]]
-            if self._hands[k] == "right_hand":
-                pressed = bool(s.buttons and s.buttons[0])
-                if pressed and x[n + 1] < 0.5:
-                    x[n] = 1.0 - x[n]
-                x[n + 1] = float(pressed)
-        discrete_state.get_mutable_vector(self._state).SetFromVector(x)
+            if HANDS[k] == "right_hand":
+                toggle_on_press(x, bool(s.buttons and s.buttons[0]), MEMORY)
