@@ -129,8 +129,8 @@ def _cmd_sim(a):
     figures = run_sim(task=a.task, mode=a.mode, duration=a.duration, seed=a.seed,
                       scenario_file=a.scenario, meshcat=meshcat, live=live, realtime=a.realtime,
                       record_html=a.record_html, policy=a.policy, sampler=a.sampler,
-                      distribution=a.distribution)
-    if live and not a.exit:
+                      distribution=a.distribution, device=a.device, record=a.record)
+    if live and not a.exit and not a.record:   # a recording session has no replay to serve
         a.after_figures = lambda: serve_replay(meshcat)  # the page stays up with the replay
     return figures
 
@@ -218,7 +218,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stand: hold the initial posture; teleop: drive the hands; "
                         "auto/shared: policy in the loop")
     s.add_argument("--duration", type=_seconds, default=None,
-                   help="simulated seconds (default: the scenario's simulation_duration)")
+                   help="simulated seconds (default: the scenario's simulation_duration; with "
+                        "--record: the whole session's, default until quit or Ctrl-C)")
     s.add_argument("--seed", type=_seed, default=0, help="seed of the randomised initial state")
     s.add_argument("--scenario", type=_existing_file("--scenario"), default=None,
                    help="scenario YAML (default: the task's)")
@@ -237,6 +238,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="policy checkpoint (auto/shared; default: the task's shipped policy, "
                         "models/policies/<task>_flow)")
     s.add_argument("--sampler", type=_sampler, default=None, help="flow:N, ddpm:N, ddim:N or supervised")
+    s.add_argument("--device", default=None, choices=("keyboard", "gamepad", "spacemouse"),
+                   help="teleop/shared: the operator's device (default keyboard: the Meshcat "
+                        "page's keys, one hand at a time; gamepad: both hands from a gamepad's "
+                        "sticks through Meshcat; spacemouse: two SpaceMice, pip install -e "
+                        "'.[spacemouse]')")
+    s.add_argument("--record", type=_output_dir("--record"), default=None, metavar="DIR",
+                   help="teleop/shared: append each episode the operator ends (G start, E end "
+                        "and save, X discard, Q quit) to the dataset DIR, as collect writes it")
     s.set_defaults(func=_cmd_sim)
 
     b = sub.add_parser("bench", help="measure speed and quality figures")

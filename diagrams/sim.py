@@ -1,9 +1,12 @@
 """`run.py sim`: build one task's diagram, simulate it, report figures.
 
 stand:  the station holds the initial posture (diagrams/loop_builder.build_stand);
-teleop: a person drives the hands from the Meshcat page (keyboard or gamepad);
+teleop: a person drives the hands with a device (`device`: the Meshcat page's keyboard, a
+        gamepad through Meshcat, or two SpaceMice; diagrams/commanders.device_source);
 auto:   the policy drives everything;
 shared: the person drives the left hand, the policy the right hand and its contact.
+With `record`, teleop and shared run a recording session instead of one run: each episode
+the operator ends is appended to that dataset (diagrams/teleop_record.py).
 The closed-loop modes' figures come from the recorded signals through the task's own
 figures (diagrams/tasks), as for any other run.
 """
@@ -17,19 +20,20 @@ from pydrake.systems.analysis import Simulator
 
 from common import metrics
 from common.errors import UserError
-from common.io import check_output_file
-from diagrams.commanders import policy_commander, shared_commander, velocity_commander
+from common.io import check_output_dir, check_output_file
+from diagrams.commanders import (DEVICES, device_reader, device_source, policy_commander,
+                                 shared_commander, velocity_commander)
 from diagrams.loop_builder import build_loop, build_stand
 from diagrams.scenario import load_scenario
 from diagrams.simulator_tools import simulate_for
+from diagrams.teleop_record import meshcat_episode_presses, record_teleop
 from diagrams.station import station_plant
 from diagrams.tasks import get_task
 from policies import stitching as S
 from systems.command_visualizer import CommandVisualizer
-from systems.meshcat_teleop import MeshcatTeleop
 from systems.robot_model import CONTACT_EFFECTORS, HAND_EFFECTORS
 
-OPERATOR_MODES = ("teleop", "shared")  # a person drives some effectors from the Meshcat page
+OPERATOR_MODES = ("teleop", "shared")  # a person drives some effectors with a device
 # The policies the project ships, one checkpoint directory per task (models/policies/README.md).
 SHIPPED_POLICIES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
                                 "models", "policies")
@@ -46,16 +50,21 @@ def default_realtime(realtime: float | None, *, live: bool) -> float | None:
 def run_sim(*, task: str, mode: str = "stand", duration: float | None = None, seed: int = 0,
             scenario_file: str | None = None, meshcat=None, live: bool = True,
             realtime: float | None = None, record_html: str | None = None, policy: str | None = None,
-            sampler: str | None = None, distribution: str = "in") -> dict:
+            sampler: str | None = None, distribution: str = "in", device: str | None = None,
+            record: str | None = None, readers: dict | None = None) -> dict:
     """Simulates `task` in `mode` for `duration` s (default: the scenario's); returns the
     run's figures.
 
     meshcat: a Meshcat (diagrams/simulator_tools.make_meshcat) or None; live: whether someone
     watches it now (else it only records `record_html`). A live run is recorded, so its page
-    offers the run as a replay afterwards (simulator_tools.serve_replay)."""
+    offers the run as a replay afterwards (simulator_tools.serve_replay). device: the
+    operator's (DEVICES, default keyboard); record: the dataset directory of a recording
+    session (duration: the session's, default until quit or Ctrl-C); readers: injected raw
+    readings instead of Meshcat's (tests): {"device": …, "episode": …}."""
     if mode in ("stand", "teleop") and (policy or sampler):
         given = " and ".join(n for n, v in (("--policy", policy), ("--sampler", sampler)) if v)
         raise UserError(f"{given}: used by --mode auto and shared only, not --mode {mode}")
+    _check_operator_options(mode, device=device, record=record, record_html=record_html)
     if duration is not None and not (np.isfinite(duration) and duration > 0):
         raise UserError(f"--duration: expected a finite number of seconds > 0, got {duration}")
     if record_html:
@@ -67,8 +76,9 @@ def run_sim(*, task: str, mode: str = "stand", duration: float | None = None, se
     if scenario_file is not None and scenario.task != task:
         raise UserError(f"--task {task} does not match the scenario file's task {scenario.task!r}")
     scenario.distribution = distribution
-    # the scenario says how long its task takes; --duration overrides it
-    duration = scenario.simulation_duration if duration is None else duration
+    # the scenario says how long its task takes; --duration overrides it (a session: until quit)
+    if record is None and duration is None:
+        duration = scenario.simulation_duration
     if live:
         print(f"Meshcat: {meshcat.web_url()}", file=sys.stderr)
     if mode in ("auto", "shared") and not policy:
@@ -77,10 +87,35 @@ def run_sim(*, task: str, mode: str = "stand", duration: float | None = None, se
     view = meshcat if live else None  # a recording-only Meshcat draws nothing live
     run = dict(duration=duration, seed=seed, meshcat=meshcat, live=live, realtime=realtime,
                record_html=record_html)
+    operator = _operator(mode, device or "keyboard", view, readers or {}, record=bool(record))
     if mode != "stand":
         return run_closed_loop(scenario=scenario, mode=mode, policy=policy, sampler=sampler,
-                               operator_view=view, **run)
+                               operator=operator, record=record, **run)
     return run_stand(scenario, **run)
+
+
+def _check_operator_options(mode: str, *, device, record, record_html) -> None:
+    given = [n for n, v in (("--device", device), ("--record", record)) if v]
+    if given and mode not in OPERATOR_MODES:
+        raise UserError(f"{' and '.join(given)}: used by --mode teleop and shared only, not --mode {mode}")
+    if device is not None and device not in DEVICES:
+        raise UserError(f"--device {device!r}: expected one of {', '.join(DEVICES)}")
+    if record and record_html:
+        raise UserError("--record-html: not with --record (a session is one simulation per scene)")
+    if record:
+        check_output_dir(record, "--record")
+
+
+def _operator(mode: str, device: str, meshcat, readers: dict, *, record: bool):
+    """The operator's device source and, when recording, episode buttons (None outside the
+    operator modes), made once per run: the SpaceMice are opened, the Meshcat buttons added."""
+    if mode not in OPERATOR_MODES:
+        return None
+    if meshcat is None and not ({"device", "episode"} if record else {"device"}) <= set(readers):
+        raise UserError(f"--mode {mode} needs Meshcat for the operator: drop --no-meshcat")
+    reader = readers["device"] if "device" in readers else device_reader(device, meshcat)
+    presses = readers.get("episode") or (meshcat_episode_presses(meshcat) if record else None)
+    return {"source": device_source(device, reader), "presses": presses}
 
 
 def shipped_policy(task: str, mode: str) -> str:
@@ -125,30 +160,23 @@ def run_stand(scenario, *, duration: float, seed: int, meshcat=None, live: bool 
     }
 
 
-def _meshcat_source(meshcat):
-    def make(builder, parts, integrator):
-        return builder.AddNamedSystem("meshcat_teleop", MeshcatTeleop(meshcat))
-    return make
-
-
 def load_policy(path: str, sampler: str | None):
     from policies.inference import Policy  # torch only when a policy is used
 
     return Policy.load(path, sampler=sampler)
 
 
-def _commander(mode: str, meshcat, *, policy, sampler, hysteresis, realtime):
-    """The commander of a closed-loop mode (diagrams/commanders.py)."""
+def _commander(mode: str, operator, *, policy, sampler, hysteresis, realtime):
+    """The commander of a closed-loop mode (diagrams/commanders.py); `operator` as _operator
+    made it."""
     if mode in ("auto", "shared") and not policy:
         raise UserError(f"--mode {mode} needs --policy CKPT (a checkpoint written by run.py train)")
-    if mode in OPERATOR_MODES and meshcat is None:
-        raise UserError(f"--mode {mode} needs Meshcat for the operator: drop --no-meshcat")
     if mode == "teleop":
-        return velocity_commander(_meshcat_source(meshcat))
+        return velocity_commander(operator["source"])
     pol = load_policy(policy, sampler)
     if mode == "auto":
         return policy_commander(pol, hysteresis=hysteresis, realtime=bool(realtime))
-    return shared_commander(pol, _meshcat_source(meshcat), hysteresis=hysteresis, realtime=bool(realtime))
+    return shared_commander(pol, operator["source"], hysteresis=hysteresis, realtime=bool(realtime))
 
 
 def _with_view(commander, meshcat):
@@ -166,14 +194,20 @@ def _with_view(commander, meshcat):
     return add
 
 
-def run_closed_loop(*, scenario, mode: str, duration: float, seed: int, meshcat=None,
-                    live: bool = False, operator_view=None, realtime: float | None = None,
+def run_closed_loop(*, scenario, mode: str, duration: float | None, seed: int, meshcat=None,
+                    live: bool = False, operator=None, realtime: float | None = None,
                     policy: str | None = None, sampler: str | None = None,
-                    hysteresis: S.ContactHysteresis | None = None, record_html: str | None = None) -> dict:
-    """The teleop, auto and shared modes; `realtime` as run_sim decided it; `operator_view`
-    the live Meshcat a person drives from (teleop, shared), if any."""
-    commander = _commander(mode, operator_view, policy=policy, sampler=sampler, hysteresis=hysteresis,
+                    hysteresis: S.ContactHysteresis | None = None, record_html: str | None = None,
+                    record: str | None = None) -> dict:
+    """The teleop, auto and shared modes; `realtime` as run_sim decided it; `operator` the
+    device source and episode buttons of a person (teleop, shared: _operator); `record` a
+    dataset directory: a recording session (diagrams/teleop_record.py) instead of one run."""
+    commander = _commander(mode, operator, policy=policy, sampler=sampler, hysteresis=hysteresis,
                            realtime=realtime)
+    if record:
+        return record_teleop(scenario=scenario, commander=_with_view(commander, meshcat), out=record,
+                             seed=seed, presses=operator["presses"], duration=duration,
+                             realtime=realtime, mode=mode)
     loop = build_loop(scenario, seed=seed, add_commander=_with_view(commander, meshcat), meshcat=meshcat)
     simulator = Simulator(loop.diagram)
     wall = simulate_for(simulator, duration, realtime=realtime, desc=f"sim {scenario.task} {mode}",
