@@ -31,6 +31,7 @@ from diagrams.station import station_plant
 from diagrams.tasks import get_task
 from policies import stitching as S
 from systems.command_visualizer import CommandVisualizer
+from systems.spacemouse_teleop import import_pyspacemouse
 from systems.robot_model import CONTACT_EFFECTORS, HAND_EFFECTORS
 
 OPERATOR_MODES = ("teleop", "shared")  # a person drives some effectors with a device
@@ -111,6 +112,8 @@ def _operator(mode: str, device: str, meshcat, readers: dict, *, record: bool):
     operator modes), made once per run: the SpaceMice are opened, the Meshcat buttons added."""
     if mode not in OPERATOR_MODES:
         return None
+    if device == "spacemouse" and "device" not in readers:
+        import_pyspacemouse()   # a missing extra is the first thing to say
     if meshcat is None and not ({"device", "episode"} if record else {"device"}) <= set(readers):
         raise UserError(f"--mode {mode} needs Meshcat for the operator: drop --no-meshcat")
     reader = readers["device"] if "device" in readers else device_reader(device, meshcat)

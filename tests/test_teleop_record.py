@@ -9,6 +9,7 @@ interrupted episode changes a byte of the dataset.
 """
 import hashlib
 import json
+import os
 import shutil
 import types
 
@@ -24,6 +25,7 @@ from policies.dataset import DatasetReader, DatasetWriter
 from systems.episode_control import EVENTS
 from systems.gamepad_teleop import GAMEPAD_SPEED
 
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TICKS = 30          # an episode: 30 ticks of 10 ms (0.3 simulated seconds)
 
 
@@ -166,3 +168,45 @@ def test_shared_mode_records_collects_columns_only():
 def test_bad_operator_options_are_clear_errors(kwargs, words):
     with pytest.raises(UserError, match=words):
         run_sim(task="reach", meshcat=None, live=False, **kwargs)
+
+
+def test_episode_control_turns_presses_into_events():
+    """Start opens an episode, end or discard closes it, quit wins; a press that does not
+    apply (end with no episode open, start with one open) is no event."""
+    from pydrake.systems.analysis import Simulator
+
+    from systems.episode_control import EpisodeControl
+
+    presses = ScriptedPresses([(2, "end"), (3, "start"), (3, "start"), (3, "discard"), (3, "quit")])
+    control = EpisodeControl(presses)
+    sim = Simulator(control)
+    c = sim.get_mutable_context()
+    out = lambda name: control.GetOutputPort(f"episode.{name}").Eval(c)[0]
+    seen = []
+    for k in range(1, 16):
+        sim.AdvanceTo(k * 0.01 - 1e-9)
+        seen.append((int(out("events")), EVENTS[int(out("last_event"))] if out("last_event") >= 0 else None,
+                     int(out("recording"))))
+    events = sorted({(n, e) for n, e, _ in seen if n})
+    assert events == [(1, "start"), (2, "discard"), (3, "quit")]
+    assert abs(out("start_time") - 0.03) < 1e-9 and seen[-1][2] == 0   # the 2nd start was no event
+
+
+def test_cli_refuses_bad_operator_options():
+    import subprocess
+    import sys
+
+    def error(*args):
+        p = subprocess.run([sys.executable, "run.py", "sim", "--task", "reach", *args], cwd=ROOT,
+                           capture_output=True, text=True, timeout=120)
+        lines = [l for l in p.stderr.splitlines() if l.startswith("error:")]
+        assert p.returncode == 2 and len(lines) == 1 and "Traceback" not in p.stderr, p.stderr
+        return lines[0]
+
+    assert "--device: used by --mode teleop and shared only" in error("--device", "gamepad", "--no-meshcat")
+    assert "invalid choice: 'joystick'" in error("--mode", "teleop", "--device", "joystick")
+    try:
+        import pyspacemouse  # noqa: F401
+    except ImportError:   # without the optional extra, its name and how to install it
+        assert "optional extra 'spacemouse'" in error("--mode", "teleop", "--device", "spacemouse",
+                                                      "--no-meshcat")
