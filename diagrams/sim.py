@@ -210,7 +210,7 @@ def run_closed_loop(*, scenario, mode: str, duration: float | None, seed: int, m
     if record:
         return record_teleop(scenario=scenario, commander=_with_view(commander, meshcat), out=record,
                              seed=seed, presses=operator["presses"], duration=duration,
-                             realtime=realtime, mode=mode)
+                             realtime=realtime, mode=mode, meshcat=meshcat)
     loop = build_loop(scenario, seed=seed, add_commander=_with_view(commander, meshcat), meshcat=meshcat)
     simulator = Simulator(loop.diagram)
     wall = simulate_for(simulator, duration, realtime=realtime, desc=f"sim {scenario.task} {mode}",

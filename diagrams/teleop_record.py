@@ -69,6 +69,7 @@ class Session:
     out: str
     budget_s: float          # simulated seconds left (inf: until quit or Ctrl-C)
     realtime: float | None
+    meshcat: object = None   # where the scenes are drawn (None: headless)
     writer: object = None
     saved: int = 0
     discarded: int = 0
@@ -105,7 +106,7 @@ def _scene(session: Session, seed: int):
         commands.systems["episode_control"] = control
         return commands
 
-    return scenario, build_loop(scenario, seed=seed, add_commander=add)
+    return scenario, build_loop(scenario, seed=seed, add_commander=add, meshcat=session.meshcat)
 
 
 def _save(session: Session, loop, root, scenario, seed: int, t0: float, t1: float) -> None:
@@ -180,16 +181,17 @@ def _run_scene(session: Session, k: int, seed: int) -> None:
 
 
 def record_teleop(*, scenario, commander, out: str, seed: int, presses, duration: float | None = None,
-                  realtime: float | None = None, mode: str = "teleop") -> dict:
+                  realtime: float | None = None, mode: str = "teleop", meshcat=None) -> dict:
     """Runs a recording session (module docstring); returns its figures.
 
     commander: add_commander(builder, parts) of the operator's mode; presses: the episode
     buttons' reader (meshcat_episode_presses, or a synthetic one); duration: simulated
-    seconds of the whole session (None: until quit or Ctrl-C)."""
+    seconds of the whole session (None: until quit or Ctrl-C); meshcat: where the scenes are
+    drawn, or None."""
     tags = tag_ids(scenario)
     recorded = {int(s) for s in _recorded_seeds(out, scenario.task, tags)}  # refuses before work
     session = Session(scenario, commander, presses, out, math.inf if duration is None else duration,
-                      realtime)
+                      realtime, meshcat)
     k = 0
     try:
         while not session.over and session.budget_s > 1e-9:
