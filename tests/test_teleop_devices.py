@@ -149,3 +149,12 @@ def test_unknown_device_and_missing_extra_are_clear_errors(monkeypatch):
         device_reader("spacemouse")
     with pytest.raises(UserError, match="1 device readers, expected 2"):
         device_source("spacemouse", [Reading(mouse())])(DiagramBuilder(), None, None)
+
+
+def test_the_cli_offers_every_device():
+    """run.py lists the devices itself (it parses without importing Drake): the same ones."""
+    import run
+
+    sim = next(a for a in run.build_parser()._subparsers._group_actions[0].choices["sim"]._actions
+               if a.dest == "device")
+    assert tuple(sim.choices) == DEVICES and sim.default is None

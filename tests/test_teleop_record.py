@@ -204,7 +204,6 @@ def test_cli_refuses_bad_operator_options():
         return lines[0]
 
     assert "--device: used by --mode teleop and shared only" in error("--device", "gamepad", "--no-meshcat")
-    assert "invalid choice: 'joystick'" in error("--mode", "teleop", "--device", "joystick")
     try:
         import pyspacemouse  # noqa: F401
     except ImportError:   # without the optional extra, its name and how to install it
