@@ -8,6 +8,10 @@ the parent process alone writes, one episode at a time, so the dataset is never 
 `--episodes N --seed S` asks for the N episodes of seed S in the dataset: those whose seed
 the dataset already records are not run again, so rerunning a command after a crash finishes
 its job without recording an episode twice, and another --seed adds its own N.
+
+`--record-camera` adds the head camera's full colour frames (a CameraFrameRecorder at the
+camera's rate, only then in the diagram) as the video feature `observation.images.head`
+(docs/architecture.md §Data); a dataset holds video in every episode or in none.
 """
 from __future__ import annotations
 
@@ -19,6 +23,7 @@ import time
 
 import numpy as np
 from pydrake.common.yaml import yaml_dump_typed
+from pydrake.multibody.parsing import GetScopedFrameByName
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 from tqdm import tqdm
@@ -26,16 +31,21 @@ from tqdm import tqdm
 from common.errors import UserError
 from common.io import check_output_dir
 from common import metrics
+from diagrams.camera import head_camera_config
 from diagrams.commanders import velocity_commander
 from diagrams.loop_builder import build_loop
 from diagrams.scenario import load_scenario, tag_ids
+from diagrams.station import station_plant
 from diagrams.tasks import get_task
+from systems.camera_frame_recorder import CameraFrameRecorder
 
 log = logging.getLogger("collect")
 
 # Recorded columns that the dataset's policy schema already declares.
 POLICY_COLUMNS_PREFIXES = ("left_hand.pose_command", "right_hand.pose_command",
                            "right_hand.contact_command", "right_hand.tau")
+CAMERA_VIDEO = "observation.images.head"   # the head camera's video feature (LeRobot's naming)
+CAMERA_RECORDER = "head_camera_recorder"   # its recorder's system name
 
 
 def episode_seed(seed: int, episode: int) -> int:
@@ -49,18 +59,55 @@ def missing_episodes(seed: int, episodes: int, recorded_seeds) -> list[int]:
     return [e for e in range(episodes) if episode_seed(seed, e) not in recorded]
 
 
-def demonstration_loop(scenario, seed: int):
+def AddCameraFrameRecorder(builder, *, station, scenario) -> CameraFrameRecorder:
+    """The recorder of the head camera's full colour frames at the camera's rate, mounted and
+    rendered as the station's head camera (diagrams/camera.py), fed by its query_object."""
+    config = head_camera_config(scenario)
+    color_camera, _ = config.MakeCameras()
+    plant = station_plant(station)
+    frame = GetScopedFrameByName(plant, config.X_PB.base_frame)   # the station checked it
+    X_PB = frame.GetFixedPoseInBodyFrame() @ config.X_PB.GetDeterministicValue()
+    recorder = builder.AddNamedSystem(CAMERA_RECORDER, CameraFrameRecorder(
+        plant.GetBodyFrameIdOrThrow(frame.body().index()), X_PB, color_camera,
+        period=1.0 / config.fps))
+    builder.Connect(station.GetOutputPort("query_object"), recorder.GetInputPort("query_object"))
+    return recorder
+
+
+def with_camera_recorder(add_commander):
+    """`add_commander` (diagrams/commanders.py) plus the camera frame recorder, so a loop
+    built with it records the video feature (`camera_frames`)."""
+    def add(builder, parts):
+        commands = add_commander(builder, parts)
+        AddCameraFrameRecorder(builder, station=parts.station, scenario=parts.scenario)
+        return commands
+    return add
+
+
+def camera_frames(loop, root_context) -> tuple:
+    """(times, images) the loop's camera frame recorder holds in `root_context`."""
+    recorder = loop.diagram.GetSubsystemByName(CAMERA_RECORDER)
+    return recorder.frames(recorder.GetMyContextFromRoot(root_context))
+
+
+def demonstration_loop(scenario, seed: int, *, record_camera: bool = False):
     """The closed loop of the task's scripted demonstrator (what an episode records)."""
     source = get_task(scenario.task).demonstrator_source(scenario, seed)
-    return build_loop(scenario, seed=seed, add_commander=velocity_commander(source))
+    add = velocity_commander(source)
+    return build_loop(scenario, seed=seed, add_commander=with_camera_recorder(add) if record_camera else add)
 
 
-def run_episode(task: str, seed: int, distribution: str = "in", scenario_file=None) -> dict:
-    """One demonstration; returns its frames, scenario YAML and figures."""
+def run_episode(task: str, seed: int, distribution: str = "in", scenario_file=None, *,
+                record_camera: bool = False, duration: float | None = None) -> dict:
+    """One demonstration; returns its frames, scenario YAML and figures (and with
+    `record_camera`, "camera": the head camera's (times, images)). `duration` caps the
+    episode below the scenario's simulation_duration (its scenario YAML records the cap)."""
     scenario = load_scenario(task=task, filename=scenario_file)
     scenario.random_seed = seed
     scenario.distribution = distribution
-    loop = demonstration_loop(scenario, seed)
+    if duration is not None:
+        scenario.simulation_duration = min(scenario.simulation_duration, float(duration))
+    loop = demonstration_loop(scenario, seed, record_camera=record_camera)
     simulator = Simulator(loop.diagram)
     root = simulator.get_mutable_context()
     stop_when_done(simulator, loop)
@@ -70,7 +117,10 @@ def run_episode(task: str, seed: int, distribution: str = "in", scenario_file=No
     frames = loop.recorder.frames(root)
     figures = {"fell": metrics.fell_recorded(frames), "sim_s": float(root.get_time()), "wall_s": wall}
     figures.update(get_task(task).outcome(frames))
-    return {"frames": frames, "scenario_yaml": yaml_dump_typed(scenario), "seed": seed, "figures": figures}
+    episode = {"frames": frames, "scenario_yaml": yaml_dump_typed(scenario), "seed": seed, "figures": figures}
+    if record_camera:
+        episode["camera"] = camera_frames(loop, root)
+    return episode
 
 
 def stop_when_done(simulator, loop) -> None:
@@ -84,8 +134,9 @@ def stop_when_done(simulator, loop) -> None:
                           if done.Eval(context)[0] > 0.5 else EventStatus.DidNothing())
 
 
-def _worker(args):
-    return run_episode(*args)
+def _worker(job):
+    args, options = job     # options only when asked for, so `run_episode(task, seed)` stays the plain call
+    return run_episode(*args, **options)
 
 
 def _extra_features(frames: dict, tag_list) -> dict:
@@ -94,9 +145,10 @@ def _extra_features(frames: dict, tag_list) -> dict:
             for name, a in frames.items() if name not in policy and name != "timestamp"}
 
 
-def _recorded_seeds(out: str, task: str, tags) -> list[int]:
+def _recorded_seeds(out: str, task: str, tags, videos=None) -> list[int]:
     """Seeds of the episodes `out` holds, in order; fails before simulating anything when
-    `out` holds another task's dataset, damaged metadata or other files."""
+    `out` holds another task's dataset, one with other videos (`videos`: the expected video
+    features, None: not checked), damaged metadata or other files."""
     from policies.dataset import INFO_PATH, DatasetReader, is_empty_dataset_dir
 
     if os.path.isfile(os.path.join(out, INFO_PATH)):
@@ -105,6 +157,12 @@ def _recorded_seeds(out: str, task: str, tags) -> list[int]:
             raise UserError(f"--out {out!r} holds a dataset of task {ds.task_name!r} with tags "
                             f"{ds.tag_ids}: expected task {task!r} with tags {list(tags)} "
                             "(nothing was written)")
+        if videos is not None and sorted(ds.video_keys) != sorted(videos):
+            flag = "with --record-camera" if ds.video_keys else "without --record-camera"
+            raise UserError(f"--out {out!r} holds a dataset with video features "
+                            f"{ds.video_keys or 'none'}, this collect records "
+                            f"{list(videos) or 'none'}: append to it {flag}, or choose another "
+                            "--out (nothing was written)")
         return [int(ds.episode_meta(i)["seed"]) for i in range(ds.num_episodes)]
     if not is_empty_dataset_dir(out):
         raise UserError(f"--out {out!r} is a non-empty directory without a dataset: expected a new "
@@ -112,28 +170,51 @@ def _recorded_seeds(out: str, task: str, tags) -> list[int]:
     return []
 
 
-def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int = 1) -> dict:
-    """Record the episodes of `--seed seed` that the dataset `out` lacks; returns figures of
-    the episodes recorded now and the dataset's episode count."""
-    from policies.dataset import DatasetWriter
-
-    scenario = load_scenario(task=task)
-    spec = get_task(task)
-    spec.require_demonstrator()
+def _check_arguments(*, episodes: int, workers: int, seed: int, duration, record_camera: bool) -> None:
     if episodes < 1:
         raise UserError(f"--episodes must be ≥ 1, got {episodes}")
     if workers < 1:
         raise UserError(f"--workers must be ≥ 1, got {workers}")
     if not 0 <= seed < 2**32:
         raise UserError(f"--seed: expected a seed in 0..{2**32 - 1}, got {seed}")
+    if duration is not None and not (np.isfinite(duration) and duration > 0):
+        raise UserError(f"--duration: expected a finite number of seconds > 0, got {duration}")
+    if record_camera:
+        from policies.dataset.video import require_av
+
+        require_av("--record-camera")
+
+
+def _camera_videos(scenario, record_camera: bool) -> dict:
+    """The dataset's video features: the head camera's (height, width) with --record-camera."""
+    if not record_camera:
+        return {}
+    config = head_camera_config(scenario)
+    return {CAMERA_VIDEO: (config.height, config.width)}
+
+
+def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int = 1,
+            record_camera: bool = False, duration: float | None = None) -> dict:
+    """Record the episodes of `--seed seed` that the dataset `out` lacks; returns figures of
+    the episodes recorded now and the dataset's episode count. `record_camera` adds the head
+    camera's video; `duration` caps each episode's simulated seconds (quick looks, tests)."""
+    from policies.dataset import DatasetWriter
+
+    scenario = load_scenario(task=task)
+    spec = get_task(task)
+    spec.require_demonstrator()
+    _check_arguments(episodes=episodes, workers=workers, seed=seed, duration=duration,
+                     record_camera=record_camera)
     check_output_dir(out, "--out")
     tags = tag_ids(scenario)
-    recorded = _recorded_seeds(out, task, tags)
+    videos = _camera_videos(scenario, record_camera)
+    recorded = _recorded_seeds(out, task, tags, videos)
     todo = missing_episodes(seed, episodes, recorded)
     if len(todo) < episodes:
         log.info("%s already holds %d of the %d episodes of --seed %d; recording the other %d",
                  out, episodes - len(todo), episodes, seed, len(todo))
-    jobs = [(task, episode_seed(seed, e)) for e in todo]
+    options = {k: v for k, v in (("record_camera", record_camera), ("duration", duration)) if v}
+    jobs = [((task, episode_seed(seed, e)), options) for e in todo]
     writer = None
     results = []
     wall0 = time.perf_counter()
@@ -144,10 +225,10 @@ def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int =
         it = pool.imap(_worker, jobs) if pool else map(_worker, jobs)
         for ep in it:
             if writer is None:  # the schema is known once the first episode has run
-                writer = DatasetWriter(out, task_name=task, tag_ids=tags,
+                writer = DatasetWriter(out, task_name=task, tag_ids=tags, videos=videos,
                                        extra_features=_extra_features(ep["frames"], tags))
-            index = writer.add_episode(ep["frames"], scenario_yaml=ep["scenario_yaml"],
-                                       seed=ep["seed"])
+            index = writer.add_episode(ep["frames"], scenario_yaml=ep["scenario_yaml"], seed=ep["seed"],
+                                       videos={CAMERA_VIDEO: ep["camera"]} if videos else None)
             results.append(ep["figures"] | {"sim_s": len(ep["frames"]["timestamp"]) * 0.01})
             log.info("dataset episode %d (seed %d): %s", index, ep["seed"],
                      ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"

@@ -21,6 +21,7 @@ Exported ports:
 """
 from __future__ import annotations
 
+import copy
 import logging
 
 import numpy as np
@@ -69,6 +70,7 @@ def ApplySceneDirectives(scenario: Scenario, plant: MultibodyPlant, parser: Pars
         if d.add_weld is not None:
             child_model = d.add_weld.child.split("::")[0]
             if child_model in draws:
+                d = copy.deepcopy(d)  # the scenario's own directive stays undrawn (replay redraws it)
                 X = d.add_weld.X_PC.GetDeterministicValue()
                 d.add_weld.X_PC = Transform(apply_planar_offset(X, draws[child_model]))
                 welded.add(child_model)

@@ -12,6 +12,7 @@ from common.errors import UserError
 from common.io import read_json_object, read_parquet
 from policies.dataset.metadata import STATS_PATH, read_episodes_table, read_info
 from policies.dataset.stats import aggregate_stats, per_episode_stats
+from policies.dataset.video import lerobot_stats
 
 
 def _column_to_numpy(col: pa.ChunkedArray | pa.Array, shape: Sequence[int]) -> np.ndarray:
@@ -30,7 +31,9 @@ class DatasetReader:
     ds = DatasetReader(root); ds.num_episodes, ds.num_frames, ds.tag_ids, ds.task_name,
     ds.fps, ds.features, ds.stats (of the committed frames), ds.info;
     ds.episode(i) → {column: np.ndarray (T, ...)} (one-number features as (T,));
-    ds.episode_meta(i) → {length, scenario_yaml, seed, …}.
+    ds.episode_meta(i) → {length, scenario_yaml, seed, …};
+    ds.video_keys (the video features, e.g. `observation.images.head`), ds.video_file(i, key)
+    → the episode's mp4 (decoding is LeRobot's or policies/dataset/video.decode's job).
 
     Not LeRobot's `LeRobotDataset`, whose items are frames: this class has no len() or
     item access, so that neither count can be taken for the other.
@@ -59,13 +62,27 @@ class DatasetReader:
                                  for st in self.stats.values()):
             # a crash between the stats.json and info.json renames: the committed rows decide
             per_ep = per_episode_stats(committed)
-            self.stats = aggregate_stats(per_ep) if per_ep and per_ep[0] else self.stats
+            if per_ep and per_ep[0]:
+                self.stats = lerobot_stats(aggregate_stats(per_ep), self.features)
 
     task_name = property(lambda self: self.info["task_name"])
     tag_ids = property(lambda self: [int(t) for t in self.info["tag_ids"]])
     fps = property(lambda self: int(self.info["fps"]))
     num_episodes = property(lambda self: len(self._episodes))
     num_frames = property(lambda self: sum(e["length"] for e in self._episodes))
+    video_keys = property(lambda self: [n for n, ft in self.features.items()
+                                        if ft.get("dtype") == "video"])
+
+    def video_file(self, i: int, key: str) -> Path:
+        """The mp4 of episode i's video feature `key` (its frames from the episode's
+        videos/<key>/from_timestamp on, one per dataset frame)."""
+        if key not in self.video_keys:
+            raise UserError(f"'{key}' is not a video feature of dataset '{self.root}' (its video "
+                            f"features: {self.video_keys or 'none'})")
+        meta = self.episode_meta(i)
+        return self.root / self.info["video_path"].format(
+            video_key=key, chunk_index=meta[f"videos/{key}/chunk_index"],
+            file_index=meta[f"videos/{key}/file_index"])
 
     def episode_meta(self, i: int) -> dict:
         if not 0 <= i < self.num_episodes:
@@ -75,10 +92,15 @@ class DatasetReader:
 
     def episode(self, i: int, *, columns: Sequence[str] | None = None) -> dict[str, np.ndarray]:
         meta = self.episode_meta(i)
-        names = list(self.features) if columns is None else list(columns)
+        videos = self.video_keys
+        names = [c for c in self.features if c not in videos] if columns is None else list(columns)
         unknown = [c for c in names if c not in self.features]
         if unknown:
             raise UserError(f"column(s) {unknown} not in dataset '{self.root}'")
+        if set(names) & set(videos):
+            raise UserError(f"column(s) {sorted(set(names) & set(videos))} of dataset "
+                            f"'{self.root}' are videos, not data columns: read them from "
+                            "video_file(i, key)")
         path = self.root / self.info["data_path"].format(
             chunk_index=meta["data/chunk_index"], file_index=meta["data/file_index"])
         table = read_parquet(path, "dataset file", columns=sorted(set(names) | {"episode_index"}))

@@ -11,6 +11,10 @@ renamed just before info.json, is derived: the pooled per-episode stats of those
 order of two renames keeps two files consistent at every crash point, so stats.json carries
 its frame count, and a reader that finds a count other than info.json's (a crash between the
 two renames) recomputes the stats from the committed rows; the next append rewrites it.
+
+A video feature's mp4 (policies/dataset/video.py) is encoded to a temporary name and renamed
+right after the episode's data file, before any metadata names it: an interrupted append
+leaves at most an orphan mp4 that no committed episode references, overwritten by the next.
 """
 from __future__ import annotations
 
@@ -33,6 +37,7 @@ from policies.dataset.metadata import (CHUNKS_SIZE, CODEBASE_VERSION, DATA_PATH,
                                        is_empty_dataset_dir, policy_features, read_episodes_table,
                                        read_info)
 from policies.dataset.stats import aggregate_stats, episode_stats, per_episode_stats
+from policies.dataset import video
 
 # the caller leaves them out)
 _COMPUTED = set(INDEX_COLUMNS)
@@ -103,11 +108,14 @@ class DatasetWriter:
     1-D shape and dtype float32 (default), float64, int64, int32 or bool; the policy ignores
     them. Opening an existing dataset checks it has the same task, tags, effectors, schema
     and features, and raises UserError otherwise, before anything is written.
+
+    `videos` maps a video feature's name to its image size (height, width): RGB images,
+    stored as mp4 (policies/dataset/video.py), given to add_episode with their times.
     """
 
     def __init__(self, root: str | os.PathLike, *, task_name: str, tag_ids: Sequence[int],
                  extra_features: Mapping[str, tuple] | None = None, fps: int = features.FPS,
-                 robot_type: str = ROBOT_TYPE):
+                 robot_type: str = ROBOT_TYPE, videos: Mapping[str, tuple] | None = None):
         self.root = Path(root)
         if not task_name or not isinstance(task_name, str):
             raise UserError(f"task_name {task_name!r}: expected a non-empty string")
@@ -118,6 +126,9 @@ class DatasetWriter:
         self.features = policy_features(tag_ids)
         for name, spec in (extra_features or {}).items():
             self.features[name] = self._extra_feature(name, spec)
+        for name, size in (videos or {}).items():
+            self.features[name] = self._video_feature(name, size)
+        self.video_keys = [n for n, ft in self.features.items() if ft["dtype"] == "video"]
         self.info = self._new_info(robot_type)
         if self.root.exists() and not self.root.is_dir():
             raise UserError(f"dataset directory '{self.root}' is an existing file: expected a "
@@ -148,13 +159,24 @@ class DatasetWriter:
             raise UserError(f"extra feature '{name}': {len(names)} names for shape {shape}")
         return feature_spec(dtype, shape, list(names) if names is not None else None)
 
+    def _video_feature(self, name: str, size) -> dict:
+        if name in self.features:
+            raise UserError(f"video feature '{name}': the name is already a feature")
+        if "/" in name:
+            raise UserError(f"video feature '{name}': names must not contain '/' (LeRobot)")
+        if len(tuple(size)) != 2 or not all(int(s) >= 1 for s in size):
+            raise UserError(f"video feature '{name}': size {size}, expected (height, width)")
+        h, w = (int(s) for s in size)
+        return video.video_feature(h, w, video.stream_info(h, w, self.fps))
+
     def _new_info(self, robot_type: str) -> dict:
         return {
             "codebase_version": CODEBASE_VERSION, "robot_type": robot_type,
             "total_episodes": 0, "total_frames": 0, "total_tasks": 1,
             "chunks_size": CHUNKS_SIZE, "data_files_size_in_mb": 100,
             "video_files_size_in_mb": 500, "fps": self.fps, "splits": {},
-            "data_path": DATA_PATH, "video_path": None, "features": self.features,
+            "data_path": DATA_PATH, "video_path": video.VIDEO_PATH if self.video_keys else None,
+            "features": self.features,
             "task_name": self.task_name, "tag_ids": self.tag_ids,
             "effectors": list(features.EFFECTORS),
             "contact_effectors": list(features.CONTACT_EFFECTORS),
@@ -162,6 +184,11 @@ class DatasetWriter:
         }
 
     def _check_same_schema(self, old: dict) -> None:
+        old_videos = sorted(n for n, ft in old["features"].items() if ft.get("dtype") == "video")
+        if old_videos != sorted(self.video_keys):
+            raise UserError(f"dataset '{self.root}' has video features {old_videos}, this recording "
+                            f"{sorted(self.video_keys)}: a dataset holds episodes with the same "
+                            "videos or none; nothing was written")
         diffs = []
         for key in ("task_name", "tag_ids", "effectors", "schema_version", "fps"):
             if old.get(key) != self.info[key]:
@@ -183,11 +210,12 @@ class DatasetWriter:
         if missing:
             raise UserError(f"episode lacks column(s) {missing}: every policy signal is "
                             "required")
-        allowed = set(self.features) - _COMPUTED
+        allowed = set(self.features) - _COMPUTED - set(self.video_keys)
         unknown = sorted(set(frames) - allowed)
         if unknown:
             raise UserError(f"episode has undeclared column(s) {unknown}: declare them in "
-                            "extra_features (index columns are written by the writer)")
+                            "extra_features (index columns are written by the writer; videos "
+                            "go in add_episode's `videos`)")
         lengths = {name: np.shape(v)[0] if np.ndim(v) else None for name, v in frames.items()}
         if None in lengths.values() or len(set(lengths.values())) != 1:
             raise UserError(f"episode columns of different lengths {lengths}: expected (T, ...)"
@@ -235,18 +263,37 @@ class DatasetWriter:
         return cols
 
     # -- writing ----------------------------------------------------------------------
+    def _videos(self, videos, timestamps: np.ndarray) -> dict:
+        """Validate the episode's videos: {key: (images, image of each frame, stats)}."""
+        videos = dict(videos or {})
+        if sorted(videos) != sorted(self.video_keys):
+            raise UserError(f"episode videos {sorted(videos)}: expected the declared video "
+                            f"features {sorted(self.video_keys)}")
+        out = {}
+        for key, (times, images) in videos.items():
+            if len(times) != len(images):
+                raise UserError(f"video '{key}': {len(times)} times for {len(images)} images")
+            video.check_images(images, self.features[key]["shape"], key=key)
+            idx = video.hold_indices(times, timestamps, key=key)
+            out[key] = (images, idx, video.image_stats(images, idx))
+        return out
+
     def add_episode(self, frames: Mapping[str, np.ndarray], *, scenario_yaml: str,
-                    seed: int) -> int:
+                    seed: int, videos: Mapping[str, tuple] | None = None) -> int:
         """Validate and append one episode; returns its episode_index.
 
         frames: column name → (T, ...) array for every policy signal (poses (T, 7), one-
         number signals (T,) or (T, 1)) and any declared extra feature; `timestamp` is
         optional (default frame_index / fps), `observation.state` and `action` are computed.
+        videos: for each declared video feature, (times (N,), N RGB uint8 images (h, w, 3)):
+        the camera's images and when each was taken; frame i shows the latest image at its
+        timestamp (policies/dataset/video.py).
         """
         if not isinstance(scenario_yaml, str):
             raise UserError("scenario_yaml: expected the scenario as a YAML string")
         cols = self._columns(frames)
         T = len(cols["timestamp"])
+        prepared = self._videos(videos, cols["timestamp"])
         with _locked(self.root):
             # info.json is written last, so its counts are the committed episodes; rows or
             # files beyond them are leftovers of a crash and get overwritten.
@@ -273,10 +320,17 @@ class DatasetWriter:
                    "dataset_from_index": start, "dataset_to_index": start + T,
                    "meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0,
                    "scenario_yaml": scenario_yaml, "seed": int(seed)}
+            for key, (images, idx, stats) in prepared.items():   # before any metadata names it
+                video.encode(self.root / video.VIDEO_PATH.format(
+                    video_key=key, chunk_index=chunk, file_index=file), images, idx, self.fps)
+                row |= {f"videos/{key}/chunk_index": chunk, f"videos/{key}/file_index": file,
+                        f"videos/{key}/from_timestamp": 0.0,
+                        f"videos/{key}/to_timestamp": T / self.fps}
+                ep_stats[key] = stats
             for name, st in ep_stats.items():
                 for k, v in st.items():
                     row[f"stats/{name}/{k}"] = v
-            new = pa.Table.from_pylist([row], schema=self._episodes_schema(ep_stats))
+            new = pa.Table.from_pylist([row], schema=self._episodes_schema(ep_stats, self.video_keys))
             table = new if episodes is None else pa.concat_tables(
                 [episodes.select(new.schema.names).cast(new.schema), new])
             write_parquet(self.root / EPISODES_PATH.format(chunk_index=0, file_index=0), table)
@@ -286,13 +340,16 @@ class DatasetWriter:
                         splits={"train": f"0:{ep + 1}"})
             # stats.json runs one episode ahead until info.json is renamed: readers check
             # its count (see the module docstring)
-            write_json(self.root / STATS_PATH, aggregate_stats(per_episode_stats(table)))
+            write_json(self.root / STATS_PATH, video.lerobot_stats(
+                aggregate_stats(per_episode_stats(table)), self.features))
             write_json(self.root / INFO_PATH, info)   # last: the episode now counts
         return ep
 
     def _data_table(self, cols: Mapping[str, np.ndarray]) -> pa.Table:
         arrays, fields = [], []
         for name, ft in self.features.items():
+            if ft["dtype"] == "video":      # in videos/, not in the data files
+                continue
             a = cols[name]
             typ = DTYPES[ft["dtype"]]
             if ft["shape"] == [1]:
@@ -305,13 +362,18 @@ class DatasetWriter:
         return pa.Table.from_arrays(arrays, schema=pa.schema(fields))
 
     @staticmethod
-    def _episodes_schema(ep_stats) -> pa.Schema:
+    def _episodes_schema(ep_stats, video_keys=()) -> pa.Schema:
         fields = [("episode_index", pa.int64()), ("tasks", pa.list_(pa.string())),
                   ("length", pa.int64()), ("data/chunk_index", pa.int64()),
                   ("data/file_index", pa.int64()), ("dataset_from_index", pa.int64()),
                   ("dataset_to_index", pa.int64()), ("meta/episodes/chunk_index", pa.int64()),
                   ("meta/episodes/file_index", pa.int64()), ("scenario_yaml", pa.string()),
                   ("seed", pa.int64())]
+        for key in video_keys:
+            fields += [(f"videos/{key}/chunk_index", pa.int64()),
+                       (f"videos/{key}/file_index", pa.int64()),
+                       (f"videos/{key}/from_timestamp", pa.float64()),
+                       (f"videos/{key}/to_timestamp", pa.float64())]
         for name, st in ep_stats.items():
             for k in st:
                 fields.append((f"stats/{name}/{k}",

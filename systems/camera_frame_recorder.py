@@ -1,0 +1,72 @@
+"""The head camera's full colour frames at the camera's rate, for the dataset's video feature.
+
+The station's camera (systems/roi_rgbd_camera.py) renders only the box the tag detector
+reads, so a recording of its output would hold mostly black pixels. This recorder renders the
+whole colour frame itself from the same mounting and intrinsics, on its own periodic tick at
+the camera's rate, and keeps every frame with its time. It exists only when a recording asks
+for the video (`run.py collect --record-camera`): without it nothing renders more.
+
+The frames live in the Context (abstract state), like everything a system carries between
+ticks. Drake copies abstract state on every update; a `FrameLog` copies only its list of
+references, since a recorded frame is read-only and never changes (docs/architecture.md
+§Conventions: state in the Context).
+
+  input  query_object   SceneGraph's QueryObject
+  (no output: `frames(context)` returns the recorded times and images)
+"""
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue, Value
+from pydrake.geometry import ColorRenderCamera, FrameId, QueryObject
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import LeafSystem
+
+from common import timing
+
+
+class FrameLog:
+    """Recorded (time, image) pairs; the images are read-only, so copies share them."""
+
+    def __init__(self, times=(), images=()):
+        self.times, self.images = list(times), list(images)
+
+    def __deepcopy__(self, memo):
+        return FrameLog(self.times, self.images)
+
+
+class CameraFrameRecorder(LeafSystem):
+    """Renders the full colour frame of `color_camera` (mounted at X_PB on the SceneGraph
+    frame `parent_frame`) every `period` s from t = 0 and records it as RGB uint8 (h, w, 3)."""
+
+    def __init__(self, parent_frame: FrameId, X_PB: RigidTransform, color_camera: ColorRenderCamera,
+                 *, period: float):
+        super().__init__()
+        if not period > 0:
+            raise ValueError(f"CameraFrameRecorder: period must be > 0, got {period}")
+        self._parent, self._X_PB = parent_frame, X_PB
+        self._camera = ColorRenderCamera(color_camera.core(), False)  # never shown in a window
+        self._query = self.DeclareAbstractInputPort("query_object", Value(QueryObject()))
+        self._log = self.DeclareAbstractState(AbstractValue.Make(FrameLog()))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._record)
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        """(height, width) of the recorded images."""
+        info = self._camera.core().intrinsics()
+        return info.height(), info.width()
+
+    def _record(self, context, state):
+        with timing.timed("camera_recording"):
+            image = self._query.Eval(context).RenderColorImage(self._camera, self._parent, self._X_PB)
+            rgb = np.array(image.data[:, :, :3])
+        rgb.flags.writeable = False
+        old = context.get_abstract_state(self._log).get_value()
+        state.get_mutable_abstract_state(self._log).set_value(
+            FrameLog(old.times + [context.get_time()], old.images + [rgb]))
+
+    def frames(self, context) -> tuple[np.ndarray, list]:
+        """(times (N,), N read-only RGB uint8 images (h, w, 3)) recorded in `context`; a
+        list, not one array, so that a long episode's frames are not copied once more."""
+        log = context.get_abstract_state(self._log).get_value()
+        return np.asarray(log.times, float), list(log.images)
