@@ -140,7 +140,7 @@ def _cmd_eval(a):
 
     return evaluate(task=a.task, policy=a.policy, sampler=a.sampler, trials=a.trials,
                     distribution=a.distribution, seed_base=a.seed_base, workers=a.workers,
-                    ray=a.ray, out=a.out, max_duration=a.duration, tau_min=a.tau_min)
+                    ray=a.ray, out=a.out, max_duration=a.duration, tau_min=a.tau_min, mode=a.mode)
 
 
 def _cmd_experiment(a):
@@ -303,6 +303,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--sampler", type=_sampler, default=None,
                    help="flow:N, ddpm:N, ddim:N or supervised (default: the method's)")
     e.add_argument("--trials", type=_positive_int, required=True)
+    e.add_argument("--mode", default="auto", choices=("auto", "shared"),
+                   help="auto: the policy alone; shared: the task's scripted demonstrator drives "
+                        "the left hand, the policy the rest (docs/evaluation.md)")
     e.add_argument("--distribution", default="in", choices=("in", "out"))
     e.add_argument("--seed-base", type=_seed, default=0,
                    help="trial k uses seed SEED_BASE + k (its scene and the policy's noise)")

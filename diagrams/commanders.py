@@ -87,9 +87,11 @@ def policy_commander(policy, *, hysteresis: S.ContactHysteresis | None = None, r
 
 
 def shared_commander(policy, make_source, *, operator_effectors=("left_hand",),
-                     hysteresis: S.ContactHysteresis | None = None, realtime: bool = False):
+                     hysteresis: S.ContactHysteresis | None = None, realtime: bool = False,
+                     latency: float | None = None):
     def add(builder, parts: LoopParts) -> Commands:
-        runner, stitcher, record = _add_policy(builder, parts, policy, hysteresis=hysteresis, realtime=realtime)
+        runner, stitcher, record = _add_policy(builder, parts, policy, hysteresis=hysteresis, realtime=realtime,
+                                               latency=latency)
         source, integ, rec2 = _add_velocity_source(builder, parts, make_source)
         mixer = builder.AddNamedSystem("shared_autonomy_mixer", SharedAutonomyMixer(operator_effectors=operator_effectors))
         for hand in HAND_EFFECTORS:
@@ -105,3 +107,20 @@ def shared_commander(policy, make_source, *, operator_effectors=("left_hand",),
                         systems={"policy": runner, "stitcher": stitcher, "source": source,
                                  "integrator": integ, "mixer": mixer})
     return add
+
+
+def scripted_operator(task, scenario, seed: int):
+    """The operator of shared autonomy without a person (`run.py eval --mode shared`): the
+    task's scripted demonstrator (diagrams/tasks/), as a `make_source` for shared_commander.
+
+    It runs its whole plan on its own command integrator, so its plan advances as in a
+    demonstration, and the mixer takes only the operator's effectors from it (the left hand,
+    paper §III-A); the policy decides the rest (docs/evaluation.md §Shared autonomy)."""
+    if task.demonstrator is None:
+        from common.errors import UserError
+        from diagrams.tasks import get_task, task_names
+
+        names = ", ".join(n for n in task_names() if get_task(n).demonstrator is not None)
+        raise UserError(f"--mode shared --task {task.name}: the scripted operator is the task's "
+                        f"demonstrator, and {task.name} has none; the tasks with one are {names}")
+    return task.demonstrator_source(scenario, seed)

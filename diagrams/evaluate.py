@@ -6,6 +6,10 @@ when the task's rule says its outcome is decided (diagrams/tasks/), else at the 
 horizon. Trials run in local worker processes, or as Ray tasks on a running cluster; the
 parent alone appends each finished trial to `trials.jsonl`, so a rerun on the same directory
 skips the trials already recorded (common/trials.py, docs/evaluation.md).
+
+`--mode shared` runs shared autonomy without a person: the task's scripted demonstrator is the
+operator and drives the left hand, the policy the rest (diagrams/commanders.scripted_operator,
+docs/evaluation.md §Shared autonomy).
 """
 from __future__ import annotations
 
@@ -36,6 +40,7 @@ CHECK_PERIOD = 0.5  # s of simulated time between two looks at the trial-end rul
 # is recorded apart, as inference_ms); the paper's CPU timings are 3-178 ms.
 TRIAL_LATENCY = 0.05
 EVAL_FILE = "eval.json"  # what the directory's trials are trials of
+MODES = ("auto", "shared")  # the policy alone, or with the scripted operator's left hand
 
 _POLICIES: dict = {}  # per process: a loaded policy per (checkpoint, sampler)
 
@@ -64,10 +69,20 @@ def run_trial(*, task: str, policy: str, sampler: str | None, distribution: str,
                 "error": f"{type(e).__name__}: {e}", "wall_s": round(time.perf_counter() - wall0, 2)}
 
 
+def trial_commander(spec, scenario, seed: int, pol, *, mode: str, hysteresis):
+    """The commander of a trial: the policy alone (auto), or the policy and the task's
+    scripted operator on the left hand (shared)."""
+    from diagrams.commanders import policy_commander, scripted_operator, shared_commander
+
+    if mode == "shared":
+        return shared_commander(pol, scripted_operator(spec, scenario, seed), hysteresis=hysteresis,
+                                latency=TRIAL_LATENCY)
+    return policy_commander(pol, hysteresis=hysteresis, latency=TRIAL_LATENCY)
+
+
 def _run_trial(*, task, policy, sampler, distribution, seed, mode, max_duration, tau_min) -> dict:
     from pydrake.systems.analysis import Simulator
 
-    from diagrams.commanders import policy_commander
     from diagrams.loop_builder import build_loop
     from diagrams.scenario import load_scenario
 
@@ -78,8 +93,8 @@ def _run_trial(*, task, policy, sampler, distribution, seed, mode, max_duration,
     pol = _policy(policy, sampler)
     pol.reseed(seed)
     hysteresis = None if tau_min is None else ContactHysteresis(tau_min=tau_min)
-    loop = build_loop(scenario, seed=seed, add_commander=policy_commander(
-        pol, hysteresis=hysteresis, latency=TRIAL_LATENCY))
+    loop = build_loop(scenario, seed=seed, add_commander=trial_commander(
+        spec, scenario, seed, pol, mode=mode, hysteresis=hysteresis))
     simulator = Simulator(loop.diagram)
     simulator.Initialize()
     root = simulator.get_context()
@@ -95,7 +110,7 @@ def _run_trial(*, task, policy, sampler, distribution, seed, mode, max_duration,
             break
     runner = loop.commands.systems["policy"]
     ms = runner.inference_ms(runner.GetMyContextFromRoot(root))
-    record = {"seed": seed, "task": task, "error": None, "ended_by": ended_by,
+    record = {"seed": seed, "task": task, "mode": mode, "error": None, "ended_by": ended_by,
               "fell": metrics.fell_recorded(frames),
               "sim_time_s": round(float(root.get_time()), 3),
               "inferences": len(ms),
@@ -171,14 +186,18 @@ def evaluate(*, task: str, policy: str, sampler: str | None = None, trials: int,
     writes `summary.json` and the plot; returns the summary. `max_duration` caps each trial
     (simulated s) below the task's horizon, for quick looks; it is part of what `out` records."""
     spec = get_task(task)
-    if mode != "auto":
-        raise UserError(f"mode {mode!r}: eval runs the autonomous mode ('auto') only for now")
+    if mode not in MODES:
+        raise UserError(f"--mode {mode!r}: expected one of {', '.join(MODES)}")
+    if mode == "shared" and spec.demonstrator is None:   # refused before anything runs
+        from diagrams.commanders import scripted_operator
+
+        scripted_operator(spec, None, 0)   # raises: the operator is the task's demonstrator
     if trials < 1:
         raise UserError(f"--trials must be ≥ 1, got {trials}")
     if workers < 1:
         raise UserError(f"--workers must be ≥ 1, got {workers}")
     if out is None:
-        out = default_out(task, policy, sampler, distribution, seed_base)
+        out = default_out(task, policy, sampler, distribution, seed_base, mode)
     check_output_dir(out, "--out")
     out_dir = Path(out)
     _check_meta(out_dir, _eval_meta(task, policy, sampler, distribution, mode) | {"max_duration": max_duration, "tau_min": tau_min})
@@ -213,12 +232,14 @@ def evaluate(*, task: str, policy: str, sampler: str | None = None, trials: int,
     return summary
 
 
-def default_out(task: str, policy: str, sampler: str | None, distribution: str, seed_base: int) -> str:
+def default_out(task: str, policy: str, sampler: str | None, distribution: str, seed_base: int,
+                mode: str = "auto") -> str:
     """Where an evaluation's records go without --out: one directory per evaluation, so the
-    same command run again resumes it."""
+    same command run again resumes it (a shared-mode one apart from the autonomous one)."""
     name = os.path.basename(os.path.normpath(policy))
+    suffix = "" if mode == "auto" else f"-{mode}"
     return os.path.join("out", "eval", task, f"{name}-{(sampler or 'default').replace(':', '')}-"
-                                             f"{distribution}-{seed_base}")
+                                             f"{distribution}-{seed_base}{suffix}")
 
 
 def _policy_default_sampler(policy: str) -> str:

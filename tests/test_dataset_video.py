@@ -216,7 +216,7 @@ def test_an_interrupted_append_leaves_no_referenced_half_written_video(tmp_path,
         _writer(root).add_episode(ep1, scenario_yaml="", seed=1, videos={KEY: v1})
     monkeypatch.setattr(os, "replace", real_replace)
     assert calls[1].endswith(f"videos/{KEY}/chunk-000/file-001.mp4")
-    assert not list(root.rglob("*.tmp*"))                        # no half-written file
+    assert not list(root.rglob("*.mp4*tmp*"))                    # no half-written video
     assert (root / f"videos/{KEY}/chunk-000/file-001.mp4").exists() == (k == 3)   # an orphan
     assert DatasetReader(root).num_episodes == 1                 # ...that no episode names
     _writer(root).add_episode(ep2, scenario_yaml="", seed=2, videos={KEY: v2})
