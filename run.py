@@ -261,12 +261,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="dataset directory (appended to)")
     c.add_argument("--seed", type=_seed, default=0)
     c.add_argument("--workers", type=_positive_int, default=1)
-    c.add_argument("--record-camera", action="store_true",
-                   help="also store the head camera's colour frames as the video feature "
-                        "observation.images.head (needs the `video` extra)")
     c.add_argument("--duration", type=_seconds, default=None,
-                   help="cap each episode at this many simulated seconds (default: the "
-                        "scenario's; quick looks and tests)")
+                   help="cap each episode at this many simulated seconds (quick looks, tests)")
+    c.add_argument("--record-camera", action="store_true", help="also store the head camera's "
+                   "colour frames as the video observation.images.head (the `video` extra)")
     c.set_defaults(func=_cmd_collect)
 
     r = sub.add_parser("replay", help="watch a recorded episode again in Meshcat")

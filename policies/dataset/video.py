@@ -9,8 +9,8 @@ time (the image of the largest time ≤ timestamp[i]), held until the next image
 
 Encoding (PyAV, the `video` extra): H.264 (libx264) at constant rate factor 0, which is
 lossless in YUV, with 4:4:4 chroma, so a decoded pixel differs from the rendered one only by
-the RGB ↔ YUV rounding (≤ 2 levels); ffmpeg, torchcodec and PyAV (LeRobot's decoders) read it.
-A keyframe every KEYFRAME_INTERVAL frames bounds what a random access decodes.
+the RGB ↔ YUV rounding (≤ 3 levels of 255); ffmpeg, torchcodec and PyAV (LeRobot's
+decoders) read it (docs/architecture.md §Data). A keyframe every KEYFRAME_INTERVAL frames bounds what a random access decodes.
 """
 from __future__ import annotations
 
