@@ -42,6 +42,7 @@ def dataset(tmp_path_factory):
     return out, json.loads(r.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.slow   # the collected episodes
 def test_info_declares_the_video_feature_in_lerobot_v3_layout(dataset):
     out, figures = dataset
     assert figures["episodes"] == 2
@@ -96,6 +97,7 @@ def _render_full_frames(out, ds, episode, rows):
     return images
 
 
+@pytest.mark.slow   # the collected episodes
 def test_decoding_at_a_frame_timestamp_gives_the_latest_camera_image(dataset):
     out, _ = dataset
     ds = DatasetReader(out)
@@ -116,6 +118,7 @@ def test_decoding_at_a_frame_timestamp_gives_the_latest_camera_image(dataset):
             assert diff.max() <= 3 and diff.mean() < 1.0, (r, diff.max(), diff.mean())
 
 
+@pytest.mark.slow   # the collected episodes
 def test_without_the_flag_the_recorded_data_is_the_same_and_nothing_else_is_written(dataset, tmp_path):
     from diagrams.collect import collect
 
@@ -223,3 +226,49 @@ def test_an_interrupted_append_leaves_no_referenced_half_written_video(tmp_path,
     ds = DatasetReader(root)
     _, frames = video.decode(ds.video_file(1, KEY))
     assert ds.num_episodes == 2 and np.abs(frames[0].astype(int) - v2[1][0].astype(int)).max() <= 3
+
+
+def test_the_recorder_keeps_its_frames_in_the_context():
+    """Two contexts of one diagram (station + camera frame recorder), advanced in turn, each
+    record their own frames: the second one's robot head is turned aside."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from diagrams.collect import CAMERA_RECORDER, AddCameraFrameRecorder
+    from diagrams.loop_builder import holding_command
+    from diagrams.scenario import load_scenario
+    from diagrams.station import MakeStation, station_plant
+
+    scenario = load_scenario(task="reach")
+    builder = DiagramBuilder()
+    station = builder.AddNamedSystem("station", MakeStation(scenario, seed=0))
+    hold = builder.AddSystem(ConstantVectorSource(holding_command(station_plant(station), scenario)))
+    builder.Connect(hold.get_output_port(), station.GetInputPort("robot.joint_position_command"))
+    AddCameraFrameRecorder(builder, station=station, scenario=scenario)
+    diagram = builder.Build()
+    recorder = diagram.GetSubsystemByName(CAMERA_RECORDER)
+    plant = station_plant(station)
+
+    def simulator(turn):
+        context = diagram.CreateDefaultContext()
+        if turn:
+            plant_context = plant.GetMyMutableContextFromRoot(context)
+            q = plant.GetPositions(plant_context)
+            q[0:4] = [np.cos(0.05), 0, 0, np.sin(0.05)]     # the base turned 0.1 rad about z
+            plant.SetPositions(plant_context, q)
+        return Simulator(diagram, context)
+
+    def frames(sim):
+        return recorder.frames(recorder.GetMyContextFromRoot(sim.get_context()))
+
+    alone = simulator(False)
+    alone.AdvanceTo(0.05)
+    first, second = simulator(False), simulator(True)
+    for t in (0.02, 0.05):
+        first.AdvanceTo(t)
+        second.AdvanceTo(t)
+    (t1, im1), (t2, im2), (ta, ima) = frames(first), frames(second), frames(alone)
+    assert np.allclose(t1, [0, 1 / 30]) and np.allclose(t2, t1) and np.allclose(ta, t1)
+    assert all(np.array_equal(a, b) for a, b in zip(im1, ima))          # as if it ran alone
+    assert not np.array_equal(im1[0], im2[0])                           # its own view
