@@ -187,6 +187,7 @@ def test_writer_holds_each_image_until_the_next_and_refuses_mixing(tmp_path):
     (lambda v: {KEY: (v[0], [im[:, :-1] for im in v[1]])}, r"image 0 is uint8 of shape \(24, 31, 3\)"),
     (lambda v: {KEY: (v[0] + 0.05, v[1])}, "expected an image at or before every frame"),
     (lambda v: {KEY: (v[0][::-1], v[1])}, "increasing"),
+    (lambda v: {KEY: v[1]}, r"expected \(times, images\)"),
 ])
 def test_bad_video_input_is_refused_and_nothing_is_written(tmp_path, change, match):
     ep, videos = _episode(np.random.default_rng(1))
@@ -194,6 +195,16 @@ def test_bad_video_input_is_refused_and_nothing_is_written(tmp_path, change, mat
     with pytest.raises(UserError, match=match):
         w.add_episode(ep, scenario_yaml="", seed=0, videos=change(videos))
     assert not (tmp_path / "D").exists() or not list((tmp_path / "D").rglob("*.mp4"))
+
+
+def test_metadata_naming_videos_without_a_video_path_is_refused(tmp_path):
+    ep, videos = _episode(np.random.default_rng(4))
+    _writer(tmp_path / "D").add_episode(ep, scenario_yaml="", seed=0, videos={KEY: videos})
+    info_path = tmp_path / "D/meta/info.json"
+    info = json.loads(info_path.read_text())
+    info_path.write_text(json.dumps(info | {"video_path": None}))
+    with pytest.raises(UserError, match=r"video features \['observation.images.head'\] but 'video_path' is None"):
+        DatasetReader(tmp_path / "D")
 
 
 class Crash(Exception):

@@ -12,6 +12,8 @@ Layout (LeRobot 0.4 opens it; see docs/policies.md):
                                                 stats/<feature>/<mean|std|min|max|count>
     meta/stats.json                             mean/std/min/max/count per numeric feature
     meta/tasks.parquet                          task_index, task (task is the pandas index)
+    videos/<key>/chunk-000/file-000.mp4         a video feature's mp4, one per episode (only
+                                                with `collect --record-camera`; video.py)
 
 Vectors are parquet fixed-size lists (HF `Sequence(length=k)`), one-number features plain
 columns, as LeRobot stores them. Per-frame columns: commands, contact, τ, tag poses, the
@@ -98,6 +100,10 @@ def read_info(root: Path) -> dict:
         if not isinstance(info.get(key), kind) or isinstance(info.get(key), bool):
             raise UserError(f"dataset metadata '{path}': '{key}' is {info.get(key)!r}, expected "
                             f"{_KINDS[kind]}")
+    videos = [n for n, ft in info["features"].items() if isinstance(ft, dict) and ft.get("dtype") == "video"]
+    if videos and not isinstance(info.get("video_path"), str):
+        raise UserError(f"dataset metadata '{path}': video features {videos} but 'video_path' is "
+                        f"{info.get('video_path')!r}, expected a path template string")
     return info
 
 

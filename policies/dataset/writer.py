@@ -166,6 +166,7 @@ class DatasetWriter:
             raise UserError(f"video feature '{name}': names must not contain '/' (LeRobot)")
         if len(tuple(size)) != 2 or not all(int(s) >= 1 for s in size):
             raise UserError(f"video feature '{name}': size {size}, expected (height, width)")
+        video.require_av(f"video feature '{name}'")     # before anything is recorded
         h, w = (int(s) for s in size)
         return video.video_feature(h, w, video.stream_info(h, w, self.fps))
 
@@ -270,7 +271,10 @@ class DatasetWriter:
             raise UserError(f"episode videos {sorted(videos)}: expected the declared video "
                             f"features {sorted(self.video_keys)}")
         out = {}
-        for key, (times, images) in videos.items():
+        for key, pair in videos.items():
+            if not isinstance(pair, (tuple, list)) or len(pair) != 2:
+                raise UserError(f"video '{key}': expected (times, images)")
+            times, images = pair
             if len(times) != len(images):
                 raise UserError(f"video '{key}': {len(times)} times for {len(images)} images")
             video.check_images(images, self.features[key]["shape"], key=key)
