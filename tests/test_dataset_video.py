@@ -188,12 +188,15 @@ def test_writer_holds_each_image_until_the_next_and_refuses_mixing(tmp_path):
     (lambda v: {KEY: (v[0] + 0.05, v[1])}, "expected an image at or before every frame"),
     (lambda v: {KEY: (v[0][::-1], v[1])}, "increasing"),
     (lambda v: {KEY: v[1]}, r"expected \(times, images\)"),
+    ("late", "a dataset with videos needs frame i at i / fps"),
 ])
 def test_bad_video_input_is_refused_and_nothing_is_written(tmp_path, change, match):
     ep, videos = _episode(np.random.default_rng(1))
     w = _writer(tmp_path / "D")
+    if change == "late":    # rows not at frame_index / fps: LeRobot would decode other frames
+        ep["timestamp"] = np.arange(len(ep["right_hand.tau"])) / 100 + 0.01
     with pytest.raises(UserError, match=match):
-        w.add_episode(ep, scenario_yaml="", seed=0, videos=change(videos))
+        w.add_episode(ep, scenario_yaml="", seed=0, videos={KEY: videos} if change == "late" else change(videos))
     assert not (tmp_path / "D").exists() or not list((tmp_path / "D").rglob("*.mp4"))
 
 

@@ -265,11 +265,17 @@ class DatasetWriter:
 
     # -- writing ----------------------------------------------------------------------
     def _videos(self, videos, timestamps: np.ndarray) -> dict:
-        """Validate the episode's videos: {key: (images, image of each frame, stats)}."""
+        """Validate the episode's videos: {key: (images, image of each frame, stats)}.
+        `timestamps`: the frames' times in float64 (the column is float32)."""
         videos = dict(videos or {})
         if sorted(videos) != sorted(self.video_keys):
             raise UserError(f"episode videos {sorted(videos)}: expected the declared video "
                             f"features {sorted(self.video_keys)}")
+        # LeRobot decodes the video frame nearest to a row's timestamp (within 1e-4 s), and
+        # video frame i is at i / fps
+        if videos and np.abs(timestamps - np.arange(len(timestamps)) / self.fps).max() > 1e-4:
+            raise UserError(f"episode timestamps: a dataset with videos needs frame i at i / fps "
+                            f"= i / {self.fps} s (LeRobot finds a video frame by its timestamp)")
         out = {}
         for key, pair in videos.items():
             if not isinstance(pair, (tuple, list)) or len(pair) != 2:
@@ -297,7 +303,8 @@ class DatasetWriter:
             raise UserError("scenario_yaml: expected the scenario as a YAML string")
         cols = self._columns(frames)
         T = len(cols["timestamp"])
-        prepared = self._videos(videos, cols["timestamp"])
+        prepared = self._videos(videos, np.asarray(frames["timestamp"], np.float64)
+                                if "timestamp" in frames else np.arange(T) / self.fps)
         with _locked(self.root):
             # info.json is written last, so its counts are the committed episodes; rows or
             # files beyond them are leftovers of a crash and get overwritten.
