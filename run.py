@@ -140,7 +140,7 @@ def _cmd_eval(a):
 
     return evaluate(task=a.task, policy=a.policy, sampler=a.sampler, trials=a.trials,
                     distribution=a.distribution, seed_base=a.seed_base, workers=a.workers,
-                    ray=a.ray, out=a.out, max_duration=a.duration, tau_min=a.tau_min)
+                    ray=a.ray, out=a.out, max_duration=a.duration, tau_min=a.tau_min, mode=a.mode)
 
 
 def _cmd_experiment(a):
@@ -174,7 +174,8 @@ def _cmd_bench(a):
 def _cmd_collect(a):
     from diagrams.collect import collect
 
-    return collect(task=a.task, episodes=a.episodes, out=a.out, seed=a.seed, workers=a.workers)
+    return collect(task=a.task, episodes=a.episodes, out=a.out, seed=a.seed, workers=a.workers,
+                   record_camera=a.record_camera, duration=a.duration)
 
 
 def _cmd_replay(a):
@@ -269,6 +270,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="dataset directory (appended to)")
     c.add_argument("--seed", type=_seed, default=0)
     c.add_argument("--workers", type=_positive_int, default=1)
+    c.add_argument("--duration", type=_seconds, default=None,
+                   help="cap each episode at this many simulated seconds (quick looks, tests)")
+    c.add_argument("--record-camera", action="store_true", help="also store the head camera's "
+                   "colour frames as the video observation.images.head (the `video` extra)")
     c.set_defaults(func=_cmd_collect)
 
     r = sub.add_parser("replay", help="watch a recorded episode again in Meshcat")
@@ -305,6 +310,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--sampler", type=_sampler, default=None,
                    help="flow:N, ddpm:N, ddim:N or supervised (default: the method's)")
     e.add_argument("--trials", type=_positive_int, required=True)
+    e.add_argument("--mode", default="auto", choices=("auto", "shared"),
+                   help="auto: the policy alone; shared: the task's scripted demonstrator drives "
+                        "the left hand, the policy the rest (docs/evaluation.md)")
     e.add_argument("--distribution", default="in", choices=("in", "out"))
     e.add_argument("--seed-base", type=_seed, default=0,
                    help="trial k uses seed SEED_BASE + k (its scene and the policy's noise)")
