@@ -12,9 +12,17 @@ from tqdm import tqdm
 PROGRESS_STEP = 0.1  # s of simulated time per progress-bar tick
 
 
+# A view from behind the robot's right shoulder, framing the robot and the table or
+# platforms in front of it (Meshcat's default looks at the robot from its side).
+VIEW_CAMERA = (-0.9, -1.9, 1.8)
+VIEW_TARGET = (0.4, -0.1, 0.8)
+
+
 def make_meshcat() -> Meshcat:
     """Drake's Meshcat, bound to localhost only (Drake's default is every interface)."""
-    return Meshcat(MeshcatParams(host="localhost"))
+    meshcat = Meshcat(MeshcatParams(host="localhost"))
+    meshcat.SetCameraPose(camera_in_world=np.array(VIEW_CAMERA), target_in_world=np.array(VIEW_TARGET))
+    return meshcat
 
 
 def save_recording(meshcat: Meshcat, path: str) -> None:

@@ -1,76 +1,130 @@
 #!/usr/bin/env python3
-"""A headless-Chromium screenshot of a live `run.py sim` Meshcat page.
+"""A headless-Chromium screenshot of a live `run.py sim` Meshcat page, taken mid-run.
 
-    python tools/screenshot_meshcat.py --out docs/reach_live.png -- \\
+    python tools/screenshot_meshcat.py --out docs/reach_live.png --at 9 -- \\
         --task reach --mode auto --seed 500 --duration 14
 
-Starts `run.py sim <args>`, reads the Meshcat URL it prints, waits until the run is over
-(or `--after` wall seconds) and lets Debian's Chromium (apt install chromium) render the page, then stops the run.
+Starts `run.py sim <args>`, opens its Meshcat URL in Debian's Chromium (`apt install
+chromium`) through Playwright (`pip install -e .[screenshot]`; Playwright drives the
+system's Chromium, it downloads no browser), follows the run's progress bar, and when the
+run is `--at` simulated seconds in, freezes it (SIGSTOP) and writes the page. Then it ends
+the run.
 
-Measured here (2 slow cores, 2026-12-15): the page of a finished 2 s stand run rendered in
-~9 s with the whole scene. Mid-run, and on the page of a finished 14 s policy run (whose
-recorded animation plays), Chromium's virtual-time budget did not finish within 180 s while
-other jobs kept both cores busy; a plain --timeout caught the page before Talos's meshes had
-arrived. Not yet a dependable shot of a policy run.
+Why Playwright rather than `chromium --screenshot`: Meshcat animates every frame, so
+`--virtual-time-budget` renders hundreds of software-GL frames before it shoots, which on a
+loaded 2-core machine did not finish in minutes; a page opened once and shot when wanted
+costs one frame.
 """
 from __future__ import annotations
 
 import argparse
+import fcntl
 import os
+import pty
 import re
 import shutil
+import signal
+import struct
 import subprocess
 import sys
-import threading
+import termios
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--use-gl=swiftshader", "--enable-unsafe-swiftshader",
-                  "--hide-scrollbars", "--window-size=1280,800", "--virtual-time-budget=8000"]
+sys.path.insert(0, ROOT)
+from diagrams.simulator_tools import PROGRESS_STEP  # noqa: E402  (the progress bar's step)
+CHROMIUM_ARGS = ["--no-sandbox", "--use-gl=swiftshader", "--enable-unsafe-swiftshader",
+                 "--disable-background-networking", "--disable-component-update", "--hide-scrollbars"]
+
+
+class _Run:
+    """`run.py sim` with its stderr on a pseudo-terminal, so that its progress bar (tqdm
+    draws one only on a terminal) tells how far the simulation is."""
+
+    def __init__(self, args):
+        master, slave = pty.openpty()
+        # a new terminal is 0 columns wide, and tqdm draws nothing on it
+        fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 160, 0, 0))
+        self.proc = subprocess.Popen([sys.executable, os.path.join(ROOT, "run.py"), "sim", *args],
+                                     stderr=slave, cwd=ROOT)
+        os.close(slave)
+        self._fd, self._buf = master, ""
+
+    def _read(self) -> bool:
+        """Reads what the run printed; False once it is over."""
+        try:
+            chunk = os.read(self._fd, 4096).decode(errors="replace")
+        except OSError:  # the run closed its terminal
+            return False
+        if not chunk:
+            return False
+        sys.stderr.write(chunk)
+        self._buf = (self._buf + chunk)[-8192:]
+        return True
+
+    def wait_for(self, pattern: str):
+        """The first match of `pattern` in what the run prints, or None if it ends first."""
+        while True:
+            m = re.search(pattern, self._buf)
+            if m:
+                return m
+            if not self._read():
+                return None
+
+    def wait_until(self, sim_s: float) -> bool:
+        """Blocks until the progress bar (0.1 s per step) reaches `sim_s`."""
+        while True:
+            steps = re.findall(r"(\d+)/(\d+) \[", self._buf)
+            if steps and int(steps[-1][0]) * PROGRESS_STEP >= sim_s - 1e-9:
+                return True
+            if not self._read():
+                return False
 
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", required=True, help="PNG to write")
-    p.add_argument("--after", type=float, default=None,
-                   help="wall seconds after the URL appears (default: once the run is over, "
-                        "its page showing the last state)")
+    p.add_argument("--at", type=float, default=8.0, help="simulated seconds into the run (default 8)")
+    p.add_argument("--settle", type=float, default=3.0,
+                   help="wall seconds for the page to draw the last state it was sent (default 3)")
+    p.add_argument("--size", default="1280x800", help="the page's size, WxH")
     p.add_argument("sim_args", nargs=argparse.REMAINDER, help="-- then the arguments of run.py sim")
     a = p.parse_args()
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")
     if chromium is None:
         print("error: no chromium on PATH (apt install chromium)", file=sys.stderr)
         return 2
-    args = [x for x in a.sim_args if x != "--"]
-    sim = subprocess.Popen([sys.executable, os.path.join(ROOT, "run.py"), "sim", *args],
-                           stderr=subprocess.PIPE, text=True, cwd=ROOT)
-    url = None
     try:
-        for line in sim.stderr:
-            sys.stderr.write(line)
-            m = re.search(r"Meshcat: (http://\S+)", line)
-            if m:
-                url = m.group(1)
-                break
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        print("error: Playwright is not installed: pip install -e '.[screenshot]'", file=sys.stderr)
+        return 2
+    width, height = (int(v) for v in a.size.split("x"))
+    run = _Run([x for x in a.sim_args if x != "--"])
+    try:
+        url = run.wait_for(r"Meshcat: (http://\S+)")
         if url is None:
             print("error: the run printed no Meshcat URL", file=sys.stderr)
             return 1
-        if a.after is None:
-            for line in sim.stderr:
-                sys.stderr.write(line)
-                if "the run is over" in line:
-                    break
-        # keep draining the run's stderr so it never blocks on a full pipe
-        threading.Thread(target=lambda: [sys.stderr.write(x) for x in sim.stderr], daemon=True).start()
-        time.sleep(a.after or 1.0)
-        out = os.path.abspath(a.out)
-        subprocess.run([chromium, *CHROMIUM_FLAGS, f"--screenshot={out}", url], check=True,
-                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=180)
-        print(f"wrote {out} from {url}", file=sys.stderr)
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
+            page = browser.new_page(viewport={"width": width, "height": height})
+            page.goto(url.group(1))
+            if not run.wait_until(a.at):
+                print(f"error: the run ended before {a.at} simulated s", file=sys.stderr)
+                return 1
+            # Freeze the run (its Meshcat server too): the page keeps the scene it was sent.
+            run.proc.send_signal(signal.SIGSTOP)
+            time.sleep(a.settle)
+            out = os.path.abspath(a.out)
+            page.screenshot(path=out, timeout=180_000)  # software GL on a loaded machine is slow
+            browser.close()
+        print(f"\nwrote {out} from {url.group(1)} at {a.at} simulated s", file=sys.stderr)
         return 0
     finally:
-        sim.terminate()
-        sim.wait(timeout=30)
+        run.proc.send_signal(signal.SIGCONT)
+        run.proc.terminate()
+        run.proc.wait(timeout=30)
 
 
 if __name__ == "__main__":
