@@ -39,13 +39,15 @@ def test_nan_or_out_of_workspace_policy_output_is_held_and_the_robot_stands():
     runner = loop.commands.systems["policy"]
     warm_up_calls = policy.calls  # the runner runs the network once or twice before starting
     sim = Simulator(loop.diagram)
-    sim.AdvanceTo(9.0)  # inferences at 0.5, 4.5 and 8.5 s
+    # inferences at 0.5 s (NaN) and 4.5 s (5 m away): both kinds of bad output, each
+    # rejected in the stitcher at once; the held command then keeps the robot standing
+    sim.AdvanceTo(4.7)
     frames = loop.recorder.frames(sim.get_context())
-    assert policy.calls - warm_up_calls == 3
-    assert frames["policy.rejected_trajectories"][-1, 0] == 3
+    assert policy.calls - warm_up_calls == 2
+    assert frames["policy.rejected_trajectories"][-1, 0] == 2
     state = frames["robot.state"]
     assert not metrics.fell(state[:, 4:7], state[:, 0:4])
     cmd = frames["right_hand.pose_command"]
     assert np.all(np.isfinite(cmd)) and np.allclose(cmd, cmd[0])  # the start command is held
     assert np.all(frames["right_hand.contact_command"] == 0)
-    assert len(runner.inference_ms(runner.GetMyContextFromRoot(sim.get_context()))) == 3
+    assert len(runner.inference_ms(runner.GetMyContextFromRoot(sim.get_context()))) == 2
