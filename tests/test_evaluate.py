@@ -31,14 +31,21 @@ def tiny_policy(tmp_path_factory, one_thread):
     return str(root / "flow")
 
 
-def test_trials_are_recorded_summarised_and_a_rerun_runs_only_the_missing(tiny_policy, tmp_path):
-    out = tmp_path / "eval"
+@pytest.fixture(scope="module")
+def first_run(tiny_policy, tmp_path_factory):
+    """Trials 7 and 8 of a fresh evaluation: what the rerun test extends and the
+    reproducibility test repeats (one run of the closed loop serves both)."""
+    out = tmp_path_factory.mktemp("eval_first") / "eval"
     s = evaluate(task="reach", policy=tiny_policy, trials=2, seed_base=7, out=str(out), max_duration=1.0)
+    return out, s, TrialLog(out / "trials.jsonl").records()
+
+
+def test_trials_are_recorded_summarised_and_a_rerun_runs_only_the_missing(tiny_policy, first_run):
+    out, s, recs = first_run
     assert s["trials"] == 2 and s["errors"] == 0 and s["sampler"] == "flow:20"
     for key in ("success_rate", "placement_error_cm_median", "placement_error_cm_q1",
                 "placement_error_cm_q3", "inference_ms_median", "wall_s"):
         assert key in s
-    recs = TrialLog(out / "trials.jsonl").records()
     assert [r["seed"] for r in recs] == [7, 8]
     for r in recs:
         assert r["error"] is None and r["sim_time_s"] == pytest.approx(1.0)
@@ -56,12 +63,17 @@ def test_trials_are_recorded_summarised_and_a_rerun_runs_only_the_missing(tiny_p
                  out=str(out), max_duration=1.0)
 
 
-def test_a_trial_is_reproducible_from_its_seed(tiny_policy, tmp_path):
-    a = evaluate(task="reach", policy=tiny_policy, trials=1, seed_base=11, out=str(tmp_path / "a"), max_duration=0.6)
-    b = evaluate(task="reach", policy=tiny_policy, trials=1, seed_base=11, out=str(tmp_path / "b"), max_duration=0.6)
-    ra, rb = (TrialLog(tmp_path / d / "trials.jsonl").records()[0] for d in "ab")
+def test_a_trial_is_reproducible_from_its_seed(tiny_policy, first_run, tmp_path):
+    """Seed 7 run again in another evaluation gives the first run's trial 7 exactly (all but
+    the wall-clock figures)."""
+    _, first, recs = first_run
+    again = evaluate(task="reach", policy=tiny_policy, trials=1, seed_base=7, out=str(tmp_path / "b"), max_duration=1.0)
+    ra, rb = recs[0], TrialLog(tmp_path / "b" / "trials.jsonl").records()[0]
+    assert ra["seed"] == rb["seed"] == 7
     assert ra["placement_error_m"] == rb["placement_error_m"]
-    assert a["placement_error_cm_median"] == b["placement_error_cm_median"]
+    clock = {"wall_s", "inference_ms_median"}
+    assert {k: v for k, v in ra.items() if k not in clock} == {k: v for k, v in rb.items() if k not in clock}
+    assert again["sampler"] == first["sampler"] and again["errors"] == 0
 
 
 def test_the_ray_path_on_a_local_cluster(tiny_policy, tmp_path):
