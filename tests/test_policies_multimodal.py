@@ -4,8 +4,11 @@ Each method is trained through policies.train on a small synthetic bimodal reach
 written by the dataset writer: from one and the same start state, half of the episodes move
 the right hand 0.3 m to +y, the other half 0.3 m to −y. Samples drawn at that start state
 must land in both modes (each ≥ 30 %) and almost never between them (< 5 %); the supervised
-network must land between them. A smaller U-Net than the paper's keeps each training to about a
-minute on the 2-core CPU (same code path: writer, training loop, checkpoint, Policy).
+network must land between them. A smaller U-Net than the paper's, batches of 64 (the cost
+follows the samples seen, and fewer, larger steps learn as well as many small ones) and 100
+samples per sampler keep the module to about a minute of CPU (same code path: writer,
+training loop, checkpoint, Policy). Checked over training seeds 0, 1 and 2: the flow keeps
+≤ 2 % between the modes, DDPM none.
 """
 import time
 import warnings
@@ -22,9 +25,12 @@ EPISODE = {"start_noise": 0.0, "tag_noise": 0.0, "wait_s": 0.6, "move_s": 0.2, "
            "tau0": 5.0}
 MODEL = {"down_dims": (32, 32, 32), "time_embed_dim": 32}
 TRAIN = {"lr": 5e-3, "warmup_steps": 50}
-BATCH = 32                       # 8 episodes × 80 frames: 20 steps per epoch
-EPOCHS = {"flow": 30, "ddpm": 30, "supervised": 10}
-SAMPLES = 200
+# 8 episodes × 80 frames = 640 frames: 10 steps per epoch at 64, 5 at 128
+BATCH = {"flow": 64, "ddpm": 64, "supervised": 128}
+# the flow needs the most steps to empty the gap (300); DDPM's "sample" prediction and the
+# supervised mean settle sooner
+EPOCHS = {"flow": 30, "ddpm": 15, "supervised": 5}
+SAMPLES = 100                    # each mode ≥ 30 % is still ~4 standard deviations from 50 %
 pytestmark = [pytest.mark.slow,  # trainings of tens of seconds
               pytest.mark.usefixtures("one_thread")]  # tests/conftest.py
 
@@ -61,7 +67,7 @@ def _train(dataset, tmp_path, method):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         train(str(dataset), method, str(tmp_path / method), epochs=EPOCHS[method],
-              batch_size=BATCH,
+              batch_size=BATCH[method],
               model_config=MODEL, train_config=TRAIN, progress=False)
     return time.process_time() - t0
 
