@@ -4,11 +4,11 @@ Each method is trained through policies.train on a small synthetic bimodal reach
 written by the dataset writer: from one and the same start state, half of the episodes move
 the right hand 0.3 m to +y, the other half 0.3 m to −y. Samples drawn at that start state
 must land in both modes (each ≥ 30 %) and almost never between them (< 5 %); the supervised
-network must land between them. A smaller U-Net than the paper's, batches of 64 (the cost
+network must land between them. Smaller U-Nets than the paper's, batches of 64 (the cost
 follows the samples seen, and fewer, larger steps learn as well as many small ones) and 100
-samples per sampler keep the module to about a minute of CPU (same code path: writer,
+to 200 samples per sampler keep the module to about a minute of CPU (same code path: writer,
 training loop, checkpoint, Policy). Checked over training seeds 0, 1 and 2: the flow keeps
-≤ 2 % between the modes, DDPM none.
+≤ 1 % of 200 samples between the modes, DDPM none (medians within 1 cm of ±0.3 m).
 """
 import time
 import warnings
@@ -23,14 +23,20 @@ from policies.train import train
 
 EPISODE = {"start_noise": 0.0, "tag_noise": 0.0, "wait_s": 0.6, "move_s": 0.2, "hold_s": 0.0,
            "tau0": 5.0}
-MODEL = {"down_dims": (32, 32, 32), "time_embed_dim": 32}
+FULL = {"down_dims": (32, 32, 32), "time_embed_dim": 32}
+# DDPM's "sample" prediction keeps the modes clean with one level less (a quarter cheaper);
+# the flow keeps its wider margin with the third (seed 0: 2 % vs 3 % of 100 between)
+MODEL = {"flow": FULL, "ddpm": {"down_dims": (32, 32), "time_embed_dim": 32},
+         "supervised": FULL}
 TRAIN = {"lr": 5e-3, "warmup_steps": 50}
 # 8 episodes × 80 frames = 640 frames: 10 steps per epoch at 64, 5 at 128
 BATCH = {"flow": 64, "ddpm": 64, "supervised": 128}
 # the flow needs the most steps to empty the gap (300); DDPM's "sample" prediction and the
 # supervised mean settle sooner
 EPOCHS = {"flow": 30, "ddpm": 15, "supervised": 5}
-SAMPLES = 100                    # each mode ≥ 30 % is still ~4 standard deviations from 50 %
+# samples per sampler: each mode ≥ 30 % is ≥ 4 standard deviations below 50 %; the flow,
+# whose gap held up to 2 % of 100 samples (DDPM's none), gets 200 so that < 5 % keeps a margin
+SAMPLES = {"flow": 200, "ddpm": 100, "supervised": 100}
 pytestmark = [pytest.mark.slow,  # trainings of tens of seconds
               pytest.mark.usefixtures("one_thread")]  # tests/conftest.py
 
@@ -47,7 +53,7 @@ def _landing(policy: Policy) -> np.ndarray:
     2 s of the 6.4 s horizon (the data hold still there at ±0.3 m)."""
     ep = reach_episode(np.random.default_rng(7), mode=1, **EPISODE)
     state = features.encode_state({k: v[0] for k, v in ep.items()}, tag_ids=[0])
-    a = policy.predict_batch(np.tile(state, (SAMPLES, 1)))
+    a = policy.predict_batch(np.tile(state, (SAMPLES[policy.method], 1)))
     assert np.all(np.isfinite(a))
     dy = a[:, -10:, 6 + 1]                 # right hand (effector 1) position y, last 10 steps
     return dy.mean(axis=1)
@@ -68,7 +74,7 @@ def _train(dataset, tmp_path, method):
         warnings.simplefilter("ignore")
         train(str(dataset), method, str(tmp_path / method), epochs=EPOCHS[method],
               batch_size=BATCH[method],
-              model_config=MODEL, train_config=TRAIN, progress=False)
+              model_config=MODEL[method], train_config=TRAIN, progress=False)
     return time.process_time() - t0
 
 
