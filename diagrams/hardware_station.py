@@ -1,29 +1,50 @@
 """The hardware-interface station: the real robot over LCM, with the simulation's port names.
 
-    robot.joint_position_command ─► JointCommandEncoder ─► LCM TALOS_COMMAND (500 Hz)
-    LCM TALOS_STATE  ─► RobotStateDecoder ─► robot.state_estimated
-    LCM HEAD_CAMERA  ─► LcmImageArrayToImages ─► head_camera.rgb_image, head_camera.depth_image
+    robot.joint_position_command ─► CommandGuard ─► LCM TALOS_COMMAND (500 Hz, once a valid state came)
+    LCM TALOS_ESTOP ─────────────────────┘ (freezes the command)
+    LCM TALOS_STATE  ─► StateWatchdog ─► robot.state_estimated, robot.state_valid, watchdog.status
+    LCM HEAD_CAMERA  ─► LcmImageArrayToImages ─► ImageSizeCheck ─► head_camera.rgb_image, .depth_image
     LCM TALOS_WRENCHES ─► WrenchDecoder ─► <effector>.wrench_measured (force-torque sensors)
 
 Everything the controller side needs from the station crosses these ports, so the same
-controller diagram runs against MakeStation(hardware=False) in simulation and against this.
-Simulation-only outputs (contact_results, body_poses, sim.*) do not exist here.
+controller diagram runs against MakeStation(hardware=False) in simulation and against this
+(docs/hardware.md). The channel names, the tick and the safety limits are the scenario's
+`hardware` (diagrams/scenario.HardwareConfig). Simulation-only outputs (contact_results,
+body_poses, sim.*) do not exist here; the hardware-only ones are HARDWARE_ONLY_OUTPUTS.
 """
 from __future__ import annotations
 
+import numpy as np
 from drake import lcmt_image_array, lcmt_robot_state
 from pydrake.lcm import DrakeLcm
 from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubscriberSystem
-from pydrake.systems.sensors import LcmImageArrayToImages
+from pydrake.systems.lcm import LcmInterfaceSystem, LcmSubscriberSystem
+from pydrake.systems.sensors import CameraInfo, LcmImageArrayToImages
 
-from systems.lcm_robot_interface import JointCommandEncoder, RobotStateDecoder, WrenchDecoder
-from systems.robot_model import EFFECTORS
+from diagrams.camera import head_camera_config
+from diagrams.robot_plant import MakeControllerPlant
+from systems.command_guard import CommandGuard
+from systems.lcm_robot_interface import ImageSizeCheck, WrenchDecoder
+from systems.robot_model import EFFECTORS, JOINTS
+from systems.state_watchdog import StateWatchdog
 
-COMMAND_PERIOD = 0.002  # s: 500 Hz, the rate of SEIKO on the robot
+# What only the hardware station outputs (its safety flags, what was really sent).
+HARDWARE_ONLY_OUTPUTS = ("robot.state_valid", "watchdog.status", "wrenches.status",
+                         "command_guard.status", "robot.joint_position_command_sent")
 
 
-def MakeHardwareInterface(scenario, *, initial_state, lcm: DrakeLcm | None = None) -> Diagram:
+def command_limits(scenario) -> tuple:
+    """(lower, upper) rad of the final joint command: the model's joint limits less the
+    scenario's hardware.joint_limit_margin (JOINTS order)."""
+    plant = MakeControllerPlant(scenario)
+    margin = scenario.hardware.joint_limit_margin
+    lo = np.array([plant.GetJointByName(j).position_lower_limits()[0] for j in JOINTS]) + margin
+    hi = np.array([plant.GetJointByName(j).position_upper_limits()[0] for j in JOINTS]) - margin
+    return lo, hi
+
+
+def MakeHardwareInterface(scenario, *, initial_state, lcm: DrakeLcm | None = None,
+                          measured: tuple | None = None, camera_info: CameraInfo | None = None) -> Diagram:
     """Builds the hardware-interface station: the real robot over LCM.
 
     .. pydrake_system::
@@ -39,42 +60,71 @@ def MakeHardwareInterface(scenario, *, initial_state, lcm: DrakeLcm | None = Non
         - robot.state_estimated
         - head_camera.rgb_image
         - head_camera.depth_image
+        - robot.state_valid
+        - watchdog.status
+        - wrenches.status
+        - command_guard.status
+        - robot.joint_position_command_sent
 
-    The same names, sizes and units as MakeStation's (diagrams/station.py).
+    The first seven: the same names, sizes and units as MakeStation's (diagrams/station.py).
 
     Args:
-        scenario: the task's scenario (its lcm_url, unless `lcm` is given).
-        initial_state: the robot state [q, v] `robot.state_estimated` holds until the
-            first TALOS_STATE message arrives.
+        scenario: the task's scenario (its lcm_url unless `lcm` is given; its `hardware`).
+        initial_state: the robot state [q, v] `robot.state_estimated` shows before the
+            first valid state (flagged invalid: nothing is published meanwhile).
         lcm: the LCM interface to use (tests pass a memq:// one), or None for scenario.lcm_url.
+        measured: (state, utime µs) of a state already received, the one the controller
+            diagram is built from (diagrams/hardware.py), held as valid from the start.
+        camera_info: the head camera's intrinsics (the camera-info channel), or None for the
+            scenario's camera: the size the images are checked against.
     """
+    hw = scenario.hardware
+    ch = hw.channels
     builder = DiagramBuilder()
     lcm = lcm or DrakeLcm(scenario.lcm_url)
     builder.AddNamedSystem("lcm", LcmInterfaceSystem(lcm))
-    state_sub = builder.AddNamedSystem("state_subscriber", LcmSubscriberSystem.Make(
-        channel="TALOS_STATE", lcm_type=lcmt_robot_state, lcm=lcm))
-    decoder = builder.AddNamedSystem("state_decoder", RobotStateDecoder(initial_state))
-    builder.Connect(state_sub.get_output_port(), decoder.get_input_port())
-    encoder = builder.AddNamedSystem("command_encoder", JointCommandEncoder())
-    pub = builder.AddNamedSystem("command_publisher", LcmPublisherSystem.Make(
-        channel="TALOS_COMMAND", lcm_type=lcmt_robot_state, lcm=lcm, publish_period=COMMAND_PERIOD))
-    builder.Connect(encoder.get_output_port(), pub.get_input_port())
-    cam_sub = builder.AddNamedSystem("camera_subscriber", LcmSubscriberSystem.Make(
-        channel="HEAD_CAMERA", lcm_type=lcmt_image_array, lcm=lcm, use_cpp_serializer=True))
+
+    def subscribe(name, channel, kind, **kw):
+        return builder.AddNamedSystem(name, LcmSubscriberSystem.Make(channel=channel, lcm_type=kind, lcm=lcm, **kw))
+
+    watchdog = builder.AddNamedSystem("state_watchdog", StateWatchdog(
+        initial_state, period=hw.control_period, max_age=hw.max_state_age, measured=measured, channel=ch.state))
+    builder.Connect(subscribe("state_subscriber", ch.state, lcmt_robot_state).get_output_port(),
+                    watchdog.get_input_port())
+    lo, hi = command_limits(scenario)
+    guard = builder.AddNamedSystem("command_guard", CommandGuard(
+        lcm=lcm, channel=ch.command, period=hw.control_period, lower=lo, upper=hi,
+        max_step=hw.max_joint_speed * hw.control_period))
+    builder.Connect(subscribe("estop_subscriber", ch.estop, lcmt_robot_state).get_output_port(),
+                    guard.GetInputPort("estop"))
+    for name in ("robot.state_estimated", "robot.state_valid"):
+        builder.Connect(watchdog.GetOutputPort(name), guard.GetInputPort(name))
     images = builder.AddNamedSystem("camera_decoder", LcmImageArrayToImages())
-    builder.Connect(cam_sub.get_output_port(), images.GetInputPort("image_array_t"))
+    builder.Connect(subscribe("camera_subscriber", ch.camera, lcmt_image_array, use_cpp_serializer=True)
+                    .get_output_port(), images.GetInputPort("image_array_t"))
+    info = camera_info or _scenario_camera_info(scenario)
+    check = builder.AddNamedSystem("image_size_check", ImageSizeCheck(info.width(), info.height()))
+    builder.Connect(images.GetOutputPort("color_image"), check.GetInputPort("color_image"))
+    builder.Connect(images.GetOutputPort("depth_image"), check.GetInputPort("depth_image"))
+    wrenches = builder.AddNamedSystem("wrench_decoder", WrenchDecoder(hw.control_period, ch.wrenches))
+    builder.Connect(subscribe("wrench_subscriber", ch.wrenches, lcmt_robot_state).get_output_port(),
+                    wrenches.get_input_port())
 
-    wrench_sub = builder.AddNamedSystem("wrench_subscriber", LcmSubscriberSystem.Make(
-        channel="TALOS_WRENCHES", lcm_type=lcmt_robot_state, lcm=lcm))
-    wrenches = builder.AddNamedSystem("wrench_decoder", WrenchDecoder())
-    builder.Connect(wrench_sub.get_output_port(), wrenches.get_input_port())
-
-    builder.ExportInput(encoder.get_input_port(), "robot.joint_position_command")
+    builder.ExportInput(guard.GetInputPort("robot.joint_position_command"), "robot.joint_position_command")
     for e in EFFECTORS:
         builder.ExportOutput(wrenches.GetOutputPort(f"{e}.wrench_measured"), f"{e}.wrench_measured")
-    builder.ExportOutput(decoder.get_output_port(), "robot.state_estimated")
-    builder.ExportOutput(images.GetOutputPort("color_image"), "head_camera.rgb_image")
-    builder.ExportOutput(images.GetOutputPort("depth_image"), "head_camera.depth_image")
+    builder.ExportOutput(watchdog.GetOutputPort("robot.state_estimated"), "robot.state_estimated")
+    builder.ExportOutput(check.GetOutputPort("color_image"), "head_camera.rgb_image")
+    builder.ExportOutput(check.GetOutputPort("depth_image"), "head_camera.depth_image")
+    for system, name in ((watchdog, "robot.state_valid"), (watchdog, "watchdog.status"),
+                         (wrenches, "wrenches.status"), (guard, "command_guard.status"),
+                         (guard, "robot.joint_position_command_sent")):
+        builder.ExportOutput(system.GetOutputPort(name), name)
     diagram = builder.Build()
     diagram.set_name("station")
     return diagram
+
+
+def _scenario_camera_info(scenario) -> CameraInfo:
+    color, _ = head_camera_config(scenario).MakeCameras()
+    return color.core().intrinsics()

@@ -102,6 +102,44 @@ class SeikoWeights:
 
 
 @dc.dataclass
+class LcmChannels:
+    """The LCM channel names of the hardware-interface station (docs/hardware.md §Channels)."""
+
+    # Robot state estimate in (lcmt_robot_state, q:/v: named coordinates).
+    state: str = "TALOS_STATE"
+    # Joint position commands out (lcmt_robot_state, the 22 joints).
+    command: str = "TALOS_COMMAND"
+    # Force-torque sensors in (lcmt_robot_state, <effector>:<tx..fz>).
+    wrenches: str = "TALOS_WRENCHES"
+    # Head camera colour and depth in (lcmt_image_array; each image carries its capture time).
+    camera: str = "HEAD_CAMERA"
+    # Head camera intrinsics in (lcmt_robot_state: width, height, fx, fy, cx, cy).
+    camera_info: str = "HEAD_CAMERA_INFO"
+    # Emergency stop in (lcmt_robot_state, entry "estop" >= 0.5 freezes the command).
+    estop: str = "TALOS_ESTOP"
+
+
+@dc.dataclass
+class HardwareConfig:
+    """The hardware-interface station's rates and safety limits (docs/hardware.md §Safety)."""
+
+    # LCM channel names.
+    channels: LcmChannels = dc.field(default_factory=LcmChannels)
+    # s: SEIKO's tick and the command publish period on the robot (500 Hz, paper §III).
+    control_period: float = 0.002
+    # s: a state older than this by its utime trips the watchdog (the command is held).
+    max_state_age: float = 0.05
+    # rad/s: the final joint command moves at most this fast (per-tick step limit).
+    max_joint_speed: float = 2.0
+    # rad: the final joint command stays this far inside the model's joint limits.
+    joint_limit_margin: float = 0.01
+    # s (wall clock): how long `run.py hardware` waits for the first state and camera info.
+    first_message_timeout: float = 5.0
+    # s: the simulated driver's state and wrench publish period (its plant step if 0).
+    driver_state_period: float = 0.0
+
+
+@dc.dataclass
 class Scenario:
     """Everything needed to build and run one task's station."""
 
@@ -133,6 +171,8 @@ class Scenario:
     cameras: typing.Dict[str, CameraConfig] = dc.field(default_factory=dict)
     # LCM URL of the hardware-interface station (tests use "memq://").
     lcm_url: str = "udpm://239.255.76.67:7667?ttl=0"
+    # Channels, rates and safety limits of the hardware-interface station.
+    hardware: HardwareConfig = dc.field(default_factory=HardwareConfig)
     # Meshcat visualisation settings.
     visualization: VisualizationConfig = dc.field(default_factory=VisualizationConfig)
     # SEIKO's cost weights.
@@ -201,6 +241,25 @@ def validate_scenario(s: Scenario, where: str = "scenario") -> None:
                 raise UserError(f"{where}: effector_start of {e.effector!r}: {name} needs 3 "
                                 "values (dx, dy, dz) in min and max")
     validate_tags(s, where)
+    validate_hardware(s.hardware, where)
+
+
+def validate_hardware(h: HardwareConfig, where: str = "scenario") -> None:
+    """Channel names non-empty and distinct, rates and limits positive and finite."""
+    names = dc.asdict(h.channels)
+    for field, name in names.items():
+        if not isinstance(name, str) or not name.strip():
+            raise UserError(f"{where}: hardware.channels.{field} must be a non-empty channel name, got {name!r}")
+    if len(set(names.values())) != len(names):
+        raise UserError(f"{where}: hardware.channels must be distinct, got {names}")
+    for field in ("control_period", "max_state_age", "max_joint_speed", "first_message_timeout"):
+        value = getattr(h, field)
+        if not (np.isfinite(value) and value > 0):
+            raise UserError(f"{where}: hardware.{field} must be a finite number > 0, got {value}")
+    if not (np.isfinite(h.joint_limit_margin) and h.joint_limit_margin >= 0):
+        raise UserError(f"{where}: hardware.joint_limit_margin must be >= 0 rad, got {h.joint_limit_margin}")
+    if not (np.isfinite(h.driver_state_period) and h.driver_state_period >= 0):
+        raise UserError(f"{where}: hardware.driver_state_period must be >= 0 s, got {h.driver_state_period}")
 
 
 def validate_tags(scenario: Scenario, where: str = "scenario") -> None:

@@ -3,6 +3,7 @@ import numpy as np
 from drake import lcmt_robot_state
 from pydrake.lcm import DrakeLcm
 
+from diagrams.hardware_station import HARDWARE_ONLY_OUTPUTS
 from diagrams.scenario import load_scenario
 from diagrams.station import MakeStation
 from systems.lcm_robot_interface import STATE_NAMES, encode_state
@@ -20,7 +21,7 @@ def test_same_port_names_as_the_simulated_station():
     sim_in, sim_out = ports(MakeStation(scenario))
     # the simulation adds only its sim-only ports (what the camera renders; ground truth)
     assert hw_in == sim_in - {"head_camera.region_of_interest"}
-    assert hw_out == sim_out - {"contact_results", "query_object", "body_poses", "sim.plant_positions"}
+    assert hw_out - set(HARDWARE_ONLY_OUTPUTS) == sim_out - {"contact_results", "query_object", "body_poses", "sim.plant_positions"}
     assert {"robot.state_estimated", "head_camera.rgb_image", "head_camera.depth_image"} <= hw_out
 
 
@@ -34,7 +35,8 @@ def test_state_and_commands_cross_lcm():
     context = station.CreateDefaultContext()
     assert np.array_equal(station.GetOutputPort("robot.state_estimated").Eval(context), x0)
     sent = np.arange(len(STATE_NAMES), dtype=float)
-    msg = encode_state(sent)
+    sent[:4] = [0.0, 0.6, 0.0, 0.8]  # a unit base quaternion: anything else is rejected
+    msg = encode_state(sent, utime=1)
     msg.joint_name, msg.joint_position = msg.joint_name[::-1], msg.joint_position[::-1]  # any order
     lcm.Publish("TALOS_STATE", msg.encode())
     lcm.HandleSubscriptions(0)
@@ -42,14 +44,20 @@ def test_state_and_commands_cross_lcm():
     sub_context = sub.GetMyMutableContextFromRoot(context)
     # Deliver the received message as the simulator's LCM event would.
     sub.CalcForcedUnrestrictedUpdate(sub_context, sub_context.get_mutable_state())
+    station.GetInputPort("robot.joint_position_command").FixValue(context, sent[7:29] + 0.001)
+    for system in ("state_watchdog", "command_guard"):  # the watchdog's tick, then the guard's
+        s = station.GetSubsystemByName(system)
+        s_context = s.GetMyMutableContextFromRoot(context)
+        s_context.SetDiscreteState(s.EvalUniquePeriodicDiscreteUpdate(s_context).get_vector().value())
     got = station.GetOutputPort("robot.state_estimated").Eval(context)
-    assert np.array_equal(got, sent)
+    assert np.allclose(got, sent, rtol=1e-6)  # lcmt_robot_state carries float32
     received = []
     lcm.Subscribe("TALOS_COMMAND", lambda data: received.append(lcmt_robot_state.decode(data)))
-    station.GetInputPort("robot.joint_position_command").FixValue(context, np.full(22, 0.25))
     station.ForcedPublish(context)
     lcm.HandleSubscriptions(0)
-    assert received and list(received[-1].joint_position) == [0.25] * 22
+    # what the guard sends: the (limited) command, never farther than one step from the state
+    sent_cmd = station.GetOutputPort("robot.joint_position_command_sent").Eval(context)
+    assert received and np.allclose(received[-1].joint_position, sent_cmd, rtol=1e-6)
 
 
 def test_wrenches_cross_lcm_and_the_controller_diagram_wires_to_the_hardware_station():
@@ -65,11 +73,14 @@ def test_wrenches_cross_lcm_and_the_controller_diagram_wires_to_the_hardware_sta
     context = station.CreateDefaultContext()
     assert np.array_equal(station.GetOutputPort("right_hand.wrench_measured").Eval(context), np.zeros(6))
     sent = {"right_hand": np.array([0, 0, 0, 1.0, -2.0, 80.0]), "left_foot": np.arange(6.0)}
-    lcm.Publish("TALOS_WRENCHES", encode_wrenches(sent).encode())
+    lcm.Publish("TALOS_WRENCHES", encode_wrenches(sent, utime=1).encode())
     lcm.HandleSubscriptions(0)
     sub = station.GetSubsystemByName("wrench_subscriber")
     sub_context = sub.GetMyMutableContextFromRoot(context)
     sub.CalcForcedUnrestrictedUpdate(sub_context, sub_context.get_mutable_state())
+    dec = station.GetSubsystemByName("wrench_decoder")
+    dec_context = dec.GetMyMutableContextFromRoot(context)
+    dec_context.SetDiscreteState(dec.EvalUniquePeriodicDiscreteUpdate(dec_context).get_vector().value())
     for e, w in sent.items():
         assert np.array_equal(station.GetOutputPort(f"{e}.wrench_measured").Eval(context), w)
     assert np.array_equal(station.GetOutputPort("left_hand.wrench_measured").Eval(context), np.zeros(6))
