@@ -198,9 +198,11 @@ def ExportCameraPorts(builder: DiagramBuilder, sensors: dict) -> None:
             builder.ExportInput(sensor.GetInputPort("region_of_interest"), f"{name}.region_of_interest")
 
 
-def MakeTagDetector(scenario, *, max_tau: float | None = None):
+def MakeTagDetector(scenario, *, max_tau: float | None = None, intrinsics=None):
     """The TagDetector of the scenario's tags and head camera, with its own robot-only plant
-    (the controllers' model: camera → world from the estimated state, never ground truth)."""
+    (the controllers' model: camera → world from the estimated state, never ground truth).
+    intrinsics: the camera's CameraInfo as the robot reports it (the camera-info channel,
+    docs/hardware.md), or None for the scenario's camera config."""
     validate_tags(scenario)
     config = head_camera_config(scenario)
     if not (config.rgb and config.depth):
@@ -222,14 +224,14 @@ def MakeTagDetector(scenario, *, max_tau: float | None = None):
     X_FC = config.X_PB.GetDeterministicValue() @ config.X_BC.GetDeterministicValue()
     color_camera, depth_camera = config.MakeCameras()
     r = depth_camera.depth_range()
-    return TagDetector(plant, frame, X_FC, color_camera.core().intrinsics(),
+    return TagDetector(plant, frame, X_FC, intrinsics or color_camera.core().intrinsics(),
                        [(t.id, t.size) for t in scenario.tags], period=1.0 / config.fps,
                        max_tau=MAX_TAU if max_tau is None else max_tau,
                        depth_range=(r.min_depth(), r.max_depth()))
 
 
 def AddTagDetector(builder: DiagramBuilder, station: Diagram, scenario, *, name: str = "tag_detector",
-                   region_of_interest: bool = True):
+                   region_of_interest: bool = True, intrinsics=None):
     """Adds the TagDetector for the scenario's tags, wired to the station's head camera and
     estimated robot state (and, on the simulated station, its region of interest to the
     camera's `head_camera.region_of_interest`); returns it.
@@ -256,8 +258,10 @@ def AddTagDetector(builder: DiagramBuilder, station: Diagram, scenario, *, name:
         name: the detector's system name.
         region_of_interest: False leaves the camera rendering whole frames (tests that move
             a tag anywhere between two frames).
+        intrinsics: the camera's CameraInfo from the hardware station's camera-info channel,
+            or None for the scenario's camera (MakeTagDetector).
     """
-    detector = builder.AddNamedSystem(name, MakeTagDetector(scenario))
+    detector = builder.AddNamedSystem(name, MakeTagDetector(scenario, intrinsics=intrinsics))
     builder.Connect(station.GetOutputPort(f"{HEAD_CAMERA}.rgb_image"),
                     detector.GetInputPort("color_image"))
     builder.Connect(station.GetOutputPort(f"{HEAD_CAMERA}.depth_image"),

@@ -14,6 +14,8 @@ body_poses, sim.*) do not exist here; the hardware-only ones are HARDWARE_ONLY_O
 """
 from __future__ import annotations
 
+import dataclasses as dc
+
 import numpy as np
 from drake import lcmt_image_array, lcmt_robot_state
 from pydrake.lcm import DrakeLcm
@@ -35,12 +37,14 @@ HARDWARE_ONLY_OUTPUTS = ("robot.state_valid", "watchdog.status", "wrenches.statu
 
 def command_limits(scenario) -> tuple:
     """(lower, upper) rad of the final joint command: the model's joint limits less the
-    scenario's hardware.joint_limit_margin (JOINTS order)."""
+    scenario's hardware.joint_limit_margin (JOINTS order); and where each joint's position is
+    in the robot state vector."""
     plant = MakeControllerPlant(scenario)
     margin = scenario.hardware.joint_limit_margin
-    lo = np.array([plant.GetJointByName(j).position_lower_limits()[0] for j in JOINTS]) + margin
-    hi = np.array([plant.GetJointByName(j).position_upper_limits()[0] for j in JOINTS]) - margin
-    return lo, hi
+    joints = [plant.GetJointByName(j) for j in JOINTS]
+    lo = np.array([j.position_lower_limits()[0] for j in joints]) + margin
+    hi = np.array([j.position_upper_limits()[0] for j in joints]) - margin
+    return lo, hi, np.array([j.position_start() for j in joints])
 
 
 def MakeHardwareInterface(scenario, *, initial_state, lcm: DrakeLcm | None = None,
@@ -91,10 +95,10 @@ def MakeHardwareInterface(scenario, *, initial_state, lcm: DrakeLcm | None = Non
         initial_state, period=hw.control_period, max_age=hw.max_state_age, measured=measured, channel=ch.state))
     builder.Connect(subscribe("state_subscriber", ch.state, lcmt_robot_state).get_output_port(),
                     watchdog.get_input_port())
-    lo, hi = command_limits(scenario)
+    lo, hi, index = command_limits(scenario)
     guard = builder.AddNamedSystem("command_guard", CommandGuard(
         lcm=lcm, channel=ch.command, period=hw.control_period, lower=lo, upper=hi,
-        max_step=hw.max_joint_speed * hw.control_period))
+        max_step=hw.max_joint_speed * hw.control_period, joint_index=index))
     builder.Connect(subscribe("estop_subscriber", ch.estop, lcmt_robot_state).get_output_port(),
                     guard.GetInputPort("estop"))
     for name in ("robot.state_estimated", "robot.state_valid"):
@@ -102,7 +106,7 @@ def MakeHardwareInterface(scenario, *, initial_state, lcm: DrakeLcm | None = Non
     images = builder.AddNamedSystem("camera_decoder", LcmImageArrayToImages())
     builder.Connect(subscribe("camera_subscriber", ch.camera, lcmt_image_array, use_cpp_serializer=True)
                     .get_output_port(), images.GetInputPort("image_array_t"))
-    info = camera_info or _scenario_camera_info(scenario)
+    info = camera_info or scenario_camera_info(scenario)
     check = builder.AddNamedSystem("image_size_check", ImageSizeCheck(info.width(), info.height()))
     builder.Connect(images.GetOutputPort("color_image"), check.GetInputPort("color_image"))
     builder.Connect(images.GetOutputPort("depth_image"), check.GetInputPort("depth_image"))
@@ -125,6 +129,24 @@ def MakeHardwareInterface(scenario, *, initial_state, lcm: DrakeLcm | None = Non
     return diagram
 
 
-def _scenario_camera_info(scenario) -> CameraInfo:
+def scenario_camera_info(scenario) -> CameraInfo:
+    """The head camera's colour intrinsics as the scenario configures it."""
     color, _ = head_camera_config(scenario).MakeCameras()
     return color.core().intrinsics()
+
+
+@dc.dataclass
+class HardwareLink:
+    """What the controller diagram needs to run against the hardware station
+    (diagrams/loop_builder.build_loop(hardware=...), diagrams/hardware.py)."""
+
+    lcm: DrakeLcm  # the LCM the station talks on
+    measured: tuple  # (state 57, utime µs): the first valid state, the controller starts from it
+    camera_info: CameraInfo | None = None  # the camera-info channel's intrinsics (None: the scenario's)
+
+
+def MakeLinkedHardwareInterface(scenario, link: HardwareLink) -> Diagram:
+    """The hardware station the controller diagram is built on: started from the link's first
+    measured state and camera intrinsics (diagrams/loop_builder.py)."""
+    return MakeHardwareInterface(scenario, initial_state=link.measured[0], lcm=link.lcm,
+                                 measured=link.measured, camera_info=link.camera_info)

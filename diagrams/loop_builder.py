@@ -23,6 +23,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from diagrams.camera import AddTagDetector
+from diagrams.hardware_station import HARDWARE_ONLY_OUTPUTS, HardwareLink, MakeLinkedHardwareInterface
 from diagrams.robot_plant import MakeControllerPlant
 from diagrams.scenario import Scenario, tag_ids
 from diagrams.station import MakeStation, SampleScene, station_plant
@@ -73,14 +74,18 @@ class Loop:
     recorder: SignalRecorder
 
 
-def start_poses(scenario: Scenario, seed: int) -> dict:
-    """Hand command start poses: the reset posture's hand poses plus the scenario's offsets."""
+def start_poses(scenario: Scenario, seed: int, measured_q: np.ndarray | None = None) -> dict:
+    """Hand command start poses: the reset posture's hand poses plus the scenario's offsets;
+    with `measured_q` (the robot's measured 29 positions, hardware) where the hands are."""
     plant = MakeControllerPlant(scenario)
     context = plant.CreateDefaultContext()
-    station = station_plant(MakeStation(scenario, seed=seed))  # its default q has the base placed
-    q = station.GetPositions(station.CreateDefaultContext(), station.GetModelInstanceByName("talos"))
+    if measured_q is None:
+        station = station_plant(MakeStation(scenario, seed=seed))  # its default q has the base placed
+        q = station.GetPositions(station.CreateDefaultContext(), station.GetModelInstanceByName("talos"))
+    else:
+        q = measured_q  # no start offset on the robot: the first command is where it stands
     plant.SetPositions(context, q)
-    draws = SampleScene(scenario, seed)
+    draws = SampleScene(scenario, seed) if measured_q is None else {}
     poses = {}
     for hand in HAND_EFFECTORS:
         X = plant.GetFrameByName(EFFECTORS[hand][0]).CalcPoseInWorld(context)
@@ -89,7 +94,8 @@ def start_poses(scenario: Scenario, seed: int) -> dict:
     return poses
 
 
-def build_loop(scenario: Scenario, *, seed: int, add_commander, meshcat=None) -> Loop:
+def build_loop(scenario: Scenario, *, seed: int, add_commander, meshcat=None,
+               hardware: HardwareLink | None = None) -> Loop:
     """Builds a task's closed loop around the commander that `add_commander` adds.
 
     .. pydrake_system::
@@ -98,11 +104,12 @@ def build_loop(scenario: Scenario, *, seed: int, add_commander, meshcat=None) ->
         input_ports: []
         output_ports: []
 
-    A closed diagram: no port is exported. It holds the `station` (MakeStation), SEIKO
-    (`seiko_retargeting`, `seiko_controller`), the `tag_detector`, one
-    `<effector>_contact_timer` per contact effector, the `ground_truth` poses of the task's
-    truth frames (diagrams/tasks) and the hands, the commander's systems and one recorder
-    sink `log[<signal>]` per recorded signal (docs/architecture.md §Data).
+    A closed diagram: no port is exported. It holds the `station` (MakeStation, or the
+    hardware interface), SEIKO (`seiko_retargeting`, `seiko_controller`), the
+    `tag_detector`, one `<effector>_contact_timer` per contact effector, in simulation the
+    `ground_truth` poses of the task's truth frames (diagrams/tasks) and the hands, the
+    commander's systems and one recorder sink `log[<signal>]` per recorded signal
+    (docs/architecture.md §Data).
 
     Args:
         scenario: the task's scenario (diagrams/scenario.py).
@@ -110,14 +117,24 @@ def build_loop(scenario: Scenario, *, seed: int, add_commander, meshcat=None) ->
         add_commander: `add_commander(builder, parts: LoopParts) -> Commands` adds the
             systems that decide the commands (diagrams/commanders.py).
         meshcat: Drake's Meshcat to draw the station in, or None.
+        hardware: the LCM link and the first measured state for the hardware-interface
+            station (docs/hardware.md), or None for the simulated station. The controller
+            side is the same either way; only simulation records ground truth.
     Returns the Loop (diagram, parts, commands, recorder).
     """
     builder = DiagramBuilder()
-    station = builder.AddNamedSystem("station", MakeStation(scenario, meshcat=meshcat, seed=seed))
-    whole_body = AddWholeBodyController(builder, station, scenario)
-    detector = AddTagDetector(builder, station, scenario)
+    if hardware is None:
+        station = builder.AddNamedSystem("station", MakeStation(scenario, meshcat=meshcat, seed=seed))
+    else:
+        station = builder.AddNamedSystem("station", MakeLinkedHardwareInterface(scenario, hardware))
+    tick = None if hardware is None else scenario.hardware.control_period  # the station's tick
+    whole_body = AddWholeBodyController(builder, station, scenario, tick=tick)
+    detector = AddTagDetector(builder, station, scenario,
+                              intrinsics=None if hardware is None else hardware.camera_info)
     timers = {e: builder.AddNamedSystem(f"{e}_contact_timer", ContactTimer(e)) for e in CONTACT_EFFECTORS}
-    parts = LoopParts(scenario, seed, station, whole_body, detector, timers, start_poses(scenario, seed), meshcat)
+    measured_q = None if hardware is None else hardware.measured[0][:whole_body.retargeting.core.nq]
+    parts = LoopParts(scenario, seed, station, whole_body, detector, timers,
+                      start_poses(scenario, seed, measured_q), meshcat)
     commands = add_commander(builder, parts)
     retarget = whole_body.retargeting
     for hand in HAND_EFFECTORS:
@@ -125,18 +142,26 @@ def build_loop(scenario: Scenario, *, seed: int, add_commander, meshcat=None) ->
     for eff in CONTACT_EFFECTORS:
         builder.Connect(commands.contact[eff], retarget.GetInputPort(f"{eff}.contact_command"))
         builder.Connect(commands.contact[eff], timers[eff].get_input_port())
+    truth = AddGroundTruth(builder, station, scenario) if hardware is None else {}  # simulation only
+    rec = _record(builder, parts, commands, truth)
+    return Loop(builder.Build(), parts, commands, rec)
 
+
+def AddGroundTruth(builder: DiagramBuilder, station, scenario: Scenario) -> dict:
+    """Adds `ground_truth` (TruePoses of the task's truth frames and the hands) on a simulated
+    station's body poses; returns {name: its truth.<name>.pose port}."""
     plant = station_plant(station)
     truth_frames = dict(get_task(scenario.task).truth_frames) | ROBOT_TRUTH_FRAMES
     truth = builder.AddNamedSystem("ground_truth", TruePoses(
         {name: _frame(plant, scoped) for name, scoped in truth_frames.items()}))
     builder.Connect(station.GetOutputPort("body_poses"), truth.get_input_port())
-    rec = _record(builder, parts, commands, truth, truth_frames)
-    return Loop(builder.Build(), parts, commands, rec)
+    return {name: truth.GetOutputPort(f"truth.{name}.pose") for name in truth_frames}
 
 
-def _record(builder, parts: LoopParts, commands: Commands, truth, truth_frames) -> SignalRecorder:
-    """The recorder of every signal a dataset episode holds, in the recorded order."""
+def _record(builder, parts: LoopParts, commands: Commands, truth: dict) -> SignalRecorder:
+    """The recorder of every signal a dataset episode holds, in the recorded order: in
+    simulation the ground truth `truth` and the plant's positions; on hardware (truth
+    empty) the station's safety flags instead."""
     station, retarget, timers = parts.station, parts.whole_body.retargeting, parts.timers
     rec = SignalRecorder(builder)
     for hand in HAND_EFFECTORS:
@@ -154,9 +179,13 @@ def _record(builder, parts: LoopParts, commands: Commands, truth, truth_frames) 
             parts.whole_body.controller.GetOutputPort("robot.joint_position_command"))
     for eff in EFFECTORS:
         rec.add(f"{eff}.wrench_measured", station.GetOutputPort(f"{eff}.wrench_measured"))
-    for name in truth_frames:
-        rec.add(f"truth.{name}.pose", truth.GetOutputPort(f"truth.{name}.pose"))
-    rec.add("sim.plant_q", station.GetOutputPort("sim.plant_positions"))
+    for name, port in truth.items():
+        rec.add(f"truth.{name}.pose", port)
+    if station.HasOutputPort("sim.plant_positions"):
+        rec.add("sim.plant_q", station.GetOutputPort("sim.plant_positions"))
+    for name in HARDWARE_ONLY_OUTPUTS:
+        if station.HasOutputPort(name):
+            rec.add(name, station.GetOutputPort(name))
     for name, port in commands.record.items():
         rec.add(name, port)
     return rec
@@ -174,16 +203,48 @@ def holding_command(station_plant_, scenario) -> np.ndarray:
     """Joint commands that hold the initial posture against gravity (flexibility offset).
 
     Computed on the robot-only model (as a controller would), feet as the only contacts."""
+    q_station = station_plant_.GetPositions(station_plant_.CreateDefaultContext(),
+                                            station_plant_.GetModelInstanceByName("talos"))
+    return posture_hold_command(q_station, scenario)
+
+
+def posture_hold_command(q: np.ndarray, scenario) -> np.ndarray:
+    """Joint commands that hold the robot positions `q` (29) against gravity, feet as the only
+    contacts: q's joints plus the flexibility offset K⁻¹τ (robot-only model)."""
     plant = MakeControllerPlant(scenario)
     context = plant.CreateDefaultContext()
     robot = plant.GetModelInstanceByName("talos")
-    q_station = station_plant_.GetPositions(station_plant_.CreateDefaultContext(),
-                                            station_plant_.GetModelInstanceByName("talos"))
-    plant.SetPositions(context, robot, q_station)
+    plant.SetPositions(context, robot, q)
     frames = [plant.GetFrameByName(EFFECTORS[e][0], robot) for e in ("left_foot", "right_foot")]
     v_index = [plant.GetJointByName(j, robot).velocity_start() for j in JOINTS]
-    q = np.array([plant.GetJointByName(j, robot).get_angle(context) for j in JOINTS])
-    return q + static_joint_torques(plant, context, frames, v_index) / STIFFNESS
+    joints = np.array([plant.GetJointByName(j, robot).get_angle(context) for j in JOINTS])
+    return joints + static_joint_torques(plant, context, frames, v_index) / STIFFNESS
+
+
+def build_hardware_stand(scenario: Scenario, *, hardware: HardwareLink):
+    """The stand on the hardware-interface station: a posture hold of the measured posture.
+
+    .. pydrake_system::
+
+        name: stand (hardware)
+        input_ports: []
+        output_ports: []
+
+    The station (MakeHardwareInterface from the first measured state) and a `posture_hold`
+    of posture_hold_command at that state into `robot.joint_position_command` (the command
+    guard moves the command there from the measured joints). Returns (diagram, recorder) with
+    the recorder of robot.state and the station's safety flags (HARDWARE_ONLY_OUTPUTS).
+    """
+    builder = DiagramBuilder()
+    station = builder.AddNamedSystem("station", MakeLinkedHardwareInterface(scenario, hardware))
+    hold = builder.AddNamedSystem("posture_hold", ConstantVectorSource(
+        posture_hold_command(hardware.measured[0][:7 + len(JOINTS)], scenario)))
+    builder.Connect(hold.get_output_port(), station.GetInputPort("robot.joint_position_command"))
+    rec = SignalRecorder(builder)
+    rec.add("robot.state", station.GetOutputPort("robot.state_estimated"))
+    for name in HARDWARE_ONLY_OUTPUTS:
+        rec.add(name, station.GetOutputPort(name))
+    return builder.Build(), rec
 
 
 def build_stand(scenario: Scenario, *, meshcat=None, seed=None) -> typing.Tuple[Diagram, dict]:

@@ -41,7 +41,7 @@ class WholeBody:
 def AddWholeBodyController(builder: DiagramBuilder, station: Diagram, scenario, *,
                            retarget_params: SeikoParams | None = None,
                            controller_params: SeikoControllerParams | None = None,
-                           reset_posture: dict | None = None) -> WholeBody:
+                           reset_posture: dict | None = None, tick: float | None = None) -> WholeBody:
     """Adds SEIKO's retargeting and controller to `builder` and wires them to `station`.
 
     .. pydrake_system::
@@ -91,13 +91,15 @@ def AddWholeBodyController(builder: DiagramBuilder, station: Diagram, scenario, 
         controller_params: the controller's parameters (default: at the retargeting's dt).
         reset_posture: joint name -> rad, the posture SEIKO is pulled toward (default: the
             scenario's initial posture).
+        tick: SEIKO's period (s), the station's: None for one tick per plant step (the
+            simulated station); the hardware station's is scenario.hardware.control_period.
     Returns the WholeBody (retargeting, controller).
     """
     # The robot model alone: the station may be the hardware one, which holds no plant.
     plant = MakeControllerPlant(scenario)
     q0 = initial_robot_positions(plant, plant.GetModelInstanceByName("talos"), scenario)
     # One tick per plant step in simulation (the plant samples its command once per step).
-    rp = retarget_params or SeikoParams(dt=scenario.plant_config.time_step, **dc.asdict(scenario.seiko))
+    rp = retarget_params or SeikoParams(dt=tick or scenario.plant_config.time_step, **dc.asdict(scenario.seiko))
     cp = controller_params or SeikoControllerParams(dt=rp.dt)
     posture = dict(scenario.robot.initial_posture) if reset_posture is None else reset_posture
     retarget = builder.AddNamedSystem("seiko_retargeting", SeikoRetargeting(

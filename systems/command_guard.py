@@ -26,7 +26,6 @@ log = logging.getLogger(__name__)
 
 GUARD_FIELDS = ("started", "estop", "holding", "commands_sent", "commands_rejected", "first_command_step_rad")
 _G = {name: k for k, name in enumerate(GUARD_FIELDS)}
-_JOINTS_IN_STATE = slice(7, 7 + len(JOINTS))  # robot.state_estimated: base quaternion, position, joints
 
 
 def estop_requested(msg: lcmt_robot_state) -> bool:
@@ -44,10 +43,11 @@ class CommandGuard(LeafSystem):
     `channel` of `lcm` every `period` once started (see the module docstring).
 
     lower, upper: the joints' position limits (rad, JOINTS order), margin already applied;
-    max_step: rad per period."""
+    max_step: rad per period; joint_index: where each of JOINTS is in the state vector."""
 
-    def __init__(self, *, lcm, channel: str, period: float, lower, upper, max_step: float):
+    def __init__(self, *, lcm, channel: str, period: float, lower, upper, max_step: float, joint_index):
         super().__init__()
+        self._joint_index = np.asarray(joint_index, int)
         self._lcm, self._channel = lcm, channel
         self._lo, self._hi = np.asarray(lower, float), np.asarray(upper, float)
         self._max_step = float(max_step)
@@ -59,6 +59,7 @@ class CommandGuard(LeafSystem):
         self._x = self.DeclareDiscreteState(np.zeros(n + len(GUARD_FIELDS)))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.DeclarePeriodicPublishEvent(period, 0.0, self._publish)
+        self.DeclareForcedPublishEvent(self._publish)  # a publish on demand (tests, tools)
         tickets = {self.xd_ticket()}
         self.DeclareVectorOutputPort("robot.joint_position_command_sent", n,
                                      lambda c, o: o.SetFromVector(self._xd(c)[:n]), prerequisites_of_calc=tickets)
@@ -83,7 +84,7 @@ class CommandGuard(LeafSystem):
             log.warning("command guard: e-stop at t=%.3f s: the command is frozen", context.get_time())
         if g[_G["started"]] < 0.5:
             if valid and g[_G["estop"]] < 0.5:
-                measured = np.asarray(self._state_in.Eval(context))[_JOINTS_IN_STATE]
+                measured = np.asarray(self._state_in.Eval(context))[self._joint_index]
                 target = self._cmd_in.Eval(context)
                 start = np.clip(measured, self._lo, self._hi)
                 cmd[:] = self._limited(target, start) if np.all(np.isfinite(target)) else start

@@ -4,7 +4,8 @@ Protocol (Drake's lcmtypes, so no message compilation is needed):
 - `TALOS_STATE` (lcmt_robot_state) from the robot's state estimator: one entry per
   coordinate, named `q:<name>` for the 29 positions (base_qw, base_qx, base_qy, base_qz,
   base_x, base_y, base_z, then the joints) and `v:<name>` for the 28 velocities (base_wx,
-  base_wy, base_wz, base_vx, base_vy, base_vz, then the joints). Matching is by name, so the
+  base_wy, base_wz, base_vx, base_vy, base_vz, then the joints); the station's vector holds
+  them in the model's order (STATE_JOINTS). Matching is by name, so the
   sender's order does not matter. A message that lacks or repeats a coordinate, has the
   wrong size, a non-finite value or a base quaternion off unit norm is rejected (check_state),
   never raised: systems/state_watchdog.py holds the last valid state and flags it.
@@ -34,11 +35,14 @@ from systems.robot_model import EFFECTORS, JOINTS
 
 BASE_Q = ["base_qw", "base_qx", "base_qy", "base_qz", "base_x", "base_y", "base_z"]
 BASE_V = ["base_wx", "base_wy", "base_wz", "base_vx", "base_vy", "base_vz"]
-STATE_NAMES = [f"q:{n}" for n in BASE_Q + JOINTS] + [f"v:{n}" for n in BASE_V + JOINTS]
+# The joints in the robot model's coordinate order (torso, arms, legs), the order of q and v
+# in robot.state_estimated (tests/test_hardware_loop.py checks it against the model).
+STATE_JOINTS = JOINTS[12:] + JOINTS[:12]
+STATE_NAMES = [f"q:{n}" for n in BASE_Q + STATE_JOINTS] + [f"v:{n}" for n in BASE_V + STATE_JOINTS]
 WRENCH_NAMES = [f"{e}:{c}" for e in EFFECTORS for c in ("tx", "ty", "tz", "fx", "fy", "fz")]
 CAMERA_INFO_NAMES = ["width", "height", "fx", "fy", "cx", "cy"]
 ESTOP_NAME = "estop"
-QUATERNION_TOLERANCE = 1e-3  # |‖q_base‖ − 1| above this: the state message is malformed
+QUATERNION_TOLERANCE = 1e-2  # |‖q_base‖ − 1| above this: the state message is malformed
 
 log = logging.getLogger(__name__)
 
@@ -77,10 +81,13 @@ def check_named_message(msg: lcmt_robot_state, names: list, channel: str) -> typ
 
 def check_state(msg: lcmt_robot_state, channel: str = "TALOS_STATE") -> typing.Tuple[np.ndarray | None, str]:
     """A TALOS_STATE message as the 57-vector, or (None, why): every coordinate present once,
-    finite, the base quaternion of unit norm (to 1e-3)."""
+    finite, the base quaternion of unit norm (to QUATERNION_TOLERANCE; then normalised)."""
     x, why = check_named_message(msg, STATE_NAMES, channel)
-    if x is not None and abs(np.linalg.norm(x[:4]) - 1.0) > QUATERNION_TOLERANCE:
-        return None, f"{channel}: base quaternion norm {np.linalg.norm(x[:4]):.4f}, expected 1"
+    if x is not None:
+        norm = np.linalg.norm(x[:4])
+        if abs(norm - 1.0) > QUATERNION_TOLERANCE:
+            return None, f"{channel}: base quaternion norm {norm:.4f}, expected 1"
+        x[:4] /= norm  # float32 on the wire
     return x, why
 
 

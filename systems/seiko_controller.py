@@ -98,8 +98,14 @@ class SeikoControllerCore:
         dtheta[arm] += Ja.T @ np.linalg.solve(Ja @ Ja.T + 1e-2 * np.eye(3), dp)
 
     def step(self, xc: np.ndarray, q_ret, tau_plan, contact, w_plan: dict, w_meas: dict):
-        """Returns (new controller state, joint position command)."""
+        """Returns (new controller state, joint position command).
+
+        A non-finite measured wrench is no measurement: that effector's wrench error is taken
+        as zero this tick (its integrators hold), so one NaN on the wire never enters the
+        state and the loop goes on as soon as valid wrenches resume (docs/hardware.md)."""
         p, dt = self.p, self.p.dt
+        w_meas = {e: (w if np.all(np.isfinite(w)) else np.asarray(w_plan.get(e, np.zeros(6)), float))
+                  for e, w in ((e, np.asarray(w, float)) for e, w in w_meas.items())}
         xc = xc.copy()
         dl = xc[:6 * len(EFFS)].reshape(len(EFFS), 6)
         dp = xc[6 * len(EFFS):].reshape(len(HAND_EFFECTORS), 3)

@@ -1,0 +1,231 @@
+"""`run.py hardware`: the controller diagram on the hardware-interface station, over LCM.
+
+    controller process:  commander ─► SEIKO ─► hardware station (watchdog, guard) ─┐ LCM
+    robot (or --sim-robot, diagrams/robot_driver.py) ◄──────────────────────────────┘
+
+The controller is built from the first valid state message (its start poses, SEIKO's
+initial posture, its clock: the controller's time starts at that state's utime, so a state's
+age is its utime against the controller's clock) and, except in stand mode, the camera-info
+message (the detector's intrinsics). With --sim-robot on memq:// the simulated driver runs in
+this process: its Simulator and the controller's advance in lockstep, one control period at
+a time, LCM handled inside each step, paced at real time unless `realtime` is None; the
+driver's ground truth then gives the task's figures. On a robot (or a driver in another
+process, `driver_only`), the controller's Simulator is paced at real time by its own clock.
+docs/hardware.md.
+"""
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+from drake import lcmt_robot_state
+from pydrake.lcm import DrakeLcm
+from pydrake.systems.analysis import Simulator
+
+from common import metrics
+from common.errors import UserError
+from diagrams.hardware_station import HardwareLink
+from diagrams.loop_builder import build_hardware_stand, build_loop
+from diagrams.robot_driver import MakeRobotDriver
+from diagrams.scenario import load_scenario
+from diagrams.tasks import get_task
+from systems.command_guard import GUARD_FIELDS
+from systems.lcm_robot_interface import check_state, decode_camera_info
+from systems.state_watchdog import WATCHDOG_FIELDS
+
+MODES = ("stand", "teleop", "auto", "shared")
+
+
+class Listener:
+    """The runner's own LCM subscriptions: the first valid state, the camera intrinsics and
+    the commands really on the wire (counted, the first one kept)."""
+
+    def __init__(self, lcm: DrakeLcm, channels):
+        self.first_state, self.camera_info, self.commands, self.first_command = None, None, 0, None
+        self.info_error = ""
+        lcm.Subscribe(channels.state, self._on_state)
+        lcm.Subscribe(channels.camera_info, self._on_info)
+        lcm.Subscribe(channels.command, self._on_command)
+
+    def _on_state(self, data):
+        if self.first_state is None:
+            msg = lcmt_robot_state.decode(data)
+            x, _ = check_state(msg)
+            if x is not None:
+                self.first_state = (x, int(msg.utime))
+
+    def _on_info(self, data):
+        try:
+            self.camera_info = decode_camera_info(lcmt_robot_state.decode(data))
+        except ValueError as e:
+            self.info_error = str(e)
+
+    def _on_command(self, data):
+        self.commands += 1
+        if self.first_command is None:
+            self.first_command = np.array(lcmt_robot_state.decode(data).joint_position)
+
+
+def _check_arguments(mode, lcm_url, sim_robot, duration, drop_state_after, policy):
+    if mode not in MODES:
+        raise UserError(f"--mode: expected one of {', '.join(MODES)}, got {mode!r}")
+    if not (np.isfinite(duration) and duration > 0):
+        raise UserError(f"--duration: expected a finite number of seconds > 0, got {duration}")
+    if drop_state_after is not None and not sim_robot:
+        raise UserError("--drop-state-after: silences the simulated driver, so it needs --sim-robot")
+    if drop_state_after is not None and not (np.isfinite(drop_state_after) and drop_state_after >= 0):
+        raise UserError(f"--drop-state-after: expected seconds >= 0, got {drop_state_after}")
+    if lcm_url.startswith("memq://") and not sim_robot:
+        raise UserError("--lcm-url memq:// reaches only this process: use it with --sim-robot, "
+                        "or give the robot's udpm:// URL")
+    if mode in ("stand", "teleop") and policy:
+        raise UserError(f"--policy: used by --mode auto and shared only, not --mode {mode}")
+
+
+def make_lcm(url: str) -> DrakeLcm:
+    try:
+        return DrakeLcm(url)
+    except Exception as e:
+        raise UserError(f"--lcm-url {url!r}: {' '.join(str(e).split())} (expected memq:// or "
+                        "udpm://GROUP:PORT?ttl=N)") from None
+
+
+def wait_for_first_messages(lcm, listener: Listener, scenario, *, need_camera: bool, step=None) -> None:
+    """Until the first valid state (and the camera info) arrived: `step()` advances the
+    simulated driver; else LCM is polled for hardware.first_message_timeout wall seconds."""
+    ch, timeout = scenario.hardware.channels, scenario.hardware.first_message_timeout
+    deadline = time.monotonic() + timeout
+    while listener.first_state is None or (need_camera and listener.camera_info is None):
+        if time.monotonic() > deadline:
+            missing = ch.state if listener.first_state is None else ch.camera_info
+            why = f" ({listener.info_error})" if listener.info_error else ""
+            raise UserError(f"no valid {missing} message within {timeout:g} s on the LCM URL{why}: "
+                            "is the robot (or the simulated driver, --sim-robot) running?")
+        if step is not None:
+            step()
+        else:
+            lcm.HandleSubscriptions(10)
+
+
+def build_controller(scenario, link: HardwareLink, *, mode, seed, policy, sampler, meshcat):
+    """(diagram, recorder, loop or None): the stand's posture hold, else the task's loop
+    with the commander `run.py sim` uses for the mode."""
+    if mode == "stand":
+        diagram, rec = build_hardware_stand(scenario, hardware=link)
+        return diagram, rec, None
+    from diagrams.sim import _commander, _with_view, shipped_policy
+
+    policy = policy or (shipped_policy(scenario.task, mode) if mode in ("auto", "shared") else None)
+    commander = _commander(mode, meshcat, policy=policy, sampler=sampler, hysteresis=None, realtime=True)
+    loop = build_loop(scenario, seed=seed, add_commander=_with_view(commander, meshcat), hardware=link)
+    return loop.diagram, loop.recorder, loop
+
+
+def run_hardware(*, task: str, mode: str = "stand", lcm_url: str, sim_robot: bool = False,
+                 duration: float = 10.0, seed: int = 0, policy: str | None = None,
+                 sampler: str | None = None, drop_state_after: float | None = None,
+                 scenario_file: str | None = None, realtime: float | None = 1.0, meshcat=None) -> dict:
+    """Runs the controller for `duration` s against the robot at `lcm_url` (or the simulated
+    driver, `sim_robot`); returns the run's figures (docs/hardware.md §Figures)."""
+    _check_arguments(mode, lcm_url, sim_robot, duration, drop_state_after, policy)
+    scenario = load_scenario(task=task, filename=scenario_file)
+    if sim_robot and not lcm_url.startswith("memq://"):
+        raise UserError("--sim-robot runs the driver in this process on memq:// only; on udpm:// "
+                        "start it in its own process: run.py hardware --driver-only --lcm-url URL")
+    lcm = make_lcm(lcm_url)
+    listener = Listener(lcm, scenario.hardware.channels)
+    driver = driver_sim = None
+    dt = scenario.hardware.control_period
+    if sim_robot:
+        driver = MakeRobotDriver(scenario, lcm=lcm, seed=seed, drop_state_after=drop_state_after,
+                                 camera=mode != "stand", meshcat=meshcat)
+        driver_sim = Simulator(driver.diagram)
+        driver_sim.Initialize()
+    step = None if driver_sim is None else (lambda: driver_sim.AdvanceTo(driver_sim.get_context().get_time() + dt))
+    wait_for_first_messages(lcm, listener, scenario, need_camera=mode != "stand", step=step)
+    link = HardwareLink(lcm, listener.first_state, listener.camera_info)
+    diagram, rec, loop = build_controller(scenario, link, mode=mode, seed=seed, policy=policy,
+                                          sampler=sampler, meshcat=meshcat)
+    controller = Simulator(diagram)
+    t0 = listener.first_state[1] * 1e-6  # the controller's clock is the robot's
+    controller.get_mutable_context().SetTime(t0)
+    controller.Initialize()
+    wall = _advance(controller, driver_sim, t0, duration, dt, realtime)
+    return _figures(scenario, mode, controller, rec, loop, driver, driver_sim, listener, wall,
+                    sim_robot=sim_robot, lcm_url=lcm_url, t0=t0)
+
+
+def _advance(controller, driver_sim, t0, duration, dt, realtime) -> float:
+    """Advances to t0 + duration: in lockstep with the driver (one period each in turn,
+    paced at `realtime`), else the controller alone at real time. Returns the wall seconds."""
+    wall0 = time.perf_counter()
+    if driver_sim is None:
+        controller.set_target_realtime_rate(realtime or 1.0)
+        controller.AdvanceTo(t0 + duration)
+        return time.perf_counter() - wall0
+    steps = int(round(duration / dt))
+    for k in range(1, steps + 1):
+        t = t0 + k * dt
+        driver_sim.AdvanceTo(t)
+        controller.AdvanceTo(t)
+        if realtime:
+            ahead = wall0 + k * dt / realtime - time.perf_counter()
+            if ahead > 0:
+                time.sleep(ahead)
+    return time.perf_counter() - wall0
+
+
+def _status(diagram, context, port: str, fields) -> dict:
+    station = diagram.GetSubsystemByName("station")
+    value = station.GetOutputPort(port).Eval(station.GetMyContextFromRoot(context))
+    return dict(zip(fields, (float(v) for v in value)))
+
+
+def _figures(scenario, mode, controller, rec, loop, driver, driver_sim, listener, wall, *,
+             sim_robot, lcm_url, t0) -> dict:
+    root = controller.get_context()
+    diagram = controller.get_system()
+    watchdog = _status(diagram, root, "watchdog.status", WATCHDOG_FIELDS)
+    guard = _status(diagram, root, "command_guard.status", GUARD_FIELDS)
+    frames = rec.frames(root)
+    sim_time = root.get_time() - t0
+    figures = {"task": scenario.task, "mode": mode, "lcm_url": lcm_url, "sim_robot": sim_robot,
+               "sim_time_s": round(float(sim_time), 3), "wall_s": round(wall, 2),
+               "real_time_factor": round(float(sim_time) / wall, 3),
+               "commands_sent": listener.commands, "states_received": int(watchdog["states_received"]),
+               "states_rejected": int(watchdog["states_rejected"]),
+               "max_state_age_ms": round(watchdog["max_age_ms"], 2),
+               "first_command_step_rad": round(guard["first_command_step_rad"], 5),
+               "watchdog_tripped": bool(watchdog["tripped"] > 0.5), "estop": bool(guard["estop"] > 0.5),
+               "commands_rejected": int(guard["commands_rejected"])}
+    if driver is not None:
+        truth = driver.recorder.frames(driver_sim.get_context())
+        figures["fell"] = metrics.fell_recorded({"robot.state": truth["sim.robot.state"]})
+        if loop is not None:  # the task's figures: the controller's signals, the driver's truth
+            figures |= get_task(scenario.task).figures(frames | {k: v for k, v in truth.items() if k != "timestamp"})
+    else:
+        figures["fell"] = metrics.fell_recorded(frames)  # from the estimate: no truth on a robot
+    if loop is not None:
+        retarget = loop.parts.whole_body.retargeting
+        status = retarget.GetOutputPort("status").Eval(retarget.GetMyContextFromRoot(root))
+        figures["seiko_status"] = [float(v) for v in status]
+    return figures
+
+
+def run_driver(*, task: str, lcm_url: str, duration: float, seed: int = 0,
+               drop_state_after: float | None = None, scenario_file: str | None = None,
+               meshcat=None) -> dict:
+    """The simulated robot driver alone, paced at real time (a second process on udpm://)."""
+    if not (np.isfinite(duration) and duration > 0):
+        raise UserError(f"--duration: expected a finite number of seconds > 0, got {duration}")
+    scenario = load_scenario(task=task, filename=scenario_file)
+    driver = MakeRobotDriver(scenario, lcm=make_lcm(lcm_url), seed=seed,
+                             drop_state_after=drop_state_after, meshcat=meshcat)
+    sim = Simulator(driver.diagram)
+    sim.set_target_realtime_rate(1.0)
+    print(f"robot driver: simulating {task} on {lcm_url} for {duration:g} s", file=sys.stderr, flush=True)
+    sim.AdvanceTo(duration)
+    truth = driver.recorder.frames(sim.get_context())
+    return {"task": task, "driver": True, "sim_time_s": round(sim.get_context().get_time(), 3),
+            "fell": metrics.fell_recorded({"robot.state": truth["sim.robot.state"]})}
