@@ -135,6 +135,20 @@ def _cmd_sim(a):
     return figures
 
 
+def _cmd_hardware(a):
+    from diagrams.hardware import run_driver, run_hardware
+    from diagrams.simulator_tools import make_meshcat
+
+    meshcat = make_meshcat() if a.meshcat or a.mode in ("teleop", "shared") else None
+    if a.driver_only:
+        return run_driver(task=a.task, lcm_url=a.lcm_url, duration=a.duration, seed=a.seed,
+                          drop_state_after=a.drop_state_after, scenario_file=a.scenario, meshcat=meshcat)
+    return run_hardware(task=a.task, mode=a.mode, lcm_url=a.lcm_url, sim_robot=a.sim_robot,
+                        duration=a.duration, seed=a.seed, policy=a.policy, sampler=a.sampler,
+                        drop_state_after=a.drop_state_after, scenario_file=a.scenario,
+                        realtime=a.realtime, meshcat=meshcat)
+
+
 def _cmd_eval(a):
     from diagrams.evaluate import evaluate
 
@@ -239,6 +253,33 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--sampler", type=_sampler, default=None, help="flow:N, ddpm:N, ddim:N or supervised")
     s.set_defaults(func=_cmd_sim)
 
+    h = sub.add_parser("hardware", help="run the controller over LCM against the robot or the "
+                                        "simulated driver (docs/hardware.md)")
+    h.add_argument("--lcm-url", required=True, metavar="URL",
+                   help="memq:// (with --sim-robot, one process) or the robot's udpm://GROUP:PORT?ttl=N")
+    h.add_argument("--task", required=True, choices=tasks, metavar="TASK", help=f"one of {', '.join(tasks)}")
+    h.add_argument("--mode", default="stand", choices=("stand", "teleop", "auto", "shared"),
+                   help="stand: hold the measured posture; teleop: drive the hands from Meshcat; "
+                        "auto/shared: policy in the loop")
+    h.add_argument("--policy", type=_existing_dir("--policy"), default=None, metavar="CKPT",
+                   help="policy checkpoint (auto/shared; default: the task's shipped policy)")
+    h.add_argument("--sampler", type=_sampler, default=None, help="flow:N, ddpm:N, ddim:N or supervised")
+    h.add_argument("--sim-robot", action="store_true",
+                   help="run the simulated robot driver in this process (memq://)")
+    h.add_argument("--driver-only", action="store_true",
+                   help="run only the simulated robot driver (a second process on udpm://)")
+    h.add_argument("--duration", type=_seconds, default=10.0, help="seconds to run (default 10)")
+    h.add_argument("--drop-state-after", type=_seconds, default=None, metavar="S",
+                   help="the simulated driver stops publishing its state after S s (the watchdog's test)")
+    h.add_argument("--seed", type=_seed, default=0, help="seed of the simulated driver's scene")
+    h.add_argument("--scenario", type=_existing_file("--scenario"), default=None,
+                   help="scenario YAML (default: the task's)")
+    h.add_argument("--realtime", type=_rate, default=1.0,
+                   help="--sim-robot on memq://: the real-time rate of the lockstep (default 1.0)")
+    h.add_argument("--meshcat", action="store_true",
+                   help="draw the simulated robot (and the operator's view) in Meshcat")
+    h.set_defaults(func=_cmd_hardware)
+
     b = sub.add_parser("bench", help="measure speed and quality figures")
     b.add_argument("what", choices=("seiko", "camera", "policy", "loop"))
     b.add_argument("--task", choices=tasks, default="reach", help="loop: the task whose demonstrator runs")
@@ -330,7 +371,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="as train --ddpm-prediction")
     x.set_defaults(func=_cmd_experiment)
 
-    for sp in (s, b, c, r, t, e, x):
+    for sp in (s, h, b, c, r, t, e, x):
         sp.add_argument("--json", action="store_true",
                         help="print the figures as one JSON object on the last line")
     return p
