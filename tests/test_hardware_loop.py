@@ -1,0 +1,172 @@
+"""The whole loop over LCM (docs/hardware.md): the controller diagram against either station,
+the simulated robot driver, the runner and its CLI. memq:// only."""
+import os
+import re
+
+import numpy as np
+import pytest
+from drake import lcmt_image_array, lcmt_robot_state
+from pydrake.lcm import DrakeLcm
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.sensors import CameraInfo, ImageRgba8U
+
+from common.errors import UserError
+from diagrams.camera import MakeTagDetector
+from diagrams.commanders import velocity_commander
+from diagrams.hardware import run_hardware
+from diagrams.hardware_station import HardwareLink, scenario_camera_info
+from diagrams.loop_builder import build_loop
+from diagrams.robot_driver import MakeRobotDriver
+from diagrams.scenario import load_scenario
+from diagrams.tasks import get_task
+from systems.lcm_robot_interface import ImageSizeCheck, decode_camera_info, decode_state
+from diagrams.robot_plant import MakeControllerPlant, initial_robot_positions
+
+import run
+
+# what only one station has, on either side of the station's ports
+SIM_ONLY = {"contact_results", "query_object", "body_poses", "sim.plant_positions", "head_camera.region_of_interest"}
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    s = load_scenario(task="reach")
+    s.lcm_url = "memq://"
+    return s
+
+
+@pytest.fixture(scope="module")
+def nominal(scenario):
+    plant = MakeControllerPlant(scenario)
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, initial_robot_positions(plant, plant.GetModelInstanceByName("talos"), scenario))
+    return plant.GetPositionsAndVelocities(context)
+
+
+def _station_wiring(diagram):
+    """{(station port, other system, other port)} of every connection to or from the station,
+    the recorder and the ground truth left out (what differs by design)."""
+    station = diagram.GetSubsystemByName("station")
+    out = set()
+    for (in_sys, in_port), (out_sys, out_port) in diagram.connection_map().items():
+        if out_sys is station:
+            port, other, other_port = station.get_output_port(out_port).get_name(), in_sys, in_sys.get_input_port(in_port)
+        elif in_sys is station:
+            port, other, other_port = station.get_input_port(in_port).get_name(), out_sys, out_sys.get_output_port(out_port)
+        else:
+            continue
+        if other.get_name().startswith("log[") or other.get_name() == "ground_truth" or port in SIM_ONLY:
+            continue
+        out.add((port, other.get_name(), other_port.get_name()))
+    return out
+
+
+def test_the_loop_builds_against_both_stations_with_identical_controller_side_ports(scenario, nominal):
+    commander = velocity_commander(get_task("reach").demonstrator_source(scenario, 0))
+    sim_loop = build_loop(scenario, seed=0, add_commander=commander)
+    link = HardwareLink(DrakeLcm("memq://"), (nominal, 0), CameraInfo(320, 240, 252.0, 252.0, 159.5, 119.5))
+    hw_loop = build_loop(scenario, seed=0, add_commander=commander, hardware=link)
+    assert _station_wiring(sim_loop.diagram) == _station_wiring(hw_loop.diagram)
+    assert ("robot.joint_position_command", "seiko_controller", "robot.joint_position_command") in \
+        _station_wiring(hw_loop.diagram)
+    # ground truth and the simulation's plant record only in simulation; safety flags only on hardware
+    assert "truth.right_hand.pose" in sim_loop.recorder.names and "sim.plant_q" in sim_loop.recorder.names
+    assert not any(n.startswith(("truth.", "sim.")) for n in hw_loop.recorder.names)
+    assert "watchdog.status" in hw_loop.recorder.names
+    # SEIKO ticks at the station's rate: 500 Hz on the robot, the plant step in simulation
+    assert hw_loop.parts.whole_body.retargeting.params.dt == scenario.hardware.control_period
+    assert sim_loop.parts.whole_body.retargeting.params.dt == scenario.plant_config.time_step
+    # the detector takes the intrinsics the robot sent, not the scenario's 640×480
+    det = hw_loop.parts.detector
+    assert det.GetInputPort("color_image").Allocate().get_value().width() == 320
+
+
+def test_the_simulated_driver_sends_state_images_with_capture_time_and_intrinsics(scenario):
+    lcm = DrakeLcm("memq://")
+    got = {"state": [], "info": [], "images": []}
+    lcm.Subscribe("TALOS_STATE", lambda d: got["state"].append(lcmt_robot_state.decode(d)))
+    lcm.Subscribe("HEAD_CAMERA_INFO", lambda d: got["info"].append(lcmt_robot_state.decode(d)))
+    lcm.Subscribe("HEAD_CAMERA", lambda d: got["images"].append(lcmt_image_array.decode(d)))
+    driver = MakeRobotDriver(scenario, lcm=lcm, seed=0)
+    sim = Simulator(driver.diagram)
+    sim.Initialize()
+    sim.AdvanceTo(0.05)
+    lcm.HandleSubscriptions(0)
+    assert len(got["state"]) >= 10
+    utimes = [m.utime for m in got["state"]]
+    assert utimes == sorted(utimes) and utimes[1] - utimes[0] == 4000  # the robot's clock, per plant step
+    x = decode_state(got["state"][-1])
+    assert abs(x[6] - 1.0) < 0.1  # standing: base height about 1 m
+    info = decode_camera_info(got["info"][0])
+    expected = scenario_camera_info(scenario)
+    assert (info.width(), info.height(), info.focal_x()) == (expected.width(), expected.height(), expected.focal_x())
+    frames = got["images"]
+    assert len(frames) == 2  # 30 Hz: at 0 and 33 ms
+    assert [f.header.utime for f in frames] == [0, 33333]  # stamped with the capture time
+    assert {i.width for i in frames[0].images} == {expected.width()}
+
+
+def test_the_image_size_check_and_detector_take_the_sent_intrinsics(scenario):
+    info = CameraInfo(320, 240, 252.0, 252.0, 159.5, 119.5)
+    det = MakeTagDetector(scenario, intrinsics=info)
+    assert det.GetInputPort("depth_image").Allocate().get_value().height() == 240
+    check = ImageSizeCheck(320, 240)
+    context = check.CreateDefaultContext()
+    check.GetInputPort("color_image").FixValue(context, ImageRgba8U(640, 480))  # the wrong size
+    img = check.GetOutputPort("color_image").Eval(context)
+    assert (img.width(), img.height()) == (320, 240)
+
+
+@pytest.fixture(scope="module")
+def stand_runs():
+    base = dict(task="reach", mode="stand", lcm_url="memq://", sim_robot=True, realtime=None)
+    return run_hardware(duration=0.6, **base), run_hardware(duration=0.6, drop_state_after=0.2, **base)
+
+
+def test_the_hardware_stand_over_the_simulated_driver(stand_runs):
+    f, _ = stand_runs
+    assert f["fell"] is False and not f["watchdog_tripped"]
+    assert f["commands_sent"] > 200 and f["states_received"] > 100
+    assert f["max_state_age_ms"] <= 50 and f["first_command_step_rad"] <= 0.01
+
+
+def test_the_watchdog_trips_when_the_driver_goes_silent_and_the_held_command_stands(stand_runs):
+    _, f = stand_runs
+    assert f["watchdog_tripped"] is True and f["fell"] is False
+    assert f["max_state_age_ms"] > 300  # no state for the last 0.4 s
+    assert f["commands_sent"] > 250  # the held command keeps going out
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--lcm-url", "memq://", "--task", "reach"], "--sim-robot"),
+    (["--lcm-url", "memq://", "--task", "reach", "--drop-state-after", "1"], "--sim-robot"),
+    (["--lcm-url", "memq://", "--task", "reach", "--sim-robot", "--mode", "stand", "--policy", "models"], "--policy"),
+    (["--lcm-url", "memq://", "--task", "reach", "--sim-robot", "--duration", "-1"], "--duration"),
+])
+def test_bad_hardware_arguments_are_one_error_line(argv, words, capsys):
+    assert run.main(["hardware", *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error:") and words in err[0]
+
+
+def test_bad_hardware_scenario_fields_are_refused(tmp_path):
+    path = tmp_path / "reach.yaml"
+    text = open(os.path.join(os.path.dirname(__file__), "..", "diagrams", "scenarios", "reach.yaml")).read()
+    path.write_text(text + "hardware:\n  control_period: -0.002\n")
+    with pytest.raises(UserError, match="hardware.control_period"):
+        load_scenario(filename=str(path))
+    path.write_text(text + "hardware:\n  channels: {state: TALOS_COMMAND}\n")
+    with pytest.raises(UserError, match="distinct"):
+        load_scenario(filename=str(path))
+
+
+def test_no_test_uses_a_network_address_other_than_memq():
+    here = os.path.dirname(os.path.abspath(__file__))
+    pattern = re.compile(r"\b(udpm|udp|tcp|tcpq|mpudpm)://", re.IGNORECASE)
+    offenders = []
+    for name in sorted(os.listdir(here)):
+        if not name.endswith(".py") or name == os.path.basename(__file__):
+            continue
+        with open(os.path.join(here, name)) as f:
+            offenders += [f"{name}:{k + 1}" for k, line in enumerate(f) if pattern.search(line)]
+    assert offenders == [], f"tests must use memq:// only: {offenders}"
