@@ -15,6 +15,10 @@ docs/hardware.md.
 """
 from __future__ import annotations
 
+import json
+import os
+import signal
+import subprocess
 import sys
 import time
 
@@ -35,6 +39,8 @@ from systems.lcm_robot_interface import check_state, decode_camera_info
 from systems.state_watchdog import WATCHDOG_FIELDS
 
 MODES = ("stand", "teleop", "auto", "shared")
+RUN_PY = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "run.py")
+DRIVER_MAX_DURATION = 3600.0  # s: a spawned driver runs until the controller stops it
 
 
 class Listener:
@@ -127,33 +133,66 @@ def run_hardware(*, task: str, mode: str = "stand", lcm_url: str, sim_robot: boo
                  sampler: str | None = None, drop_state_after: float | None = None,
                  scenario_file: str | None = None, realtime: float | None = 1.0, meshcat=None) -> dict:
     """Runs the controller for `duration` s against the robot at `lcm_url` (or the simulated
-    driver, `sim_robot`); returns the run's figures (docs/hardware.md §Figures)."""
+    driver, `sim_robot`: in this process on memq://, else in a process of its own); returns
+    the run's figures (docs/hardware.md §Figures)."""
     _check_arguments(mode, lcm_url, sim_robot, duration, drop_state_after, policy)
     scenario = load_scenario(task=task, filename=scenario_file)
-    if sim_robot and not lcm_url.startswith("memq://"):
-        raise UserError("--sim-robot runs the driver in this process on memq:// only; on udpm:// "
-                        "start it in its own process: run.py hardware --driver-only --lcm-url URL")
     lcm = make_lcm(lcm_url)
     listener = Listener(lcm, scenario.hardware.channels)
-    driver = driver_sim = None
+    driver = driver_sim = process = None
     dt = scenario.hardware.control_period
-    if sim_robot:
+    if sim_robot and not lcm_url.startswith("memq://"):  # the driver in a process of its own
+        process = spawn_driver(task=task, lcm_url=lcm_url, seed=seed, scenario_file=scenario_file,
+                               drop_state_after=drop_state_after)
+    elif sim_robot:
         driver = MakeRobotDriver(scenario, lcm=lcm, seed=seed, drop_state_after=drop_state_after,
                                  camera=mode != "stand", meshcat=meshcat)
         driver_sim = Simulator(driver.diagram)
         driver_sim.Initialize()
     step = None if driver_sim is None else (lambda: driver_sim.AdvanceTo(driver_sim.get_context().get_time() + dt))
-    wait_for_first_messages(lcm, listener, scenario, need_camera=mode != "stand", step=step)
-    link = HardwareLink(lcm, listener.first_state, listener.camera_info)
-    diagram, rec, loop = build_controller(scenario, link, mode=mode, seed=seed, policy=policy,
-                                          sampler=sampler, meshcat=meshcat)
-    controller = Simulator(diagram)
-    t0 = listener.first_state[1] * 1e-6  # the controller's clock is the robot's
-    controller.get_mutable_context().SetTime(t0)
-    controller.Initialize()
-    wall = _advance(controller, driver_sim, t0, duration, dt, realtime)
-    return _figures(scenario, mode, controller, rec, loop, driver, driver_sim, listener, wall,
-                    sim_robot=sim_robot, lcm_url=lcm_url, t0=t0)
+    try:
+        wait_for_first_messages(lcm, listener, scenario, need_camera=mode != "stand", step=step)
+        link = HardwareLink(lcm, listener.first_state, listener.camera_info)
+        diagram, rec, loop = build_controller(scenario, link, mode=mode, seed=seed, policy=policy,
+                                              sampler=sampler, meshcat=meshcat)
+        controller = Simulator(diagram)
+        t0 = listener.first_state[1] * 1e-6  # the controller's clock is the robot's
+        controller.get_mutable_context().SetTime(t0)
+        controller.Initialize()
+        wall = _advance(controller, driver_sim, t0, duration, dt, realtime)
+    finally:
+        driver_figures = stop_driver(process)
+    figures = _figures(scenario, mode, controller, rec, loop, driver, driver_sim, listener, wall,
+                       sim_robot=sim_robot, lcm_url=lcm_url, t0=t0)
+    if driver_figures:  # the driver process's own truth
+        figures["fell"] = driver_figures.get("fell", figures["fell"])
+    return figures
+
+
+def spawn_driver(*, task, lcm_url, seed, scenario_file, drop_state_after) -> subprocess.Popen:
+    """`run.py hardware --driver-only` in a process of its own (udpm://), until stop_driver."""
+    argv = [sys.executable, RUN_PY, "hardware", "--driver-only", "--lcm-url", lcm_url, "--task", task,
+            "--seed", str(seed), "--duration", str(DRIVER_MAX_DURATION), "--json"]
+    argv += ["--scenario", scenario_file] if scenario_file else []
+    argv += ["--drop-state-after", str(drop_state_after)] if drop_state_after is not None else []
+    return subprocess.Popen(argv, stdout=subprocess.PIPE, text=True)
+
+
+def stop_driver(process) -> dict:
+    """Interrupts the driver process (it reports its figures on Ctrl-C); its figures or {}."""
+    if process is None:
+        return {}
+    process.send_signal(signal.SIGINT)
+    try:
+        out, _ = process.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        out, _ = process.communicate()
+    lines = (out or "").strip().splitlines()
+    try:
+        return json.loads(lines[-1]) if lines else {}
+    except json.JSONDecodeError:
+        return {}
 
 
 def _advance(controller, driver_sim, t0, duration, dt, realtime) -> float:
@@ -224,8 +263,13 @@ def run_driver(*, task: str, lcm_url: str, duration: float, seed: int = 0,
                              drop_state_after=drop_state_after, meshcat=meshcat)
     sim = Simulator(driver.diagram)
     sim.set_target_realtime_rate(1.0)
-    print(f"robot driver: simulating {task} on {lcm_url} for {duration:g} s", file=sys.stderr, flush=True)
-    sim.AdvanceTo(duration)
+    print(f"robot driver: simulating {task} on {lcm_url} for {duration:g} s (Ctrl-C ends it)",
+          file=sys.stderr, flush=True)
+    try:
+        while sim.get_context().get_time() < duration - 1e-9:
+            sim.AdvanceTo(min(duration, sim.get_context().get_time() + 0.1))
+    except KeyboardInterrupt:  # the controller's runner (or a person) ends the driver
+        pass
     truth = driver.recorder.frames(sim.get_context())
     return {"task": task, "driver": True, "sim_time_s": round(sim.get_context().get_time(), 3),
             "fell": metrics.fell_recorded({"robot.state": truth["sim.robot.state"]})}
