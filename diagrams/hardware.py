@@ -114,16 +114,16 @@ def wait_for_first_messages(lcm, listener: Listener, scenario, *, need_camera: b
             lcm.HandleSubscriptions(10)
 
 
-def build_controller(scenario, link: HardwareLink, *, mode, seed, policy, sampler, meshcat):
+def build_controller(scenario, link: HardwareLink, *, mode, seed, policy, sampler, meshcat, realtime):
     """(diagram, recorder, loop or None): the stand's posture hold, else the task's loop
-    with the commander `run.py sim` uses for the mode."""
+    with the commander `run.py sim` uses for the mode (paced: the policy in a thread)."""
     if mode == "stand":
         diagram, rec = build_hardware_stand(scenario, hardware=link)
         return diagram, rec, None
     from diagrams.sim import _commander, _with_view, shipped_policy
 
     policy = policy or (shipped_policy(scenario.task, mode) if mode in ("auto", "shared") else None)
-    commander = _commander(mode, meshcat, policy=policy, sampler=sampler, hysteresis=None, realtime=True)
+    commander = _commander(mode, meshcat, policy=policy, sampler=sampler, hysteresis=None, realtime=realtime)
     loop = build_loop(scenario, seed=seed, add_commander=_with_view(commander, meshcat), hardware=link)
     return loop.diagram, loop.recorder, loop
 
@@ -154,7 +154,8 @@ def run_hardware(*, task: str, mode: str = "stand", lcm_url: str, sim_robot: boo
         wait_for_first_messages(lcm, listener, scenario, need_camera=mode != "stand", step=step)
         link = HardwareLink(lcm, listener.first_state, listener.camera_info)
         diagram, rec, loop = build_controller(scenario, link, mode=mode, seed=seed, policy=policy,
-                                              sampler=sampler, meshcat=meshcat)
+                                              sampler=sampler, meshcat=meshcat,
+                                              realtime=bool(realtime) or driver_sim is None)
         controller = Simulator(diagram)
         t0 = listener.first_state[1] * 1e-6  # the controller's clock is the robot's
         controller.get_mutable_context().SetTime(t0)

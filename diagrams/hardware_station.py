@@ -3,7 +3,7 @@
     robot.joint_position_command ─► CommandGuard ─► LCM TALOS_COMMAND (500 Hz, once a valid state came)
     LCM TALOS_ESTOP ─────────────────────┘ (freezes the command)
     LCM TALOS_STATE  ─► StateWatchdog ─► robot.state_estimated, robot.state_valid, watchdog.status
-    LCM HEAD_CAMERA  ─► LcmImageArrayToImages ─► ImageSizeCheck ─► head_camera.rgb_image, .depth_image
+    LCM HEAD_CAMERA  ─► CameraDecoder (checked) ─► head_camera.rgb_image, .depth_image, .capture_time
     LCM TALOS_WRENCHES ─► WrenchDecoder ─► <effector>.wrench_measured (force-torque sensors)
 
 Everything the controller side needs from the station crosses these ports, so the same
@@ -21,18 +21,19 @@ from drake import lcmt_image_array, lcmt_robot_state
 from pydrake.lcm import DrakeLcm
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.lcm import LcmInterfaceSystem, LcmSubscriberSystem
-from pydrake.systems.sensors import CameraInfo, LcmImageArrayToImages
+from pydrake.systems.sensors import CameraInfo
 
 from diagrams.camera import head_camera_config
 from diagrams.robot_plant import MakeControllerPlant
 from systems.command_guard import CommandGuard
-from systems.lcm_robot_interface import ImageSizeCheck, WrenchDecoder
+from systems.lcm_robot_interface import CameraDecoder, WrenchDecoder
 from systems.robot_model import EFFECTORS, JOINTS
 from systems.state_watchdog import StateWatchdog
 
 # What only the hardware station outputs (its safety flags, what was really sent).
 HARDWARE_ONLY_OUTPUTS = ("robot.state_valid", "watchdog.status", "wrenches.status",
-                         "command_guard.status", "robot.joint_position_command_sent")
+                         "command_guard.status", "robot.joint_position_command_sent",
+                         "head_camera.capture_time")
 
 
 def command_limits(scenario) -> tuple:
@@ -69,6 +70,7 @@ def MakeHardwareInterface(scenario, *, initial_state, lcm: DrakeLcm | None = Non
         - wrenches.status
         - command_guard.status
         - robot.joint_position_command_sent
+        - head_camera.capture_time
 
     The first seven: the same names, sizes and units as MakeStation's (diagrams/station.py).
 
@@ -103,13 +105,10 @@ def MakeHardwareInterface(scenario, *, initial_state, lcm: DrakeLcm | None = Non
                     guard.GetInputPort("estop"))
     for name in ("robot.state_estimated", "robot.state_valid"):
         builder.Connect(watchdog.GetOutputPort(name), guard.GetInputPort(name))
-    images = builder.AddNamedSystem("camera_decoder", LcmImageArrayToImages())
-    builder.Connect(subscribe("camera_subscriber", ch.camera, lcmt_image_array, use_cpp_serializer=True)
-                    .get_output_port(), images.GetInputPort("image_array_t"))
     info = camera_info or scenario_camera_info(scenario)
-    check = builder.AddNamedSystem("image_size_check", ImageSizeCheck(info.width(), info.height()))
-    builder.Connect(images.GetOutputPort("color_image"), check.GetInputPort("color_image"))
-    builder.Connect(images.GetOutputPort("depth_image"), check.GetInputPort("depth_image"))
+    check = builder.AddNamedSystem("camera_decoder", CameraDecoder(info.width(), info.height()))
+    builder.Connect(subscribe("camera_subscriber", ch.camera, lcmt_image_array).get_output_port(),
+                    check.get_input_port())
     wrenches = builder.AddNamedSystem("wrench_decoder", WrenchDecoder(hw.control_period, ch.wrenches))
     builder.Connect(subscribe("wrench_subscriber", ch.wrenches, lcmt_robot_state).get_output_port(),
                     wrenches.get_input_port())
@@ -120,6 +119,7 @@ def MakeHardwareInterface(scenario, *, initial_state, lcm: DrakeLcm | None = Non
     builder.ExportOutput(watchdog.GetOutputPort("robot.state_estimated"), "robot.state_estimated")
     builder.ExportOutput(check.GetOutputPort("color_image"), "head_camera.rgb_image")
     builder.ExportOutput(check.GetOutputPort("depth_image"), "head_camera.depth_image")
+    builder.ExportOutput(check.GetOutputPort("capture_time"), "head_camera.capture_time")
     for system, name in ((watchdog, "robot.state_valid"), (watchdog, "watchdog.status"),
                          (wrenches, "wrenches.status"), (guard, "command_guard.status"),
                          (guard, "robot.joint_position_command_sent")):

@@ -24,9 +24,10 @@ from __future__ import annotations
 
 import logging
 import typing
+import zlib
 
 import numpy as np
-from drake import lcmt_robot_state
+from drake import lcmt_image, lcmt_image_array, lcmt_robot_state
 from pydrake.common.value import AbstractValue, Value
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import CameraInfo, ImageDepth32F, ImageRgba8U
@@ -192,22 +193,63 @@ class WrenchDecoder(LeafSystem):
         discrete_state.get_mutable_vector(self._x).SetFromVector(x)
 
 
-class ImageSizeCheck(LeafSystem):
-    """Inputs color_image (ImageRgba8U), depth_image (ImageDepth32F) as decoded from the
-    camera channel. Outputs the same, or a blank image of the camera's size (CAMERA_INFO)
-    when the received one has another size or none has arrived yet: the detector then sees
-    no tag (and holds its poses) instead of raising on the wire's content."""
+def decode_image(image: lcmt_image, width: int, height: int) -> typing.Tuple[np.ndarray | None, str]:
+    """An lcmt_image as an (height, width, 4) uint8 RGBA or (height, width, 1) float32 depth
+    (m) array, or (None, why): the size must be the camera's, the format RGBA8, float32 depth
+    (m) or uint16 depth (mm), uncompressed or zlib. (Drake's LcmImageArrayToImages copies a
+    quarter of a float32 depth image in this version: measured, docs/hardware.md.)"""
+    kinds = {(lcmt_image.PIXEL_FORMAT_RGBA, lcmt_image.CHANNEL_TYPE_UINT8): (np.uint8, 4),
+             (lcmt_image.PIXEL_FORMAT_DEPTH, lcmt_image.CHANNEL_TYPE_FLOAT32): (np.float32, 1),
+             (lcmt_image.PIXEL_FORMAT_DEPTH, lcmt_image.CHANNEL_TYPE_UINT16): (np.uint16, 1)}
+    kind = kinds.get((image.pixel_format, image.channel_type))
+    if kind is None:
+        return None, f"pixel format {image.pixel_format} / channel type {image.channel_type} unsupported"
+    if (image.width, image.height) != (width, height):
+        return None, f"a {image.width}×{image.height} image, expected {width}×{height} (camera info)"
+    data = bytes(image.data)
+    if image.compression_method == lcmt_image.COMPRESSION_METHOD_ZLIB:
+        data = zlib.decompress(data)
+    elif image.compression_method != lcmt_image.COMPRESSION_METHOD_NOT_COMPRESSED:
+        return None, f"compression {image.compression_method} unsupported"
+    dtype, channels = kind
+    row = width * channels * np.dtype(dtype).itemsize
+    if image.row_stride < row or len(data) < image.row_stride * height:
+        return None, f"{len(data)} bytes for {height} rows of stride {image.row_stride}, expected rows of {row}"
+    rows = np.frombuffer(data, np.uint8)[:image.row_stride * height].reshape(height, image.row_stride)[:, :row]
+    array = np.ascontiguousarray(rows).view(dtype.newbyteorder(">") if image.bigendian else dtype)
+    array = array.reshape(height, width, channels)
+    if dtype is np.uint16:
+        array = np.where(array == 0, np.inf, array / 1000.0)  # mm; 0 = no return
+    return array.astype(np.float32) if channels == 1 else array, ""
+
+
+class CameraDecoder(LeafSystem):
+    """Input lcmt_image_array (abstract, the camera channel). Outputs color_image
+    (ImageRgba8U) and depth_image (ImageDepth32F, m) of the camera's size (CAMERA_INFO) and
+    capture_time (1: the message's utime in s, -1 before the first). An image that is missing
+    or not as decode_image expects gives a blank one (the detector then sees no tag and
+    holds its poses) instead of raising on the wire's content."""
 
     def __init__(self, width: int, height: int):
         super().__init__()
         self._size = (int(width), int(height))
-        for name, kind in (("color_image", ImageRgba8U), ("depth_image", ImageDepth32F)):
-            port = self.DeclareAbstractInputPort(name, Value(kind(*self._size)))
+        self._in = self.DeclareAbstractInputPort("lcmt_image_array", AbstractValue.Make(lcmt_image_array()))
+        for name, kind, fmt in (("color_image", ImageRgba8U, lcmt_image.PIXEL_FORMAT_RGBA),
+                                ("depth_image", ImageDepth32F, lcmt_image.PIXEL_FORMAT_DEPTH)):
             self.DeclareAbstractOutputPort(name, lambda kind=kind: Value(kind(*self._size)),
-                                           lambda c, o, port=port, kind=kind: o.set_value(self._checked(c, port, kind)))
+                                           lambda c, o, kind=kind, fmt=fmt: o.set_value(self._image(c, kind, fmt)))
+        self.DeclareVectorOutputPort("capture_time", 1, lambda c, o: o.SetAtIndex(0, self._time(c)))
 
-    def _checked(self, context, port, kind):
-        img = port.Eval(context)
-        if isinstance(img, kind) and (img.width(), img.height()) == self._size:
-            return img
-        return kind(*self._size)
+    def _time(self, context) -> float:
+        msg = self._in.Eval(context)
+        return msg.header.utime * 1e-6 if msg.num_images else -1.0
+
+    def _image(self, context, kind, fmt):
+        out = kind(*self._size)
+        for image in self._in.Eval(context).images:
+            if image.pixel_format == fmt:
+                array, _ = decode_image(image, *self._size)
+                if array is not None:
+                    out.mutable_data[:] = array
+                break
+        return out

@@ -5,10 +5,10 @@ import re
 
 import numpy as np
 import pytest
-from drake import lcmt_image_array, lcmt_robot_state
+from drake import lcmt_image, lcmt_image_array, lcmt_robot_state
 from pydrake.lcm import DrakeLcm
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.sensors import CameraInfo, ImageRgba8U
+from pydrake.systems.sensors import CameraInfo
 
 from common.errors import UserError
 from diagrams.camera import MakeTagDetector
@@ -19,7 +19,8 @@ from diagrams.loop_builder import build_loop
 from diagrams.robot_driver import MakeRobotDriver
 from diagrams.scenario import load_scenario
 from diagrams.tasks import get_task
-from systems.lcm_robot_interface import ImageSizeCheck, decode_camera_info, decode_state
+from systems.lcm_robot_interface import CameraDecoder, decode_camera_info, decode_state
+from systems.tag_detector import detect_tags
 from diagrams.robot_plant import MakeControllerPlant, initial_robot_positions
 
 import run
@@ -104,16 +105,32 @@ def test_the_simulated_driver_sends_state_images_with_capture_time_and_intrinsic
     assert len(frames) == 2  # 30 Hz: at 0 and 33 ms
     assert [f.header.utime for f in frames] == [0, 33333]  # stamped with the capture time
     assert {i.width for i in frames[0].images} == {expected.width()}
+    # the controller side decodes them (the real renderer's image, the real tag detection)
+    decoder = CameraDecoder(expected.width(), expected.height())
+    context = decoder.CreateDefaultContext()
+    decoder.get_input_port().FixValue(context, frames[1])
+    rgb = decoder.GetOutputPort("color_image").Eval(context).data
+    depth = decoder.GetOutputPort("depth_image").Eval(context).data
+    assert decoder.GetOutputPort("capture_time").Eval(context)[0] == pytest.approx(1 / 30, abs=1e-6)
+    found = detect_tags(rgb, depth, info, {t.id: t.size for t in scenario.tags})
+    assert list(found) == [scenario.tags[0].id] and 0.5 < found[scenario.tags[0].id].X_CT.translation()[2] < 1.5
 
 
-def test_the_image_size_check_and_detector_take_the_sent_intrinsics(scenario):
+def test_the_camera_decoder_and_detector_take_the_sent_intrinsics(scenario):
     info = CameraInfo(320, 240, 252.0, 252.0, 159.5, 119.5)
     det = MakeTagDetector(scenario, intrinsics=info)
     assert det.GetInputPort("depth_image").Allocate().get_value().height() == 240
-    check = ImageSizeCheck(320, 240)
-    context = check.CreateDefaultContext()
-    check.GetInputPort("color_image").FixValue(context, ImageRgba8U(640, 480))  # the wrong size
-    img = check.GetOutputPort("color_image").Eval(context)
+    decoder = CameraDecoder(320, 240)
+    context = decoder.CreateDefaultContext()
+    msg = lcmt_image_array()
+    image = lcmt_image()
+    image.width, image.height, image.row_stride = 640, 480, 2560  # not the size CAMERA_INFO said
+    image.pixel_format, image.channel_type = lcmt_image.PIXEL_FORMAT_RGBA, lcmt_image.CHANNEL_TYPE_UINT8
+    image.data = bytes(640 * 480 * 4)
+    image.size = len(image.data)
+    msg.num_images, msg.images = 1, [image]
+    decoder.get_input_port().FixValue(context, msg)
+    img = decoder.GetOutputPort("color_image").Eval(context)  # blank, never raised
     assert (img.width(), img.height()) == (320, 240)
 
 
