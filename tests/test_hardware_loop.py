@@ -19,7 +19,7 @@ from diagrams.loop_builder import build_loop
 from diagrams.robot_driver import MakeRobotDriver
 from diagrams.scenario import load_scenario
 from diagrams.tasks import get_task
-from systems.lcm_robot_interface import CameraDecoder, decode_camera_info, decode_state
+from systems.lcm_robot_interface import STATE_JOINTS, CameraDecoder, decode_camera_info, decode_state
 from systems.tag_detector import detect_tags
 from diagrams.robot_plant import MakeControllerPlant, initial_robot_positions
 
@@ -65,7 +65,10 @@ def _station_wiring(diagram):
 def test_the_loop_builds_against_both_stations_with_identical_controller_side_ports(scenario, nominal):
     commander = velocity_commander(get_task("reach").demonstrator_source(scenario, 0))
     sim_loop = build_loop(scenario, seed=0, add_commander=commander)
-    link = HardwareLink(DrakeLcm("memq://"), (nominal, 0), CameraInfo(320, 240, 252.0, 252.0, 159.5, 119.5))
+    measured = nominal.copy()  # the robot does not stand exactly in the nominal posture
+    measured[7 + STATE_JOINTS.index("arm_right_4_joint")] -= 0.05
+    measured[4] += 0.01
+    link = HardwareLink(DrakeLcm("memq://"), (measured, 0), CameraInfo(320, 240, 252.0, 252.0, 159.5, 119.5))
     hw_loop = build_loop(scenario, seed=0, add_commander=commander, hardware=link)
     assert _station_wiring(sim_loop.diagram) == _station_wiring(hw_loop.diagram)
     assert ("robot.joint_position_command", "seiko_controller", "robot.joint_position_command") in \
@@ -80,6 +83,13 @@ def test_the_loop_builds_against_both_stations_with_identical_controller_side_po
     # the detector takes the intrinsics the robot sent, not the scenario's 640×480
     det = hw_loop.parts.detector
     assert det.GetInputPort("color_image").Allocate().get_value().width() == 320
+    # SEIKO starts from the measured posture, the hands' commands where the hands are
+    context = hw_loop.diagram.CreateDefaultContext()
+    hw_loop.diagram.ExecuteInitializationEvents(context)
+    retarget = hw_loop.parts.whole_body.retargeting
+    assert np.allclose(retarget.state(retarget.GetMyContextFromRoot(context)).q, measured[:29])
+    poses = retarget.GetOutputPort("right_hand.pose_retargeted").Eval(retarget.GetMyContextFromRoot(context))
+    assert np.allclose(poses[:3], hw_loop.parts.start_poses["right_hand"].translation(), atol=1e-9)
 
 
 def test_the_simulated_driver_sends_state_images_with_capture_time_and_intrinsics(scenario):
