@@ -142,7 +142,8 @@ def _cmd_hardware(a):
     meshcat = make_meshcat() if a.meshcat or a.mode in ("teleop", "shared") else None
     if a.driver_only:
         return run_driver(task=a.task, lcm_url=a.lcm_url, duration=a.duration, seed=a.seed,
-                          drop_state_after=a.drop_state_after, scenario_file=a.scenario, meshcat=meshcat)
+                          drop_state_after=a.drop_state_after, scenario_file=a.scenario, meshcat=meshcat,
+                          camera=a.mode != "stand")
     return run_hardware(task=a.task, mode=a.mode, lcm_url=a.lcm_url, sim_robot=a.sim_robot,
                         duration=a.duration, seed=a.seed, policy=a.policy, sampler=a.sampler,
                         drop_state_after=a.drop_state_after, scenario_file=a.scenario,

@@ -3,10 +3,10 @@
     controller process:  commander ─► SEIKO ─► hardware station (watchdog, guard) ─┐ LCM
     robot (or --sim-robot, diagrams/robot_driver.py) ◄──────────────────────────────┘
 
-The controller is built from the first valid state message (its start poses, SEIKO's
-initial posture, its clock: the controller's time starts at that state's utime, so a state's
-age is its utime against the controller's clock) and, except in stand mode, the camera-info
-message (the detector's intrinsics). With --sim-robot on memq:// the simulated driver runs in
+The controller is built from the first valid state message (its start poses) and, except in
+stand mode, the camera-info message (the detector's intrinsics); it starts from the latest
+state (SEIKO's initial posture; its clock: the controller's time starts at that state's
+utime, so a state's age is its utime against the controller's clock). With --sim-robot on memq:// the simulated driver runs in
 this process: its Simulator and the controller's advance in lockstep, one control period at
 a time, LCM handled inside each step, paced at real time unless `realtime` is None; the
 driver's ground truth then gives the task's figures. On a robot (or a driver in another
@@ -41,6 +41,7 @@ from systems.state_watchdog import WATCHDOG_FIELDS
 MODES = ("stand", "teleop", "auto", "shared")
 RUN_PY = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "run.py")
 DRIVER_MAX_DURATION = 3600.0  # s: a spawned driver runs until the controller stops it
+DRIVER_STARTUP_S = 60.0  # s (wall): a spawned driver's imports and build, before its first state
 
 
 class Listener:
@@ -48,18 +49,19 @@ class Listener:
     the commands really on the wire (counted, the first one kept)."""
 
     def __init__(self, lcm: DrakeLcm, channels):
-        self.first_state, self.camera_info, self.commands, self.first_command = None, None, 0, None
+        self.first_state, self.latest_state, self.camera_info = None, None, None
+        self.commands, self.first_command = 0, None
         self.info_error = ""
         lcm.Subscribe(channels.state, self._on_state)
         lcm.Subscribe(channels.camera_info, self._on_info)
         lcm.Subscribe(channels.command, self._on_command)
 
     def _on_state(self, data):
-        if self.first_state is None:
-            msg = lcmt_robot_state.decode(data)
-            x, _ = check_state(msg)
-            if x is not None:
-                self.first_state = (x, int(msg.utime))
+        msg = lcmt_robot_state.decode(data)
+        x, _ = check_state(msg)
+        if x is not None:
+            self.latest_state = (x, int(msg.utime))
+            self.first_state = self.first_state or self.latest_state
 
     def _on_info(self, data):
         try:
@@ -97,10 +99,13 @@ def make_lcm(url: str) -> DrakeLcm:
                         "udpm://GROUP:PORT?ttl=N)") from None
 
 
-def wait_for_first_messages(lcm, listener: Listener, scenario, *, need_camera: bool, step=None) -> None:
+def wait_for_first_messages(lcm, listener: Listener, scenario, *, need_camera: bool, step=None,
+                            process=None) -> None:
     """Until the first valid state (and the camera info) arrived: `step()` advances the
-    simulated driver; else LCM is polled for hardware.first_message_timeout wall seconds."""
+    simulated driver; else LCM is polled for hardware.first_message_timeout wall seconds
+    (plus DRIVER_STARTUP_S for a driver `process` this runner started)."""
     ch, timeout = scenario.hardware.channels, scenario.hardware.first_message_timeout
+    timeout += DRIVER_STARTUP_S if process is not None else 0.0
     deadline = time.monotonic() + timeout
     while listener.first_state is None or (need_camera and listener.camera_info is None):
         if time.monotonic() > deadline:
@@ -108,6 +113,9 @@ def wait_for_first_messages(lcm, listener: Listener, scenario, *, need_camera: b
             why = f" ({listener.info_error})" if listener.info_error else ""
             raise UserError(f"no valid {missing} message within {timeout:g} s on the LCM URL{why}: "
                             "is the robot (or the simulated driver, --sim-robot) running?")
+        if process is not None and process.poll() is not None:
+            raise UserError(f"the simulated driver process ended (exit code {process.returncode}) "
+                            "before sending a state")
         if step is not None:
             step()
         else:
@@ -142,7 +150,7 @@ def run_hardware(*, task: str, mode: str = "stand", lcm_url: str, sim_robot: boo
     driver = driver_sim = process = None
     dt = scenario.hardware.control_period
     if sim_robot and not lcm_url.startswith("memq://"):  # the driver in a process of its own
-        process = spawn_driver(task=task, lcm_url=lcm_url, seed=seed, scenario_file=scenario_file,
+        process = spawn_driver(task=task, mode=mode, lcm_url=lcm_url, seed=seed, scenario_file=scenario_file,
                                drop_state_after=drop_state_after)
     elif sim_robot:
         driver = MakeRobotDriver(scenario, lcm=lcm, seed=seed, drop_state_after=drop_state_after,
@@ -151,14 +159,13 @@ def run_hardware(*, task: str, mode: str = "stand", lcm_url: str, sim_robot: boo
         driver_sim.Initialize()
     step = None if driver_sim is None else (lambda: driver_sim.AdvanceTo(driver_sim.get_context().get_time() + dt))
     try:
-        wait_for_first_messages(lcm, listener, scenario, need_camera=mode != "stand", step=step)
+        wait_for_first_messages(lcm, listener, scenario, need_camera=mode != "stand", step=step, process=process)
         link = HardwareLink(lcm, listener.first_state, listener.camera_info)
         diagram, rec, loop = build_controller(scenario, link, mode=mode, seed=seed, policy=policy,
                                               sampler=sampler, meshcat=meshcat,
                                               realtime=bool(realtime) or driver_sim is None)
         controller = Simulator(diagram)
-        t0 = listener.first_state[1] * 1e-6  # the controller's clock is the robot's
-        controller.get_mutable_context().SetTime(t0)
+        t0 = start_at_latest_state(controller, lcm, listener)
         controller.Initialize()
         wall = _advance(controller, driver_sim, t0, duration, dt, realtime)
     finally:
@@ -170,10 +177,10 @@ def run_hardware(*, task: str, mode: str = "stand", lcm_url: str, sim_robot: boo
     return figures
 
 
-def spawn_driver(*, task, lcm_url, seed, scenario_file, drop_state_after) -> subprocess.Popen:
+def spawn_driver(*, task, mode, lcm_url, seed, scenario_file, drop_state_after) -> subprocess.Popen:
     """`run.py hardware --driver-only` in a process of its own (udpm://), until stop_driver."""
     argv = [sys.executable, RUN_PY, "hardware", "--driver-only", "--lcm-url", lcm_url, "--task", task,
-            "--seed", str(seed), "--duration", str(DRIVER_MAX_DURATION), "--json"]
+            "--mode", mode, "--seed", str(seed), "--duration", str(DRIVER_MAX_DURATION), "--json"]
     argv += ["--scenario", scenario_file] if scenario_file else []
     argv += ["--drop-state-after", str(drop_state_after)] if drop_state_after is not None else []
     return subprocess.Popen(argv, stdout=subprocess.PIPE, text=True)
@@ -194,6 +201,19 @@ def stop_driver(process) -> dict:
         return json.loads(lines[-1]) if lines else {}
     except json.JSONDecodeError:
         return {}
+
+
+def start_at_latest_state(controller, lcm, listener: Listener) -> float:
+    """The controller's clock set to the latest state's utime (the robot's clock) and that
+    state held as measured: the robot ran on while the controller was built. Returns t0."""
+    while lcm.HandleSubscriptions(0) > 0:
+        pass
+    state, utime = listener.latest_state
+    context = controller.get_mutable_context()
+    context.SetTime(utime * 1e-6)
+    watchdog = controller.get_system().GetSubsystemByName("station").GetSubsystemByName("state_watchdog")
+    watchdog.set_measured(watchdog.GetMyMutableContextFromRoot(context), state, utime)
+    return utime * 1e-6
 
 
 def _advance(controller, driver_sim, t0, duration, dt, realtime) -> float:
@@ -255,13 +275,14 @@ def _figures(scenario, mode, controller, rec, loop, driver, driver_sim, listener
 
 def run_driver(*, task: str, lcm_url: str, duration: float, seed: int = 0,
                drop_state_after: float | None = None, scenario_file: str | None = None,
-               meshcat=None) -> dict:
-    """The simulated robot driver alone, paced at real time (a second process on udpm://)."""
+               meshcat=None, camera: bool = True) -> dict:
+    """The simulated robot driver alone, paced at real time (a second process on udpm://);
+    `camera` False sends no images (the stand reads none: 2.4 MB frames at 30 Hz crowd UDP)."""
     if not (np.isfinite(duration) and duration > 0):
         raise UserError(f"--duration: expected a finite number of seconds > 0, got {duration}")
     scenario = load_scenario(task=task, filename=scenario_file)
     driver = MakeRobotDriver(scenario, lcm=make_lcm(lcm_url), seed=seed,
-                             drop_state_after=drop_state_after, meshcat=meshcat)
+                             drop_state_after=drop_state_after, meshcat=meshcat, camera=camera)
     sim = Simulator(driver.diagram)
     sim.set_target_realtime_rate(1.0)
     print(f"robot driver: simulating {task} on {lcm_url} for {duration:g} s (Ctrl-C ends it)",

@@ -65,6 +65,16 @@ class StateWatchdog(LeafSystem):
                                      lambda c, o: o.SetFromVector(self._xd(c)[n:n + len(WATCHDOG_FIELDS)]),
                                      prerequisites_of_calc=tickets)
 
+    def set_measured(self, context, state: np.ndarray, utime: int) -> None:
+        """Holds `state` (stamped `utime` µs) as the latest valid state in `context` (the
+        runner's latest before the controller starts: the robot ran on while it was built)."""
+        n = len(STATE_NAMES)
+        x = np.array(self._xd(context))
+        x[:n] = state
+        x[n + _F["last_utime"]], x[n + _F["state_time"]] = utime, utime * 1e-6
+        x[n + _F["have"]], x[n + _F["valid"]], x[n + _F["bad"]] = 1.0, 1.0, 0.0
+        context.SetDiscreteState(x)
+
     def _xd(self, context) -> np.ndarray:
         return context.get_discrete_state(self._x).value()
 
