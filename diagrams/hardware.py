@@ -51,12 +51,15 @@ class Listener:
     def __init__(self, lcm: DrakeLcm, channels):
         self.first_state, self.latest_state, self.camera_info = None, None, None
         self.commands, self.first_command = 0, None
+        self.watch_states = True  # until the controller starts (then its watchdog reads them)
         self.info_error = ""
         lcm.Subscribe(channels.state, self._on_state)
         lcm.Subscribe(channels.camera_info, self._on_info)
         lcm.Subscribe(channels.command, self._on_command)
 
     def _on_state(self, data):
+        if not self.watch_states:
+            return
         msg = lcmt_robot_state.decode(data)
         x, _ = check_state(msg)
         if x is not None:
@@ -209,6 +212,7 @@ def start_at_latest_state(controller, lcm, listener: Listener) -> float:
     while lcm.HandleSubscriptions(0) > 0:
         pass
     state, utime = listener.latest_state
+    listener.watch_states = False
     context = controller.get_mutable_context()
     context.SetTime(utime * 1e-6)
     watchdog = controller.get_system().GetSubsystemByName("station").GetSubsystemByName("state_watchdog")
