@@ -266,7 +266,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="policy checkpoint (auto/shared; default: the task's shipped policy)")
     h.add_argument("--sampler", type=_sampler, default=None, help="flow:N, ddpm:N, ddim:N or supervised")
     h.add_argument("--sim-robot", action="store_true",
-                   help="run the simulated robot driver in this process (memq://)")
+                   help="run the simulated robot driver beside the controller: in this process "
+                        "on memq://, in a process of its own on udpm://")
     h.add_argument("--driver-only", action="store_true",
                    help="run only the simulated robot driver (a second process on udpm://)")
     h.add_argument("--duration", type=_seconds, default=10.0, help="seconds to run (default 10)")
