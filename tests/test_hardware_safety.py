@@ -22,6 +22,7 @@ from systems.lcm_robot_interface import (STATE_JOINTS, STATE_NAMES, check_state,
                                          encode_state, encode_wrenches)
 from systems.pose_command_source import PoseCommandSource
 from systems.robot_model import CONTACT_EFFECTORS, HAND_EFFECTORS, JOINTS
+from systems.command_guard import CommandGuard
 from systems.seiko_controller import SeikoControllerCore
 from systems.state_watchdog import WATCHDOG_FIELDS, StateWatchdog
 
@@ -231,3 +232,26 @@ def test_a_nan_wrench_never_reaches_a_published_command_and_the_command_recovers
     assert np.all(np.isfinite(poisoned))
     # valid wrenches again: the command goes on as if the NaNs were a short sensor dropout
     assert np.max(np.abs(poisoned[-1] - clean[-1])) < 2e-3
+
+
+def test_the_watchdog_and_guard_keep_their_state_in_the_context(scenario, nominal):
+    """Two contexts ticked in turn end where each ends alone (docs/architecture.md §Conventions)."""
+    lo, hi, index = command_limits(scenario)
+    guard = CommandGuard(lcm=DrakeLcm("memq://"), channel="TALOS_COMMAND", period=DT, lower=lo, upper=hi,
+                         max_step=0.004, joint_index=index)
+
+    def context(offset):
+        c = guard.CreateDefaultContext()
+        guard.GetInputPort("robot.joint_position_command").FixValue(c, _joints(nominal) + offset)
+        guard.GetInputPort("robot.state_estimated").FixValue(c, nominal)
+        guard.GetInputPort("robot.state_valid").FixValue(c, [1.0])
+        guard.GetInputPort("estop").FixValue(c, lcmt_robot_state())
+        return c
+
+    a, b, alone = context(0.1), context(-0.1), context(0.1)
+    for _ in range(5):
+        _tick(guard, a)
+        _tick(guard, b)
+        _tick(guard, alone)
+    sent = lambda c: guard.GetOutputPort("robot.joint_position_command_sent").Eval(c)  # noqa: E731
+    assert np.array_equal(sent(a), sent(alone)) and not np.array_equal(sent(a), sent(b))
