@@ -129,7 +129,8 @@ def _cmd_sim(a):
     figures = run_sim(task=a.task, mode=a.mode, duration=a.duration, seed=a.seed,
                       scenario_file=a.scenario, meshcat=meshcat, live=live, realtime=a.realtime,
                       record_html=a.record_html, policy=a.policy, sampler=a.sampler,
-                      distribution=a.distribution, device=a.device, record=a.record)
+                      distribution=a.distribution, device=a.device, record=a.record,
+                      record_camera=a.record_camera)
     if live and not a.exit and not a.record:   # a recording session has no replay to serve
         a.after_figures = lambda: serve_replay(meshcat)  # the page stays up with the replay
     return figures
@@ -262,6 +263,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--record", type=_output_dir("--record"), default=None, metavar="DIR",
                    help="teleop/shared: append each episode the operator ends (G start, E end "
                         "and save, X discard, Q quit) to the dataset DIR, as collect writes it")
+    s.add_argument("--record-camera", action="store_true", help="with --record: also store the "
+                   "head camera's colour video, as collect --record-camera does (needs '.[video]')")
     s.set_defaults(func=_cmd_sim)
 
     h = sub.add_parser("hardware", help="run the controller over LCM against the robot or the "

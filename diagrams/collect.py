@@ -139,13 +139,13 @@ def _worker(job):
     return run_episode(*args, **options)
 
 
-def _extra_features(frames: dict, tag_list) -> dict:
+def extra_features(frames: dict, tag_list) -> dict:
     policy = set(POLICY_COLUMNS_PREFIXES) | {f"tag_{t}.pose" for t in tag_list} | {f"tag_{t}.tau" for t in tag_list}
     return {name: ((a.shape[1],), None, "float64" if name.startswith(("robot.", "sim.")) else "float32")
             for name, a in frames.items() if name not in policy and name != "timestamp"}
 
 
-def _recorded_seeds(out: str, task: str, tags, videos=None) -> list[int]:
+def recorded_seeds(out: str, task: str, tags, videos=None) -> list[int]:
     """Seeds of the episodes `out` holds, in order; fails before simulating anything when
     `out` holds another task's dataset, one with other videos (`videos`: the expected video
     features, None: not checked), damaged metadata or other files."""
@@ -185,7 +185,7 @@ def _check_arguments(*, episodes: int, workers: int, seed: int, duration, record
         require_av("--record-camera")
 
 
-def _camera_videos(scenario, record_camera: bool) -> dict:
+def camera_videos(scenario, record_camera: bool) -> dict:
     """The dataset's video features: the head camera's (height, width) with --record-camera."""
     if not record_camera:
         return {}
@@ -207,8 +207,8 @@ def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int =
                      record_camera=record_camera)
     check_output_dir(out, "--out")
     tags = tag_ids(scenario)
-    videos = _camera_videos(scenario, record_camera)
-    recorded = _recorded_seeds(out, task, tags, videos)
+    videos = camera_videos(scenario, record_camera)
+    recorded = recorded_seeds(out, task, tags, videos)
     todo = missing_episodes(seed, episodes, recorded)
     if len(todo) < episodes:
         log.info("%s already holds %d of the %d episodes of --seed %d; recording the other %d",
@@ -226,7 +226,7 @@ def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int =
         for ep in it:
             if writer is None:  # the schema is known once the first episode has run
                 writer = DatasetWriter(out, task_name=task, tag_ids=tags, videos=videos,
-                                       extra_features=_extra_features(ep["frames"], tags))
+                                       extra_features=extra_features(ep["frames"], tags))
             index = writer.add_episode(ep["frames"], scenario_yaml=ep["scenario_yaml"], seed=ep["seed"],
                                        videos={CAMERA_VIDEO: ep["camera"]} if videos else None)
             results.append(ep["figures"] | {"sim_s": len(ep["frames"]["timestamp"]) * 0.01})
@@ -241,7 +241,7 @@ def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int =
             pool.join()
     wall = time.perf_counter() - wall0
     figs = {"episodes": len(results), "already_recorded": episodes - len(todo),
-            "dataset_episodes": len(_recorded_seeds(out, task, tags)),
+            "dataset_episodes": len(recorded_seeds(out, task, tags)),
             "total_s": round(sum(r["sim_s"] for r in results), 2),
             "fell_count": sum(r["fell"] for r in results),
             "sim_s_per_wall_s": round(sum(r["sim_s"] for r in results) / wall, 3), "out": out}

@@ -131,11 +131,12 @@ def build_controller(scenario, link: HardwareLink, *, mode, seed, policy, sample
     if mode == "stand":
         diagram, rec = build_hardware_stand(scenario, hardware=link)
         return diagram, rec, None
-    from diagrams.sim import _commander, _with_view, shipped_policy
+    from diagrams.sim import make_operator, mode_commander, shipped_policy, with_command_view
 
     policy = policy or (shipped_policy(scenario.task, mode) if mode in ("auto", "shared") else None)
-    commander = _commander(mode, meshcat, policy=policy, sampler=sampler, hysteresis=None, realtime=realtime)
-    loop = build_loop(scenario, seed=seed, add_commander=_with_view(commander, meshcat), hardware=link)
+    operator = make_operator(mode, "keyboard", meshcat, {}, record=False)  # the page's keys
+    commander = mode_commander(mode, operator, policy=policy, sampler=sampler, hysteresis=None, realtime=realtime)
+    loop = build_loop(scenario, seed=seed, add_commander=with_command_view(commander, meshcat), hardware=link)
     return loop.diagram, loop.recorder, loop
 
 

@@ -52,7 +52,7 @@ def run_sim(*, task: str, mode: str = "stand", duration: float | None = None, se
             scenario_file: str | None = None, meshcat=None, live: bool = True,
             realtime: float | None = None, record_html: str | None = None, policy: str | None = None,
             sampler: str | None = None, distribution: str = "in", device: str | None = None,
-            record: str | None = None, readers: dict | None = None) -> dict:
+            record: str | None = None, readers: dict | None = None, record_camera: bool = False) -> dict:
     """Simulates `task` in `mode` for `duration` s (default: the scenario's); returns the
     run's figures.
 
@@ -60,12 +60,14 @@ def run_sim(*, task: str, mode: str = "stand", duration: float | None = None, se
     watches it now (else it only records `record_html`). A live run is recorded, so its page
     offers the run as a replay afterwards (simulator_tools.serve_replay). device: the
     operator's (DEVICES, default keyboard); record: the dataset directory of a recording
-    session (duration: the session's, default until quit or Ctrl-C); readers: injected raw
+    session (duration: the session's, default until quit or Ctrl-C), with the head camera's
+    video if `record_camera`; readers: injected raw
     readings instead of Meshcat's (tests): {"device": …, "episode": …}."""
     if mode in ("stand", "teleop") and (policy or sampler):
         given = " and ".join(n for n, v in (("--policy", policy), ("--sampler", sampler)) if v)
         raise UserError(f"{given}: used by --mode auto and shared only, not --mode {mode}")
-    _check_operator_options(mode, device=device, record=record, record_html=record_html)
+    _check_operator_options(mode, device=device, record=record, record_html=record_html,
+                            record_camera=record_camera)
     if duration is not None and not (np.isfinite(duration) and duration > 0):
         raise UserError(f"--duration: expected a finite number of seconds > 0, got {duration}")
     if record_html:
@@ -88,14 +90,14 @@ def run_sim(*, task: str, mode: str = "stand", duration: float | None = None, se
     view = meshcat if live else None  # a recording-only Meshcat draws nothing live
     run = dict(duration=duration, seed=seed, meshcat=meshcat, live=live, realtime=realtime,
                record_html=record_html)
-    operator = _operator(mode, device or "keyboard", view, readers or {}, record=bool(record))
+    operator = make_operator(mode, device or "keyboard", view, readers or {}, record=bool(record))
     if mode != "stand":
         return run_closed_loop(scenario=scenario, mode=mode, policy=policy, sampler=sampler,
-                               operator=operator, record=record, **run)
+                               operator=operator, record=record, record_camera=record_camera, **run)
     return run_stand(scenario, **run)
 
 
-def _check_operator_options(mode: str, *, device, record, record_html) -> None:
+def _check_operator_options(mode: str, *, device, record, record_html, record_camera=False) -> None:
     given = [n for n, v in (("--device", device), ("--record", record)) if v]
     if given and mode not in OPERATOR_MODES:
         raise UserError(f"{' and '.join(given)}: used by --mode teleop and shared only, not --mode {mode}")
@@ -103,11 +105,16 @@ def _check_operator_options(mode: str, *, device, record, record_html) -> None:
         raise UserError(f"--device {device!r}: expected one of {', '.join(DEVICES)}")
     if record and record_html:
         raise UserError("--record-html: not with --record (a session is one simulation per scene)")
+    if record_camera and not record:
+        raise UserError("--record-camera: used with --record only (the video of recorded episodes)")
+    if record_camera:
+        from policies.dataset.video import require_av
+        require_av("--record-camera")
     if record:
         check_output_dir(record, "--record")
 
 
-def _operator(mode: str, device: str, meshcat, readers: dict, *, record: bool):
+def make_operator(mode: str, device: str, meshcat, readers: dict, *, record: bool):
     """The operator's device source and, when recording, episode buttons (None outside the
     operator modes), made once per run: the SpaceMice are opened, the Meshcat buttons added."""
     if mode not in OPERATOR_MODES:
@@ -169,9 +176,9 @@ def load_policy(path: str, sampler: str | None):
     return Policy.load(path, sampler=sampler)
 
 
-def _commander(mode: str, operator, *, policy, sampler, hysteresis, realtime):
-    """The commander of a closed-loop mode (diagrams/commanders.py); `operator` as _operator
-    made it."""
+def mode_commander(mode: str, operator, *, policy, sampler, hysteresis, realtime):
+    """The commander of a closed-loop mode (diagrams/commanders.py); `operator` as
+    make_operator made it."""
     if mode in ("auto", "shared") and not policy:
         raise UserError(f"--mode {mode} needs --policy CKPT (a checkpoint written by run.py train)")
     if mode == "teleop":
@@ -182,7 +189,7 @@ def _commander(mode: str, operator, *, policy, sampler, hysteresis, realtime):
     return shared_commander(pol, operator["source"], hysteresis=hysteresis, realtime=bool(realtime))
 
 
-def _with_view(commander, meshcat):
+def with_command_view(commander, meshcat):
     """The commander plus, with Meshcat, the command visualiser of its commands."""
     def add(builder, parts):
         commands = commander(builder, parts)
@@ -201,17 +208,17 @@ def run_closed_loop(*, scenario, mode: str, duration: float | None, seed: int, m
                     live: bool = False, operator=None, realtime: float | None = None,
                     policy: str | None = None, sampler: str | None = None,
                     hysteresis: S.ContactHysteresis | None = None, record_html: str | None = None,
-                    record: str | None = None) -> dict:
+                    record: str | None = None, record_camera: bool = False) -> dict:
     """The teleop, auto and shared modes; `realtime` as run_sim decided it; `operator` the
-    device source and episode buttons of a person (teleop, shared: _operator); `record` a
+    device source and episode buttons of a person (teleop, shared: make_operator); `record` a
     dataset directory: a recording session (diagrams/teleop_record.py) instead of one run."""
-    commander = _commander(mode, operator, policy=policy, sampler=sampler, hysteresis=hysteresis,
+    commander = mode_commander(mode, operator, policy=policy, sampler=sampler, hysteresis=hysteresis,
                            realtime=realtime)
     if record:
-        return record_teleop(scenario=scenario, commander=_with_view(commander, meshcat), out=record,
+        return record_teleop(scenario=scenario, commander=with_command_view(commander, meshcat), out=record,
                              seed=seed, presses=operator["presses"], duration=duration,
-                             realtime=realtime, mode=mode, meshcat=meshcat)
-    loop = build_loop(scenario, seed=seed, add_commander=_with_view(commander, meshcat), meshcat=meshcat)
+                             realtime=realtime, mode=mode, meshcat=meshcat, record_camera=record_camera)
+    loop = build_loop(scenario, seed=seed, add_commander=with_command_view(commander, meshcat), meshcat=meshcat)
     simulator = Simulator(loop.diagram)
     wall = simulate_for(simulator, duration, realtime=realtime, desc=f"sim {scenario.task} {mode}",
                         meshcat=meshcat, live=live, record_html=record_html)

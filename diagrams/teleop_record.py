@@ -10,7 +10,7 @@ discards it; either closes the scene and the next one is drawn.
 
 An episode is the recorder's frames from its start to its end (timestamps from 0), the
 columns collect writes: the same recorder (diagrams/loop_builder.build_loop) and the same
-schema function (diagrams/collect._extra_features), so human and scripted demonstrations mix
+schema function (diagrams/collect.extra_features), so human and scripted demonstrations mix
 in one dataset; in shared mode the policy's own signals are left out. Only "end" writes,
 through DatasetWriter.add_episode (atomic, docs/policies.md §Dataset layout); a discard, a
 quit, Ctrl-C or the run's end with an episode open writes nothing, the frames are dropped.
@@ -26,7 +26,8 @@ from pydrake.common.yaml import yaml_dump_typed
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
-from diagrams.collect import _extra_features, _recorded_seeds
+from diagrams.collect import (CAMERA_VIDEO, camera_frames, camera_videos, extra_features, recorded_seeds,
+                              with_camera_recorder)
 from diagrams.commanders import velocity_signals
 from diagrams.loop_builder import build_loop
 from diagrams.scenario import tag_ids
@@ -70,6 +71,7 @@ class Session:
     budget_s: float          # simulated seconds left (inf: until quit or Ctrl-C)
     realtime: float | None
     meshcat: object = None   # where the scenes are drawn (None: headless)
+    record_camera: bool = False  # also the head camera's video (collect --record-camera)
     writer: object = None
     saved: int = 0
     discarded: int = 0
@@ -93,7 +95,8 @@ def _writer(session: Session, loop):
     zeros = {n: np.zeros((1, sizes[n])) for n in demonstration_columns(loop)}
     tags = tag_ids(session.scenario)
     return DatasetWriter(session.out, task_name=session.scenario.task, tag_ids=tags,
-                         extra_features=_extra_features(zeros, tags))
+                         videos=camera_videos(session.scenario, session.record_camera),
+                         extra_features=extra_features(zeros, tags))
 
 
 def _scene(session: Session, seed: int):
@@ -106,6 +109,7 @@ def _scene(session: Session, seed: int):
         commands.systems["episode_control"] = control
         return commands
 
+    add = with_camera_recorder(add) if session.record_camera else add
     return scenario, build_loop(scenario, seed=seed, add_commander=add, meshcat=session.meshcat)
 
 
@@ -115,10 +119,23 @@ def _save(session: Session, loop, root, scenario, seed: int, t0: float, t1: floa
     keep = (t >= t0 - 1e-9) & (t <= t1 + 1e-9)
     episode = {n: frames[n][keep] for n in demonstration_columns(loop)}
     episode["timestamp"] = t[keep] - t[keep][0]
-    index = session.writer.add_episode(episode, scenario_yaml=yaml_dump_typed(scenario), seed=seed)
+    videos = {CAMERA_VIDEO: _episode_camera(camera_frames(loop, root), t0, t1)} if session.record_camera else None
+    index = session.writer.add_episode(episode, scenario_yaml=yaml_dump_typed(scenario), seed=seed,
+                                       videos=videos)
     session.saved += 1
     say(f"episode {index} saved: {int(keep.sum())} frames ({t1 - t0:.2f} s), scene seed {seed}, "
         f"in {session.out}")
+
+
+def _episode_camera(camera, t0: float, t1: float) -> tuple:
+    """The camera frames of the episode [t0, t1], times from t0: the first is the image
+    that was latest at t0 (the video holds each image until the next, docs/architecture.md
+    §Data)."""
+    times, images = camera
+    times = np.asarray(times)
+    first = max(0, int(np.searchsorted(times, t0 + 1e-9)) - 1)
+    last = int(np.searchsorted(times, t1 + 1e-9))
+    return np.maximum(times[first:last] - t0, 0.0), images[first:last]
 
 
 def _on_event(session: Session, event: str, t: float, opened: float | None, save) -> bool:
@@ -181,7 +198,8 @@ def _run_scene(session: Session, k: int, seed: int) -> None:
 
 
 def record_teleop(*, scenario, commander, out: str, seed: int, presses, duration: float | None = None,
-                  realtime: float | None = None, mode: str = "teleop", meshcat=None) -> dict:
+                  realtime: float | None = None, mode: str = "teleop", meshcat=None,
+                  record_camera: bool = False) -> dict:
     """Runs a recording session (module docstring); returns its figures.
 
     commander: add_commander(builder, parts) of the operator's mode; presses: the episode
@@ -189,9 +207,10 @@ def record_teleop(*, scenario, commander, out: str, seed: int, presses, duration
     seconds of the whole session (None: until quit or Ctrl-C); meshcat: where the scenes are
     drawn, or None."""
     tags = tag_ids(scenario)
-    recorded = {int(s) for s in _recorded_seeds(out, scenario.task, tags)}  # refuses before work
+    videos = camera_videos(scenario, record_camera)
+    recorded = {int(s) for s in recorded_seeds(out, scenario.task, tags, videos)}  # refuses before work
     session = Session(scenario, commander, presses, out, math.inf if duration is None else duration,
-                      realtime, meshcat)
+                      realtime, meshcat, record_camera=record_camera)
     k = 0
     try:
         while not session.over and session.budget_s > 1e-9:
@@ -202,7 +221,7 @@ def record_teleop(*, scenario, commander, out: str, seed: int, presses, duration
             k += 1
     except KeyboardInterrupt:   # while a scene is built: no episode is open
         say("interrupted")
-    held = len(_recorded_seeds(out, scenario.task, tags))
+    held = len(recorded_seeds(out, scenario.task, tags))
     return {"task": scenario.task, "mode": mode, "record": out, "episodes_saved": session.saved,
             "episodes_discarded": session.discarded, "dataset_episodes": held,
             "sim_time_s": round(session.sim_s, 3)}

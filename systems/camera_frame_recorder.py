@@ -8,14 +8,18 @@ for the video (`run.py collect --record-camera`): without it nothing renders mor
 
 The frames live in the Context (abstract state), like everything a system carries between
 ticks. Drake copies abstract state on every update; a `FrameLog` copies only its list of
-references, since a recorded frame is read-only and never changes (docs/architecture.md
-§Conventions: state in the Context).
+references, since a recorded frame never changes (docs/architecture.md §Conventions: state
+in the Context). Each frame is kept PNG-compressed (lossless): a raw 640×480 frame is 0.9 MB,
+28 MB per simulated second at 30 Hz, which a 300 s T-box episode could not hold in memory.
 
   input  query_object   SceneGraph's QueryObject
   (no output: `frames(context)` returns the recorded times and images)
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
+
+import cv2
 import numpy as np
 from pydrake.common.value import AbstractValue, Value
 from pydrake.geometry import ColorRenderCamera, FrameId, QueryObject
@@ -25,8 +29,41 @@ from pydrake.systems.framework import LeafSystem
 from common import timing
 
 
+PNG_LEVEL = 1  # zlib level: the fastest; the rendered scene's flat colours compress well anyway
+
+
+class PngImages(Sequence):
+    """A read-only sequence of RGB uint8 images held as PNG bytes, decoded on access (the
+    last one kept: a video holds each image over several dataset frames)."""
+
+    def __init__(self, encoded):
+        self._encoded = list(encoded)
+        self._last = (None, None)
+
+    def __len__(self):
+        return len(self._encoded)
+
+    def __getitem__(self, k):
+        if isinstance(k, slice):
+            return PngImages(self._encoded[k])
+        k = range(len(self._encoded))[k]  # negative indices, and IndexError past the end
+        if self._last[0] != k:
+            bgr = cv2.imdecode(np.frombuffer(self._encoded[k], np.uint8), cv2.IMREAD_COLOR)
+            rgb = np.ascontiguousarray(bgr[:, :, ::-1])
+            rgb.flags.writeable = False
+            self._last = (k, rgb)
+        return self._last[1]
+
+
+def png_encode(rgb: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[:, :, ::-1]), [cv2.IMWRITE_PNG_COMPRESSION, PNG_LEVEL])
+    if not ok:
+        raise RuntimeError("CameraFrameRecorder: PNG encoding of a frame failed")
+    return buf.tobytes()
+
+
 class FrameLog:
-    """Recorded (time, image) pairs; the images are read-only, so copies share them."""
+    """Recorded (time, PNG-encoded image) pairs; the frames never change, so copies share them."""
 
     def __init__(self, times=(), images=()):
         self.times, self.images = list(times), list(images)
@@ -59,14 +96,13 @@ class CameraFrameRecorder(LeafSystem):
     def _record(self, context, state):
         with timing.timed("camera_recording"):
             image = self._query.Eval(context).RenderColorImage(self._camera, self._parent, self._X_PB)
-            rgb = np.array(image.data[:, :, :3])
-        rgb.flags.writeable = False
+            png = png_encode(image.data[:, :, :3])
         old = context.get_abstract_state(self._log).get_value()
         state.get_mutable_abstract_state(self._log).set_value(
-            FrameLog(old.times + [context.get_time()], old.images + [rgb]))
+            FrameLog(old.times + [context.get_time()], old.images + [png]))
 
     def frames(self, context) -> tuple[np.ndarray, list]:
-        """(times (N,), N read-only RGB uint8 images (h, w, 3)) recorded in `context`; a
-        list, not one array, so that a long episode's frames are not copied once more."""
+        """(times (N,), the N read-only RGB uint8 images (h, w, 3) recorded in `context`, as a
+        sequence that decodes each on access: never all of them in memory at once)."""
         log = context.get_abstract_state(self._log).get_value()
-        return np.asarray(log.times, float), list(log.images)
+        return np.asarray(log.times, float), PngImages(log.images)

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from common.errors import UserError
-from diagrams.collect import _extra_features, demonstration_loop
+from diagrams.collect import extra_features, demonstration_loop
 from diagrams.scenario import load_scenario
 from diagrams.sim import run_sim
 from diagrams.teleop_record import demonstration_columns
@@ -95,7 +95,7 @@ def test_two_recorded_episodes_read_back_with_collects_columns(recorded):
     loop = demonstration_loop(scenario, 0)
     zeros = {n: np.zeros((1, k)) for n, k in loop.recorder.sizes().items()}
     collect = DatasetWriter(out / "unused", task_name="reach", tag_ids=[0],
-                            extra_features=_extra_features(zeros, [0]))
+                            extra_features=extra_features(zeros, [0]))
     assert ds.features == collect.features
     seeds = {ds.episode_meta(i)["seed"] for i in range(2)}
     assert len(seeds) == 2  # two scenes
@@ -113,7 +113,7 @@ def test_two_recorded_episodes_read_back_with_collects_columns(recorded):
         assert np.allclose(left, [dist, 0, 0], atol=0.01 * v + 1e-6), left
         assert np.allclose(right, [0, dist, 0], atol=0.01 * v + 1e-6), right
     # a dataset collect started would take these episodes: the same schema opens it
-    DatasetWriter(out, task_name="reach", tag_ids=[0], extra_features=_extra_features(zeros, [0]))
+    DatasetWriter(out, task_name="reach", tag_ids=[0], extra_features=extra_features(zeros, [0]))
 
 
 def test_open_discarded_and_interrupted_episodes_leave_the_dataset_as_it_was(recorded):
@@ -209,3 +209,29 @@ def test_cli_refuses_bad_operator_options():
     except ImportError:   # without the optional extra, its name and how to install it
         assert "optional extra 'spacemouse'" in error("--mode", "teleop", "--device", "spacemouse",
                                                       "--no-meshcat")
+
+
+def test_record_camera_stores_the_episodes_video(tmp_path):
+    """`--record-camera` on a recording session: the saved episode carries the head camera's
+    video, one decoded frame per dataset frame at the camera's size, starting with the image
+    that was latest when the episode started."""
+    pytest.importorskip("av")
+    from policies.dataset.video import decode
+
+    out = tmp_path / "reach"
+    figures = run_sim(task="reach", mode="teleop", record=str(out), device="gamepad", meshcat=None,
+                      live=False, duration=0.5, record_camera=True,
+                      readers={"device": gamepad, "episode": ScriptedPresses([(12, "start"), (TICKS, "end")])})
+    assert figures["episodes_saved"] == 1
+    ds = DatasetReader(out)
+    assert ds.video_keys == ["observation.images.head"]
+    times, images = decode(ds.video_file(0, "observation.images.head"))
+    assert len(images) == len(ds.episode(0)["timestamp"])
+    assert np.shape(images[0]) == (480, 640, 3)
+    assert np.ptp(np.asarray(images[0])) > 0      # a rendered scene, not a blank frame
+
+
+def test_record_camera_needs_record():
+    with pytest.raises(UserError, match="--record-camera: used with --record only"):
+        run_sim(task="reach", mode="teleop", meshcat=None, live=False, duration=0.1, record_camera=True,
+                readers={"device": gamepad})
