@@ -3,18 +3,24 @@
 
 The datasets and checkpoints are tiny and written directly (policies.synthetic, a one-epoch
 training of a small network); nothing here runs the simulator except two short checks.
+The table of bad inputs runs each command through run.main in this process; the other tests
+start `run.py` as a user does.
 """
+import contextlib
 import hashlib
+import io
 import json
 import os
 import shutil
 import subprocess
 import sys
 import time
+import types
 
 import numpy as np
 import pytest
 
+import run as run_py
 from common.errors import UserError
 from diagrams.collect import episode_seed, missing_episodes
 from policies.dataset import DatasetReader, DatasetWriter
@@ -32,6 +38,17 @@ def run(*args, timeout=120):
                        capture_output=True, text=True, timeout=timeout)
     p.seconds = time.perf_counter() - t0
     return p
+
+
+def run_in_process(*args):
+    """`run.py args` through run.main in this process (the same code as a subprocess but for
+    the interpreter's start, ~2 s each here): its exit code and what it printed."""
+    out, err = io.StringIO(), io.StringIO()
+    t0 = time.perf_counter()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = run_py.main([str(a) for a in args])
+    return types.SimpleNamespace(returncode=code, stdout=out.getvalue(), stderr=err.getvalue(),
+                                 seconds=time.perf_counter() - t0)
 
 
 def error_line(p) -> str:
@@ -258,7 +275,7 @@ def test_bad_input_is_one_error_line_and_changes_nothing(
     names = {"D": tmp_path / "D", "C": tmp_path / "C", "T": tmp_path / "T", "DS": dataset_src}
     argv = [a.replace("D/", f"{tmp_path / 'D'}/") if a.startswith("D/") else names.get(a, a)
             for a in args]
-    line = error_line(run(*argv))
+    line = error_line(run_in_process(*argv))
     for w in words:
         assert w in line, line
     if target:

@@ -20,24 +20,32 @@ def test_robot_stands_five_seconds(task):
 
 
 # The exported ports as documented (diagrams/station.py's docstring, README "The station",
-# diagrams/camera.ExportCameraPorts): name -> (input?, size of a vector port or the value type
-# of an abstract one, simulation only?).
+# diagrams/camera.ExportCameraPorts, diagrams/hardware_station.py's docstring): name ->
+# (input?, size of a vector port or the value type of an abstract one, which station:
+# "both", "sim" only or "hardware" only).
 def _documented_ports():
     from pydrake.geometry import QueryObject
     from pydrake.multibody.plant import ContactResults
     from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
 
-    ports = {"robot.joint_position_command": (True, 22, False),
-             "head_camera.region_of_interest": (True, 4, True),
-             "robot.state_estimated": (False, (7 + 22) + (6 + 22), False),
-             "contact_results": (False, ContactResults, True),
-             "query_object": (False, QueryObject, True),
-             "body_poses": (False, list, True),
-             "sim.plant_positions": (False, None, True),  # every position of the plant
-             "head_camera.rgb_image": (False, ImageRgba8U, False),
-             "head_camera.depth_image": (False, ImageDepth32F, False)}
+    ports = {"robot.joint_position_command": (True, 22, "both"),
+             "head_camera.region_of_interest": (True, 4, "sim"),
+             "robot.state_estimated": (False, (7 + 22) + (6 + 22), "both"),
+             "contact_results": (False, ContactResults, "sim"),
+             "query_object": (False, QueryObject, "sim"),
+             "body_poses": (False, list, "sim"),
+             "sim.plant_positions": (False, None, "sim"),  # every position of the plant
+             "head_camera.rgb_image": (False, ImageRgba8U, "both"),
+             "head_camera.depth_image": (False, ImageDepth32F, "both"),
+             # the safety flags and what was really sent (docs/hardware.md)
+             "head_camera.capture_time": (False, 1, "hardware"),
+             "robot.state_valid": (False, 1, "hardware"),
+             "watchdog.status": (False, 6, "hardware"),
+             "wrenches.status": (False, 2, "hardware"),
+             "command_guard.status": (False, 6, "hardware"),
+             "robot.joint_position_command_sent": (False, 22, "hardware")}
     for eff in ("left_foot", "right_foot", "left_hand", "right_hand"):
-        ports[f"{eff}.wrench_measured"] = (False, 6, False)
+        ports[f"{eff}.wrench_measured"] = (False, 6, "both")
     return ports
 
 
@@ -70,7 +78,8 @@ def test_station_exports_the_same_port_names_as_documented():
     documented = _documented_ports()
     sim = MakeStation(scenario)
     plant = station_plant(sim)
-    _check_ports(sim, documented, plant_positions=plant.num_positions())
+    _check_ports(sim, {k: v for k, v in documented.items() if v[2] != "hardware"},
+                 plant_positions=plant.num_positions())
     ctx = sim.CreateDefaultContext()
     poses = sim.GetOutputPort("body_poses").Eval(ctx)
     assert len(poses) == plant.num_bodies() and all(isinstance(X, RigidTransform) for X in poses)
@@ -79,18 +88,16 @@ def test_station_exports_the_same_port_names_as_documented():
         assert (image.width(), image.height()) == (640, 480), name
     # The hardware interface: the same names, sizes and types, less the simulation-only ones.
     hardware = MakeStation(scenario, hardware=True)
-    _check_ports(hardware, {k: v for k, v in documented.items() if not v[2]})
+    _check_ports(hardware, {k: v for k, v in documented.items() if v[2] != "sim"})
     hctx = hardware.CreateDefaultContext()
     assert np.allclose(hardware.GetOutputPort("robot.state_estimated").Eval(hctx),
                        sim.GetOutputPort("robot.state_estimated").Eval(ctx), atol=1e-9)
 
 
-@pytest.mark.parametrize("compress", [
-    True,
-    pytest.param(False, marks=pytest.mark.xfail(strict=True, reason=(
-        "Drake 1.51's LcmImageArrayToImages copies only the first quarter of an uncompressed "
-        "Depth32F image (rows 120..479 arrive as 0): bytes vs pixels"))),
-])
+# Uncompressed too: Drake 1.51's LcmImageArrayToImages copies only the first quarter of an
+# uncompressed Depth32F image (bytes vs pixels); the station's CameraDecoder
+# (systems/lcm_robot_interface.py) decodes the message itself.
+@pytest.mark.parametrize("compress", [True, False])
 def test_hardware_camera_images_over_lcm_feed_the_tag_detector(compress):
     """A frame of the simulated head camera, published as lcmt_image_array on HEAD_CAMERA,
     comes out of the hardware station pixel for pixel, and the TagDetector finds the tag in it."""
