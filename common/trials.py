@@ -165,7 +165,8 @@ def plot_reach(evals: dict[str, list[dict]], path: str | Path) -> None:
     ax.set_xticks(range(1, len(labels) + 1), labels, rotation=20)
     ax.axhline(8.0, color="tab:red", ls="--", lw=1, label="success threshold (8 cm)")
     ax.set_ylabel("placement error (cm)")
-    ax.legend(loc="upper left")
+    # above the axes: inside, it hid the outliers it sits on
+    ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.0), frameon=False, fontsize="small")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
