@@ -20,3 +20,24 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def memq_scenario():
+    """The reach scenario with its LCM on memq:// (the hardware tests: no network address)."""
+    from diagrams.scenario import load_scenario
+
+    s = load_scenario(task="reach")
+    s.lcm_url = "memq://"
+    return s
+
+
+@pytest.fixture(scope="module")
+def nominal_state(memq_scenario):
+    """The robot's nominal [q; v] in the controller plant's order."""
+    from diagrams.robot_plant import MakeControllerPlant, initial_robot_positions
+
+    plant = MakeControllerPlant(memq_scenario)
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, initial_robot_positions(plant, plant.GetModelInstanceByName("talos"), memq_scenario))
+    return plant.GetPositionsAndVelocities(context)

@@ -21,27 +21,11 @@ from diagrams.scenario import load_scenario
 from diagrams.tasks import get_task
 from systems.lcm_robot_interface import STATE_JOINTS, CameraDecoder, decode_camera_info, decode_state
 from systems.tag_detector import detect_tags
-from diagrams.robot_plant import MakeControllerPlant, initial_robot_positions
 
 import run
 
 # what only one station has, on either side of the station's ports
 SIM_ONLY = {"contact_results", "query_object", "body_poses", "sim.plant_positions", "head_camera.region_of_interest"}
-
-
-@pytest.fixture(scope="module")
-def scenario():
-    s = load_scenario(task="reach")
-    s.lcm_url = "memq://"
-    return s
-
-
-@pytest.fixture(scope="module")
-def nominal(scenario):
-    plant = MakeControllerPlant(scenario)
-    context = plant.CreateDefaultContext()
-    plant.SetPositions(context, initial_robot_positions(plant, plant.GetModelInstanceByName("talos"), scenario))
-    return plant.GetPositionsAndVelocities(context)
 
 
 def _station_wiring(diagram):
@@ -62,14 +46,14 @@ def _station_wiring(diagram):
     return out
 
 
-def test_the_loop_builds_against_both_stations_with_identical_controller_side_ports(scenario, nominal):
-    commander = velocity_commander(get_task("reach").demonstrator_source(scenario, 0))
-    sim_loop = build_loop(scenario, seed=0, add_commander=commander)
-    measured = nominal.copy()  # the robot does not stand exactly in the nominal posture
+def test_the_loop_builds_against_both_stations_with_identical_controller_side_ports(memq_scenario, nominal_state):
+    commander = velocity_commander(get_task("reach").demonstrator_source(memq_scenario, 0))
+    sim_loop = build_loop(memq_scenario, seed=0, add_commander=commander)
+    measured = nominal_state.copy()  # the robot does not stand exactly in the nominal posture
     measured[7 + STATE_JOINTS.index("arm_right_4_joint")] -= 0.05
     measured[4] += 0.01
     link = HardwareLink(DrakeLcm("memq://"), (measured, 0), CameraInfo(320, 240, 252.0, 252.0, 159.5, 119.5))
-    hw_loop = build_loop(scenario, seed=0, add_commander=commander, hardware=link)
+    hw_loop = build_loop(memq_scenario, seed=0, add_commander=commander, hardware=link)
     assert _station_wiring(sim_loop.diagram) == _station_wiring(hw_loop.diagram)
     assert ("robot.joint_position_command", "seiko_controller", "robot.joint_position_command") in \
         _station_wiring(hw_loop.diagram)
@@ -78,8 +62,8 @@ def test_the_loop_builds_against_both_stations_with_identical_controller_side_po
     assert not any(n.startswith(("truth.", "sim.")) for n in hw_loop.recorder.names)
     assert "watchdog.status" in hw_loop.recorder.names
     # SEIKO ticks at the station's rate: 500 Hz on the robot, the plant step in simulation
-    assert hw_loop.parts.whole_body.retargeting.params.dt == scenario.hardware.control_period
-    assert sim_loop.parts.whole_body.retargeting.params.dt == scenario.plant_config.time_step
+    assert hw_loop.parts.whole_body.retargeting.params.dt == memq_scenario.hardware.control_period
+    assert sim_loop.parts.whole_body.retargeting.params.dt == memq_scenario.plant_config.time_step
     # the detector takes the intrinsics the robot sent, not the scenario's 640×480
     det = hw_loop.parts.detector
     assert det.GetInputPort("color_image").Allocate().get_value().width() == 320
@@ -92,13 +76,13 @@ def test_the_loop_builds_against_both_stations_with_identical_controller_side_po
     assert np.allclose(poses[:3], hw_loop.parts.start_poses["right_hand"].translation(), atol=1e-9)
 
 
-def test_the_simulated_driver_sends_state_images_with_capture_time_and_intrinsics(scenario):
+def test_the_simulated_driver_sends_state_images_with_capture_time_and_intrinsics(memq_scenario):
     lcm = DrakeLcm("memq://")
     got = {"state": [], "info": [], "images": []}
     lcm.Subscribe("TALOS_STATE", lambda d: got["state"].append(lcmt_robot_state.decode(d)))
     lcm.Subscribe("HEAD_CAMERA_INFO", lambda d: got["info"].append(lcmt_robot_state.decode(d)))
     lcm.Subscribe("HEAD_CAMERA", lambda d: got["images"].append(lcmt_image_array.decode(d)))
-    driver = MakeRobotDriver(scenario, lcm=lcm, seed=0)
+    driver = MakeRobotDriver(memq_scenario, lcm=lcm, seed=0)
     sim = Simulator(driver.diagram)
     sim.Initialize()
     sim.AdvanceTo(0.05)
@@ -109,7 +93,7 @@ def test_the_simulated_driver_sends_state_images_with_capture_time_and_intrinsic
     x = decode_state(got["state"][-1])
     assert abs(x[6] - 1.0) < 0.1  # standing: base height about 1 m
     info = decode_camera_info(got["info"][0])
-    expected = scenario_camera_info(scenario)
+    expected = scenario_camera_info(memq_scenario)
     assert (info.width(), info.height(), info.focal_x()) == (expected.width(), expected.height(), expected.focal_x())
     frames = got["images"]
     assert len(frames) == 2  # 30 Hz: at 0 and 33 ms
@@ -122,13 +106,13 @@ def test_the_simulated_driver_sends_state_images_with_capture_time_and_intrinsic
     rgb = decoder.GetOutputPort("color_image").Eval(context).data
     depth = decoder.GetOutputPort("depth_image").Eval(context).data
     assert decoder.GetOutputPort("capture_time").Eval(context)[0] == pytest.approx(1 / 30, abs=1e-6)
-    found = detect_tags(rgb, depth, info, {t.id: t.size for t in scenario.tags})
-    assert list(found) == [scenario.tags[0].id] and 0.5 < found[scenario.tags[0].id].X_CT.translation()[2] < 1.5
+    found = detect_tags(rgb, depth, info, {t.id: t.size for t in memq_scenario.tags})
+    assert list(found) == [memq_scenario.tags[0].id] and 0.5 < found[memq_scenario.tags[0].id].X_CT.translation()[2] < 1.5
 
 
-def test_the_camera_decoder_and_detector_take_the_sent_intrinsics(scenario):
+def test_the_camera_decoder_and_detector_take_the_sent_intrinsics(memq_scenario):
     info = CameraInfo(320, 240, 252.0, 252.0, 159.5, 119.5)
-    det = MakeTagDetector(scenario, intrinsics=info)
+    det = MakeTagDetector(memq_scenario, intrinsics=info)
     assert det.GetInputPort("depth_image").Allocate().get_value().height() == 240
     decoder = CameraDecoder(320, 240)
     context = decoder.CreateDefaultContext()
