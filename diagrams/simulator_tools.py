@@ -10,6 +10,7 @@ from pydrake.systems.analysis import Simulator
 from tqdm import tqdm
 
 PROGRESS_STEP = 0.1  # s of simulated time per progress-bar tick
+PACING_TOLERANCE = 0.95  # a paced run this close to its rate kept up with it
 
 
 # A view from behind the robot's right shoulder, framing the robot and the table or
@@ -45,18 +46,30 @@ def simulate_for(simulator: Simulator, duration: float, *, realtime=None, desc="
     record = meshcat is not None and (live or bool(record_html))
     if record:
         meshcat.StartRecording(set_visualizations_while_recording=live)
-    wall0 = time.perf_counter()
+    t0, wall0 = simulator.get_context().get_time(), time.perf_counter()
     steps = max(1, int(np.ceil(duration / PROGRESS_STEP)))
     for k in tqdm(range(1, steps + 1), desc=desc, unit="×0.1s", file=sys.stderr,
                   disable=not sys.stderr.isatty()):
         simulator.AdvanceTo(min(duration, k * PROGRESS_STEP))
     wall = time.perf_counter() - wall0
+    if realtime:
+        report_pacing(simulator.get_context().get_time() - t0, wall, realtime=realtime)
     if record_html:
         save_recording(meshcat, record_html)
     elif record:
         meshcat.StopRecording()
         meshcat.PublishRecording()
     return wall
+
+
+def report_pacing(sim_s: float, wall_s: float, *, realtime: float) -> float:
+    """Says on stderr the real-time factor a paced run reached; one below the asked rate
+    (the machine could not keep up, so the pacing did not bind) is said as such. Returns it."""
+    achieved = sim_s / wall_s if wall_s > 0 else float("inf")
+    behind = achieved < PACING_TOLERANCE * realtime
+    note = f", behind the asked {realtime:g}x: the simulation is slower than real time here" if behind else ""
+    print(f"real-time factor {achieved:.3f} (paced at {realtime:g}x{note})", file=sys.stderr, flush=True)
+    return achieved
 
 
 def serve_replay(meshcat: Meshcat) -> None:

@@ -105,3 +105,20 @@ def test_meshcat_teleop_declares_its_ports():
     assert names == {"left_hand.velocity_command", "right_hand.velocity_command", "right_hand.contact_request"}
     assert "Switch hand (H)" in meshcat.GetButtonNames() if hasattr(meshcat, "GetButtonNames") else True
     assert meshcat.web_url().startswith("http://localhost")
+
+
+def test_a_paced_run_says_its_real_time_factor(capsys):
+    """A paced run (teleop's 1x) reports the rate it reached, and says when it fell behind."""
+    from pydrake.systems.primitives import LogVectorOutput
+
+    from diagrams.simulator_tools import report_pacing, simulate_for
+
+    b = DiagramBuilder()
+    LogVectorOutput(b.AddSystem(ConstantVectorSource([0.0])).get_output_port(), b, 0.01)  # 100 Hz steps
+    simulator = Simulator(b.Build())
+    wall = simulate_for(simulator, 0.2, realtime=1.0)
+    assert wall >= 0.19  # the pacing binds: 0.2 simulated s take 0.2 s of wall time
+    err = capsys.readouterr().err
+    assert "real-time factor" in err and "paced at 1x" in err and "behind" not in err
+    assert report_pacing(1.0, 2.0, realtime=1.0) == 0.5
+    assert "behind the asked 1x" in capsys.readouterr().err
