@@ -128,7 +128,15 @@ def drawer_outcome(frames: dict) -> dict:
     t_low = int(np.argmax(low < DRAWER_CLOSED)) if np.any(low < DRAWER_CLOSED) else None
     in_order = t_up is not None and (t_low is None or t_up <= t_low)
     return {"success": bool(closed_up and closed_low and in_order), "upper_open_m": float(up[-1]),
-            "lower_open_m": float(low[-1])}
+            "lower_open_m": float(low[-1]), "upper_reopened_m": reopened(up),
+            "lower_reopened_m": reopened(low)}
+
+
+def reopened(opening: np.ndarray) -> float:
+    """How far a drawer came open again after it was first closed (m; 0 if it never closed):
+    what the disturbance trial's pull did, or a push that bounced."""
+    closed = np.flatnonzero(opening < DRAWER_CLOSED)
+    return float(max(0.0, np.max(opening[closed[0]:]))) if closed.size else 0.0
 
 
 BOX_HEIGHT = 0.10  # m, both boxes (models/scenes/{t,u}box.sdf); their body frame is on the bottom face

@@ -83,6 +83,24 @@ class TagConfig:
 
 
 @dc.dataclass
+class DrawerDisturbance:
+    """A scripted pull that reopens a closed drawer once (systems/drawer_disturbance.py)."""
+
+    # Scoped name of the drawer's slide joint, e.g. "dishwasher::upper_drawer_slide".
+    joint: str = ""
+    # m: at or below this opening the drawer counts as closed.
+    closed_below: float = 0.012
+    # s the drawer stays closed before it is pulled open.
+    after_closed_s: float = 3.0
+    # m: the opening the pull takes it back to.
+    reopen_to: float = 0.15
+    # s the pull lasts before the hand lets go.
+    duration_s: float = 1.5
+    # N: the pull's largest force along the slide.
+    max_force: float = 40.0
+
+
+@dc.dataclass
 class SeikoWeights:
     """SEIKO's cost weights for a task (systems/seiko_retargeting.SeikoParams holds the
     defaults and the meaning of each); a task pins the weights its demonstrations used."""
@@ -177,6 +195,8 @@ class Scenario:
     visualization: VisualizationConfig = dc.field(default_factory=VisualizationConfig)
     # SEIKO's cost weights.
     seiko: SeikoWeights = dc.field(default_factory=SeikoWeights)
+    # Scripted pulls that reopen closed drawers (simulation only; the disturbance trial).
+    disturbances: typing.List[DrawerDisturbance] = dc.field(default_factory=list)
 
 
 def scenario_path(task: str) -> str:
@@ -242,6 +262,19 @@ def validate_scenario(s: Scenario, where: str = "scenario") -> None:
                                 "values (dx, dy, dz) in min and max")
     validate_tags(s, where)
     validate_hardware(s.hardware, where)
+    validate_disturbances(s.disturbances, where)
+
+
+def validate_disturbances(pulls: typing.List[DrawerDisturbance], where: str = "scenario") -> None:
+    """Scoped joint names; positive, finite times and forces (the joints exist: the station)."""
+    for k, d in enumerate(pulls):
+        if "::" not in d.joint:
+            raise UserError(f"{where}: disturbances[{k}].joint {d.joint!r}: expected a scoped "
+                            "slide joint name 'model::joint'")
+        for field in ("after_closed_s", "duration_s", "max_force", "reopen_to", "closed_below"):
+            value = getattr(d, field)
+            if not (np.isfinite(value) and value > 0):
+                raise UserError(f"{where}: disturbances[{k}].{field} must be a finite number > 0, got {value}")
 
 
 def validate_hardware(h: HardwareConfig, where: str = "scenario") -> None:

@@ -14,6 +14,8 @@ Exported ports:
   output contact_results                (simulation) the plant's contact results
   output query_object, body_poses       (simulation) for cameras and visualisers
   output sim.plant_positions            (simulation) every position of the plant, for replay
+  output sim.disturbance_pull_started   (simulation, with scenario.disturbances) when each
+                                        scripted drawer pull started (s; -1 before)
   output head_camera.rgb_image          head RGB-D camera colour image (Rgba8U, 30 Hz, lazy)
   output head_camera.depth_image        its depth image registered to colour (Depth32F, m)
   input  head_camera.region_of_interest (simulation) [u0, v0, w, h]: render only this box
@@ -36,6 +38,7 @@ from pydrake.visualization import ApplyVisualizationConfig
 
 from common.errors import UserError
 from diagrams.camera import ApplyHeadCamera, ApplyTags, ExportCameraPorts
+from diagrams.disturbances import ApplyDisturbances
 from diagrams.hardware_station import MakeHardwareInterface
 from diagrams.robot_plant import (ApplyRobot, MakeControllerPlant, MakeParser,  # noqa: F401 (re-exported)
                                   initial_robot_positions, parse_guard)
@@ -165,6 +168,7 @@ def MakeStation(scenario: Scenario, *, meshcat: Meshcat | None = None, hardware:
         np.hstack([np.eye(plant.num_positions()), np.zeros((plant.num_positions(), plant.num_velocities()))])))
     builder.Connect(plant.get_state_output_port(), positions.get_input_port())
     builder.ExportOutput(positions.get_output_port(), "sim.plant_positions")
+    ApplyDisturbances(scenario, builder, plant)
     ExportCameraPorts(builder, ApplyHeadCamera(scenario, builder, plant, scene_graph))
     if meshcat is not None:
         ApplyVisualizationConfig(scenario.visualization, builder, meshcat=meshcat)

@@ -26,8 +26,8 @@ def test_there_are_scenarios():
 @pytest.mark.parametrize("path", SCENARIOS, ids=[p.stem for p in SCENARIOS])
 def test_scenario_loads_and_builds_its_station(path):
     scenario = load_scenario(filename=str(path))
-    # load_scenario(task=...) finds a task's file by its name
-    assert scenario.task == path.stem
+    # load_scenario(task=...) finds a task's file by its name; <task>_<variant>.yaml is a variant
+    assert path.stem == scenario.task or path.stem.startswith(scenario.task + "_")
     t0 = time.perf_counter()
     station = MakeStation(scenario)
     context = station.CreateDefaultContext()
@@ -44,3 +44,15 @@ def test_scenario_loads_and_builds_its_station(path):
     plant_context = plant.GetMyContextFromRoot(context)
     sole = plant.GetFrameByName("left_sole_link", robot).CalcPoseInWorld(plant_context)
     assert abs(sole.translation()[2]) < 1e-9
+
+
+def test_the_disturbance_trial_is_the_dishwasher_scene_plus_its_pull():
+    import dataclasses as dc
+
+    from pydrake.common.yaml import yaml_dump_typed
+
+    base = load_scenario(task="dishwasher")
+    variant = load_scenario(filename=str(SCENARIOS[0].parent / "dishwasher_disturbance.yaml"))
+    assert [d.joint for d in variant.disturbances] == ["dishwasher::upper_drawer_slide"]
+    assert not base.disturbances
+    assert yaml_dump_typed(dc.replace(variant, disturbances=[])) == yaml_dump_typed(base)

@@ -1,0 +1,40 @@
+"""The simulated world's scripted disturbances (scenario.disturbances): who pulls a closed
+drawer open again in the dishwasher's disturbance trial (systems/drawer_disturbance.py)."""
+from __future__ import annotations
+
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import DiagramBuilder
+
+from common.errors import UserError
+from diagrams.scenario import Scenario
+from systems.drawer_disturbance import DrawerDisturbance
+
+
+def _slide(plant: MultibodyPlant, scoped: str):
+    model, _, name = scoped.rpartition("::")
+    if not plant.HasModelInstanceNamed(model) or \
+            not plant.HasJointNamed(name, plant.GetModelInstanceByName(model)):
+        raise UserError(f"disturbances: no joint {scoped!r} in the scene (expected a drawer's "
+                        "slide joint, 'model::joint')")
+    joint = plant.GetJointByName(name, plant.GetModelInstanceByName(model))
+    if joint.num_positions() != 1:
+        raise UserError(f"disturbances: joint {scoped!r} is not a one-coordinate slide")
+    return joint
+
+
+def ApplyDisturbances(scenario: Scenario, builder: DiagramBuilder, plant: MultibodyPlant) -> None:
+    """Adds the scenario's drawer pulls, acting on the plant's applied generalized forces."""
+    if not scenario.disturbances:
+        return
+    pulls = []
+    for d in scenario.disturbances:
+        joint = _slide(plant, d.joint)
+        pulls.append({"q": joint.position_start(), "v": joint.velocity_start(),
+                      "closed_below": d.closed_below, "after_closed_s": d.after_closed_s,
+                      "reopen_to": d.reopen_to, "duration_s": d.duration_s, "max_force": d.max_force})
+    pull = builder.AddNamedSystem("drawer_disturbance", DrawerDisturbance(
+        num_positions=plant.num_positions(), num_velocities=plant.num_velocities(), pulls=pulls))
+    builder.Connect(plant.get_state_output_port(), pull.GetInputPort("plant.state"))
+    builder.Connect(pull.GetOutputPort("applied_generalized_force"),
+                    plant.get_applied_generalized_force_input_port())
+    builder.ExportOutput(pull.GetOutputPort("disturbance.pull_started"), "sim.disturbance_pull_started")

@@ -1,0 +1,88 @@
+"""The dishwasher's disturbance trial: a scripted pull reopens a closed drawer, once.
+
+The pull's logic on hand-set plant states, the reopening metric on hand-made openings, the
+pull in the real station (the drawer comes open to about `reopen_to`), and the errors of a
+malformed disturbance.
+"""
+import dataclasses as dc
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from common import metrics
+from common.errors import UserError
+from diagrams.scenario import DrawerDisturbance as PullConfig, load_scenario, validate_disturbances
+from systems.drawer_disturbance import DrawerDisturbance
+
+PULL = {"q": 1, "v": 0, "closed_below": 0.012, "after_closed_s": 1.0, "reopen_to": 0.15,
+        "duration_s": 0.5, "max_force": 40.0}
+
+
+def _force_at(system, context, t, opening):
+    context.SetTime(t)
+    system.GetInputPort("plant.state").FixValue(context, [0.0, opening, 0.0])
+    context.SetDiscreteState(system.EvalUniquePeriodicDiscreteUpdate(context).get_vector().value().copy())
+    return system.GetOutputPort("applied_generalized_force").Eval(context)[0]
+
+
+def test_a_drawer_closed_long_enough_is_pulled_once_toward_the_reopened_position():
+    system = DrawerDisturbance(num_positions=2, num_velocities=1, pulls=[PULL])
+    context = system.CreateDefaultContext()
+    assert _force_at(system, context, 0.0, 0.20) == 0.0  # open: nothing
+    assert _force_at(system, context, 0.5, 0.0) == 0.0  # closed from 0.5 s
+    assert _force_at(system, context, 1.2, 0.0) == 0.0  # closed 0.7 s only
+    assert _force_at(system, context, 1.6, 0.0) == pytest.approx(40.0)  # the pull, capped
+    assert system.GetOutputPort("disturbance.pull_started").Eval(context)[0] == pytest.approx(1.6)
+    assert _force_at(system, context, 1.7, 0.149) == pytest.approx(400.0 * 0.001)
+    assert _force_at(system, context, 2.2, 0.10) == 0.0  # let go after duration_s
+    assert _force_at(system, context, 9.0, 0.0) == 0.0  # never again
+
+
+def test_closing_again_restarts_the_wait():
+    system = DrawerDisturbance(num_positions=2, num_velocities=1, pulls=[PULL])
+    context = system.CreateDefaultContext()
+    _force_at(system, context, 0.0, 0.0)
+    _force_at(system, context, 0.8, 0.05)  # bounced open before the wait was over
+    assert _force_at(system, context, 1.5, 0.0) == 0.0
+    assert _force_at(system, context, 2.6, 0.0) > 0.0
+
+
+def test_reopened_is_the_largest_opening_after_the_first_close():
+    assert metrics.reopened(np.array([0.22, 0.1, 0.0, 0.0, 0.14, 0.05, 0.0])) == pytest.approx(0.14)
+    assert metrics.reopened(np.array([0.22, 0.1, 0.05])) == 0.0  # never closed
+
+
+def test_the_pull_reopens_the_stations_closed_drawer():
+    from diagrams.station import MakeStation, station_plant
+    from systems.robot_model import HALF_SITTING, JOINTS
+
+    scenario = load_scenario(filename="diagrams/scenarios/dishwasher_disturbance.yaml")
+    scenario.scene_joint_positions["dishwasher::upper_drawer_slide"] = 0.0
+    scenario.disturbances[0].after_closed_s = 0.5
+    station = MakeStation(scenario)
+    plant = station_plant(station)
+    simulator = Simulator(station)
+    root = simulator.get_mutable_context()
+    station.GetInputPort("robot.joint_position_command").FixValue(
+        root, [HALF_SITTING.get(j, 0.0) for j in JOINTS])
+    slide = plant.GetJointByName("upper_drawer_slide")
+    plant_context = plant.GetMyContextFromRoot(root)
+    simulator.AdvanceTo(0.4)
+    assert slide.get_translation(plant_context) < 0.012
+    simulator.AdvanceTo(3.0)
+    assert slide.get_translation(plant_context) == pytest.approx(0.15, abs=0.03)
+    assert station.GetOutputPort("sim.disturbance_pull_started").Eval(root)[0] == pytest.approx(0.5, abs=0.02)
+
+
+def test_a_malformed_disturbance_names_its_field():
+    with pytest.raises(UserError, match=r"disturbances\[0\]\.joint"):
+        validate_disturbances([PullConfig(joint="upper_drawer_slide")])
+    with pytest.raises(UserError, match=r"disturbances\[0\]\.max_force"):
+        validate_disturbances([PullConfig(joint="dishwasher::upper_drawer_slide", max_force=-1.0)])
+    from diagrams.station import MakeStation
+
+    scenario = load_scenario(filename="diagrams/scenarios/dishwasher_disturbance.yaml")
+    scenario.disturbances = [dc.replace(scenario.disturbances[0], joint="dishwasher::no_such_slide")]
+    with pytest.raises(UserError, match="no joint 'dishwasher::no_such_slide'"):
+        MakeStation(scenario)
