@@ -206,9 +206,14 @@ def _cmd_train(a):
 
     overrides = {"lr": a.lr} if a.lr is not None else None
     diffusion = {"prediction": a.ddpm_prediction} if a.ddpm_prediction else None
+    episodes = None
+    if a.successful_only:
+        from diagrams.collect import successful_episodes
+
+        episodes = successful_episodes(a.dataset)
     return train(dataset=a.dataset, method=a.method, out=a.out, epochs=a.epochs,
                  device=a.device, resume=a.resume, seed=a.seed, batch_size=a.batch_size,
-                 train_config=overrides, diffusion_config=diffusion)
+                 train_config=overrides, diffusion_config=diffusion, episodes=episodes)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -347,6 +352,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ddpm: the network predicts the clean trajectory (default) or the noise "
                         "(the paper's vanilla DDPM)")
     t.add_argument("--seed", type=_seed, default=0)
+    t.add_argument("--successful-only", action="store_true",
+                   help="train only on the episodes whose recorded outcome is a success without "
+                        "a fall (the scripted demonstrator's failures stay in the dataset)")
     t.set_defaults(func=_cmd_train)
 
     e = sub.add_parser("eval", help="evaluate a policy over seeded trials")

@@ -123,6 +123,24 @@ def run_episode(task: str, seed: int, distribution: str = "in", scenario_file=No
     return episode
 
 
+def successful_episodes(dataset: str) -> list[int]:
+    """The dataset's episodes that succeeded without a fall, scored again from their recorded
+    columns by the task's own outcome (a person keeps the takes that worked; the scripted
+    demonstrator's failures stay in the dataset, and `train --successful-only` skips them)."""
+    from policies.dataset import DatasetReader
+
+    ds = DatasetReader(dataset)
+    outcome = get_task(ds.task_name).outcome
+    keep = []
+    for i in range(ds.num_episodes):
+        frames = ds.episode(i)
+        if outcome(frames)["success"] and not metrics.fell_recorded(frames):
+            keep.append(i)
+    if not keep:
+        raise UserError(f"--successful-only: no episode of dataset {dataset!r} succeeded")
+    return keep
+
+
 def stop_when_done(simulator, loop) -> None:
     """End the simulation when the commander says its episode is over."""
     done = loop.commands.done

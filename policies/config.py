@@ -88,6 +88,7 @@ class RunConfig:
     stride: int = features.STRIDE
     tau_max: float = features.TAU_MAX
     dataset: str = ""
+    episodes: list[int] | None = None  # the dataset's episodes trained on (None: all of them)
     schema_version: int = CONFIG_SCHEMA
 
     @property

@@ -14,11 +14,24 @@ from policies import features
 from policies.dataset import DatasetReader
 
 
+def check_episodes(ds: DatasetReader, episodes: list[int] | None) -> list[int]:
+    """The episode indices to train on: all, or a non-empty list of distinct indices of `ds`."""
+    if episodes is None:
+        return list(range(ds.num_episodes))
+    bad = [e for e in episodes if not isinstance(e, int) or not 0 <= e < ds.num_episodes]
+    if not episodes or bad or len(set(episodes)) != len(episodes):
+        raise UserError(f"episodes {list(episodes)}: expected distinct episode indices of dataset "
+                        f"'{ds.root}' (0..{ds.num_episodes - 1}), at least one")
+    return list(episodes)
+
+
 class TrainingSet:
     def __init__(self, ds: DatasetReader, *, horizon: int = features.HORIZON,
-                 stride: int = features.STRIDE):
+                 stride: int = features.STRIDE, episodes: list[int] | None = None):
+        """`episodes`: the dataset's episode indices to train on (None: all)."""
         if ds.num_episodes == 0:
             raise UserError(f"dataset '{ds.root}' holds no episode: record some first")
+        episodes = check_episodes(ds, episodes)
         if ds.fps != features.FPS:
             raise UserError(f"dataset '{ds.root}' recorded at {ds.fps} Hz: the policy "
                             f"encoding expects {features.FPS} Hz")
@@ -27,7 +40,7 @@ class TrainingSet:
             + [features.contact_column(e) for e in features.CONTACT_EFFECTORS]
         states, poses, contact, future = [], [], [], []
         start = 0
-        for i in range(ds.num_episodes):
+        for i in episodes:
             ep = ds.episode(i, columns=cols)
             T = len(ep["observation.state"])
             states.append(ep["observation.state"])

@@ -31,7 +31,7 @@ from common.io import check_output_dir, read_json_object
 from policies import checkpoint as ck
 from policies import features
 from policies.config import DiffusionConfig, ModelConfig, RunConfig, TrainConfig
-from policies.data import TrainingSet
+from policies.data import TrainingSet, check_episodes
 from policies.device import torch_device
 from policies.dataset import DatasetReader
 from policies.methods import METHODS, make_method
@@ -150,12 +150,13 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
           resume: bool = False, seed: int = 0, batch_size: int | None = None, *,
           model_config: Mapping | None = None, train_config: Mapping | None = None,
           diffusion_config: Mapping | None = None, stop_after_epochs: int | None = None,
-          progress: bool = True) -> dict:
+          progress: bool = True, episodes: list[int] | None = None) -> dict:
     """Train (or resume) a policy; returns the run's figures.
 
     model_config / train_config / diffusion_config override ModelConfig / TrainConfig /
     DiffusionConfig fields of a new run (e.g. a small network for tests). stop_after_epochs ends this call after that many epochs
-    with a checkpoint, to continue later with resume=True.
+    with a checkpoint, to continue later with resume=True. `episodes` selects the dataset's
+    episodes to train on (None: all); a resumed run keeps its own selection.
     """
     if method not in METHODS:
         raise UserError(f"--method {method!r}: expected one of {', '.join(METHODS)}")
@@ -183,6 +184,9 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
                             f"{cfg.train.batch_size}")
         if epochs is not None:
             cfg.train.epochs = epochs
+        if episodes is not None and episodes != cfg.episodes:
+            raise UserError(f"--resume: '{out}' was trained on episodes {cfg.episodes or 'all'}; "
+                            "resuming keeps them")
     else:
         if (out / ck.CONFIG).exists() or (out / ck.TRAIN_STATE).exists():
             raise UserError(f"--out '{out}' already holds a checkpoint: pass --resume to "
@@ -190,8 +194,10 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
         cfg = _new_config(ds, method, epochs=epochs, batch_size=batch_size, seed=seed,
                           model_config=model_config, train_config=train_config,
                           diffusion_config=diffusion_config, dataset=dataset)
+        cfg.episodes = None if episodes is None else check_episodes(ds, list(episodes))
     tc = cfg.train
-    data = TrainingSet(ds, horizon=cfg.model.horizon, stride=cfg.stride)
+    data = TrainingSet(ds, horizon=cfg.model.horizon, stride=cfg.stride, episodes=cfg.episodes)
+    n_episodes = ds.num_episodes if cfg.episodes is None else len(cfg.episodes)
 
     torch.manual_seed(tc.seed)      # weight initialisation
     model = ConditionalUnet1D(cfg.model).to(dev)
@@ -223,7 +229,7 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
     def save(ep: int, loss: float | None):
         nonlocal status
         status = {"epochs_done": ep, "epochs_target": tc.epochs, "steps": step,
-                  "last_epoch_loss": loss, "frames": n, "episodes": ds.num_episodes,
+                  "last_epoch_loss": loss, "frames": n, "episodes": n_episodes,
                   "params": count_parameters(model)}
         _save(out, cfg, model, ema, opt, normalizer, epoch=ep, step=step, rng=rng, tgen=tgen,
               status=status)
@@ -233,7 +239,7 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
         return {"method": method, "checkpoint": str(out), "epochs": epoch,
                 "epochs_target": tc.epochs, "steps": step,
                 "final_loss": old.get("last_epoch_loss"), "seconds": 0.0, "frames": n,
-                "episodes": ds.num_episodes, "params": count_parameters(model),
+                "episodes": n_episodes, "params": count_parameters(model),
                 "device": str(dev)}
     bar = tqdm(total=(last_epoch - epoch) * steps_per_epoch, file=sys.stderr, unit="step",
                desc=f"train {method}", disable=not progress, dynamic_ncols=True)
@@ -275,5 +281,5 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
     return {"method": method, "checkpoint": str(out), "epochs": epoch,
             "epochs_target": tc.epochs, "steps": step, "final_loss": epoch_loss,
             "seconds": round(time.perf_counter() - t0, 2), "frames": n,
-            "episodes": ds.num_episodes, "params": count_parameters(model),
+            "episodes": n_episodes, "params": count_parameters(model),
             "device": str(dev)}

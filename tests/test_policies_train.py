@@ -221,3 +221,25 @@ def test_policies_never_import_drake():
             "print('pydrake' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_training_on_a_subset_of_episodes_records_it_and_resume_keeps_it(tmp_path):
+    from policies.dataset import DatasetReader
+
+    data = tmp_path / "three"
+    write_reach_dataset(data, episodes=3, wait_s=0.2, move_s=0.3, hold_s=0.2)
+    ds = DatasetReader(data)
+    lengths = [len(ds.episode(i, columns=["timestamp"])["timestamp"]) for i in range(3)]
+    out = tmp_path / "ckpt"
+    fig = train(str(data), "flow", str(out), epochs=2, stop_after_epochs=1, model_config=SMALL,
+                progress=False, episodes=[0, 2])
+    assert fig["frames"] == lengths[0] + lengths[2] and fig["episodes"] == 2
+    assert json.loads((out / "config.json").read_text())["episodes"] == [0, 2]
+    with pytest.raises(UserError, match="resuming keeps them"):
+        train(str(data), "flow", str(out), resume=True, progress=False, episodes=[1])
+    again = train(str(data), "flow", str(out), resume=True, progress=False)
+    assert again["frames"] == lengths[0] + lengths[2] and again["epochs"] == 2
+    for bad in ([], [3], [0, 0], [-1]):
+        with pytest.raises(UserError, match=r"expected distinct episode indices .*\(0\.\.2\)"):
+            train(str(data), "flow", str(tmp_path / f"bad{len(bad)}"), epochs=1, model_config=SMALL,
+                  progress=False, episodes=bad)
