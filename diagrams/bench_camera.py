@@ -33,6 +33,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 from tqdm import tqdm
 
+from common import timing
 from common.errors import UserError
 from diagrams.camera import (AddTagDetector, HEAD_CAMERA, head_camera_config,
                              tag_frame_offset)
@@ -163,6 +164,27 @@ def _sweep_rig(scenario) -> _SweepRig:
         unseen=np.array(detector.CreateDefaultContext().get_discrete_state(0).value()))
 
 
+def _detector_frame(rig: _SweepRig):
+    """One camera frame as the simulator runs it: the detector's periodic update computed on
+    the unchanged context (pulling its images renders them once, into the camera's output
+    cache), then applied. Returns (wall s, cpu s, render s, rgb, depth): the frame's images as the
+    detector read them (copies; the depth is rendered here, untimed, when the detector did not
+    read it).
+
+    ExecuteForcedEvents is not used: it invalidates the context's state-dependent caches before
+    the update, so images rendered beforehand are rendered a second time inside it (the old
+    bench counted that second render as detection: detect_ms 7 ms instead of ~1.5 ms)."""
+    render0 = timing.totals().get("camera_render", (0.0, 0))[0]
+    c0, t0 = time.process_time(), time.perf_counter()
+    update = rig.detector.EvalUniquePeriodicDiscreteUpdate(rig.dc)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    render = timing.totals().get("camera_render", (0.0, 0))[0] - render0
+    rgb = np.array(rig.rgb_port.Eval(rig.sc).data)
+    depth = np.array(rig.depth_port.Eval(rig.sc).data[:, :, 0])
+    rig.dc.SetDiscreteState(update)
+    return wall, cpu, render, rgb, depth
+
+
 def _see_placement(rig: _SweepRig, X_CT: RigidTransform, frames: int):
     """Poses the plate at X_CT and runs the acquisition frame, then the tracking frame.
 
@@ -175,18 +197,11 @@ def _see_placement(rig: _SweepRig, X_CT: RigidTransform, frames: int):
     rig.dc.get_mutable_discrete_state(0).SetFromVector(rig.unseen)
     # a new camera time per frame: τ = 0 iff this frame detected the tag
     rig.context.SetTime((frames + 1) * rig.detector.period)
-    t0 = time.perf_counter()
-    rig.detector.ExecuteForcedEvents(rig.dc)
-    t_search = time.perf_counter() - t0
+    t_search = _detector_frame(rig)[0]
     # 2. tracking (the loop's usual frame): only the box around the tag is rendered and read
     rig.context.SetTime((frames + 2) * rig.detector.period)
-    c0, t0 = time.process_time(), time.perf_counter()
-    rgb = rig.rgb_port.Eval(rig.sc).data
-    depth = rig.depth_port.Eval(rig.sc).data[:, :, 0]
-    t1 = time.perf_counter()
-    rig.detector.ExecuteForcedEvents(rig.dc)
-    t2, c2 = time.perf_counter(), time.process_time()
-    return t_search, t1 - t0, t2 - t1, c2 - c0, rgb, depth
+    t_frame, cpu, t_render, rgb, depth = _detector_frame(rig)
+    return t_search, t_render, t_frame - t_render, cpu, rgb, depth
 
 
 def _occluded(rig: _SweepRig, X_CT: RigidTransform, depth) -> bool:

@@ -136,12 +136,18 @@ def _fit_plane(points: np.ndarray, iterations: int = 3):
     Weighted least squares (smallest eigenvector of the 3×3 weighted scatter), reweighted
     with Cauchy weights and a 6σ cut-off (σ from the residuals' median absolute deviation)."""
     w = np.ones(len(points))
+    c_prev = n_prev = None
     for _ in range(iterations + 1):
         c = (w @ points) / w.sum()
         q = points - c
         _, vecs = np.linalg.eigh((q * w[:, None]).T @ q)
         n = vecs[:, 0]
         r = q @ n
+        # Converged (a clean plane: reweighting moved it by < 2e-6 rad and < 1e-8 m, far
+        # below the fit's own error): further iterations would not move it either.
+        if n_prev is not None and 1.0 - abs(n @ n_prev) < 2e-12 and np.abs(c - c_prev).max() < 1e-8:
+            break
+        c_prev, n_prev = c, n
         scale = max(1.4826 * np.median(np.abs(r)), 2e-4)
         w = 1.0 / (1.0 + (r / (2.5 * scale)) ** 2)  # Cauchy weights
         w[np.abs(r) > 6 * scale] = 0.0
