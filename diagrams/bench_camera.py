@@ -72,6 +72,15 @@ tags:
 """
 
 
+def renderer_description(config) -> str:
+    """The head camera's render engine, as the figures report it (e.g. "RenderEngineVtk")."""
+    kind = config.renderer_class
+    if isinstance(kind, str):
+        return kind or "RenderEngineVtk"
+    backend = getattr(kind, "backend", "")
+    return type(kind).__name__.replace("Params", "") + (f" ({backend})" if backend else "")
+
+
 def bench_scenario() -> Scenario:
     return yaml_load_typed(schema=Scenario, data=_BENCH_YAML)
 
@@ -282,6 +291,7 @@ def _sweep_figures(m: dict, placements: int, occluded: int, info) -> dict:
         "noisy_depth_detect_rate": round(len(noisy_pos) / placements, 4),
         "distance_m_range": [round(min(dists), 3), round(max(dists), 3)],
         "resolution": [info.width(), info.height()],
+        "renderer": renderer_description(head_camera_config(bench_scenario())),
         "rejected_occluded": occluded,
     }
 

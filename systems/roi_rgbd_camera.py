@@ -53,21 +53,7 @@ def renderable_roi(roi, info: CameraInfo) -> Roi:
     v1 = min(info.height(), max(int(np.ceil(v0 + h)), int(np.floor(cy)) + 1))
     u0 = max(0, min(int(np.floor(u0)), int(np.ceil(cx)) - 1))
     v0 = max(0, min(int(np.floor(v0)), int(np.ceil(cy)) - 1))
-    u0, w = _quantized(u0, u1 - u0, info.width())
-    v0, h = _quantized(v0, v1 - v0, info.height())
-    return (u0, v0, w, h)
-
-
-# Box sides are rounded up to a multiple of this (pixels): a tracked tag's box then keeps its
-# size from frame to frame, and the renderer's window is not resized (each resize costs
-# ~0.3 ms of colour and ~0.2 ms of depth render on llvmpipe, more than the extra pixels).
-ROI_QUANTUM = 16
-
-
-def _quantized(start: int, size: int, limit: int):
-    """(start, size) grown to a multiple of ROI_QUANTUM (or `limit`), kept inside [0, limit]."""
-    size = min(limit, -(-size // ROI_QUANTUM) * ROI_QUANTUM)
-    return min(start, limit - size), size
+    return (u0, v0, u1 - u0, v1 - v0)
 
 
 def window_info(info: CameraInfo, roi: Roi) -> CameraInfo:

@@ -254,11 +254,15 @@ def detect_tags(rgb, depth, info: CameraInfo, sizes: typing.Dict[int, float], de
     return tag_poses_from_corners(found, depth, info, sizes, depth_range)
 
 
+_QUAD_SIGNS = np.array([[sx, sy] for sx in (-1.0, 1.0) for sy in (-1.0, 1.0)])
+
+
 def projected_box(X_CT: RigidTransform, size: float, K: np.ndarray):
     """(u0, v0, u1, v1) pixel box of a tag's printed quad (black square and white margin)
     seen from camera pose C, or None when part of it is behind the camera."""
     h = QUAD_HALF * size
-    P = np.array([X_CT @ np.array([sx * h, sy * h, 0.0]) for sx in (-1, 1) for sy in (-1, 1)])
+    R = X_CT.rotation().matrix()
+    P = _QUAD_SIGNS @ (h * R[:, :2].T) + X_CT.translation()  # the quad's corners in C
     if np.any(P[:, 2] < 0.05):
         return None
     uv = (K @ P.T).T
