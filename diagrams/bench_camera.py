@@ -180,8 +180,8 @@ def _detector_frame(rig: _SweepRig):
     detector read them (copies; the depth is rendered here, untimed, when the detector did not
     read it).
 
-    ExecuteForcedEvents is not used: it invalidates the context's state-dependent caches before
-    the update, so images rendered beforehand are rendered a second time inside it (the old
+    ExecuteForcedEvents is not used: it marks the context's state-dependent values out of date
+    before the update, so images rendered beforehand are rendered a second time inside it (the old
     bench counted that second render as detection: detect_ms 7 ms instead of ~1.5 ms)."""
     render0 = timing.totals().get("camera_render", (0.0, 0))[0]
     c0, t0 = time.process_time(), time.perf_counter()

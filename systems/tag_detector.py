@@ -318,7 +318,9 @@ class TagDetector(LeafSystem):
         self._state_index = self.DeclareDiscreteState(x0)
         self._K = intrinsics_matrix(info)
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
-        # A detection on demand (tests, benchmarks): ExecuteForcedEvents(context).
+        # A detection on demand (tests): ExecuteForcedEvents(context). It marks the state's
+        # dependents out of date first, so the frame is rendered anew; bench camera times frames
+        # with EvalUniquePeriodicDiscreteUpdate instead, as the simulator runs them.
         self.DeclareForcedDiscreteUpdateEvent(self._update)
         for k, tag_id in enumerate(ids):
             self.DeclareVectorOutputPort(
