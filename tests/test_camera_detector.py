@@ -351,3 +351,22 @@ def test_the_camera_renders_only_the_detectors_box_and_its_pixels_are_the_full_f
     assert detector.GetOutputPort("tag_0.tau").Eval(dc)[0] == 0.0
     tracked = np.array(detector.GetOutputPort("tag_0.pose").Eval(dc))
     assert np.linalg.norm(tracked[:3] - searched[:3]) < 1e-3
+
+
+def test_bench_frame_renders_each_image_once_and_detects():
+    """bench camera's tracking frame, run as the simulator runs it: the box is rendered once
+    in colour and once in depth (not again inside the detection), and the tag is found."""
+    from common import timing
+    from diagrams import bench_camera
+
+    rig = bench_camera._sweep_rig(bench_scenario())
+    X_CT = facing(1.0, tilt_deg=20.0, spin_deg=30.0, offset=(0.1, 0.05))
+    bench_camera._see_placement(rig, X_CT, frames=0)  # acquisition, then tracking
+    before = timing.totals().get("camera_render", (0.0, 0))[1]
+    rig.context.SetTime(3 * rig.detector.period)
+    bench_camera._detector_frame(rig)
+    assert timing.totals()["camera_render"][1] - before == 2
+    assert rig.tau_port.Eval(rig.dc)[0] == 0.0
+    X_WT = rig.X_WC @ X_CT
+    assert np.linalg.norm(vector_to_pose(rig.pose_port.Eval(rig.dc)).translation()
+                          - X_WT.translation()) < 0.01
