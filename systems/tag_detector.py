@@ -136,12 +136,18 @@ def _fit_plane(points: np.ndarray, iterations: int = 3):
     Weighted least squares (smallest eigenvector of the 3×3 weighted scatter), reweighted
     with Cauchy weights and a 6σ cut-off (σ from the residuals' median absolute deviation)."""
     w = np.ones(len(points))
+    c_prev = n_prev = None
     for _ in range(iterations + 1):
         c = (w @ points) / w.sum()
         q = points - c
         _, vecs = np.linalg.eigh((q * w[:, None]).T @ q)
         n = vecs[:, 0]
         r = q @ n
+        # Converged (a clean plane: reweighting moved it by < 2e-6 rad and < 1e-8 m, far
+        # below the fit's own error): further iterations would not move it either.
+        if n_prev is not None and 1.0 - abs(n @ n_prev) < 2e-12 and np.abs(c - c_prev).max() < 1e-8:
+            break
+        c_prev, n_prev = c, n
         scale = max(1.4826 * np.median(np.abs(r)), 2e-4)
         w = 1.0 / (1.0 + (r / (2.5 * scale)) ** 2)  # Cauchy weights
         w[np.abs(r) > 6 * scale] = 0.0
@@ -248,11 +254,15 @@ def detect_tags(rgb, depth, info: CameraInfo, sizes: typing.Dict[int, float], de
     return tag_poses_from_corners(found, depth, info, sizes, depth_range)
 
 
+_QUAD_SIGNS = np.array([[sx, sy] for sx in (-1.0, 1.0) for sy in (-1.0, 1.0)])
+
+
 def projected_box(X_CT: RigidTransform, size: float, K: np.ndarray):
     """(u0, v0, u1, v1) pixel box of a tag's printed quad (black square and white margin)
     seen from camera pose C, or None when part of it is behind the camera."""
     h = QUAD_HALF * size
-    P = np.array([X_CT @ np.array([sx * h, sy * h, 0.0]) for sx in (-1, 1) for sy in (-1, 1)])
+    R = X_CT.rotation().matrix()
+    P = _QUAD_SIGNS @ (h * R[:, :2].T) + X_CT.translation()  # the quad's corners in C
     if np.any(P[:, 2] < 0.05):
         return None
     uv = (K @ P.T).T
@@ -308,7 +318,9 @@ class TagDetector(LeafSystem):
         self._state_index = self.DeclareDiscreteState(x0)
         self._K = intrinsics_matrix(info)
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
-        # A detection on demand (tests, benchmarks): ExecuteForcedEvents(context).
+        # A detection on demand (tests): ExecuteForcedEvents(context). It marks the state's
+        # dependents out of date first, so the frame is rendered anew; bench camera times frames
+        # with EvalUniquePeriodicDiscreteUpdate instead, as the simulator runs them.
         self.DeclareForcedDiscreteUpdateEvent(self._update)
         for k, tag_id in enumerate(ids):
             self.DeclareVectorOutputPort(
