@@ -21,8 +21,10 @@ Where it looks (the region of interest, ROI): each frame the detector reads only
 around the tags it has seen, at their last world poses projected through the current
 estimated camera pose (grown by a margin for their motion in a frame), and the depth image
 only when a tag was found there. While some tag has gone unseen for `search_after`, one frame
-every `search_period` is read whole, so a tag that moved while unseen is found again. Before
-any tag has been seen, only those search frames are read. The simulated camera renders only
+every `search_period` is read whole, so a tag that moved while unseen is found again; for a
+tag lost after it was seen (a hand over it), whose last place the tracking box still reads
+every frame, that period doubles after each search that misses, up to SEARCH_PERIOD_MAX, until
+every tag is back in view. Before any tag has been seen, only those search frames are read. The simulated camera renders only
 the box (systems/roi_rgbd_camera.py); a real camera's full frame is cropped at the same box,
 so both give the detector the same pixels.
 
@@ -64,6 +66,9 @@ ROI_MARGIN = 0.25
 ROI_MARGIN_PX = 8
 SEARCH_AFTER = 0.1  # s unseen before whole frames are searched for a tag
 SEARCH_PERIOD = 0.5  # s between two whole-frame searches
+# A tag lost after it was seen (a hand over it) is looked for in its tracking box every frame;
+# the whole-frame searches for it then slow down, doubling up to this period, until it is back.
+SEARCH_PERIOD_MAX = 2.0
 _NO_POSE = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
 
 
@@ -309,12 +314,13 @@ class TagDetector(LeafSystem):
         nx = plant.num_positions() + plant.num_velocities()
         self._state_port = self.DeclareVectorInputPort("robot_state", nx)
 
-        # per tag: pose, time of the last detection, detected-once flag; then the time of the
-        # last whole-frame search (-inf: none yet)
-        x0 = np.zeros(_STATE_PER_TAG * len(ids) + 1)
+        # per tag: pose, time of the last detection, detected-once flag; then the period of the
+        # whole-frame searches for tags lost after being seen, and the time of the last
+        # whole-frame search (-inf: none yet)
+        x0 = np.zeros(_STATE_PER_TAG * len(ids) + 2)
         for k in range(len(ids)):
             x0[k * _STATE_PER_TAG:k * _STATE_PER_TAG + POSE_SIZE] = _NO_POSE
-        x0[-1] = -np.inf
+        x0[-2:] = SEARCH_PERIOD, -np.inf
         self._state_index = self.DeclareDiscreteState(x0)
         self._K = intrinsics_matrix(info)
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
@@ -356,8 +362,9 @@ class TagDetector(LeafSystem):
         t = context.get_time()
         seen = [x[k * _STATE_PER_TAG + POSE_SIZE + 1] > 0.5 for k in range(len(self._ids))]
         last = [x[k * _STATE_PER_TAG + POSE_SIZE] for k in range(len(self._ids))]
-        missing = any(not s_ or t - l > SEARCH_AFTER + 1e-9 for s_, l in zip(seen, last))
-        if missing and t - x[-1] >= SEARCH_PERIOD - 1e-9:
+        missing = [not s_ or t - l > SEARCH_AFTER + 1e-9 for s_, l in zip(seen, last)]
+        period = SEARCH_PERIOD if any(m and not s_ for m, s_ in zip(missing, seen)) else x[-2]
+        if any(missing) and t - x[-1] >= period - 1e-9:
             return "search", full_frame(self._info)
         if not any(seen):
             return "idle", None
@@ -410,8 +417,9 @@ class TagDetector(LeafSystem):
         if mode == "idle":  # nothing to look at: the camera renders nothing
             discrete_state.get_mutable_vector(self._state_index).SetFromVector(x)
             return
+        t = context.get_time()
         if mode == "search":
-            x[-1] = context.get_time()
+            x[-1] = t
         rgb = self._image(context, self._color_port, "color_image", ImageRgba8U)
         with timing.timed("tag_detection"):
             found = find_tag_corners(rgb, self._info, self._sizes, self._aruco, roi)
@@ -420,9 +428,12 @@ class TagDetector(LeafSystem):
             depth = self._image(context, self._depth_port, "depth_image", ImageDepth32F)
             with timing.timed("tag_detection"):
                 detections = tag_poses_from_corners(found, depth, self._info, self._sizes, self._depth_range)
+        if len(detections) == len(self._ids):
+            x[-2] = SEARCH_PERIOD  # all back in view: the next loss is searched for at once
+        elif mode == "search":
+            x[-2] = min(2.0 * x[-2], SEARCH_PERIOD_MAX)
         if detections:
             X_WC = self._camera_pose(context)
-            t = context.get_time()
             for k, tag_id in enumerate(self._ids):
                 if tag_id in detections:
                     s = k * _STATE_PER_TAG

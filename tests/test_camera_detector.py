@@ -370,3 +370,44 @@ def test_bench_frame_renders_each_image_once_and_detects():
     X_WT = rig.X_WC @ X_CT
     assert np.linalg.norm(vector_to_pose(rig.pose_port.Eval(rig.dc)).translation()
                           - X_WT.translation()) < 0.01
+
+
+def test_searches_for_a_lost_tag_slow_down_and_a_never_seen_tag_is_searched_at_2_hz(bench):
+    from systems.tag_detector import SEARCH_PERIOD, SEARCH_PERIOD_MAX
+
+    d = MakeTagDetector(bench["scenario"])
+    sc = bench["station"].GetMyContextFromRoot(bench["context"])
+    d_ctx = {}
+
+    def show(ctx, visible):
+        place_tag(bench, facing(1.0, 15.0, 40.0) if visible else RigidTransform([0.0, 0.0, -3.0]))
+        d.GetInputPort("color_image").FixValue(ctx, bench["station"].GetOutputPort("head_camera.rgb_image").Eval(sc))
+        d.GetInputPort("depth_image").FixValue(ctx, bench["station"].GetOutputPort("head_camera.depth_image").Eval(sc))
+
+    def searches(ctx, t0, t1):
+        times = []
+        for t in np.arange(t0, t1, 1 / 30):
+            ctx.SetTime(t)
+            if d.plan_frame(ctx)[0] == "search":
+                times.append(t)
+            d.ExecuteForcedEvents(ctx)
+        return np.diff(times)
+
+    for name in ("lost", "never"):
+        d_ctx[name] = d.CreateDefaultContext()
+        d.GetInputPort("robot_state").FixValue(d_ctx[name], bench["station"].GetOutputPort("robot.state_estimated").Eval(sc))
+    ctx = d_ctx["lost"]
+    show(ctx, True)
+    searches(ctx, 1.0, 1.2)
+    assert d.GetOutputPort(f"tag_{BENCH_TAG_ID}.tau").Eval(ctx)[0] < 0.1
+    show(ctx, False)  # lost: every frame reads its box, whole frames ever more rarely
+    gaps = searches(ctx, 1.2, 9.0)  # after the first search that misses: 1 s, then 2 s
+    assert len(gaps) >= 3 and gaps == pytest.approx([2 * SEARCH_PERIOD] + [SEARCH_PERIOD_MAX] * (len(gaps) - 1), abs=0.04)
+    show(ctx, True)  # back where it was: found in its box at once, and the period starts again
+    searches(ctx, 9.0, 9.1)
+    assert d.GetOutputPort(f"tag_{BENCH_TAG_ID}.tau").Eval(ctx)[0] < 0.1
+    show(ctx, False)
+    assert searches(ctx, 9.1, 11.0)[0] == pytest.approx(2 * SEARCH_PERIOD, abs=0.04)
+    ctx = d_ctx["never"]
+    show(ctx, False)
+    assert searches(ctx, 0.0, 3.0) == pytest.approx([SEARCH_PERIOD] * 5, abs=0.04)
