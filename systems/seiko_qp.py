@@ -73,6 +73,7 @@ class SeikoQpSolver:
         self._ey = self._eqp.NewContinuousVariables(n, "y")
         self._ecost = self._eqp.AddQuadraticCost(np.eye(n), np.zeros(n), self._ey, is_convex=True)
         self._econ = self._eqp.AddLinearEqualityConstraint(np.eye(1, n), np.zeros(1), self._ey)
+        self._ecost_eval, self._econ_eval = self._ecost.evaluator(), self._econ.evaluator()
         self._eqp_solver = MakeSolver(ChooseBestSolver(self._eqp))  # Drake's EqConstrainedQP
         # the full QP for the fallback solver, built on first use and then updated in place
         self._qp = None
@@ -80,24 +81,20 @@ class SeikoQpSolver:
         self._eye = np.eye(n)
 
     # ------------------------------------------------------------------ active set
-    def _solve_working_set(self, H, g, A_eq, b_eq, A, lb, ub, lo, hi, rows, bounds):
-        A_w = [A_eq]
-        b_w = [b_eq]
-        if rows:
-            idx = [i for i, _ in rows]
-            A_w.append(A[idx])
-            b_w.append(np.array([ub[i] if s > 0 else lb[i] for i, s in rows]))
-        if bounds:
-            idx = [j for j, _ in bounds]
-            A_w.append(self._eye[idx])
-            b_w.append(np.array([hi[j] if s > 0 else lo[j] for j, s in bounds]))
-        A_w = np.vstack(A_w)
-        self._econ.evaluator().UpdateCoefficients(A_w, np.concatenate(b_w))
+    # The constraints in one index space: k < m is row k of A (bounds lb, ub), k >= m the
+    # bound of variable k - m (lo, hi); stacked once per solve so a working set's rows and
+    # right-hand side are one gather each.
+    def _solve_working_set(self, H, g, AI, low, high, eq_idx, rows, bounds, m):
+        idx = np.concatenate([eq_idx, np.array([i for i, _ in rows] + [m + j for j, _ in bounds], dtype=np.intp)])
+        upper = np.array([False] * len(eq_idx) + [s > 0 for _, s in rows] + [s > 0 for _, s in bounds])
+        A_w = AI[idx]
+        b_w = np.where(upper, high[idx], low[idx])
+        self._econ_eval.UpdateCoefficients(A_w, b_w)
         result = self._eqp_solver.Solve(self._eqp)
         if not result.is_success():
             return None, None
-        y = result.GetSolution(self._ey)
-        if not np.all(np.isfinite(y)):
+        y = result.get_x_val()  # the program's only variables are y, in order
+        if not np.isfinite(y).all():
             return None, None
         # the multipliers from stationarity, H y + g = A_wᵀ λ (Drake's sign convention), by
         # the normal equations: several times cheaper here than GetDualSolution
@@ -106,43 +103,39 @@ class SeikoQpSolver:
             lam = np.linalg.solve(A_w @ A_w.T, r)
         except np.linalg.LinAlgError:  # dependent rows: the least-norm multipliers
             lam = np.linalg.lstsq(A_w.T, H @ y + g, rcond=None)[0]
-        return y, lam[len(b_eq):]
+        return y, lam[len(eq_idx):]
 
     def _active_set(self, H, g, A, lb, ub, lo, hi, start: ActiveSet):
+        m, n = A.shape[0], self.n
         eq = lb == ub
-        A_eq, b_eq = A[eq], lb[eq]
-        m = len(lb)
+        eq_idx = np.flatnonzero(eq)
         rows = [(i, s) for i, s in start[0] if i < m and not eq[i]]
-        bounds = [(j, s) for j, s in start[1] if j < self.n]
-        self._ecost.evaluator().UpdateCoefficients(H, g, 0.0, is_convex=True)
-        tol_r = self.primal_tol * (1.0 + np.abs(np.where(np.isfinite(lb), lb, 0.0)))
+        bounds = [(j, s) for j, s in start[1] if j < n]
+        AI = np.vstack([A, self._eye])
+        low, high = np.concatenate([lb, lo]), np.concatenate([ub, hi])
+        tol = np.full(m + n, self.primal_tol)
+        tol[:m] *= 1.0 + np.abs(np.where(np.isfinite(lb), lb, 0.0))
+        self._ecost_eval.UpdateCoefficients(H, g, 0.0, is_convex=True)
         for it in range(1, self.max_iterations + 1):
-            y, lam = self._solve_working_set(H, g, A_eq, b_eq, A, lb, ub, lo, hi, rows, bounds)
+            y, lam = self._solve_working_set(H, g, AI, low, high, eq_idx, rows, bounds, m)
             if y is None:
                 return None, it
             # primal: the most violated constraint outside the working set
-            Ay = A @ y
-            v_lo = lb - Ay - tol_r
-            v_hi = Ay - ub - tol_r
-            v_lo[eq] = v_hi[eq] = -np.inf
-            b_lo = lo - y - self.primal_tol
-            b_hi = y - hi - self.primal_tol
-            for i, _ in rows:
-                v_lo[i] = v_hi[i] = -np.inf
-            for j, _ in bounds:
-                b_lo[j] = b_hi[j] = -np.inf
-            worst = [(v_lo.max(initial=-np.inf), 0, -1), (v_hi.max(initial=-np.inf), 0, 1),
-                     (b_lo.max(), 1, -1), (b_hi.max(), 1, 1)]
-            viol, kind, side = max(worst)
-            if viol > 0.0:
-                arr = (v_lo if side < 0 else v_hi) if kind == 0 else (b_lo if side < 0 else b_hi)
-                (rows if kind == 0 else bounds).append((int(np.argmax(arr)), side))
+            z = AI @ y
+            v_lo = low - z - tol
+            v_hi = z - high - tol
+            out = [i for i, _ in rows] + [m + j for j, _ in bounds]
+            v_lo[eq_idx] = v_hi[eq_idx] = -np.inf
+            v_lo[out] = v_hi[out] = -np.inf
+            k_lo, k_hi = int(v_lo.argmax()), int(v_hi.argmax())
+            side, k = (-1, k_lo) if v_lo[k_lo] > v_hi[k_hi] else (1, k_hi)
+            if max(v_lo[k_lo], v_hi[k_hi]) > 0.0:
+                (rows.append((k, side)) if k < m else bounds.append((k - m, side)))
                 continue
             # dual: a multiplier of the wrong sign (lower-active must be >= 0, upper <= 0)
-            sides = np.array([s for _, s in rows] + [s for _, s in bounds], float)
-            if len(sides):
-                wrong = lam * sides  # > 0 is the wrong sign
-                k = int(np.argmax(wrong))
+            if out:
+                wrong = lam * np.array([s for _, s in rows] + [s for _, s in bounds], float)  # > 0: wrong sign
+                k = int(wrong.argmax())
                 if wrong[k] > self.dual_tol:
                     if k < len(rows):
                         rows.pop(k)

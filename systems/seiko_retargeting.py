@@ -35,8 +35,8 @@ from common import timing
 from systems.robot_model import CONTACT_EFFECTORS, EFFECTORS, HALF_SITTING, HAND_EFFECTORS, JOINTS, robot_sizes
 from systems.plant_scratch import DeclarePlantScratchCache
 from systems.seiko_qp import EMPTY, SeikoQpSolver, make_qp_solver
-from systems.seiko_math import (R_to_quat_wxyz, clamp_norm, cross, exp_so3, log_so3, pose_error,
-                                quat_wxyz_to_R, skew)
+from systems.seiko_math import (R_to_quat_wxyz, clamp3, clamp_norm, clamped_pose_error, cross, exp9, exp_so3,
+                                log9, log_so3, mat9, mul9, mul9t, pose_error, quat9, quat_wxyz_to_R, skew)
 
 log = logging.getLogger("seiko")
 
@@ -133,19 +133,18 @@ class CommandFilter:
                              self.v.copy(), self.w.copy())
 
 
-def _bang_bang(err: np.ndarray, vel: np.ndarray, vmax: float, amax: float, dt: float):
-    """Per-axis time-optimal approach of an error to zero: returns (step, new velocity).
-    (Plain floats: three axes, where numpy's per-call overhead would dominate.)"""
+def _bang_bang(err, vel, vmax: float, amax: float, dt: float):
+    """Per-axis time-optimal approach of an error to zero: returns (step, new velocity), as
+    lists. (Plain floats: three axes, where numpy's per-call overhead would dominate.)"""
     out = []
     da = amax * dt
-    for e, v in zip(err.tolist(), vel.tolist()):
+    for e, v in zip(err, vel):
         a = abs(e)
         v_des = math.copysign(min(vmax, math.sqrt(2.0 * amax * a)), e) if e != 0.0 else 0.0
         if abs(v_des) * dt > a:  # never overshoot within one tick
             v_des = e / dt
         out.append(v + min(da, max(-da, v_des - v)))
-    v_new = np.array(out)
-    return v_new * dt, v_new
+    return [v * dt for v in out], out
 
 
 @dc.dataclass
@@ -274,6 +273,9 @@ class SeikoRetargetingQP:
         self._vel_step = p.velocity_scale * self.v_max * p.dt
         self._q_lo_m = self.q_lo + p.joint_limit_margin
         self._q_hi_m = self.q_hi - p.joint_limit_margin
+        self._torque_lim = p.torque_scale * self.effort
+        self._skew_mg = skew(self.mg)
+        self._eye3 = np.eye(3)
         # the one-off QP of the initial wrenches; each tick's QP has its SeikoQpSolver
         self.solver, self.options = make_qp_solver(p.solver, osqp_eps=p.osqp_eps, osqp_max_iter=p.osqp_max_iter)
         self._W = plant.world_frame()
@@ -281,16 +283,24 @@ class SeikoRetargetingQP:
         # columns of d tau / dv that matter: base rotation (gravity direction) and joints;
         # a base translation changes no joint torque
         self.fd_columns = [0, 1, 2] + list(range(6, self.nv))
+        # joint velocity index -> the effectors its coordinate moves (downstream of it)
+        self._moves = {}
+        for jname in JOINTS:
+            joint = plant.GetJointByName(jname, robot)
+            moved = set(plant.GetBodiesKinematicallyAffectedBy([joint.index()]))
+            self._moves[joint.velocity_start()] = {e for e, f in self.frames.items() if f.body().index() in moved}
 
     # ------------------------------------------------------------------ kinematics
     def kinematics(self, q: np.ndarray) -> dict:
         """Poses, Jacobians (6 x 28, world-aligned at each effector origin), gravity, CoM."""
         plant, ctx, W = self.plant, self.ctx, self._W
         plant.SetPositions(ctx, q)
-        kin = {"X": {}, "J": {}}
+        kin = {"X": {}, "J": {}, "x": {}}
         for e, f in self.frames.items():
             X = f.CalcPoseInWorld(ctx)
-            kin["X"][e] = (X.translation().copy(), X.rotation().matrix().copy())
+            p, R = X.translation().copy(), X.rotation().matrix().copy()
+            kin["X"][e] = (p, R)
+            kin["x"][e] = (p.tolist(), mat9(R))  # plain floats (seiko_math's 9-tuple forms)
             kin["J"][e] = plant.CalcJacobianSpatialVelocity(ctx, JacobianWrtVariable.kV, f, np.zeros(3), W, W)
         kin["g"] = plant.CalcGravityGeneralizedForces(ctx)
         kin["com"] = plant.CalcCenterOfMassPositionInWorld(ctx)
@@ -341,7 +351,7 @@ class SeikoRetargetingQP:
                            last_contact_command={e: float(effs[e].phase != FREE) for e in CONTACT_EFFECTORS},
                            tau=self.joint_torques(kin, effs), dtau=np.zeros((len(JOINTS), self.nv)),
                            dv_prev=np.zeros(self.nv), time=time, R_base_reset=R_base_reset)
-        self.refresh_dtau(state, state.tau, self.fd_columns)
+        self.refresh_dtau(state, state.tau, self.fd_columns, kin)
         return state
 
     def _displaced(self, q, dv):
@@ -352,11 +362,15 @@ class SeikoRetargetingQP:
         q[self.jq] += dv[self.jv]
         return q
 
-    def refresh_dtau(self, s: SeikoState, tau: np.ndarray, columns) -> None:
-        """Finite-difference columns of d tau / dv at s.q with the current wrenches."""
+    def refresh_dtau(self, s: SeikoState, tau: np.ndarray, columns, kin: dict | None = None) -> None:
+        """Finite-difference columns of d tau / dv at s.q with the current wrenches. With
+        `kin` (the kinematics at s.q), a contact whose frame a joint's coordinate does not
+        move (not downstream of it) keeps kin's Jacobian: the same numbers, one Jacobian
+        call fewer (a leg's joint moves one foot, an arm's joint its hand)."""
         plant, ctx, W = self.plant, self.ctx_fd, self._W
         eps = 1e-4
-        active = [(self.frames[e], st.wrench) for e, st in s.effectors.items() if st.phase != FREE]
+        active = [(e, self.frames[e], st.wrench) for e, st in s.effectors.items() if st.phase != FREE]
+        base = {} if kin is None else {e: kin["J"][e].T @ w for e, _, w in active}
         zero = np.zeros(3)
         for c in columns:
             if c < 6:
@@ -368,9 +382,13 @@ class SeikoRetargetingQP:
                 q[self._q_of_v[c]] += eps
             plant.SetPositions(ctx, q)
             gen = plant.CalcGravityGeneralizedForces(ctx)
-            for frame, w in active:
-                gen = gen + plant.CalcJacobianSpatialVelocity(ctx, JacobianWrtVariable.kV, frame,
-                                                              zero, W, W).T @ w
+            moved = self._moves.get(c)
+            for e, frame, w in active:
+                if e in base and moved is not None and e not in moved:
+                    gen = gen + base[e]
+                else:
+                    gen = gen + plant.CalcJacobianSpatialVelocity(ctx, JacobianWrtVariable.kV, frame,
+                                                                  zero, W, W).T @ w
             s.dtau[:, c] = (-gen[self.jv] - tau) / eps
 
     def _force_range(self, e):
@@ -402,7 +420,8 @@ class SeikoRetargetingQP:
     def _initial_wrenches(self, kin, effs) -> dict:
         layout, n = self._wrench_layout(effs)
         nl = n - self.nv
-        Aeq, beq = self._equilibrium_rows(kin, effs, layout, n)
+        Aeq = np.zeros((6, n))
+        beq = self._equilibrium_rows(kin, effs, layout, Aeq)
         Aeq = Aeq[:, self.nv:]
         A_in, lb_in, ub_in = [], [], []
         for e, k, m in layout:
@@ -435,50 +454,61 @@ class SeikoRetargetingQP:
             out[e] = w
         return out
 
-    def _equilibrium_rows(self, kin, effs, layout, n):
-        """Net wrench about the world origin = 0, linearised in (dv, dλ): A x = b."""
-        A = np.zeros((6, n))
-        M0 = cross(kin["com"], self.mg)
-        F0 = self.mg.copy()
-        # CoM displacement: d(p_com x mg) = -[mg]x Jcom dv
-        A[:3, :self.nv] -= skew(self.mg) @ kin["Jcom"]
+    def _equilibrium_rows(self, kin, effs, layout, A):
+        """Net wrench about the world origin = 0, linearised in (dv, dλ): A x = b, written
+        into the 6 rows A (zero on entry); returns b."""
+        nv = self.nv
+        com = kin["com"].tolist()
+        mg = self.mg.tolist()
+        M0 = list(cross(com, mg).tolist())
+        F0 = list(mg)
+        # CoM displacement: d(p_com x mg) = -[mg]x Jcom dv; lever-arm change of each contact
+        # point: d(p_i x f_i) = -[f_i]x J_i,v dv (one product over the stacked Jacobians)
+        levers, jacs = [self._skew_mg], [kin["Jcom"]]
         for e, k, m in layout:
             w = effs[e].wrench
-            p_i = kin["X"][e][0]
-            M0 = M0 + w[:3] + cross(p_i, w[3:])
-            F0 = F0 + w[3:]
-            # lever-arm change of the contact point: d(p_i x f_i) = -[f_i]x J_i,v dv
-            A[:3, :self.nv] -= skew(w[3:]) @ kin["J"][e][3:]
+            wl = w.tolist()
+            p_i = kin["x"][e][0]
+            t = cross(p_i, wl[3:])
+            for a in range(3):
+                M0[a] += wl[a] + t[a]
+                F0[a] += wl[3 + a]
+            levers.append(skew(wl[3:]))
+            jacs.append(kin["J"][e][3:])
+            S = skew(p_i)
             if m == 6:
-                A[:3, k:k + 3] = np.eye(3)
-                A[:3, k + 3:k + 6] = skew(p_i)
-                A[3:, k + 3:k + 6] = np.eye(3)
+                A[:3, k:k + 3] = self._eye3
+                A[:3, k + 3:k + 6] = S
+                A[3:, k + 3:k + 6] = self._eye3
             else:
-                A[:3, k:k + 3] = skew(p_i)
-                A[3:, k:k + 3] = np.eye(3)
-        return A, -np.concatenate([M0, F0])
+                A[:3, k:k + 3] = S
+                A[3:, k:k + 3] = self._eye3
+        A[:3, :nv] = -(np.hstack(levers) @ np.vstack(jacs))
+        return -np.array(M0 + F0)
 
     # ------------------------------------------------------------------ commands
     def filter_command(self, state: SeikoState, e: str, cmd: np.ndarray, X_ret) -> None:
-        """Runs effector e's command pipeline in place (the command is valid)."""
+        """Runs effector e's command pipeline in place (the command is valid). Plain floats
+        (seiko_math's 9-tuple forms): some twenty 3-vector and 3x3 operations per hand."""
         p, dt = self.p, self.p.dt
         f = state.filters[e]
-        p_ret, R_ret = X_ret
-        p_cmd = cmd[:3]
-        R_cmd = quat_wxyz_to_R(cmd[3:7])
-        d = p_cmd - p_ret
-        dc_ = clamp_norm(d, p.clamp_radius_pos)
-        r = log_so3(R_cmd @ R_ret.T)
-        rc = clamp_norm(r, p.clamp_radius_rot)
-        state.command_clamped = state.command_clamped or (dc_ is not d) or (rc is not r)
-        p_c, R_c = p_ret + dc_, exp_so3(rc) @ R_ret
+        p_ret, R_ret = X_ret[0].tolist(), mat9(X_ret[1])
+        c = cmd.tolist()
+        dc_, clamped_p = clamp3((c[0] - p_ret[0], c[1] - p_ret[1], c[2] - p_ret[2]), p.clamp_radius_pos)
+        rc, clamped_r = clamp3(log9(mul9t(quat9(c[3:7]), R_ret)), p.clamp_radius_rot)
+        state.command_clamped = state.command_clamped or clamped_p or clamped_r
+        R_c = mul9(exp9(rc), R_ret)
         a = 1.0 - math.exp(-2.0 * math.pi * p.lowpass_hz * dt)
-        f.p_lp = f.p_lp + a * (p_c - f.p_lp)
-        f.R_lp = exp_so3(a * log_so3(R_c @ f.R_lp.T)) @ f.R_lp
-        step, f.v = _bang_bang(f.p_lp - f.p, f.v, p.max_lin_vel, p.max_lin_acc, dt)
-        f.p = f.p + step
-        rstep, f.w = _bang_bang(log_so3(f.R_lp @ f.R.T), f.w, p.max_ang_vel, p.max_ang_acc, dt)
-        f.R = exp_so3(rstep) @ f.R
+        p_lp = [lp + a * (pr + d - lp) for lp, pr, d in zip(f.p_lp.tolist(), p_ret, dc_)]
+        R_lp0 = mat9(f.R_lp)
+        R_lp = mul9(exp9([a * x for x in log9(mul9t(R_c, R_lp0))]), R_lp0)
+        p_f = f.p.tolist()
+        step, v = _bang_bang([x - y for x, y in zip(p_lp, p_f)], f.v.tolist(), p.max_lin_vel, p.max_lin_acc, dt)
+        R_f = mat9(f.R)
+        rstep, w = _bang_bang(log9(mul9t(R_lp, R_f)), f.w.tolist(), p.max_ang_vel, p.max_ang_acc, dt)
+        f.p_lp, f.R_lp = np.array(p_lp), np.array(R_lp).reshape(3, 3)
+        f.p, f.v = np.array([x + s for x, s in zip(p_f, step)]), np.array(v)
+        f.R, f.w = np.array(mul9(exp9(rstep), R_f)).reshape(3, 3), np.array(w)
 
     @staticmethod
     def valid_pose_command(cmd) -> bool:
@@ -643,7 +673,7 @@ class SeikoRetargetingQP:
         if nc > 0:
             start = (s.ticks * nc) % len(self.fd_columns)
             cols = [self.fd_columns[(start + i) % len(self.fd_columns)] for i in range(nc)]
-            self.refresh_dtau(s, tau, cols)
+            self.refresh_dtau(s, tau, cols, kin)
             T[:, :self.nv] = s.dtau
         for e, k, m in layout:
             Jt = kin["J"][e].T[self.jv]
@@ -651,49 +681,53 @@ class SeikoRetargetingQP:
         return T
 
     def _costs(self, s, kin, layout, n, T, tau, local, wrench_measured):
-        """H, g of sum_i w_i ||A_i x - r_i||^2 (times 2, OSQP's ½ xᵀHx + gᵀx)."""
+        """H, g of sum_i w_i ||A_i x - r_i||^2 (times 2, OSQP's ½ xᵀHx + gᵀx). The
+        least-squares terms on dv (free effectors, CoM) and on x (next-step torques) are
+        stacked into one weighted system: H = Aᵀ W A, g = -Aᵀ W r in one product each."""
         p, nv = self.p, self.nv
-        effs = s.effectors
-        H = np.zeros((n, n))
-        g = np.zeros(n)
-        Hv = H[:nv, :nv]  # a view
+        blocks, weights, targets = [], [], []
         # free effectors track their filtered commands (a free foot its frozen pose)
         for e in EFFECTORS:
-            st = effs[e]
+            st = s.effectors[e]
             if st.phase != FREE:
                 continue
-            pe, Re = kin["X"][e]
+            pe, Re = kin["x"][e]
             if e in HAND_EFFECTORS:
                 f = s.filters[e]
-                err = pose_error(f.p, f.R, pe, Re)
+                err = clamped_pose_error(f.p.tolist(), mat9(f.R), pe, Re, p.pose_clamp_rot, p.pose_clamp_pos)
                 wr, wp = (p.w_ball_rot if self.kind[e] == "point" else p.w_hand_rot), p.w_hand_pos
                 if e in CONTACT_EFFECTORS and st.switch_time > 0.0 and s.time - st.switch_time < p.release_hold:
                     wp = p.w_hand_pos_released
             else:
-                err = pose_error(st.p_contact, st.R_contact, pe, Re)
+                err = clamped_pose_error(st.p_contact.tolist(), mat9(st.R_contact), pe, Re,
+                                         p.pose_clamp_rot, p.pose_clamp_pos)
                 wr, wp = p.w_foot_rot, p.w_foot_pos
-            err[:3] = clamp_norm(err[:3], p.pose_clamp_rot)
-            err[3:] = clamp_norm(err[3:], p.pose_clamp_pos)
-            J = kin["J"][e]
-            WJ = np.array([wr, wr, wr, wp, wp, wp])[:, None] * J
-            Hv += J.T @ WJ
-            g[:nv] -= WJ.T @ err
+            blocks.append(kin["J"][e]); weights.append((wr, wr, wr, wp, wp, wp)); targets.append(err)
+        nf = 6 * len(blocks)
+        # CoM displacement ("momentum") and the next-step joint torques (small)
+        A = np.zeros((nf + 3 + T.shape[0], n))
+        if blocks:
+            A[:nf, :nv] = np.vstack(blocks)
+        A[nf:nf + 3, :nv] = kin["Jcom"]
+        A[nf + 3:] = T
+        w = np.concatenate([np.array(weights).ravel(), np.full(3, p.w_momentum), np.full(T.shape[0], p.w_torque)])
+        r = np.concatenate(targets + [np.zeros(3), -tau])
+        WA = w[:, None] * A
+        H = A.T @ WA
+        g = -(WA.T @ r)
         # posture (joints toward the reset posture, pelvis upright), velocity, acceleration
         post = np.clip(self.q_reset - s.q[self.jq], -p.posture_clamp, p.posture_clamp)
-        e_base = clamp_norm(log_so3(s.R_base_reset @ quat_wxyz_to_R(s.q[:4]).T), p.posture_clamp)
-        Hv[self._diag_v] += self._H_diag_v
+        e_base, _ = clamp3(log9(mul9t(mat9(s.R_base_reset), quat9(s.q[:4].tolist()))), p.posture_clamp)
+        H[self._diag_v] += self._H_diag_v
         g[self.jv] -= self._w_post * post
-        g[0:3] -= p.w_base_rot * e_base
+        g[0:3] -= p.w_base_rot * np.array(e_base)
         g[:nv] -= p.w_acceleration * s.dv_prev
-        Jcom = kin["Jcom"]
-        Hv += p.w_momentum * (Jcom.T @ Jcom)
-        # next-step joint torques (small)
-        H += p.w_torque * (T.T @ T)
-        g += p.w_torque * (T.T @ tau)
         # wrenches toward their targets
         for e, k, m in layout:
             self._wrench_cost(s, e, k, m, H, g, local[e], wrench_measured)
-        return 2.0 * H, 2.0 * g
+        H *= 2.0
+        g *= 2.0
+        return H, g
 
     def _wrench_cost(self, s, e, k, m, H, g, L, wrench_measured) -> None:
         p, dt = self.p, self.p.dt
@@ -728,47 +762,45 @@ class SeikoRetargetingQP:
 
     def _constraints(self, s, kin, layout, n, T, tau, local):
         """lb <= A x <= ub: the equilibrium, the contacts held where they are, the contact
-        wrench cones on λ + dλ, the joint torque limits."""
+        wrench cones on λ + dλ, the joint torque limits (one preallocated matrix, in that
+        row order)."""
         p, dt, nv = self.p, self.p.dt, self.nv
-        rows_A, rows_lb, rows_ub = [], [], []
-        Aeq, beq = self._equilibrium_rows(kin, s.effectors, layout, n)
-        rows_A.append(Aeq); rows_lb.append(beq); rows_ub.append(beq)
-        for e, k, m in layout:
+        cones = [self._cone[self.kind[e]] for e, _, _ in layout]
+        nrows = 6 + sum(m + C.shape[0] + 1 for (_, _, m), C in zip(layout, cones)) + T.shape[0]
+        A = np.zeros((nrows, n))
+        lb, ub = np.empty(nrows), np.empty(nrows)
+        lb[:6] = ub[:6] = self._equilibrium_rows(kin, s.effectors, layout, A[:6])
+        r = 6
+        for (e, k, m), cone in zip(layout, cones):
             st = s.effectors[e]
-            pe, Re = kin["X"][e]
-            err = pose_error(st.p_contact, st.R_contact, pe, Re)
-            err[:3] = clamp_norm(err[:3], p.pose_clamp_rot)
-            err[3:] = clamp_norm(err[3:], p.pose_clamp_pos)
-            A = np.zeros((m, n))
-            A[:, :nv] = kin["J"][e] if m == 6 else kin["J"][e][3:]
-            rows_A.append(A)
-            rows_lb.append(err if m == 6 else err[3:])
-            rows_ub.append(rows_lb[-1])
+            pe, Re = kin["x"][e]
+            err = clamped_pose_error(st.p_contact.tolist(), mat9(st.R_contact), pe, Re,
+                                     p.pose_clamp_rot, p.pose_clamp_pos)
+            A[r:r + m, :nv] = kin["J"][e][6 - m:]
+            lb[r:r + m] = ub[r:r + m] = err[6 - m:]
+            r += m
             # contact wrench cone on λ + dλ, and the normal force range
             L = local[e]
-            w_cur = st.wrench if m == 6 else st.wrench[3:]
-            C = self._cone[self.kind[e]] @ L
-            A = np.zeros((C.shape[0] + 1, n))
-            A[:-1, k:k + m] = C
-            A[-1, k:k + m] = L[-1]
-            cur = A[:, k:k + m] @ w_cur
-            fn = cur[-1]
-            fmax = self._force_range(e)[1]
-            lo_n = 0.0 if st.phase == DISABLING else min(st.fmin, fn + dt * self._rate(e))
-            hi_n = max(fmax, fn - dt * self._rate(e))
-            lb = np.empty(C.shape[0] + 1)
-            lb[:-1] = -np.inf
-            lb[-1] = lo_n - fn
+            c = cone.shape[0]
+            blk = A[r:r + c + 1, k:k + m]  # a view
+            blk[:c] = cone @ L
+            blk[c] = L[-1]
+            cur = blk @ (st.wrench[6 - m:])
+            fn = float(cur[-1])
+            rate = dt * self._rate(e)
+            lo_n = 0.0 if st.phase == DISABLING else min(st.fmin, fn + rate)
+            hi_n = max(self._force_range(e)[1], fn - rate)
             # C (w + dw) <= 0; a row already violated (solver tolerance) may not get worse
-            ub = np.empty(C.shape[0] + 1)
-            ub[:-1] = np.maximum(-cur[:-1], 0.0)
-            ub[-1] = hi_n - fn
-            rows_A.append(A); rows_lb.append(lb); rows_ub.append(ub)
-        lim = p.torque_scale * self.effort
-        rows_A.append(T)
-        rows_lb.append(np.minimum(-lim, tau) - tau)
-        rows_ub.append(np.maximum(lim, tau) - tau)
-        return np.vstack(rows_A), np.concatenate(rows_lb), np.concatenate(rows_ub)
+            lb[r:r + c] = -np.inf
+            lb[r + c] = lo_n - fn
+            np.maximum(-cur[:c], 0.0, out=ub[r:r + c])
+            ub[r + c] = hi_n - fn
+            r += c + 1
+        lim = self._torque_lim
+        A[r:] = T
+        lb[r:] = np.minimum(-lim, tau) - tau
+        ub[r:] = np.maximum(lim, tau) - tau
+        return A, lb, ub
 
     def _bounds(self, s, layout, n):
         """lo <= x <= hi: base and joint velocities, joint limits, wrench rates."""
