@@ -21,6 +21,7 @@ gone. Jacobians are evaluated at the retargeted configuration on the robot-only 
 from __future__ import annotations
 
 import dataclasses as dc
+import math
 
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
@@ -84,18 +85,26 @@ class SeikoControllerCore:
         self.effort = np.array([by_joint[j].effort_limit() for j in JOINTS])
         self.nstate = 6 * len(EFFS) + 3 * len(HAND_EFFECTORS)
         self._W = plant.world_frame()
+        self._zero3 = np.zeros(3)
+        self._damp3 = 1e-2 * np.eye(3)
+        self._point = [EFFECTORS[e][1] == "point" for e in EFFS]
+        self._arm_v = {h: self.jv[arm] for h, arm in ARM_OF.items()}
+        self._tau_lim = self.p.torque_limit_scale * self.effort
 
     def zero_state(self) -> np.ndarray:
         return np.zeros(self.nstate)
 
+    def _jacobian(self, e):
+        return self.plant.CalcJacobianSpatialVelocity(self.ctx, JacobianWrtVariable.kV, self.frames[e],
+                                                      self._zero3, self._W, self._W)
+
     def _arm_offset(self, e, dp, dtheta, J=None) -> None:
         """Adds to dtheta the arm joint offsets that move hand e by dp (damped pseudo-inverse)."""
         if J is None:
-            J = self.plant.CalcJacobianSpatialVelocity(self.ctx, JacobianWrtVariable.kV, self.frames[e],
-                                                       np.zeros(3), self._W, self._W)
+            J = self._jacobian(e)
         arm = ARM_OF[e]
-        Ja = J[3:, self.jv[arm]]
-        dtheta[arm] += Ja.T @ np.linalg.solve(Ja @ Ja.T + 1e-2 * np.eye(3), dp)
+        Ja = J[3:, self._arm_v[e]]
+        dtheta[arm] += Ja.T @ np.linalg.solve(Ja @ Ja.T + self._damp3, dp)
 
     def step(self, xc: np.ndarray, q_ret, tau_plan, contact, w_plan: dict, w_meas: dict):
         """Returns (new controller state, joint position command).
@@ -103,69 +112,70 @@ class SeikoControllerCore:
         A non-finite measured wrench is no measurement: that effector's wrench error is taken
         as zero this tick (its integrators hold), so one NaN on the wire never enters the
         state and the loop goes on as soon as valid wrenches resume (docs/hardware.md)."""
-        p, dt = self.p, self.p.dt
-        w_meas = {e: (w if np.all(np.isfinite(w)) else np.asarray(w_plan.get(e, np.zeros(6)), float))
+        p = self.p
+        w_meas = {e: (w if np.isfinite(w).all() else np.asarray(w_plan.get(e, np.zeros(6)), float))
                   for e, w in ((e, np.asarray(w, float)) for e, w in w_meas.items())}
-        xc = xc.copy()
+        xc = np.array(xc, float)  # a copy
         dl = xc[:6 * len(EFFS)].reshape(len(EFFS), 6)
         dp = xc[6 * len(EFFS):].reshape(len(HAND_EFFECTORS), 3)
         self.plant.SetPositions(self.ctx, q_ret)
         tau = np.array(tau_plan, float)
         dtheta = np.zeros(len(JOINTS))
-        feet = [k for k, e in enumerate(EFFS) if EFFECTORS[e][1] == "plane" and contact[k] > 0.5]
-        fz_mean = float(np.mean([w_plan[EFFS[k]][5] - w_meas[EFFS[k]][5] for k in feet])) if feet else 0.0
+        on = [c > 0.5 for c in np.asarray(contact, float).tolist()]
+        feet = [k for k, e in enumerate(EFFS) if not self._point[k] and on[k]]
+        fz_mean = sum(float(w_plan[EFFS[k]][5] - w_meas[EFFS[k]][5]) for k in feet) / len(feet) if feet else 0.0
         for k, e in enumerate(EFFS):
-            point = EFFECTORS[e][1] == "point"
-            in_contact = contact[k] > 0.5
-            J = None
-            position_loop = point and p.hand_force_loop == "position"
-            if in_contact and position_loop:
-                h = HAND_EFFECTORS.index(e)
-                err = float(w_meas[e][5] - w_plan[e][5])  # the surfaces are horizontal here
-                dp[h, 2] = np.clip(dp[h, 2] + p.hand_admittance * err * dt,
-                                   -p.hand_admittance_limit, p.hand_admittance_limit)
-                dp[h, :2] = 0.0
-                dl[k] = 0.0
-                self._arm_offset(e, dp[h], dtheta)
-                continue
-            if in_contact:
-                err = (np.asarray(w_plan[e]) - np.asarray(w_meas[e])) * (HAND_MASK if point else FOOT_MASK)
-                if not point:
-                    err[5] -= fz_mean  # the feet's common normal force is set by gravity
-                gain = p.force_gain_hand if point else p.force_gain_foot
-                lim = p.force_offset_limit_hand if point else p.force_offset_limit_foot
-                dl[k] = np.clip(dl[k] + gain * dt * err, -lim, lim)
-                J = self.plant.CalcJacobianSpatialVelocity(self.ctx, JacobianWrtVariable.kV, self.frames[e],
-                                                           np.zeros(3), self._W, self._W)
-                tau -= J.T[self.jv] @ dl[k]
-            else:
-                # released: the offset fades out (no step in the command at the release)
-                dl[k] *= max(0.0, 1.0 - dt / p.release_fade)
-                if np.any(dl[k] != 0.0):
-                    J = self.plant.CalcJacobianSpatialVelocity(self.ctx, JacobianWrtVariable.kV, self.frames[e],
-                                                               np.zeros(3), self._W, self._W)
-                    tau -= J.T[self.jv] @ dl[k]
-            if e in HAND_EFFECTORS:
-                h = HAND_EFFECTORS.index(e)
-                if in_contact:
-                    dp[h] = 0.0
-                    continue
-                f = np.asarray(w_meas[e])[3:]
-                fn = float(np.linalg.norm(f))
-                if fn > p.damping_deadband:
-                    dp[h] += p.damping_gain * (fn - p.damping_deadband) * (f / fn) * dt
-                    n = np.linalg.norm(dp[h])
-                    if n > p.damping_limit:
-                        dp[h] *= p.damping_limit / n
-                else:
-                    dp[h] *= max(0.0, 1.0 - dt / p.damping_return)
-                if np.any(dp[h] != 0.0):
-                    self._arm_offset(e, dp[h], dtheta, J)
-        lim = p.torque_limit_scale * self.effort
-        tau = np.clip(tau, -lim, lim)
-        offset = np.clip(tau / p.stiffness, -p.offset_limit, p.offset_limit)
+            self._effector(k, e, on[k], dl, dp, tau, dtheta, fz_mean, w_plan, w_meas)
+        tau = np.minimum(np.maximum(tau, -self._tau_lim), self._tau_lim)
+        offset = np.minimum(np.maximum(tau / p.stiffness, -p.offset_limit), p.offset_limit)
         cmd = np.asarray(q_ret)[self.jq] + offset + dtheta
         return xc, cmd
+
+    def _effector(self, k, e, in_contact, dl, dp, tau, dtheta, fz_mean, w_plan, w_meas) -> None:
+        """Effector e's force feedback (in place on its rows of dl, dp and on tau, dtheta)."""
+        p, dt = self.p, self.p.dt
+        point = self._point[k]
+        J = None
+        if in_contact and point and p.hand_force_loop == "position":
+            h = HAND_EFFECTORS.index(e)
+            err = float(w_meas[e][5] - w_plan[e][5])  # the surfaces are horizontal here
+            dp[h, 2] = min(max(float(dp[h, 2]) + p.hand_admittance * err * dt, -p.hand_admittance_limit),
+                           p.hand_admittance_limit)
+            dp[h, :2] = 0.0
+            dl[k] = 0.0
+            self._arm_offset(e, dp[h], dtheta)
+            return
+        if in_contact:
+            err = (np.asarray(w_plan[e]) - np.asarray(w_meas[e])) * (HAND_MASK if point else FOOT_MASK)
+            if not point:
+                err[5] -= fz_mean  # the feet's common normal force is set by gravity
+            gain = p.force_gain_hand if point else p.force_gain_foot
+            lim = p.force_offset_limit_hand if point else p.force_offset_limit_foot
+            dl[k] = np.minimum(np.maximum(dl[k] + gain * dt * err, -lim), lim)
+            J = self._jacobian(e)
+            tau -= J.T[self.jv] @ dl[k]
+        else:
+            # released: the offset fades out (no step in the command at the release)
+            dl[k] *= max(0.0, 1.0 - dt / p.release_fade)
+            if dl[k].any():
+                J = self._jacobian(e)
+                tau -= J.T[self.jv] @ dl[k]
+        if e in HAND_EFFECTORS:
+            h = HAND_EFFECTORS.index(e)
+            if in_contact:
+                dp[h] = 0.0
+                return
+            fx, fy, fz = w_meas[e][3:].tolist()
+            fn = math.sqrt(fx * fx + fy * fy + fz * fz)
+            if fn > p.damping_deadband:
+                dp[h] += p.damping_gain * (fn - p.damping_deadband) * (w_meas[e][3:] / fn) * dt
+                n = math.sqrt(float(dp[h] @ dp[h]))
+                if n > p.damping_limit:
+                    dp[h] *= p.damping_limit / n
+            else:
+                dp[h] *= max(0.0, 1.0 - dt / p.damping_return)
+            if dp[h].any():
+                self._arm_offset(e, dp[h], dtheta, J)
 
 
 class SeikoController(LeafSystem):

@@ -193,12 +193,18 @@ class SeikoState:
 
     def copy(self) -> "SeikoState":
         """A copy sharing nothing that a tick changes in place (R_base_reset and the warm
-        starts' entries are only ever replaced)."""
-        return dc.replace(self, q=self.q.copy(), effectors={k: v.copy() for k, v in self.effectors.items()},
-                          filters={k: v.copy() for k, v in self.filters.items()},
-                          last_command={k: v.copy() for k, v in self.last_command.items()},
-                          last_contact_command=dict(self.last_contact_command), tau=self.tau.copy(),
-                          dtau=self.dtau.copy(), dv_prev=self.dv_prev.copy(), qp_warm_start=dict(self.qp_warm_start))
+        starts' entries are only ever replaced). Field by field, not dc.replace: Drake
+        copies the state twice per tick."""
+        new = object.__new__(SeikoState)
+        d = new.__dict__
+        d.update(self.__dict__)
+        d["q"], d["tau"], d["dtau"], d["dv_prev"] = self.q.copy(), self.tau.copy(), self.dtau.copy(), self.dv_prev.copy()
+        d["effectors"] = {k: v.copy() for k, v in self.effectors.items()}
+        d["filters"] = {k: v.copy() for k, v in self.filters.items()}
+        d["last_command"] = {k: v.copy() for k, v in self.last_command.items()}
+        d["last_contact_command"] = dict(self.last_contact_command)
+        d["qp_warm_start"] = dict(self.qp_warm_start)
+        return new
 
 
 def contact_rows(kind: str, p: SeikoParams):
@@ -260,6 +266,7 @@ class SeikoRetargetingQP:
                                  self.p.w_posture_legs if j.startswith("leg") else self.p.w_posture
                                  for j in JOINTS])
         self._solvers = {}  # enabled contacts -> SeikoQpSolver (warm-start data is in the state)
+        self._frame_memo = {}  # (effector, R_contact bytes) -> _contact_frame's matrices
         self._D = {}  # enabled contacts -> the variables' scale
         # constant parts of the QP
         p = self.p
@@ -276,6 +283,7 @@ class SeikoRetargetingQP:
         self._torque_lim = p.torque_scale * self.effort
         self._skew_mg = skew(self.mg)
         self._eye3 = np.eye(3)
+        self._zero3 = np.zeros(3)
         # the one-off QP of the initial wrenches; each tick's QP has its SeikoQpSolver
         self.solver, self.options = make_qp_solver(p.solver, osqp_eps=p.osqp_eps, osqp_max_iter=p.osqp_max_iter)
         self._W = plant.world_frame()
@@ -301,7 +309,7 @@ class SeikoRetargetingQP:
             p, R = X.translation().copy(), X.rotation().matrix().copy()
             kin["X"][e] = (p, R)
             kin["x"][e] = (p.tolist(), mat9(R))  # plain floats (seiko_math's 9-tuple forms)
-            kin["J"][e] = plant.CalcJacobianSpatialVelocity(ctx, JacobianWrtVariable.kV, f, np.zeros(3), W, W)
+            kin["J"][e] = plant.CalcJacobianSpatialVelocity(ctx, JacobianWrtVariable.kV, f, self._zero3, W, W)
         kin["g"] = plant.CalcGravityGeneralizedForces(ctx)
         kin["com"] = plant.CalcCenterOfMassPositionInWorld(ctx)
         kin["Jcom"] = plant.CalcJacobianCenterOfMassTranslationalVelocity(ctx, JacobianWrtVariable.kV, W, W)
@@ -406,6 +414,24 @@ class SeikoRetargetingQP:
                 out.append((e, k, n))
                 k += n
         return out, k
+
+    def _contact_frame(self, e, st) -> dict:
+        """Matrices of a contact that depend only on its frozen orientation R_contact: L
+        (_to_local), its cone rows C L, and for a foot the wrench cost's Lᵀ W, Lᵀ W L and
+        target. A memo of a pure function of (e, R_contact), not state: the same inputs
+        give the same numbers (a contact's orientation is fixed from its enable on)."""
+        key = (e, st.R_contact.tobytes())
+        out = self._frame_memo.get(key)
+        if out is None:
+            if len(self._frame_memo) > 64:
+                self._frame_memo.clear()
+            L = self._to_local(e, st)
+            out = {"L": L, "C": self._cone[self.kind[e]] @ L}
+            if self.kind[e] == "plane":
+                LW = L.T * self._foot_wrench_weights
+                out.update(LW=LW, LWL=LW @ L, target=L.T @ self._foot_target)
+            self._frame_memo[key] = out
+        return out
 
     def _to_local(self, e, st):
         """Matrix mapping the contact's world wrench variables to its local [tau; f] or f."""
@@ -513,10 +539,10 @@ class SeikoRetargetingQP:
     @staticmethod
     def valid_pose_command(cmd) -> bool:
         cmd = np.asarray(cmd, float)
-        if cmd.shape != (7,) or not np.all(np.isfinite(cmd)):
+        if cmd.shape != (7,) or not np.isfinite(cmd).all():
             return False
-        n = np.linalg.norm(cmd[3:7])
-        return bool(n > 1e-6)
+        w, x, y, z = cmd[3:7].tolist()
+        return math.sqrt(w * w + x * x + y * y + z * z) > 1e-6
 
     # ------------------------------------------------------------------ one tick
     def step(self, state: SeikoState, pose_commands: dict, contact_commands: dict,
@@ -637,9 +663,8 @@ class SeikoRetargetingQP:
         dv = x[:self.nv]
         s.dv_prev = dv.copy()
         q = s.q
-        R = quat_wxyz_to_R(q[:4])
-        R = exp_so3(dv[:3]) @ R
-        q[:4] = R_to_quat_wxyz(R)
+        R = mul9(exp9(dv[:3].tolist()), quat9(q[:4].tolist()))
+        q[:4] = R_to_quat_wxyz(np.array(R).reshape(3, 3))
         q[4:7] += dv[3:6]
         q[self.jq] += dv[self.jv]
         layout, _ = self._wrench_layout(s.effectors)
@@ -655,7 +680,7 @@ class SeikoRetargetingQP:
         layout, n = self._wrench_layout(s.effectors)
         tau = self.joint_torques(kin, s.effectors)
         T = self._torque_rows(s, kin, layout, n, tau)
-        local = {e: self._to_local(e, s.effectors[e]) for e, _, _ in layout}
+        local = {e: self._contact_frame(e, s.effectors[e]) for e, _, _ in layout}
         H, g = self._costs(s, kin, layout, n, T, tau, local, wrench_measured)
         A, lb, ub = self._constraints(s, kin, layout, n, T, tau, local)
         lo, hi = self._bounds(s, layout, n)
@@ -729,7 +754,7 @@ class SeikoRetargetingQP:
         g *= 2.0
         return H, g
 
-    def _wrench_cost(self, s, e, k, m, H, g, L, wrench_measured) -> None:
+    def _wrench_cost(self, s, e, k, m, H, g, frame, wrench_measured) -> None:
         p, dt = self.p, self.p.dt
         st = s.effectors[e]
         w_cur = st.wrench if m == 6 else st.wrench[3:]
@@ -737,10 +762,8 @@ class SeikoRetargetingQP:
         if self.kind[e] == "plane" and st.phase != DISABLING:
             # feet: tangential forces and torques toward zero (centred CoP); the normal
             # force is left to the equilibrium (a tiny pull toward an even split)
-            target = L.T @ self._foot_target
-            LW = L.T * self._foot_wrench_weights
-            H[sl, sl] += LW @ L
-            g[sl] -= LW @ (L @ (target - w_cur))
+            H[sl, sl] += frame["LWL"]
+            g[sl] -= frame["LW"] @ (frame["L"] @ (frame["target"] - w_cur))
             return
         if st.phase == DISABLING:
             # one rate-limited step toward zero per tick (no sudden urge to unload)
@@ -780,11 +803,11 @@ class SeikoRetargetingQP:
             lb[r:r + m] = ub[r:r + m] = err[6 - m:]
             r += m
             # contact wrench cone on λ + dλ, and the normal force range
-            L = local[e]
+            frame = local[e]
             c = cone.shape[0]
             blk = A[r:r + c + 1, k:k + m]  # a view
-            blk[:c] = cone @ L
-            blk[c] = L[-1]
+            blk[:c] = frame["C"]
+            blk[c] = frame["L"][-1]
             cur = blk @ (st.wrench[6 - m:])
             fn = float(cur[-1])
             rate = dt * self._rate(e)
