@@ -36,7 +36,9 @@ class EffectorContactWrenches(LeafSystem):
         self._frames = []
         for k, eff in enumerate(self._effectors):
             frame = plant.GetFrameByName(EFFECTORS[eff][0], robot)
-            self._frames.append((int(frame.body().index()), frame.GetFixedPoseInBodyFrame()))
+            # the frame's pose in its body, as a transform: X_WB @ X_BF is one pybind call, where
+            # RigidTransform.multiply(point) goes through a Python shape wrapper (~2x slower)
+            self._frames.append((int(frame.body().index()), RigidTransform(frame.GetFixedPoseInBodyFrame().translation())))
             for gid in plant.GetCollisionGeometriesForBody(frame.body()):
                 if inspector.GetName(gid).split("::")[-1] == EFFECTOR_GEOMETRY[eff]:
                     self._geometry_to_effector[gid] = k
@@ -71,7 +73,7 @@ class EffectorContactWrenches(LeafSystem):
             if k is not None:
                 if k not in origins:
                     b, X_BF = self._frames[k]
-                    origins[k] = poses[b].multiply(X_BF.translation())
+                    origins[k] = (poses[b] @ X_BF).translation()
                 wrenches[k, :3] += torque_C + cross(p_C - origins[k], force)  # np.cross: 10× slower here
                 wrenches[k, 3:] += force
 

@@ -111,7 +111,7 @@ class SeikoQpSolver:
         eq_idx = np.flatnonzero(eq)
         rows = [(i, s) for i, s in start[0] if i < m and not eq[i]]
         bounds = [(j, s) for j, s in start[1] if j < n]
-        AI = np.vstack([A, self._eye])
+        AI = np.concatenate((A, self._eye))
         low, high = np.concatenate([lb, lo]), np.concatenate([ub, hi])
         tol = np.full(m + n, self.primal_tol)
         tol[:m] *= 1.0 + np.abs(np.where(np.isfinite(lb), lb, 0.0))

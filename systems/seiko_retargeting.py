@@ -284,6 +284,7 @@ class SeikoRetargetingQP:
         self._skew_mg = skew(self.mg)
         self._eye3 = np.eye(3)
         self._zero3 = np.zeros(3)
+        self._w_com_torque = np.concatenate([np.full(3, p.w_momentum), np.full(len(JOINTS), p.w_torque)])
         # the one-off QP of the initial wrenches; each tick's QP has its SeikoQpSolver
         self.solver, self.options = make_qp_solver(p.solver, osqp_eps=p.osqp_eps, osqp_max_iter=p.osqp_max_iter)
         self._W = plant.world_frame()
@@ -297,6 +298,7 @@ class SeikoRetargetingQP:
             joint = plant.GetJointByName(jname, robot)
             moved = set(plant.GetBodiesKinematicallyAffectedBy([joint.index()]))
             self._moves[joint.velocity_start()] = {e for e, f in self.frames.items() if f.body().index() in moved}
+        self._fd_slots = self._fd_schedule(plant, robot, max(self.p.fd_columns_per_tick, 0))
 
     # ------------------------------------------------------------------ kinematics
     def kinematics(self, q: np.ndarray) -> dict:
@@ -370,8 +372,45 @@ class SeikoRetargetingQP:
         q[self.jq] += dv[self.jv]
         return q
 
+    def _fd_schedule(self, plant, robot, per_tick: int) -> list:
+        """The ticks' finite-difference evaluations: [[group of columns, ...] per tick].
+        A joint's coordinate changes only the torques of the joints upstream and downstream
+        of it (its branch: a leg joint its leg's, an arm joint its arm's and the torso's), so
+        columns with disjoint such rows share one evaluation, each taking its own rows
+        (Curtis-Powell-Reid grouping of a sparse Jacobian): a left-leg, a right-leg and an
+        upper-body column per evaluation. A base rotation column moves every row (alone).
+        Each tick refreshes `per_tick` columns or more, as before."""
+        joints = [plant.GetJointByName(j, robot) for j in JOINTS]
+        moved = {j.velocity_start(): set(plant.GetBodiesKinematicallyAffectedBy([j.index()])) for j in joints}
+        self._rows_of = {}  # joint column -> its rows of d tau / dv (bool over JOINTS)
+        for j in joints:
+            c = j.velocity_start()
+            self._rows_of[c] = np.array([k.child_body().index() in moved[c] or j.child_body().index() in
+                                         moved[k.velocity_start()] for k in joints])
+        groups = []
+        for c in (self.fd_columns if per_tick > 0 else []):
+            for grp in groups:
+                if c >= 6 and len(grp) < per_tick and all(
+                        o >= 6 and not np.any(self._rows_of[o] & self._rows_of[c]) for o in grp):
+                    grp.append(c)
+                    break
+            else:
+                groups.append([c])
+        slots, cur = [], []
+        for grp in groups:
+            cur.append(grp)
+            if sum(len(g) for g in cur) >= per_tick:
+                slots.append(cur)
+                cur = []
+        return slots + ([cur] if cur else [])
+
     def refresh_dtau(self, s: SeikoState, tau: np.ndarray, columns, kin: dict | None = None) -> None:
-        """Finite-difference columns of d tau / dv at s.q with the current wrenches. With
+        """Finite-difference columns of d tau / dv at s.q with the current wrenches, one
+        evaluation per column (refresh_dtau_groups shares evaluations)."""
+        self.refresh_dtau_groups(s, tau, [[c] for c in columns], kin)
+
+    def refresh_dtau_groups(self, s: SeikoState, tau: np.ndarray, groups, kin: dict | None = None) -> None:
+        """refresh_dtau with the columns in groups, one evaluation per group. With
         `kin` (the kinematics at s.q), a contact whose frame a joint's coordinate does not
         move (not downstream of it) keeps kin's Jacobian: the same numbers, one Jacobian
         call fewer (a leg's joint moves one foot, an arm's joint its hand)."""
@@ -379,25 +418,32 @@ class SeikoRetargetingQP:
         eps = 1e-4
         active = [(e, self.frames[e], st.wrench) for e, st in s.effectors.items() if st.phase != FREE]
         base = {} if kin is None else {e: kin["J"][e].T @ w for e, _, w in active}
-        zero = np.zeros(3)
-        for c in columns:
-            if c < 6:
+        for group in groups:
+            if group[0] < 6:  # a base rotation (alone in its group)
                 dv = np.zeros(self.nv)
-                dv[c] = eps
+                dv[group[0]] = eps
                 q = self._displaced(s.q, dv)
-            else:  # a joint: only its coordinate moves
+                moved = None
+            else:  # joints: only their coordinates move
                 q = s.q.copy()
-                q[self._q_of_v[c]] += eps
+                moved = set()
+                for c in group:
+                    q[self._q_of_v[c]] += eps
+                    moved |= self._moves[c]
             plant.SetPositions(ctx, q)
             gen = plant.CalcGravityGeneralizedForces(ctx)
-            moved = self._moves.get(c)
             for e, frame, w in active:
                 if e in base and moved is not None and e not in moved:
                     gen = gen + base[e]
                 else:
                     gen = gen + plant.CalcJacobianSpatialVelocity(ctx, JacobianWrtVariable.kV, frame,
-                                                                  zero, W, W).T @ w
-            s.dtau[:, c] = (-gen[self.jv] - tau) / eps
+                                                                  self._zero3, W, W).T @ w
+            d = (-gen[self.jv] - tau) / eps
+            if len(group) == 1:
+                s.dtau[:, group[0]] = d
+            else:
+                for c in group:
+                    s.dtau[:, c] = np.where(self._rows_of[c], d, 0.0)
 
     def _force_range(self, e):
         return self.p.foot_force if self.kind[e] == "plane" else self.p.hand_force
@@ -509,7 +555,7 @@ class SeikoRetargetingQP:
             else:
                 A[:3, k:k + 3] = S
                 A[3:, k:k + 3] = self._eye3
-        A[:3, :nv] = -(np.hstack(levers) @ np.vstack(jacs))
+        A[:3, :nv] = -(np.concatenate(levers, axis=1) @ np.concatenate(jacs))
         return -np.array(M0 + F0)
 
     # ------------------------------------------------------------------ commands
@@ -694,11 +740,8 @@ class SeikoRetargetingQP:
         """T with tau' = tau + T x: d tau / dv (finite differences, a few columns refreshed
         per tick) on dv and -(J_i^T)[joints] on each dλ_i."""
         T = np.zeros((len(JOINTS), n))
-        nc = self.p.fd_columns_per_tick
-        if nc > 0:
-            start = (s.ticks * nc) % len(self.fd_columns)
-            cols = [self.fd_columns[(start + i) % len(self.fd_columns)] for i in range(nc)]
-            self.refresh_dtau(s, tau, cols, kin)
+        if self._fd_slots:
+            self.refresh_dtau_groups(s, tau, self._fd_slots[s.ticks % len(self._fd_slots)], kin)
             T[:, :self.nv] = s.dtau
         for e, k, m in layout:
             Jt = kin["J"][e].T[self.jv]
@@ -727,21 +770,21 @@ class SeikoRetargetingQP:
                 err = clamped_pose_error(st.p_contact.tolist(), mat9(st.R_contact), pe, Re,
                                          p.pose_clamp_rot, p.pose_clamp_pos)
                 wr, wp = p.w_foot_rot, p.w_foot_pos
-            blocks.append(kin["J"][e]); weights.append((wr, wr, wr, wp, wp, wp)); targets.append(err)
+            blocks.append(kin["J"][e]); weights.append(np.array((wr, wr, wr, wp, wp, wp))); targets.append(err)
         nf = 6 * len(blocks)
         # CoM displacement ("momentum") and the next-step joint torques (small)
         A = np.zeros((nf + 3 + T.shape[0], n))
         if blocks:
-            A[:nf, :nv] = np.vstack(blocks)
+            A[:nf, :nv] = np.concatenate(blocks)
         A[nf:nf + 3, :nv] = kin["Jcom"]
         A[nf + 3:] = T
-        w = np.concatenate([np.array(weights).ravel(), np.full(3, p.w_momentum), np.full(T.shape[0], p.w_torque)])
+        w = np.concatenate(weights + [self._w_com_torque])
         r = np.concatenate(targets + [np.zeros(3), -tau])
         WA = w[:, None] * A
         H = A.T @ WA
         g = -(WA.T @ r)
         # posture (joints toward the reset posture, pelvis upright), velocity, acceleration
-        post = np.clip(self.q_reset - s.q[self.jq], -p.posture_clamp, p.posture_clamp)
+        post = np.minimum(np.maximum(self.q_reset - s.q[self.jq], -p.posture_clamp), p.posture_clamp)
         e_base, _ = clamp3(log9(mul9t(mat9(s.R_base_reset), quat9(s.q[:4].tolist()))), p.posture_clamp)
         H[self._diag_v] += self._H_diag_v
         g[self.jv] -= self._w_post * post
