@@ -12,7 +12,6 @@ from pydrake.multibody.plant import ContactResults, MultibodyPlant
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from systems.robot_model import EFFECTORS
-from systems.seiko_math import cross
 
 # Collision geometry of each effector in the derived model (tools/derive_talos.py).
 EFFECTOR_GEOMETRY = {
@@ -65,29 +64,40 @@ class EffectorContactWrenches(LeafSystem):
     def _calc(self, context) -> np.ndarray:
         results: ContactResults = self._contact_port.Eval(context)
         poses = self._poses_port.Eval(context)
-        wrenches = np.zeros((len(self._effectors), 6))
+        # plain floats: a few contacts of 3-vectors a tick, where numpy's per-call overhead
+        # would be most of the cost
+        wrenches = [[0.0] * 6 for _ in self._effectors]
         origins = {}  # of the effectors in contact only
 
-        def add(gid, torque_C, force, p_C):
+        def add(gid, sign, torque_C, force, p_C):
             k = self._geometry_to_effector.get(gid)
-            if k is not None:
-                if k not in origins:
-                    b, X_BF = self._frames[k]
-                    origins[k] = (poses[b] @ X_BF).translation()
-                wrenches[k, :3] += torque_C + cross(p_C - origins[k], force)  # np.cross: 10× slower here
-                wrenches[k, 3:] += force
+            if k is None:
+                return
+            if k not in origins:
+                b, X_BF = self._frames[k]
+                origins[k] = (poses[b] @ X_BF).translation().tolist()
+            o, w = origins[k], wrenches[k]
+            fx, fy, fz = (sign * f for f in force)
+            rx, ry, rz = p_C[0] - o[0], p_C[1] - o[1], p_C[2] - o[2]
+            w[0] += sign * torque_C[0] + ry * fz - rz * fy
+            w[1] += sign * torque_C[1] + rz * fx - rx * fz
+            w[2] += sign * torque_C[2] + rx * fy - ry * fx
+            w[3] += fx
+            w[4] += fy
+            w[5] += fz
 
         for i in range(results.num_hydroelastic_contacts()):
             info = results.hydroelastic_contact_info(i)
             surface = info.contact_surface()
             F = info.F_Ac_W()  # on the body of geometry M, at the surface centroid
-            p_C = surface.centroid()
-            add(surface.id_M(), F.rotational(), F.translational(), p_C)
-            add(surface.id_N(), -F.rotational(), -F.translational(), p_C)
+            p_C, tau, f = surface.centroid().tolist(), F.rotational().tolist(), F.translational().tolist()
+            add(surface.id_M(), 1.0, tau, f, p_C)
+            add(surface.id_N(), -1.0, tau, f, p_C)
         for i in range(results.num_point_pair_contacts()):
             info = results.point_pair_contact_info(i)
-            f_B = info.contact_force()  # on body B
+            f_B = info.contact_force().tolist()  # on body B
             pp = info.point_pair()
-            add(pp.id_B, np.zeros(3), f_B, info.contact_point())
-            add(pp.id_A, np.zeros(3), -f_B, info.contact_point())
-        return wrenches
+            p_C = info.contact_point().tolist()
+            add(pp.id_B, 1.0, (0.0, 0.0, 0.0), f_B, p_C)
+            add(pp.id_A, -1.0, (0.0, 0.0, 0.0), f_B, p_C)
+        return np.array(wrenches)
