@@ -169,9 +169,10 @@ class Scenario:
     distribution: str = "in"
     # Default length of a run in simulated seconds.
     simulation_duration: float = 10.0
-    # Drake's plant settings: time step, contact model and solver.
+    # Drake's plant settings: time step, contact model and solver. 8 ms holds the stand's and
+    # SEIKO's physical figures and halves the loop's cost (docs/performance.md; was 4 ms).
     plant_config: MultibodyPlantConfig = dc.field(default_factory=lambda: MultibodyPlantConfig(
-        time_step=0.004, contact_model="hydroelastic_with_fallback",
+        time_step=0.008, contact_model="hydroelastic_with_fallback",
         discrete_contact_approximation="lagged"))
     # The robot model and its initial state.
     robot: RobotConfig = dc.field(default_factory=RobotConfig)

@@ -85,19 +85,20 @@ def test_the_simulated_driver_sends_state_images_with_capture_time_and_intrinsic
     driver = MakeRobotDriver(memq_scenario, lcm=lcm, seed=0)
     sim = Simulator(driver.diagram)
     sim.Initialize()
-    sim.AdvanceTo(0.05)
+    sim.AdvanceTo(0.1)
     lcm.HandleSubscriptions(0)
     assert len(got["state"]) >= 10
     utimes = [m.utime for m in got["state"]]
-    assert utimes == sorted(utimes) and utimes[1] - utimes[0] == 4000  # the robot's clock, per plant step
+    step_us = round(memq_scenario.plant_config.time_step * 1e6)
+    assert utimes == sorted(utimes) and utimes[1] - utimes[0] == step_us  # the robot's clock, per plant step
     x = decode_state(got["state"][-1])
     assert abs(x[6] - 1.0) < 0.1  # standing: base height about 1 m
     info = decode_camera_info(got["info"][0])
     expected = scenario_camera_info(memq_scenario)
     assert (info.width(), info.height(), info.focal_x()) == (expected.width(), expected.height(), expected.focal_x())
     frames = got["images"]
-    assert len(frames) == 2  # 30 Hz: at 0 and 33 ms
-    assert [f.header.utime for f in frames] == [0, 33333]  # stamped with the capture time
+    assert len(frames) == 4  # 30 Hz: at 0, 33, 67 and 100 ms
+    assert [f.header.utime for f in frames] == [0, 33333, 66666, 100000]  # stamped with the capture time
     assert {i.width for i in frames[0].images} == {expected.width()}
     # the controller side decodes them (the real renderer's image, the real tag detection)
     decoder = CameraDecoder(expected.width(), expected.height())
@@ -137,7 +138,7 @@ def stand_runs():
 def test_the_hardware_stand_over_the_simulated_driver(stand_runs):
     f, _ = stand_runs
     assert f["fell"] is False and not f["watchdog_tripped"]
-    assert f["commands_sent"] > 200 and f["states_received"] > 100
+    assert f["commands_sent"] > 200 and f["states_received"] > 60  # 500 Hz out, one state per 8 ms plant step in
     assert f["max_state_age_ms"] <= 50 and f["first_command_step_rad"] <= 0.01
 
 

@@ -94,6 +94,7 @@ def test_two_contexts_of_the_loop_advanced_in_turn_match_each_run_alone():
             assert np.array_equal(got[name], value), f"{name} at t = {t:.2f} s"
     expected, other = expected_at[-1], _result(loop, second)
     assert np.linalg.norm(expected["demonstrator.left_v"]) > 1e-3, "the demonstrator moves the hands in the run"
-    assert expected["seiko.ticks"][0] >= DURATION / 0.004 - 1 and expected["seiko.ticks"][1] == 0
+    tick = loop.parts.whole_body.retargeting.params.dt  # the plant step
+    assert expected["seiko.ticks"][0] >= DURATION / tick - 1 and expected["seiko.ticks"][1] == 0
     for name in ("seiko.q", "controller.command", "detector.tag", "demonstrator.box_seen", "demonstrator.left_v"):
         assert not np.array_equal(other[name], expected[name]), f"{name}: the second context ran its own loop"
