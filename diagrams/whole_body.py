@@ -108,7 +108,7 @@ def AddWholeBodyController(builder: DiagramBuilder, station: Diagram, scenario, 
     state = station.GetOutputPort("robot.state_estimated")
     builder.Connect(state, retarget.GetInputPort("robot_state"))
     builder.Connect(state, controller.GetInputPort("robot_state"))
-    for name in ("robot.positions_retargeted", "joint_torques_planned", "contact_states"):
+    for name in ("robot.positions_retargeted", "joint_torques_planned", "contact_states", "effector_jacobians"):
         builder.Connect(retarget.GetOutputPort(name), controller.GetInputPort(name))
     for e in EFFECTORS:
         builder.Connect(retarget.GetOutputPort(f"{e}.wrench_planned"), controller.GetInputPort(f"{e}.wrench_planned"))

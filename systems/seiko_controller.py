@@ -16,7 +16,8 @@ f_plan); a stiff contact needs only millimetres, where a torque offset would sat
 joints' effort limits (hand_force_loop = "torque" keeps the dλ integrator for hands too). Free hands get a "damping" admittance:
 past a deadband of 10 N of measured force the hand yields at 0.003 m/s per N (mapped to the
 arm joints by the damped pseudo-inverse of the hand Jacobian) and returns when the force is
-gone. Jacobians are evaluated at the retargeted configuration on the robot-only plant.
+gone. Jacobians are evaluated at the retargeted configuration on the robot-only plant, or
+read from the retargeting's `effector_jacobians` port when it holds them at the same q.
 """
 from __future__ import annotations
 
@@ -24,12 +25,14 @@ import dataclasses as dc
 import math
 
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import LeafSystem
 
 from common import timing
 from systems.robot_model import EFFECTORS, HAND_EFFECTORS, JOINTS, STIFFNESS, robot_sizes
+from systems.seiko_math import EffectorJacobians
 
 EFFS = list(EFFECTORS)
 # Regulated wrench components (world frame; the contact surfaces here are horizontal):
@@ -94,20 +97,26 @@ class SeikoControllerCore:
     def zero_state(self) -> np.ndarray:
         return np.zeros(self.nstate)
 
-    def _jacobian(self, e):
+    def _jacobian(self, e, jac):
+        """Effector e's Jacobian at this step's q: from `jac` (the retargeting's, same q) or
+        evaluated on the scratch context (set to q by step)."""
+        if jac is not None:
+            return jac[e]
         return self.plant.CalcJacobianSpatialVelocity(self.ctx, JacobianWrtVariable.kV, self.frames[e],
                                                       self._zero3, self._W, self._W)
 
-    def _arm_offset(self, e, dp, dtheta, J=None) -> None:
+    def _arm_offset(self, e, dp, dtheta, jac, J=None) -> None:
         """Adds to dtheta the arm joint offsets that move hand e by dp (damped pseudo-inverse)."""
         if J is None:
-            J = self._jacobian(e)
+            J = self._jacobian(e, jac)
         arm = ARM_OF[e]
         Ja = J[3:, self._arm_v[e]]
         dtheta[arm] += Ja.T @ np.linalg.solve(Ja @ Ja.T + self._damp3, dp)
 
-    def step(self, xc: np.ndarray, q_ret, tau_plan, contact, w_plan: dict, w_meas: dict):
-        """Returns (new controller state, joint position command).
+    def step(self, xc: np.ndarray, q_ret, tau_plan, contact, w_plan: dict, w_meas: dict,
+             jacobians: EffectorJacobians | None = None):
+        """Returns (new controller state, joint position command). `jacobians`: the
+        effectors' Jacobians if the caller has them; used only if taken at q_ret exactly.
 
         A non-finite measured wrench is no measurement: that effector's wrench error is taken
         as zero this tick (its integrators hold), so one NaN on the wire never enters the
@@ -118,20 +127,22 @@ class SeikoControllerCore:
         xc = np.array(xc, float)  # a copy
         dl = xc[:6 * len(EFFS)].reshape(len(EFFS), 6)
         dp = xc[6 * len(EFFS):].reshape(len(HAND_EFFECTORS), 3)
-        self.plant.SetPositions(self.ctx, q_ret)
+        jac = jacobians.J if jacobians is not None and np.array_equal(jacobians.q, q_ret) else None
+        if jac is None:
+            self.plant.SetPositions(self.ctx, q_ret)
         tau = np.array(tau_plan, float)
         dtheta = np.zeros(len(JOINTS))
         on = [c > 0.5 for c in np.asarray(contact, float).tolist()]
         feet = [k for k, e in enumerate(EFFS) if not self._point[k] and on[k]]
         fz_mean = sum(float(w_plan[EFFS[k]][5] - w_meas[EFFS[k]][5]) for k in feet) / len(feet) if feet else 0.0
         for k, e in enumerate(EFFS):
-            self._effector(k, e, on[k], dl, dp, tau, dtheta, fz_mean, w_plan, w_meas)
+            self._effector(k, e, on[k], dl, dp, tau, dtheta, fz_mean, w_plan, w_meas, jac)
         tau = np.minimum(np.maximum(tau, -self._tau_lim), self._tau_lim)
         offset = np.minimum(np.maximum(tau / p.stiffness, -p.offset_limit), p.offset_limit)
         cmd = np.asarray(q_ret)[self.jq] + offset + dtheta
         return xc, cmd
 
-    def _effector(self, k, e, in_contact, dl, dp, tau, dtheta, fz_mean, w_plan, w_meas) -> None:
+    def _effector(self, k, e, in_contact, dl, dp, tau, dtheta, fz_mean, w_plan, w_meas, jac) -> None:
         """Effector e's force feedback (in place on its rows of dl, dp and on tau, dtheta)."""
         p, dt = self.p, self.p.dt
         point = self._point[k]
@@ -143,7 +154,7 @@ class SeikoControllerCore:
                            p.hand_admittance_limit)
             dp[h, :2] = 0.0
             dl[k] = 0.0
-            self._arm_offset(e, dp[h], dtheta)
+            self._arm_offset(e, dp[h], dtheta, jac)
             return
         if in_contact:
             err = (np.asarray(w_plan[e]) - np.asarray(w_meas[e])) * (HAND_MASK if point else FOOT_MASK)
@@ -152,13 +163,13 @@ class SeikoControllerCore:
             gain = p.force_gain_hand if point else p.force_gain_foot
             lim = p.force_offset_limit_hand if point else p.force_offset_limit_foot
             dl[k] = np.minimum(np.maximum(dl[k] + gain * dt * err, -lim), lim)
-            J = self._jacobian(e)
+            J = self._jacobian(e, jac)
             tau -= J.T[self.jv] @ dl[k]
         else:
             # released: the offset fades out (no step in the command at the release)
             dl[k] *= max(0.0, 1.0 - dt / p.release_fade)
             if dl[k].any():
-                J = self._jacobian(e)
+                J = self._jacobian(e, jac)
                 tau -= J.T[self.jv] @ dl[k]
         if e in HAND_EFFECTORS:
             h = HAND_EFFECTORS.index(e)
@@ -175,7 +186,7 @@ class SeikoControllerCore:
             else:
                 dp[h] *= max(0.0, 1.0 - dt / p.damping_return)
             if dp[h].any():
-                self._arm_offset(e, dp[h], dtheta, J)
+                self._arm_offset(e, dp[h], dtheta, jac, J)
 
 
 class SeikoController(LeafSystem):
@@ -183,7 +194,9 @@ class SeikoController(LeafSystem):
 
     Inputs:  robot_state (57, the station's robot.state_estimated), robot.positions_retargeted
              (29), joint_torques_planned (22), contact_states (4, EFFECTORS order),
-             <eff>.wrench_planned (6) and <eff>.wrench_measured (6) for each effector.
+             <eff>.wrench_planned (6) and <eff>.wrench_measured (6) for each effector;
+             optional effector_jacobians (abstract EffectorJacobians, the
+             retargeting's port): Jacobians used when taken at positions_retargeted.
     Output:  robot.joint_position_command (22, order robot_model.JOINTS), to the station.
     """
 
@@ -200,6 +213,8 @@ class SeikoController(LeafSystem):
         self._contact = self.DeclareVectorInputPort("contact_states", len(EFFS))
         self._w_plan = {e: self.DeclareVectorInputPort(f"{e}.wrench_planned", 6) for e in EFFS}
         self._w_meas = {e: self.DeclareVectorInputPort(f"{e}.wrench_measured", 6) for e in EFFS}
+        self._jac_in = self.DeclareAbstractInputPort(
+            "effector_jacobians", AbstractValue.Make(EffectorJacobians(np.zeros(sizes.nq), {})))
         init = np.zeros(self.core.nstate + n)
         if initial_command is not None:
             init[self.core.nstate:] = initial_command
@@ -216,8 +231,9 @@ class SeikoController(LeafSystem):
         w_plan = {e: port.Eval(context) for e, port in self._w_plan.items()}
         w_meas = {e: port.Eval(context) for e, port in self._w_meas.items()}
         q_ret, tau, contact = self._q_ret.Eval(context), self._tau.Eval(context), self._contact.Eval(context)
+        jac = self._jac_in.Eval(context) if self._jac_in.HasValue(context) else None
         with timing.timed("seiko_controller"):  # its own compute (inputs are their sources')
-            return self.core.step(xc, q_ret, tau, contact, w_plan, w_meas)
+            return self.core.step(xc, q_ret, tau, contact, w_plan, w_meas, jac)
 
     def _update(self, context, discrete_state):
         x = context.get_discrete_state(self._x).value()

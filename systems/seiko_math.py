@@ -173,3 +173,15 @@ def clamped_pose_error(p_target, R_target9, p, R9, rot_limit: float, pos_limit: 
     r, _ = clamp3(log9(mul9t(R_target9, R9)), rot_limit)
     d, _ = clamp3((p_target[0] - p[0], p_target[1] - p[1], p_target[2] - p[2]), pos_limit)
     return np.array(r + d)
+
+
+class EffectorJacobians:
+    """The effectors' Jacobians (6 x nv, world-aligned at each effector origin, kV) at the
+    positions q: what the retargeting's `effector_jacobians` port hands the controller, so
+    that it does not evaluate again the Jacobians the retargeting has at the same q. The
+    arrays are read-only (shared with the retargeting's kinematics)."""
+
+    __slots__ = ("q", "J")
+
+    def __init__(self, q: np.ndarray, J: dict):
+        self.q, self.J = q, J

@@ -25,17 +25,17 @@ import time
 import typing
 
 import numpy as np
-from pydrake.common.value import AbstractValue
+from pydrake.common.value import AbstractValue, Value
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.solvers import MathematicalProgram
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from common import timing
 from systems.robot_model import CONTACT_EFFECTORS, EFFECTORS, HALF_SITTING, HAND_EFFECTORS, JOINTS, robot_sizes
 from systems.plant_scratch import DeclarePlantScratchCache
 from systems.seiko_qp import EMPTY, SeikoQpSolver, make_qp_solver
-from systems.seiko_math import (R_to_quat_wxyz, clamp3, clamp_norm, clamped_pose_error, cross, exp9, exp_so3,
+from systems.seiko_math import (EffectorJacobians, R_to_quat_wxyz, clamp3, clamp_norm, clamped_pose_error, cross, exp9, exp_so3,
                                 log9, log_so3, mat9, mul9, mul9t, pose_error, quat9, quat_wxyz_to_R, skew)
 
 log = logging.getLogger("seiko")
@@ -288,6 +288,9 @@ class SeikoRetargetingQP:
         # the one-off QP of the initial wrenches; each tick's QP has its SeikoQpSolver
         self.solver, self.options = make_qp_solver(p.solver, osqp_eps=p.osqp_eps, osqp_max_iter=p.osqp_max_iter)
         self._W = plant.world_frame()
+        self._gvec = plant.gravity_field().gravity_vector()
+        self._mass_all = plant.CalcTotalMass(self.ctx)
+        self._check_momentum_rows()
         self.ctx_fd = plant.CreateDefaultContext()
         # columns of d tau / dv that matter: base rotation (gravity direction) and joints;
         # a base translation changes no joint torque
@@ -301,9 +304,11 @@ class SeikoRetargetingQP:
         self._fd_slots = self._fd_schedule(plant, robot, max(self.p.fd_columns_per_tick, 0))
 
     # ------------------------------------------------------------------ kinematics
-    def kinematics(self, q: np.ndarray) -> dict:
-        """Poses, Jacobians (6 x 28, world-aligned at each effector origin), gravity, CoM."""
-        plant, ctx, W = self.plant, self.ctx, self._W
+    def kinematics(self, q: np.ndarray, ctx=None) -> dict:
+        """Poses, Jacobians (6 x 28, world-aligned at each effector origin), gravity, CoM;
+        in `ctx` (a context of the plant; default the core's scratch)."""
+        plant, W = self.plant, self._W
+        ctx = self.ctx if ctx is None else ctx
         plant.SetPositions(ctx, q)
         kin = {"X": {}, "J": {}, "x": {}}
         for e, f in self.frames.items():
@@ -311,11 +316,32 @@ class SeikoRetargetingQP:
             p, R = X.translation().copy(), X.rotation().matrix().copy()
             kin["X"][e] = (p, R)
             kin["x"][e] = (p.tolist(), mat9(R))  # plain floats (seiko_math's 9-tuple forms)
-            kin["J"][e] = plant.CalcJacobianSpatialVelocity(ctx, JacobianWrtVariable.kV, f, self._zero3, W, W)
-        kin["g"] = plant.CalcGravityGeneralizedForces(ctx)
+            J = plant.CalcJacobianSpatialVelocity(ctx, JacobianWrtVariable.kV, f, self._zero3, W, W)
+            J.flags.writeable = False  # shared with the controller (effector_jacobians)
+            kin["J"][e] = J
+        # the base's translational rows of the mass matrix are the robot's linear momentum
+        # (M v)[3:6] = m v_com: the CoM Jacobian and, as gravity is uniform, the gravity
+        # forces g = m Jcomᵀ g_vec; one mass matrix costs about half of what the two calls
+        # cost (checked against them in __init__)
+        L = plant.CalcMassMatrix(ctx)[3:6]
+        kin["g"] = L.T @ self._gvec
         kin["com"] = plant.CalcCenterOfMassPositionInWorld(ctx)
-        kin["Jcom"] = plant.CalcJacobianCenterOfMassTranslationalVelocity(ctx, JacobianWrtVariable.kV, W, W)
+        kin["Jcom"] = L / self._mass_all
         return kin
+
+    def _check_momentum_rows(self) -> None:
+        """kinematics' CoM Jacobian and gravity forces equal Drake's (the floating base's
+        velocity is [w, v] in the world frame): checked once, at a bent posture."""
+        plant, ctx, W = self.plant, self.plant.CreateDefaultContext(), self._W
+        q = plant.GetPositions(ctx)
+        q[self.jq] += 0.3
+        kin = self.kinematics(q, ctx)
+        Jcom = plant.CalcJacobianCenterOfMassTranslationalVelocity(ctx, JacobianWrtVariable.kV, W, W)
+        g = plant.CalcGravityGeneralizedForces(ctx)
+        if not (np.allclose(kin["Jcom"], Jcom, rtol=0, atol=1e-9) and
+                np.allclose(kin["g"], g, rtol=0, atol=1e-9 * max(1.0, np.abs(g).max()))):
+            raise ValueError("SeikoRetargetingQP: the plant's floating base must have velocities "
+                             "[w, v] in the world frame first (its mass matrix rows 3:6 are the momentum)")
 
     @staticmethod
     def _generalized_forces(kin: dict, effectors: dict) -> np.ndarray:
@@ -602,15 +628,17 @@ class SeikoRetargetingQP:
         return s
 
     def advance(self, s: SeikoState, pose_commands: dict, contact_commands: dict,
-                wrench_measured: dict | None = None) -> None:
+                wrench_measured: dict | None = None, kin: dict | None = None) -> None:
         """`step` in place: advances `s` itself by one tick (the system's update does this on
-        the copy of the state that Drake hands it)."""
+        the copy of the state that Drake hands it). `kin`: the kinematics at s.q, when the
+        caller has them (the system's cache entry); else computed here."""
         t0 = time.perf_counter()
         s.ticks += 1
         s.time += self.p.dt
         s.last_rejected = False
         s.command_clamped = False
-        kin = self.kinematics(s.q)
+        if kin is None:
+            kin = self.kinematics(s.q)
         self._take_pose_commands(s, pose_commands)
         self._take_contact_commands(s, contact_commands)
         for e in CONTACT_EFFECTORS:
@@ -940,6 +968,8 @@ class SeikoRetargeting(LeafSystem):
       joint_positions_retargeted  22: joints of it, order robot_model.JOINTS
       joint_torques_planned       22: joint torques of the planned static equilibrium
       contact_states              4: contact_state of all effectors (EFFECTORS order)
+      effector_jacobians          abstract EffectorJacobians: the effectors' Jacobians at
+                                  the retargeted q (for the controller: one evaluation)
       status                      8: STATUS_FIELDS (counts of ticks, QP failures and
                                   rejected commands; last QP ok; last command rejected; a
                                   command was clamped this tick; solve time ms; right-hand
@@ -961,9 +991,13 @@ class SeikoRetargeting(LeafSystem):
         self.DeclarePeriodicUnrestrictedUpdateEvent(self.params.dt, 0.0, self._update)
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
         st = {self.abstract_state_ticket(self._s)}
-        # the effectors' retargeted poses, once per state (a cache entry with its own
-        # scratch plant context)
-        self._poses_cache = DeclarePlantScratchCache(self, "effector poses", plant, self._calc_poses, st)
+        # the kinematics at the state's q, once per state (a cache entry with its own scratch
+        # plant context): the next tick's update, the poses and the controller's Jacobians
+        self._kin_cache = DeclarePlantScratchCache(self, "kinematics", plant, self._calc_kinematics, st)
+        self._poses_cache = self.DeclareCacheEntry(
+            "effector poses", ValueProducer(allocate=lambda: Value[object](None),
+                                            calc=lambda c, v: v.set_value(self._calc_poses(c))),
+            prerequisites_of_calc=st)
         effs = list(EFFECTORS)
         for k, e in enumerate(effs):
             self.DeclareVectorOutputPort(f"{e}.contact_state", 1,
@@ -990,6 +1024,9 @@ class SeikoRetargeting(LeafSystem):
                                          [float(self._state(c).effectors[e].phase != FREE) for e in effs]),
                                      prerequisites_of_calc=st)
         self.DeclareVectorOutputPort("status", len(STATUS_FIELDS), self._calc_status, prerequisites_of_calc=st)
+        self.DeclareAbstractOutputPort(
+            "effector_jacobians", lambda: AbstractValue.Make(EffectorJacobians(np.zeros(sizes.nq), {})),
+            lambda c, o: o.set_value(self._effector_jacobians(c)), prerequisites_of_calc=st)
 
 
     def default_state(self):
@@ -1003,15 +1040,27 @@ class SeikoRetargeting(LeafSystem):
         return self._state(context)
 
     def _poses(self, context) -> dict:
-        return self._poses_cache.Eval(context).value
+        return self._poses_cache.Eval(context)
 
-    def _calc_poses(self, context, scratch):
-        self.core.plant.SetPositions(scratch.plant_context, self._state(context).q)
-        poses = {}
-        for e, f in self.core.frames.items():
-            X = f.CalcPoseInWorld(scratch.plant_context)
-            poses[e] = np.concatenate([X.translation(), R_to_quat_wxyz(X.rotation().matrix())])
-        scratch.value = poses
+    def _kinematics(self, context) -> dict:
+        return self._kin_cache.Eval(context).value
+
+    def _calc_kinematics(self, context, scratch):
+        # its duration is SEIKO's compute, whoever asks first: the update adds it (once)
+        t0 = time.perf_counter()
+        q = self._state(context).q
+        kin = self.core.kinematics(q, scratch.plant_context)
+        kin["q"] = q.copy()
+        kin["calc_s"] = time.perf_counter() - t0
+        scratch.value = kin
+
+    def _calc_poses(self, context) -> dict:
+        X = self._kinematics(context)["X"]
+        return {e: np.concatenate([p, R_to_quat_wxyz(R)]) for e, (p, R) in X.items()}
+
+    def _effector_jacobians(self, context) -> EffectorJacobians:
+        kin = self._kinematics(context)
+        return EffectorJacobians(kin["q"], kin["J"])
 
     def _calc_status(self, context, out):
         s = self._state(context)
@@ -1035,5 +1084,9 @@ class SeikoRetargeting(LeafSystem):
         # plant's contact results behind wrench_measured; on the robot a sensor read)
         # Drake hands the update a copy of the state: it is advanced in place
         new = state.get_mutable_abstract_state(int(self._s)).get_mutable_value()
-        with timing.timed("seiko_retargeting"):
-            self.core.advance(new, poses, contacts, wrenches or None)
+        # the kinematics at the state's q (the cache entry: computed once per state, maybe
+        # already for this tick's controller or poses); their duration is counted here
+        kin = self._kinematics(context)
+        t0 = time.perf_counter()
+        self.core.advance(new, poses, contacts, wrenches or None, kin)
+        timing.add("seiko_retargeting", time.perf_counter() - t0 + kin["calc_s"])

@@ -320,3 +320,53 @@ def test_two_contexts_of_one_retargeting_system_do_not_interfere(setup):
         b.AdvanceTo(t)
     assert np.array_equal(result(a), result(alone))
     assert not np.allclose(result(b), result(alone)), "the second context followed its own commands"
+
+
+def test_kinematics_com_jacobian_and_gravity_equal_drakes(setup):
+    """kinematics() takes the CoM Jacobian and the gravity forces from the mass matrix's
+    momentum rows: the same as Drake's own calls at a tilted, bent posture."""
+    from pydrake.multibody.tree import JacobianWrtVariable
+
+    core, s = make(setup)
+    q = s.q.copy()
+    q[:4] = [0.96, 0.1, -0.2, 0.15]
+    q[:4] /= np.linalg.norm(q[:4])
+    q[core.jq] += np.linspace(-0.4, 0.4, len(JOINTS))
+    kin = core.kinematics(q)
+    plant, W = core.plant, core.plant.world_frame()
+    ctx = plant.CreateDefaultContext()
+    plant.SetPositions(ctx, q)
+    Jcom = plant.CalcJacobianCenterOfMassTranslationalVelocity(ctx, JacobianWrtVariable.kV, W, W)
+    assert np.allclose(kin["Jcom"], Jcom, rtol=0, atol=1e-12)
+    assert np.allclose(kin["g"], plant.CalcGravityGeneralizedForces(ctx), rtol=0, atol=1e-10)
+
+
+def test_controller_takes_the_retargetings_jacobians_only_at_its_q(setup):
+    """The effector_jacobians port holds the Jacobians at positions_retargeted; the
+    controller's step gives the same command with them, and ignores them at another q."""
+    from systems.robot_model import EFFECTORS
+    from systems.seiko_controller import SeikoControllerCore, SeikoControllerParams
+    from systems.seiko_math import EffectorJacobians
+    from systems.seiko_retargeting import SeikoRetargeting
+
+    scenario, q0 = setup
+    system = SeikoRetargeting(MakeControllerPlant(scenario), q0, SeikoParams(), dict(scenario.robot.initial_posture))
+    context = system.CreateDefaultContext()
+    jac = system.GetOutputPort("effector_jacobians").Eval(context)
+    q = system.GetOutputPort("robot.positions_retargeted").Eval(context)
+    assert np.array_equal(jac.q, q)
+    ctl = SeikoControllerCore(MakeControllerPlant(scenario), SeikoControllerParams())
+    effs = list(EFFECTORS)
+    contact = np.array([1.0, 1.0, 0.0, 1.0])
+    plan = {e: np.full(6, 5.0) for e in effs}
+    meas = {e: np.full(6, 30.0) for e in effs}  # force errors and a pushed free hand
+    x = np.full(ctl.nstate, 0.01)
+    want = ctl.step(x, q, np.zeros(len(JOINTS)), contact, plan, meas)
+    got = ctl.step(x, q, np.zeros(len(JOINTS)), contact, plan, meas, jac)
+    assert all(np.array_equal(a, b) for a, b in zip(want, got))
+    wrong = EffectorJacobians(q, {e: np.zeros_like(J) for e, J in jac.J.items()})
+    bent = q.copy()
+    bent[7] += 0.1
+    other = ctl.step(x, bent, np.zeros(len(JOINTS)), contact, plan, meas, wrong)  # another q: ignored
+    assert all(np.array_equal(a, b) for a, b in zip(ctl.step(x, bent, np.zeros(len(JOINTS)), contact, plan, meas),
+                                                     other))
