@@ -164,7 +164,8 @@ def _cmd_experiment(a):
 
     return experiment(study=a.study, out=a.out, workers=a.workers, ray=a.ray, epochs=a.epochs,
                       trials=a.trials, demonstrations=a.demonstrations, device=a.device,
-                      tau_min=a.tau_min, ddpm_prediction=a.ddpm_prediction)
+                      tau_min=a.tau_min, ddpm_prediction=a.ddpm_prediction,
+                      batch_size=a.batch_size, lr=a.lr)
 
 
 def _cmd_bench(a):
@@ -390,7 +391,10 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--workers", type=_positive_int, default=1)
     x.add_argument("--ray", default=None, metavar="ADDRESS")
     x.add_argument("--epochs", type=_positive_int, default=None,
-                   help="training epochs of every method (default: training's default)")
+                   help="training epochs of every method (default 4, the shipped policy's CPU "
+                        "budget; the paper's 5000 need a GPU)")
+    x.add_argument("--batch-size", type=_positive_int, default=None, help="default 64 (paper 256)")
+    x.add_argument("--lr", type=_rate, default=None, help="peak learning rate (default 1e-3; paper 1e-4)")
     x.add_argument("--trials", type=_positive_int, default=None,
                    help="trials per method and distribution (default: the paper's 100; T-box 30)")
     x.add_argument("--demonstrations", type=_positive_int, default=None,

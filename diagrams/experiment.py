@@ -42,6 +42,21 @@ ARMS = (Arm("Flow 20 steps", "flow", "flow:20"), Arm("DDPM 100 steps", "ddpm", "
 
 
 @dc.dataclass(frozen=True)
+class Budget:
+    """What training every method of a study gets: the same network, the same budget."""
+
+    epochs: int
+    batch_size: int
+    lr: float  # peak learning rate
+
+
+# The shipped reach_flow's recipe (models/policies/reach_flow/MODEL_CARD.md): ~8,000 steps,
+# about 10 min per method on 2 CPU cores, so that a whole study fits a working session.
+# The paper trains 5000 epochs on a GPU (batch 256, lr 1e-4): `--epochs/--batch-size/--lr`.
+CPU_BUDGET = Budget(epochs=4, batch_size=64, lr=1e-3)
+
+
+@dc.dataclass(frozen=True)
 class Study:
     """One of the paper's simulated studies."""
 
@@ -50,6 +65,7 @@ class Study:
     distributions: tuple  # evaluated scene distributions
     trials: int  # per arm and distribution
     paper: dict  # the paper's figures per arm: (success in, median [q1, q3] in, success out, ...)
+    budget: Budget = CPU_BUDGET  # training, the same for every method
 
 
 PAPER_REACH = {  # paper Fig. 4's table: success rate, placement error median [Q1, Q3] cm, ms
@@ -91,9 +107,11 @@ class _Stages:
 def experiment(*, study: str, out: str, workers: int = 1, ray: str | None = None,
                epochs: int | None = None, trials: int | None = None, device: str = "cpu",
                demonstrations: int | None = None, tau_min: float | None = None,
-               ddpm_prediction: str | None = None) -> dict:
+               ddpm_prediction: str | None = None, batch_size: int | None = None,
+               lr: float | None = None) -> dict:
     """Runs (or resumes) the whole study; returns summary.json's content. `epochs`,
-    `trials` and `demonstrations` override the study's budget (tests use small ones)."""
+    `batch_size` and `lr` override the study's training budget, `trials` and
+    `demonstrations` its scale (tests use small ones)."""
     from diagrams.collect import collect
     from diagrams.evaluate import evaluate
     from policies.train import train
@@ -107,6 +125,8 @@ def experiment(*, study: str, out: str, workers: int = 1, ray: str | None = None
     stages = _Stages(root)
     n_demo = demonstrations or spec.demonstrations
     n_trials = trials or spec.trials
+    budget = dc.replace(spec.budget, **{k: v for k, v in
+                                        (("epochs", epochs), ("batch_size", batch_size), ("lr", lr)) if v is not None})
     dataset = str(root / "dataset")
     stages.run("collect", lambda: collect(task=spec.task, episodes=n_demo, out=dataset,
                                           seed=DEMO_SEED, workers=workers))
@@ -115,9 +135,9 @@ def experiment(*, study: str, out: str, workers: int = 1, ray: str | None = None
         ckpt = root / "checkpoints" / method
         resume = (ckpt / "train_state.safetensors").is_file()
         diffusion = {"prediction": ddpm_prediction} if ddpm_prediction and not resume else None
-        stages.run(f"train {method}", lambda: train(dataset, method, str(ckpt), epochs=epochs,
-                                                    device=device, resume=resume,
-                                                    diffusion_config=diffusion))
+        stages.run(f"train {method}", lambda: train(
+            dataset, method, str(ckpt), epochs=budget.epochs, batch_size=budget.batch_size,
+            train_config={"lr": budget.lr}, device=device, resume=resume, diffusion_config=diffusion))
     summaries, labelled = {}, []
     for arm in ARMS:
         for dist in spec.distributions:
@@ -134,7 +154,7 @@ def experiment(*, study: str, out: str, workers: int = 1, ray: str | None = None
         f.writelines(json.dumps(r) + "\n" for r in labelled)
     _plots(spec, root, labelled)
     (root / "REPORT.md").write_text(report(spec, summaries, stages.data, n_demo=n_demo,
-                                           n_trials=n_trials, epochs=epochs))
+                                           n_trials=n_trials, budget=budget))
     return summaries
 
 
@@ -171,12 +191,13 @@ def _fmt_rate(s: dict) -> str:
 
 
 def report(spec: Study, summaries: dict, stages: dict, *, n_demo: int, n_trials: int,
-           epochs: int | None) -> str:
+           budget: Budget) -> str:
     """REPORT.md: the paper-style table beside the paper's figures, the plots, the stages."""
     lines = [f"# The {spec.task} study", "",
              f"`python run.py experiment {spec.task}`: {n_demo} scripted demonstrations, "
-             f"{n_trials} trials per method and distribution, "
-             f"{'the default' if epochs is None else epochs} training epochs. Machine: {_machine()}.",
+             f"{n_trials} trials per method and distribution; every method trained "
+             f"{budget.epochs} epochs at batch {budget.batch_size}, peak lr {budget.lr:g}. "
+             f"Machine: {_machine()}.",
              "Success rates carry their 95 % Wilson interval in brackets.", ""]
     dists = spec.distributions
     head = "| method | inference ms (paper) | " + " | ".join(

@@ -115,8 +115,9 @@ def test_the_study_report_puts_each_arm_beside_the_paper():
 
     summaries = {f"{a.sampler}/{d}": summ(0.9, 2.0) for a in ARMS for d in ("in", "out")}
     text = report(STUDIES["reach"], summaries, {"collect": {"wall_s": 10.0, "done": True}},
-                  n_demo=86, n_trials=100, epochs=4)
+                  n_demo=86, n_trials=100, budget=STUDIES["reach"].budget)
     rows = [line for line in text.splitlines() if line.startswith("| Flow 20 steps")]
     assert len(rows) == 1 and "99 %, 1.4 [1.0, 2.1]" in rows[0] and "78 %, 3.4 [1.9, 5.7]" in rows[0]
     assert "90 % [85, 95]" in rows[0] and "2.0 [1.5, 2.5]" in rows[0]
     assert "| collect | 10.0 |" in text and "86 scripted demonstrations" in text
+    assert "trained 4 epochs at batch 64, peak lr 0.001" in text
