@@ -141,8 +141,13 @@ def test_a_live_run_keeps_its_page_up_with_the_replay_until_ctrl_c():
     import time
     import urllib.request
 
+    def as_from_a_shell():  # a person's Ctrl-C: SIGINT handled, whatever the test process inherited
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
     p = subprocess.Popen([sys.executable, "run.py", "sim", "--task", "reach", "--duration", "0.3"],
-                         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=as_from_a_shell)
     try:
         url = None
         for line in p.stderr:
