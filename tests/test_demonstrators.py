@@ -261,9 +261,8 @@ def test_two_hand_demonstrators_wire_into_the_loop(task, target, hands):
         assert np.all(np.diff(real) < 0.01), (h, real.round(3))
 
 
-def test_successful_episodes_are_scored_again_from_the_recorded_columns(tmp_path):
-    """A fall and a failed take stay in the dataset; `train --successful-only` skips them."""
-    from diagrams.collect import successful_episodes
+def _drawer_dataset(root, takes):
+    """A dishwasher dataset of synthetic takes, each (lower drawer's final opening, base drop)."""
     from policies.dataset import DatasetWriter
     from policies.synthetic import reach_episode
 
@@ -273,13 +272,32 @@ def test_successful_episodes_are_scored_again_from_the_recorded_columns(tmp_path
     names7 = ["x", "y", "z", "qw", "qx", "qy", "qz"]
     extra = {f"truth.{n}.pose": ((7,), names7) for n in ("cabinet", "upper_drawer", "lower_drawer")}
     extra["robot.state"] = ((7,), ["qw", "qx", "qy", "qz", "x", "y", "z"])
-    writer = DatasetWriter(tmp_path / "d", task_name="dishwasher", tag_ids=[3, 4, 5], extra_features=extra)
+    writer = DatasetWriter(root, task_name="dishwasher", tag_ids=[3, 4, 5], extra_features=extra)
     rng = np.random.default_rng(0)
-    for k, (lower_open, drop) in enumerate([(0.0, 0.0), (0.2, 0.0), (0.0, 0.5), (0.005, 0.0)]):
+    for k, (lower_open, drop) in enumerate(takes):
         ep = {c: v[:50] for c, v in reach_episode(rng, mode=1, tag_ids=[3, 4, 5]).items()}
         ep |= {"truth.cabinet.pose": pose(0.55), "truth.upper_drawer.pose": pose(0.55),
                "truth.lower_drawer.pose": pose(0.55 - lower_open)}
         z = np.linspace(1.0, 1.0 - drop, 50)
         ep["robot.state"] = np.c_[np.tile([1.0, 0, 0, 0, 0, 0], (50, 1)), z]
         writer.add_episode(ep, scenario_yaml="synthetic: {}\n", seed=k)
-    assert successful_episodes(str(tmp_path / "d")) == [0, 3]
+    return str(root)
+
+
+def test_successful_episodes_are_scored_again_from_the_recorded_columns(tmp_path):
+    """A fall and a failed take stay in the dataset; `train --successful-only` skips them."""
+    from diagrams.collect import successful_episodes
+
+    d = _drawer_dataset(tmp_path / "d", [(0.0, 0.0), (0.2, 0.0), (0.0, 0.5), (0.005, 0.0)])
+    assert successful_episodes(d) == [0, 3]
+
+
+def test_successful_only_on_a_dataset_without_a_success_is_one_error_line(tmp_path, capsys):
+    import run
+
+    d = _drawer_dataset(tmp_path / "d", [(0.2, 0.0), (0.0, 0.5)])
+    out = tmp_path / "ckpt"
+    assert run.main(["train", "--dataset", d, "--method", "flow", "--out", str(out), "--successful-only"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("error: --successful-only: no episode of dataset") and "succeeded" in err
+    assert not out.exists()
