@@ -166,10 +166,21 @@ def _add_head_camera(config: CameraConfig, builder: DiagramBuilder, plant: Multi
     return camera
 
 
+def ApplySoftwareRenderThreads(scenario) -> None:
+    """Sets Mesa's LP_NUM_THREADS from `scenario.software_render_threads` unless the user's
+    environment sets it. Mesa reads it once, at the process's first render, so the first
+    station built in a process decides; a GPU renderer ignores it. Why 0 by default: llvmpipe
+    hands each frame's tiles to its threads and waits for them, which costs more than the
+    few thousand pixels of a tracking window take to shade (docs/camera.md)."""
+    if scenario.software_render_threads is not None:
+        os.environ.setdefault("LP_NUM_THREADS", str(scenario.software_render_threads))
+
+
 def ApplyHeadCamera(scenario, builder: DiagramBuilder, plant: MultibodyPlant, scene_graph) -> dict:
     """Adds the head camera (a RoiRgbdCamera that renders only the detector's region of
     interest) and, for every other scenario camera, Drake's RenderEngine + RgbdSensor;
     returns {camera name: sensor system}. No LCM: images stay in the diagram."""
+    ApplySoftwareRenderThreads(scenario)
     if plant.HasModelInstanceNamed(HEAD_OPTICAL_FRAME.split("::")[0]):
         HideHeadShell(plant, scene_graph)
     sensors = {HEAD_CAMERA: _add_head_camera(head_camera_config(scenario), builder, plant, scene_graph)}

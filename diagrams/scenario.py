@@ -188,6 +188,11 @@ class Scenario:
     tags: typing.List[TagConfig] = dc.field(default_factory=list)
     # Cameras by name (the head RGB-D camera).
     cameras: typing.Dict[str, CameraConfig] = dc.field(default_factory=dict)
+    # Rasterizer threads of Mesa's llvmpipe (LP_NUM_THREADS) when the cameras render in
+    # software: 0 renders in the calling thread, fastest for a tracking window of a few
+    # thousand pixels; null keeps Mesa's default (a thread per core), faster for frame-sized
+    # windows (the dishwasher's). A process-wide setting; docs/camera.md §Software rendering.
+    software_render_threads: typing.Optional[int] = 0
     # LCM URL of the hardware-interface station (tests use "memq://").
     lcm_url: str = "udpm://239.255.76.67:7667?ttl=0"
     # Channels, rates and safety limits of the hardware-interface station.
@@ -261,6 +266,9 @@ def validate_scenario(s: Scenario, where: str = "scenario") -> None:
             if rng is not None and (len(rng.min) != 3 or len(rng.max) != 3):
                 raise UserError(f"{where}: effector_start of {e.effector!r}: {name} needs 3 "
                                 "values (dx, dy, dz) in min and max")
+    if s.software_render_threads is not None and s.software_render_threads < 0:
+        raise UserError(f"{where}: software_render_threads must be an integer >= 0 or null "
+                        f"(Mesa's default), got {s.software_render_threads}")
     validate_tags(s, where)
     validate_hardware(s.hardware, where)
     validate_disturbances(s.disturbances, where)

@@ -6,10 +6,14 @@ shows. The tag detector reads only the pixels around the tags it tracks. This ca
 box (the region of interest, ROI) as an input and renders it as one small image with the
 full camera's intrinsics shifted by the box's corner, so that every rendered pixel equals the
 full frame's pixel at the same place (same pose, same focal lengths, same pixel centres).
-Pixels outside the box are not rendered: colour (0, 0, 0, 0), depth NaN.
+Pixels outside the rendered window are not rendered: colour (0, 0, 0, 0), depth NaN.
 
 Drake's CameraInfo needs the principal point strictly inside the image, so the box is grown
 to contain it (the tags of the tasks lie near the image centre, where the camera is aimed).
+The rendered window is the box grown to a multiple of RENDER_SIZE_QUANTUM_PX in width and
+height: the render engine reallocates its framebuffers whenever the window's size changes,
+which a box that follows a moving tag would make it do at nearly every frame (about 20 % of
+a small window's render on llvmpipe). The extra pixels are the full frame's, like the rest.
 
 A real camera sends full frames; the detector crops them at the same box, so it reads the
 same pixels in simulation and on the robot (docs/camera.md).
@@ -37,6 +41,8 @@ from common import timing
 
 Roi = typing.Tuple[int, int, int, int]  # u0, v0, width, height (pixels)
 
+RENDER_SIZE_QUANTUM_PX = 32
+
 
 def full_frame(info: CameraInfo) -> Roi:
     return (0, 0, info.width(), info.height())
@@ -54,6 +60,22 @@ def renderable_roi(roi, info: CameraInfo) -> Roi:
     u0 = max(0, min(int(np.floor(u0)), int(np.ceil(cx)) - 1))
     v0 = max(0, min(int(np.floor(v0)), int(np.ceil(cy)) - 1))
     return (u0, v0, u1 - u0, v1 - v0)
+
+
+def render_window(roi: Roi, info: CameraInfo, quantum: int = RENDER_SIZE_QUANTUM_PX) -> Roi:
+    """The window rendered for the box `roi` (a `renderable_roi`): grown about its centre to
+    a multiple of `quantum` pixels in each direction (the image's size at most), shifted to
+    stay inside the image; it contains `roi`, so it contains the principal point too."""
+    u0, v0, w, h = roi
+
+    def grow(start, size, limit):
+        new = min(limit, -(-size // quantum) * quantum)
+        start = start - (new - size) // 2
+        return min(max(start, 0), limit - new), new
+
+    u0, w = grow(u0, w, info.width())
+    v0, h = grow(v0, h, info.height())
+    return (u0, v0, w, h)
 
 
 def window_info(info: CameraInfo, roi: Roi) -> CameraInfo:
@@ -93,10 +115,11 @@ class RoiRgbdCamera(LeafSystem):
         return self._info
 
     def roi(self, context) -> Roi:
-        """The box this context renders (the whole frame when the input is unconnected)."""
+        """The window this context renders: the requested box, grown as `render_window`
+        says (the whole frame when the input is unconnected or the box empty)."""
         if not self._roi.HasValue(context):
             return full_frame(self._info)
-        return renderable_roi(self._roi.Eval(context), self._info)
+        return render_window(renderable_roi(self._roi.Eval(context), self._info), self._info)
 
     def _calc_color(self, context, output):
         query = self._query.Eval(context)

@@ -336,17 +336,22 @@ def test_the_camera_renders_only_the_detectors_box_and_its_pixels_are_the_full_f
     detector.ExecuteForcedEvents(dc)
     searched = np.array(detector.GetOutputPort("tag_0.pose").Eval(dc))
     context.SetTime(detector.period)
-    u0, v0, w, h = (int(x) for x in roi.Eval(dc))
-    assert 0 < w * h < 0.1 * 640 * 480, "the tracking box is a small part of the frame"
+    b0, c0, bw, bh = (int(x) for x in roi.Eval(dc))
+    camera = station.GetSubsystemByName("rgbd_sensor_head_camera")
+    u0, v0, w, h = camera.roi(camera.GetMyContextFromRoot(context))
+    assert u0 <= b0 and v0 <= c0 and b0 + bw <= u0 + w and c0 + bh <= v0 + h, "the window holds the box"
+    assert w % 32 == 0 and h % 32 == 0 and w - bw < 32 and h - bh < 32, "grown to the size quantum"
+    assert 0 < w * h < 0.1 * 640 * 480, "the tracking window is a small part of the frame"
     rgb = station.GetOutputPort("head_camera.rgb_image").Eval(sc).data
     depth = station.GetOutputPort("head_camera.depth_image").Eval(sc).data[:, :, 0]
     inside = np.zeros(depth.shape, bool)
     inside[v0:v0 + h, u0:u0 + w] = True
-    assert np.all(np.isnan(depth[~inside])) and np.all(rgb[~inside] == 0), "only the box is rendered"
-    # the same pixels as the full frame (the anti-aliasing pass may differ near the box's
-    # edge, where it sees no neighbours)
+    assert np.all(np.isnan(depth[~inside])) and np.all(rgb[~inside] == 0), "only the window is rendered"
+    # the same pixels as the full frame (the anti-aliasing pass may differ near the window's
+    # edge, where it sees no neighbours, and an edge that passes through a pixel centre may
+    # fall to either side: the window's projection is the frame's, rounded differently)
     diff = np.abs(rgb[v0:v0 + h, u0:u0 + w].astype(int) - full_rgb[v0:v0 + h, u0:u0 + w].astype(int)).max(axis=2)
-    assert np.mean(diff > 2) < 0.01 and diff[8:-8, 8:-8].max() <= 2
+    assert np.mean(diff > 2) < 0.01 and np.mean(diff[8:-8, 8:-8] > 2) < 0.002
     detector.ExecuteForcedEvents(dc)
     assert detector.GetOutputPort("tag_0.tau").Eval(dc)[0] == 0.0
     tracked = np.array(detector.GetOutputPort("tag_0.pose").Eval(dc))

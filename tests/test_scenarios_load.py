@@ -3,6 +3,7 @@
 Parametrised over diagrams/scenarios/*.yaml as found, so a new task's YAML is covered without
 editing this file. One station build takes about a second.
 """
+import os
 import pathlib
 import time
 
@@ -56,3 +57,26 @@ def test_the_disturbance_trial_is_the_dishwasher_scene_plus_its_pull():
     assert [d.joint for d in variant.disturbances] == ["dishwasher::upper_drawer_slide"]
     assert not base.disturbances
     assert yaml_dump_typed(dc.replace(variant, disturbances=[])) == yaml_dump_typed(base)
+
+
+def test_software_render_threads_sets_mesas_variable_unless_the_user_did(monkeypatch, tmp_path):
+    import dataclasses as dc
+
+    from common.errors import UserError
+    from diagrams.camera import ApplySoftwareRenderThreads
+
+    reach = load_scenario(task="reach")
+    assert reach.software_render_threads == 0
+    assert load_scenario(task="dishwasher").software_render_threads is None
+    monkeypatch.delenv("LP_NUM_THREADS", raising=False)
+    ApplySoftwareRenderThreads(dc.replace(reach, software_render_threads=None))
+    assert "LP_NUM_THREADS" not in os.environ  # Mesa's default
+    ApplySoftwareRenderThreads(reach)
+    assert os.environ["LP_NUM_THREADS"] == "0"
+    monkeypatch.setenv("LP_NUM_THREADS", "3")  # the user's choice wins
+    ApplySoftwareRenderThreads(reach)
+    assert os.environ["LP_NUM_THREADS"] == "3"
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(SCENARIOS[0].parent.joinpath("reach.yaml").read_text() + "software_render_threads: -2\n")
+    with pytest.raises(UserError, match="software_render_threads must be an integer >= 0 or null"):
+        load_scenario(filename=str(bad))
