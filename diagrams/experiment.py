@@ -133,6 +133,8 @@ def experiment(*, study: str, out: str, workers: int = 1, ray: str | None = None
     methods = sorted({a.method for a in ARMS})
     for method in methods:
         ckpt = root / "checkpoints" / method
+        if _trained(ckpt, budget):  # a committed checkpoint has no optimiser state to resume
+            continue
         resume = (ckpt / "train_state.safetensors").is_file()
         diffusion = {"prediction": ddpm_prediction} if ddpm_prediction and not resume else None
         stages.run(f"train {method}", lambda: train(
@@ -156,6 +158,19 @@ def experiment(*, study: str, out: str, workers: int = 1, ray: str | None = None
     (root / "REPORT.md").write_text(report(spec, summaries, stages.data, n_demo=n_demo,
                                            n_trials=n_trials, budget=budget))
     return summaries
+
+
+def _trained(ckpt: Path, budget: Budget) -> bool:
+    """Whether `ckpt` holds weights trained to the budget's epochs (its config's status), so
+    that a study resumed from its committed weights (results/<task>/checkpoints, without the
+    optimiser state) evaluates them instead of training again."""
+    from common.io import read_json_object
+    from policies.checkpoint import CONFIG, MODEL
+
+    if not ((ckpt / CONFIG).is_file() and (ckpt / MODEL).is_file()):
+        return False
+    status = read_json_object(ckpt / CONFIG, "checkpoint config").get("status", {})
+    return status.get("epochs_done", 0) >= budget.epochs
 
 
 def _plots(spec: Study, root: Path, records: list[dict]) -> None:

@@ -121,3 +121,22 @@ def test_the_study_report_puts_each_arm_beside_the_paper():
     assert "90 % [85, 95]" in rows[0] and "2.0 [1.5, 2.5]" in rows[0]
     assert "| collect | 10.0 |" in text and "86 scripted demonstrations" in text
     assert "trained 4 epochs at batch 64, peak lr 0.001" in text
+
+
+def test_a_study_resumed_from_committed_weights_does_not_train_again(tmp_path):
+    """results/<task>/checkpoints holds weights and config, not the optimiser state: a
+    checkpoint trained to the budget counts as trained; one short of it, or without its
+    weights, does not (it is trained, or its training resumed)."""
+    import json
+
+    from diagrams.experiment import CPU_BUDGET, _trained
+
+    ckpt = tmp_path / "flow"
+    ckpt.mkdir()
+    assert not _trained(ckpt, CPU_BUDGET)
+    (ckpt / "config.json").write_text(json.dumps({"status": {"epochs_done": CPU_BUDGET.epochs}}))
+    assert not _trained(ckpt, CPU_BUDGET)  # no weights
+    (ckpt / "model.safetensors").write_bytes(b"weights")
+    assert _trained(ckpt, CPU_BUDGET)
+    (ckpt / "config.json").write_text(json.dumps({"status": {"epochs_done": CPU_BUDGET.epochs - 1}}))
+    assert not _trained(ckpt, CPU_BUDGET)
