@@ -128,9 +128,10 @@ def experiment(*, study: str, out: str, workers: int = 1, ray: str | None = None
     budget = dc.replace(spec.budget, **{k: v for k, v in
                                         (("epochs", epochs), ("batch_size", batch_size), ("lr", lr)) if v is not None})
     dataset = str(root / "dataset")
-    stages.run("collect", lambda: collect(task=spec.task, episodes=n_demo, out=dataset,
-                                          seed=DEMO_SEED, workers=workers))
     methods = sorted({a.method for a in ARMS})
+    if not all(_trained(root / "checkpoints" / m, budget) for m in methods):
+        stages.run("collect", lambda: collect(task=spec.task, episodes=n_demo, out=dataset,
+                                              seed=DEMO_SEED, workers=workers))
     for method in methods:
         ckpt = root / "checkpoints" / method
         if _trained(ckpt, budget):  # a committed checkpoint has no optimiser state to resume
