@@ -156,7 +156,8 @@ def _cmd_eval(a):
 
     return evaluate(task=a.task, policy=a.policy, sampler=a.sampler, trials=a.trials,
                     distribution=a.distribution, seed_base=a.seed_base, workers=a.workers,
-                    ray=a.ray, out=a.out, max_duration=a.duration, tau_min=a.tau_min, mode=a.mode)
+                    ray=a.ray, out=a.out, max_duration=a.duration, tau_min=a.tau_min, mode=a.mode,
+                    scenario=a.scenario)
 
 
 def _cmd_experiment(a):
@@ -379,6 +380,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--tau-min", type=_seconds, default=None,
                    help="contact hysteresis: s since the last switch before the next (default 2; "
                         "the paper's 20, docs/evaluation.md)")
+    e.add_argument("--scenario", type=_existing_file("--scenario"), default=None, metavar="YAML",
+                   help="a scenario file of the task instead of its own, e.g. "
+                        "diagrams/scenarios/dishwasher_disturbance.yaml (trials with "
+                        "disturbances run to the horizon)")
     e.add_argument("--out", type=_output_dir("--out"), default=None,
                    help="directory of the trial records (a rerun skips the recorded trials); "
                         "default out/eval/<task>/<checkpoint>-<sampler>-<distribution>-<seed base>")

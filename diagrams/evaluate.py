@@ -56,13 +56,14 @@ def _policy(path: str, sampler: str | None):
 
 def run_trial(*, task: str, policy: str, sampler: str | None, distribution: str, seed: int,
               mode: str = "auto", max_duration: float | None = None,
-              tau_min: float | None = None) -> dict:
+              tau_min: float | None = None, scenario: str | None = None) -> dict:
     """One trial; returns its record. An exception inside it becomes a failed record with
     its error, so one bad trial never ends an evaluation."""
     wall0 = time.perf_counter()
     try:
         return _run_trial(task=task, policy=policy, sampler=sampler, distribution=distribution,
-                          seed=seed, mode=mode, max_duration=max_duration, tau_min=tau_min) | {"wall_s": round(time.perf_counter() - wall0, 2)}
+                          seed=seed, mode=mode, max_duration=max_duration, tau_min=tau_min,
+                          scenario_file=scenario) | {"wall_s": round(time.perf_counter() - wall0, 2)}
     except Exception as e:  # noqa: BLE001 — recorded, not swallowed: the record carries it
         log.warning("trial seed %d failed: %s", seed, traceback.format_exc(limit=3))
         return {"seed": seed, "task": task, "success": False, "fell": None,
@@ -80,14 +81,14 @@ def trial_commander(spec, scenario, seed: int, pol, *, mode: str, hysteresis):
     return policy_commander(pol, hysteresis=hysteresis, latency=TRIAL_LATENCY)
 
 
-def _run_trial(*, task, policy, sampler, distribution, seed, mode, max_duration, tau_min) -> dict:
+def _run_trial(*, task, policy, sampler, distribution, seed, mode, max_duration, tau_min,
+               scenario_file=None) -> dict:
     from pydrake.systems.analysis import Simulator
 
     from diagrams.loop_builder import build_loop
-    from diagrams.scenario import load_scenario
 
     spec = get_task(task)
-    scenario = load_scenario(task=task)
+    scenario = trial_scenario(task, scenario_file)
     scenario.random_seed = seed
     scenario.distribution = distribution
     pol = _policy(policy, sampler)
@@ -105,7 +106,9 @@ def _run_trial(*, task, policy, sampler, distribution, seed, mode, max_duration,
         t = min(horizon, t + CHECK_PERIOD)
         simulator.AdvanceTo(t)
         frames = loop.recorder.frames(root)
-        if spec.decided(frames):
+        # a scripted disturbance may still come after the outcome looks decided (a pull
+        # 3 s after a drawer closed): such trials run to their horizon
+        if not scenario.disturbances and spec.decided(frames):
             ended_by = "decided"
             break
     runner = loop.commands.systems["policy"]
@@ -116,6 +119,18 @@ def _run_trial(*, task, policy, sampler, distribution, seed, mode, max_duration,
               "inferences": len(ms),
               "inference_ms_median": round(float(np.median(ms)), 2) if ms else None}
     return record | spec.record(frames)
+
+
+def trial_scenario(task: str, scenario_file: str | None = None):
+    """The scenario of a trial: the task's own, or `scenario_file` (a variant of the same
+    task, e.g. the dishwasher's disturbance trial)."""
+    from diagrams.scenario import load_scenario
+
+    scenario = load_scenario(task=task, filename=scenario_file)
+    if scenario.task != task:
+        raise UserError(f"--scenario {scenario_file!r} is a {scenario.task!r} scenario; "
+                        f"expected one of task {task!r}")
+    return scenario
 
 
 def _worker(job: dict) -> dict:
@@ -134,7 +149,17 @@ def _eval_meta(task, policy, sampler, distribution, mode) -> dict:
             "sampler": sampler, "distribution": distribution, "mode": mode}
 
 
-IDENTITY_EXEMPT = ("policy",)  # the path is a label: the weights' digest identifies the policy
+def _scenario_meta(scenario: str | None) -> dict:
+    """The scenario file of an evaluation that does not run the task's own: its path (a label)
+    and its content's digest (what identifies it). Nothing for the task's own file, so the
+    directories of earlier evaluations stay valid."""
+    if scenario is None:
+        return {}
+    return {"scenario": os.path.normpath(scenario),
+            "scenario_sha256": hashlib.sha256(Path(scenario).read_bytes()).hexdigest()}
+
+
+IDENTITY_EXEMPT = ("policy", "scenario")  # labels: the digests identify the policy and scenario
 
 
 def _check_meta(out: Path, meta: dict) -> None:
@@ -181,11 +206,16 @@ def _run_on_ray(jobs: list[dict], address: str):
 def evaluate(*, task: str, policy: str, sampler: str | None = None, trials: int,
              distribution: str = "in", seed_base: int = 0, workers: int = 1,
              ray: str | None = None, out: str | None = None, mode: str = "auto",
-             max_duration: float | None = None, tau_min: float | None = None) -> dict:
+             max_duration: float | None = None, tau_min: float | None = None,
+             scenario: str | None = None) -> dict:
     """Runs the trials of seeds seed_base … seed_base + trials − 1 that `out` lacks, then
     writes `summary.json` and the plot; returns the summary. `max_duration` caps each trial
-    (simulated s) below the task's horizon, for quick looks; it is part of what `out` records."""
+    (simulated s) below the task's horizon, for quick looks; it is part of what `out` records.
+    `scenario`: a scenario file of the task to run instead of the task's own (recorded with
+    its digest, so two variants never share a directory)."""
     spec = get_task(task)
+    if scenario is not None:
+        trial_scenario(task, scenario)  # refused before anything runs
     if mode not in MODES:
         raise UserError(f"--mode {mode!r}: expected one of {', '.join(MODES)}")
     if mode == "shared" and spec.demonstrator is None:   # refused before anything runs
@@ -200,12 +230,15 @@ def evaluate(*, task: str, policy: str, sampler: str | None = None, trials: int,
         out = default_out(task, policy, sampler, distribution, seed_base, mode)
     check_output_dir(out, "--out")
     out_dir = Path(out)
-    _check_meta(out_dir, _eval_meta(task, policy, sampler, distribution, mode) | {"max_duration": max_duration, "tau_min": tau_min})
+    _check_meta(out_dir, _eval_meta(task, policy, sampler, distribution, mode) | {"max_duration": max_duration, "tau_min": tau_min}
+                | _scenario_meta(scenario))
     trial_log = T.TrialLog(out_dir / T.TRIALS_FILE)
     seeds = list(range(seed_base, seed_base + trials))
     done = trial_log.done_seeds()
     jobs = [dict(task=task, policy=policy, sampler=sampler, distribution=distribution, seed=s,
-                 mode=mode, max_duration=max_duration, tau_min=tau_min) for s in seeds if s not in done]
+                 mode=mode, max_duration=max_duration, tau_min=tau_min,
+                 scenario=None if scenario is None else os.path.abspath(scenario))
+            for s in seeds if s not in done]
     if len(jobs) < trials:
         log.info("%s already holds %d of the %d trials; running the other %d",
                  out, trials - len(jobs), trials, len(jobs))
@@ -224,7 +257,8 @@ def evaluate(*, task: str, policy: str, sampler: str | None = None, trials: int,
     records = sorted((r for r in trial_log.records() if r["seed"] in wanted), key=lambda r: r["seed"])
     summary = {"task": task, "sampler": sampler or _policy_default_sampler(policy),
                "distribution": distribution, "mode": mode, "policy": policy,
-               "seed_base": seed_base, "out": str(out_dir)} | T.summarize(task, records)
+               "seed_base": seed_base, "out": str(out_dir)} | _scenario_meta(scenario) \
+        | T.summarize(task, records)
     summary["wall_s"] = round(time.perf_counter() - wall0, 1)  # this command's, resumed runs included only in trials_wall_s
     (out_dir / T.SUMMARY_FILE).write_text(json.dumps(summary, indent=1) + "\n")
     if spec.plot is not None:

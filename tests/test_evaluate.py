@@ -97,3 +97,30 @@ def test_the_shipped_reach_policy_loads_and_is_the_default_of_auto_mode():
     assert policy.method == "flow" and policy.tag_ids == [0] and policy.sampler == "flow:20"
     figures = run_sim(task="reach", mode="auto", duration=0.6, seed=500, meshcat=None)
     assert figures["inferences"] == 1 and figures["fell"] is False  # the first inference at 0.5 s
+
+
+def test_a_scenario_variant_is_its_own_evaluation(tiny_policy, first_run, tmp_path):
+    """eval --scenario: a variant of the task's file runs the same seeded trial (this one
+    differs only by a comment), is recorded with its digest, and never shares a directory
+    with the task's own evaluation; another task's scenario is refused before anything runs."""
+    import pathlib
+
+    out, _, recs = first_run
+    scenarios = pathlib.Path(__file__).resolve().parents[1] / "diagrams" / "scenarios"
+    variant = tmp_path / "reach_variant.yaml"
+    variant.write_text((scenarios / "reach.yaml").read_text() + "\n# a variant\n")
+    with pytest.raises(UserError, match="another evaluation.*scenario_sha256"):
+        evaluate(task="reach", policy=tiny_policy, trials=2, seed_base=7, out=str(out),
+                 max_duration=1.0, scenario=str(variant))
+    with pytest.raises(UserError, match="is a 'dishwasher' scenario"):
+        evaluate(task="reach", policy=tiny_policy, trials=1, out=str(tmp_path / "dw"),
+                 scenario=str(scenarios / "dishwasher.yaml"))
+    assert not (tmp_path / "dw").exists()
+    s = evaluate(task="reach", policy=tiny_policy, trials=1, seed_base=7, out=str(tmp_path / "v"),
+                 max_duration=1.0, scenario=str(variant))
+    meta = json.loads((tmp_path / "v" / "eval.json").read_text())
+    assert meta["scenario"] == str(variant) and len(meta["scenario_sha256"]) == 64
+    assert s["scenario_sha256"] == meta["scenario_sha256"]
+    (rec,) = TrialLog(tmp_path / "v" / "trials.jsonl").records()
+    strip = lambda r: {k: v for k, v in r.items() if k not in ("wall_s", "inference_ms_median")}  # noqa: E731
+    assert strip(rec) == strip(recs[0])
