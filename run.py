@@ -382,8 +382,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "the paper's 20, docs/evaluation.md)")
     e.add_argument("--scenario", type=_existing_file("--scenario"), default=None, metavar="YAML",
                    help="a scenario file of the task instead of its own, e.g. "
-                        "diagrams/scenarios/dishwasher_disturbance.yaml (trials with "
-                        "disturbances run to the horizon)")
+                        "diagrams/scenarios/dishwasher_disturbance.yaml (a trial with "
+                        "disturbances is decided once every pull has let go)")
     e.add_argument("--out", type=_output_dir("--out"), default=None,
                    help="directory of the trial records (a rerun skips the recorded trials); "
                         "default out/eval/<task>/<checkpoint>-<sampler>-<distribution>-<seed base>")

@@ -99,6 +99,7 @@ def _run_trial(*, task, policy, sampler, distribution, seed, mode, max_duration,
     simulator = Simulator(loop.diagram)
     simulator.Initialize()
     root = simulator.get_context()
+    pulls = loop.parts.station.GetSubsystemByName("drawer_disturbance") if scenario.disturbances else None
     horizon = spec.trial_horizon_s if max_duration is None else min(max_duration, spec.trial_horizon_s)
     ended_by = "horizon"
     t = 0.0
@@ -107,8 +108,8 @@ def _run_trial(*, task, policy, sampler, distribution, seed, mode, max_duration,
         simulator.AdvanceTo(t)
         frames = loop.recorder.frames(root)
         # a scripted disturbance may still come after the outcome looks decided (a pull
-        # 3 s after a drawer closed): such trials run to their horizon
-        if not scenario.disturbances and spec.decided(frames):
+        # 3 s after a drawer closed): decided only once every pull has let go
+        if spec.decided(frames) and (pulls is None or pulls.all_done(pulls.GetMyContextFromRoot(root))):
             ended_by = "decided"
             break
     runner = loop.commands.systems["policy"]

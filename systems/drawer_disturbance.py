@@ -55,6 +55,10 @@ class DrawerDisturbance(LeafSystem):
                 row[0] = DONE
         discrete_state.get_mutable_vector(self._state).SetFromVector(rows.ravel())
 
+    def all_done(self, context) -> bool:
+        """Whether every pull has been made and let go (nothing is left to come)."""
+        return bool(np.all(self._rows(context)[:, 0] == DONE))
+
     def _calc_force(self, context, output):
         x = self._plant_state.Eval(context)
         force = np.zeros(output.size())

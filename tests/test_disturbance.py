@@ -32,10 +32,13 @@ def test_a_drawer_closed_long_enough_is_pulled_once_toward_the_reopened_position
     assert _force_at(system, context, 0.0, 0.20) == 0.0  # open: nothing
     assert _force_at(system, context, 0.5, 0.0) == 0.0  # closed from 0.5 s
     assert _force_at(system, context, 1.2, 0.0) == 0.0  # closed 0.7 s only
+    assert not system.all_done(context)
     assert _force_at(system, context, 1.6, 0.0) == pytest.approx(40.0)  # the pull, capped
+    assert not system.all_done(context)  # pulling: a trial is not decided yet
     assert system.GetOutputPort("disturbance.pull_started").Eval(context)[0] == pytest.approx(1.6)
     assert _force_at(system, context, 1.7, 0.149) == pytest.approx(400.0 * 0.001)
     assert _force_at(system, context, 2.2, 0.10) == 0.0  # let go after duration_s
+    assert system.all_done(context)
     assert _force_at(system, context, 9.0, 0.0) == 0.0  # never again
 
 
