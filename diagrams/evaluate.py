@@ -127,11 +127,7 @@ def trial_scenario(task: str, scenario_file: str | None = None):
     task, e.g. the dishwasher's disturbance trial)."""
     from diagrams.scenario import load_scenario
 
-    scenario = load_scenario(task=task, filename=scenario_file)
-    if scenario.task != task:
-        raise UserError(f"--scenario {scenario_file!r} is a {scenario.task!r} scenario; "
-                        f"expected one of task {task!r}")
-    return scenario
+    return load_scenario(task=task, filename=scenario_file)  # refuses another task's file
 
 
 def _worker(job: dict) -> dict:

@@ -191,7 +191,7 @@ class Scenario:
     # Rasterizer threads of Mesa's llvmpipe (LP_NUM_THREADS) when the cameras render in
     # software: 0 renders in the calling thread, fastest for a tracking window of a few
     # thousand pixels; null keeps Mesa's default (a thread per core), faster for frame-sized
-    # windows (the dishwasher's). A process-wide setting; docs/camera.md §Software rendering.
+    # windows (the dishwasher's). A process-wide setting; docs/camera.md §Rendering only what the detector reads.
     software_render_threads: typing.Optional[int] = 0
     # LCM URL of the hardware-interface station (tests use "memq://").
     lcm_url: str = "udpm://239.255.76.67:7667?ttl=0"
@@ -211,7 +211,8 @@ def scenario_path(task: str) -> str:
 
 
 def load_scenario(*, task: typing.Optional[str] = None, filename: typing.Optional[str] = None) -> Scenario:
-    """Loads a scenario YAML; errors name the file and the offending field."""
+    """Loads a scenario YAML (`filename`, else the task's own); errors name the file and the
+    offending field. With both, the file must be a scenario of `task`."""
     filename = filename or scenario_path(task)
     if not os.path.isfile(filename):
         raise UserError(f"scenario file {filename!r} not found")
@@ -223,6 +224,10 @@ def load_scenario(*, task: typing.Optional[str] = None, filename: typing.Optiona
         where = f" (field {field!r})" if field else ""
         raise UserError(f"scenario file {filename!r} is malformed{where}: {msg}") from None
     validate_scenario(scenario, filename)
+    if task is not None and scenario.task != get_task(task).name:
+        # a variant file (--scenario) is of the task it is run for, never another's
+        raise UserError(f"--scenario {filename!r} is a {scenario.task!r} scenario; expected "
+                        f"one of task {get_task(task).name!r}")
     return scenario
 
 

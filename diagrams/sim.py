@@ -76,8 +76,6 @@ def run_sim(*, task: str, mode: str = "stand", duration: float | None = None, se
         raise UserError("--record-html needs a Meshcat to record into (internal: pass meshcat)")
     live = live and meshcat is not None
     scenario = load_scenario(task=task, filename=scenario_file)
-    if scenario_file is not None and scenario.task != task:
-        raise UserError(f"--task {task} does not match the scenario file's task {scenario.task!r}")
     scenario.distribution = distribution
     # the scenario says how long its task takes; --duration overrides it (a session: until quit)
     if record is None and duration is None:

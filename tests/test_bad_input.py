@@ -12,6 +12,7 @@ import io
 import json
 import os
 import shutil
+import pathlib
 import subprocess
 import sys
 import time
@@ -138,6 +139,7 @@ INFO = "meta/info.json"
 # (id, what the case starts from, how it is broken, command, words of the error line).
 # In commands, D is the dataset, C the checkpoint, T a fresh directory. Every case must end
 # in exit code 2 with one error line that names the input, and leave D or C unchanged.
+ROOT_DIR = pathlib.Path(__file__).resolve().parents[1]
 CASES = [
     ("sim-duration-nan", None, None, ["sim", "--task", "reach", "--duration", "nan"],
      ["--duration", "expected a finite number of seconds > 0", "nan"]),
@@ -229,6 +231,10 @@ CASES = [
     ("bad-sampler-syntax", None, None,
      ["sim", "--task", "reach", "--mode", "auto", "--sampler", "flow:x", "--no-meshcat"],
      ["--sampler", "flow:N", "'flow:x'"]),
+    ("sim-scenario-of-another-task", None, None,
+     ["sim", "--task", "reach", "--scenario", str(ROOT_DIR / "diagrams" / "scenarios" / "dishwasher.yaml"),
+      "--no-meshcat"],
+     ["--scenario", "is a 'dishwasher' scenario", "task 'reach'"]),
     ("auto-without-a-shipped-policy", None, None,
      ["sim", "--task", "tbox", "--mode", "auto", "--no-meshcat"],
      ["--policy", "no policy is shipped for task 'tbox'"]),
