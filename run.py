@@ -193,7 +193,7 @@ def _cmd_collect(a):
     from diagrams.collect import collect
 
     return collect(task=a.task, episodes=a.episodes, out=a.out, seed=a.seed, workers=a.workers,
-                   record_camera=a.record_camera, duration=a.duration)
+                   record_camera=a.record_camera, duration=a.duration, scenario_file=a.scenario)
 
 
 def _cmd_replay(a):
@@ -327,6 +327,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="cap each episode at this many simulated seconds (quick looks, tests)")
     c.add_argument("--record-camera", action="store_true", help="also store the head camera's "
                    "colour frames as the video observation.images.head (the `video` extra)")
+    c.add_argument("--scenario", type=_existing_file("--scenario"), default=None, metavar="YAML",
+                   help="a scenario file of the task instead of its own, e.g. "
+                        "diagrams/scenarios/dishwasher_disturbance.yaml (each episode records "
+                        "the scenario it ran)")
     c.set_defaults(func=_cmd_collect)
 
     r = sub.add_parser("replay", help="watch a recorded episode again in Meshcat")

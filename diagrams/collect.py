@@ -212,13 +212,16 @@ def camera_videos(scenario, record_camera: bool) -> dict:
 
 
 def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int = 1,
-            record_camera: bool = False, duration: float | None = None) -> dict:
+            record_camera: bool = False, duration: float | None = None,
+            scenario_file: str | None = None) -> dict:
     """Record the episodes of `--seed seed` that the dataset `out` lacks; returns figures of
     the episodes recorded now and the dataset's episode count. `record_camera` adds the head
-    camera's video; `duration` caps each episode's simulated seconds (quick looks, tests)."""
+    camera's video; `duration` caps each episode's simulated seconds (quick looks, tests);
+    `scenario_file` is a variant of the task's scenario (each episode stores the scenario it
+    ran, so a dataset may mix variants and a reader can tell them apart)."""
     from policies.dataset import DatasetWriter
 
-    scenario = load_scenario(task=task)
+    scenario = load_scenario(task=task, filename=scenario_file)
     spec = get_task(task)
     spec.require_demonstrator()
     _check_arguments(episodes=episodes, workers=workers, seed=seed, duration=duration,
@@ -231,7 +234,8 @@ def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int =
     if len(todo) < episodes:
         log.info("%s already holds %d of the %d episodes of --seed %d; recording the other %d",
                  out, episodes - len(todo), episodes, seed, len(todo))
-    options = {k: v for k, v in (("record_camera", record_camera), ("duration", duration)) if v}
+    options = {k: v for k, v in (("record_camera", record_camera), ("duration", duration),
+                                 ("scenario_file", scenario_file)) if v}
     jobs = [((task, episode_seed(seed, e)), options) for e in todo]
     writer = None
     results = []

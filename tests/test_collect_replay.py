@@ -54,3 +54,19 @@ def test_replay_of_the_episode_without_meshcat_exits_0(dataset):
     r = subprocess.run([sys.executable, "run.py", "replay", str(out), "--episode", "0", "--no-meshcat"],
                        cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
+
+
+def test_collect_on_a_scenario_variant_records_the_variant(tmp_path):
+    """`collect --scenario`: the episodes run, and store, the variant (here: another SEIKO
+    weight), so a dataset that mixes variants tells them apart."""
+    from diagrams.collect import collect
+
+    base = open(os.path.join(ROOT, "diagrams", "scenarios", "reach.yaml")).read()
+    variant = tmp_path / "reach_variant.yaml"
+    variant.write_text(base + "\nsoftware_render_threads: 1\n")
+    out = tmp_path / "ds"
+    figures = collect(task="reach", episodes=1, out=str(out), seed=3, duration=0.3,
+                      scenario_file=str(variant))
+    assert figures["episodes"] == 1
+    recorded = DatasetReader(out).episode_meta(0)["scenario_yaml"]
+    assert "software_render_threads: 1" in recorded
