@@ -18,14 +18,17 @@ Whenever the left hand pushes alone beyond X_FAR it first puts the right hand on
 (contact request 1, waits for SEIKO's contact state) and removes it (request 0, waits for
 the release) before the right hand pushes again. Each primitive: move around the box at
 push height (never above it: touching the top is a failure), approach, push while watching
-the tag and stop once the side has moved as far as wanted (the real hand lags its command
-by up to 3 cm, so a distance-only push overshoots), back off, look again.
+the tag and stop once the side has moved as far as wanted (the loaded hand lags its command
+by up to a few cm, so the command may go past the planned end while the tag shows the box
+lagging), or, when the arm hides the tag, just short of the planned end; back off, look again.
+Each push teaches the operator its hand's contact offset along that axis: how far the box
+side moved against how far the command went past its planned end.
 
 Each episode draws from its seed: cruise and push speeds, waiting times, the site when two
 would do, the push gain (a hesitant operator under-pushes and corrects: the recoveries),
 and a small tremor. `done` goes to 1 once the box seen on the tag matches the target
 (overlap distance below DONE_DISTANCE) and still does after the hands have withdrawn,
-or at the timeout.
+after STALL_PUSHES pushes that brought it no nearer, or at the timeout.
 """
 from __future__ import annotations
 
@@ -62,12 +65,18 @@ WING_HALF_SPAN = {"tbox": 0.10, "ubox": 0.11}
 # Push heights of the commands; the real hands ride 1-3 cm higher (measured), and the box
 # top is at 0.85 m: keep them low so the sides, never the top, are touched.
 HAND_Z = {"left_hand": 0.785, "right_hand": TABLE_Z + BALL_RADIUS + 0.0}
-# Initial contact offsets (command to the touched side): the hand's size less how far the real
-# hand stays behind its command when pushing (measured ~3 cm), then learnt push after push.
-HAND_RADIUS = {"left_hand": 0.02, "right_hand": BALL_RADIUS - 0.025}
-R_EFF_RANGE = (0.0, 0.06)
-PUSH_MARGIN = 0.03  # m the push aims past its planned distance
-MIN_PUSH = 0.006  # m: smaller pushes are lost in the hand's lag
+# Initial contact offsets (command to the touched side), per hand and push axis (world x:
+# the wings, y: the sides): the hand's size less how far the real hand stays behind its
+# command there (measured with SEIKO's default weights: the left hand 17 mm short in x,
+# the right hand 2-5 mm), then learnt from each push that ran to its planned end.
+HAND_RADIUS = {"left_hand": {"x": 0.033, "y": 0.05}, "right_hand": {"x": 0.047, "y": 0.048}}
+R_EFF_RANGE = (-0.04, 0.07)  # below 0: the loaded hand stays that far behind its command
+LEARN_GAIN = 0.7  # share of a push's distance error that corrects the contact offset
+LEARN_STEP = 0.01  # m: at most this per push (one odd push must not spoil the next ones)
+BLIND_SHORT = 0.004  # m a push stops short of its planned end while the tag is hidden (an
+# overshoot away from the robot cannot be undone: the back of the bar is out of reach)
+PUSH_EXTRA = 0.04  # m a push may go past its planned end while the tag shows the box lagging
+MIN_PUSH = 0.003  # m: smaller pushes are lost in the hand's lag
 TURN_GAIN = 1.8
 STOP_EARLY = 0.002  # m: a push stops this much before the planned box motion (the hand lags)
 CLEARANCE = 0.05  # m between a hand and the box side before a push
@@ -75,11 +84,19 @@ X_FAR = 0.58  # m: the left hand pushes alone beyond this only with the right ha
 REACH_X = {"left_hand": (0.66, 0.745), "right_hand": (0.66, 0.66)}  # (unsupported, supported)
 SUPPORT_Z = TABLE_Z + BALL_RADIUS - 0.004  # ball command 4 mm below the table top
 LIFT_Z = SUPPORT_Z + 0.06
-TOL_XY = 0.005  # m: errors below are left alone
-TOL_YAW = np.radians(1.2)
-DONE_DISTANCE = 0.27  # overlap distance seen on the tag that ends the episode
+TOL_XY = 0.002  # m: errors below are left alone
+TOL_YAW = np.radians(0.6)
+DONE_DISTANCE = 0.12  # overlap distance seen on the tag that ends the episode
+FINE_DISTANCE = 0.45  # seen overlap distance below which each push is chosen by its predicted outcome
+FINE_PUSHES = (0.003, 0.004, 0.006, 0.008, 0.011, 0.015, 0.02, 0.03)  # m: the lengths considered
+MODEL_SPREAD = (0.7, 1.3)  # a push may move the box 30 % less or more than predicted: choose for both
+HIDING_COST = 0.03  # added to the cost of pushing a site whose push hid the tag before
+TURN_RANGE = (0.3, 4.0)  # learnt turn factors stay within
+OVERSHOOT_COST = 50.0  # per m the box would end beyond the target in x (it cannot be pulled back)
+STALL_PUSHES = 6  # pushes without getting nearer: as good as this operator gets it
 TIMEOUT = 150.0  # s
 TAG_FRESH = 0.3  # s: a detection younger than this is "seen now"
+LOOK_AGAIN = 1.5  # s without seeing the tag, the hands still: they move out of the camera's view
 
 
 def wrap(a: float) -> float:
@@ -89,6 +106,30 @@ def wrap(a: float) -> float:
 def rot2(yaw: float) -> np.ndarray:
     c, s = np.cos(yaw), np.sin(yaw)
     return np.array([[c, -s], [s, c]])
+
+
+def gyration2(shape: str) -> float:
+    """Mean squared distance of the outline's area from its centroid: with the friction spread
+    evenly under the box, how a push splits into turning and sliding (quasi-static pushing
+    with an ellipsoidal limit surface: a push of length s at lever l turns the box by
+    s l / (g2 + l^2) and slides its centre by s g2 / (g2 + l^2))."""
+    from shapely.geometry import Point
+
+    poly = metrics.outline(shape, 0.0, 0.0, 0.0)
+    minx, miny, maxx, maxy = poly.bounds
+    xs, ys = np.meshgrid(np.linspace(minx, maxx, 80), np.linspace(miny, maxy, 80))
+    pts = np.array([q for q in zip(xs.ravel(), ys.ravel()) if poly.contains(Point(q))])
+    return float(np.mean(np.sum((pts - CENTROID[shape]) ** 2, axis=1)))
+
+
+def site_kind(name: str) -> str:
+    """Mirrored sites (wing_L, wing_R) turn the box alike: they share what is learnt."""
+    return name.rsplit("_", 1)[0]
+
+
+def push_axis(u: np.ndarray) -> str:
+    """The world axis a push direction mostly follows ("x": the wings, "y": the sides)."""
+    return "x" if abs(u[0]) >= abs(u[1]) else "y"
 
 
 def box_from_tag(tag7: np.ndarray) -> np.ndarray:
@@ -136,13 +177,19 @@ class DemoState:
     contact: float = 0.0
     box: np.ndarray | None = None
     seen_at: float = -1e9
-    r_eff: dict = dc.field(default_factory=lambda: dict(HAND_RADIUS))
+    r_eff: dict = dc.field(default_factory=lambda: {h: dict(r) for h, r in HAND_RADIUS.items()})
     push: dict | None = None  # the push being made: hand -> (site name, planned distance)
     push_box: np.ndarray | None = None  # the box seen before that push
+    nominal: dict = dc.field(default_factory=dict)  # hand -> (planned end of its push, direction)
+    depth: dict = dc.field(default_factory=dict)  # hand -> how far its command went past that end
     post: dict = dc.field(default_factory=dict)  # hand -> where it backs off to after its push
     pushes: int = 0
     started: bool = False
     checking: float = -1.0  # time the final check began
+    best_seen: float = 1.0  # the lowest overlap distance seen after a push
+    stalled: int = 0  # pushes since that last improved
+    turn: dict = dc.field(default_factory=dict)  # site kind -> how much more it turns than modelled
+    hiding: frozenset = frozenset()  # sites whose push hid the tag from the camera
     done: float = 0.0
     # the decisions so far (for debugging): a tuple, extended by a new tuple, so copies share it
     log: tuple = ()
@@ -151,7 +198,8 @@ class DemoState:
         """A copy of what a tick changes in place (lists, dicts, the plan's steps); the arrays
         and tuples are shared: the update only ever replaces them."""
         return dc.replace(self, steps=[step.copy() for step in self.steps], v=dict(self.v),
-                          r_eff=dict(self.r_eff), post=dict(self.post))
+                          r_eff={h: dict(r) for h, r in self.r_eff.items()}, post=dict(self.post),
+                          nominal=dict(self.nominal), depth=dict(self.depth))
 
     def __deepcopy__(self, memo):  # Drake clones abstract state with deepcopy: keep it cheap
         return self.copy()
@@ -178,6 +226,7 @@ class PushDemonstrator(TwoHandOperator):
         self._prefer_bar = rng.random() < 0.5  # when either side would do
         self._wobble = rng.uniform(0.0, 0.006, 3), rng.uniform(0.2, 0.6, 3), rng.uniform(0, 2 * np.pi, 3)
         self._settle = rng.uniform(0.5, 1.5)
+        self._g2 = gyration2(shape)
         self.DeclareVectorOutputPort("pushes", 1, lambda c, o: o.SetFromVector([float(self._st(c).pushes)]),
                                      prerequisites_of_calc=self._deps)
 
@@ -223,11 +272,65 @@ class PushDemonstrator(TwoHandOperator):
         return np.array([0.46, min(-0.26, miny - 0.11)])
 
     # ------------------------------------------------------------------ decisions
-    def choose(self, box) -> tuple[str, dict]:
+    def lever(self, name: str) -> tuple[float, np.ndarray]:
+        """A site's lever about the centroid (> 0: its push turns the box counterclockwise) and
+        its push direction, box frame; "wings": both wings at once."""
+        if name == "wings":
+            return 0.0, np.array([1.0, 0.0])
+        c = CENTROID[self._shape]
+        p, u = (np.array(v, float) for v in SITES[self._shape][name])
+        return float((p - c)[0] * u[1] - (p - c)[1] * u[0]), u
+
+    def predict(self, box, name: str, s: float, turn: float = 1.0) -> np.ndarray:
+        """The box after its site `name` is pushed by s (see gyration2); `turn` scales the
+        turning (learnt: how this box, on this table, really turns)."""
+        c = CENTROID[self._shape]
+        l, u = self.lever(name)
+        k = self._g2 + l * l
+        yaw = box[2] + turn * s * l / k
+        centre = box[:2] + rot2(box[2]) @ (c + u * s * self._g2 / k)
+        return np.r_[centre - rot2(yaw) @ c, yaw]
+
+    def _push_cost(self, box, name: str, s: float, turn: float = 1.0) -> float:
+        """The worse predicted outcome of a push over the model's spread, and its overshoot."""
+        cost = 0.0
+        for k in MODEL_SPREAD:
+            after = self.predict(box, name, k * s, turn)
+            e, _ = box_error(after, self._target)
+            cost = max(cost, seen_distance(self._shape, after, self._target)
+                       + OVERSHOOT_COST * max(0.0, -e[0] - TOL_XY))
+        return cost
+
+    def fine_choose(self, box, turn: dict | None = None, hiding=frozenset()) -> tuple[str, dict]:
+        """Near the target: the one push (a site or both wings, and its length) whose predicted
+        outcome is best even if the box moves 30 % more or less than predicted; a site whose
+        push hid the tag before costs HIDING_COST more (it is pushed blind)."""
+        best, choice = seen_distance(self._shape, box, self._target) - 0.005, None
+        names = [n for n in SITES[self._shape] if n != "back"] + ["wings"]
+        for name in names:
+            k = (turn or {}).get(site_kind(name), 1.0)
+            blind = HIDING_COST if name in hiding or name == "wings" and {"wing_L", "wing_R"} & hiding else 0.0
+            for s in FINE_PUSHES:
+                cost = self._push_cost(box, name, s, k) + blind
+                if cost < best:
+                    best, choice = cost, (name, s)
+        if choice is None:
+            return "done", {}
+        name, s = choice
+        d = s / self._gain  # push_distance applies the operator's gain again
+        if name == "wings":
+            return "wings", {"left_hand": ("wing_L", d, 0.0), "right_hand": ("wing_R", d, 0.0)}
+        hand = "left_hand" if name.endswith("_L") else "right_hand"
+        return ("wings" if name.startswith("wing") else "lateral"), {hand: (name, d, 0.0)}
+
+    def choose(self, box, turn: dict | None = None, hiding=frozenset()) -> tuple[str, dict]:
         """The next primitive from the seen box: ("done"|"lateral"|"wings"|"back", pushes)."""
         e, eyaw = box_error(box, self._target)
-        if seen_distance(self._shape, box, self._target) < 0.6 * DONE_DISTANCE:
+        dist = seen_distance(self._shape, box, self._target)
+        if dist < 0.6 * DONE_DISTANCE:
             return "done", {}
+        if dist < FINE_DISTANCE:
+            return self.fine_choose(box, turn, hiding)
         c = CENTROID[self._shape]
         if abs(e[1]) > max(TOL_XY, 0.4 * abs(e[0])) or (abs(e[1]) > TOL_XY and abs(e[0]) < 0.01):
             side = "L" if e[1] < 0 else "R"  # push from +y toward -y with the left hand
@@ -269,14 +372,17 @@ class PushDemonstrator(TwoHandOperator):
         box = st.box
         homes = self.homes(box)
         steps = []
-        stage, goal, post = {}, {}, {}
+        stage, goal, post, nominal = {}, {}, {}, {}
         for hand, (name, d, y_shift) in pushes.items():
             c, u = self.site_world(box, name, y_shift)
-            r = st.r_eff[hand]
+            r = st.r_eff[hand][push_axis(u)]
             z = HAND_Z[hand]
             stage[hand] = np.r_[c - u * (r + CLEARANCE), z]
-            # Aim past the planned distance: the push stops when the box has moved that much.
-            g = np.r_[c - u * r + u * (self.push_distance(d) + PUSH_MARGIN), z]
+            # The planned end, and past it: the push stops when the tag shows the box has moved
+            # as far as wanted (or, the tag hidden, just past the planned end).
+            end = c - u * r + u * self.push_distance(d)
+            nominal[hand] = (end, u)
+            g = np.r_[end + u * PUSH_EXTRA, z]
             g[0] = min(g[0], REACH_X[hand][1 if hand == "left_hand" else 0])
             goal[hand] = g
             post[hand] = np.r_[c - u * (r + CLEARANCE), z]
@@ -289,7 +395,7 @@ class PushDemonstrator(TwoHandOperator):
             hands_now = dict(hands_now, right_hand=np.r_[self.support_point(box), SUPPORT_Z])
         way, speed = {}, {}
         for h in ("left_hand", "right_hand"):
-            r = st.r_eff[h]
+            r = max(st.r_eff[h].values())  # keep the whole hand off the box
             if h in pushes:
                 way[h] = self.path(box, h, hands_now[h], stage[h], r)
             elif not (h == "right_hand" and (st.contact > 0.5 or far)):
@@ -300,6 +406,7 @@ class PushDemonstrator(TwoHandOperator):
             speed[h] = self._cruise
         steps.append(Step(way=way, speed=speed, dwell=0.2, tag=f"{kind}:approach"))
         st.post = post
+        st.nominal, st.depth = nominal, {h: -np.inf for h in pushes}
         slow = seen_distance(self._shape, box, self._target) < 0.45  # fine adjustments: slower
         v_push = self._push_speed * (0.5 if slow else 1.0)
         steps.append(Step(way={h: [goal[h]] for h in pushes}, speed={h: v_push for h in pushes},
@@ -340,16 +447,40 @@ class PushDemonstrator(TwoHandOperator):
                 "pause": self._pause}
 
     def learn(self, st: DemoState, box_before, box_after) -> None:
-        """How far did each push site move along its push? Adjust that hand's offset."""
+        """How far did each push site move along its push, against how far its command went
+        past the planned end? The difference is the error of the hand's contact offset."""
         for hand, (name, d_cmd) in st.push.items():
+            depth = st.depth.get(hand, -np.inf)
+            if d_cmd <= 0.002 or not np.isfinite(depth):
+                continue
             c0, u = self.site_world(box_before, name)
             p, _ = SITES[self._shape][name]
             c1 = box_after[:2] + rot2(box_after[2]) @ np.array(p)
             moved = float((c1 - c0) @ u)
-            if d_cmd <= 0.004:
-                continue
-            if moved < 0.5 * d_cmd:  # the hand hardly reached the side: it is farther back than thought
-                st.r_eff[hand] = float(np.clip(st.r_eff[hand] - 0.01, *R_EFF_RANGE))
+            if moved < 0.0005 and d_cmd + depth < 0.0005:
+                continue  # the hand stopped before it could have touched: no news
+            axis = push_axis(u)
+            step = np.clip(LEARN_GAIN * (moved - d_cmd - depth), -LEARN_STEP, LEARN_STEP)
+            r = st.r_eff[hand][axis] + step
+            st.r_eff[hand][axis] = float(np.clip(r, *R_EFF_RANGE))
+        if len(st.push) == 1:  # one site pushed: how much did the box turn for how far it moved?
+            (name, _), = st.push.values()
+            self.learn_turn(st, name, box_before, box_after)
+
+    def learn_turn(self, st: DemoState, name: str, box_before, box_after) -> None:
+        """Compares the turn seen with the turn predicted for the site's seen motion and moves
+        that kind of site's turn factor toward their ratio (halfway, in log scale)."""
+        l, u = self.lever(name)
+        c = CENTROID[self._shape]
+        centre = lambda b: b[:2] + rot2(b[2]) @ c
+        slid = float((rot2(-box_before[2]) @ (centre(box_after) - centre(box_before))) @ u)
+        turned = wrap(box_after[2] - box_before[2])
+        predicted = slid * l / self._g2  # the model's turn for that slide of the centre
+        if abs(predicted) < np.radians(0.3) or abs(turned) < np.radians(0.1):
+            return
+        ratio = float(np.clip(turned / predicted, *TURN_RANGE))
+        kind = site_kind(name)
+        st.turn = dict(st.turn, **{kind: float(np.sqrt(st.turn.get(kind, 1.0) * ratio))})
 
     # ------------------------------------------------------------------ the loop
     def _update(self, context, state):
@@ -369,6 +500,8 @@ class PushDemonstrator(TwoHandOperator):
                 goals = self._follow_step(st, t, hands, contact)
             elif t - st.seen_at < TAG_FRESH and t - st.t_step > 0.6:  # look, then decide
                 self._decide(st, t, hands)
+            elif t - st.seen_at > LOOK_AGAIN and t - st.t_step > LOOK_AGAIN:
+                self._clear_view(st, t, hands)  # an arm hides the tag: take the hands home
         self._move_hands(st, t, hands, goals)
 
     def _look(self, context, st: DemoState, t: float) -> None:
@@ -396,11 +529,8 @@ class PushDemonstrator(TwoHandOperator):
         step = st.steps[0]
         if step.contact is not None and st.contact != step.contact:
             st.contact = step.contact
-        if step.tag.endswith(":push") and st.push and t - st.seen_at < TAG_FRESH:
-            for h, (name, d_cmd) in st.push.items():
-                if h in step.way and h in st.post and self._site_progress(st, h, name) >= d_cmd - STOP_EARLY:
-                    step.way[h] = [st.post[h]]  # far enough: back off at once
-                    step.speed[h] = self._cruise
+        if step.tag.endswith(":push") and st.push:
+            self._watch_push(st, t, step, hands)
         goals = {}
         reached = True
         for h, way in step.way.items():
@@ -423,14 +553,42 @@ class PushDemonstrator(TwoHandOperator):
                 st.pushes += 1
         return goals
 
+    def _watch_push(self, st: DemoState, t: float, step: Step, hands: dict) -> None:
+        """Ends each hand's push once the tag shows its side has moved as far as wanted, or,
+        with the tag hidden (by the arm), short of the planned end (by BLIND_SHORT, or half
+        the push when it is shorter). Remembers the sites whose push hid the tag."""
+        fresh = t - st.seen_at < TAG_FRESH
+        for h, (name, d_cmd) in st.push.items():
+            if h not in step.way or h not in st.post or np.array_equal(step.way[h][0], st.post[h]):
+                continue
+            end, u = st.nominal[h]
+            st.depth[h] = max(st.depth[h], float((hands[h][:2] - end) @ u))
+            if not fresh and name not in st.hiding:
+                st.hiding = st.hiding | {name}
+            if fresh and self._site_progress(st, h, name) >= d_cmd - STOP_EARLY \
+                    or not fresh and st.depth[h] >= -min(BLIND_SHORT, 0.5 * d_cmd):
+                step.way[h] = [st.post[h]]  # far enough: back off at once
+                step.speed[h] = self._cruise
+
+    def _clear_view(self, st: DemoState, t: float, hands: dict) -> None:
+        """Both hands home (around the box as last seen), so that the camera sees the tag."""
+        homes = self.homes(st.box)
+        way = {h: self.path(st.box, h, hands[h], homes[h], max(st.r_eff[h].values()))
+               for h in hands if not (h == "right_hand" and st.contact > 0.5)}
+        st.steps = [Step(way=way, speed={h: self._cruise for h in way}, dwell=0.3, tag="look")]
+        st.t_step = t
+
     def _decide(self, st: DemoState, t: float, hands: dict) -> None:
         """Learns from the last push, then plans the next one, or checks that the box is done."""
         if st.push is not None:
             self.learn(st, st.push_box, st.box)
             st.push = None
         dist = seen_distance(self._shape, st.box, self._target)
-        kind, pushes = self.choose(st.box)
-        if dist < DONE_DISTANCE or kind == "done":
+        if st.checking < 0:  # once per push: did it bring the box nearer?
+            st.stalled = 0 if dist < st.best_seen - 0.01 else st.stalled + 1
+            st.best_seen = min(st.best_seen, dist)
+        kind, pushes = self.choose(st.box, st.turn, st.hiding)
+        if dist < DONE_DISTANCE or kind == "done" or st.stalled >= STALL_PUSHES:
             if st.checking < 0:
                 st.checking = t
             elif t - st.checking > 1.0:

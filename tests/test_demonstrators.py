@@ -71,12 +71,26 @@ def test_choices_follow_the_seen_error():
     assert kind == "wings" and pushes["left_hand"][1] > pushes["right_hand"][1] > 0
     kind, pushes = d.choose(np.array([0.53, 0.08, 0.01]))  # to the side, hardly turned: next to the bar
     assert kind == "lateral" and pushes["left_hand"][0] == "corner_L"
-    kind, pushes = d.choose(np.array([0.58, 0.02, -0.05]))  # in place but turned clockwise: right wing
-    assert kind == "wings" and list(pushes) == ["right_hand"]
-    kind, pushes = d.choose(np.array([0.58, 0.02, 0.05]))
-    assert kind == "wings" and list(pushes) == ["left_hand"]
+    for yaw in (-0.05, 0.05):  # in place but turned: turn it from the side, never push it farther
+        box = np.array([0.58, 0.02, yaw])
+        kind, pushes = d.choose(box)
+        assert kind == "lateral" and len(pushes) == 1
+        (name, dist, _), = pushes.values()
+        after = d.predict(box, name, d.push_distance(dist))
+        assert abs(after[2]) < 0.5 * abs(yaw) and seen_distance("tbox", after, TARGET) < seen_distance("tbox", box, TARGET)
     kind, _ = d.choose(TARGET + [0.001, 0.001, 0.002])
     assert kind == "done"
+
+
+def test_the_push_model_turns_and_slides_as_quasi_static_pushing_does():
+    d = _demo()
+    box = np.array([0.55, 0.02, 0.0])
+    both = d.predict(box, "wings", 0.01)  # both wings: straight away from the robot
+    assert np.allclose(both, box + [0.01, 0.0, 0.0], atol=1e-9)
+    left = d.predict(box, "wing_L", 0.01)  # the +y wing alone: turns clockwise, slides less
+    assert left[2] < 0 and 0 < left[0] - box[0] < 0.01
+    stem = d.predict(box, "stem_L", 0.01)  # the stem's end toward -y: turns counterclockwise
+    assert stem[2] > 0 and stem[1] < box[1]
 
 
 def test_far_left_push_adds_the_support_and_a_right_push_removes_it():
@@ -155,21 +169,83 @@ def test_episodes_differ_by_seed():
         _demo(shape="cylinder")
 
 
-def test_a_push_that_hardly_moved_the_box_reaches_deeper_next_time():
+def _wing_push(box=(0.5735, 0.0197, -0.0475)):
+    """In place but turned: the right wing, the right hand near its reach."""
     d = _demo()
-    box = np.array([0.5735, 0.0164, -0.0475])  # seen in a collect episode: right wing, right hand at its reach
+    box = np.array(box)
     kind, pushes = d.choose(box)
     assert kind == "wings" and list(pushes) == ["right_hand"]
     st = _state(box)
+    st.steps = d.plan(st, HOME, kind, pushes)
     st.push = {h: (n, d.push_distance(dist)) for h, (n, dist, _) in pushes.items()}
-    r0 = st.r_eff["right_hand"]
+    st.push_box = box.copy()
+    return d, st, kind, pushes
+
+
+def test_a_push_that_hardly_moved_the_box_reaches_deeper_next_time():
+    d, st, kind, pushes = _wing_push()
+    box = st.box
+    r0 = dict(st.r_eff["right_hand"])
+    st.depth = {"right_hand": 0.0}  # its command reached the planned end
     d.learn(st, box, box + [0.0003, 0.0, 0.0])
-    assert st.r_eff["right_hand"] < r0
+    assert st.r_eff["right_hand"]["x"] < r0["x"] and st.r_eff["right_hand"]["y"] == r0["y"]
     goal0 = d.plan(_state(box), HOME, kind, pushes)[1].way["right_hand"][0]
     st2 = _state(box)
-    st2.r_eff = dict(st.r_eff)
+    st2.r_eff = {h: dict(r) for h, r in st.r_eff.items()}
     goal1 = d.plan(st2, HOME, kind, pushes)[1].way["right_hand"][0]
     assert goal1[0] > goal0[0]
+
+
+def test_the_offset_learns_from_how_far_the_command_went_past_the_planned_end():
+    d, st, _, _ = _wing_push()
+    box, r0 = st.box, st.r_eff["right_hand"]["x"]
+    planned = st.push["right_hand"][1]
+    st.depth = {"right_hand": 0.0}
+    d.learn(st, box, box + [planned + 0.01, 0.0, 0.0])  # the box went 1 cm farther: the hand is bigger
+    assert st.r_eff["right_hand"]["x"] > r0
+    d, st, _, _ = _wing_push()
+    st.depth = {"right_hand": 0.01}  # it took 1 cm more to move the box as planned: it lags
+    d.learn(st, box, box + [planned, 0.0, 0.0])
+    assert st.r_eff["right_hand"]["x"] == pytest.approx(r0 - 0.7 * 0.01, abs=2e-3)
+    d, st, _, _ = _wing_push()
+    st.depth = {"right_hand": 0.05}  # one odd push moves the offset by at most LEARN_STEP
+    d.learn(st, box, box + [planned, 0.0, 0.0])
+    assert st.r_eff["right_hand"]["x"] == pytest.approx(r0 - 0.01, abs=2e-3)
+    d, st, _, _ = _wing_push()
+    st.depth = {"right_hand": -np.inf}  # never got to the side: no news
+    d.learn(st, box, box)
+    assert st.r_eff["right_hand"]["x"] == r0
+
+
+def test_a_push_ends_on_the_tag_or_blind_just_past_its_planned_end():
+    d, st, _, _ = _wing_push()
+    while not st.steps[0].tag.endswith(":push"):
+        st.steps.pop(0)
+    step = st.steps[0]
+    end, u = st.nominal["right_hand"]
+    at = lambda depth: {"left_hand": HOME["left_hand"], "right_hand": np.r_[end + u * depth, 0.8]}
+    st.seen_at = 10.0
+    d._watch_push(st, 11.0, step, at(-0.006))  # hidden, not yet near the planned end
+    assert not np.array_equal(step.way["right_hand"][0], st.post["right_hand"])
+    d._watch_push(st, 10.1, step, at(0.01))  # seen, the box not moved yet: go on past the end
+    assert not np.array_equal(step.way["right_hand"][0], st.post["right_hand"])
+    d._watch_push(st, 11.0, step, at(0.01))  # hidden now, and past the end: back off
+    assert np.array_equal(step.way["right_hand"][0], st.post["right_hand"])
+    assert st.depth["right_hand"] == pytest.approx(0.01)
+    d, st, _, _ = _wing_push()
+    while not st.steps[0].tag.endswith(":push"):
+        st.steps.pop(0)
+    step = st.steps[0]
+    d._watch_push(st, 11.0, step, at(-0.003))  # hidden, just short of the end: stop, under-push
+    assert np.array_equal(step.way["right_hand"][0], st.post["right_hand"])
+    d, st, _, _ = _wing_push()
+    while not st.steps[0].tag.endswith(":push"):
+        st.steps.pop(0)
+    step = st.steps[0]
+    st.seen_at = 10.0
+    st.box = st.push_box + [st.push["right_hand"][1], 0.0, 0.0]  # seen moved as far as wanted
+    d._watch_push(st, 10.1, step, at(-0.01))
+    assert np.array_equal(step.way["right_hand"][0], st.post["right_hand"])
 
 
 def test_dishwasher_demonstrator_reads_cabinet_and_drawers_from_the_true_tag_frames():
@@ -301,3 +377,53 @@ def test_successful_only_on_a_dataset_without_a_success_is_one_error_line(tmp_pa
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert err.startswith("error: --successful-only: no episode of dataset") and "succeeded" in err
     assert not out.exists()
+
+
+def test_when_an_arm_hides_the_tag_the_hands_go_home_to_clear_the_view():
+    d = _demo()
+    st = _state([0.56, 0.02, 0.02])
+    near = {"left_hand": np.array([0.50, 0.16, 0.785]), "right_hand": np.array([0.55, -0.12, 0.8])}
+    d._clear_view(st, 12.0, near)
+    (step,) = st.steps
+    assert step.tag == "look" and st.t_step == 12.0
+    homes = d.homes(st.box)
+    for h in near:
+        assert np.allclose(step.way[h][-1], homes[h])
+    st = _state([0.56, 0.02, 0.02], contact=1.0)  # a right hand resting on the table stays there
+    d._clear_view(st, 12.0, near)
+    assert list(st.steps[0].way) == ["left_hand"]
+
+
+def test_the_operator_learns_how_much_a_kind_of_site_turns_the_box():
+    d = _demo()
+    before = np.array([0.575, 0.015, 0.0])
+    modelled = d.predict(before, "corner_R", 0.005)
+    seen = modelled.copy()
+    seen[2] = 3.0 * modelled[2]  # the box turned three times as much as modelled
+    st = _state(before)
+    d.learn_turn(st, "corner_R", before, seen)
+    assert st.turn["corner"] == pytest.approx(np.sqrt(3.0), rel=0.05)
+    turned_more = d.predict(before, "corner_L", 0.005, st.turn["corner"])  # the mirrored site too
+    assert abs(turned_more[2]) > 1.5 * abs(d.predict(before, "corner_L", 0.005)[2])
+    st2 = _state(before)
+    d.learn_turn(st2, "corner_R", before, before + [0.0, 0.0001, 0.0])  # hardly moved: no news
+    assert st2.turn == {}
+
+
+def test_a_site_whose_push_hid_the_tag_is_avoided_when_another_does_nearly_as_well():
+    d = _demo()
+    box = np.array([0.58, 0.02, -0.05])  # in place, turned: a lateral push turns it
+    kind, pushes = d.fine_choose(box)
+    (first, _, _), = pushes.values()
+    kind, pushes = d.fine_choose(box, hiding=frozenset({first}))
+    (second, _, _), = pushes.values()
+    assert second != first
+
+
+def test_a_blind_push_that_stopped_before_the_side_teaches_nothing():
+    d, st, _, _ = _wing_push()
+    box, r0 = st.box, dict(st.r_eff["right_hand"])
+    st.depth = {"right_hand": -0.006}  # stopped 6 mm short of a shorter push: never touched
+    st.push = {"right_hand": ("wing_R", 0.004)}
+    d.learn(st, box, box)
+    assert st.r_eff["right_hand"] == r0

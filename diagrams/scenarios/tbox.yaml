@@ -42,14 +42,3 @@ tags:
 - id: 1
   frame: tbox::tag_site
   size: 0.06
-# SEIKO's weights when this task's demonstrator was tuned and its demonstrations recorded
-# (the earlier defaults: hands weak against a stiff torso, a light velocity cost); the
-# defaults of systems/seiko_retargeting.py reach farther and release contacts smoothly.
-seiko:
-  w_hand_pos: 10.0
-  w_hand_rot: 0.05
-  w_posture: 0.05
-  w_posture_legs: 0.05
-  w_posture_torso: 2.0
-  w_velocity: 0.001
-  hand_force_target: 120.0
