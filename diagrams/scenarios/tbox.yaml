@@ -3,6 +3,8 @@
 # Geometry sized to Talos's reach measured in this simulation (left hand at push height:
 # x <= ~0.68 m alone, ~0.75 m with the right hand on the table): the box starts nearer than
 # the target (pushed away, turned and shifted); its bar's ends and back need the support.
+# SEIKO runs with its default weights (no `seiko:` block): the hands then stay within mm of
+# their commands, which the millimetre pushing of the end game needs (docs/seiko.md).
 task: tbox
 simulation_duration: 120.0
 directives:
