@@ -400,8 +400,9 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--workers", type=_positive_int, default=1)
     x.add_argument("--ray", default=None, metavar="ADDRESS")
     x.add_argument("--epochs", type=_positive_int, default=None,
-                   help="training epochs of every method (default 4, the shipped policy's CPU "
-                        "budget; the paper's 5000 need a GPU)")
+                   help="training epochs of every method (default: the study's CPU budget, "
+                        "4 for reach, 1 for the T-box's 5x longer demonstrations; the paper's "
+                        "5000 need a GPU)")
     x.add_argument("--batch-size", type=_positive_int, default=None, help="default 64 (paper 256)")
     x.add_argument("--lr", type=_rate, default=None, help="peak learning rate (default 1e-3; paper 1e-4)")
     x.add_argument("--trials", type=_positive_int, default=None,

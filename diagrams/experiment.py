@@ -54,6 +54,10 @@ class Budget:
 # about 10 min per method on 2 CPU cores, so that a whole study fits a working session.
 # The paper trains 5000 epochs on a GPU (batch 256, lr 1e-4): `--epochs/--batch-size/--lr`.
 CPU_BUDGET = Budget(epochs=4, batch_size=64, lr=1e-3)
+# The T-box's 68 demonstrations hold ~6,600 s (about 98 s each, results/tbox_demonstrator),
+# 5x the reach's: one epoch is ~10,400 steps, the budget of the shipped dishwasher_flow
+# (10,800 steps; 19/20 closed), about 30 min per method on 2 CPU cores.
+TBOX_CPU_BUDGET = Budget(epochs=1, batch_size=64, lr=1e-3)
 
 
 @dc.dataclass(frozen=True)
@@ -77,7 +81,7 @@ PAPER_REACH = {  # paper Fig. 4's table: success rate, placement error median [Q
 STUDIES = {
     "reach": Study("reach", 86, ("in", "out"), 100, PAPER_REACH),
     # the paper gives its T-box success rates only in a figure; ordering Flow ≥ DDPM ≥ DDIM > supervised
-    "tbox": Study("tbox", 68, ("in",), 30, {}),
+    "tbox": Study("tbox", 68, ("in",), 30, {}, TBOX_CPU_BUDGET),
 }
 DEMO_SEED = 1  # `collect --seed` of the study's demonstrations
 EVAL_SEED_BASE = {"in": 10_000, "out": 20_000}  # seeds never used by the demonstrations' draws
