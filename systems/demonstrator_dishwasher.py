@@ -14,6 +14,9 @@ The plan, as an operator does it (paper §IV-C):
     trunk lean;
  3. push the lower drawer shut (its tag shows once the upper drawer is closed), back off;
  4. release the support (request 0, wait for the release) and lift the hand.
+Meanwhile it keeps an eye on the drawers it has closed: one seen open again by more than
+REOPENED (pulled open by someone, the disturbance trial of §IV-C) is pushed shut again with
+the left hand, the right hand holding where it is, and the plan goes on where it was.
 Each episode draws from its seed: speeds, waits, where along the front each drawer is
 pushed, the support point, a small tremor, and sometimes a hesitant first push that stops
 short and is pushed again (the recoveries a person makes).
@@ -38,10 +41,12 @@ HAND_RADIUS = 0.02  # m, left hand's half-thickness along the push
 CLOSED = 0.012  # m: a drawer this little open is closed
 PUSH_PAST = 0.03  # m the push aims past the closed front (the real hand lags its command)
 BACK_OFF = 0.12  # m in front of the drawer before and after a push
+REOPENED = 0.04  # m: a closed drawer seen this far open again is pushed shut again
 TIMEOUT = 110.0  # s
 
-SETTLE, UPPER, SUPPORT, LOWER, RELEASE, FINISH, DONE = range(7)
-PHASES = ("settle", "upper", "support", "lower", "release", "finish", "done")
+SETTLE, UPPER, SUPPORT, LOWER, RELEASE, FINISH, DONE, RECLOSE = range(8)
+PHASES = ("settle", "upper", "support", "lower", "release", "finish", "done", "reclose")
+DRAWER_INDEX = {UPPER_TAG: 0, LOWER_TAG: 1}
 
 
 @dc.dataclass
@@ -56,6 +61,9 @@ class DrawerState:
     cabinet: np.ndarray | None = None  # (x, y, yaw) seen on the top tag
     fronts: dict = dc.field(default_factory=dict)  # drawer tag -> (front point, opening) last seen
     hesitated: bool = False
+    closed: tuple = ()  # drawer tags closed so far
+    reclose: int | None = None  # the drawer tag being pushed shut again
+    resume: tuple | None = None  # (phase, step) to go on with once it is
     speed: float = 0.1  # m/s, the current cruise (push speed while pushing)
     done: float = 0.0
 
@@ -115,6 +123,15 @@ class DishwasherDemonstrator(TwoHandOperator):
         ex, ey = self._axes(cabinet)
         return np.array([cabinet[0], cabinet[1], 0.0]) + x * ex + y * ey + np.array([0, 0, z])
 
+    def reopened(self, st, context) -> int | None:
+        """A drawer closed before and now seen open by more than REOPENED, if any."""
+        for tag in st.closed:
+            if self._seen(context, tag):
+                st.fronts[tag] = self.drawer_front(st.cabinet, self._tag_pose[tag].Eval(context))
+                if st.fronts[tag][1] > REOPENED:
+                    return tag
+        return None
+
     # ------------------------------------------------------------------ the operator
     def _push_drawer(self, st, t, hand_now, tag, k, context) -> bool:
         """Step machine of one drawer push; True once the drawer is closed and the hand back."""
@@ -163,12 +180,18 @@ class DishwasherDemonstrator(TwoHandOperator):
         st.speed = self._cruise
         if self._seen(context, TOP_TAG):
             st.cabinet = self.cabinet_from_tag(self._tag_pose[TOP_TAG].Eval(context))
+        if st.phase in (SUPPORT, LOWER, RELEASE, FINISH):
+            tag = self.reopened(st, context)
+            if tag is not None:  # push it shut again first, then go on where the plan was
+                st.resume, st.reclose = (st.phase, st.step), tag
+                st.phase, st.t_phase, st.step, st.t_step = RECLOSE, t, 0, t
         if st.phase == SETTLE:
             if t >= self._settle and st.cabinet is not None:
                 st.phase, st.t_phase, st.step = UPPER, t, 0
         elif st.phase == UPPER:
             if self._push_drawer(st, t, hand_now, UPPER_TAG, 0, context):
                 st.phase, st.t_phase, st.step = SUPPORT, t, 0
+                st.closed = st.closed + (UPPER_TAG,)
         elif st.phase == SUPPORT:
             on = self.cabinet_point(st.cabinet, *self._support, TOP_Z + BALL_RADIUS - 0.004)
             if st.step == 0:  # above the support point
@@ -185,6 +208,12 @@ class DishwasherDemonstrator(TwoHandOperator):
             if self._push_drawer(st, t, hand_now, LOWER_TAG, 1, context):
                 st.phase, st.t_phase, st.step = RELEASE, t, 0
                 st.contact = 0.0
+                st.closed = st.closed + (LOWER_TAG,)
+        elif st.phase == RECLOSE:
+            if self._push_drawer(st, t, hand_now, st.reclose, DRAWER_INDEX[st.reclose], context):
+                (phase, step), st.resume, st.reclose = st.resume, None, None
+                # a lower push cut short starts again in front of its drawer
+                st.phase, st.t_phase, st.step, st.t_step = phase, t, (0 if phase == LOWER else step), t
         elif st.phase == RELEASE:
             if not contact:  # SEIKO has released the support: lift the hand off the top
                 st.goal["right_hand"] = hand_now["right_hand"] + [0, 0, 0.08]

@@ -427,3 +427,45 @@ def test_a_blind_push_that_stopped_before_the_side_teaches_nothing():
     st.push = {"right_hand": ("wing_R", 0.004)}
     d.learn(st, box, box)
     assert st.r_eff["right_hand"] == r0
+
+
+def test_dishwasher_demonstrator_pushes_a_reopened_drawer_shut_again_then_goes_on():
+    """Mid-plan (the lower drawer's phase), the upper drawer it closed is seen 10 cm open
+    again: it goes back to push that one shut, then returns to the lower drawer."""
+    from systems import demonstrator_dishwasher as dw
+
+    demo = dw.DishwasherDemonstrator(seed=0)
+    sim = Simulator(demo)
+    ctx = sim.get_mutable_context()
+    cabinet = np.array([0.52, 0.12, 0.0])
+    top = np.r_[cabinet[:2] + dw.TOP_TAG_IN_CABINET[:2], dw.TOP_TAG_IN_CABINET[2], 1, 0, 0, 0]
+
+    def drawer_tag(opening):
+        p = np.r_[cabinet[:2], 0.0] - opening * np.array([1.0, 0, 0]) + dw.DRAWER_TAG_IN_DRAWER
+        return np.r_[p, 1, 0, 0, 0]
+
+    demo.GetInputPort("tag_3.pose").FixValue(ctx, top)
+    demo.GetInputPort("tag_4.pose").FixValue(ctx, drawer_tag(0.10))
+    demo.GetInputPort("tag_5.pose").FixValue(ctx, drawer_tag(0.20))
+    for t in (3, 4, 5):
+        demo.GetInputPort(f"tag_{t}.tau").FixValue(ctx, [0.03])
+    for h in HOME:
+        demo.GetInputPort(f"{h}.pose_command").FixValue(ctx, np.r_[HOME[h], 1, 0, 0, 0])
+    demo.GetInputPort("right_hand.contact_state").FixValue(ctx, [1.0])
+    st = ctx.get_mutable_abstract_state(0).get_mutable_value()
+    st.phase, st.step, st.closed, st.cabinet, st.hesitated = dw.LOWER, 1, (dw.UPPER_TAG,), cabinet, True
+    sim.AdvanceTo(0.02)
+    st = demo._st(ctx)
+    assert dw.PHASES[st.phase] == "reclose" and st.reclose == dw.UPPER_TAG and st.resume == (dw.LOWER, 1)
+    assert st.goal["left_hand"][0] < drawer_tag(0.10)[0]  # in front of the upper drawer first
+    # once the upper drawer shows closed again and the hand has backed off: the lower drawer
+    demo.GetInputPort("tag_4.pose").FixValue(ctx, drawer_tag(0.0))
+    st = ctx.get_mutable_abstract_state(0).get_mutable_value()
+    st.step = 2
+    front, _ = demo.drawer_front(cabinet, drawer_tag(0.0))
+    ex, ey = demo._axes(cabinet)
+    back = front + demo._push_y[0] * ey - dw.HAND_RADIUS * ex - dw.BACK_OFF * ex
+    demo.GetInputPort("left_hand.pose_command").FixValue(ctx, np.r_[back, 1, 0, 0, 0])
+    sim.AdvanceTo(0.04)
+    st = demo._st(ctx)
+    assert dw.PHASES[st.phase] == "lower" and st.step == 0 and st.resume is None
