@@ -5,13 +5,19 @@ the right hand's contact request) and sees the scene only through the tag detect
 knows the box's shape relative to its tag (as the operator who built it does) and the fixed
 target pose on the table (declared by the scenario), never the true box pose.
 
-It pushes in a loop of *push primitives*, each chosen from the box error seen on the tag:
+It pushes in a loop of *push primitives*. Far from the target each is chosen by rules from
+the box error seen on the tag:
  - a lateral push on a side (left hand on the +y sides, right hand on the -y sides): next to
    the bar, nearly through the centroid, when the box is hardly turned; at the bar's end or
    the stem's end when it should turn too (whichever turns it the right way);
  - a two-hand push on the bar's near face (both wings), which moves the box away from the
    robot and, pushing one wing farther than the other, turns it; one wing alone to turn it
    in place.
+Near it (seen overlap distance below FINE_DISTANCE) a model chooses: every site, and both
+wings at once, at each of FINE_PUSHES, is scored by the box it would leave (quasi-static
+pushing, `gyration2`), at the worse of 0.7x and 1.3x the push, with a cost for ending
+beyond the target in x; the operator learns how much each kind of site really turns the box
+and avoids the sites whose push hid the tag before (results/tbox_demonstrator/NOTES.md).
 The back of the bar lies beyond Talos's reach even with the support, so an overshoot in x
 is left as it is (pushes aim slightly short for that reason).
 Whenever the left hand pushes alone beyond X_FAR it first puts the right hand on the table
