@@ -438,11 +438,11 @@ class PushDemonstrator(TwoHandOperator):
                 Step(way={"right_hand": [up] + self.path(box, "right_hand", up, home, BALL_RADIUS)},
                      speed={"right_hand": self._cruise}, tag="support:lift")]
 
-    def _site_progress(self, st: DemoState, hand: str, name: str) -> float:
-        """How far the box side pushed by `hand` has moved along the push since it began."""
-        c0, u = self.site_world(st.push_box, name)
+    def site_motion(self, box_before, box_after, name: str) -> float:
+        """How far the site `name` moved along its push from one seen box to another."""
+        c0, u = self.site_world(box_before, name)
         p, _ = SITES[self._shape][name]
-        c1 = st.box[:2] + rot2(st.box[2]) @ np.array(p)
+        c1 = box_after[:2] + rot2(box_after[2]) @ np.array(p)
         return float((c1 - c0) @ u)
 
     @property
@@ -459,13 +459,10 @@ class PushDemonstrator(TwoHandOperator):
             depth = st.depth.get(hand, -np.inf)
             if d_cmd <= 0.002 or not np.isfinite(depth):
                 continue
-            c0, u = self.site_world(box_before, name)
-            p, _ = SITES[self._shape][name]
-            c1 = box_after[:2] + rot2(box_after[2]) @ np.array(p)
-            moved = float((c1 - c0) @ u)
+            moved = self.site_motion(box_before, box_after, name)
             if moved < 0.0005 and d_cmd + depth < 0.0005:
                 continue  # the hand stopped before it could have touched: no news
-            axis = push_axis(u)
+            axis = push_axis(self.site_world(box_before, name)[1])
             step = np.clip(LEARN_GAIN * (moved - d_cmd - depth), -LEARN_STEP, LEARN_STEP)
             r = st.r_eff[hand][axis] + step
             st.r_eff[hand][axis] = float(np.clip(r, *R_EFF_RANGE))
@@ -571,7 +568,7 @@ class PushDemonstrator(TwoHandOperator):
             st.depth[h] = max(st.depth[h], float((hands[h][:2] - end) @ u))
             if not fresh and name not in st.hiding:
                 st.hiding = st.hiding | {name}
-            if fresh and self._site_progress(st, h, name) >= d_cmd - STOP_EARLY \
+            if fresh and self.site_motion(st.push_box, st.box, name) >= d_cmd - STOP_EARLY \
                     or not fresh and st.depth[h] >= -min(BLIND_SHORT, 0.5 * d_cmd):
                 step.way[h] = [st.post[h]]  # far enough: back off at once
                 step.speed[h] = self._cruise
