@@ -19,6 +19,7 @@ import json
 import os
 import platform
 import time
+import typing
 from pathlib import Path
 
 from common.errors import UserError
@@ -61,6 +62,17 @@ TBOX_CPU_BUDGET = Budget(epochs=1, batch_size=64, lr=1e-3)
 
 
 @dc.dataclass(frozen=True)
+class Target:
+    """One success-rate figure a study must show, checked in REPORT.md: the rate of eval
+    `lhs` (a summary key, e.g. "flow:20/in") against a number or against another eval's rate."""
+
+    text: str  # the claim as the report states it
+    lhs: str
+    rhs: typing.Union[float, str]
+    strict: bool = False  # ">" rather than ">="
+
+
+@dc.dataclass(frozen=True)
 class Study:
     """One of the paper's simulated studies."""
 
@@ -70,6 +82,8 @@ class Study:
     trials: int  # per arm and distribution
     paper: dict  # the paper's figures per arm: (success in, median [q1, q3] in, success out, ...)
     budget: Budget = CPU_BUDGET  # training, the same for every method
+    targets: tuple = ()  # Target: what the report checks
+    wall_budget_s: typing.Optional[float] = None  # the whole study's wall time, when it has one
 
 
 PAPER_REACH = {  # paper Fig. 4's table: success rate, placement error median [Q1, Q3] cm, ms
@@ -78,11 +92,26 @@ PAPER_REACH = {  # paper Fig. 4's table: success rate, placement error median [Q
     "DDIM 20 steps": {"in": (1.00, 1.4, 0.9, 2.0), "out": (0.67, 3.9, 2.7, 6.1), "ms": "39±4"},
     "Supervised": {"in": (0.92, 4.1, 2.6, 5.3), "out": (0.52, 7.6, 4.3, 12.3), "ms": "3±1"},
 }
+REACH_TARGETS = (  # docs/evaluation.md: the paper's figures and orderings
+    Target("Flow 20 success in distribution ≥ 0.99 (the paper's)", "flow:20/in", 0.99),
+    Target("Flow 20 success out of distribution ≥ 0.78 (the paper's)", "flow:20/out", 0.78),
+    Target("Flow 20 ≥ DDIM 20 out of distribution", "flow:20/out", "ddim:20/out"),
+    # the reach's demonstrations are bimodal (either hand, either platform): a regression
+    # averages the modes
+    Target("Supervised below Flow 20 in distribution", "flow:20/in", "supervised/in", strict=True),
+    Target("Supervised below Flow 20 out of distribution", "flow:20/out", "supervised/out", strict=True),
+)
+TBOX_TARGETS = (  # the paper's T-box figure: Flow ≥ DDPM-100 ≥ DDIM-20 > supervised
+    Target("Flow 20 ≥ DDPM 100", "flow:20/in", "ddpm:100/in"),
+    Target("DDPM 100 ≥ DDIM 20", "ddpm:100/in", "ddim:20/in"),
+    Target("DDIM 20 > supervised", "ddim:20/in", "supervised/in", strict=True),
+)
 STUDIES = {
-    "reach": Study("reach", 86, ("in", "out"), 100, PAPER_REACH),
-    # the paper gives its T-box success rates only in a figure; ordering Flow ≥ DDPM ≥ DDIM > supervised
-    "tbox": Study("tbox", 68, ("in",), 30, {}, TBOX_CPU_BUDGET),
+    "reach": Study("reach", 86, ("in", "out"), 100, PAPER_REACH, targets=REACH_TARGETS, wall_budget_s=7200.0),
+    # the paper gives its T-box success rates only in a figure
+    "tbox": Study("tbox", 68, ("in",), 30, {}, TBOX_CPU_BUDGET, targets=TBOX_TARGETS),
 }
+NOTES_FILE = "NOTES.md"  # a study's hand-written analysis (why a target is missed), kept by reruns
 DEMO_SEED = 1  # `collect --seed` of the study's demonstrations
 EVAL_SEED_BASE = {"in": 10_000, "out": 20_000}  # seeds never used by the demonstrations' draws
 
@@ -160,8 +189,8 @@ def experiment(*, study: str, out: str, workers: int = 1, ray: str | None = None
     with open(root / T.TRIALS_FILE, "w") as f:
         f.writelines(json.dumps(r) + "\n" for r in labelled)
     _plots(spec, root, labelled)
-    (root / "REPORT.md").write_text(report(spec, summaries, stages.data, n_demo=n_demo,
-                                           n_trials=n_trials, budget=budget))
+    (root / "REPORT.md").write_text(report(spec, summaries, stages.data, n_demo=n_demo, n_trials=n_trials,
+                                           budget=budget, notes=(root / NOTES_FILE).is_file()))
     return summaries
 
 
@@ -210,8 +239,49 @@ def _fmt_rate(s: dict) -> str:
     return f"{100 * s['success_rate']:.0f} % [{100 * lo:.0f}, {100 * hi:.0f}]"
 
 
+def _overlap(a: dict, b: dict) -> bool:
+    return a["success_ci95"][0] <= b["success_ci95"][1] and b["success_ci95"][0] <= a["success_ci95"][1]
+
+
+def check_target(t: Target, summaries: dict) -> tuple[str, str]:
+    """(the measured figures, the verdict) of target `t`: met or missed, by how much, and
+    whether 95 % intervals separate what is compared."""
+    a = summaries.get(t.lhs)
+    b = summaries.get(t.rhs) if isinstance(t.rhs, str) else None
+    if a is None or a.get("success_rate") is None or (isinstance(t.rhs, str) and (b is None or b.get("success_rate") is None)):
+        return "–", "not measured"
+    if b is None:
+        margin = a["success_rate"] - float(t.rhs)
+        measured = _fmt_rate(a)
+        inside = a["success_ci95"][0] <= float(t.rhs) <= a["success_ci95"][1]
+        note = "; the threshold lies inside the 95 % interval" if inside else ""
+    else:
+        margin = a["success_rate"] - b["success_rate"]
+        measured = f"{_fmt_rate(a)} vs {_fmt_rate(b)}"
+        note = "; the 95 % intervals overlap" if _overlap(a, b) else "; the 95 % intervals are apart"
+    met = margin > 1e-9 if t.strict else margin >= -1e-9
+    verdict = f"met (by {margin:+.2f}{note})" if met else f"**missed** by {abs(margin):.2f}{note}"
+    return measured, verdict
+
+
+def _targets_section(spec: Study, summaries: dict, stages: dict, notes: bool) -> list[str]:
+    lines = ["## Targets", "", "| target | measured | verdict |", "|---|---|---|"]
+    for t in spec.targets:
+        measured, verdict = check_target(t, summaries)
+        lines.append(f"| {t.text} | {measured} | {verdict} |")
+    if spec.wall_budget_s is not None:
+        wall = sum(v["wall_s"] for v in stages.values())
+        over = wall - spec.wall_budget_s
+        verdict = "met" if over <= 0 else f"**missed** by {over:.0f} s"
+        lines.append(f"| the whole study ≤ {spec.wall_budget_s:.0f} s of wall time | {wall:.0f} s "
+                     f"(the stages' sum, over every rerun) | {verdict} |")
+    if notes:
+        lines += ["", f"Why a target is missed, as measured: [{NOTES_FILE}]({NOTES_FILE})."]
+    return lines + [""]
+
+
 def report(spec: Study, summaries: dict, stages: dict, *, n_demo: int, n_trials: int,
-           budget: Budget) -> str:
+           budget: Budget, notes: bool = False) -> str:
     """REPORT.md: the paper-style table beside the paper's figures, the plots, the stages."""
     lines = [f"# The {spec.task} study", "",
              f"`python run.py experiment {spec.task}`: {n_demo} scripted demonstrations, "
@@ -239,7 +309,8 @@ def report(spec: Study, summaries: dict, stages: dict, *, n_demo: int, n_trials:
             else:
                 cells.append(str(s.get("overlap_distance_median")))
         lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", *[f"![{spec.task} {d}]({spec.task}_{d}.png)" for d in dists], "",
+    lines += ["", *_targets_section(spec, summaries, stages, notes),
+              *[f"![{spec.task} {d}]({spec.task}_{d}.png)" for d in dists], "",
               "## Stages", "", "| stage | wall s |", "|---|---|"]
     lines += [f"| {k} | {v['wall_s']} |" for k, v in stages.items()]
     return "\n".join(lines) + "\n"

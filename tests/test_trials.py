@@ -123,6 +123,37 @@ def test_the_study_report_puts_each_arm_beside_the_paper():
     assert "trained 4 epochs at batch 64, peak lr 0.001" in text
 
 
+def test_the_study_report_checks_each_target_and_says_by_how_much_it_is_missed():
+    from common.trials import wilson_interval
+    from diagrams.experiment import STUDIES, check_target, report
+
+    def summ(rate):
+        return {"trials": 100, "success_rate": rate, "success_ci95": list(wilson_interval(round(100 * rate), 100))}
+
+    summaries = {"flow:20/in": summ(0.95), "flow:20/out": summ(0.79), "ddim:20/out": summ(0.85),
+                 "supervised/in": summ(0.95), "supervised/out": summ(0.40)}
+    targets = {t.text: t for t in STUDIES["reach"].targets}
+    _, v = check_target(targets["Flow 20 success in distribution ≥ 0.99 (the paper's)"], summaries)
+    assert v == "**missed** by 0.04"  # 0.99 lies above 95/100's interval [0.89, 0.98]
+    _, v = check_target(targets["Flow 20 success out of distribution ≥ 0.78 (the paper's)"], summaries)
+    assert v.startswith("met (by +0.01") and "inside the 95 % interval" in v
+    _, v = check_target(targets["Flow 20 ≥ DDIM 20 out of distribution"], summaries)
+    assert v.startswith("**missed** by 0.06") and "overlap" in v
+    _, v = check_target(targets["Supervised below Flow 20 in distribution"], summaries)
+    assert v.startswith("**missed** by 0.00")  # equal rates: "below" is strict
+    _, v = check_target(targets["Supervised below Flow 20 out of distribution"], summaries)
+    assert v.startswith("met (by +0.39") and "apart" in v
+    m, v = check_target(targets["Flow 20 success in distribution ≥ 0.99 (the paper's)"], {})
+    assert v == "not measured"
+    text = report(STUDIES["reach"], {k: s | {"inference_ms_median": 1.0} for k, s in summaries.items()} |
+                  {f"{x}/{d}": summ(0.9) | {"inference_ms_median": 1.0} for x in ("ddpm:100", "ddim:20")
+                   for d in ("in", "out") if f"{x}/{d}" not in summaries},
+                  {"collect": {"wall_s": 5000.0}, "train flow": {"wall_s": 4000.0}},
+                  n_demo=86, n_trials=100, budget=STUDIES["reach"].budget, notes=True)
+    assert "| 9000 s (the stages' sum, over every rerun) | **missed** by 1800 s |" in text
+    assert "[NOTES.md](NOTES.md)" in text
+
+
 def test_a_study_resumed_from_committed_weights_does_not_train_again(tmp_path):
     """results/<task>/checkpoints holds weights and config, not the optimiser state: a
     checkpoint trained to the budget counts as trained; one short of it, or without its
