@@ -84,6 +84,7 @@ class Study:
     budget: Budget = CPU_BUDGET  # training, the same for every method
     targets: tuple = ()  # Target: what the report checks
     wall_budget_s: typing.Optional[float] = None  # the whole study's wall time, when it has one
+    eval_round: typing.Optional[int] = None  # trials per arm per round (None: each arm at once)
 
 
 PAPER_REACH = {  # paper Fig. 4's table: success rate, placement error median [Q1, Q3] cm, ms
@@ -109,7 +110,8 @@ TBOX_TARGETS = (  # the paper's T-box figure: Flow ≥ DDPM-100 ≥ DDIM-20 > su
 STUDIES = {
     "reach": Study("reach", 86, ("in", "out"), 100, PAPER_REACH, targets=REACH_TARGETS, wall_budget_s=7200.0),
     # the paper gives its T-box success rates only in a figure
-    "tbox": Study("tbox", 68, ("in",), 30, {}, TBOX_CPU_BUDGET, targets=TBOX_TARGETS),
+    # 30 trials of 300 s per arm take ~10 h here: in rounds of 10, every arm advances together
+    "tbox": Study("tbox", 68, ("in",), 30, {}, TBOX_CPU_BUDGET, targets=TBOX_TARGETS, eval_round=10),
 }
 NOTES_FILE = "NOTES.md"  # a study's hand-written analysis (why a target is missed), kept by reruns
 DEMO_SEED = 1  # `collect --seed` of the study's demonstrations
@@ -161,7 +163,7 @@ def experiment(*, study: str, out: str, workers: int = 1, ray: str | None = None
     budget = dc.replace(spec.budget, **{k: v for k, v in
                                         (("epochs", epochs), ("batch_size", batch_size), ("lr", lr)) if v is not None})
     dataset = str(root / "dataset")
-    methods = sorted({a.method for a in ARMS})
+    methods = list(dict.fromkeys(a.method for a in ARMS))  # ARMS order: flow (the paper's) first
     if not all(_trained(root / "checkpoints" / m, budget) for m in methods):
         stages.run("collect", lambda: collect(task=spec.task, episodes=n_demo, out=dataset,
                                               seed=DEMO_SEED, workers=workers))
@@ -174,24 +176,41 @@ def experiment(*, study: str, out: str, workers: int = 1, ray: str | None = None
         stages.run(f"train {method}", lambda: train(
             dataset, method, str(ckpt), epochs=budget.epochs, batch_size=budget.batch_size,
             train_config={"lr": budget.lr}, device=device, resume=resume, diffusion_config=diffusion))
-    summaries, labelled = {}, []
+    for k in eval_rounds(n_trials, spec.eval_round):
+        summaries = {}
+        for arm in ARMS:
+            for dist in spec.distributions:
+                name = eval_name(arm, dist)
+                summaries[f"{arm.sampler}/{dist}"] = stages.run(f"eval {name}", lambda: evaluate(
+                    task=spec.task, policy=str(root / "checkpoints" / arm.method), sampler=arm.sampler,
+                    trials=k, distribution=dist, seed_base=EVAL_SEED_BASE[dist],
+                    workers=workers, ray=ray, out=str(root / "evals" / name), tau_min=tau_min))
+        _write_results(spec, root, summaries, stages.data, n_demo=n_demo, n_trials=n_trials, budget=budget)
+    return summaries
+
+
+def eval_rounds(n_trials: int, per_round: int | None) -> list[int]:
+    """The trial counts each round evaluates every arm to: all at once, or `per_round` more
+    per arm each round, so that a study stopped part-way has every arm at about the same
+    count (and a report of them)."""
+    if not per_round or per_round >= n_trials:
+        return [n_trials]
+    return list(range(per_round, n_trials, per_round)) + [n_trials]
+
+
+def _write_results(spec: Study, root: Path, summaries: dict, stages: dict, **report_args) -> None:
+    """summary.json, trials.jsonl (every trial, labelled), the plots and REPORT.md."""
+    labelled = []
     for arm in ARMS:
         for dist in spec.distributions:
-            name = eval_name(arm, dist)
-            s = stages.run(f"eval {name}", lambda: evaluate(
-                task=spec.task, policy=str(root / "checkpoints" / arm.method), sampler=arm.sampler,
-                trials=n_trials, distribution=dist, seed_base=EVAL_SEED_BASE[dist],
-                workers=workers, ray=ray, out=str(root / "evals" / name), tau_min=tau_min))
-            summaries[f"{arm.sampler}/{dist}"] = s
-            for r in T.TrialLog(root / "evals" / name / T.TRIALS_FILE).records():
+            for r in T.TrialLog(root / "evals" / eval_name(arm, dist) / T.TRIALS_FILE).records():
                 labelled.append(r | {"arm": arm.name, "sampler": arm.sampler, "distribution": dist})
     (root / T.SUMMARY_FILE).write_text(json.dumps(summaries, indent=1) + "\n")
     with open(root / T.TRIALS_FILE, "w") as f:
         f.writelines(json.dumps(r) + "\n" for r in labelled)
     _plots(spec, root, labelled)
-    (root / "REPORT.md").write_text(report(spec, summaries, stages.data, n_demo=n_demo, n_trials=n_trials,
-                                           budget=budget, notes=(root / NOTES_FILE).is_file()))
-    return summaries
+    (root / "REPORT.md").write_text(report(spec, summaries, stages, notes=(root / NOTES_FILE).is_file(),
+                                           **report_args))
 
 
 def _trained(ckpt: Path, budget: Budget) -> bool:
@@ -289,6 +308,10 @@ def report(spec: Study, summaries: dict, stages: dict, *, n_demo: int, n_trials:
              f"{budget.epochs} epochs at batch {budget.batch_size}, peak lr {budget.lr:g}. "
              f"Machine: {_machine()}.",
              "Success rates carry their 95 % Wilson interval in brackets.", ""]
+    done = [s.get("trials", 0) for s in summaries.values()]
+    if done and min(done) < n_trials:
+        lines[-1:] = [f"**In progress**: {min(done)}–{max(done)} of the {n_trials} trials per method "
+                      "so far; the same command continues the study.", ""]
     dists = spec.distributions
     head = "| method | inference ms (paper) | " + " | ".join(
         f"success {d} | placement error cm {d} | paper {d}" if spec.task == "reach" else

@@ -154,6 +154,15 @@ def test_the_study_report_checks_each_target_and_says_by_how_much_it_is_missed()
     assert "[NOTES.md](NOTES.md)" in text
 
 
+def test_a_study_in_rounds_brings_every_arm_along_together():
+    from diagrams.experiment import STUDIES, eval_rounds
+
+    assert eval_rounds(30, 10) == [10, 20, 30]
+    assert eval_rounds(25, 10) == [10, 20, 25]
+    assert eval_rounds(100, None) == [100] and eval_rounds(2, 10) == [2]
+    assert STUDIES["tbox"].eval_round == 10 and STUDIES["reach"].eval_round is None
+
+
 def test_a_study_resumed_from_committed_weights_does_not_train_again(tmp_path):
     """results/<task>/checkpoints holds weights and config, not the optimiser state: a
     checkpoint trained to the budget counts as trained; one short of it, or without its
