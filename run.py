@@ -166,7 +166,7 @@ def _cmd_experiment(a):
     return experiment(study=a.study, out=a.out, workers=a.workers, ray=a.ray, epochs=a.epochs,
                       trials=a.trials, demonstrations=a.demonstrations, device=a.device,
                       tau_min=a.tau_min, ddpm_prediction=a.ddpm_prediction,
-                      batch_size=a.batch_size, lr=a.lr)
+                      batch_size=a.batch_size, lr=a.lr, checkpoints=a.checkpoints)
 
 
 def _cmd_bench(a):
@@ -393,8 +393,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "default out/eval/<task>/<checkpoint>-<sampler>-<distribution>-<seed base>")
     e.set_defaults(func=_cmd_eval)
 
+    from diagrams.experiment import STUDIES  # the study registry (no heavy imports)
+
     x = sub.add_parser("experiment", help="the paper's study: collect, train, evaluate, report")
-    x.add_argument("study", choices=("reach", "tbox"))
+    x.add_argument("study", choices=tuple(STUDIES),
+                   help="reach, tbox: the four methods compared; ubox: the tbox study's Flow "
+                        "policy alone and with the scripted operator's left hand (shared)")
     x.add_argument("--out", type=_output_dir("--out"), required=True,
                    help="study directory (a rerun continues where it stopped)")
     x.add_argument("--workers", type=_positive_int, default=1)
@@ -406,7 +410,10 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--batch-size", type=_positive_int, default=None, help="default 64 (paper 256)")
     x.add_argument("--lr", type=_rate, default=None, help="peak learning rate (default 1e-3; paper 1e-4)")
     x.add_argument("--trials", type=_positive_int, default=None,
-                   help="trials per method and distribution (default: the paper's 100; T-box 30)")
+                   help="trials per method and distribution (default: the paper's 100; T-box 30; U-box 20)")
+    x.add_argument("--checkpoints", type=_existing_dir("--checkpoints"), default=None, metavar="DIR",
+                   help="ubox: the folder of the checkpoints it evaluates (<method>/ in it; "
+                        "default: the tbox study's beside --out, e.g. results/tbox/checkpoints)")
     x.add_argument("--demonstrations", type=_positive_int, default=None,
                    help="demonstrations to collect (default: the paper's 86 reach, 68 T-box)")
     x.add_argument("--device", default="cpu", choices=("cpu", "cuda"))

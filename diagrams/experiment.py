@@ -36,10 +36,18 @@ class Arm:
     name: str  # the label in tables and plots
     method: str  # the checkpoint it samples (policies/methods.py)
     sampler: str  # flow:N, ddpm:N, ddim:N or supervised
+    mode: str = "auto"  # auto: the policy alone; shared: the scripted operator drives the left hand
+
+    def key(self, distribution: str) -> str:
+        """Its summary's key in summary.json: "<sampler>/<distribution>", "shared:" first in
+        shared mode."""
+        return f"{'' if self.mode == 'auto' else self.mode + ':'}{self.sampler}/{distribution}"
 
 
 ARMS = (Arm("Flow 20 steps", "flow", "flow:20"), Arm("DDPM 100 steps", "ddpm", "ddpm:100"),
         Arm("DDIM 20 steps", "ddpm", "ddim:20"), Arm("Supervised", "supervised", "supervised"))
+# paper §IV-C: the T-box's Flow policy on the U-box, alone and with an operator's left hand
+SHARED_ARMS = (Arm("Autonomous", "flow", "flow:20"), Arm("Shared autonomy", "flow", "flow:20", "shared"))
 
 
 @dc.dataclass(frozen=True)
@@ -85,6 +93,9 @@ class Study:
     targets: tuple = ()  # Target: what the report checks
     wall_budget_s: typing.Optional[float] = None  # the whole study's wall time, when it has one
     eval_round: typing.Optional[int] = None  # trials per arm per round (None: each arm at once)
+    arms: tuple = ARMS  # the evaluated methods
+    # a study that evaluates another study's trained checkpoints (no demonstrations, no training)
+    checkpoints_of: typing.Optional[str] = None
 
 
 PAPER_REACH = {  # paper Fig. 4's table: success rate, placement error median [Q1, Q3] cm, ms
@@ -112,6 +123,10 @@ STUDIES = {
     # the paper gives its T-box success rates only in a figure
     # 30 trials of 300 s per arm take ~10 h here: in rounds of 10, every arm advances together
     "tbox": Study("tbox", 68, ("in",), 30, {}, TBOX_CPU_BUDGET, targets=TBOX_TARGETS, eval_round=10),
+    # the paper's out-of-distribution test: the T-box policy fails alone and succeeds shared
+    "ubox": Study("ubox", 0, ("in",), 20, {}, TBOX_CPU_BUDGET, arms=SHARED_ARMS, checkpoints_of="tbox",
+                  eval_round=10, targets=(Target("Shared autonomy above autonomous (the paper's finding)",
+                                                 "shared:flow:20/in", "flow:20/in", strict=True),)),
 }
 NOTES_FILE = "NOTES.md"  # a study's hand-written analysis (why a target is missed), kept by reruns
 DEMO_SEED = 1  # `collect --seed` of the study's demonstrations
@@ -119,7 +134,7 @@ EVAL_SEED_BASE = {"in": 10_000, "out": 20_000}  # seeds never used by the demons
 
 
 def eval_name(arm: Arm, distribution: str) -> str:
-    return f"{arm.sampler.replace(':', '')}_{distribution}"
+    return f"{arm.sampler.replace(':', '')}_{distribution}" + ("" if arm.mode == "auto" else f"_{arm.mode}")
 
 
 class _Stages:
@@ -143,32 +158,51 @@ def experiment(*, study: str, out: str, workers: int = 1, ray: str | None = None
                epochs: int | None = None, trials: int | None = None, device: str = "cpu",
                demonstrations: int | None = None, tau_min: float | None = None,
                ddpm_prediction: str | None = None, batch_size: int | None = None,
-               lr: float | None = None) -> dict:
+               lr: float | None = None, checkpoints: str | None = None) -> dict:
     """Runs (or resumes) the whole study; returns summary.json's content. `epochs`,
     `batch_size` and `lr` override the study's training budget, `trials` and
-    `demonstrations` its scale (tests use small ones)."""
-    from diagrams.collect import collect
-    from diagrams.evaluate import evaluate
-    from policies.train import train
-
+    `demonstrations` its scale (tests use small ones). `checkpoints`: where a study that
+    evaluates another's checkpoints finds them (default: the other study's folder beside
+    `out`, e.g. results/tbox/checkpoints for `--out results/ubox`)."""
     if study not in STUDIES:
         raise UserError(f"experiment {study!r}: expected one of {', '.join(STUDIES)}")
     spec = STUDIES[study]
     check_output_dir(out, "--out")
     root = Path(out)
+    ckroot = _others_checkpoints(spec, root, checkpoints) if spec.checkpoints_of else root / "checkpoints"
     root.mkdir(parents=True, exist_ok=True)
     stages = _Stages(root)
-    n_demo = demonstrations or spec.demonstrations
+    n_demo = 0 if spec.checkpoints_of else demonstrations or spec.demonstrations
     n_trials = trials or spec.trials
     budget = dc.replace(spec.budget, **{k: v for k, v in
                                         (("epochs", epochs), ("batch_size", batch_size), ("lr", lr)) if v is not None})
+    if not spec.checkpoints_of:
+        _collect_and_train(spec, root, stages, ckroot, n_demo=n_demo, budget=budget, workers=workers,
+                           device=device, ddpm_prediction=ddpm_prediction)
+    for k in eval_rounds(n_trials, spec.eval_round):
+        summaries = {}
+        for arm in spec.arms:
+            for dist in spec.distributions:
+                summaries[arm.key(dist)] = stages.run(f"eval {eval_name(arm, dist)}", lambda: _evaluate(
+                    spec, root, ckroot, arm, dist, trials=k, workers=workers, ray=ray, tau_min=tau_min))
+        _write_results(spec, root, summaries, stages.data, n_demo=n_demo, n_trials=n_trials, budget=budget,
+                       checkpoints=None if ckroot == root / "checkpoints" else str(ckroot))
+    return summaries
+
+
+def _collect_and_train(spec: Study, root: Path, stages: _Stages, ckroot: Path, *, n_demo: int, budget: Budget,
+                       workers: int, device: str, ddpm_prediction: str | None) -> None:
+    """Stages 1 and 2: the demonstrations (unless every method is trained) and each method."""
+    from diagrams.collect import collect
+    from policies.train import train
+
     dataset = str(root / "dataset")
-    methods = list(dict.fromkeys(a.method for a in ARMS))  # ARMS order: flow (the paper's) first
-    if not all(_trained(root / "checkpoints" / m, budget) for m in methods):
+    methods = list(dict.fromkeys(a.method for a in spec.arms))  # ARMS order: flow (the paper's) first
+    if not all(_trained(ckroot / m, budget) for m in methods):
         stages.run("collect", lambda: collect(task=spec.task, episodes=n_demo, out=dataset,
                                               seed=DEMO_SEED, workers=workers))
     for method in methods:
-        ckpt = root / "checkpoints" / method
+        ckpt = ckroot / method
         if _trained(ckpt, budget):  # a committed checkpoint has no optimiser state to resume
             continue
         resume = (ckpt / "train_state.safetensors").is_file()
@@ -176,17 +210,27 @@ def experiment(*, study: str, out: str, workers: int = 1, ray: str | None = None
         stages.run(f"train {method}", lambda: train(
             dataset, method, str(ckpt), epochs=budget.epochs, batch_size=budget.batch_size,
             train_config={"lr": budget.lr}, device=device, resume=resume, diffusion_config=diffusion))
-    for k in eval_rounds(n_trials, spec.eval_round):
-        summaries = {}
-        for arm in ARMS:
-            for dist in spec.distributions:
-                name = eval_name(arm, dist)
-                summaries[f"{arm.sampler}/{dist}"] = stages.run(f"eval {name}", lambda: evaluate(
-                    task=spec.task, policy=str(root / "checkpoints" / arm.method), sampler=arm.sampler,
-                    trials=k, distribution=dist, seed_base=EVAL_SEED_BASE[dist],
-                    workers=workers, ray=ray, out=str(root / "evals" / name), tau_min=tau_min))
-        _write_results(spec, root, summaries, stages.data, n_demo=n_demo, n_trials=n_trials, budget=budget)
-    return summaries
+
+
+def _others_checkpoints(spec: Study, root: Path, checkpoints: str | None) -> Path:
+    """The trained checkpoints of study `spec.checkpoints_of` that `spec` evaluates."""
+    from policies.checkpoint import MODEL
+
+    ckroot = Path(checkpoints) if checkpoints else root.parent / spec.checkpoints_of / "checkpoints"
+    missing = [m for m in dict.fromkeys(a.method for a in spec.arms) if not (ckroot / m / MODEL).is_file()]
+    if missing:
+        raise UserError(f"experiment {spec.task} evaluates the {spec.checkpoints_of} study's checkpoints: "
+                        f"expected {', '.join(f'{m}/{MODEL}' for m in missing)} under {ckroot} (run "
+                        f"`experiment {spec.checkpoints_of}` first, or pass --checkpoints DIR)")
+    return ckroot
+
+
+def _evaluate(spec: Study, root: Path, ckroot: Path, arm: Arm, dist: str, **kw) -> dict:
+    from diagrams.evaluate import evaluate
+
+    return evaluate(task=spec.task, policy=str(ckroot / arm.method), sampler=arm.sampler, mode=arm.mode,
+                    distribution=dist, seed_base=EVAL_SEED_BASE[dist], out=str(root / "evals" / eval_name(arm, dist)),
+                    **kw)
 
 
 def eval_rounds(n_trials: int, per_round: int | None) -> list[int]:
@@ -201,10 +245,10 @@ def eval_rounds(n_trials: int, per_round: int | None) -> list[int]:
 def _write_results(spec: Study, root: Path, summaries: dict, stages: dict, **report_args) -> None:
     """summary.json, trials.jsonl (every trial, labelled), the plots and REPORT.md."""
     labelled = []
-    for arm in ARMS:
+    for arm in spec.arms:
         for dist in spec.distributions:
             for r in T.TrialLog(root / "evals" / eval_name(arm, dist) / T.TRIALS_FILE).records():
-                labelled.append(r | {"arm": arm.name, "sampler": arm.sampler, "distribution": dist})
+                labelled.append(r | {"arm": arm.name, "sampler": arm.sampler, "mode": arm.mode, "distribution": dist})
     (root / T.SUMMARY_FILE).write_text(json.dumps(summaries, indent=1) + "\n")
     with open(root / T.TRIALS_FILE, "w") as f:
         f.writelines(json.dumps(r) + "\n" for r in labelled)
@@ -229,7 +273,7 @@ def _trained(ckpt: Path, budget: Budget) -> bool:
 def _plots(spec: Study, root: Path, records: list[dict]) -> None:
     for dist in spec.distributions:
         evals = {a.name: [r for r in records if r["arm"] == a.name and r["distribution"] == dist]
-                 for a in ARMS}
+                 for a in spec.arms}
         if spec.task == "reach":
             T.plot_reach(evals, root / f"reach_{dist}.png")
         else:
@@ -299,14 +343,21 @@ def _targets_section(spec: Study, summaries: dict, stages: dict, notes: bool) ->
     return lines + [""]
 
 
+def _what_ran(spec: Study, n_demo: int, n_trials: int, budget: Budget, checkpoints: str | None) -> str:
+    if spec.checkpoints_of:
+        return (f"`python run.py experiment {spec.task}`: the {spec.checkpoints_of} study's checkpoints "
+                f"({checkpoints or 'its checkpoints folder'}), {n_trials} trials per arm and distribution, "
+                f"each arm on the same seeds. Machine: {_machine()}.")
+    return (f"`python run.py experiment {spec.task}`: {n_demo} scripted demonstrations, "
+            f"{n_trials} trials per method and distribution; every method trained "
+            f"{budget.epochs} epochs at batch {budget.batch_size}, peak lr {budget.lr:g}. "
+            f"Machine: {_machine()}.")
+
+
 def report(spec: Study, summaries: dict, stages: dict, *, n_demo: int, n_trials: int,
-           budget: Budget, notes: bool = False) -> str:
+           budget: Budget, notes: bool = False, checkpoints: str | None = None) -> str:
     """REPORT.md: the paper-style table beside the paper's figures, the plots, the stages."""
-    lines = [f"# The {spec.task} study", "",
-             f"`python run.py experiment {spec.task}`: {n_demo} scripted demonstrations, "
-             f"{n_trials} trials per method and distribution; every method trained "
-             f"{budget.epochs} epochs at batch {budget.batch_size}, peak lr {budget.lr:g}. "
-             f"Machine: {_machine()}.",
+    lines = [f"# The {spec.task} study", "", _what_ran(spec, n_demo, n_trials, budget, checkpoints),
              "Success rates carry their 95 % Wilson interval in brackets.", ""]
     done = [s.get("trials", 0) for s in summaries.values()]
     if done and min(done) < n_trials:
@@ -317,13 +368,13 @@ def report(spec: Study, summaries: dict, stages: dict, *, n_demo: int, n_trials:
         f"success {d} | placement error cm {d} | paper {d}" if spec.task == "reach" else
         f"success {d} | best overlap distance median {d}" for d in dists) + " |"
     lines += [head, "|" + "---|" * (2 + (3 if spec.task == "reach" else 2) * len(dists))]
-    for arm in ARMS:
+    for arm in spec.arms:
         paper = spec.paper.get(arm.name, {})
         cells = [arm.name]
-        ms = [summaries[f"{arm.sampler}/{d}"].get("inference_ms_median") for d in dists]
+        ms = [summaries[arm.key(d)].get("inference_ms_median") for d in dists]
         cells.append(f"{ms[0]} ({paper.get('ms', '–')})")
         for d in dists:
-            s = summaries[f"{arm.sampler}/{d}"]
+            s = summaries[arm.key(d)]
             cells.append(_fmt_rate(s))
             if spec.task == "reach":
                 cells.append(_fmt_err(s))

@@ -256,6 +256,11 @@ CASES = [
      ["--seed-base", "-1"]),
     ("experiment-unknown-study", None, None, ["experiment", "kitchen", "--out", "T"],
      ["study", "kitchen"]),
+    # the U-box study evaluates the T-box study's checkpoints: none beside --out T
+    ("experiment-ubox-without-tbox-checkpoints", None, None, ["experiment", "ubox", "--out", "T"],
+     ["experiment ubox", "tbox study", "flow/model.safetensors", "--checkpoints"]),
+    ("experiment-ubox-checkpoints-missing", None, None,
+     ["experiment", "ubox", "--out", "T", "--checkpoints", "C"], ["--checkpoints", "no such directory"]),
 ]
 
 

@@ -154,6 +154,26 @@ def test_the_study_report_checks_each_target_and_says_by_how_much_it_is_missed()
     assert "[NOTES.md](NOTES.md)" in text
 
 
+def test_the_ubox_study_reports_the_tbox_policy_alone_against_shared():
+    from common.trials import wilson_interval
+    from diagrams.experiment import STUDIES, eval_name, report
+
+    spec = STUDIES["ubox"]
+    auto, shared = spec.arms
+    assert (auto.mode, shared.mode) == ("auto", "shared") and auto.method == shared.method == "flow"
+    assert eval_name(auto, "in") != eval_name(shared, "in") and auto.key("in") != shared.key("in")
+
+    def summ(wins):
+        return {"trials": 20, "success_rate": wins / 20, "success_ci95": list(wilson_interval(wins, 20)),
+                "overlap_distance_median": 0.3, "inference_ms_median": 30.0}
+
+    text = report(spec, {auto.key("in"): summ(2), shared.key("in"): summ(15)}, {}, n_demo=0, n_trials=20,
+                  budget=spec.budget, checkpoints="results/tbox/checkpoints")
+    assert "the tbox study's checkpoints (results/tbox/checkpoints)" in text and "demonstrations" not in text
+    assert "| Autonomous | 30.0 (–) | 10 % [3, 30] | 0.3 |" in text
+    assert "Shared autonomy above autonomous (the paper's finding) | 75 % [53, 89] vs 10 % [3, 30] | met (by +0.65" in text
+
+
 def test_a_study_in_rounds_brings_every_arm_along_together():
     from diagrams.experiment import STUDIES, eval_rounds
 
