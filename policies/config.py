@@ -52,6 +52,9 @@ class TrainConfig:
     ema_max_decay: float = 0.9999
     tau_tag_aug_prob: float = 0.5  # chance per sample and tag to replace τ_tag by U[0, 20]
     checkpoint_every_epochs: int = 10
+    # also within an epoch, every this many minutes: a run stopped mid-epoch (a session's
+    # end) resumes from there instead of running the epoch again (a T-box epoch is ~30 min on CPU)
+    checkpoint_every_minutes: float = 10.0
     seed: int = 0
 
 

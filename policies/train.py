@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import dataclass
 import os
 import sys
 import time
@@ -71,8 +72,19 @@ def lr_factor(step: int, *, warmup: int, total: int) -> float:
     return 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress)))
 
 
+@dataclass
+class _EpochPart:
+    """How far into an epoch a mid-epoch checkpoint is: its batch order, the batches done
+    and their summed loss (train_state keeps them; the rng state saved is the current one)."""
+
+    perm: np.ndarray
+    batches: int
+    loss_sum: float
+
+
 def _save(out: Path, cfg: RunConfig, model, ema: EMA, opt, normalizer, *, epoch: int,
-          step: int, rng: np.random.Generator, tgen: torch.Generator, status: dict) -> None:
+          step: int, rng: np.random.Generator, tgen: torch.Generator, status: dict,
+          part: _EpochPart | None = None) -> None:
     out.mkdir(parents=True, exist_ok=True)
     tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
     tensors.update({f"ema.{k}": v for k, v in ema.model.state_dict().items()})
@@ -84,6 +96,9 @@ def _save(out: Path, cfg: RunConfig, model, ema: EMA, opt, normalizer, *, epoch:
     meta = {"epoch": str(epoch), "step": str(step), "ema_updates": str(ema.updates),
             "numpy_rng": json.dumps(rng.bit_generator.state),
             "optim_param_groups": json.dumps(osd["param_groups"]), **ck.config_metadata(cfg)}
+    if part is not None:
+        tensors["epoch.perm"] = torch.from_numpy(np.ascontiguousarray(part.perm, dtype=np.int64))
+        meta |= {"batches_into_epoch": str(part.batches), "epoch_loss_sum": repr(part.loss_sum)}
     # resume state first, inference weights second, config last: each rename is atomic and a
     # crash in between leaves files that are each consistent on their own
     ck.write_safetensors(out / ck.TRAIN_STATE, tensors, meta)
@@ -108,7 +123,11 @@ def _load_train_state(out: Path, cfg: RunConfig, model, ema: EMA, opt, tgen: tor
     tgen.set_state(tensors["rng.torch"])
     rng = np.random.default_rng()
     rng.bit_generator.state = json.loads(meta["numpy_rng"])
-    return int(meta["epoch"]), int(meta["step"]), rng
+    part = None
+    if "batches_into_epoch" in meta:
+        part = _EpochPart(tensors["epoch.perm"].numpy(), int(meta["batches_into_epoch"]),
+                          float(meta["epoch_loss_sum"]))
+    return int(meta["epoch"]), int(meta["step"]), rng, part
 
 
 def _new_config(ds: DatasetReader, method: str, *, epochs, batch_size, seed, model_config,
@@ -150,18 +169,20 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
           resume: bool = False, seed: int = 0, batch_size: int | None = None, *,
           model_config: Mapping | None = None, train_config: Mapping | None = None,
           diffusion_config: Mapping | None = None, stop_after_epochs: int | None = None,
-          progress: bool = True, episodes: list[int] | None = None) -> dict:
+          stop_after_steps: int | None = None, progress: bool = True,
+          episodes: list[int] | None = None) -> dict:
     """Train (or resume) a policy; returns the run's figures.
 
     model_config / train_config / diffusion_config override ModelConfig / TrainConfig /
     DiffusionConfig fields of a new run (e.g. a small network for tests). stop_after_epochs ends this call after that many epochs
-    with a checkpoint, to continue later with resume=True. `episodes` selects the dataset's
+    with a checkpoint, to continue later with resume=True; stop_after_steps after that many
+    steps of this call, mid-epoch if so (as a session's end would, after a mid-epoch save). `episodes` selects the dataset's
     episodes to train on (None: all); a resumed run keeps its own selection.
     """
     if method not in METHODS:
         raise UserError(f"--method {method!r}: expected one of {', '.join(METHODS)}")
     for name, v in (("--epochs", epochs), ("--batch-size", batch_size),
-                    ("stop_after_epochs", stop_after_epochs)):
+                    ("stop_after_epochs", stop_after_epochs), ("stop_after_steps", stop_after_steps)):
         if v is not None and v < 1:
             raise UserError(f"{name} {v}: expected a positive integer")
     dev = torch_device(device, "--device")
@@ -207,10 +228,10 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
     tgen = torch.Generator(device=dev)
     tgen.manual_seed(tc.seed)
     rng = np.random.default_rng(tc.seed)
-    epoch, step = 0, 0
+    epoch, step, part = 0, 0, None
     if resume:
         _, _, normalizer = ck.load_model(out, device="cpu")
-        epoch, step, rng = _load_train_state(out, cfg, model, ema, opt, tgen)
+        epoch, step, rng, part = _load_train_state(out, cfg, model, ema, opt, tgen)
     else:
         a_lo, a_hi = data.action_range()
         normalizer = Normalizer.fit(state_min=data.states.min(0), state_max=data.states.max(0),
@@ -226,13 +247,15 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
     t0 = time.perf_counter()
     status = {}
 
-    def save(ep: int, loss: float | None):
+    def save(ep: int, loss: float | None, within: _EpochPart | None = None):
         nonlocal status
         status = {"epochs_done": ep, "epochs_target": tc.epochs, "steps": step,
                   "last_epoch_loss": loss, "frames": n, "episodes": n_episodes,
                   "params": count_parameters(model)}
+        if within is not None:
+            status["batches_into_epoch"] = within.batches
         _save(out, cfg, model, ema, opt, normalizer, epoch=ep, step=step, rng=rng, tgen=tgen,
-              status=status)
+              status=status, part=within)
 
     if epoch >= last_epoch:             # resumed a run that is already complete
         old = read_json_object(out / ck.CONFIG, "checkpoint config").get("status", {})
@@ -241,16 +264,23 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
                 "final_loss": old.get("last_epoch_loss"), "seconds": 0.0, "frames": n,
                 "episodes": n_episodes, "params": count_parameters(model),
                 "device": str(dev)}
-    bar = tqdm(total=(last_epoch - epoch) * steps_per_epoch, file=sys.stderr, unit="step",
-               desc=f"train {method}", disable=not progress, dynamic_ncols=True)
+    bar = tqdm(total=(last_epoch - epoch) * steps_per_epoch - (part.batches if part else 0), file=sys.stderr,
+               unit="step", desc=f"train {method}", disable=not progress, dynamic_ncols=True)
     model.train()
-    epoch_loss = None
+    epoch_loss, cur, losses = None, None, torch.zeros((), device=dev)
+    first_step, last_save = step, time.perf_counter()
+
+    def stopping() -> bool:
+        return stop_after_steps is not None and step - first_step >= stop_after_steps
+
     try:
         while epoch < last_epoch:
-            perm = rng.permutation(n)
-            losses = torch.zeros((), device=dev)
-            for b in range(steps_per_epoch):
-                idx = perm[b * bs:(b + 1) * bs]
+            # a mid-epoch checkpoint continues its epoch: the same batch order, from its batch
+            cur = part or _EpochPart(rng.permutation(n), 0, 0.0)
+            part = None
+            losses = torch.tensor(cur.loss_sum, device=dev)
+            while cur.batches < steps_per_epoch and not stopping():
+                idx = cur.perm[cur.batches * bs:(cur.batches + 1) * bs]
                 s, a = data.batch(idx, rng, tau_tag_aug_prob=tc.tau_tag_aug_prob)
                 s_t = torch.from_numpy(normalizer.normalize_state(s)).to(dev, non_blocking=True)
                 a_t = torch.from_numpy(normalizer.normalize_action(a)).to(dev, non_blocking=True)
@@ -262,19 +292,33 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
                 opt.step()
                 ema.update(model)
                 step += 1
+                cur.batches += 1
                 losses += loss.detach()
                 bar.update(1)
+                if cur.batches < steps_per_epoch and (
+                        stopping() or time.perf_counter() - last_save >= 60.0 * tc.checkpoint_every_minutes):
+                    cur.loss_sum = float(losses)
+                    save(epoch, epoch_loss, within=cur)
+                    last_save = time.perf_counter()
+            if cur.batches < steps_per_epoch:  # stopped mid-epoch, just saved
+                break
             epoch += 1
             epoch_loss = float(losses) / steps_per_epoch
+            cur = None
             if not math.isfinite(epoch_loss):
                 raise UserError(f"training diverged (loss {epoch_loss} in epoch {epoch}); the "
                                 f"last checkpoint in '{out}' is kept; try a lower lr")
             bar.set_postfix(epoch=f"{epoch}/{tc.epochs}", loss=f"{epoch_loss:.4f}")
-            if epoch % tc.checkpoint_every_epochs == 0 or epoch == last_epoch:
+            if epoch % tc.checkpoint_every_epochs == 0 or epoch == last_epoch or stopping():
                 save(epoch, epoch_loss)
+                last_save = time.perf_counter()
+            if stopping():
+                break
     except KeyboardInterrupt:
-        # keep what was learnt; the interrupted epoch will be run again on --resume
-        save(epoch, epoch_loss)
+        # keep what was learnt: the run resumes from the last finished batch
+        if cur is not None:
+            cur.loss_sum = float(losses)
+        save(epoch, epoch_loss, within=cur if cur is not None and cur.batches > 0 else None)
         bar.close()
         raise
     bar.close()

@@ -89,6 +89,27 @@ def test_resume_continues_exactly_where_it_stopped(dataset, tmp_path):
                        b["film.weight"])
 
 
+def test_a_run_stopped_mid_epoch_resumes_from_that_batch_exactly(dataset, tmp_path):
+    """A session's end stops a long epoch: the mid-epoch checkpoint holds the epoch's batch
+    order and position, and the resumed run ends with the straight run's weights."""
+    kw = {"model_config": SMALL, "progress": False, "batch_size": 32}
+    straight = train(str(dataset), "flow", str(tmp_path / "straight"), epochs=2, **kw)
+    per_epoch = straight["steps"] // 2
+    assert per_epoch > 3
+    first = train(str(dataset), "flow", str(tmp_path / "split"), epochs=2, stop_after_steps=per_epoch + 2, **kw)
+    assert first["epochs"] == 1 and first["steps"] == per_epoch + 2
+    status = json.loads((tmp_path / "split" / "config.json").read_text())["status"]
+    assert status["epochs_done"] == 1 and status["batches_into_epoch"] == 2
+    second = train(str(dataset), "flow", str(tmp_path / "split"), resume=True, progress=False)
+    assert second["epochs"] == 2 and second["steps"] == straight["steps"]
+    assert second["final_loss"] == pytest.approx(straight["final_loss"], rel=1e-6)
+    a = load_file(tmp_path / "straight" / "model.safetensors")
+    b = load_file(tmp_path / "split" / "model.safetensors")
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    assert "batches_into_epoch" not in json.loads((tmp_path / "split" / "config.json").read_text())["status"]
+
+
 def test_training_bad_input_is_one_clear_line(dataset, flow_ckpt, tmp_path, capsys):
     cases = [
         (["--dataset", str(tmp_path / "nope"), "--method", "flow", "--out", str(tmp_path / "o")],
