@@ -127,8 +127,10 @@ def make_operator(mode: str, device: str, meshcat, readers: dict, *, record: boo
 
 
 def shipped_policy(task: str, mode: str) -> str:
-    """The policy shipped for `task` (models/policies/<task>_flow), the default of --policy."""
-    path = os.path.join(SHIPPED_POLICIES, f"{task}_flow")
+    """The policy shipped for `task` (models/policies/<task>_flow, or that of the task whose
+    policy it runs: Task.policy_of), the default of --policy."""
+    owner = get_task(task).policy_of or task
+    path = os.path.join(SHIPPED_POLICIES, f"{owner}_flow")
     if not os.path.isfile(os.path.join(path, "config.json")):
         raise UserError(f"--mode {mode} needs --policy CKPT: no policy is shipped for task "
                         f"{task!r} (expected {path}); train one with run.py train")

@@ -1,8 +1,10 @@
 """`run.py eval`: seeded trials of a real (tiny) trained policy in the closed loop, recorded,
 resumed, refused when mixed, and run on a local Ray cluster."""
 import json
+import os
 
 import numpy as np
+
 import pytest
 
 from common.errors import UserError
@@ -97,6 +99,21 @@ def test_the_shipped_reach_policy_loads_and_is_the_default_of_auto_mode():
     assert policy.method == "flow" and policy.tag_ids == [0] and policy.sampler == "flow:20"
     figures = run_sim(task="reach", mode="auto", duration=0.6, seed=500, meshcat=None)
     assert figures["inferences"] == 1 and figures["fell"] is False  # the first inference at 0.5 s
+
+
+def test_the_ubox_runs_the_tbox_policy_by_default():
+    """The U-box is the T-box policy's out-of-distribution test (paper §IV-C): its default
+    policy is the T-box's shipped one, and a task without one is told so."""
+    from diagrams.sim import SHIPPED_POLICIES, shipped_policy
+    from diagrams.tasks import get_task
+
+    assert get_task("ubox").policy_of == "tbox" and get_task("tbox").policy_of is None
+    expected = os.path.join(SHIPPED_POLICIES, "tbox_flow")
+    if os.path.isfile(os.path.join(expected, "config.json")):
+        assert shipped_policy("ubox", "auto") == expected
+    else:
+        with pytest.raises(UserError, match="tbox_flow"):
+            shipped_policy("ubox", "auto")
 
 
 def test_a_scenario_variant_is_its_own_evaluation(tiny_policy, first_run, tmp_path):

@@ -50,6 +50,9 @@ class Task:
     trial_record: typing.Optional[typing.Callable[[Frames], dict]] = None
     # plot(evals, path): the task's figure over evaluations {label: trial records}, or None.
     plot: typing.Optional[typing.Callable[[typing.Mapping[str, list], typing.Any], None]] = None
+    # The task whose shipped policy (models/policies/<task>_flow) this one runs by default:
+    # itself, or e.g. the U-box the T-box's (the paper's out-of-distribution test, §IV-C).
+    policy_of: typing.Optional[str] = None
 
     def record(self, frames: Frames) -> dict:
         """An evaluation trial's figures (common/trials.py stores them)."""

@@ -29,7 +29,7 @@ def welded_pose(scenario, scoped_frame: str) -> RigidTransform:
     return X
 
 
-def _push_task(shape: str) -> Task:
+def _push_task(shape: str, policy_of: str | None = None) -> Task:
     def demonstrator(scenario, seed: int):
         X = welded_pose(scenario, f"{shape}_target::target")
         target = np.r_[X.translation()[:2], X.rotation().ToRollPitchYaw().yaw_angle()]
@@ -76,7 +76,8 @@ def _push_task(shape: str) -> Task:
         figures=figures, outcome=lambda frames: metrics.push_outcome(frames, shape),
         decided=decided, demonstrator=demonstrator, summary=summary,
         trial_horizon_s=300.0, trial_record=trial_record,  # paper §IV-B: 300 s trials
-        plot=lambda evals, path: trials.plot_push(evals, path, horizon=300.0))
+        plot=lambda evals, path: trials.plot_push(evals, path, horizon=300.0), policy_of=policy_of)
 
 
-TASKS = (_push_task("tbox"), _push_task("ubox"))
+# the U-box carries the T-box's tag and runs the T-box's policy, which never saw it (§IV-C)
+TASKS = (_push_task("tbox"), _push_task("ubox", policy_of="tbox"))
