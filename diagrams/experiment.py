@@ -18,6 +18,7 @@ import dataclasses as dc
 import json
 import os
 import platform
+import sys
 import time
 import typing
 from pathlib import Path
@@ -194,6 +195,7 @@ def _collect_and_train(spec: Study, root: Path, stages: _Stages, ckroot: Path, *
                        workers: int, device: str, ddpm_prediction: str | None) -> None:
     """Stages 1 and 2: the demonstrations (unless every method is trained) and each method."""
     from diagrams.collect import collect
+    from policies.checkpoint import TRAIN_STATE
     from policies.train import train
 
     dataset = str(root / "dataset")
@@ -205,11 +207,26 @@ def _collect_and_train(spec: Study, root: Path, stages: _Stages, ckroot: Path, *
         ckpt = ckroot / method
         if _trained(ckpt, budget):  # a committed checkpoint has no optimiser state to resume
             continue
-        resume = (ckpt / "train_state.safetensors").is_file()
+        if _drop_unresumable(ckpt):
+            print(f"experiment: {ckpt} held a partly trained checkpoint without its optimiser "
+                  "state; training it again from the start", file=sys.stderr)
+        resume = (ckpt / TRAIN_STATE).is_file()
         diffusion = {"prediction": ddpm_prediction} if ddpm_prediction and not resume else None
         stages.run(f"train {method}", lambda: train(
             dataset, method, str(ckpt), epochs=budget.epochs, batch_size=budget.batch_size,
             train_config={"lr": budget.lr}, device=device, resume=resume, diffusion_config=diffusion))
+
+
+def _drop_unresumable(ckpt: Path) -> bool:
+    """Removes weights saved part-way through training whose optimiser state is not there
+    (committed mid-epoch, then cloned afresh: they cannot be resumed exactly); True if so."""
+    from policies.checkpoint import CONFIG, MODEL, TRAIN_STATE
+
+    if (ckpt / TRAIN_STATE).is_file() or not (ckpt / MODEL).is_file() or _finished(ckpt):
+        return False  # resumable, absent, or finished (a larger budget needs its state: train says so)
+    for name in (MODEL, CONFIG):
+        (ckpt / name).unlink(missing_ok=True)
+    return True
 
 
 def _others_checkpoints(spec: Study, root: Path, checkpoints: str | None) -> Path:
@@ -217,12 +234,23 @@ def _others_checkpoints(spec: Study, root: Path, checkpoints: str | None) -> Pat
     from policies.checkpoint import MODEL
 
     ckroot = Path(checkpoints) if checkpoints else root.parent / spec.checkpoints_of / "checkpoints"
-    missing = [m for m in dict.fromkeys(a.method for a in spec.arms) if not (ckroot / m / MODEL).is_file()]
+    missing = [m for m in dict.fromkeys(a.method for a in spec.arms) if not _finished(ckroot / m)]
     if missing:
         raise UserError(f"experiment {spec.task} evaluates the {spec.checkpoints_of} study's checkpoints: "
-                        f"expected {', '.join(f'{m}/{MODEL}' for m in missing)} under {ckroot} (run "
-                        f"`experiment {spec.checkpoints_of}` first, or pass --checkpoints DIR)")
+                        f"expected {', '.join(f'{m}/{MODEL}' for m in missing)} under {ckroot}, trained to "
+                        f"their epochs (run `experiment {spec.checkpoints_of}` first, or pass --checkpoints DIR)")
     return ckroot
+
+
+def _finished(ckpt: Path) -> bool:
+    """Whether `ckpt` holds weights trained to the epochs it was started with."""
+    from common.io import read_json_object
+    from policies.checkpoint import CONFIG, MODEL
+
+    if not ((ckpt / CONFIG).is_file() and (ckpt / MODEL).is_file()):
+        return False
+    status = read_json_object(ckpt / CONFIG, "checkpoint config").get("status", {})
+    return status.get("epochs_done", 0) >= status.get("epochs_target", 1) and "batches_into_epoch" not in status
 
 
 def _evaluate(spec: Study, root: Path, ckroot: Path, arm: Arm, dist: str, **kw) -> dict:

@@ -200,3 +200,25 @@ def test_a_study_resumed_from_committed_weights_does_not_train_again(tmp_path):
     assert _trained(ckpt, CPU_BUDGET)
     (ckpt / "config.json").write_text(json.dumps({"status": {"epochs_done": CPU_BUDGET.epochs - 1}}))
     assert not _trained(ckpt, CPU_BUDGET)
+
+
+def test_a_checkpoint_committed_mid_training_is_trained_again_and_not_evaluated(tmp_path):
+    """Weights saved within an epoch and committed without their optimiser state (a fresh
+    clone of a study stopped mid-training) are neither resumed nor evaluated by a study."""
+    import json
+
+    from diagrams.experiment import _drop_unresumable, _finished
+
+    ckpt = tmp_path / "flow"
+    ckpt.mkdir()
+    (ckpt / "model.safetensors").write_bytes(b"weights")
+    (ckpt / "config.json").write_text(json.dumps({"status": {"epochs_done": 0, "epochs_target": 1,
+                                                             "batches_into_epoch": 40}}))
+    assert not _finished(ckpt)
+    (ckpt / "train_state.safetensors").write_bytes(b"state")
+    assert not _drop_unresumable(ckpt) and (ckpt / "model.safetensors").is_file()  # resumable
+    (ckpt / "train_state.safetensors").unlink()
+    assert _drop_unresumable(ckpt) and not any(ckpt.iterdir())
+    (ckpt / "model.safetensors").write_bytes(b"weights")
+    (ckpt / "config.json").write_text(json.dumps({"status": {"epochs_done": 1, "epochs_target": 1}}))
+    assert _finished(ckpt) and not _drop_unresumable(ckpt)  # finished weights are never removed
