@@ -239,9 +239,6 @@ CASES = [
      ["collect", "--task", "reach", "--episodes", "1", "--out", "D",
       "--scenario", str(ROOT_DIR / "diagrams" / "scenarios" / "dishwasher.yaml")],
      ["--scenario", "is a 'dishwasher' scenario", "task 'reach'"]),
-    ("auto-without-a-shipped-policy", None, None,
-     ["sim", "--task", "tbox", "--mode", "auto", "--no-meshcat"],
-     ["--policy", "no policy is shipped for task 'tbox'"]),
     ("eval-trials-zero", "ckpt", None,
      ["eval", "--task", "reach", "--policy", "C", "--trials", "0", "--out", "T"],
      ["--trials", "0"]),
@@ -296,6 +293,17 @@ def test_bad_input_is_one_error_line_and_changes_nothing(
     if target:
         assert digest(target) == before, "the command changed its input"
     assert not (tmp_path / "T").exists()
+
+
+def test_auto_mode_without_a_shipped_policy_names_policy(monkeypatch, tmp_path):
+    """Every task ships a policy now: an empty models folder stands for a checkout without."""
+    import diagrams.sim
+
+    monkeypatch.setattr(diagrams.sim, "SHIPPED_POLICIES", str(tmp_path))
+    for task, owner in (("tbox", "tbox"), ("ubox", "tbox")):
+        line = error_line(run_in_process("sim", "--task", task, "--mode", "auto", "--no-meshcat"))
+        assert "--policy" in line and f"no policy is shipped for task '{task}'" in line, line
+        assert f"{owner}_flow" in line, line
 
 
 @pytest.mark.parametrize("command", ["collect", "train"])
