@@ -18,6 +18,7 @@ from pydrake.systems.sensors import CameraConfig
 from pydrake.visualization import VisualizationConfig
 
 from common.errors import UserError
+from common.metrics import DRAWER_CLOSED
 from diagrams.tasks import get_task, task_names
 from systems.apriltag import check_tag_id
 from systems.robot_model import HALF_SITTING, JOINTS
@@ -88,8 +89,9 @@ class DrawerDisturbance:
 
     # Scoped name of the drawer's slide joint, e.g. "dishwasher::upper_drawer_slide".
     joint: str = ""
-    # m: at or below this opening the drawer counts as closed.
-    closed_below: float = 0.012
+    # m: at or below this opening the drawer counts as closed; by default the task's own
+    # threshold, so a drawer the trial counts as closed is one the pull reopens.
+    closed_below: float = DRAWER_CLOSED
     # s the drawer stays closed before it is pulled open.
     after_closed_s: float = 3.0
     # m: the opening the pull takes it back to.
