@@ -132,6 +132,40 @@ def drawer_outcome(frames: dict) -> dict:
             "lower_reopened_m": reopened(low)}
 
 
+def drawer_timeline(frames: dict) -> dict:
+    """When things happened to the drawers (s, None when they did not): each drawer's first
+    close; for the upper one a reopening after it (the disturbance trial's pull) — when the
+    opening last left "closed" before its peak, the peak, and the re-close after it — and at
+    that reopening each hand's distance in front of the upper drawer's front face, along
+    the drawer's axis (m, from the hand frame's origin; a hand still at the drawer reads
+    near 0). With each drawer's opening at 1 Hz (m), for the trial records."""
+    o = drawer_openings(frames)
+    t = np.ravel(frames["timestamp"])
+    at = lambda i: None if i is None else round(float(t[i]), 2)  # noqa: E731
+    first_closed = {n: (int(np.argmax(v < DRAWER_CLOSED)) if np.any(v < DRAWER_CLOSED) else None)
+                    for n, v in o.items()}
+    up, c0 = o["upper_drawer"], first_closed["upper_drawer"]
+    start = peak = reclosed = None
+    if c0 is not None and reopened(up) >= DRAWER_CLOSED:
+        peak = c0 + int(np.argmax(up[c0:]))
+        start = c0 + int(np.flatnonzero(up[c0:peak + 1] < DRAWER_CLOSED)[-1])
+        after = np.flatnonzero(up[peak:] < DRAWER_CLOSED)
+        reclosed = peak + int(after[0]) if after.size else None
+    out = {"upper_closed_s": at(c0), "lower_closed_s": at(first_closed["lower_drawer"]),
+           "upper_reopen_start_s": at(start), "upper_reopen_peak_s": at(peak),
+           "upper_reclosed_s": at(reclosed)}
+    if start is not None:
+        cab, drawer = (np.atleast_2d(frames[k])[start] for k in ("truth.cabinet.pose", "truth.upper_drawer.pose"))
+        yaw = planar_pose(cab)[2]
+        axis = np.array([np.cos(yaw), np.sin(yaw)])  # into the cabinet
+        for hand in ("left_hand", "right_hand"):
+            p = np.atleast_2d(frames[f"truth.{hand}.pose"])[start, :2]
+            out[f"{hand}_gap_at_reopen_m"] = round(float(-(p - drawer[:2]) @ axis), 3)
+    per_second = np.minimum(np.searchsorted(t, np.arange(0.0, t[-1] + 1e-9, 1.0)), len(t) - 1)
+    out |= {f"{n}_open_trace_m": [round(float(v[k]), 3) for k in per_second] for n, v in o.items()}
+    return out
+
+
 def reopened(opening: np.ndarray) -> float:
     """How far a drawer came open again after it was first closed (m; 0 if it never closed):
     what the disturbance trial's pull did, or a push that bounced."""

@@ -56,6 +56,29 @@ def test_reopened_is_the_largest_opening_after_the_first_close():
     assert metrics.reopened(np.array([0.22, 0.1, 0.05])) == 0.0  # never closed
 
 
+def test_the_drawer_timeline_dates_the_close_the_pull_and_the_reclose():
+    def pose(x, y=0.0):
+        return np.r_[x, y, 0.5, 1.0, 0, 0, 0]
+
+    up = [0.22, 0.10, 0.0, 0.0, 0.08, 0.15, 0.06, 0.01, 0.0]  # closed at 1 s, pulled at 3 s
+    low = [0.22, 0.22, 0.22, 0.22, 0.22, 0.22, 0.10, 0.10, 0.0]
+    frames = {"timestamp": np.arange(len(up), dtype=float)[:, None] * 0.5,
+              "truth.cabinet.pose": np.stack([pose(0.55)] * len(up)),
+              "truth.upper_drawer.pose": np.stack([pose(0.55 - u) for u in up]),
+              "truth.lower_drawer.pose": np.stack([pose(0.55 - v) for v in low]),
+              "truth.left_hand.pose": np.stack([pose(0.30)] * len(up)),
+              "truth.right_hand.pose": np.stack([pose(0.55 - u) for u in up])}  # rides the drawer
+    tl = metrics.drawer_timeline(frames)
+    assert (tl["upper_closed_s"], tl["lower_closed_s"]) == (1.0, 4.0)
+    assert (tl["upper_reopen_start_s"], tl["upper_reopen_peak_s"], tl["upper_reclosed_s"]) == (1.5, 2.5, 3.5)
+    assert tl["left_hand_gap_at_reopen_m"] == pytest.approx(0.25)  # 25 cm in front of the face
+    assert tl["right_hand_gap_at_reopen_m"] == pytest.approx(0.0)  # at the drawer when pulled
+    assert tl["upper_drawer_open_trace_m"] == [0.22, 0.0, 0.08, 0.06, 0.0]  # at 0, 1, 2, 3, 4 s
+    frames["truth.upper_drawer.pose"] = np.stack([pose(0.55 - u) for u in [0.22, 0.1, 0.0] + [0.0] * 6])
+    tl = metrics.drawer_timeline(frames)
+    assert tl["upper_reopen_start_s"] is None and "left_hand_gap_at_reopen_m" not in tl  # never pulled
+
+
 def test_the_pull_reopens_the_stations_closed_drawer():
     from diagrams.station import MakeStation, station_plant
     from systems.robot_model import HALF_SITTING, JOINTS

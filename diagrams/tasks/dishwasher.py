@@ -24,4 +24,6 @@ TASKS = (Task(
     truth_frames={"cabinet": "dishwasher::cabinet", "upper_drawer": "dishwasher::upper_drawer",
                   "lower_drawer": "dishwasher::lower_drawer"},
     figures=metrics.drawer_outcome, outcome=metrics.drawer_outcome, decided=metrics.drawers_closed,
-    demonstrator=_demonstrator, trial_horizon_s=120.0),)
+    demonstrator=_demonstrator, trial_horizon_s=120.0,
+    # the outcome with its timeline: when each drawer closed, and what a pull did and when
+    trial_record=lambda frames: metrics.drawer_outcome(frames) | metrics.drawer_timeline(frames)),)
