@@ -155,11 +155,13 @@ def shared_commander(policy, make_source, *, operator_effectors=("left_hand",),
 
 def scripted_operator(task, scenario, seed: int):
     """The operator of shared autonomy without a person (`run.py eval --mode shared`): the
-    task's scripted demonstrator (diagrams/tasks/), as a `make_source` for shared_commander.
+    task's scripted shared operator (Task.shared_operator, or its demonstrator), as a
+    `make_source` for shared_commander.
 
-    It runs its whole plan on its own command integrator, so its plan advances as in a
-    demonstration, and the mixer takes only the operator's effectors from it (the left hand,
-    paper §III-A); the policy decides the rest (docs/evaluation.md §Shared autonomy)."""
+    It runs on its own command integrator, and the mixer takes only the operator's effectors
+    from it (the left hand, paper §III-A); the policy decides the rest. The push tasks'
+    operator knows that it drives the left hand only: it plans no push and no support of the
+    right hand's (docs/evaluation.md §Shared autonomy)."""
     if task.demonstrator is None:
         from common.errors import UserError
         from diagrams.tasks import get_task, task_names
@@ -167,4 +169,4 @@ def scripted_operator(task, scenario, seed: int):
         names = ", ".join(n for n in task_names() if get_task(n).demonstrator is not None)
         raise UserError(f"--mode shared --task {task.name}: the scripted operator is the task's "
                         f"demonstrator, and {task.name} has none; the tasks with one are {names}")
-    return task.demonstrator_source(scenario, seed)
+    return task.shared_operator_source(scenario, seed)

@@ -91,6 +91,8 @@ def _run_trial(*, task, policy, sampler, distribution, seed, mode, max_duration,
     scenario = trial_scenario(task, scenario_file)
     scenario.random_seed = seed
     scenario.distribution = distribution
+    horizon = spec.trial_horizon_s if max_duration is None else min(max_duration, spec.trial_horizon_s)
+    scenario.simulation_duration = horizon  # a scripted operator's timeout: the trial's end
     pol = _policy(policy, sampler)
     pol.reseed(seed)
     hysteresis = None if tau_min is None else ContactHysteresis(tau_min=tau_min)
@@ -100,7 +102,6 @@ def _run_trial(*, task, policy, sampler, distribution, seed, mode, max_duration,
     simulator.Initialize()
     root = simulator.get_context()
     pulls = loop.parts.station.GetSubsystemByName("drawer_disturbance") if scenario.disturbances else None
-    horizon = spec.trial_horizon_s if max_duration is None else min(max_duration, spec.trial_horizon_s)
     ended_by = "horizon"
     t = 0.0
     while t < horizon - 1e-9:

@@ -30,6 +30,12 @@ lagging), or, when the arm hides the tag, just short of the planned end; back of
 Each push teaches the operator its hand's contact offset along that axis: how far the box
 side moved against how far the command went past its planned end.
 
+With `hands=("left_hand",)` it is the scripted operator of shared autonomy (paper §IV-C):
+it drives the left hand only and knows it. It plans only the pushes its left hand can make,
+never places the support itself (the policy drives the right hand and its contact), reaches
+as far as the support would let it, and when the box needs a push from the right it holds its
+hand home and looks again, giving the policy time (a `wait`: it counts as no push).
+
 Each episode draws from its seed: cruise and push speeds, waiting times, the site when two
 would do, the push gain (a hesitant operator under-pushes and corrects: the recoveries),
 and a small tremor. `done` goes to 1 once the box seen on the tag matches the target
@@ -100,6 +106,7 @@ HIDING_COST = 0.03  # added to the cost of pushing a site whose push hid the tag
 TURN_RANGE = (0.3, 4.0)  # learnt turn factors stay within
 OVERSHOOT_COST = 50.0  # per m the box would end beyond the target in x (it cannot be pulled back)
 STALL_PUSHES = 6  # pushes without getting nearer: as good as this operator gets it
+WAIT_S = 2.0  # s a one-hand operator holds its hand home when the push needed is the other hand's
 TIMEOUT = 150.0  # s
 TAG_FRESH = 0.3  # s: a detection younger than this is "seen now"
 LOOK_AGAIN = 1.5  # s without seeing the tag, the hands still: they move out of the camera's view
@@ -215,9 +222,12 @@ class PushDemonstrator(TwoHandOperator):
     """The ports of TwoHandOperator for one tag, and pushes (1: primitives so far)."""
 
     def __init__(self, *, tag_id: int, seed: int, target_xy_yaw, shape: str = "tbox",
-                 period: float = 0.01, timeout: float = TIMEOUT):
+                 period: float = 0.01, timeout: float = TIMEOUT,
+                 hands: tuple = ("left_hand", "right_hand")):
         if shape not in SITES:
             raise ValueError(f"shape {shape!r}: expected one of {sorted(SITES)}")
+        if tuple(sorted(hands)) not in (("left_hand",), ("left_hand", "right_hand")):
+            raise ValueError(f"hands {hands!r}: expected both hands, or ('left_hand',) for shared autonomy")
         super().__init__(tags=[tag_id], initial_state=DemoState(), period=period)
         rng = np.random.default_rng(seed)
         self._tag = tag_id
@@ -225,6 +235,7 @@ class PushDemonstrator(TwoHandOperator):
         self._shape = shape
         self._target = np.asarray(target_xy_yaw, float)
         self._timeout = timeout
+        self._hands = tuple(sorted(hands))  # the hands it drives; the policy drives the others
         self._cruise = rng.uniform(0.11, 0.17)  # m/s
         self._push_speed = rng.uniform(0.035, 0.06)  # m/s
         self._gain = rng.uniform(0.8, 1.0) if rng.random() < 0.7 else rng.uniform(0.6, 0.8)
@@ -313,15 +324,15 @@ class PushDemonstrator(TwoHandOperator):
         push hid the tag before costs HIDING_COST more (it is pushed blind)."""
         best, choice = seen_distance(self._shape, box, self._target) - 0.005, None
         names = [n for n in SITES[self._shape] if n != "back"] + ["wings"]
-        for name in names:
+        for name in filter(self.drives, names):
             k = (turn or {}).get(site_kind(name), 1.0)
             blind = HIDING_COST if name in hiding or name == "wings" and {"wing_L", "wing_R"} & hiding else 0.0
             for s in FINE_PUSHES:
                 cost = self._push_cost(box, name, s, k) + blind
                 if cost < best:
                     best, choice = cost, (name, s)
-        if choice is None:
-            return "done", {}
+        if choice is None:  # no push of its own helps; one of the policy's hand might
+            return ("done" if self.drives("wings") else "wait"), {}
         name, s = choice
         d = s / self._gain  # push_distance applies the operator's gain again
         if name == "wings":
@@ -329,8 +340,23 @@ class PushDemonstrator(TwoHandOperator):
         hand = "left_hand" if name.endswith("_L") else "right_hand"
         return ("wings" if name.startswith("wing") else "lateral"), {hand: (name, d, 0.0)}
 
+    def drives(self, name: str) -> bool:
+        """Whether this operator pushes site `name` ("wings": both wings at once) itself."""
+        hands = ("left_hand", "right_hand") if name == "wings" else \
+            ("left_hand",) if name.endswith("_L") else ("right_hand",)
+        return set(hands) <= set(self._hands)
+
     def choose(self, box, turn: dict | None = None, hiding=frozenset()) -> tuple[str, dict]:
-        """The next primitive from the seen box: ("done"|"lateral"|"wings"|"back", pushes)."""
+        """The next primitive from the seen box: ("done"|"wait"|"lateral"|"wings", pushes),
+        the pushes only those of the hands this operator drives ("wait" when none is left)."""
+        kind, pushes = self._choose(box, turn, hiding)
+        own = {h: p for h, p in pushes.items() if h in self._hands}
+        if kind != "done" and not own:
+            return "wait", {}
+        return kind, own
+
+    def _choose(self, box, turn: dict | None = None, hiding=frozenset()) -> tuple[str, dict]:
+        """The next primitive with both hands, from the seen box."""
         e, eyaw = box_error(box, self._target)
         dist = seen_distance(self._shape, box, self._target)
         if dist < 0.6 * DONE_DISTANCE:
@@ -393,14 +419,16 @@ class PushDemonstrator(TwoHandOperator):
             goal[hand] = g
             post[hand] = np.r_[c - u * (r + CLEARANCE), z]
         far = "left_hand" in pushes and max(goal["left_hand"][0], stage["left_hand"][0]) > X_FAR
-        if "right_hand" in pushes and st.contact > 0.5:
+        if "right_hand" not in self._hands:
+            pass  # the support is the policy's: the left hand reaches out, the policy places it
+        elif "right_hand" in pushes and st.contact > 0.5:
             steps += self.support_off(box, hands_now["right_hand"])
             hands_now = dict(hands_now, right_hand=self.homes(box)["right_hand"])
         elif far and "right_hand" not in pushes and st.contact < 0.5:
             steps += self.support_on(box, hands_now["right_hand"])
             hands_now = dict(hands_now, right_hand=np.r_[self.support_point(box), SUPPORT_Z])
         way, speed = {}, {}
-        for h in ("left_hand", "right_hand"):
+        for h in self._hands:
             r = max(st.r_eff[h].values())  # keep the whole hand off the box
             if h in pushes:
                 way[h] = self.path(box, h, hands_now[h], stage[h], r)
@@ -577,7 +605,7 @@ class PushDemonstrator(TwoHandOperator):
         """Both hands home (around the box as last seen), so that the camera sees the tag."""
         homes = self.homes(st.box)
         way = {h: self.path(st.box, h, hands[h], homes[h], max(st.r_eff[h].values()))
-               for h in hands if not (h == "right_hand" and st.contact > 0.5)}
+               for h in self._hands if not (h == "right_hand" and st.contact > 0.5)}
         st.steps = [Step(way=way, speed={h: self._cruise for h in way}, dwell=0.3, tag="look")]
         st.t_step = t
 
@@ -587,10 +615,21 @@ class PushDemonstrator(TwoHandOperator):
             self.learn(st, st.push_box, st.box)
             st.push = None
         dist = seen_distance(self._shape, st.box, self._target)
+        kind, pushes = self.choose(st.box, st.turn, st.hiding)
+        if kind == "wait" and dist >= DONE_DISTANCE:  # the other hand's push: the policy's turn
+            st.checking = -1.0
+            st.steps = [self.wait_step(st, hands)]
+            st.t_step = t
+            return
         if st.checking < 0:  # once per push: did it bring the box nearer?
             st.stalled = 0 if dist < st.best_seen - 0.01 else st.stalled + 1
             st.best_seen = min(st.best_seen, dist)
-        kind, pushes = self.choose(st.box, st.turn, st.hiding)
+        if st.stalled >= STALL_PUSHES and not self.drives("wings") and dist >= DONE_DISTANCE:
+            # the one-hand operator of a trial does not give up before its end: it lets the
+            # policy act, then tries again
+            st.stalled, st.checking = 0, -1.0
+            st.steps, st.t_step = [self.wait_step(st, hands)], t
+            return
         if dist < DONE_DISTANCE or kind == "done" or st.stalled >= STALL_PUSHES:
             if st.checking < 0:
                 st.checking = t
@@ -604,6 +643,12 @@ class PushDemonstrator(TwoHandOperator):
         st.push = {h: (n, self.push_distance(d)) for h, (n, d, _) in pushes.items() if n != "back"}
         st.push_box = st.box.copy()
         st.t_step = t
+
+    def wait_step(self, st: DemoState, hands: dict) -> Step:
+        """Its hands home, held there for WAIT_S: out of the way of the policy's push."""
+        homes = self.homes(st.box)
+        way = {h: self.path(st.box, h, hands[h], homes[h], max(st.r_eff[h].values())) for h in self._hands}
+        return Step(way=way, speed={h: self._cruise for h in way}, dwell=WAIT_S, tag="wait")
 
     def _move_hands(self, st: DemoState, t: float, hands: dict, goals: dict) -> None:
         """Velocities: toward each hand's goal, cruise then slow down, smooth accelerations."""

@@ -82,6 +82,39 @@ def test_choices_follow_the_seen_error():
     assert kind == "done"
 
 
+def test_the_shared_operator_plans_only_its_left_hand_and_never_the_support():
+    d, both = _demo(hands=("left_hand",)), _demo()
+    assert d.choose(np.array([0.53, 0.08, 0.0]))[0] == "lateral"  # a left push: its own
+    kind, pushes = d.choose(np.array([0.53, -0.05, 0.0]))  # needs the right hand: the policy's
+    assert both.choose(np.array([0.53, -0.05, 0.0]))[0] == "lateral" and (kind, pushes) == ("wait", {})
+    kind, pushes = d.choose(np.array([0.52, 0.02, 0.1]))  # both wings: only the left one is its own
+    assert kind == "wings" and list(pushes) == ["left_hand"]
+    box = np.array([0.575, 0.045, 0.08])  # beyond the unsupported reach: the two-hand one supports
+    kind, pushes = d.choose(box)
+    steps = d.plan(_state(box), HOME, kind, pushes)
+    assert all(s.contact is None and s.wait is None and "right_hand" not in s.way for s in steps)
+    assert max(w[0] for w in steps[-2].way["left_hand"]) > X_FAR  # it reaches out all the same
+    for b in (np.array([0.575, -0.01, -0.05]), TARGET + [0.02, -0.03, 0.0]):  # near: fine pushes
+        kind, pushes = d.fine_choose(b)
+        assert kind == "wait" or set(pushes) == {"left_hand"}
+    with pytest.raises(ValueError, match="hands"):
+        _demo(hands=("right_hand",))
+
+
+def test_the_shared_operator_waits_for_the_policy_instead_of_giving_up():
+    d = _demo(hands=("left_hand",))
+    box = np.array([0.53, -0.05, 0.0])  # a right-hand push is needed
+    st = _state(box)
+    st.seen_at = 5.0
+    d._decide(st, 5.0, dict(HOME))
+    assert [s.tag for s in st.steps] == ["wait"] and st.steps[0].dwell == pytest.approx(2.0)
+    assert set(st.steps[0].way) == {"left_hand"} and st.done == 0.0 and st.stalled == 0
+    st = _state(np.array([0.53, 0.08, 0.0]))
+    st.stalled, st.best_seen = 5, 0.1  # its pushes have stopped helping
+    d._decide(st, 9.0, dict(HOME))
+    assert [s.tag for s in st.steps] == ["wait"] and st.stalled == 0 and st.done == 0.0
+
+
 def test_the_push_model_turns_and_slides_as_quasi_static_pushing_does():
     d = _demo()
     box = np.array([0.55, 0.02, 0.0])

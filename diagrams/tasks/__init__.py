@@ -45,6 +45,10 @@ class Task:
     summary: typing.Callable[[typing.Sequence[dict]], dict] = lambda outcomes: {}
     # Simulated seconds after which an evaluation trial ends undecided (the paper's horizons).
     trial_horizon_s: float = 20.0
+    # The scripted operator of shared autonomy (`eval --mode shared`), driving the left hand
+    # only, made like `demonstrator`; None: the demonstrator stands in (its left hand's plan
+    # needs nothing of its right hand's but SEIKO's support state, which the policy sets).
+    shared_operator: typing.Optional[DemonstratorMaker] = None
     # One evaluation trial's record from its frames (pure): `figures` plus what the task's
     # plots need (e.g. the T-box's best-distance trace); None: `figures` alone.
     trial_record: typing.Optional[typing.Callable[[Frames], dict]] = None
@@ -69,6 +73,11 @@ class Task:
         """The scripted demonstrator as a velocity source maker (diagrams/commanders.py)."""
         self.require_demonstrator()
         return self.demonstrator(scenario, seed)
+
+    def shared_operator_source(self, scenario, seed: int):
+        """The scripted operator of shared autonomy as a velocity source maker."""
+        self.require_demonstrator()
+        return (self.shared_operator or self.demonstrator)(scenario, seed)
 
 
 @functools.cache

@@ -30,7 +30,7 @@ def welded_pose(scenario, scoped_frame: str) -> RigidTransform:
 
 
 def _push_task(shape: str, policy_of: str | None = None) -> Task:
-    def demonstrator(scenario, seed: int):
+    def demonstrator(scenario, seed: int, hands=("left_hand", "right_hand")):
         X = welded_pose(scenario, f"{shape}_target::target")
         target = np.r_[X.translation()[:2], X.rotation().ToRollPitchYaw().yaw_angle()]
 
@@ -38,7 +38,7 @@ def _push_task(shape: str, policy_of: str | None = None) -> Task:
             tid = scenario.tags[0].id
             demo = builder.AddNamedSystem("demonstrator", PushDemonstrator(
                 tag_id=tid, seed=seed, target_xy_yaw=target, shape=shape,
-                timeout=scenario.simulation_duration - 1.0))
+                timeout=scenario.simulation_duration - 1.0, hands=hands))
             connect_operator(builder, parts, integrator, demo, tags=[tid])
             return demo
         return make
@@ -75,6 +75,7 @@ def _push_task(shape: str, policy_of: str | None = None) -> Task:
         truth_frames={"box": f"{shape}::{shape}", "target": f"{shape}_target::target"},
         figures=figures, outcome=lambda frames: metrics.push_outcome(frames, shape),
         decided=decided, demonstrator=demonstrator, summary=summary,
+        shared_operator=lambda scenario, seed: demonstrator(scenario, seed, hands=("left_hand",)),
         trial_horizon_s=300.0, trial_record=trial_record,  # paper §IV-B: 300 s trials
         plot=lambda evals, path: trials.plot_push(evals, path, horizon=300.0), policy_of=policy_of)
 
