@@ -34,7 +34,9 @@ With `hands=("left_hand",)` it is the scripted operator of shared autonomy (pape
 it drives the left hand only and knows it. It plans only the pushes its left hand can make,
 never places the support itself (the policy drives the right hand and its contact), reaches
 as far as the support would let it, and when the box needs a push from the right it holds its
-hand home and looks again, giving the policy time (a `wait`: it counts as no push).
+hand home and looks again, giving the policy time (a `wait`: it counts as no push), unless
+one of its own pushes, scored as near the target (`fine_choose`), would bring the box nearer;
+the same when the push wanted takes both hands (half of it is no plan).
 
 Each episode draws from its seed: cruise and push speeds, waiting times, the site when two
 would do, the push gain (a hesitant operator under-pushes and corrects: the recoveries),
@@ -321,8 +323,13 @@ class PushDemonstrator(TwoHandOperator):
     def fine_choose(self, box, turn: dict | None = None, hiding=frozenset()) -> tuple[str, dict]:
         """Near the target: the one push (a site or both wings, and its length) whose predicted
         outcome is best even if the box moves 30 % more or less than predicted; a site whose
-        push hid the tag before costs HIDING_COST more (it is pushed blind)."""
-        best, choice = seen_distance(self._shape, box, self._target) - 0.005, None
+        push hid the tag before costs HIDING_COST more (it is pushed blind). The push must beat
+        the box as it is by 0.005: its seen distance (the two-hand demonstrator, as its
+        datasets were recorded), or with its overshoot cost too (the one-hand operator, whose
+        box may lie beyond the target already: a push that turns it is still worth making)."""
+        here = self._push_cost(box, "wings", 0.0) if not self.drives("wings") else \
+            seen_distance(self._shape, box, self._target)
+        best, choice = here - 0.005, None
         names = [n for n in SITES[self._shape] if n != "back"] + ["wings"]
         for name in filter(self.drives, names):
             k = (turn or {}).get(site_kind(name), 1.0)
@@ -351,8 +358,8 @@ class PushDemonstrator(TwoHandOperator):
         the pushes only those of the hands this operator drives ("wait" when none is left)."""
         kind, pushes = self._choose(box, turn, hiding)
         own = {h: p for h, p in pushes.items() if h in self._hands}
-        if kind != "done" and not own:
-            return "wait", {}
+        if kind != "done" and own != pushes:  # the push wanted needs the other hand: half of
+            return self.fine_choose(box, turn, hiding)  # it is no plan; its best own one, or wait
         return kind, own
 
     def _choose(self, box, turn: dict | None = None, hiding=frozenset()) -> tuple[str, dict]:

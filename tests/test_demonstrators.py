@@ -85,10 +85,16 @@ def test_choices_follow_the_seen_error():
 def test_the_shared_operator_plans_only_its_left_hand_and_never_the_support():
     d, both = _demo(hands=("left_hand",)), _demo()
     assert d.choose(np.array([0.53, 0.08, 0.0]))[0] == "lateral"  # a left push: its own
-    kind, pushes = d.choose(np.array([0.53, -0.05, 0.0]))  # needs the right hand: the policy's
-    assert both.choose(np.array([0.53, -0.05, 0.0]))[0] == "lateral" and (kind, pushes) == ("wait", {})
-    kind, pushes = d.choose(np.array([0.52, 0.02, 0.1]))  # both wings: only the left one is its own
-    assert kind == "wings" and list(pushes) == ["left_hand"]
+    box = np.array([0.53, -0.05, 0.0])  # to -y: the right hand's push, the policy's
+    kind, pushes = d.choose(box)
+    assert both.choose(box)[0] == "lateral" and list(both.choose(box)[1]) == ["right_hand"]
+    if kind != "wait":  # a push of its own that the model says brings the box nearer
+        (name, dist, _), = pushes.values()
+        assert list(pushes) == ["left_hand"] and d._push_cost(box, name, d.push_distance(dist)) \
+            < seen_distance("tbox", box, TARGET)
+    assert d.choose(np.array([0.58, -0.06, 0.0]))[0] == "wait"  # only to -y: nothing of its own helps
+    kind, pushes = d.choose(np.array([0.52, 0.02, 0.1]))  # both wings wanted: its best own push
+    assert both.choose(np.array([0.52, 0.02, 0.1]))[0] == "wings" and list(pushes) in (["left_hand"], [])
     box = np.array([0.575, 0.045, 0.08])  # beyond the unsupported reach: the two-hand one supports
     kind, pushes = d.choose(box)
     steps = d.plan(_state(box), HOME, kind, pushes)
@@ -103,7 +109,7 @@ def test_the_shared_operator_plans_only_its_left_hand_and_never_the_support():
 
 def test_the_shared_operator_waits_for_the_policy_instead_of_giving_up():
     d = _demo(hands=("left_hand",))
-    box = np.array([0.53, -0.05, 0.0])  # a right-hand push is needed
+    box = np.array([0.58, -0.06, 0.0])  # only a right-hand push helps
     st = _state(box)
     st.seen_at = 5.0
     d._decide(st, 5.0, dict(HOME))
