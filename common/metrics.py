@@ -173,6 +173,27 @@ def reopened(opening: np.ndarray) -> float:
     return float(max(0.0, np.max(opening[closed[0]:]))) if closed.size else 0.0
 
 
+# m: the left hand's command beyond this x (world) pushes out of its unsupported reach; the
+# demonstrations put the right hand on the table first (systems/demonstrator_tbox.py)
+FAR_REACH_X = 0.58
+
+
+def support_use(frames: dict) -> dict:
+    """How the right hand's support served the left hand's far pushes (paper §IV-C: in shared
+    autonomy the policy adds the support to enable the operator's distant reach): the time the
+    left hand's command was beyond FAR_REACH_X, the share of it with the support on (None when
+    never), the time with the support on, and how often it was put on."""
+    t = np.ravel(frames["timestamp"])
+    dt = np.diff(t, append=t[-1])
+    far = np.atleast_2d(frames["left_hand.pose_command"])[:, 0] > FAR_REACH_X
+    on = np.ravel(np.atleast_2d(frames["right_hand.contact_state"])[:, 0]) >= 0.5
+    far_s = float(dt[far].sum())
+    return {"left_far_s": round(far_s, 2),
+            "support_while_far": round(float(dt[far & on].sum()) / far_s, 3) if far_s > 0 else None,
+            "support_on_s": round(float(dt[on].sum()), 2),
+            "supports_placed": int(np.count_nonzero(on[1:] & ~on[:-1]) + on[:1].sum())}
+
+
 BOX_HEIGHT = 0.10  # m, both boxes (models/scenes/{t,u}box.sdf); their body frame is on the bottom face
 BOX_TOP_MARGIN = 0.015  # m above the top face that still counts as touching it
 

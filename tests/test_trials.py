@@ -105,6 +105,20 @@ def test_box_top_touch_from_hand_made_signals():
     assert box_top_touch_index("tbox", yawed, {"h": np.tile([0.57, 0.0, 0.85], (T, 1))}) is None
 
 
+def test_support_use_measures_the_support_under_the_left_hands_far_pushes():
+    from common.metrics import support_use
+
+    t = np.arange(10) * 0.5
+    left = np.tile([0.45, 0.25, 0.78, 1.0, 0, 0, 0], (10, 1))
+    left[4:8, 0] = 0.65  # beyond the unsupported reach from 2 s to 4 s
+    on = np.array([0, 0, 0, 1, 1, 1, 0, 0, 1, 1], float)[:, None]  # on at 1.5 s and again at 4 s (the last sample lasts 0 s)
+    use = support_use({"timestamp": t[:, None], "left_hand.pose_command": left, "right_hand.contact_state": on})
+    assert use == {"left_far_s": 2.0, "support_while_far": 0.5, "support_on_s": 2.0, "supports_placed": 2}
+    never = support_use({"timestamp": t[:, None], "left_hand.pose_command": np.tile(left[0], (10, 1)),
+                         "right_hand.contact_state": np.ones((10, 1))})
+    assert never["support_while_far"] is None and never["supports_placed"] == 1
+
+
 def test_the_study_report_puts_each_arm_beside_the_paper():
     from diagrams.experiment import ARMS, STUDIES, report
 

@@ -54,15 +54,15 @@ def _push_task(shape: str, policy_of: str | None = None) -> Task:
             shape, frames["truth.box.pose"], metrics.effector_lowest_points(frames)) is not None
 
     def trial_record(frames) -> dict:
-        """The figures, when the trial first succeeded, and the best distance at 1 Hz (the
-        paper's T-box figure)."""
+        """The figures, when the trial first succeeded, how the support served the far pushes,
+        and the best distance at 1 Hz (the paper's T-box figure)."""
         best = metrics.best_overlap_distance(shape, frames["truth.box.pose"], frames["truth.target.pose"][0])
         t = np.ravel(frames["timestamp"])
         won = np.flatnonzero(best < metrics.PUSH_SUCCESS_DISTANCE)
         per_second = np.searchsorted(t, np.arange(0.0, t[-1] + 1e-9, 1.0))
         touch = metrics.box_top_touch_index(shape, frames["truth.box.pose"],
                                             metrics.effector_lowest_points(frames))
-        return figures(frames) | {
+        return figures(frames) | metrics.support_use(frames) | {
             "success_time_s": round(float(t[won[0]]), 2) if won.size else None,
             "box_top_touched": touch is not None,
             "overlap_best_trace": [round(float(best[min(k, len(best) - 1)]), 4) for k in per_second]}
