@@ -223,7 +223,7 @@ def test_bench_policy_reports_the_issue_keys():
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        fig = bench_policy(threads=1, runs=2, warmup=1)
+        fig = bench_policy(threads=1, runs=3, warmup=1)  # a median of 3 outlasts one stall of a loaded machine
     for k in ("params", "flow20_ms_median", "ddpm100_ms_median", "ddim20_ms_median",
               "supervised_ms_median"):
         assert k in fig
