@@ -338,7 +338,7 @@ class PushDemonstrator(TwoHandOperator):
                 cost = self._push_cost(box, name, s, k) + blind
                 if cost < best:
                     best, choice = cost, (name, s)
-        if choice is None:  # no push of its own helps; one of the policy's hand might
+        if choice is None:  # no push of its own helps; the policy's hand might
             return ("done" if self.drives("wings") else "wait"), {}
         name, s = choice
         d = s / self._gain  # push_distance applies the operator's gain again
