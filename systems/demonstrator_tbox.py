@@ -426,12 +426,11 @@ class PushDemonstrator(TwoHandOperator):
             goal[hand] = g
             post[hand] = np.r_[c - u * (r + CLEARANCE), z]
         far = "left_hand" in pushes and max(goal["left_hand"][0], stage["left_hand"][0]) > X_FAR
-        if "right_hand" not in self._hands:
-            pass  # the support is the policy's: the left hand reaches out, the policy places it
-        elif "right_hand" in pushes and st.contact > 0.5:
+        supports = "right_hand" in self._hands  # else the policy places it: the left reaches out
+        if supports and "right_hand" in pushes and st.contact > 0.5:
             steps += self.support_off(box, hands_now["right_hand"])
             hands_now = dict(hands_now, right_hand=self.homes(box)["right_hand"])
-        elif far and "right_hand" not in pushes and st.contact < 0.5:
+        elif supports and far and "right_hand" not in pushes and st.contact < 0.5:
             steps += self.support_on(box, hands_now["right_hand"])
             hands_now = dict(hands_now, right_hand=np.r_[self.support_point(box), SUPPORT_Z])
         way, speed = {}, {}
@@ -610,11 +609,14 @@ class PushDemonstrator(TwoHandOperator):
 
     def _clear_view(self, st: DemoState, t: float, hands: dict) -> None:
         """Both hands home (around the box as last seen), so that the camera sees the tag."""
+        st.steps, st.t_step = [self._home_step(st, hands, dwell=0.3, tag="look")], t
+
+    def _home_step(self, st: DemoState, hands: dict, *, dwell: float, tag: str) -> Step:
+        """Its hands home around the box as last seen (a supporting right hand stays put)."""
         homes = self.homes(st.box)
         way = {h: self.path(st.box, h, hands[h], homes[h], max(st.r_eff[h].values()))
                for h in self._hands if not (h == "right_hand" and st.contact > 0.5)}
-        st.steps = [Step(way=way, speed={h: self._cruise for h in way}, dwell=0.3, tag="look")]
-        st.t_step = t
+        return Step(way=way, speed={h: self._cruise for h in way}, dwell=dwell, tag=tag)
 
     def _decide(self, st: DemoState, t: float, hands: dict) -> None:
         """Learns from the last push, then plans the next one, or checks that the box is done."""
@@ -624,19 +626,15 @@ class PushDemonstrator(TwoHandOperator):
         dist = seen_distance(self._shape, st.box, self._target)
         kind, pushes = self.choose(st.box, st.turn, st.hiding)
         if kind == "wait" and dist >= DONE_DISTANCE:  # the other hand's push: the policy's turn
-            st.checking = -1.0
-            st.steps = [self.wait_step(st, hands)]
-            st.t_step = t
-            return
+            return self._wait(st, t, hands)
         if st.checking < 0:  # once per push: did it bring the box nearer?
             st.stalled = 0 if dist < st.best_seen - 0.01 else st.stalled + 1
             st.best_seen = min(st.best_seen, dist)
         if st.stalled >= STALL_PUSHES and not self.drives("wings") and dist >= DONE_DISTANCE:
             # the one-hand operator of a trial does not give up before its end: it lets the
             # policy act, then tries again
-            st.stalled, st.checking = 0, -1.0
-            st.steps, st.t_step = [self.wait_step(st, hands)], t
-            return
+            st.stalled = 0
+            return self._wait(st, t, hands)
         if dist < DONE_DISTANCE or kind == "done" or st.stalled >= STALL_PUSHES:
             if st.checking < 0:
                 st.checking = t
@@ -651,11 +649,10 @@ class PushDemonstrator(TwoHandOperator):
         st.push_box = st.box.copy()
         st.t_step = t
 
-    def wait_step(self, st: DemoState, hands: dict) -> Step:
+    def _wait(self, st: DemoState, t: float, hands: dict) -> None:
         """Its hands home, held there for WAIT_S: out of the way of the policy's push."""
-        homes = self.homes(st.box)
-        way = {h: self.path(st.box, h, hands[h], homes[h], max(st.r_eff[h].values())) for h in self._hands}
-        return Step(way=way, speed={h: self._cruise for h in way}, dwell=WAIT_S, tag="wait")
+        st.checking = -1.0
+        st.steps, st.t_step = [self._home_step(st, hands, dwell=WAIT_S, tag="wait")], t
 
     def _move_hands(self, st: DemoState, t: float, hands: dict, goals: dict) -> None:
         """Velocities: toward each hand's goal, cruise then slow down, smooth accelerations."""
