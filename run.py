@@ -186,6 +186,14 @@ def _cmd_bench(a):
         from diagrams.bench_loop import bench_loop
 
         return bench_loop(task=a.task, duration=a.duration, seed=a.seed)
+    if a.what == "fit":
+        from common.errors import UserError
+        from policies.fit import open_loop_fit
+
+        if a.policy is None or a.dataset is None:
+            raise UserError("bench fit: expected --policy CKPT and --dataset DIR (the demonstrations "
+                            "to compare the policy's trajectories with)")
+        return open_loop_fit(policy=a.policy, dataset=a.dataset, sampler=a.sampler, every_s=a.every)
     raise AssertionError(a.what)
 
 
@@ -303,7 +311,7 @@ def build_parser() -> argparse.ArgumentParser:
     h.set_defaults(func=_cmd_hardware)
 
     b = sub.add_parser("bench", help="measure speed and quality figures")
-    b.add_argument("what", choices=("seiko", "camera", "policy", "loop"))
+    b.add_argument("what", choices=("seiko", "camera", "policy", "loop", "fit"))
     b.add_argument("--task", choices=tasks, default="reach", help="loop: the task whose demonstrator runs")
     b.add_argument("--duration", type=_seconds, default=20.0, help="loop: simulated seconds")
     b.add_argument("--seed", type=_seed, default=1, help="loop: the scene and demonstrator seed")
@@ -311,6 +319,14 @@ def build_parser() -> argparse.ArgumentParser:
                    metavar="PATH", help="camera: write a PNG")
     b.add_argument("--placements", type=_positive_int, default=60, help="camera: tag placements")
     b.add_argument("--threads", type=_positive_int, default=1, help="policy: torch threads")
+    b.add_argument("--policy", type=_existing_dir("--policy"), default=None, metavar="CKPT",
+                   help="fit: the checkpoint whose open-loop trajectories are compared")
+    b.add_argument("--dataset", type=_existing_dir("--dataset"), default=None, metavar="DIR",
+                   help="fit: the demonstrations they are compared with (training or held-out)")
+    b.add_argument("--sampler", type=_sampler, default=None,
+                   help="fit: flow:N, ddpm:N, ddim:N or supervised (default: the method's)")
+    b.add_argument("--every", type=_seconds, default=0.5, metavar="S",
+                   help="fit: seconds between two compared frames of an episode")
     b.set_defaults(func=_cmd_bench)
 
     c = sub.add_parser("collect", help="record demonstrations by the scripted demonstrator")

@@ -39,7 +39,7 @@ class TrainingSet:
         cols = ["observation.state"] + [features.pose_column(e) for e in features.EFFECTORS] \
             + [features.contact_column(e) for e in features.CONTACT_EFFECTORS]
         states, poses, contact, future = [], [], [], []
-        start = 0
+        start, bounds = 0, [0]
         for i in episodes:
             ep = ds.episode(i, columns=cols)
             T = len(ep["observation.state"])
@@ -49,6 +49,7 @@ class TrainingSet:
                                      for e in features.CONTACT_EFFECTORS], 1))
             future.append(start + features.chunk_indices(T, horizon=horizon, stride=stride))
             start += T
+            bounds.append(start)
         self.states = np.concatenate(states).astype(np.float32)
         if self.states.shape[1] != features.state_dim(len(self.tag_ids)):
             raise UserError(f"dataset '{ds.root}': observation.state has {self.states.shape[1]}"
@@ -61,6 +62,8 @@ class TrainingSet:
         self.rot = features.quat_to_matrix(poses[..., 3:])
         self.contact = np.concatenate(contact).astype(np.float64)
         self.future = np.concatenate(future)
+        # frames episode_bounds[i]:episode_bounds[i + 1] are the i-th episode trained on
+        self.episode_bounds = np.asarray(bounds)
         self.tag_tau = features.state_layout(len(self.tag_ids))["tag_tau"]
 
     def __len__(self) -> int:

@@ -264,3 +264,41 @@ def test_training_on_a_subset_of_episodes_records_it_and_resume_keeps_it(tmp_pat
         with pytest.raises(UserError, match=r"expected distinct episode indices .*\(0\.\.2\)"):
             train(str(data), "flow", str(tmp_path / f"bad{len(bad)}"), epochs=1, model_config=SMALL,
                   progress=False, episodes=bad)
+
+
+def test_fit_figures_measure_the_gap_between_predicted_and_demonstrated_chunks():
+    from policies.fit import fit_figures
+
+    rng = np.random.default_rng(0)
+    truth = rng.normal(scale=0.05, size=(40, features.HORIZON, features.ACTION_DIM))
+    truth[..., 3:6] = truth[..., 9:12] = 0.0      # no turn of the hands
+    truth[..., 12] = 1.0                          # contact on throughout
+    exact = fit_figures(truth, truth)
+    assert all(v == 0.0 for v in exact.values())
+    pred = truth.copy()
+    pred[..., 0] += 0.01                          # left hand 1 cm off in x, at every step
+    pred[..., 9 + 2] = np.radians(10.0)           # right hand turned 10° about z
+    pred[..., 12] = 0.75                          # contact command 0.25 short
+    fig = fit_figures(pred, truth)
+    for t in ("1s", "3s", "6.2s"):
+        assert fig[f"left_hand.pos_err_cm_median_{t}"] == pytest.approx(1.0)
+        assert fig[f"right_hand.pos_err_cm_median_{t}"] == 0.0
+    assert fig["left_hand.rot_err_deg_median_6.2s"] == 0.0
+    assert fig["right_hand.rot_err_deg_median_6.2s"] == pytest.approx(10.0, abs=1e-3)
+    assert fig["right_hand.contact_abs_err_mean"] == pytest.approx(0.25)
+
+
+def test_bench_fit_runs_a_checkpoint_over_a_dataset(dataset, flow_ckpt, capsys):
+    args = ["bench", "fit", "--policy", str(flow_ckpt), "--dataset", str(dataset), "--every", "0.1", "--json"]
+    assert run.main(args) == 0
+    fig = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    from policies.dataset import DatasetReader
+    ds = DatasetReader(dataset)
+    lengths = [ds.episode_meta(i)["length"] for i in range(ds.num_episodes)]
+    assert fig["episodes"] == 2 and fig["frames"] == sum(-(-n // 10) for n in lengths)
+    assert fig["sampler"] == "flow:20" and fig["every_s"] == 0.1
+    assert all(fig[k] >= 0 for k in fig if "_err_" in k)
+    assert run.main(args) == 0                    # seeded: the same figures again
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1]) == fig
+    assert run.main(["bench", "fit", "--policy", str(flow_ckpt)]) != 0
+    assert "--dataset DIR" in capsys.readouterr().err
