@@ -81,27 +81,38 @@ def trial_commander(spec, scenario, seed: int, pol, *, mode: str, hysteresis):
     return policy_commander(pol, hysteresis=hysteresis, latency=TRIAL_LATENCY)
 
 
-def _run_trial(*, task, policy, sampler, distribution, seed, mode, max_duration, tau_min,
-               scenario_file=None) -> dict:
-    from pydrake.systems.analysis import Simulator
-
+def trial_loop(*, task: str, policy: str, sampler: str | None, distribution: str, seed: int,
+               mode: str = "auto", horizon: float, tau_min: float | None = None,
+               scenario_file: str | None = None):
+    """The closed loop of one trial (diagrams.loop_builder.Loop), as `run_trial` simulates it:
+    the trial's scene and the policy's noise drawn from `seed`, the scenario lasting `horizon`
+    simulated seconds (a scripted operator's timeout: the trial's end)."""
     from diagrams.loop_builder import build_loop
 
     spec = get_task(task)
     scenario = trial_scenario(task, scenario_file)
     scenario.random_seed = seed
     scenario.distribution = distribution
-    horizon = spec.trial_horizon_s if max_duration is None else min(max_duration, spec.trial_horizon_s)
-    scenario.simulation_duration = horizon  # a scripted operator's timeout: the trial's end
+    scenario.simulation_duration = horizon
     pol = _policy(policy, sampler)
     pol.reseed(seed)
     hysteresis = None if tau_min is None else ContactHysteresis(tau_min=tau_min)
-    loop = build_loop(scenario, seed=seed, add_commander=trial_commander(
+    return build_loop(scenario, seed=seed, add_commander=trial_commander(
         spec, scenario, seed, pol, mode=mode, hysteresis=hysteresis))
+
+
+def _run_trial(*, task, policy, sampler, distribution, seed, mode, max_duration, tau_min,
+               scenario_file=None) -> dict:
+    from pydrake.systems.analysis import Simulator
+
+    spec = get_task(task)
+    horizon = spec.trial_horizon_s if max_duration is None else min(max_duration, spec.trial_horizon_s)
+    loop = trial_loop(task=task, policy=policy, sampler=sampler, distribution=distribution, seed=seed,
+                      mode=mode, horizon=horizon, tau_min=tau_min, scenario_file=scenario_file)
     simulator = Simulator(loop.diagram)
     simulator.Initialize()
     root = simulator.get_context()
-    pulls = loop.parts.station.GetSubsystemByName("drawer_disturbance") if scenario.disturbances else None
+    pulls = loop.parts.station.GetSubsystemByName("drawer_disturbance") if loop.parts.scenario.disturbances else None
     ended_by = "horizon"
     t = 0.0
     while t < horizon - 1e-9:
