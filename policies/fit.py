@@ -38,7 +38,7 @@ def open_loop_fit(*, policy: str, dataset: str, sampler: str | None = None,
     ds = DatasetReader(dataset)
     ts = TrainingSet(ds, episodes=episodes)
     pol = Policy.load(policy, sampler=sampler)
-    pol.check_compatible(ds.tag_ids, task_name=ds.task_name)
+    pol.check_compatible(ds.tag_ids, task_name=ds.task_name, against=f"dataset '{dataset}'")
     pol.reseed(seed)
     step = max(1, int(round(every_s * features.FPS)))
     bounds = ts.episode_bounds

@@ -184,19 +184,21 @@ class Policy:
             self._time_part = self.model.film_time_part(plan.net_times.to(self.device))
         self._plan, self._sampler = plan, f"{kind}:{steps}" if kind != "supervised" else kind
 
-    def check_compatible(self, tag_ids: Sequence[int], *, task_name: str | None = None) -> None:
-        """Raise UserError unless the scenario's tags (and task, if given) fit the checkpoint."""
+    def check_compatible(self, tag_ids: Sequence[int], *, task_name: str | None = None,
+                         against: str = "the scenario") -> None:
+        """Raise UserError unless the tags (and task, if given) of `against` (what the policy
+        is to run on, named in the error: the scenario, a dataset) fit the checkpoint."""
         tag_ids = [int(t) for t in tag_ids]
         if len(tag_ids) != len(self.cfg.tag_ids):
             raise UserError(f"policy trained with {len(self.cfg.tag_ids)} tag(s) "
-                            f"{self.cfg.tag_ids} (a state of {self.state_dim} numbers), the "
-                            f"scenario has {len(tag_ids)} tag(s) {tag_ids} (a state of "
+                            f"{self.cfg.tag_ids} (a state of {self.state_dim} numbers), "
+                            f"{against} has {len(tag_ids)} tag(s) {tag_ids} (a state of "
                             f"{features.state_dim(len(tag_ids))})")
         if tag_ids != self.cfg.tag_ids:
-            raise UserError(f"policy trained with tags {self.cfg.tag_ids}, the scenario has "
+            raise UserError(f"policy trained with tags {self.cfg.tag_ids}, {against} has "
                             f"{tag_ids}: same count, but the state order would differ")
         if task_name is not None and task_name != self.cfg.task_name:
-            raise UserError(f"policy trained on task {self.cfg.task_name!r}, the scenario is "
+            raise UserError(f"policy trained on task {self.cfg.task_name!r}, {against} is "
                             f"{task_name!r}")
 
     # -- inference --------------------------------------------------------------------

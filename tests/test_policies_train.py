@@ -288,7 +288,7 @@ def test_fit_figures_measure_the_gap_between_predicted_and_demonstrated_chunks()
     assert fig["right_hand.contact_abs_err_mean"] == pytest.approx(0.25)
 
 
-def test_bench_fit_runs_a_checkpoint_over_a_dataset(dataset, flow_ckpt, capsys):
+def test_bench_fit_runs_a_checkpoint_over_a_dataset(dataset, flow_ckpt, tmp_path, capsys):
     args = ["bench", "fit", "--policy", str(flow_ckpt), "--dataset", str(dataset), "--every", "0.1", "--json"]
     assert run.main(args) == 0
     fig = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
@@ -302,3 +302,7 @@ def test_bench_fit_runs_a_checkpoint_over_a_dataset(dataset, flow_ckpt, capsys):
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1]) == fig
     assert run.main(["bench", "fit", "--policy", str(flow_ckpt)]) != 0
     assert "--dataset DIR" in capsys.readouterr().err
+    other = tmp_path / "tag1"                     # another scenario's tags: refused, named
+    write_reach_dataset(other, episodes=1, tag_ids=(1,), wait_s=0.3, move_s=0.5, hold_s=0.2)
+    assert run.main(["bench", "fit", "--policy", str(flow_ckpt), "--dataset", str(other)]) != 0
+    assert f"dataset '{other}' has [1]" in capsys.readouterr().err
