@@ -3,7 +3,9 @@ centre, principal point inside), warp back by K R K^-1, and compare with today's
 
     python results/performance/2026-12-20_aimed_window_probe.py T BOX OFF
 T: simulated seconds of T-box trial 10001 before the frame; BOX: u0,v0,w,h of the tag's box
-(without the principal-point growth); OFF: 0.5 for the pixel-centre convention.
+(without the principal-point growth); OFF: 0.5 for the pixel-centre convention; a fourth
+argument `world` lights the scene with one world-fixed directional light instead of Drake's
+default headlight (which turns with the camera).
 """
 import sys, time
 from pathlib import Path
@@ -14,6 +16,15 @@ from pydrake.geometry import ColorRenderCamera, DepthRenderCamera, RenderCameraC
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.sensors import CameraInfo
 from diagrams.evaluate import trial_loop
+if len(sys.argv) > 4 and sys.argv[4] == "world":
+    import diagrams.camera as _camera
+    from pydrake.geometry import LightParameter, RenderEngineVtkParams
+
+    class _WorldLit(RenderEngineVtkParams):
+        def __init__(self, *a, **k):
+            super().__init__(*a, **k)
+            self.lights = [LightParameter(type="directional", frame="world", direction=[0.3, 0.2, -1.0], intensity=1.0)]
+    _camera.RenderEngineVtkParams = _WorldLit
 from systems.roi_rgbd_camera import window_info, render_window, renderable_roi
 from systems import tag_detector as td
 
