@@ -378,7 +378,7 @@ def _what_ran(spec: Study, n_demo: int, n_trials: int, budget: Budget, checkpoin
                 f"each arm on the same seeds. Machine: {_machine()}.")
     return (f"`python run.py experiment {spec.task}`: {n_demo} scripted demonstrations, "
             f"{n_trials} trials per method and distribution; every method trained "
-            f"{budget.epochs} epochs at batch {budget.batch_size}, peak lr {budget.lr:g}. "
+            f"{budget.epochs} epoch{'s' if budget.epochs != 1 else ''} at batch {budget.batch_size}, peak lr {budget.lr:g}. "
             f"Machine: {_machine()}.")
 
 
@@ -389,7 +389,8 @@ def report(spec: Study, summaries: dict, stages: dict, *, n_demo: int, n_trials:
              "Success rates carry their 95 % Wilson interval in brackets.", ""]
     done = [s.get("trials", 0) for s in summaries.values()]
     if done and min(done) < n_trials:
-        lines[-1:] = [f"**In progress**: {min(done)}–{max(done)} of the {n_trials} trials per method "
+        count = str(min(done)) if min(done) == max(done) else f"{min(done)}–{max(done)}"
+        lines[-1:] = [f"**In progress**: {count} of the {n_trials} trials per method "
                       "so far; the same command continues the study.", ""]
     dists = spec.distributions
     head = "| method | inference ms (paper) | " + " | ".join(
