@@ -26,6 +26,8 @@ import dataclasses as dc
 import numpy as np
 from pydrake.systems.sensors import CameraInfo
 
+from systems.tag_detector import intrinsics_matrix
+
 MARGIN_PX = 2  # V's window reaches this far beyond the box's mapped corners (bilinear taps)
 
 
@@ -37,12 +39,6 @@ class AimedWindow:
     map_u: np.ndarray  # (h, w) float32: V's column of each box pixel (cv2.remap's map1)
     map_v: np.ndarray  # (h, w) float32: V's row of each box pixel
     z_scale: np.ndarray  # (h, w) float32: z_C = z_V × z_scale
-
-
-def _intrinsics(info: CameraInfo) -> np.ndarray:
-    return np.array([[info.focal_x(), 0.0, info.center_x()],
-                     [0.0, info.focal_y(), info.center_y()],
-                     [0.0, 0.0, 1.0]])
 
 
 def aim_rotation(ray: np.ndarray) -> np.ndarray:
@@ -59,7 +55,7 @@ def aimed_window(roi, info: CameraInfo) -> AimedWindow:
     u0, v0, w, h = (int(x) for x in roi)
     if w <= 0 or h <= 0:
         raise ValueError(f"aimed_window: an empty box {roi}")
-    K = _intrinsics(info)
+    K = intrinsics_matrix(info)
     centre = np.linalg.solve(K, [u0 + (w - 1) / 2.0, v0 + (h - 1) / 2.0, 1.0])
     R_CV = aim_rotation(centre)
     uu, vv = np.meshgrid(np.arange(u0, u0 + w, dtype=float), np.arange(v0, v0 + h, dtype=float))
