@@ -42,7 +42,8 @@ from diagrams.scenario import Scenario, load_scenario
 from diagrams.station import MakeControllerPlant, MakeStation, station_plant
 from systems.apriltag import QUAD_HALF
 from systems.robot_model import JOINTS
-from systems.tag_detector import detect_tags, intrinsics_matrix, vector_to_pose
+from systems.pinhole import intrinsics_matrix
+from systems.tag_detector import detect_tags, vector_to_pose
 
 BENCH_TAG_ID = 0
 BENCH_TAG_SIZE = 0.10

@@ -23,8 +23,8 @@ import os
 
 import numpy as np
 from pydrake.common.schema import Rotation, Transform
-from pydrake.geometry import (GeometryInstance, MakeRenderEngineGl, MakeRenderEngineVtk, Mesh,
-                              RenderEngineGlParams, RenderEngineVtkParams, Rgba, Role)
+from pydrake.geometry import (GeometryInstance, LightParameter, MakeRenderEngineGl, MakeRenderEngineVtk,
+                              Mesh, RenderEngineGlParams, RenderEngineVtkParams, Rgba, Role)
 from pydrake.lcm import DrakeLcm
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.parsing import GetScopedFrameByName
@@ -47,6 +47,16 @@ HEAD_PITCH_DOWN_DEG = 58.0
 # Visual meshes of the head shell, which encloses the camera's optical frame in the derived
 # model: the real camera looks out of the head, so the shell is hidden from the cameras.
 HEAD_SHELL_MESHES = ("head_head_1.obj", "head_head_2.obj")
+
+
+def scene_lights() -> list:
+    """The render engine's light when a scenario names only its class: one directional light
+    fixed in the world, from above and behind the robot, so that the tasks' upward tags
+    (platforms, box tops, the cabinet) and the drawer fronts facing the robot are both lit
+    (0.8 and 0.6 of its intensity). Drake's default is a headlight, which a real RGB-D camera
+    does not carry and which would turn with the head camera's aimed windows
+    (systems/roi_rgbd_camera.py); one light, as before, keeps the shading cost the same."""
+    return [LightParameter(type="directional", frame="world", direction=[0.6, 0.0, -0.8], intensity=1.0)]
 
 
 def default_head_camera_config() -> CameraConfig:
@@ -124,25 +134,39 @@ def HideHeadShell(plant: MultibodyPlant, scene_graph) -> int:
     return hidden
 
 
-def _add_renderer(config: CameraConfig, scene_graph) -> None:
-    """The config's render engine in SceneGraph (once per renderer name), as ApplyCameraConfig
-    makes it: its class, the config's background as the clear colour."""
-    if scene_graph.HasRenderer(config.renderer_name):
-        return
-    background = [config.background.r(), config.background.g(), config.background.b()]
+def _renderer_params(config: CameraConfig):
+    """The config's render-engine parameters: its own, or the class's defaults with
+    `scene_lights()` and the config's background as the clear colour."""
     kind = config.renderer_class
-    if isinstance(kind, RenderEngineVtkParams) or kind in ("", "RenderEngineVtk"):
-        params = kind if isinstance(kind, RenderEngineVtkParams) else RenderEngineVtkParams()
-        params.default_clear_color = background
-        engine = MakeRenderEngineVtk(params)
-    elif isinstance(kind, RenderEngineGlParams) or kind == "RenderEngineGl":
-        params = kind if isinstance(kind, RenderEngineGlParams) else RenderEngineGlParams()
-        params.default_clear_color = config.background
-        engine = MakeRenderEngineGl(params)
+    background = [config.background.r(), config.background.g(), config.background.b()]
+    if isinstance(kind, (RenderEngineVtkParams, RenderEngineGlParams)):
+        params = copy.deepcopy(kind)
+    elif kind in ("", "RenderEngineVtk"):
+        params = RenderEngineVtkParams(lights=scene_lights())
+    elif kind == "RenderEngineGl":
+        params = RenderEngineGlParams(lights=scene_lights())
     else:
         raise UserError(f"scenario: cameras[{config.name!r}].renderer_class: expected "
                         f"'RenderEngineVtk' or 'RenderEngineGl', got {kind!r}")
-    scene_graph.AddRenderer(config.renderer_name, engine)
+    params.default_clear_color = background if isinstance(params, RenderEngineVtkParams) else config.background
+    return params
+
+
+def world_lit(params) -> bool:
+    """Whether every light of a render engine's parameters is fixed in the world (none set:
+    Drake's headlight, which moves with the camera)."""
+    return bool(params.lights) and all(light.frame == "world" for light in params.lights)
+
+
+def _add_renderer(config: CameraConfig, scene_graph) -> bool:
+    """The config's render engine in SceneGraph (once per renderer name), as ApplyCameraConfig
+    makes it but lit by `scene_lights()` unless the config gives its own parameters; returns
+    whether the engine's lights are fixed in the world (the first config of a name decides)."""
+    params = _renderer_params(config)
+    if not scene_graph.HasRenderer(config.renderer_name):
+        engine = (MakeRenderEngineVtk if isinstance(params, RenderEngineVtkParams) else MakeRenderEngineGl)(params)
+        scene_graph.AddRenderer(config.renderer_name, engine)
+    return world_lit(params)
 
 
 def _add_head_camera(config: CameraConfig, builder: DiagramBuilder, plant: MultibodyPlant, scene_graph):
@@ -158,10 +182,11 @@ def _add_head_camera(config: CameraConfig, builder: DiagramBuilder, plant: Multi
     except (RuntimeError, ValueError) as e:
         msg = " ".join(str(e).split())
         raise UserError(f"scenario: cameras[{HEAD_CAMERA!r}]: {msg}") from None
-    _add_renderer(config, scene_graph)
+    aim = _add_renderer(config, scene_graph)
     X_PB = frame.GetFixedPoseInBodyFrame() @ config.X_PB.GetDeterministicValue()
     camera = builder.AddNamedSystem(f"rgbd_sensor_{HEAD_CAMERA}", RoiRgbdCamera(
-        plant.GetBodyFrameIdOrThrow(frame.body().index()), X_PB, color_camera, depth_camera))
+        plant.GetBodyFrameIdOrThrow(frame.body().index()), X_PB, color_camera, depth_camera,
+        aim=aim and config.X_BC.GetDeterministicValue().IsExactlyEqualTo(config.X_BD.GetDeterministicValue())))
     builder.Connect(scene_graph.get_query_output_port(), camera.GetInputPort("query_object"))
     return camera
 

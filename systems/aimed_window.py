@@ -17,7 +17,7 @@ The maps depend only on the box and the intrinsics, so they are computed once pe
 Shading agrees only if the lights do not turn with the camera (Drake's default light is a
 headlight); measured by results/performance/2026-12-20_aimed_window_probe.py.
 
-Not wired into RoiRgbdCamera yet (docs/performance.md "What is left" 4 says what it takes).
+RoiRgbdCamera renders through it whenever that halves the pixels of a box's window.
 """
 from __future__ import annotations
 
@@ -26,9 +26,12 @@ import dataclasses as dc
 import numpy as np
 from pydrake.systems.sensors import CameraInfo
 
-from systems.tag_detector import intrinsics_matrix
+from systems.pinhole import intrinsics_matrix
 
 MARGIN_PX = 2  # V's window reaches this far beyond the box's mapped corners (bilinear taps)
+# m: neighbouring depth samples further apart than this lie across an edge (not blended);
+# a surface seen at 60° from 2 m changes by ~7 mm a pixel, so it is still blended
+DEPTH_BLEND_MAX_M = 0.01
 
 
 @dc.dataclass(frozen=True)
@@ -38,6 +41,8 @@ class AimedWindow:
     info: CameraInfo  # V's intrinsics: C's focal lengths, the principal point at its centre
     map_u: np.ndarray  # (h, w) float32: V's column of each box pixel (cv2.remap's map1)
     map_v: np.ndarray  # (h, w) float32: V's row of each box pixel
+    near_u: np.ndarray  # (h, w) float32: map_u rounded (the nearest sample)
+    near_v: np.ndarray  # (h, w) float32: map_v rounded
     z_scale: np.ndarray  # (h, w) float32: z_C = z_V × z_scale
 
 
@@ -50,27 +55,39 @@ def aim_rotation(ray: np.ndarray) -> np.ndarray:
     return np.column_stack([x, np.cross(z, x), z])
 
 
-def aimed_window(roi, info: CameraInfo) -> AimedWindow:
-    """The virtual camera and maps for the box roi = (u0, v0, w, h) of a camera `info`."""
+def _turned_rays(R_CV, info: CameraInfo, u, v):
+    """R_CVᵀ K⁻¹ [u, v, 1] for broadcastable pixel coordinates u, v: its three components."""
+    x = (u - info.center_x()) / info.focal_x()
+    y = (v - info.center_y()) / info.focal_y()
+    return tuple(R_CV[0, i] * x + R_CV[1, i] * y + R_CV[2, i] for i in range(3))
+
+
+def aimed_window(roi, info: CameraInfo, quantum: int = 1) -> AimedWindow:
+    """The virtual camera and maps for the box roi = (u0, v0, w, h) of a camera `info`; V's
+    width and height are rounded up to multiples of `quantum` pixels (a render engine
+    reallocates its framebuffers when the size changes)."""
     u0, v0, w, h = (int(x) for x in roi)
     if w <= 0 or h <= 0:
         raise ValueError(f"aimed_window: an empty box {roi}")
-    K = intrinsics_matrix(info)
-    centre = np.linalg.solve(K, [u0 + (w - 1) / 2.0, v0 + (h - 1) / 2.0, 1.0])
+    centre = np.linalg.solve(intrinsics_matrix(info), [u0 + (w - 1) / 2.0, v0 + (h - 1) / 2.0, 1.0])
     R_CV = aim_rotation(centre)
-    uu, vv = np.meshgrid(np.arange(u0, u0 + w, dtype=float), np.arange(v0, v0 + h, dtype=float))
-    rays = np.linalg.solve(K, np.stack([uu.ravel(), vv.ravel(), np.ones(uu.size)])).T @ R_CV  # rows R_CVᵀ r
-    xs, ys = info.focal_x() * rays[:, 0] / rays[:, 2], info.focal_y() * rays[:, 1] / rays[:, 2]
-    # V's window: symmetric about its principal point, holding every mapped pixel
-    half_w = int(np.ceil(np.abs(xs).max())) + MARGIN_PX
-    half_h = int(np.ceil(np.abs(ys).max())) + MARGIN_PX
-    W, H = 2 * half_w + 1, 2 * half_h + 1
-    info_V = CameraInfo(width=W, height=H, focal_x=info.focal_x(), focal_y=info.focal_y(),
-                        center_x=float(half_w), center_y=float(half_h))
-    return AimedWindow(roi=(u0, v0, w, h), R_CV=R_CV, info=info_V,
-                       map_u=(xs + half_w).reshape(h, w).astype(np.float32),
-                       map_v=(ys + half_h).reshape(h, w).astype(np.float32),
-                       z_scale=(1.0 / rays[:, 2]).reshape(h, w).astype(np.float32))
+    fx, fy = info.focal_x(), info.focal_y()
+    # V's window: symmetric about its principal point, holding every mapped pixel; a
+    # homography takes the box's extremes to its corners'
+    cu, cv = np.array([u0, u0 + w - 1, u0, u0 + w - 1], float), np.array([v0, v0, v0 + h - 1, v0 + h - 1], float)
+    rx, ry, rz = _turned_rays(R_CV, info, cu, cv)
+    W = -(-(2 * (int(np.ceil(np.abs(fx * rx / rz).max())) + MARGIN_PX) + 1) // quantum) * quantum
+    H = -(-(2 * (int(np.ceil(np.abs(fy * ry / rz).max())) + MARGIN_PX) + 1) // quantum) * quantum
+    cx, cy = (W - 1) / 2.0, (H - 1) / 2.0
+    info_V = CameraInfo(width=W, height=H, focal_x=fx, focal_y=fy, center_x=cx, center_y=cy)
+    rx, ry, rz = _turned_rays(R_CV.astype(np.float32), info,
+                              np.arange(u0, u0 + w, dtype=np.float32)[None, :],
+                              np.arange(v0, v0 + h, dtype=np.float32)[:, None])
+    inv_z = (1.0 / rz).astype(np.float32)
+    map_u = (fx * rx * inv_z + cx).astype(np.float32)
+    map_v = (fy * ry * inv_z + cy).astype(np.float32)
+    return AimedWindow(roi=(u0, v0, w, h), R_CV=R_CV, info=info_V, map_u=map_u, map_v=map_v,
+                       near_u=np.round(map_u), near_v=np.round(map_v), z_scale=inv_z)
 
 
 def warp_color(window: AimedWindow, image_V: np.ndarray) -> np.ndarray:
@@ -82,9 +99,14 @@ def warp_color(window: AimedWindow, image_V: np.ndarray) -> np.ndarray:
 
 def warp_depth(window: AimedWindow, depth_V: np.ndarray) -> np.ndarray:
     """V's depth image (H, W[, 1]) float32, metres along V's axis → the box's depth along
-    C's axis (h, w). Nearest sample: a blend across a depth edge would be a point on
-    neither surface. Pixels with no return (inf or NaN) stay so."""
+    C's axis (h, w). Bilinear on a surface; the nearest sample where the two differ by more
+    than DEPTH_BLEND_MAX_M, i.e. across a depth edge, where a blend would be a point on
+    neither surface. Pixels with no return (0 or inf) stay so."""
     import cv2
 
     d = np.ascontiguousarray(np.asarray(depth_V, np.float32).reshape(depth_V.shape[0], depth_V.shape[1]))
-    return cv2.remap(d, np.round(window.map_u), np.round(window.map_v), cv2.INTER_NEAREST) * window.z_scale
+    nearest = cv2.remap(d, window.near_u, window.near_v, cv2.INTER_NEAREST)
+    with np.errstate(invalid="ignore"):
+        blend = cv2.remap(d, window.map_u, window.map_v, cv2.INTER_LINEAR)
+        edge = ~(np.abs(blend - nearest) <= DEPTH_BLEND_MAX_M) | (nearest <= 0) | ~np.isfinite(nearest)
+    return np.where(edge, nearest, blend) * window.z_scale

@@ -22,11 +22,12 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 from pydrake.common.value import AbstractValue, Value
-from pydrake.geometry import ColorRenderCamera, FrameId, QueryObject
+from pydrake.geometry import ColorRenderCamera, FrameId, QueryObject, RenderCameraCore
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 
 from common import timing
+from systems.pinhole import render_info
 
 
 PNG_LEVEL = 1  # zlib level: the fastest; the rendered scene's flat colours compress well anyway
@@ -82,7 +83,10 @@ class CameraFrameRecorder(LeafSystem):
         if not period > 0:
             raise ValueError(f"CameraFrameRecorder: period must be > 0, got {period}")
         self._parent, self._X_PB = parent_frame, X_PB
-        self._camera = ColorRenderCamera(color_camera.core(), False)  # never shown in a window
+        core = color_camera.core()  # rendered in the head camera's pixel convention (systems/pinhole.py)
+        core = RenderCameraCore(core.renderer_name(), render_info(core.intrinsics()), core.clipping(),
+                                core.sensor_pose_in_camera_body())
+        self._camera = ColorRenderCamera(core, False)  # never shown in a window
         self._query = self.DeclareAbstractInputPort("query_object", Value(QueryObject()))
         self._log = self.DeclareAbstractState(AbstractValue.Make(FrameLog()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._record)

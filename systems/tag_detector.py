@@ -55,7 +55,7 @@ from common import timing
 from systems.apriltag import QUAD_HALF, aruco_dictionary, check_tag_id, tag_corners_in_tag_frame
 from systems.plant_scratch import DeclarePlantScratchCache
 from systems.poses import pose_to_vector, vector_to_pose
-from systems.roi_rgbd_camera import full_frame, renderable_roi
+from systems.pinhole import clip_roi, full_frame, intrinsics_matrix
 
 MAX_TAU = 20.0  # s, the clamp of τ_tag (paper Table I)
 POSE_SIZE = 7
@@ -83,12 +83,6 @@ class Detection:
     num_depth_points: int
 
 
-# aruco's contour-refined corners come out half a pixel up-left of the pixel-centre convention
-# of the intrinsics (Drake's and OpenCV's cx = (width - 1) / 2): measured on rendered tags,
-# mean (-0.50, -0.49) px over 40 poses, 0.11 px with the (3× slower) AprilTag refinement.
-ARUCO_CORNER_OFFSET_PX = 0.5
-
-
 def make_aruco_detector():
     """OpenCV's AprilTag 36h11 detector, corners refined by line fits to the square's
     contour (as accurate in rotation as the AprilTag refinement, 3× cheaper)."""
@@ -101,12 +95,6 @@ def make_aruco_detector():
     # decode) is kept: a tag in plain view went undetected in ~3 % of the frames.
     params.minMarkerDistanceRate = 0.02
     return cv2.aruco.ArucoDetector(aruco_dictionary(), params)
-
-
-def intrinsics_matrix(info: CameraInfo) -> np.ndarray:
-    return np.array([[info.focal_x(), 0.0, info.center_x()],
-                     [0.0, info.focal_y(), info.center_y()],
-                     [0.0, 0.0, 1.0]])
 
 
 def check_color_array(rgb, width: int, height: int, where: str = "color_image") -> np.ndarray:
@@ -231,7 +219,7 @@ def find_tag_corners(rgb, info: CameraInfo, ids, detector=None, roi=None) -> typ
     for c, i in zip(corners, np.asarray(found).ravel()):
         i = int(i)
         if i in ids and i not in out:
-            out[i] = c.reshape(4, 2).astype(float) + ARUCO_CORNER_OFFSET_PX + [u0, v0]
+            out[i] = c.reshape(4, 2).astype(float) + [u0, v0]
     return out
 
 
@@ -382,8 +370,8 @@ class TagDetector(LeafSystem):
         u1, v1 = max(b[2] for b in boxes), max(b[3] for b in boxes)
         m_u = max(ROI_MARGIN_PX, ROI_MARGIN * (u1 - u0))
         m_v = max(ROI_MARGIN_PX, ROI_MARGIN * (v1 - v0))
-        box = (u0 - m_u, v0 - m_v, u1 - u0 + 2 * m_u, v1 - v0 + 2 * m_v)
-        return "track", renderable_roi(box, self._info)
+        box = clip_roi((u0 - m_u, v0 - m_v, u1 - u0 + 2 * m_u, v1 - v0 + 2 * m_v), self._info)
+        return ("idle", None) if box is None else ("track", box)
 
     def _roi_vector(self, context) -> np.ndarray:
         mode, roi = self.plan_frame(context)
