@@ -169,8 +169,10 @@ def _add_renderer(config: CameraConfig, scene_graph) -> bool:
     return world_lit(params)
 
 
-def _add_head_camera(config: CameraConfig, builder: DiagramBuilder, plant: MultibodyPlant, scene_graph):
-    """The head camera: a RoiRgbdCamera (systems/roi_rgbd_camera.py) on the config's frame."""
+def _add_head_camera(config: CameraConfig, builder: DiagramBuilder, plant: MultibodyPlant, scene_graph,
+                     *, max_boxes: int):
+    """The head camera: a RoiRgbdCamera (systems/roi_rgbd_camera.py) on the config's frame,
+    taking `max_boxes` boxes to render (the detector asks for one per tag)."""
     if not (config.rgb and config.depth):
         raise UserError(f"scenario: cameras[{HEAD_CAMERA!r}]: the tag camera needs rgb: true "
                         "and depth: true")
@@ -186,7 +188,8 @@ def _add_head_camera(config: CameraConfig, builder: DiagramBuilder, plant: Multi
     X_PB = frame.GetFixedPoseInBodyFrame() @ config.X_PB.GetDeterministicValue()
     camera = builder.AddNamedSystem(f"rgbd_sensor_{HEAD_CAMERA}", RoiRgbdCamera(
         plant.GetBodyFrameIdOrThrow(frame.body().index()), X_PB, color_camera, depth_camera,
-        aim=aim and config.X_BC.GetDeterministicValue().IsExactlyEqualTo(config.X_BD.GetDeterministicValue())))
+        aim=aim and config.X_BC.GetDeterministicValue().IsExactlyEqualTo(config.X_BD.GetDeterministicValue()),
+        max_boxes=max_boxes))
     builder.Connect(scene_graph.get_query_output_port(), camera.GetInputPort("query_object"))
     return camera
 
@@ -208,7 +211,8 @@ def ApplyHeadCamera(scenario, builder: DiagramBuilder, plant: MultibodyPlant, sc
     ApplySoftwareRenderThreads(scenario)
     if plant.HasModelInstanceNamed(HEAD_OPTICAL_FRAME.split("::")[0]):
         HideHeadShell(plant, scene_graph)
-    sensors = {HEAD_CAMERA: _add_head_camera(head_camera_config(scenario), builder, plant, scene_graph)}
+    sensors = {HEAD_CAMERA: _add_head_camera(head_camera_config(scenario), builder, plant, scene_graph,
+                                             max_boxes=max(1, len(scenario.tags)))}
     for name, config in scenario.cameras.items():
         if name == HEAD_CAMERA:
             continue

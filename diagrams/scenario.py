@@ -193,7 +193,7 @@ class Scenario:
     # Rasterizer threads of Mesa's llvmpipe (LP_NUM_THREADS) when the cameras render in
     # software: 0 renders in the calling thread, fastest for a tracking window of a few
     # thousand pixels; null keeps Mesa's default (a thread per core), faster for frame-sized
-    # windows (the dishwasher's). A process-wide setting; docs/camera.md §Rendering only what the detector reads.
+    # windows. A process-wide setting; docs/camera.md §Rendering only what the detector reads.
     software_render_threads: typing.Optional[int] = 0
     # LCM URL of the hardware-interface station (tests use "memq://").
     lcm_url: str = "udpm://239.255.76.67:7667?ttl=0"

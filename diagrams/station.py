@@ -18,8 +18,9 @@ Exported ports:
                                         scripted drawer pull started (s; -1 before)
   output head_camera.rgb_image          head RGB-D camera colour image (Rgba8U, 30 Hz, lazy)
   output head_camera.depth_image        its depth image registered to colour (Depth32F, m)
-  input  head_camera.region_of_interest (simulation) [u0, v0, w, h]: render only this box
-                                        (the tag detector's; unconnected: whole frames)
+  input  head_camera.region_of_interest (simulation) [u0, v0, w, h] per scenario tag: render
+                                        only these boxes (the tag detector's; unconnected:
+                                        whole frames)
 """
 from __future__ import annotations
 

@@ -49,3 +49,39 @@ def render_info(info: CameraInfo) -> CameraInfo:
     return CameraInfo(width=info.width(), height=info.height(), focal_x=info.focal_x(),
                       focal_y=info.focal_y(), center_x=info.center_x() + RENDER_PIXEL_OFFSET,
                       center_y=info.center_y() + RENDER_PIXEL_OFFSET)
+
+
+def merge_overlapping(boxes) -> typing.List[Roi]:
+    """The boxes, with every two that overlap replaced by their union (until none overlap)."""
+    out = [tuple(b) for b in boxes]
+    merged = True
+    while merged:
+        merged = False
+        for i in range(len(out)):
+            for j in range(i + 1, len(out)):
+                (a0, b0, aw, bh), (c0, d0, cw, dh) = out[i], out[j]
+                if a0 < c0 + cw and c0 < a0 + aw and b0 < d0 + dh and d0 < b0 + bh:
+                    u0, v0 = min(a0, c0), min(b0, d0)
+                    out[i] = (u0, v0, max(a0 + aw, c0 + cw) - u0, max(b0 + bh, d0 + dh) - v0)
+                    del out[j]
+                    merged = True
+                    break
+            if merged:
+                break
+    return out
+
+
+def boxes_to_vector(boxes, rows: int) -> np.ndarray:
+    """`boxes` as a region_of_interest vector of `rows` rows (u0, v0, w, h); unused rows 0."""
+    if len(boxes) > rows:
+        raise ValueError(f"{len(boxes)} boxes do not fit a region_of_interest of {rows}")
+    v = np.zeros(4 * rows)
+    for k, box in enumerate(boxes):
+        v[4 * k:4 * k + 4] = box
+    return v
+
+
+def vector_to_boxes(vector) -> typing.List[tuple]:
+    """The boxes of a region_of_interest vector: its rows of positive width and height."""
+    rows = np.asarray(vector, float).reshape(-1, 4)
+    return [tuple(r) for r in rows if r[2] > 0 and r[3] > 0]

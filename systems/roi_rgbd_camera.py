@@ -21,12 +21,16 @@ that box (the region of interest, ROI) as an input and renders it one of two way
   (diagrams/camera.py).
 
 Pixels outside the rendered region are not rendered: colour (0, 0, 0, 0), depth NaN.
+Several boxes (one per tag, as the detector asks) are rendered as that many windows: a box
+around each tag, where one box around all of them would span most of the frame.
+
 A real camera sends full frames; the detector crops them at the same box, so it reads the
 same scene in simulation and on the robot (docs/camera.md).
 
   input  query_object         SceneGraph's QueryObject
-  input  region_of_interest   4: u0, v0, width, height in pixels; a box covering no pixel of
-                              the image, or the port unconnected: the whole frame
+  input  region_of_interest   4 per box (max_boxes of them): u0, v0, width, height in
+                              pixels; a row of width or height <= 0 is unused; no box covering
+                              a pixel of the image, or the port unconnected: the whole frame
   output color_image          ImageRgba8U of the full camera size
   output depth_image_32f      ImageDepth32F of the full camera size, metres
 """
@@ -45,7 +49,8 @@ from pydrake.systems.sensors import CameraInfo, ImageDepth32F, ImageRgba8U
 
 from common import timing
 from systems.aimed_window import AimedWindow, aimed_window, warp_color, warp_depth
-from systems.pinhole import RENDER_PIXEL_OFFSET, Roi, clip_roi, full_frame, render_info
+from systems.pinhole import (RENDER_PIXEL_OFFSET, Roi, clip_roi, full_frame, merge_overlapping, render_info,
+                             vector_to_boxes)
 
 RENDER_SIZE_QUANTUM_PX = 32
 
@@ -111,15 +116,37 @@ def render_plan(requested, info: CameraInfo, *, aim: bool) -> RenderPlan:
     return RenderPlan(box, aimed)
 
 
+def _inside(box: Roi, region: Roi) -> bool:
+    return region[0] <= box[0] and region[1] <= box[1] and \
+        box[0] + box[2] <= region[0] + region[2] and box[1] + box[3] <= region[1] + region[3]
+
+
+def frame_plan(requested, info: CameraInfo, *, aim: bool) -> typing.Tuple[RenderPlan, ...]:
+    """The windows of one frame for a region_of_interest vector (rows u0, v0, w, h; None, or
+    no row covering a pixel: the whole frame). Overlapping boxes are rendered as their union;
+    the direct windows, which all hold the image centre, as one; an aimed box inside it not
+    again."""
+    boxes = [] if requested is None else [b for b in (clip_roi(r, info) for r in vector_to_boxes(requested)) if b]
+    if not boxes:
+        return (RenderPlan(full_frame(info)),)
+    plans = [render_plan(b, info, aim=aim) for b in merge_overlapping(boxes)]
+    direct = [p.region for p in plans if p.aimed is None]
+    if len(direct) > 1:  # all hold the image centre, so they overlap: their union is one box
+        direct = [render_window(merge_overlapping(direct)[0], info)]
+    aimed = [p for p in plans if p.aimed is not None and not any(_inside(p.region, d) for d in direct)]
+    return tuple([RenderPlan(d) for d in direct] + aimed)
+
+
 class RoiRgbdCamera(LeafSystem):
     """Colour and registered depth of the ROIs on `region_of_interest`; see the module
     docstring. parent_frame: the SceneGraph frame the camera body B is mounted on, X_PB its
     pose there; the colour and depth sensors' poses in B are the cameras' own (registered).
     aim: render boxes off the image centre through a camera turned towards them; only
-    where the renderer's lights are fixed in the world (a headlight would turn with it)."""
+    where the renderer's lights are fixed in the world (a headlight would turn with it).
+    max_boxes: how many boxes `region_of_interest` carries (4 numbers each)."""
 
     def __init__(self, parent_frame: FrameId, X_PB: RigidTransform, color_camera: ColorRenderCamera,
-                 depth_camera: DepthRenderCamera, *, aim: bool = False):
+                 depth_camera: DepthRenderCamera, *, aim: bool = False, max_boxes: int = 1):
         super().__init__()
         self._parent = parent_frame
         self._X_PB = X_PB
@@ -136,7 +163,9 @@ class RoiRgbdCamera(LeafSystem):
             raise ValueError("RoiRgbdCamera: aim needs the colour and depth sensors at one pose "
                              "(one turned camera renders both)")
         self._query = self.DeclareAbstractInputPort("query_object", Value(QueryObject()))
-        self._roi = self.DeclareVectorInputPort("region_of_interest", 4)
+        if max_boxes < 1:
+            raise ValueError(f"RoiRgbdCamera: max_boxes must be >= 1, got {max_boxes}")
+        self._roi = self.DeclareVectorInputPort("region_of_interest", 4 * max_boxes)
         # once per requested box: colour and depth of a frame share the plan (and its maps)
         self._plan = self.DeclareCacheEntry(
             "render plan", ValueProducer(allocate=lambda: Value[object](None),
@@ -156,17 +185,17 @@ class RoiRgbdCamera(LeafSystem):
         """Whether boxes off the image centre are rendered through an aimed camera."""
         return self._aim
 
-    def plan(self, context) -> RenderPlan:
-        """How this context's frame is rendered (see `render_plan`)."""
+    def plan(self, context) -> typing.Tuple[RenderPlan, ...]:
+        """How this context's frame is rendered: its windows (see `frame_plan`)."""
         return self._plan.Eval(context)
 
-    def roi(self, context) -> Roi:
-        """The region of the image this context's frame fills."""
-        return self.plan(context).region
+    def regions(self, context) -> typing.List[Roi]:
+        """The regions of the image this context's frame fills."""
+        return [p.region for p in self.plan(context)]
 
-    def _calc_plan(self, context) -> RenderPlan:
+    def _calc_plan(self, context) -> typing.Tuple[RenderPlan, ...]:
         requested = self._roi.Eval(context) if self._roi.HasValue(context) else None
-        return render_plan(requested, self._info, aim=self._aim)
+        return frame_plan(requested, self._info, aim=self._aim)
 
     def _core(self, core: RenderCameraCore, plan: RenderPlan) -> RenderCameraCore:
         """The render core of the plan's window: the aimed camera's intrinsics and turned
@@ -179,34 +208,38 @@ class RoiRgbdCamera(LeafSystem):
 
     def _calc_color(self, context, output):
         query = self._query.Eval(context)
-        plan = self.plan(context)
+        plans = self.plan(context)
         with timing.timed("camera_render"):
             data = output.get_mutable_value().mutable_data
             data[:] = 0
-            u0, v0, w, h = plan.region
-            camera = ColorRenderCamera(self._core(self._color_core, plan), False)
-            window = query.RenderColorImage(camera, self._parent, self._X_PB).data
-            data[v0:v0 + h, u0:u0 + w] = window if plan.aimed is None else warp_color(plan.aimed, window)
+            for plan in plans:
+                u0, v0, w, h = plan.region
+                camera = ColorRenderCamera(self._core(self._color_core, plan), False)
+                window = query.RenderColorImage(camera, self._parent, self._X_PB).data
+                data[v0:v0 + h, u0:u0 + w] = window if plan.aimed is None else warp_color(plan.aimed, window)
 
     def _calc_depth(self, context, output):
         query = self._query.Eval(context)
-        plan = self.plan(context)
+        plans = self.plan(context)
         with timing.timed("camera_render"):
             data = output.get_mutable_value().mutable_data
             data[:] = np.nan
-            u0, v0, w, h = plan.region
-            lo, hi = self._depth_range.min_depth(), self._depth_range.max_depth()
-            if plan.aimed is None:
-                camera = DepthRenderCamera(self._core(self._depth_core, plan), self._depth_range)
-                data[v0:v0 + h, u0:u0 + w] = query.RenderDepthImage(camera, self._parent, self._X_PB).data
-                return
-            # V measures depth along its own axis, z_V = z_C / z_scale: render the range that
-            # holds [lo, hi] along every ray, then apply the camera's own range to z_C
-            scale = plan.aimed.z_scale
-            camera = DepthRenderCamera(self._core(self._depth_core, plan),
-                                       DepthRange(lo / float(scale.max()), hi / float(scale.min())))
-            z = warp_depth(plan.aimed, query.RenderDepthImage(camera, self._parent, self._X_PB).data)
-            z[z < lo] = 0.0        # Drake's "too close"
-            z[z > hi] = np.inf     # and "too far"
-            data[v0:v0 + h, u0:u0 + w, 0] = z
+            for plan in plans:
+                u0, v0, w, h = plan.region
+                data[v0:v0 + h, u0:u0 + w, 0] = self._render_depth(query, plan)
 
+    def _render_depth(self, query, plan: RenderPlan) -> np.ndarray:
+        """The depth (h, w) of one window, metres along the camera's axis."""
+        if plan.aimed is None:
+            camera = DepthRenderCamera(self._core(self._depth_core, plan), self._depth_range)
+            return query.RenderDepthImage(camera, self._parent, self._X_PB).data[:, :, 0]
+        # V measures depth along its own axis, z_V = z_C / z_scale: render the range that
+        # holds [lo, hi] along every ray, then apply the camera's own range to z_C
+        lo, hi = self._depth_range.min_depth(), self._depth_range.max_depth()
+        scale = plan.aimed.z_scale
+        camera = DepthRenderCamera(self._core(self._depth_core, plan),
+                                   DepthRange(lo / float(scale.max()), hi / float(scale.min())))
+        z = warp_depth(plan.aimed, query.RenderDepthImage(camera, self._parent, self._X_PB).data)
+        z[z < lo] = 0.0        # Drake's "too close"
+        z[z > hi] = np.inf     # and "too far"
+        return z

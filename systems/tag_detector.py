@@ -18,15 +18,15 @@ Pose of one tag (`estimate_tag_pose`):
   When too few depth pixels are valid (out of the depth range), the tag counts as unseen.
 
 Where it looks (the region of interest, ROI): each frame the detector reads only a box
-around the tags it has seen, at their last world poses projected through the current
+around each tag it has seen (overlapping boxes merged), at their last world poses projected through the current
 estimated camera pose (grown by a margin for their motion in a frame), and the depth image
 only when a tag was found there. While some tag has gone unseen for `search_after`, one frame
 every `search_period` is read whole, so a tag that moved while unseen is found again; for a
 tag lost after it was seen (a hand over it), whose last place the tracking box still reads
 every frame, that period doubles after each search that misses, up to SEARCH_PERIOD_MAX, until
-every tag is back in view. Before any tag has been seen, only those search frames are read. The simulated camera renders only
-the box (systems/roi_rgbd_camera.py); a real camera's full frame is cropped at the same box,
-so both give the detector the same pixels.
+every tag is back in view. Before any tag has been seen, only those search frames are read.
+The simulated camera renders only the boxes (systems/roi_rgbd_camera.py); a real camera's
+full frame is cropped at the same boxes, so the detector reads the same scene in both.
 
 System (discrete update at the camera rate, everything in its state, no hidden globals):
   inputs   color_image (ImageRgba8U), depth_image (ImageDepth32F, m), robot_state
@@ -35,9 +35,10 @@ System (discrete update at the camera rate, everything in its state, no hidden g
                           [0, 0, 0, 1, 0, 0, 0] before the first detection)
            tag_<id>.tau   [seconds since the last detection], clamped at `max_tau` (20 s),
                           `max_tau` before the first detection
-           region_of_interest  [u0, v0, width, height] the box the next frame reads, in
-                          pixels ([0, 0, 0, 0]: the whole frame); wire it to the camera's
-                          region_of_interest input so that only this box is rendered
+           region_of_interest  4 per tag: [u0, v0, width, height] of each box the next
+                          frame reads, in pixels, unused rows 0 (all 0: the whole frame);
+                          wire it to the camera's region_of_interest input so that only
+                          these boxes are rendered
 """
 from __future__ import annotations
 
@@ -55,7 +56,7 @@ from common import timing
 from systems.apriltag import QUAD_HALF, aruco_dictionary, check_tag_id, tag_corners_in_tag_frame
 from systems.plant_scratch import DeclarePlantScratchCache
 from systems.poses import pose_to_vector, vector_to_pose
-from systems.pinhole import clip_roi, full_frame, intrinsics_matrix
+from systems.pinhole import boxes_to_vector, clip_roi, full_frame, intrinsics_matrix, merge_overlapping
 
 MAX_TAU = 20.0  # s, the clamp of τ_tag (paper Table I)
 POSE_SIZE = 7
@@ -329,11 +330,11 @@ class TagDetector(LeafSystem):
         # the next frame's plan, once per (state, time, robot state): the camera reads it on
         # the region_of_interest port, the update to decide what to read
         self._plan_cache = self.DeclareCacheEntry(
-            "frame plan", ValueProducer(allocate=lambda: Value[object](("idle", None)),
+            "frame plan", ValueProducer(allocate=lambda: Value[object](("idle", ())),
                                         calc=lambda c, v: v.set_value(self._plan_frame(c))),
             prerequisites_of_calc={self.xd_ticket(), self.time_ticket(), self._state_port.ticket()})
         self.DeclareVectorOutputPort(
-            "region_of_interest", 4, lambda c, o: o.SetFromVector(self._roi_vector(c)),
+            "region_of_interest", 4 * len(ids), lambda c, o: o.SetFromVector(self._roi_vector(c)),
             prerequisites_of_calc={self._plan_cache.ticket()})
 
     @property
@@ -341,8 +342,9 @@ class TagDetector(LeafSystem):
         return list(self._ids)
 
     def plan_frame(self, context):
-        """What the next frame reads: ("search", whole frame), ("track", box) or ("idle",
-        None) when no tag has been seen yet and no search is due."""
+        """What the next frame reads: ("search", (whole frame,)), ("track", boxes: one around
+        each tag in view, overlapping ones merged) or ("idle", ()) when no tag has been seen
+        yet and no search is due, or none of those seen projects into the image."""
         return self._plan_cache.Eval(context)
 
     def _plan_frame(self, context):
@@ -353,29 +355,30 @@ class TagDetector(LeafSystem):
         missing = [not s_ or t - l > SEARCH_AFTER + 1e-9 for s_, l in zip(seen, last)]
         period = SEARCH_PERIOD if any(m and not s_ for m, s_ in zip(missing, seen)) else x[-2]
         if any(missing) and t - x[-1] >= period - 1e-9:
-            return "search", full_frame(self._info)
+            return "search", (full_frame(self._info),)
         if not any(seen):
-            return "idle", None
+            return "idle", ()
         X_CW = self._camera_pose(context).inverse()
         boxes = []
         for k, tag_id in enumerate(self._ids):
             if seen[k]:
                 X_WT = vector_to_pose(x[k * _STATE_PER_TAG:k * _STATE_PER_TAG + POSE_SIZE])
                 b = projected_box(X_CW @ X_WT, self._sizes[tag_id], self._K)
-                if b is not None:
-                    boxes.append(b)
+                if b is None:
+                    continue
+                u0, v0, u1, v1 = b
+                m_u = max(ROI_MARGIN_PX, ROI_MARGIN * (u1 - u0))
+                m_v = max(ROI_MARGIN_PX, ROI_MARGIN * (v1 - v0))
+                box = clip_roi((u0 - m_u, v0 - m_v, u1 - u0 + 2 * m_u, v1 - v0 + 2 * m_v), self._info)
+                if box is not None:
+                    boxes.append(box)
         if not boxes:
-            return "idle", None
-        u0, v0 = min(b[0] for b in boxes), min(b[1] for b in boxes)
-        u1, v1 = max(b[2] for b in boxes), max(b[3] for b in boxes)
-        m_u = max(ROI_MARGIN_PX, ROI_MARGIN * (u1 - u0))
-        m_v = max(ROI_MARGIN_PX, ROI_MARGIN * (v1 - v0))
-        box = clip_roi((u0 - m_u, v0 - m_v, u1 - u0 + 2 * m_u, v1 - v0 + 2 * m_v), self._info)
-        return ("idle", None) if box is None else ("track", box)
+            return "idle", ()
+        return "track", tuple(merge_overlapping(boxes))
 
     def _roi_vector(self, context) -> np.ndarray:
-        mode, roi = self.plan_frame(context)
-        return np.zeros(4) if mode != "track" else np.asarray(roi, float)
+        mode, boxes = self.plan_frame(context)
+        return boxes_to_vector(boxes if mode == "track" else (), len(self._ids))
 
     def _calc_X_WC(self, context, scratch):
         self._plant.SetPositions(scratch.plant_context,
@@ -401,7 +404,7 @@ class TagDetector(LeafSystem):
 
     def _update(self, context, discrete_state):
         x = np.array(context.get_discrete_state(self._state_index).value())
-        mode, roi = self.plan_frame(context)
+        mode, boxes = self.plan_frame(context)
         if mode == "idle":  # nothing to look at: the camera renders nothing
             discrete_state.get_mutable_vector(self._state_index).SetFromVector(x)
             return
@@ -409,8 +412,11 @@ class TagDetector(LeafSystem):
         if mode == "search":
             x[-1] = t
         rgb = self._image(context, self._color_port, "color_image", ImageRgba8U)
+        found = {}
         with timing.timed("tag_detection"):
-            found = find_tag_corners(rgb, self._info, self._sizes, self._aruco, roi)
+            for box in boxes:
+                for i, c in find_tag_corners(rgb, self._info, self._sizes, self._aruco, box).items():
+                    found.setdefault(i, c)
         detections = {}
         if found:  # the depth image is read (rendered) only where a tag was found
             depth = self._image(context, self._depth_port, "depth_image", ImageDepth32F)

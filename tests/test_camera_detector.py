@@ -338,7 +338,7 @@ def test_the_camera_renders_only_the_detectors_box_and_its_pixels_are_the_full_f
     context.SetTime(detector.period)
     b0, c0, bw, bh = (int(x) for x in roi.Eval(dc))
     camera = station.GetSubsystemByName("rgbd_sensor_head_camera")
-    u0, v0, w, h = camera.roi(camera.GetMyContextFromRoot(context))
+    (u0, v0, w, h), = camera.regions(camera.GetMyContextFromRoot(context))
     assert u0 <= b0 and v0 <= c0 and b0 + bw <= u0 + w and c0 + bh <= v0 + h, "the window holds the box"
     assert w % 32 == 0 and h % 32 == 0 and w - bw < 32 and h - bh < 32, "grown to the size quantum"
     assert 0 < w * h < 0.1 * 640 * 480, "the tracking window is a small part of the frame"

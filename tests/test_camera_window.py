@@ -13,8 +13,9 @@ from pydrake.systems.sensors import CameraInfo
 from diagrams.bench_camera import BENCH_TAG_ID, bench_scenario
 from diagrams.camera import AddTagDetector, HEAD_CAMERA, head_camera_config, tag_frame_offset
 from diagrams.station import MakeStation, station_plant
-from systems.pinhole import clip_roi, intrinsics_matrix
-from systems.roi_rgbd_camera import RENDER_SIZE_QUANTUM_PX, render_plan
+from diagrams.scenario import load_scenario
+from systems.pinhole import boxes_to_vector, clip_roi, intrinsics_matrix
+from systems.roi_rgbd_camera import RENDER_SIZE_QUANTUM_PX, frame_plan, render_plan
 from systems.tag_detector import vector_to_pose
 from test_camera_detector import bench, facing, place_tag  # noqa: F401 (the fixture)
 
@@ -34,6 +35,49 @@ def test_a_box_off_the_centre_is_aimed_and_one_around_it_is_rendered_directly():
     for nothing in ([0, 0, 0, 0], [700, 10, 50, 50], [np.nan, 0, 10, 10]):
         assert render_plan(nothing, INFO, aim=True).region == (0, 0, 640, 480)
     assert clip_roi((-5.5, 470.2, 20, 30), INFO) == (0, 470, 15, 10)
+
+
+def test_a_frame_renders_one_window_per_box_merging_the_overlapping_and_the_direct_ones():
+    left, right = (40, 60, 60, 50), (520, 300, 70, 60)
+    plans = frame_plan(boxes_to_vector([left, right], 3), INFO, aim=True)
+    assert [p.region for p in plans] == [left, right] and all(p.aimed is not None for p in plans)
+    # two overlapping boxes: their union, once
+    plans = frame_plan(boxes_to_vector([(40, 60, 60, 50), (80, 90, 40, 40)], 2), INFO, aim=True)
+    assert [p.region for p in plans] == [(40, 60, 80, 70)]
+    # two boxes around the centre: one direct window; an aimed box inside it is not rendered again
+    assert render_plan((340, 200, 12, 12), INFO, aim=True).aimed is not None
+    plans = frame_plan(boxes_to_vector([(300, 200, 30, 30), (330, 250, 20, 20), (340, 200, 12, 12)], 3),
+                       INFO, aim=True)
+    assert len(plans) == 1 and plans[0].aimed is None
+    (u0, v0, w, h), = [p.region for p in plans]
+    assert u0 <= 300 and v0 <= 200 and u0 + w >= 350 and v0 + h >= 270
+    assert [p.region for p in frame_plan(np.zeros(8), INFO, aim=True)] == [(0, 0, 640, 480)]
+    assert [p.region for p in frame_plan(None, INFO, aim=True)] == [(0, 0, 640, 480)]
+    with pytest.raises(ValueError, match="3 boxes do not fit a region_of_interest of 2"):
+        boxes_to_vector([left, right, left], 2)
+
+
+def test_the_dishwasher_detector_asks_for_a_box_per_tag_and_the_camera_renders_each():
+    """After its first search the dishwasher's detector tracks the tags it saw, one box each,
+    and the camera renders those boxes, not one box spanning them."""
+    scenario = load_scenario(task="dishwasher")
+    station, detector, context = _station(scenario)
+    dc = detector.GetMyContextFromRoot(context)
+    detector.ExecuteForcedEvents(dc)                                 # the whole-frame search
+    seen = [t.id for t in scenario.tags if detector.GetOutputPort(f"tag_{t.id}.tau").Eval(dc)[0] == 0.0]
+    assert len(seen) >= 2, seen
+    context.SetTime(detector.period)
+    mode, boxes = detector.plan_frame(dc)
+    assert mode == "track" and len(boxes) == len(seen)
+    camera = station.GetSubsystemByName(f"rgbd_sensor_{HEAD_CAMERA}")
+    regions = camera.regions(camera.GetMyContextFromRoot(context))
+    rendered = sum(w * h for _, _, w, h in regions)
+    u0, v0 = min(b[0] for b in boxes), min(b[1] for b in boxes)
+    u1, v1 = max(b[0] + b[2] for b in boxes), max(b[1] + b[3] for b in boxes)
+    assert rendered < 0.5 * (u1 - u0) * (v1 - v0), (regions, boxes)
+    detector.ExecuteForcedEvents(dc)
+    for tag_id in seen:
+        assert detector.GetOutputPort(f"tag_{tag_id}.tau").Eval(dc)[0] == 0.0, tag_id
 
 
 def _station(scenario):
@@ -72,7 +116,7 @@ def test_pixels_see_the_rays_of_the_intrinsics_and_aimed_boxes_are_the_full_fram
     corners = corners[:, :2] / corners[:, 2:]
     (u0, v0), (u1, v1) = corners.min(0) - 12, corners.max(0) + 12
     roi.FixValue(sc, [u0, v0, u1 - u0, v1 - v0])                    # the tag's box, as the detector asks
-    plan = camera.plan(cc)
+    plan, = camera.plan(cc)
     assert (plan.aimed is not None) == aimed
     rgb = station.GetOutputPort(f"{HEAD_CAMERA}.rgb_image").Eval(sc).data
     depth = station.GetOutputPort(f"{HEAD_CAMERA}.depth_image").Eval(sc).data[:, :, 0]
@@ -105,7 +149,8 @@ def test_the_tracked_pose_through_an_aimed_box_is_as_accurate_as_the_full_frames
     detector.ExecuteForcedEvents(dc)                                # the whole-frame search
     searched = vector_to_pose(detector.GetOutputPort(f"tag_{BENCH_TAG_ID}.pose").Eval(dc))
     context.SetTime(1.0 + detector.period)
-    assert camera.plan(camera.GetMyContextFromRoot(context)).aimed is not None, "the tracking frame is aimed"
+    plan, = camera.plan(camera.GetMyContextFromRoot(context))
+    assert plan.aimed is not None, "the tracking frame is aimed"
     detector.ExecuteForcedEvents(dc)
     assert detector.GetOutputPort(f"tag_{BENCH_TAG_ID}.tau").Eval(dc)[0] == 0.0
     tracked = vector_to_pose(detector.GetOutputPort(f"tag_{BENCH_TAG_ID}.pose").Eval(dc))

@@ -67,7 +67,7 @@ def test_software_render_threads_sets_mesas_variable_unless_the_user_did(monkeyp
 
     reach = load_scenario(task="reach")
     assert reach.software_render_threads == 0
-    assert load_scenario(task="dishwasher").software_render_threads is None
+    assert load_scenario(task="dishwasher").software_render_threads == 0  # a small window per tag
     monkeypatch.delenv("LP_NUM_THREADS", raising=False)
     ApplySoftwareRenderThreads(dc.replace(reach, software_render_threads=None))
     assert "LP_NUM_THREADS" not in os.environ  # Mesa's default

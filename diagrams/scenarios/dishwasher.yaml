@@ -2,9 +2,6 @@
 # lower one needs the right hand's support on top of the cabinet.
 task: dishwasher
 simulation_duration: 120.0
-# the detector's window spans the cabinet's three tags, most of the frame: llvmpipe's
-# threads pay off there (docs/camera.md)
-software_render_threads: null
 directives:
 - add_model:
     name: floor

@@ -4,9 +4,6 @@
 # scripted pull that reopens the upper drawer 3 s after it was closed (systems/drawer_disturbance.py).
 task: dishwasher
 simulation_duration: 120.0
-# the detector's window spans the cabinet's three tags, most of the frame: llvmpipe's
-# threads pay off there (docs/camera.md)
-software_render_threads: null
 directives:
 - add_model:
     name: floor
