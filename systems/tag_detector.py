@@ -18,9 +18,9 @@ Pose of one tag (`estimate_tag_pose`):
   When too few depth pixels are valid (out of the depth range), the tag counts as unseen.
 
 Where it looks (the region of interest, ROI): each frame the detector reads only a box
-around each tag it has seen (overlapping boxes merged), at their last world poses projected through the current
-estimated camera pose (grown by a margin for their motion in a frame), and the depth image
-only when a tag was found there. While some tag has gone unseen for `search_after`, one frame
+around each tag it has seen (overlapping boxes merged), at its last world pose projected
+through the current estimated camera pose (grown by a margin for its motion in a frame), and
+the depth image only when a tag was found there. While some tag has gone unseen for `search_after`, one frame
 every `search_period` is read whole, so a tag that moved while unseen is found again; for a
 tag lost after it was seen (a hand over it), whose last place the tracking box still reads
 every frame, that period doubles after each search that misses, up to SEARCH_PERIOD_MAX, until
