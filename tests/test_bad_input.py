@@ -13,6 +13,7 @@ import json
 import os
 import shutil
 import pathlib
+import resource
 import subprocess
 import sys
 import time
@@ -33,11 +34,18 @@ pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning",
                                         "ignore::torch.jit.TracerWarning")
 
 
+def _children_cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
 def run(*args, timeout=120):
-    t0 = time.perf_counter()
+    """`run.py args` in a subprocess; `.seconds` its wall time, `.cpu_seconds` its CPU time
+    (what "before any work" is checked on: it does not grow with the machine's other load)."""
+    t0, c0 = time.perf_counter(), _children_cpu_s()
     p = subprocess.run([sys.executable, "run.py", *map(str, args)], cwd=ROOT,
                        capture_output=True, text=True, timeout=timeout)
-    p.seconds = time.perf_counter() - t0
+    p.seconds, p.cpu_seconds = time.perf_counter() - t0, _children_cpu_s() - c0
     return p
 
 
@@ -314,15 +322,15 @@ def test_out_on_a_read_only_location_fails_before_any_work(command, readonly_dir
     p = run(*args)
     line = error_line(p)
     assert "--out" in line and str(out) in line and "cannot write" in line, line
-    assert p.seconds < 5, p.seconds
+    assert p.cpu_seconds < 5, (p.cpu_seconds, p.seconds)  # an episode or a training step costs more
     assert not out.exists()
 
 
-def test_out_on_an_existing_file_fails_within_5_s(tmp_path):
+def test_out_on_an_existing_file_fails_within_5_cpu_s(tmp_path):
     f = tmp_path / "notes.txt"
     f.write_text("keep me\n")
     p = run("collect", "--task", "reach", "--episodes", "3", "--out", f)
-    assert "existing file" in error_line(p) and p.seconds < 5, (p.stderr, p.seconds)
+    assert "existing file" in error_line(p) and p.cpu_seconds < 5, (p.stderr, p.cpu_seconds, p.seconds)
     assert f.read_text() == "keep me\n"
 
 
@@ -463,4 +471,4 @@ def test_collect_rerun_of_a_finished_command_records_nothing(tmp_path):
     assert p.returncode == 0, p.stderr
     fig = json.loads(p.stdout.splitlines()[-1])
     assert (fig["episodes"], fig["already_recorded"], fig["dataset_episodes"]) == (0, 1, 1)
-    assert digest(D) == before and p.seconds < 30
+    assert digest(D) == before and p.cpu_seconds < 30, (p.cpu_seconds, p.seconds)  # no episode simulated

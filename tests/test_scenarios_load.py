@@ -29,10 +29,10 @@ def test_scenario_loads_and_builds_its_station(path):
     scenario = load_scenario(filename=str(path))
     # load_scenario(task=...) finds a task's file by its name; <task>_<variant>.yaml is a variant
     assert path.stem == scenario.task or path.stem.startswith(scenario.task + "_")
-    t0 = time.perf_counter()
+    t0 = time.process_time()  # CPU, not wall: other jobs' load must not fail the test
     station = MakeStation(scenario)
     context = station.CreateDefaultContext()
-    assert time.perf_counter() - t0 < 20.0  # ~1 s here; minutes would mean a broken scene
+    assert time.process_time() - t0 < 20.0  # ~1 s here; minutes would mean a broken scene
     plant = station_plant(station)
     robot = plant.GetModelInstanceByName("talos")
     assert all(plant.HasJointNamed(j, robot) for j in JOINTS)
