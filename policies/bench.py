@@ -1,6 +1,7 @@
 """`python run.py bench policy`: inference speed of every sampler of every method at the
 paper's step counts (policies/methods: flow:20, ddpm:100, ddim:20, supervised; paper Table of
-§IV-A), as figures `<kind><steps>_ms_median`.
+§IV-A), as figures `<kind><steps>_ms_median` (wall time) and `<kind><steps>_cpu_ms_median`
+(the process's CPU time, which other jobs' load does not inflate).
 
 A random-initialised network of the paper's size for one tag (state 30, action 13), batch 1,
 `threads` torch threads, full Policy.predict calls (numpy in and out, normalisation and
@@ -42,12 +43,15 @@ def bench_policy(*, threads: int = 1, runs: int = 50, warmup: int = 10, seed: in
                             seed=seed, threads=None)
             for _ in range(warmup):
                 policy.predict(state)
-            times = []
+            times, cpu = [], []
             for _ in range(runs):
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 policy.predict(state)
                 times.append(time.perf_counter() - t0)
+                cpu.append(time.process_time() - c0)
             figures[key] = round(1e3 * float(np.median(times)), 3)
+            # CPU time too: unlike wall time, other jobs' load does not add to it
+            figures[key.replace("_ms_median", "_cpu_ms_median")] = round(1e3 * float(np.median(cpu)), 3)
         figures.update({"threads": threads, "runs": runs, "batch": 1,
                         "torch": torch.__version__})
         return figures

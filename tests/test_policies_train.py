@@ -228,8 +228,9 @@ def test_bench_policy_reports_the_issue_keys():
               "supervised_ms_median"):
         assert k in fig
     assert abs(fig["params"] - 666_029) / 666_029 < 0.10
-    # ordering that holds on any machine: 100 network evaluations cost more than 20 or 1
-    assert fig["ddpm100_ms_median"] > fig["flow20_ms_median"] > fig["supervised_ms_median"]
+    # ordering that holds on any machine, in CPU time (a loaded machine's stalls add wall
+    # time): 100 network evaluations cost more than 20 or 1
+    assert fig["ddpm100_cpu_ms_median"] > fig["flow20_cpu_ms_median"] > fig["supervised_cpu_ms_median"], fig
 
 
 def test_policies_never_import_drake():
