@@ -10,7 +10,9 @@ coefficients of every step of the sampler are computed in one product (their tim
 is cached per sampler), and only the convolutional trunk runs per step, traced and frozen
 with torch.jit (about 2× faster than eager PyTorch at batch 1: it removes the Python
 overhead of ~100 small ops); on CPU the trunk is first rebuilt as CpuTrunk, which calls the
-convolution kernel directly. Tracing falls back to eager mode where torch.jit fails.
+convolution kernel directly, and runs the convolutions of its 8-step levels as one matrix
+product each in the orientation MKL is fast at (SHORT_OUTPUT; ~20 % of a network evaluation).
+Tracing falls back to eager mode where torch.jit fails.
 """
 from __future__ import annotations
 
@@ -37,10 +39,20 @@ from policies.normalizer import Normalizer
 _thnn_conv2d = getattr(torch._C._nn, "thnn_conv2d", None)
 
 
-class _Conv(nn.Module):
-    """A Conv1d run as a (1, k) 2-D convolution through ATen's direct CPU kernel.
+# Output lengths up to this many steps (the U-Net's 8-step levels at the paper's horizon 32)
+# are convolved as (B·L_out, C_in·k) @ (C_in·k, C_out): in ATen's own orientation,
+# (C_out, C_in·k) @ (C_in·k, L_out), MKL's sgemm takes ~4× as long for so few columns
+# (a 64-channel, kernel-5 conv at 8 steps: 31 µs against 17.5 µs here, batch 1 or 8);
+# at 16 steps and more ATen's direct kernel is the faster one. A rule on the shape rather
+# than a timing, so that a trial reruns with the same arithmetic.
+SHORT_OUTPUT = 8
 
-    Same arithmetic as F.conv1d (which wraps exactly this kernel on CPU), minus the
+
+class _Conv(nn.Module):
+    """A Conv1d run as a (1, k) 2-D convolution through ATen's direct CPU kernel, or, for
+    short outputs, as one matrix product over the unfolded input (SHORT_OUTPUT).
+
+    Same arithmetic as F.conv1d (which wraps the direct kernel on CPU), minus the
     view/dispatch layers around it: ~1.3 µs per call, 32 calls per network evaluation.
     """
 
@@ -48,14 +60,26 @@ class _Conv(nn.Module):
         super().__init__()
         self.register_buffer("weight", conv.weight.detach().unsqueeze(2).contiguous())
         self.register_buffer("bias", conv.bias.detach().clone())
+        # (C_in·k, C_out): the weight as the short-output product reads it
+        self.register_buffer("weight_t", conv.weight.detach().flatten(1).t().contiguous())
         self.kernel = [1, conv.kernel_size[0]]
         self.stride = [1, conv.stride[0]]
         self.padding = [0, conv.padding[0]]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        k, s, p = self.kernel[1], self.stride[1], self.padding[1]
+        if (x.shape[-1] + 2 * p - k) // s + 1 <= SHORT_OUTPUT:
+            return self._short(x, k, s, p)
         if _thnn_conv2d is not None:
             return _thnn_conv2d(x, self.weight, self.kernel, self.bias, self.stride, self.padding)
         return F.conv2d(x, self.weight, self.bias, self.stride, self.padding)
+
+    def _short(self, x: torch.Tensor, k: int, s: int, p: int) -> torch.Tensor:
+        cols = F.pad(x, (p, p)).unfold(3, k, s)                  # (B, C_in, 1, L_out, k)
+        b, n = cols.shape[0], cols.shape[3]
+        rows = cols.permute(0, 2, 3, 1, 4).reshape(b * n, -1)     # (B·L_out, C_in·k)
+        out = torch.addmm(self.bias, rows, self.weight_t)         # (B·L_out, C_out)
+        return out.view(b, 1, n, -1).permute(0, 3, 1, 2)          # (B, C_out, 1, L_out)
 
 
 class _ConvTranspose(nn.Module):

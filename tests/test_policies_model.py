@@ -10,6 +10,7 @@ import run
 from common.errors import UserError
 from policies import methods
 from policies.config import ModelConfig, RunConfig
+from policies import inference
 from policies.inference import CpuTrunk
 from policies.methods.ddpm import DDPM, make_betas
 from policies.methods.flow import FlowMatching
@@ -54,6 +55,22 @@ def test_cpu_trunk_matches_the_trained_trunk(batch):
         traced = torch.jit.freeze(torch.jit.trace(fast, (x, film), check_trace=False))
         assert torch.allclose(fast(x, film), ref, atol=1e-5)
         assert torch.allclose(traced(x, film), ref, atol=1e-5)
+
+
+@pytest.mark.parametrize("cin,cout,k,stride,length", [
+    (64, 64, 5, 1, 8), (128, 64, 1, 1, 8), (64, 64, 3, 2, 16),   # short outputs: one product
+    (64, 64, 5, 1, 16), (13, 32, 5, 1, 32)])                     # ATen's direct kernel
+@pytest.mark.parametrize("batch", [1, 4])
+def test_each_conv_path_computes_the_conv1d(cin, cout, k, stride, length, batch):
+    torch.manual_seed(1)
+    conv = torch.nn.Conv1d(cin, cout, k, stride=stride, padding=k // 2)
+    fast = inference._Conv(conv)
+    x = torch.randn(batch, cin, length)
+    short = (length + 2 * (k // 2) - k) // stride + 1 <= inference.SHORT_OUTPUT
+    with torch.inference_mode():
+        got = fast(x.unsqueeze(2)).squeeze(2)
+        assert torch.allclose(got, conv(x), atol=1e-5)
+    assert short == (length <= 8 or stride == 2)
 
 
 def _cfg(method, prediction="sample"):
