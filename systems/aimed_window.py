@@ -13,7 +13,8 @@ back onto the box exactly up to resampling:
     (u_V, v_V)  = K_V project(R_CVᵀ ray_C)
     z_C         = z_V / (R_CVᵀ ray_C)_z   (depth is measured along each camera's own axis)
 
-The maps depend only on the box and the intrinsics, so they are computed once per box.
+The map is a homography (K_V R_CVᵀ K⁻¹) and z_V / z_C an affine function of the pixel, so the
+warps are OpenCV's perspective warps: no per-pixel maps are built for a box.
 Shading agrees only if the lights do not turn with the camera (Drake's default light is a
 headlight); measured by results/performance/2026-12-20_aimed_window_probe.py.
 
@@ -39,21 +40,55 @@ class AimedWindow:
     roi: tuple  # (u0, v0, w, h): the head camera's box it stands for, in pixels
     R_CV: np.ndarray  # (3, 3) V's axes in the head camera's optical frame C
     info: CameraInfo  # V's intrinsics: C's focal lengths, the principal point at its centre
-    map_u: np.ndarray  # (h, w) float32: V's column of each box pixel (cv2.remap's map1)
-    map_v: np.ndarray  # (h, w) float32: V's row of each box pixel
-    near_u: np.ndarray  # (h, w) float32: map_u rounded (the nearest sample)
-    near_v: np.ndarray  # (h, w) float32: map_v rounded
-    z_scale: np.ndarray  # (h, w) float32: z_C = z_V × z_scale
+    H_VB: np.ndarray  # (3, 3) homography: box pixel (u - u0, v - v0, 1) → V's pixel (homogeneous)
+    # (3,): z_C / z_V = 1 / (R_CVᵀ ray_C)_z = H_VB[2] · (u - u0, v - v0, 1) × z_norm, an
+    # affine function of the box pixel, so the warps need no per-pixel maps
+    z_row: np.ndarray
+
+    # The per-pixel maps (what the warps compute, as arrays; for inspection and tests).
+    @property
+    def map_u(self) -> np.ndarray:
+        """(h, w) float32: V's column of each box pixel."""
+        return self._mapped()[0]
+
+    @property
+    def map_v(self) -> np.ndarray:
+        """(h, w) float32: V's row of each box pixel."""
+        return self._mapped()[1]
+
+    @property
+    def z_scale(self) -> np.ndarray:
+        """(h, w) float32: z_C = z_V × z_scale."""
+        _, _, w, h = self.roi
+        x, y = np.arange(w, dtype=np.float32)[None, :], np.arange(h, dtype=np.float32)[:, None]
+        return (1.0 / (self.z_row[0] * x + self.z_row[1] * y + self.z_row[2])).astype(np.float32)
+
+    def z_scale_range(self) -> tuple:
+        """(min, max) of z_scale over the box: at its corners (1/z_scale is affine)."""
+        _, _, w, h = self.roi
+        r = self.z_row
+        inv = [r[0] * x + r[1] * y + r[2] for x in (0, w - 1) for y in (0, h - 1)]
+        return 1.0 / max(inv), 1.0 / min(inv)
+
+    def _mapped(self):
+        _, _, w, h = self.roi
+        x, y = np.arange(w, dtype=float)[None, :], np.arange(h, dtype=float)[:, None]
+        Hm = self.H_VB
+        d = Hm[2, 0] * x + Hm[2, 1] * y + Hm[2, 2]
+        return ((Hm[0, 0] * x + Hm[0, 1] * y + Hm[0, 2]) / d).astype(np.float32), \
+            ((Hm[1, 0] * x + Hm[1, 1] * y + Hm[1, 2]) / d).astype(np.float32)
 
 
 def aim_rotation(ray: np.ndarray) -> np.ndarray:
     """R_CV whose z axis is `ray` (in C) and whose x axis stays in C's horizontal plane
     (perpendicular to C's y), so V is turned, not rolled."""
-    z = np.asarray(ray, float) / np.linalg.norm(ray)
-    x = np.cross([0.0, 1.0, 0.0], z)
-    x /= np.linalg.norm(x)
-    return np.column_stack([x, np.cross(z, x), z])
-
+    z0, z1, z2 = np.asarray(ray, float) / np.linalg.norm(ray)
+    n = np.hypot(z2, z0)                   # x = (C's y) × z / |…| = (z2, 0, -z0) / n
+    x0, x2 = z2 / n, -z0 / n
+    # columns x, y = z × x, z (np.cross is ~20 µs a call)
+    return np.array([[x0, z1 * x2, z0],
+                     [0.0, z2 * x0 - z0 * x2, z1],
+                     [x2, -z1 * x0, z2]])
 
 def _turned_rays(R_CV, info: CameraInfo, u, v):
     """R_CVᵀ K⁻¹ [u, v, 1] for broadcastable pixel coordinates u, v: its three components."""
@@ -80,21 +115,25 @@ def aimed_window(roi, info: CameraInfo, quantum: int = 1) -> AimedWindow:
     H = -(-(2 * (int(np.ceil(np.abs(fy * ry / rz).max())) + MARGIN_PX) + 1) // quantum) * quantum
     cx, cy = (W - 1) / 2.0, (H - 1) / 2.0
     info_V = CameraInfo(width=W, height=H, focal_x=fx, focal_y=fy, center_x=cx, center_y=cy)
-    rx, ry, rz = _turned_rays(R_CV.astype(np.float32), info,
-                              np.arange(u0, u0 + w, dtype=np.float32)[None, :],
-                              np.arange(v0, v0 + h, dtype=np.float32)[:, None])
-    inv_z = (1.0 / rz).astype(np.float32)
-    map_u = (fx * rx * inv_z + cx).astype(np.float32)
-    map_v = (fy * ry * inv_z + cy).astype(np.float32)
-    return AimedWindow(roi=(u0, v0, w, h), R_CV=R_CV, info=info_V, map_u=map_u, map_v=map_v,
-                       near_u=np.round(map_u), near_v=np.round(map_v), z_scale=inv_z)
+    # box pixel → V's pixel: K_V R_CVᵀ K⁻¹ shifted by the box's corner (its last row, as
+    # K_V's last row is (0, 0, 1), is (R_CVᵀ ray_C)_z, the inverse of z_scale)
+    shift = np.array([[1.0, 0.0, u0], [0.0, 1.0, v0], [0.0, 0.0, 1.0]])
+    M = R_CV.T @ np.linalg.solve(intrinsics_matrix(info), shift)
+    H_VB = intrinsics_matrix(info_V) @ M
+    return AimedWindow(roi=(u0, v0, w, h), R_CV=R_CV, info=info_V, H_VB=H_VB, z_row=M[2].copy())
+
+def _warp(window: AimedWindow, image: np.ndarray, interpolation: int) -> np.ndarray:
+    import cv2
+
+    _, _, w, h = window.roi
+    return cv2.warpPerspective(image, window.H_VB, (w, h), flags=interpolation | cv2.WARP_INVERSE_MAP)
 
 
 def warp_color(window: AimedWindow, image_V: np.ndarray) -> np.ndarray:
     """V's colour image (H, W, C) uint8 → the box's pixels (h, w, C), bilinear."""
     import cv2
 
-    return cv2.remap(np.ascontiguousarray(image_V), window.map_u, window.map_v, cv2.INTER_LINEAR)
+    return _warp(window, np.ascontiguousarray(image_V), cv2.INTER_LINEAR)
 
 
 def warp_depth(window: AimedWindow, depth_V: np.ndarray) -> np.ndarray:
@@ -105,8 +144,8 @@ def warp_depth(window: AimedWindow, depth_V: np.ndarray) -> np.ndarray:
     import cv2
 
     d = np.ascontiguousarray(np.asarray(depth_V, np.float32).reshape(depth_V.shape[0], depth_V.shape[1]))
-    nearest = cv2.remap(d, window.near_u, window.near_v, cv2.INTER_NEAREST)
+    nearest = _warp(window, d, cv2.INTER_NEAREST)
     with np.errstate(invalid="ignore"):
-        blend = cv2.remap(d, window.map_u, window.map_v, cv2.INTER_LINEAR)
+        blend = _warp(window, d, cv2.INTER_LINEAR)
         edge = ~(np.abs(blend - nearest) <= DEPTH_BLEND_MAX_M) | (nearest <= 0) | ~np.isfinite(nearest)
     return np.where(edge, nearest, blend) * window.z_scale

@@ -236,9 +236,9 @@ class RoiRgbdCamera(LeafSystem):
         # V measures depth along its own axis, z_V = z_C / z_scale: render the range that
         # holds [lo, hi] along every ray, then apply the camera's own range to z_C
         lo, hi = self._depth_range.min_depth(), self._depth_range.max_depth()
-        scale = plan.aimed.z_scale
+        scale_min, scale_max = plan.aimed.z_scale_range()
         camera = DepthRenderCamera(self._core(self._depth_core, plan),
-                                   DepthRange(lo / float(scale.max()), hi / float(scale.min())))
+                                   DepthRange(lo / float(scale_max), hi / float(scale_min)))
         z = warp_depth(plan.aimed, query.RenderDepthImage(camera, self._parent, self._X_PB).data)
         z[z < lo] = 0.0        # Drake's "too close"
         z[z > hi] = np.inf     # and "too far"
