@@ -96,14 +96,18 @@ class SeikoQpSolver:
         y = result.get_x_val()  # the program's only variables are y, in order
         if not np.isfinite(y).all():
             return None, None
-        # the multipliers from stationarity, H y + g = A_wᵀ λ (Drake's sign convention), by
-        # the normal equations: several times cheaper here than GetDualSolution
+        return y, A_w
+
+    def _multipliers(self, H, g, y, A_w, n_eq: int) -> np.ndarray:
+        """The working set's inequality multipliers from stationarity, H y + g = A_wᵀ λ
+        (Drake's sign convention), by the normal equations: several times cheaper here than
+        GetDualSolution. Only computed when the working set holds inequalities."""
         r = A_w @ (H @ y + g)
         try:
             lam = np.linalg.solve(A_w @ A_w.T, r)
         except np.linalg.LinAlgError:  # dependent rows: the least-norm multipliers
             lam = np.linalg.lstsq(A_w.T, H @ y + g, rcond=None)[0]
-        return y, lam[len(eq_idx):]
+        return lam[n_eq:]
 
     def _active_set(self, H, g, A, lb, ub, lo, hi, start: ActiveSet):
         m, n = A.shape[0], self.n
@@ -117,7 +121,7 @@ class SeikoQpSolver:
         tol[:m] *= 1.0 + np.abs(np.where(np.isfinite(lb), lb, 0.0))
         self._ecost_eval.UpdateCoefficients(H, g, 0.0, is_convex=True)
         for it in range(1, self.max_iterations + 1):
-            y, lam = self._solve_working_set(H, g, AI, low, high, eq_idx, rows, bounds, m)
+            y, A_w = self._solve_working_set(H, g, AI, low, high, eq_idx, rows, bounds, m)
             if y is None:
                 return None, it
             # primal: the most violated constraint outside the working set
@@ -134,6 +138,7 @@ class SeikoQpSolver:
                 continue
             # dual: a multiplier of the wrong sign (lower-active must be >= 0, upper <= 0)
             if out:
+                lam = self._multipliers(H, g, y, A_w, len(eq_idx))
                 wrong = lam * np.array([s for _, s in rows] + [s for _, s in bounds], float)  # > 0: wrong sign
                 k = int(wrong.argmax())
                 if wrong[k] > self.dual_tol:
