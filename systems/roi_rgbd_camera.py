@@ -52,7 +52,10 @@ from systems.aimed_window import AimedWindow, aimed_window, warp_color, warp_dep
 from systems.pinhole import (RENDER_PIXEL_OFFSET, Roi, clip_roi, full_frame, merge_overlapping, render_info,
                              vector_to_boxes)
 
-RENDER_SIZE_QUANTUM_PX = 32
+# Window sides are multiples of this: the render engine reallocates its framebuffers when
+# the size changes (~0.8 ms), which at 16 px happens ~1 frame in 30 in the reach and T-box
+# loops (at 32 px as rarely, for a third more pixels per frame).
+RENDER_SIZE_QUANTUM_PX = 16
 
 
 def renderable_roi(roi: Roi, info: CameraInfo) -> Roi:

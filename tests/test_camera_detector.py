@@ -20,6 +20,7 @@ from diagrams.loop_builder import holding_command
 from diagrams.scenario import load_scenario
 from diagrams.station import MakeStation, station_plant
 from diagrams.tasks import task_names
+from systems.roi_rgbd_camera import RENDER_SIZE_QUANTUM_PX, renderable_roi
 from systems.tag_detector import MAX_TAU, detect_tags, vector_to_pose
 
 
@@ -340,7 +341,9 @@ def test_the_camera_renders_only_the_detectors_box_and_its_pixels_are_the_full_f
     camera = station.GetSubsystemByName("rgbd_sensor_head_camera")
     (u0, v0, w, h), = camera.regions(camera.GetMyContextFromRoot(context))
     assert u0 <= b0 and v0 <= c0 and b0 + bw <= u0 + w and c0 + bh <= v0 + h, "the window holds the box"
-    assert w % 32 == 0 and h % 32 == 0 and w - bw < 32 and h - bh < 32, "grown to the size quantum"
+    q = RENDER_SIZE_QUANTUM_PX
+    _, _, gw, gh = renderable_roi((b0, c0, bw, bh), camera.intrinsics)  # the box grown to the centre
+    assert w % q == 0 and h % q == 0 and w - gw < q and h - gh < q, "grown to the size quantum"
     assert 0 < w * h < 0.1 * 640 * 480, "the tracking window is a small part of the frame"
     rgb = station.GetOutputPort("head_camera.rgb_image").Eval(sc).data
     depth = station.GetOutputPort("head_camera.depth_image").Eval(sc).data[:, :, 0]

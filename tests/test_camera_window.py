@@ -24,7 +24,7 @@ INFO = CameraInfo(width=640, height=480, focal_x=504.0, focal_y=504.0, center_x=
 
 def test_a_box_off_the_centre_is_aimed_and_one_around_it_is_rendered_directly():
     centred = render_plan((280, 200, 80, 70), INFO, aim=True)
-    assert centred.aimed is None and centred.region == (272, 187, 96, 96)
+    assert centred.aimed is None and centred.region == (280, 195, 80, 80)  # 70 px grown to 16 × 5
     off = render_plan((523, 187, 66, 60), INFO, aim=True)
     assert off.aimed is not None and off.region == (523, 187, 66, 60), "the box itself, not grown"
     W, H = off.aimed.info.width(), off.aimed.info.height()
