@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import LeafSystem, ValueProducer
 
 
 class TruePoses(LeafSystem):
@@ -18,12 +18,24 @@ class TruePoses(LeafSystem):
     def __init__(self, frames: dict):
         super().__init__()
         self._poses = self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
-        for name, frame in frames.items():
-            body, X_BF = int(frame.body().index()), frame.GetFixedPoseInBodyFrame()
+        self._frames = [(int(f.body().index()), f.GetFixedPoseInBodyFrame()) for f in frames.values()]
+        # all frames' poses at once, once per input: evaluating body_poses converts the
+        # plant's whole list of body poses to Python, and the recorder reads every output
+        self._cache = self.DeclareCacheEntry(
+            description="true poses",
+            value_producer=ValueProducer(allocate=AbstractValue.Make(np.zeros((len(frames), 7))).Clone,
+                                         calc=lambda c, v: v.set_value(self._calc(c))),
+            prerequisites_of_calc={self._poses.ticket()})
+        for k, name in enumerate(frames):
             self.DeclareVectorOutputPort(
                 f"truth.{name}.pose", 7,
-                lambda c, out, b=body, X=X_BF: out.SetFromVector(self._calc(c, b, X)))
+                lambda c, out, k=k: out.SetFromVector(self._cache.Eval(c)[k]),
+                prerequisites_of_calc={self._cache.ticket()})
 
-    def _calc(self, context, body, X_BF):
-        X = self._poses.Eval(context)[body] @ X_BF
-        return np.r_[X.translation(), X.rotation().ToQuaternion().wxyz()]
+    def _calc(self, context) -> np.ndarray:
+        poses = self._poses.Eval(context)
+        out = np.empty((len(self._frames), 7))
+        for k, (body, X_BF) in enumerate(self._frames):
+            X = poses[body] @ X_BF
+            out[k, :3], out[k, 3:] = X.translation(), X.rotation().ToQuaternion().wxyz()
+        return out
