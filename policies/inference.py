@@ -42,7 +42,7 @@ _thnn_conv2d = getattr(torch._C._nn, "thnn_conv2d", None)
 # Output lengths up to this many steps (the U-Net's 8-step levels at the paper's horizon 32)
 # are convolved as (B·L_out, C_in·k) @ (C_in·k, C_out): in ATen's own orientation,
 # (C_out, C_in·k) @ (C_in·k, L_out), MKL's sgemm takes ~4× as long for so few columns
-# (a 64-channel, kernel-5 conv at 8 steps: 31 µs against 17.5 µs here, batch 1 or 8);
+# (a 64-channel, kernel-5 conv at 8 steps and batch 1: 31 µs, against 17.5 µs so);
 # at 16 steps and more ATen's direct kernel is the faster one. A rule on the shape rather
 # than a timing, so that a trial reruns with the same arithmetic.
 SHORT_OUTPUT = 8

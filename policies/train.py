@@ -222,8 +222,8 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
     torch.manual_seed(tc.seed)      # weight initialisation
     model = ConditionalUnet1D(cfg.model).to(dev)
     ema = EMA(model, power=tc.ema_power, max_decay=tc.ema_max_decay)
-    # fused: one kernel over all parameters instead of a dozen list ops (on CPU 5 ms → 1 ms
-    # a step, ~10 % of a training step at batch 64); the same update up to float rounding
+    # fused: one kernel over all parameters instead of a dozen list ops (on CPU 6 → 2 ms a
+    # step, ~7 % of a training step at batch 64); the same update up to float rounding
     opt = torch.optim.AdamW(model.parameters(), lr=tc.lr, betas=tuple(tc.betas),
                             weight_decay=tc.weight_decay, fused=dev.type in ("cpu", "cuda"))
     tgen = torch.Generator(device=dev)

@@ -41,8 +41,8 @@ class AimedWindow:
     R_CV: np.ndarray  # (3, 3) V's axes in the head camera's optical frame C
     info: CameraInfo  # V's intrinsics: C's focal lengths, the principal point at its centre
     H_VB: np.ndarray  # (3, 3) homography: box pixel (u - u0, v - v0, 1) → V's pixel (homogeneous)
-    # (3,): z_C / z_V = 1 / (R_CVᵀ ray_C)_z = H_VB[2] · (u - u0, v - v0, 1) × z_norm, an
-    # affine function of the box pixel, so the warps need no per-pixel maps
+    # (3,): z_V / z_C = (R_CVᵀ ray_C)_z = z_row · (u - u0, v - v0, 1), affine in the box
+    # pixel (H_VB's last row), so the warps need no per-pixel maps
     z_row: np.ndarray
 
     # The per-pixel maps (what the warps compute, as arrays; for inspection and tests).
@@ -90,6 +90,7 @@ def aim_rotation(ray: np.ndarray) -> np.ndarray:
                      [0.0, z2 * x0 - z0 * x2, z1],
                      [x2, -z1 * x0, z2]])
 
+
 def _turned_rays(R_CV, info: CameraInfo, u, v):
     """R_CVᵀ K⁻¹ [u, v, 1] for broadcastable pixel coordinates u, v: its three components."""
     x = (u - info.center_x()) / info.focal_x()
@@ -121,6 +122,7 @@ def aimed_window(roi, info: CameraInfo, quantum: int = 1) -> AimedWindow:
     M = R_CV.T @ np.linalg.solve(intrinsics_matrix(info), shift)
     H_VB = intrinsics_matrix(info_V) @ M
     return AimedWindow(roi=(u0, v0, w, h), R_CV=R_CV, info=info_V, H_VB=H_VB, z_row=M[2].copy())
+
 
 def _warp(window: AimedWindow, image: np.ndarray, interpolation: int) -> np.ndarray:
     import cv2

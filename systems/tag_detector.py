@@ -62,10 +62,11 @@ MAX_TAU = 20.0  # s, the clamp of τ_tag (paper Table I)
 POSE_SIZE = 7
 _STATE_PER_TAG = POSE_SIZE + 2  # pose, time of the last detection, detected-once flag
 # A tag's box grows by this fraction of its projected size, at least ROI_MARGIN_PX pixels:
-# room for a pushed box or a swaying head between two frames. Measured in the reach and
-# T-box loops, the box predicted from a tag's last pose (through the current camera
-# estimate) lies within 1.6 % of the tag's size of the box it is then seen at (p99 1.2 %);
-# a lost tag is searched for in whole frames (SEARCH_AFTER). docs/performance.md §Session 15.
+# room for a pushed box or a swaying head between two frames. Measured in the scripted
+# loops, the box predicted from a tag's last pose (through the current camera estimate) lies
+# within 1.6 % of the tag's size of the box it is then seen at in reach and T-box, 2.9 % in
+# the dishwasher (drawers pushed); a lost tag is searched for in whole frames (SEARCH_AFTER).
+# docs/performance.md §Session 15.
 ROI_MARGIN = 0.10
 ROI_MARGIN_PX = 8
 SEARCH_AFTER = 0.1  # s unseen before whole frames are searched for a tag
