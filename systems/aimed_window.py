@@ -40,43 +40,42 @@ class AimedWindow:
     roi: tuple  # (u0, v0, w, h): the head camera's box it stands for, in pixels
     R_CV: np.ndarray  # (3, 3) V's axes in the head camera's optical frame C
     info: CameraInfo  # V's intrinsics: C's focal lengths, the principal point at its centre
-    H_VB: np.ndarray  # (3, 3) homography: box pixel (u - u0, v - v0, 1) → V's pixel (homogeneous)
-    # (3,): z_V / z_C = (R_CVᵀ ray_C)_z = z_row · (u - u0, v - v0, 1), affine in the box
-    # pixel (H_VB's last row), so the warps need no per-pixel maps
-    z_row: np.ndarray
+    # (3, 3) homography: box pixel (u - u0, v - v0, 1) → V's pixel (homogeneous). Its last
+    # row gives z_V / z_C = (R_CVᵀ ray_C)_z, affine in the box pixel, so the warps need no
+    # per-pixel maps
+    H_VB: np.ndarray
 
     # The per-pixel maps (what the warps compute, as arrays; for inspection and tests).
     @property
     def map_u(self) -> np.ndarray:
         """(h, w) float32: V's column of each box pixel."""
-        return self._mapped()[0]
+        return self._mapped(0)
 
     @property
     def map_v(self) -> np.ndarray:
         """(h, w) float32: V's row of each box pixel."""
-        return self._mapped()[1]
+        return self._mapped(1)
 
     @property
     def z_scale(self) -> np.ndarray:
         """(h, w) float32: z_C = z_V × z_scale."""
-        _, _, w, h = self.roi
-        x, y = np.arange(w, dtype=np.float32)[None, :], np.arange(h, dtype=np.float32)[:, None]
-        return (1.0 / (self.z_row[0] * x + self.z_row[1] * y + self.z_row[2])).astype(np.float32)
+        return (1.0 / self._row(2)).astype(np.float32)
 
     def z_scale_range(self) -> tuple:
         """(min, max) of z_scale over the box: at its corners (1/z_scale is affine)."""
         _, _, w, h = self.roi
-        r = self.z_row
+        r = self.H_VB[2]
         inv = [r[0] * x + r[1] * y + r[2] for x in (0, w - 1) for y in (0, h - 1)]
         return 1.0 / max(inv), 1.0 / min(inv)
 
-    def _mapped(self):
+    def _row(self, i: int) -> np.ndarray:
+        """(h, w): row i of H_VB applied to every box pixel."""
         _, _, w, h = self.roi
-        x, y = np.arange(w, dtype=float)[None, :], np.arange(h, dtype=float)[:, None]
-        Hm = self.H_VB
-        d = Hm[2, 0] * x + Hm[2, 1] * y + Hm[2, 2]
-        return ((Hm[0, 0] * x + Hm[0, 1] * y + Hm[0, 2]) / d).astype(np.float32), \
-            ((Hm[1, 0] * x + Hm[1, 1] * y + Hm[1, 2]) / d).astype(np.float32)
+        r = self.H_VB[i]
+        return r[0] * np.arange(w, dtype=float)[None, :] + r[1] * np.arange(h, dtype=float)[:, None] + r[2]
+
+    def _mapped(self, i: int) -> np.ndarray:
+        return (self._row(i) / self._row(2)).astype(np.float32)
 
 
 def aim_rotation(ray: np.ndarray) -> np.ndarray:
@@ -119,9 +118,8 @@ def aimed_window(roi, info: CameraInfo, quantum: int = 1) -> AimedWindow:
     # box pixel → V's pixel: K_V R_CVᵀ K⁻¹ shifted by the box's corner (its last row, as
     # K_V's last row is (0, 0, 1), is (R_CVᵀ ray_C)_z, the inverse of z_scale)
     shift = np.array([[1.0, 0.0, u0], [0.0, 1.0, v0], [0.0, 0.0, 1.0]])
-    M = R_CV.T @ np.linalg.solve(intrinsics_matrix(info), shift)
-    H_VB = intrinsics_matrix(info_V) @ M
-    return AimedWindow(roi=(u0, v0, w, h), R_CV=R_CV, info=info_V, H_VB=H_VB, z_row=M[2].copy())
+    H_VB = intrinsics_matrix(info_V) @ R_CV.T @ np.linalg.solve(intrinsics_matrix(info), shift)
+    return AimedWindow(roi=(u0, v0, w, h), R_CV=R_CV, info=info_V, H_VB=H_VB)
 
 
 def _warp(window: AimedWindow, image: np.ndarray, interpolation: int) -> np.ndarray:
