@@ -33,7 +33,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.sensors import ApplyCameraConfig, CameraConfig
 
 from common.errors import UserError
-from diagrams.robot_plant import MakeControllerPlant
+from diagrams.robot_plant import SharedControllerPlant
 from diagrams.scenario import validate_tags
 from systems.apriltag import FAMILY, TAG_LIFT, tag_paths
 from systems.roi_rgbd_camera import RoiRgbdCamera
@@ -253,7 +253,7 @@ def MakeTagDetector(scenario, *, max_tau: float | None = None, intrinsics=None):
                         "detector needs depth registered to colour)")
     if not config.fps > 0:
         raise UserError(f"scenario: cameras[{HEAD_CAMERA!r}].fps must be > 0, got {config.fps}")
-    plant = MakeControllerPlant(scenario)
+    plant = SharedControllerPlant(scenario)
     base = config.X_PB.base_frame or ""
     try:
         frame = GetScopedFrameByName(plant, base)

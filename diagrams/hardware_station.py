@@ -24,7 +24,7 @@ from pydrake.systems.lcm import LcmInterfaceSystem, LcmSubscriberSystem
 from pydrake.systems.sensors import CameraInfo
 
 from diagrams.camera import head_camera_config
-from diagrams.robot_plant import MakeControllerPlant
+from diagrams.robot_plant import SharedControllerPlant
 from systems.command_guard import CommandGuard
 from systems.lcm_robot_interface import CameraDecoder, WrenchDecoder
 from systems.robot_model import EFFECTORS, JOINTS
@@ -40,7 +40,7 @@ def command_limits(scenario) -> tuple:
     """(lower, upper) rad of the final joint command: the model's joint limits less the
     scenario's hardware.joint_limit_margin (JOINTS order); and where each joint's position is
     in the robot state vector."""
-    plant = MakeControllerPlant(scenario)
+    plant = SharedControllerPlant(scenario)
     margin = scenario.hardware.joint_limit_margin
     joints = [plant.GetJointByName(j) for j in JOINTS]
     lo = np.array([j.position_lower_limits()[0] for j in joints]) + margin

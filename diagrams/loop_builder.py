@@ -24,7 +24,7 @@ from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from diagrams.camera import AddTagDetector
 from diagrams.hardware_station import HARDWARE_ONLY_OUTPUTS, HardwareLink, MakeLinkedHardwareInterface
-from diagrams.robot_plant import MakeControllerPlant
+from diagrams.robot_plant import SharedControllerPlant
 from diagrams.scenario import Scenario, tag_ids
 from diagrams.station import MakeStation, SampleScene, station_plant
 from diagrams.tasks import get_task
@@ -74,14 +74,16 @@ class Loop:
     recorder: SignalRecorder
 
 
-def start_poses(scenario: Scenario, seed: int, measured_q: np.ndarray | None = None) -> dict:
-    """Hand command start poses: the reset posture's hand poses plus the scenario's offsets;
-    with `measured_q` (the robot's measured 29 positions, hardware) where the hands are."""
-    plant = MakeControllerPlant(scenario)
+def start_poses(scenario: Scenario, seed: int, *, station: Diagram | None = None,
+                measured_q: np.ndarray | None = None) -> dict:
+    """Hand command start poses: the reset posture's hand poses (in the simulated `station`,
+    MakeStation's, built here when None) plus the scenario's offsets; with `measured_q` (the
+    robot's measured 29 positions, hardware) where the hands are."""
+    plant = SharedControllerPlant(scenario)
     context = plant.CreateDefaultContext()
     if measured_q is None:
-        station = station_plant(MakeStation(scenario, seed=seed))  # its default q has the base placed
-        q = station.GetPositions(station.CreateDefaultContext(), station.GetModelInstanceByName("talos"))
+        sim = station_plant(station or MakeStation(scenario, seed=seed))  # its default q has the base placed
+        q = sim.GetPositions(sim.CreateDefaultContext(), sim.GetModelInstanceByName("talos"))
     else:
         q = measured_q  # no start offset on the robot: the first command is where it stands
     plant.SetPositions(context, q)
@@ -134,7 +136,8 @@ def build_loop(scenario: Scenario, *, seed: int, add_commander, meshcat=None,
     timers = {e: builder.AddNamedSystem(f"{e}_contact_timer", ContactTimer(e)) for e in CONTACT_EFFECTORS}
     measured_q = None if hardware is None else hardware.measured[0][:whole_body.retargeting.core.nq]
     parts = LoopParts(scenario, seed, station, whole_body, detector, timers,
-                      start_poses(scenario, seed, measured_q), meshcat)
+                      start_poses(scenario, seed, station=None if hardware else station,
+                                  measured_q=measured_q), meshcat)
     commands = add_commander(builder, parts)
     retarget = whole_body.retargeting
     for hand in HAND_EFFECTORS:
@@ -211,7 +214,7 @@ def holding_command(station_plant_, scenario) -> np.ndarray:
 def posture_hold_command(q: np.ndarray, scenario) -> np.ndarray:
     """Joint commands that hold the robot positions `q` (29) against gravity, feet as the only
     contacts: q's joints plus the flexibility offset K⁻¹τ (robot-only model)."""
-    plant = MakeControllerPlant(scenario)
+    plant = SharedControllerPlant(scenario)
     context = plant.CreateDefaultContext()
     robot = plant.GetModelInstanceByName("talos")
     plant.SetPositions(context, robot, q)

@@ -1,10 +1,12 @@
 """The robot model alone: its parser, its plant and its initial positions.
 
-The station adds the robot with these; the controllers (SEIKO, the tag detector) build their
-own robot-only plant with MakeControllerPlant, the model a controller on the real robot has
-(docs/architecture.md §Robot model).
+The station adds the robot with these; the controllers (SEIKO, the tag detector) read a
+robot-only plant, the model a controller on the real robot has (docs/architecture.md §Robot
+model): SharedControllerPlant, parsed once per process, or MakeControllerPlant, a new one.
 """
 from __future__ import annotations
+
+import functools
 
 import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw
@@ -12,7 +14,7 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 
 from common.errors import UserError
-from diagrams.scenario import Scenario
+from diagrams.scenario import RobotConfig, Scenario
 from systems.robot_model import JOINTS, PACKAGE_XML
 
 
@@ -60,8 +62,24 @@ def initial_robot_positions(plant: MultibodyPlant, robot, scenario: Scenario) ->
 
 
 def MakeControllerPlant(scenario: Scenario) -> MultibodyPlant:
-    """The robot alone (no scene), for the controllers' kinematics and dynamics."""
+    """The robot alone (no scene), for the controllers' kinematics and dynamics: a new plant,
+    the caller's own to change (default positions, added frames)."""
     plant = MultibodyPlant(0.0)
     ApplyRobot(scenario, plant, MakeParser(plant))
     plant.Finalize()
     return plant
+
+
+def SharedControllerPlant(scenario: Scenario) -> MultibodyPlant:
+    """The robot-only plant of `scenario.robot.model`, parsed once per process and shared by
+    the systems of every loop built in it (SEIKO's two, the tag detector, the start poses).
+    A finalized plant is only read by them, each through a Context of its own, so sharing it
+    changes no result; parsing Talos costs ~0.1 s and a closed loop needs it five times, once
+    per evaluation trial (docs/performance.md §Session 16). Never change it: a caller that
+    needs to, makes its own with MakeControllerPlant."""
+    return _shared_plant(scenario.robot.model)
+
+
+@functools.lru_cache(maxsize=4)
+def _shared_plant(model: str) -> MultibodyPlant:
+    return MakeControllerPlant(Scenario(robot=RobotConfig(model=model)))

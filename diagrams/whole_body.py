@@ -20,7 +20,7 @@ import dataclasses as dc
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
-from diagrams.robot_plant import MakeControllerPlant, initial_robot_positions
+from diagrams.robot_plant import SharedControllerPlant, initial_robot_positions
 from diagrams.station import MakeStation
 from systems.pose_command_source import PoseCommandSource
 from systems.robot_model import CONTACT_EFFECTORS, EFFECTORS, HAND_EFFECTORS
@@ -96,15 +96,15 @@ def AddWholeBodyController(builder: DiagramBuilder, station: Diagram, scenario, 
     Returns the WholeBody (retargeting, controller).
     """
     # The robot model alone: the station may be the hardware one, which holds no plant.
-    plant = MakeControllerPlant(scenario)
+    plant = SharedControllerPlant(scenario)
     q0 = initial_robot_positions(plant, plant.GetModelInstanceByName("talos"), scenario)
     # One tick per plant step in simulation (the plant samples its command once per step).
     rp = retarget_params or SeikoParams(dt=tick or scenario.plant_config.time_step, **dc.asdict(scenario.seiko))
     cp = controller_params or SeikoControllerParams(dt=rp.dt)
     posture = dict(scenario.robot.initial_posture) if reset_posture is None else reset_posture
     retarget = builder.AddNamedSystem("seiko_retargeting", SeikoRetargeting(
-        MakeControllerPlant(scenario), q0, rp, posture))
-    controller = builder.AddNamedSystem("seiko_controller", SeikoController(MakeControllerPlant(scenario), cp))
+        plant, q0, rp, posture))
+    controller = builder.AddNamedSystem("seiko_controller", SeikoController(plant, cp))
     state = station.GetOutputPort("robot.state_estimated")
     builder.Connect(state, retarget.GetInputPort("robot_state"))
     builder.Connect(state, controller.GetInputPort("robot_state"))

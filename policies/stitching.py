@@ -19,6 +19,7 @@ world poses [x, y, z, qw, qx, qy, qz] and '<eff>.gamma' (N,) for contact effecto
 from __future__ import annotations
 
 import dataclasses as dc
+import math
 
 import numpy as np
 
@@ -48,6 +49,33 @@ def sample_pose(times: np.ndarray, poses: np.ndarray, t) -> np.ndarray:
     pos = (1 - s) * poses[i, :3] + s * poses[i + 1, :3]
     quat = _quat_slerp(poses[i, 3:], poses[i + 1, 3:], s)
     return np.concatenate([pos, quat], axis=1)
+
+
+def _slerp4(q0: list, q1: list, s: float) -> list:
+    """_quat_slerp of two quaternions given as lists, in plain floats."""
+    dot = q0[0] * q1[0] + q0[1] * q1[1] + q0[2] * q1[2] + q0[3] * q1[3]
+    if dot < 0:
+        q1, dot = [-x for x in q1], -dot  # shortest path
+    theta = math.acos(min(dot, 1.0))
+    if theta < 1e-6:
+        w0, w1 = 1 - s, s
+    else:
+        sin = math.sin(theta)
+        w0, w1 = math.sin((1 - s) * theta) / sin, math.sin(s * theta) / sin
+    q = [w0 * a + w1 * b for a, b in zip(q0, q1)]
+    norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return [x / norm for x in q]
+
+
+def _pose_at(times: np.ndarray, poses: np.ndarray, t: float) -> list:
+    """sample_pose at one time, as a list of 7 floats: the same formulas in plain floats,
+    ~15× faster on a single time (the stitcher samples two trajectories at 100 Hz)."""
+    t = min(max(t, times[0]), times[-1])
+    i = min(max(int(np.searchsorted(times, t, side="right")) - 1, 0), len(times) - 2)
+    t0, t1 = float(times[i]), float(times[i + 1])
+    s = (t - t0) / max(t1 - t0, 1e-12)
+    a, b = poses[i].tolist(), poses[i + 1].tolist()
+    return [(1 - s) * a[k] + s * b[k] for k in range(3)] + _slerp4(a[3:], b[3:], s)
 
 
 def sample_scalar(times: np.ndarray, values: np.ndarray, t) -> np.ndarray:
@@ -109,21 +137,22 @@ def blend(old: dict | None, new: dict, t: float, *, t_switch: float, duration: f
 
     Both are sampled at t (each holds its end value past its last sample); before the switch
     or without an old trajectory the result is simply one of them."""
+    t = float(t)
     s = 1.0 if old is None else float(np.clip((t - t_switch) / duration, 0.0, 1.0))
     out = {}
     for key in new:
         if key == "time":
             continue
         if key.endswith(".pose_command"):
-            b = sample_pose(new["time"], new[key], t)[0]
+            b = _pose_at(new["time"], new[key], t)
             if s < 1.0:
-                a = sample_pose(old["time"], old[key], t)[0]
-                b = np.r_[(1 - s) * a[:3] + s * b[:3], _quat_slerp(a[3:], b[3:], np.array([[s]]))[0]]
-            out[key] = b
+                a = _pose_at(old["time"], old[key], t)
+                b = [(1 - s) * a[k] + s * b[k] for k in range(3)] + _slerp4(a[3:], b[3:], s)
+            out[key] = np.array(b)
         else:
-            b = float(sample_scalar(new["time"], new[key], t)[0])
+            b = float(np.interp(t, new["time"], new[key]))
             if s < 1.0:
-                b = (1 - s) * float(sample_scalar(old["time"], old[key], t)[0]) + s * b
+                b = (1 - s) * float(np.interp(t, old["time"], old[key])) + s * b
             out[key] = b
     return out
 

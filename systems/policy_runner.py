@@ -16,6 +16,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import EventStatus, LeafSystem
 
 from policies import features
+from systems.replace_only import ReplaceOnlyDict
 
 
 class PolicyRunner(LeafSystem):
@@ -43,9 +44,10 @@ class PolicyRunner(LeafSystem):
         for tid in self._tags:
             self._inputs[features.tag_pose_column(tid)] = self.DeclareVectorInputPort(features.tag_pose_column(tid), 7)
             self._inputs[features.tag_tau_column(tid)] = self.DeclareVectorInputPort(features.tag_tau_column(tid), 1)
-        # Abstract state: {'active': traj | None, 'pending': traj | None, 'ms': [..], 'next_id': n}
-        self._state = self.DeclareAbstractState(AbstractValue.Make(
-            {"active": None, "pending": None, "ms": [], "next_id": 0}))
+        # Abstract state: {'active': traj | None, 'pending': traj | None, 'ms': [..], 'next_id': n},
+        # entries replaced, never changed in place (systems/replace_only.py)
+        self._state = self.DeclareAbstractState(AbstractValue.Make(ReplaceOnlyDict(
+            active=None, pending=None, ms=[], next_id=0)))
         self._job = None  # the background thread of real-time mode (not simulation state)
         self._warm_up()
         self.DeclarePeriodicUnrestrictedUpdateEvent(period, first_inference, self._infer)
@@ -84,7 +86,7 @@ class PolicyRunner(LeafSystem):
         return traj, ms
 
     def _infer(self, context, state):
-        s = dict(context.get_abstract_state(self._state).get_value())
+        s = ReplaceOnlyDict(context.get_abstract_state(self._state).get_value())
         t = context.get_time()
         signals = self._signals(context)
         if self._realtime:
@@ -108,9 +110,9 @@ class PolicyRunner(LeafSystem):
         if self._realtime and self._job is not None and not self._job.is_alive() and "out" in self._job.box:
             traj, ms = self._job.box.pop("out")
             traj.update(id=s["next_id"], inference_start=float(traj["time"][0]), active_from=t)
-            new = dict(s, active=traj, ms=s["ms"] + [ms], next_id=s["next_id"] + 1)
+            new = ReplaceOnlyDict(s, active=traj, ms=s["ms"] + [ms], next_id=s["next_id"] + 1)
         elif s["pending"] is not None and t >= s["pending"]["active_from"]:
-            new = dict(s, active=s["pending"], pending=None)
+            new = ReplaceOnlyDict(s, active=s["pending"], pending=None)
         if new is None:
             return EventStatus.DidNothing()
         state.get_mutable_abstract_state(self._state).set_value(new)

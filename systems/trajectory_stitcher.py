@@ -17,6 +17,7 @@ from pydrake.systems.framework import EventStatus, LeafSystem
 
 from policies import features
 from policies import stitching as S
+from systems.replace_only import ReplaceOnlyDict
 
 log = logging.getLogger(__name__)
 
@@ -41,8 +42,8 @@ class TrajectoryStitcher(LeafSystem):
         command = {features.pose_column(h): np.asarray(initial_poses[h], float) for h in features.EFFECTORS}
         command |= {features.contact_column(e): 0.0 for e in features.CONTACT_EFFECTORS}
         command |= {f"{e}.gamma": 0.0 for e in features.CONTACT_EFFECTORS}
-        self._state = self.DeclareAbstractState(AbstractValue.Make(
-            {"old": None, "new": None, "switch": 0.0, "id": None, "command": command, "rejected": 0}))
+        self._state = self.DeclareAbstractState(AbstractValue.Make(ReplaceOnlyDict(
+            old=None, new=None, switch=0.0, id=None, command=command, rejected=0)))
         self._traj = self.DeclareAbstractInputPort("trajectory", AbstractValue.Make(None))
         self._tau = {e: self.DeclareVectorInputPort(features.tau_column(e), 1) for e in features.CONTACT_EFFECTORS}
         self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
@@ -60,7 +61,7 @@ class TrajectoryStitcher(LeafSystem):
             prerequisites_of_calc=ticket)
 
     def _update(self, context, state):
-        s = dict(context.get_abstract_state(self._state).get_value())
+        s = ReplaceOnlyDict(context.get_abstract_state(self._state).get_value())
         t = context.get_time()
         traj = self._traj.Eval(context)
         if traj is not None and traj.get("id") != s["id"]:

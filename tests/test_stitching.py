@@ -34,6 +34,29 @@ def test_resampling_is_exact_at_the_knots():
     assert np.allclose(mid, k["left_hand.pose_command"][:2, :3].mean(0))
 
 
+def test_blend_samples_one_time_as_the_vectorised_sampler_does():
+    """blend's one-time sampler (plain floats, the stitcher's 100 Hz path) agrees with
+    sample_pose everywhere: between knots, at them, past both ends, at a repeated knot time
+    and at equal or opposite quaternions."""
+    rng = np.random.default_rng(3)
+    for case in range(60):
+        n = int(rng.integers(2, 40))
+        times = np.sort(rng.uniform(0.0, 3.0, n))
+        poses = rng.normal(size=(n, 7))
+        poses[:, 3:] /= np.linalg.norm(poses[:, 3:], axis=1, keepdims=True)
+        if case % 4 == 0:
+            times[1] = times[0]
+        if case % 5 == 0:
+            poses[1, 3:] = -poses[0, 3:] if case % 10 == 0 else poses[0, 3:]
+        traj = {"time": times, "left_hand.pose_command": poses, "right_hand.gamma": rng.uniform(size=n)}
+        for t in np.r_[rng.uniform(-1.0, 4.0, 10), times]:
+            got = S.blend(None, traj, float(t), t_switch=0.0)
+            np.testing.assert_allclose(got["left_hand.pose_command"],
+                                       S.sample_pose(times, poses, t)[0], rtol=0, atol=1e-12)
+            np.testing.assert_allclose(got["right_hand.gamma"], np.interp(t, times, traj["right_hand.gamma"]),
+                                       rtol=0, atol=1e-15)
+
+
 def test_zero_phase_lowpass_keeps_the_ends_and_removes_noise():
     rng = np.random.default_rng(1)
     x = np.linspace(0, 1, 641)[:, None] + rng.normal(0, 0.01, (641, 1))
