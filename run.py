@@ -223,7 +223,8 @@ def _cmd_train(a):
         episodes = successful_episodes(a.dataset)
     return train(dataset=a.dataset, method=a.method, out=a.out, epochs=a.epochs,
                  device=a.device, resume=a.resume, seed=a.seed, batch_size=a.batch_size,
-                 train_config=overrides, diffusion_config=diffusion, episodes=episodes)
+                 train_config=overrides, diffusion_config=diffusion, episodes=episodes,
+                 threads=a.threads)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -369,6 +370,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--lr", type=_rate, default=None,
                    help="peak learning rate (default 1e-4, the paper's)")
     t.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
+    t.add_argument("--threads", type=_positive_int, default=1,
+                   help="torch CPU threads (default 1: faster than 2 on a small network, "
+                        "docs/performance.md)")
     t.add_argument("--resume", action="store_true", help="continue from CKPT's last state")
     t.add_argument("--ddpm-prediction", default=None, choices=("sample", "epsilon"),
                    help="ddpm: the network predicts the clean trajectory (default) or the noise "
@@ -417,7 +421,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "policy alone and with the scripted operator's left hand (shared)")
     x.add_argument("--out", type=_output_dir("--out"), required=True,
                    help="study directory (a rerun continues where it stopped)")
-    x.add_argument("--workers", type=_positive_int, default=1)
+    x.add_argument("--workers", type=_positive_int, default=1,
+                   help="local processes: collecting and evaluating run K at a time; with "
+                        "K > 1 the methods train side by side, one single-thread process each")
     x.add_argument("--ray", default=None, metavar="ADDRESS")
     x.add_argument("--epochs", type=_positive_int, default=None,
                    help="training epochs of every method (default: the study's CPU budget, "

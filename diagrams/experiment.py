@@ -4,7 +4,8 @@ Stages, each resumable where it stopped (docs/evaluation.md):
 1. collect the paper's number of scripted demonstrations (86 reach, 68 T-box) into
    DIR/dataset (a rerun records only the missing episodes);
 2. train flow, DDPM (which serves DDPM-100 and DDIM-20) and supervised with the same network
-   and the same budget into DIR/checkpoints/<method> (a rerun resumes the checkpoint);
+   and the same budget into DIR/checkpoints/<method> (a rerun resumes the checkpoint), side
+   by side in single-thread processes with --workers > 1;
 3. evaluate each sampler, reach in and out of distribution, into DIR/evals/<name>/ (a rerun
    skips the trials recorded);
 4. write DIR/summary.json, DIR/trials.jsonl (every trial, labelled), the plots and
@@ -203,6 +204,7 @@ def _collect_and_train(spec: Study, root: Path, stages: _Stages, ckroot: Path, *
     if not all(_trained(ckroot / m, budget) for m in methods):
         stages.run("collect", lambda: collect(task=spec.task, episodes=n_demo, out=dataset,
                                               seed=DEMO_SEED, workers=workers))
+    jobs = []
     for method in methods:
         ckpt = ckroot / method
         if _trained(ckpt, budget):  # a committed checkpoint has no optimiser state to resume
@@ -212,9 +214,33 @@ def _collect_and_train(spec: Study, root: Path, stages: _Stages, ckroot: Path, *
                   "state; training it again from the start", file=sys.stderr)
         resume = (ckpt / TRAIN_STATE).is_file()
         diffusion = {"prediction": ddpm_prediction} if ddpm_prediction and not resume else None
-        stages.run(f"train {method}", lambda: train(
-            dataset, method, str(ckpt), epochs=budget.epochs, batch_size=budget.batch_size,
-            train_config={"lr": budget.lr}, device=device, resume=resume, diffusion_config=diffusion))
+        jobs.append(dict(dataset=dataset, method=method, out=str(ckpt), epochs=budget.epochs,
+                         batch_size=budget.batch_size, train_config={"lr": budget.lr}, device=device,
+                         resume=resume, diffusion_config=diffusion))
+    if workers > 1 and len(jobs) > 1 and device == "cpu":
+        stages.run("train " + ", ".join(j["method"] for j in jobs) + " (side by side)",
+                   lambda: _train_side_by_side(jobs))
+    else:
+        for job in jobs:
+            stages.run(f"train {job['method']}", lambda: train(**job))
+
+
+def _train_job(job: dict) -> dict:
+    from policies.train import train
+
+    return train(**job)
+
+
+def _train_side_by_side(jobs: list[dict]) -> list[dict]:
+    """Every method at once, one single-thread process each (more processes than cores
+    included): on the 2-core machine one thread trains faster than two, so side by side they
+    finish sooner than one after the other (docs/performance.md §Session 16). Each saves
+    its checkpoint as it goes, so a stopped study resumes every one of them."""
+    import multiprocessing as mp
+
+    jobs = [j | {"threads": 1, "progress_position": i} for i, j in enumerate(jobs)]
+    with mp.get_context("spawn").Pool(len(jobs)) as pool:
+        return pool.map(_train_job, jobs)
 
 
 def _drop_unresumable(ckpt: Path) -> bool:

@@ -169,14 +169,17 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
           model_config: Mapping | None = None, train_config: Mapping | None = None,
           diffusion_config: Mapping | None = None, stop_after_epochs: int | None = None,
           stop_after_steps: int | None = None, progress: bool = True,
-          episodes: list[int] | None = None) -> dict:
+          episodes: list[int] | None = None, threads: int | None = 1,
+          progress_position: int | None = None) -> dict:
     """Train (or resume) a policy; returns the run's figures.
 
     model_config / train_config / diffusion_config override ModelConfig / TrainConfig /
     DiffusionConfig fields of a new run (e.g. a small network for tests). stop_after_epochs ends this call after that many epochs
     with a checkpoint, to continue later with resume=True; stop_after_steps after that many
     steps of this call, mid-epoch if so (as a session's end would, after a mid-epoch save). `episodes` selects the dataset's
-    episodes to train on (None: all); a resumed run keeps its own selection.
+    episodes to train on (None: all); a resumed run keeps its own selection. `threads`: torch's
+    CPU threads (process-wide; None leaves torch's setting); `progress_position`: the line of
+    this run's progress bar when several train side by side.
     """
     if method not in METHODS:
         raise UserError(f"--method {method!r}: expected one of {', '.join(METHODS)}")
@@ -184,7 +187,14 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
                     ("stop_after_epochs", stop_after_epochs), ("stop_after_steps", stop_after_steps)):
         if v is not None and v < 1:
             raise UserError(f"{name} {v}: expected a positive integer")
+    if threads is not None and threads < 1:
+        raise UserError(f"--threads {threads}: expected a positive integer")
     dev = torch_device(device, "--device")
+    if dev.type == "cpu" and threads is not None:
+        # One thread by default: on the 2-core machine a step at batch 64 takes about twice as
+        # long with two threads as with one (186-229 vs 85-133 ms), and two runs side by side
+        # then use both cores (docs/performance.md §Session 16).
+        torch.set_num_threads(int(threads))
     out = Path(out)
     check_output_dir(out, "--out")      # before the training run, not after it
     ds = DatasetReader(dataset)
@@ -266,7 +276,8 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
                 "episodes": n_episodes, "params": count_parameters(model),
                 "device": str(dev)}
     bar = tqdm(total=(last_epoch - epoch) * steps_per_epoch - (part.batches if part else 0), file=sys.stderr,
-               unit="step", desc=f"train {method}", disable=not progress, dynamic_ncols=True)
+               unit="step", desc=f"train {method}", disable=not progress, dynamic_ncols=True,
+               position=progress_position)
     model.train()
     epoch_loss, cur, losses = None, None, torch.zeros((), device=dev)
     first_step, last_save = step, time.perf_counter()

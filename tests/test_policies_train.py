@@ -307,3 +307,24 @@ def test_bench_fit_runs_a_checkpoint_over_a_dataset(dataset, flow_ckpt, tmp_path
     write_reach_dataset(other, episodes=1, tag_ids=(1,), wait_s=0.3, move_s=0.5, hold_s=0.2)
     assert run.main(["bench", "fit", "--policy", str(flow_ckpt), "--dataset", str(other)]) != 0
     assert f"dataset '{other}' has [1]" in capsys.readouterr().err
+
+
+def test_methods_trained_side_by_side_match_one_after_the_other(dataset, tmp_path):
+    """The experiment's side-by-side training (one spawned single-thread process per method)
+    learns exactly what training the methods one after the other does."""
+    from diagrams.experiment import _train_side_by_side
+
+    kw = {"dataset": str(dataset), "epochs": 1, "model_config": SMALL, "progress": False, "batch_size": 64}
+    jobs = [kw | {"method": m, "out": str(tmp_path / "side" / m)} for m in ("flow", "supervised")]
+    results = _train_side_by_side(jobs)
+    assert [r["method"] for r in results] == ["flow", "supervised"]
+    for m in ("flow", "supervised"):
+        train(**kw, method=m, out=str(tmp_path / "alone" / m), threads=1)
+        a = load_file(tmp_path / "side" / m / "model.safetensors")
+        b = load_file(tmp_path / "alone" / m / "model.safetensors")
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a), m
+
+
+def test_train_refuses_a_thread_count_below_one(dataset, tmp_path):
+    with pytest.raises(UserError, match="--threads 0: expected a positive integer"):
+        train(str(dataset), "flow", str(tmp_path / "t"), epochs=1, model_config=SMALL, progress=False, threads=0)
