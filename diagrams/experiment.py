@@ -147,12 +147,17 @@ class _Stages:
         self.data = json.loads(self.path.read_text()) if self.path.is_file() else {}
 
     def run(self, name: str, fn):
-        t0 = time.perf_counter()
-        result = fn()
-        entry = self.data.setdefault(name, {"wall_s": 0.0})
-        entry["wall_s"] = round(entry["wall_s"] + time.perf_counter() - t0, 1)
-        entry["done"] = True
-        self.path.write_text(json.dumps(self.data, indent=1) + "\n")
+        """fn(), its wall time added to the stage's; a stage stopped part way (Ctrl-C, an
+        error) keeps the time it ran, so a study resumed over several sessions sums them all."""
+        t0, done = time.perf_counter(), False
+        try:
+            result = fn()
+            done = True
+        finally:
+            entry = self.data.setdefault(name, {"wall_s": 0.0})
+            entry["wall_s"] = round(entry["wall_s"] + time.perf_counter() - t0, 1)
+            entry["done"] = done or entry.get("done", False)
+            self.path.write_text(json.dumps(self.data, indent=1) + "\n")
         return result
 
 

@@ -236,3 +236,24 @@ def test_a_checkpoint_committed_mid_training_is_trained_again_and_not_evaluated(
     (ckpt / "model.safetensors").write_bytes(b"weights")
     (ckpt / "config.json").write_text(json.dumps({"status": {"epochs_done": 1, "epochs_target": 1}}))
     assert _finished(ckpt) and not _drop_unresumable(ckpt)  # finished weights are never removed
+
+
+def test_a_stage_stopped_part_way_keeps_its_wall_time(tmp_path):
+    """A study stopped mid-stage (Ctrl-C at a session's end) records the time that stage ran,
+    not done; the rerun adds its own time to it."""
+    import json
+    import time
+
+    from diagrams.experiment import _Stages
+
+    def stopped():
+        time.sleep(0.2)
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        _Stages(tmp_path).run("eval flow20_in", stopped)
+    first = json.loads((tmp_path / "stages.json").read_text())["eval flow20_in"]
+    assert first["done"] is False and first["wall_s"] >= 0.15  # stored to 0.1 s
+    assert _Stages(tmp_path).run("eval flow20_in", lambda: time.sleep(0.2) or 7) == 7
+    second = json.loads((tmp_path / "stages.json").read_text())["eval flow20_in"]
+    assert second["done"] is True and second["wall_s"] >= first["wall_s"] + 0.15
