@@ -74,9 +74,9 @@ def SharedControllerPlant(scenario: Scenario) -> MultibodyPlant:
     """The robot-only plant of `scenario.robot.model`, parsed once per process and shared by
     the systems of every loop built in it (SEIKO's two, the tag detector, the start poses).
     A finalized plant is only read by them, each through a Context of its own, so sharing it
-    changes no result; parsing Talos costs ~0.1 s and a closed loop needs it five times, once
-    per evaluation trial (docs/performance.md §Session 16). Never change it: a caller that
-    needs to, makes its own with MakeControllerPlant."""
+    changes no result; parsing Talos costs ~0.1 s, five times per closed loop, so an
+    evaluation worker parsed it five times per trial (docs/performance.md §Session 16).
+    Never change it: a caller that needs to, makes its own with MakeControllerPlant."""
     return _shared_plant(scenario.robot.model)
 
 
