@@ -12,7 +12,8 @@ with torch.jit (about 2× faster than eager PyTorch at batch 1: it removes the P
 overhead of ~100 small ops); on CPU the trunk is first rebuilt as CpuTrunk, which calls the
 convolution kernel directly, and runs the convolutions of its 8-step levels as one matrix
 product each in the orientation MKL is fast at (SHORT_OUTPUT; ~20 % of a network evaluation).
-Tracing falls back to eager mode where torch.jit fails.
+The sampler's steps over that trunk are scripted too, as one call (its plan's
+steps_module). Tracing falls back to eager mode where torch.jit fails.
 """
 from __future__ import annotations
 
@@ -142,6 +143,33 @@ class _Film:
         return self.time_part[i] + self.state_part
 
 
+def _traced(module: nn.Module, example: tuple):
+    """`module` traced and frozen with torch.jit, or itself where torch.jit fails (eager
+    mode computes the same)."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")   # torch.jit is deprecated, still fastest here
+            return torch.jit.freeze(torch.jit.trace(module.eval(), example, check_trace=False))
+    except Exception:           # noqa: BLE001 - any jit failure: eager is correct too
+        return module
+
+
+def _compiled_steps(plan, trunk: nn.Module, example: tuple):
+    """The sampler's steps (plan.steps_module) scripted whole over the traced trunk, then
+    frozen (a frozen module cannot be a submodule, so the trunk is frozen with them): one
+    call runs every step, with no Python between them and the GIL released throughout.
+    Beside a simulation thread, an inference thread waited for the GIL at each of flow:20's
+    steps (~105 ms an inference against ~33 ms alone; docs/performance.md §Session 16).
+    The eager steps where torch.jit fails."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            traced = torch.jit.trace(trunk.eval(), example, check_trace=False)
+            return torch.jit.freeze(torch.jit.script(plan.steps_module(traced).eval()))
+    except Exception:           # noqa: BLE001
+        return plan.steps_module(trunk)
+
+
 class Policy:
     def __init__(self, cfg: RunConfig, model: ConditionalUnet1D, normalizer: Normalizer, *,
                  sampler: str | None = None, device: str = "cpu", seed: int | None = None,
@@ -159,7 +187,8 @@ class Policy:
         self.model = model.to(self.device).eval().requires_grad_(False)
         self._method = make_method(cfg)
         self._jit = jit
-        self._traced: dict[int, object] = {}
+        self._traced: dict[int, object] = {}      # batch → the traced trunk
+        self._steps: dict[tuple, object] = {}     # (sampler, batch) → its traced loop
         self.generator = torch.Generator(device=self.device)
         self.reseed(seed)
         self._names = features.state_names(cfg.tag_ids)
@@ -226,23 +255,30 @@ class Policy:
                             f"{task_name!r}")
 
     # -- inference --------------------------------------------------------------------
+    def _eager_trunk(self):
+        """The trunk as inference runs it before tracing: CpuTrunk on the CPU."""
+        return CpuTrunk(self.model.trunk).eval() if self.device.type == "cpu" else self.model.trunk
+
     def _trunk(self, batch: int):
         if not self._jit:
             return self.model.trunk
         if batch not in self._traced:
-            trunk = self.model.trunk
-            if self.device.type == "cpu":
-                trunk = CpuTrunk(trunk).eval()
             x = torch.zeros(batch, self.action_dim, self.horizon, device=self.device)
             film = torch.zeros(batch, self.model.trunk.film_dim, device=self.device)
-            try:
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")   # torch.jit is deprecated, still fastest here
-                    trunk = torch.jit.freeze(torch.jit.trace(trunk, (x, film), check_trace=False))
-            except Exception:           # noqa: BLE001 - any jit failure: eager is correct too
-                pass
-            self._traced[batch] = trunk
+            self._traced[batch] = _traced(self._eager_trunk(), (x, film))
         return self._traced[batch]
+
+    def _sample(self, film: _Film, batch: int) -> torch.Tensor:
+        """The sampler's output z (batch, action_dim, horizon) for this FiLM."""
+        shape = (batch, self.action_dim, self.horizon)
+        draws = self._plan.draw(shape, generator=self.generator, device=self.device)
+        if not self._jit or film.table is None:  # eager, or a batch too large for one table
+            return self._plan.loop(self._trunk(batch), film, *draws)
+        key = (self._sampler, batch)
+        if key not in self._steps:
+            self._steps[key] = _compiled_steps(self._plan, self._eager_trunk(),
+                                               (torch.zeros(shape, device=self.device), film.table[0]))
+        return self._steps[key](film.table, *draws)
 
     def _check_states(self, s: np.ndarray) -> None:
         if s.shape[-1] != self.state_dim:
@@ -264,9 +300,7 @@ class Policy:
         sn = self.normalizer.normalize_state(s)
         with torch.inference_mode():
             st = torch.from_numpy(sn).to(self.device)
-            film = _Film(self._time_part, self.model.film_state_part(st))
-            z = self._plan.run(self._trunk(len(s)), film, (len(s), self.action_dim,
-                               self.horizon), generator=self.generator, device=self.device)
+            z = self._sample(_Film(self._time_part, self.model.film_state_part(st)), len(s))
             a = z.transpose(1, 2).to("cpu").numpy().astype(np.float64)
         a = self.normalizer.unnormalize_action(a)
         if not np.all(np.isfinite(a)):

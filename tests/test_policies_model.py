@@ -181,3 +181,33 @@ def test_the_registry_is_the_one_list_of_methods(tmp_path, capsys):
     rc = run.main(["train", "--dataset", str(tmp_path), "--method", "nope", "--out",
                    str(tmp_path / "ckpt")])      # the CLI's choices are the registry's
     assert rc != 0 and "(choose from 'ddpm', 'flow', 'supervised')" in capsys.readouterr().err
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::torch.jit.TracerWarning")
+@pytest.mark.parametrize("method, sampler, prediction", [
+    ("flow", "flow:20", None), ("ddpm", "ddpm:100", "sample"), ("ddpm", "ddpm:10", "epsilon"),
+    ("ddpm", "ddim:20", "sample"), ("ddpm", "ddim:5", "epsilon"), ("supervised", "supervised", None)])
+def test_the_scripted_sampler_computes_what_its_steps_in_python_do(method, sampler, prediction):
+    """Inference runs a sampler's steps as one TorchScript call (no GIL between the steps);
+    it gives exactly what the same steps give as a Python loop over the traced trunk."""
+    from policies import features
+    from policies.normalizer import Normalizer
+
+    mcfg = ModelConfig(state_dim=features.state_dim(1), down_dims=(16, 32, 32), time_embed_dim=16, n_groups=4)
+    cfg = RunConfig(method=method, task_name="t", tag_ids=[0], model=mcfg)
+    if prediction:
+        cfg.diffusion.prediction = prediction
+    model = ConditionalUnet1D(mcfg).eval()
+    state = np.random.default_rng(1).normal(size=mcfg.state_dim)
+    scripted, stepped = (inference.Policy(cfg, model, Normalizer.identity(mcfg.state_dim), sampler=sampler,
+                                          seed=4, threads=None) for _ in range(2))
+
+    def python_steps(film, batch):
+        shape = (batch, stepped.action_dim, stepped.horizon)
+        draws = stepped._plan.draw(shape, generator=stepped.generator, device=stepped.device)
+        return stepped._plan.loop(stepped._trunk(batch), film, *draws)
+
+    stepped._sample = python_steps
+    for _ in range(2):  # and the generator advances alike
+        np.testing.assert_array_equal(scripted.predict(state), stepped.predict(state))
+    assert isinstance(scripted._steps[(scripted.sampler, 1)], torch.jit.ScriptModule)

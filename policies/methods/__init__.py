@@ -10,6 +10,15 @@ the checkpoint's hash say) whose `METHOD` is a class with
     max_steps(cfg)  the largest step count its samplers accept for a configuration
     __init__(cfg), loss(model, state, action, *, generator), plan(kind, steps)
 
+and whose plans (one per sampler) have `steps`, `net_times` (the network's time input at
+each step) and
+
+    draw(shape, *, generator, device)  the sampler's random inputs, (z0, noise): noise is
+                    the per-step noise (steps, *shape) or an empty tensor
+    loop(trunk, film, z0, noise)       the steps themselves, tensor arithmetic only (film:
+                    the (steps, batch, ·) FiLM table), so inference can trace them whole
+    run(trunk, film, shape, *, generator, device) = loop(trunk, film, *draw(...))
+
 Adding a method is adding its module (with its tests, and docs/policies.md): nothing else
 lists methods. Names are found without importing the modules, so run.py's --method choices
 and RunConfig.validate cost no torch import.

@@ -15,6 +15,7 @@ import math
 
 import numpy as np
 import torch
+from torch import nn
 import torch.nn.functional as F
 
 from policies.config import RunConfig
@@ -76,11 +77,8 @@ class DDPM:
 
 
 class _Plan:
-    """Precomputed coefficients of one sampler; `run` does the few tensor ops per step.
-
-    With y = z − √(1 − ᾱ) ε, the predicted clean sample is x0 = y / √ᾱ, and clipping x0 to
-    [-1, 1] is clipping y to ±√ᾱ, which saves an op per step.
-    """
+    """Precomputed coefficients of one sampler; its steps module (AncestralSteps, DDIMSteps)
+    does the few tensor ops per step."""
 
     def __init__(self, ts, ab, ab_prev, clip, prediction="epsilon"):
         self.steps = len(ts)
@@ -90,26 +88,11 @@ class _Plan:
         self.lim = [math.sqrt(x) for x in ab]            # √ᾱ: clip bound of y
         self._coefficients(ab, ab_prev)
 
-    def _y(self, z, out, i):
-        """y = √ᾱ x0 from the network output (ε, or x0 itself), clipped."""
-        if self.eps_pred:
-            y = torch.add(z, out, alpha=-self.a[i])
-        else:
-            y = out.mul(self.lim[i])
-        return y.clamp_(-self.lim[i], self.lim[i]) if self.clip else y
+    def run(self, trunk, film, shape, *, generator, device):
+        return self.loop(trunk, film, *self.draw(shape, generator=generator, device=device))
 
-    def _x0_scaled(self, z, out, i):
-        """(x0 clipped, factor) with y = factor · x0: for x0 prediction the network's output
-        is clipped in place and √ᾱ goes into the caller's coefficient (one op less)."""
-        if self.eps_pred:
-            return self._y(z, out, i), 1.0
-        return (out.clamp_(-1, 1) if self.clip else out), self.lim[i]
-
-    def _eps(self, z, out, i):
-        """The noise the network implies (for DDIM): its output, or (z − √ᾱ x0)/√(1 − ᾱ)."""
-        if self.eps_pred:
-            return out
-        return torch.add(z, out, alpha=-self.lim[i]).mul_(1 / self.a[i])
+    def loop(self, trunk, film, z0, noise):
+        return self.steps_module(trunk)(film, z0, noise)
 
 
 class AncestralPlan(_Plan):
@@ -123,15 +106,13 @@ class AncestralPlan(_Plan):
             sigma.append(math.sqrt(max((1 - ap) / (1 - a) * beta, 1e-20)) if t > 0 else 0.0)
         self.sigma = torch.tensor(sigma, dtype=torch.float32)
 
-    def run(self, trunk, film, shape, *, generator, device):
+    def draw(self, shape, *, generator, device):
         z = torch.randn(shape, generator=generator, device=device)
         noise = torch.randn((self.steps, *shape), generator=generator, device=device)
-        noise.mul_(self.sigma.to(device).view(-1, *([1] * len(shape))))
-        noise = noise.unbind(0)
-        for i in range(self.steps):
-            y, k = self._x0_scaled(z, trunk(z, film[i]), i)
-            z.mul_(self.c_z[i]).add_(y, alpha=self.c_y[i] * k).add_(noise[i])
-        return z
+        return z, noise.mul_(self.sigma.to(device).view(-1, *([1] * len(shape))))
+
+    def steps_module(self, trunk) -> nn.Module:
+        return AncestralSteps(trunk, self)
 
 
 class DDIMPlan(_Plan):
@@ -142,11 +123,68 @@ class DDIMPlan(_Plan):
         self.k_y = [math.sqrt(ap) / math.sqrt(a) for a, ap in zip(ab, ab_prev)]
         self.k_eps = [math.sqrt(1 - ap) for ap in ab_prev]
 
-    def run(self, trunk, film, shape, *, generator, device):
-        z = torch.randn(shape, generator=generator, device=device)
+    def draw(self, shape, *, generator, device):
+        return torch.randn(shape, generator=generator, device=device), torch.empty(0, device=device)
+
+    def steps_module(self, trunk) -> nn.Module:
+        return DDIMSteps(trunk, self)
+
+
+class _Steps(nn.Module):
+    """A DDPM sampler's steps over `trunk`, TorchScript-compatible (inference scripts them
+    whole). With y = z − √(1 − ᾱ) ε the predicted clean sample is x0 = y / √ᾱ, and clipping
+    x0 to [-1, 1] is clipping y to ±√ᾱ, which saves an op per step."""
+
+    def __init__(self, trunk: nn.Module, plan: _Plan):
+        super().__init__()
+        self.trunk, self.steps = trunk, plan.steps
+        self.clip, self.eps_pred = bool(plan.clip), bool(plan.eps_pred)
+        self.a: list[float] = list(plan.a)        # ε coefficient in y
+        self.lim: list[float] = list(plan.lim)    # √ᾱ: clip bound of y
+
+    def _y(self, z: torch.Tensor, out: torch.Tensor, i: int) -> torch.Tensor:
+        """y = √ᾱ x0 from the network output (ε, or x0 itself), clipped."""
+        if self.eps_pred:
+            y = torch.add(z, out, alpha=-self.a[i])
+        else:
+            y = out.mul(self.lim[i])
+        if self.clip:
+            y = y.clamp_(-self.lim[i], self.lim[i])
+        return y
+
+
+class AncestralSteps(_Steps):
+    def __init__(self, trunk: nn.Module, plan: AncestralPlan):
+        super().__init__(trunk, plan)
+        self.c_z: list[float] = list(plan.c_z)
+        self.c_y: list[float] = list(plan.c_y)
+
+    def forward(self, film: torch.Tensor, z0: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        z = z0.clone()
         for i in range(self.steps):
-            out = trunk(z, film[i])
-            eps = self._eps(z, out, i)
+            out = self.trunk(z, film[i])
+            # (x0 clipped, factor) with y = factor · x0: for x0 prediction the network's
+            # output is clipped in place and √ᾱ goes into the coefficient (one op less)
+            if self.eps_pred:
+                y, k = self._y(z, out, i), 1.0
+            else:
+                y, k = (out.clamp_(-1.0, 1.0) if self.clip else out), self.lim[i]
+            z.mul_(self.c_z[i]).add_(y, alpha=self.c_y[i] * k).add_(noise[i])
+        return z
+
+
+class DDIMSteps(_Steps):
+    def __init__(self, trunk: nn.Module, plan: DDIMPlan):
+        super().__init__(trunk, plan)
+        self.k_y: list[float] = list(plan.k_y)
+        self.k_eps: list[float] = list(plan.k_eps)
+
+    def forward(self, film: torch.Tensor, z0: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        z = z0
+        for i in range(self.steps):
+            out = self.trunk(z, film[i])
+            # the noise the network implies: its output, or (z − √ᾱ x0)/√(1 − ᾱ)
+            eps = out if self.eps_pred else torch.add(z, out, alpha=-self.lim[i]).mul_(1.0 / self.a[i])
             y = self._y(z, out, i)
             z = torch.add(y.mul_(self.k_y[i]), eps, alpha=self.k_eps[i])
         return z

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
+from torch import nn
 
 from policies.config import RunConfig
 
@@ -42,10 +43,30 @@ class EulerPlan:
         self.net_times = torch.arange(steps, dtype=torch.float32) / steps * time_scale
         self.dt = 1.0 / steps
 
-    def run(self, trunk, film: torch.Tensor, shape, *, generator, device) -> torch.Tensor:
-        z = torch.randn(shape, generator=generator, device=device)
+    def draw(self, shape, *, generator, device) -> tuple[torch.Tensor, torch.Tensor]:
+        return torch.randn(shape, generator=generator, device=device), torch.empty(0, device=device)
+
+    def steps_module(self, trunk) -> nn.Module:
+        return EulerSteps(trunk, self.steps, self.dt)
+
+    def loop(self, trunk, film, z0: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        return self.steps_module(trunk)(film, z0, noise)
+
+    def run(self, trunk, film, shape, *, generator, device) -> torch.Tensor:
+        return self.loop(trunk, film, *self.draw(shape, generator=generator, device=device))
+
+
+class EulerSteps(nn.Module):
+    """The Euler steps over `trunk` (TorchScript-compatible: inference scripts it whole)."""
+
+    def __init__(self, trunk: nn.Module, steps: int, dt: float):
+        super().__init__()
+        self.trunk, self.steps, self.dt = trunk, steps, dt
+
+    def forward(self, film: torch.Tensor, z0: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        z = z0.clone()
         for i in range(self.steps):
-            z.add_(trunk(z, film[i]), alpha=self.dt)
+            z.add_(self.trunk(z, film[i]), alpha=self.dt)
         return z
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
+from torch import nn
 
 from policies.config import RunConfig
 
@@ -36,8 +37,28 @@ class DirectPlan:
     steps = 1
     net_times = torch.zeros(1)
 
-    def run(self, trunk, film: torch.Tensor, shape, *, generator, device) -> torch.Tensor:
-        return trunk(torch.zeros(shape, device=device), film[0])
+    def draw(self, shape, *, generator, device) -> tuple[torch.Tensor, torch.Tensor]:
+        return torch.zeros(shape, device=device), torch.empty(0, device=device)  # nothing random
+
+    def steps_module(self, trunk) -> nn.Module:
+        return DirectStep(trunk)
+
+    def loop(self, trunk, film, z0: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        return self.steps_module(trunk)(film, z0, noise)
+
+    def run(self, trunk, film, shape, *, generator, device) -> torch.Tensor:
+        return self.loop(trunk, film, *self.draw(shape, generator=generator, device=device))
+
+
+class DirectStep(nn.Module):
+    """The one evaluation of `trunk` (TorchScript-compatible: inference scripts it)."""
+
+    def __init__(self, trunk: nn.Module):
+        super().__init__()
+        self.trunk = trunk
+
+    def forward(self, film: torch.Tensor, z0: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        return self.trunk(z0, film[0])
 
 
 METHOD = Supervised
