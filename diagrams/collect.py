@@ -16,7 +16,6 @@ camera's rate, only then in the diagram) as the video feature `observation.image
 from __future__ import annotations
 
 import logging
-import multiprocessing as mp
 import os
 import sys
 import time
@@ -31,6 +30,7 @@ from tqdm import tqdm
 from common.errors import UserError
 from common.io import check_output_dir
 from common import metrics
+from common.pool import worker_pool
 from diagrams.camera import head_camera_config
 from diagrams.commanders import velocity_commander
 from diagrams.loop_builder import build_loop
@@ -242,7 +242,7 @@ def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int =
     wall0 = time.perf_counter()
     bar = tqdm(total=len(jobs), desc=f"collect {task}", unit="episode", file=sys.stderr,
                disable=not sys.stderr.isatty())
-    pool = mp.get_context("spawn").Pool(workers) if workers > 1 else None
+    pool = worker_pool(workers) if workers > 1 else None
     try:
         it = pool.imap(_worker, jobs) if pool else map(_worker, jobs)
         for ep in it:

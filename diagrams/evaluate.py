@@ -16,7 +16,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import multiprocessing as mp
 import os
 import sys
 import time
@@ -29,6 +28,7 @@ from tqdm import tqdm
 from common.errors import UserError
 from common.io import check_output_dir
 from common import metrics, trials as T
+from common.pool import worker_pool
 from diagrams.tasks import get_task
 from policies.stitching import ContactHysteresis
 
@@ -195,7 +195,7 @@ def _run_jobs(jobs: list[dict], *, workers: int, ray: str | None):
     if workers == 1:
         yield from map(_worker, jobs)
         return
-    with mp.get_context("spawn").Pool(workers) as pool:
+    with worker_pool(workers) as pool:
         yield from pool.imap_unordered(_worker, jobs)
 
 
