@@ -15,11 +15,14 @@ summaries and the report are what a study commits (under results/<task>/).
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses as dc
 import json
 import os
 import platform
+import signal
 import sys
+import threading
 import time
 import typing
 from pathlib import Path
@@ -139,6 +142,25 @@ def eval_name(arm: Arm, distribution: str) -> str:
     return f"{arm.sampler.replace(':', '')}_{distribution}" + ("" if arm.mode == "auto" else f"_{arm.mode}")
 
 
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """SIGTERM (`kill PID`, a session's end) stops a stage as Ctrl-C does, so that its time
+    is kept: a study started in the background never sees Ctrl-C (the shell makes
+    background jobs ignore SIGINT)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, stop)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 class _Stages:
     """Wall time and completion of each stage, kept in DIR/stages.json across reruns."""
 
@@ -151,7 +173,8 @@ class _Stages:
         error) keeps the time it ran, so a study resumed over several sessions sums them all."""
         t0, done = time.perf_counter(), False
         try:
-            result = fn()
+            with _sigterm_as_interrupt():
+                result = fn()
             done = True
         finally:
             entry = self.data.setdefault(name, {"wall_s": 0.0})

@@ -257,3 +257,27 @@ def test_a_stage_stopped_part_way_keeps_its_wall_time(tmp_path):
     assert _Stages(tmp_path).run("eval flow20_in", lambda: time.sleep(0.2) or 7) == 7
     second = json.loads((tmp_path / "stages.json").read_text())["eval flow20_in"]
     assert second["done"] is True and second["wall_s"] >= first["wall_s"] + 0.15
+
+
+def test_a_stage_stopped_by_sigterm_keeps_its_wall_time(tmp_path):
+    """`kill PID` stops a study running in the background (which ignores Ctrl-C) the same
+    way: the stage's time is recorded, and SIGTERM's handler is restored afterwards."""
+    import json
+    import os
+    import signal
+    import time
+
+    from diagrams.experiment import _Stages
+
+    before = signal.getsignal(signal.SIGTERM)
+
+    def killed():
+        time.sleep(0.2)
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(5)  # not reached: the signal interrupts the stage
+
+    with pytest.raises(KeyboardInterrupt):
+        _Stages(tmp_path).run("eval flow20_in", killed)
+    entry = json.loads((tmp_path / "stages.json").read_text())["eval flow20_in"]
+    assert entry["done"] is False and 0.15 <= entry["wall_s"] < 4
+    assert signal.getsignal(signal.SIGTERM) == before
