@@ -19,6 +19,8 @@ each step) and
                     the (steps, batch, ·) FiLM table), so inference can trace them whole
     run(trunk, film, shape, *, generator, device) = loop(trunk, film, *draw(...))
 
+(`loop` and `run` come from the base class Plan, below.)
+
 Adding a method is adding its module (with its tests, and docs/policies.md): nothing else
 lists methods. Names are found without importing the modules, so run.py's --method choices
 and RunConfig.validate cost no torch import.
@@ -32,6 +34,18 @@ import importlib
 import pkgutil
 
 from common.errors import UserError
+
+class Plan:
+    """A sampler's plan: subclasses give `steps`, `net_times`, `draw` and `steps_module`;
+    `loop` and `run` are theirs through these."""
+
+    def loop(self, trunk, film, z0, noise):
+        """The steps over `trunk`, eagerly (inference scripts `steps_module` instead)."""
+        return self.steps_module(trunk)(film, z0, noise)
+
+    def run(self, trunk, film, shape, *, generator, device):
+        return self.loop(trunk, film, *self.draw(shape, generator=generator, device=device))
+
 
 METHODS: tuple[str, ...] = tuple(sorted(m.name for m in pkgutil.iter_modules(__path__)
                                         if not m.name.startswith("_")))

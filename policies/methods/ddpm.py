@@ -19,6 +19,7 @@ from torch import nn
 import torch.nn.functional as F
 
 from policies.config import RunConfig
+from policies.methods import Plan
 
 
 def make_betas(train_steps: int, schedule: str) -> np.ndarray:
@@ -76,7 +77,7 @@ class DDPM:
         return cls(ts, ab, ab_prev, self.clip, self.prediction)
 
 
-class _Plan:
+class _Plan(Plan):
     """Precomputed coefficients of one sampler; its steps module (AncestralSteps, DDIMSteps)
     does the few tensor ops per step."""
 
@@ -87,12 +88,6 @@ class _Plan:
         self.a = [math.sqrt(1 - x) for x in ab]          # ε coefficient in y
         self.lim = [math.sqrt(x) for x in ab]            # √ᾱ: clip bound of y
         self._coefficients(ab, ab_prev)
-
-    def run(self, trunk, film, shape, *, generator, device):
-        return self.loop(trunk, film, *self.draw(shape, generator=generator, device=device))
-
-    def loop(self, trunk, film, z0, noise):
-        return self.steps_module(trunk)(film, z0, noise)
 
 
 class AncestralPlan(_Plan):

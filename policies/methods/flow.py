@@ -11,6 +11,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from policies.config import RunConfig
+from policies.methods import Plan
 
 
 class FlowMatching:
@@ -35,7 +36,7 @@ class FlowMatching:
         return EulerPlan(steps, self.time_scale)
 
 
-class EulerPlan:
+class EulerPlan(Plan):
     """N Euler steps at t = 0, 1/N, …, (N−1)/N."""
 
     def __init__(self, steps: int, time_scale: float):
@@ -48,12 +49,6 @@ class EulerPlan:
 
     def steps_module(self, trunk) -> nn.Module:
         return EulerSteps(trunk, self.steps, self.dt)
-
-    def loop(self, trunk, film, z0: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
-        return self.steps_module(trunk)(film, z0, noise)
-
-    def run(self, trunk, film, shape, *, generator, device) -> torch.Tensor:
-        return self.loop(trunk, film, *self.draw(shape, generator=generator, device=device))
 
 
 class EulerSteps(nn.Module):

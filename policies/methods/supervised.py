@@ -11,6 +11,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from policies.config import RunConfig
+from policies.methods import Plan
 
 
 class Supervised:
@@ -33,7 +34,7 @@ class Supervised:
         return DirectPlan()
 
 
-class DirectPlan:
+class DirectPlan(Plan):
     steps = 1
     net_times = torch.zeros(1)
 
@@ -42,12 +43,6 @@ class DirectPlan:
 
     def steps_module(self, trunk) -> nn.Module:
         return DirectStep(trunk)
-
-    def loop(self, trunk, film, z0: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
-        return self.steps_module(trunk)(film, z0, noise)
-
-    def run(self, trunk, film, shape, *, generator, device) -> torch.Tensor:
-        return self.loop(trunk, film, *self.draw(shape, generator=generator, device=device))
 
 
 class DirectStep(nn.Module):
