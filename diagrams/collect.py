@@ -30,7 +30,7 @@ from tqdm import tqdm
 from common.errors import UserError
 from common.io import check_output_dir
 from common import metrics
-from common.pool import worker_pool
+from common.pool import map_loops
 from diagrams.camera import head_camera_config
 from diagrams.commanders import velocity_commander
 from diagrams.loop_builder import build_loop
@@ -242,10 +242,9 @@ def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int =
     wall0 = time.perf_counter()
     bar = tqdm(total=len(jobs), desc=f"collect {task}", unit="episode", file=sys.stderr,
                disable=not sys.stderr.isatty())
-    pool = worker_pool(workers) if workers > 1 else None
+    loops = map_loops(_worker, jobs, workers=workers)
     try:
-        it = pool.imap(_worker, jobs) if pool else map(_worker, jobs)
-        for ep in it:
+        for ep in loops:
             if writer is None:  # the schema is known once the first episode has run
                 writer = DatasetWriter(out, task_name=task, tag_ids=tags, videos=videos,
                                        extra_features=extra_features(ep["frames"], tags))
@@ -257,10 +256,8 @@ def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int =
                                for k, v in ep["figures"].items()))
             bar.update(1)
     finally:
+        loops.close()  # a stop or an error ends the workers; what was written stays
         bar.close()
-        if pool:
-            pool.close()
-            pool.join()
     wall = time.perf_counter() - wall0
     figs = {"episodes": len(results), "already_recorded": episodes - len(todo),
             "dataset_episodes": len(recorded_seeds(out, task, tags)),

@@ -28,7 +28,7 @@ from tqdm import tqdm
 from common.errors import UserError
 from common.io import check_output_dir
 from common import metrics, trials as T
-from common.pool import worker_pool
+from common.pool import map_loops
 from diagrams.tasks import get_task
 from policies.stitching import ContactHysteresis
 
@@ -192,11 +192,7 @@ def _run_jobs(jobs: list[dict], *, workers: int, ray: str | None):
     if ray:
         yield from _run_on_ray(jobs, ray)
         return
-    if workers == 1:
-        yield from map(_worker, jobs)
-        return
-    with worker_pool(workers) as pool:
-        yield from pool.imap_unordered(_worker, jobs)
+    yield from map_loops(_worker, jobs, workers=workers, ordered=False)
 
 
 def _run_on_ray(jobs: list[dict], address: str):
