@@ -35,6 +35,7 @@ import pkgutil
 
 from common.errors import UserError
 
+
 class Plan:
     """A sampler's plan: subclasses give `steps`, `net_times`, `draw` and `steps_module`;
     `loop` and `run` are theirs through these."""
