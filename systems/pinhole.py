@@ -51,6 +51,12 @@ def render_info(info: CameraInfo) -> CameraInfo:
                       center_y=info.center_y() + RENDER_PIXEL_OFFSET)
 
 
+def box_inside(box: Roi, region: Roi) -> bool:
+    """Whether the box (u0, v0, w, h) lies inside `region`."""
+    return region[0] <= box[0] and region[1] <= box[1] and \
+        box[0] + box[2] <= region[0] + region[2] and box[1] + box[3] <= region[1] + region[3]
+
+
 def merge_overlapping(boxes) -> typing.List[Roi]:
     """The boxes, with every two that overlap replaced by their union (until none overlap)."""
     out = [tuple(b) for b in boxes]

@@ -49,8 +49,8 @@ from pydrake.systems.sensors import CameraInfo, ImageDepth32F, ImageRgba8U
 
 from common import timing
 from systems.aimed_window import AimedWindow, aimed_window, warp_color, warp_depth
-from systems.pinhole import (RENDER_PIXEL_OFFSET, Roi, clip_roi, full_frame, merge_overlapping, render_info,
-                             vector_to_boxes)
+from systems.pinhole import (RENDER_PIXEL_OFFSET, Roi, box_inside, clip_roi, full_frame, merge_overlapping,
+                             render_info, vector_to_boxes)
 
 # Window sides are multiples of this: the render engine reallocates its framebuffers when
 # the size changes (~0.8 ms), which at 16 px happens ~1 frame in 30 in the reach and T-box
@@ -119,11 +119,6 @@ def render_plan(requested, info: CameraInfo, *, aim: bool) -> RenderPlan:
     return RenderPlan(box, aimed)
 
 
-def _inside(box: Roi, region: Roi) -> bool:
-    return region[0] <= box[0] and region[1] <= box[1] and \
-        box[0] + box[2] <= region[0] + region[2] and box[1] + box[3] <= region[1] + region[3]
-
-
 def frame_plan(requested, info: CameraInfo, *, aim: bool) -> typing.Tuple[RenderPlan, ...]:
     """The windows of one frame for a region_of_interest vector (rows u0, v0, w, h; None, or
     no row covering a pixel: the whole frame). Overlapping boxes are rendered as their union;
@@ -136,7 +131,7 @@ def frame_plan(requested, info: CameraInfo, *, aim: bool) -> typing.Tuple[Render
     direct = [p.region for p in plans if p.aimed is None]
     if len(direct) > 1:  # all hold the image centre, so they overlap: their union is one box
         direct = [render_window(merge_overlapping(direct)[0], info)]
-    aimed = [p for p in plans if p.aimed is not None and not any(_inside(p.region, d) for d in direct)]
+    aimed = [p for p in plans if p.aimed is not None and not any(box_inside(p.region, d) for d in direct)]
     return tuple([RenderPlan(d) for d in direct] + aimed)
 
 

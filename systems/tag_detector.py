@@ -56,7 +56,8 @@ from common import timing
 from systems.apriltag import QUAD_HALF, aruco_dictionary, check_tag_id, tag_corners_in_tag_frame
 from systems.plant_scratch import DeclarePlantScratchCache
 from systems.poses import pose_to_vector, vector_to_pose
-from systems.pinhole import boxes_to_vector, clip_roi, full_frame, intrinsics_matrix, merge_overlapping
+from systems.pinhole import (box_inside, boxes_to_vector, clip_roi, full_frame, intrinsics_matrix,
+                             merge_overlapping)
 
 MAX_TAU = 20.0  # s, the clamp of τ_tag (paper Table I)
 POSE_SIZE = 7
@@ -74,6 +75,14 @@ SEARCH_PERIOD = 0.5  # s between two whole-frame searches
 # A tag lost after it was seen (a hand over it) is looked for in its tracking box every frame;
 # the whole-frame searches for it then slow down, doubling up to this period, until it is back.
 SEARCH_PERIOD_MAX = 2.0
+# A tracking box is read with one adaptive-threshold window sized from the tag it expects,
+# where aruco's default runs three (3, 13, 23 px) for tags of unknown size: a third of the
+# decoding's CPU and the same tags found, for corners a little less exact than the 3 px
+# window's (docs/performance.md §Session 18). Tags expected smaller than this (the quad's
+# short side; modules < 4.8 px) keep the three: there one window misses ~1 % of the tags
+# that the 3 px window finds.
+MIN_TRACKED_SIDE_PX = 48.0
+THRESHOLD_WINDOWS = tuple(range(7, 24, 2))
 _NO_POSE = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
 
 
@@ -88,13 +97,49 @@ class Detection:
     num_depth_points: int
 
 
-def make_aruco_detector():
+class FramePlan(typing.NamedTuple):
+    """What one frame reads (TagDetector.plan_frame)."""
+
+    mode: str                                  # "search", "track" or "idle"
+    boxes: typing.Tuple[typing.Tuple[int, int, int, int], ...]  # (u0, v0, w, h) each
+    windows: typing.Tuple[typing.Optional[int], ...]  # each box's threshold window (None: aruco's)
+
+
+_IDLE = FramePlan("idle", (), ())
+
+
+def _box_window(merged, boxes, windows) -> typing.Optional[int]:
+    """The threshold window of a merged box: its tags' one window, or None (aruco's default
+    windows) when they expect different ones."""
+    mine = {w for b, w in zip(boxes, windows) if box_inside(b, merged)}
+    return mine.pop() if len(mine) == 1 else None
+
+
+def tracking_threshold_window(side_px: float) -> typing.Optional[int]:
+    """The adaptive-threshold window (odd, pixels) for a tag expected at `side_px` pixels
+    (the short side of its projected box), or None (aruco's default windows) below
+    MIN_TRACKED_SIDE_PX. About two of the tag's ten modules: dark and light cells both fall
+    inside, so the local mean sits between them."""
+    if not side_px >= MIN_TRACKED_SIDE_PX:
+        return None
+    return int(np.clip(int(round(side_px / 5.0)) | 1, THRESHOLD_WINDOWS[0], THRESHOLD_WINDOWS[-1]))
+
+
+def make_aruco_detector(threshold_window: typing.Optional[int] = None):
     """OpenCV's AprilTag 36h11 detector, corners refined by line fits to the square's
-    contour (as accurate in rotation as the AprilTag refinement, 3× cheaper)."""
+    contour (as accurate in rotation as the AprilTag refinement, 3× cheaper).
+
+    threshold_window: one adaptive-threshold window (odd, pixels) for a tag whose size in the
+    image is known (a tracking box, `tracking_threshold_window`); None: aruco's default
+    windows (3, 13, 23), for a search whose tags may have any size."""
     import cv2
 
     params = cv2.aruco.DetectorParameters()
     params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_CONTOUR
+    if threshold_window is not None:
+        if threshold_window < 3 or threshold_window % 2 == 0:
+            raise ValueError(f"threshold_window: expected an odd number of pixels >= 3, got {threshold_window}")
+        params.adaptiveThreshWinSizeMin = params.adaptiveThreshWinSizeMax = int(threshold_window)
     # The black square lies one module inside the quad's white edge; at aruco's default
     # (0.125) the two nested contours count as "too close" and the outer one (which does not
     # decode) is kept: a tag in plain view went undetected in ~3 % of the frames.
@@ -298,7 +343,8 @@ class TagDetector(LeafSystem):
         self._info = info
         self._max_tau = float(max_tau)
         self._depth_range = tuple(depth_range)
-        self._aruco = make_aruco_detector()
+        # aruco's default windows for searches, and one detector per tracking window
+        self._aruco = {w: make_aruco_detector(w) for w in (None,) + THRESHOLD_WINDOWS}
         self.period = float(period)
 
         w, h = info.width(), info.height()
@@ -334,7 +380,7 @@ class TagDetector(LeafSystem):
         # the next frame's plan, once per (state, time, robot state): the camera reads it on
         # the region_of_interest port, the update to decide what to read
         self._plan_cache = self.DeclareCacheEntry(
-            "frame plan", ValueProducer(allocate=lambda: Value[object](("idle", ())),
+            "frame plan", ValueProducer(allocate=lambda: Value[object](_IDLE),
                                         calc=lambda c, v: v.set_value(self._plan_frame(c))),
             prerequisites_of_calc={self.xd_ticket(), self.time_ticket(), self._state_port.ticket()})
         self.DeclareVectorOutputPort(
@@ -345,10 +391,11 @@ class TagDetector(LeafSystem):
     def tag_ids(self) -> typing.List[int]:
         return list(self._ids)
 
-    def plan_frame(self, context):
-        """What the next frame reads: ("search", (whole frame,)), ("track", boxes: one around
-        each tag in view, overlapping ones merged) or ("idle", ()) when no tag has been seen
-        yet and no search is due, or none of those seen projects into the image."""
+    def plan_frame(self, context) -> "FramePlan":
+        """What the next frame reads: a FramePlan "search" (the whole frame), "track" (a box
+        around each tag in view, overlapping ones merged, each with the threshold window of the
+        tags it expects) or "idle" when no tag has been seen yet and no search is due, or none
+        of those seen projects into the image."""
         return self._plan_cache.Eval(context)
 
     def _plan_frame(self, context):
@@ -359,11 +406,11 @@ class TagDetector(LeafSystem):
         missing = [not s_ or t - l > SEARCH_AFTER + 1e-9 for s_, l in zip(seen, last)]
         period = SEARCH_PERIOD if any(m and not s_ for m, s_ in zip(missing, seen)) else x[-2]
         if any(missing) and t - x[-1] >= period - 1e-9:
-            return "search", (full_frame(self._info),)
+            return FramePlan("search", (full_frame(self._info),), (None,))
         if not any(seen):
-            return "idle", ()
+            return _IDLE
         X_CW = self._camera_pose(context).inverse()
-        boxes = []
+        boxes, windows = [], []
         for k, tag_id in enumerate(self._ids):
             if seen[k]:
                 X_WT = vector_to_pose(x[k * _STATE_PER_TAG:k * _STATE_PER_TAG + POSE_SIZE])
@@ -376,13 +423,15 @@ class TagDetector(LeafSystem):
                 box = clip_roi((u0 - m_u, v0 - m_v, u1 - u0 + 2 * m_u, v1 - v0 + 2 * m_v), self._info)
                 if box is not None:
                     boxes.append(box)
+                    windows.append(tracking_threshold_window(min(u1 - u0, v1 - v0)))
         if not boxes:
-            return "idle", ()
-        return "track", tuple(merge_overlapping(boxes))
+            return _IDLE
+        merged = tuple(merge_overlapping(boxes))
+        return FramePlan("track", merged, tuple(_box_window(m, boxes, windows) for m in merged))
 
     def _roi_vector(self, context) -> np.ndarray:
-        mode, boxes = self.plan_frame(context)
-        return boxes_to_vector(boxes if mode == "track" else (), len(self._ids))
+        plan = self.plan_frame(context)
+        return boxes_to_vector(plan.boxes if plan.mode == "track" else (), len(self._ids))
 
     def _calc_X_WC(self, context, scratch):
         self._plant.SetPositions(scratch.plant_context,
@@ -408,7 +457,7 @@ class TagDetector(LeafSystem):
 
     def _update(self, context, discrete_state):
         x = np.array(context.get_discrete_state(self._state_index).value())
-        mode, boxes = self.plan_frame(context)
+        mode, boxes, windows = self.plan_frame(context)
         if mode == "idle":  # nothing to look at: the camera renders nothing
             discrete_state.get_mutable_vector(self._state_index).SetFromVector(x)
             return
@@ -418,8 +467,8 @@ class TagDetector(LeafSystem):
         rgb = self._image(context, self._color_port, "color_image", ImageRgba8U)
         found = {}
         with timing.timed("tag_detection"):
-            for box in boxes:
-                for i, c in find_tag_corners(rgb, self._info, self._sizes, self._aruco, box).items():
+            for box, window in zip(boxes, windows):
+                for i, c in find_tag_corners(rgb, self._info, self._sizes, self._aruco[window], box).items():
                     found.setdefault(i, c)
         detections = {}
         if found:  # the depth image is read (rendered) only where a tag was found

@@ -419,3 +419,47 @@ def test_searches_for_a_lost_tag_slow_down_and_a_never_seen_tag_is_searched_at_2
     ctx = d_ctx["never"]
     show(ctx, False)
     assert searches(ctx, 0.0, 3.0) == pytest.approx([SEARCH_PERIOD] * 5, abs=0.04)
+
+
+def test_threshold_windows_for_tracking_boxes():
+    from systems.tag_detector import make_aruco_detector, tracking_threshold_window
+
+    assert tracking_threshold_window(40.0) is None          # a small tag: aruco's three windows
+    assert tracking_threshold_window(50.0) == 11
+    assert tracking_threshold_window(70.0) == 15            # about two of its ten modules
+    assert tracking_threshold_window(400.0) == 23
+    with pytest.raises(ValueError, match="threshold_window"):
+        make_aruco_detector(threshold_window=4)
+
+
+@pytest.mark.parametrize("distance, tilt, spin, up", [(0.7, 20.0, 30.0, 0.04), (1.9, 35.0, -110.0, 0.5)])
+def test_a_tracking_box_is_read_with_one_window_sized_from_its_tag(bench, distance, tilt, spin, up):
+    """Once seen, the near tag's box is read with one threshold window from its projected size,
+    the far (small) tag's and a search with aruco's three; in the box the one window finds
+    the tag the three find, its corners within half a pixel."""
+    from systems.tag_detector import find_tag_corners, make_aruco_detector
+
+    d = MakeTagDetector(bench["scenario"])
+    sc = bench["station"].GetMyContextFromRoot(bench["context"])
+    ctx = d.CreateDefaultContext()
+    d.GetInputPort("robot_state").FixValue(ctx, bench["station"].GetOutputPort("robot.state_estimated").Eval(sc))
+    place_tag(bench, facing(distance, tilt, spin, offset=(0.05, -up)))
+    rgb = bench["station"].GetOutputPort("head_camera.rgb_image").Eval(sc)
+    d.GetInputPort("color_image").FixValue(ctx, rgb)
+    d.GetInputPort("depth_image").FixValue(ctx, bench["station"].GetOutputPort("head_camera.depth_image").Eval(sc))
+    ctx.SetTime(1.0)
+    assert d.plan_frame(ctx).windows == (None,)             # the first frame: a search
+    d.ExecuteForcedEvents(ctx)
+    ctx.SetTime(1.0 + d.period)
+    plan = d.plan_frame(ctx)
+    assert plan.mode == "track" and len(plan.boxes) == 1
+    window = plan.windows[0]
+    assert (window is not None) == (distance < 1.0), window     # the far tag is small: the three
+    if window is None:
+        return
+    info = head_camera_config(bench["scenario"]).MakeCameras()[0].core().intrinsics()
+    sizes = {BENCH_TAG_ID: BENCH_TAG_SIZE}
+    one = find_tag_corners(rgb.data, info, sizes, make_aruco_detector(window), plan.boxes[0])
+    three = find_tag_corners(rgb.data, info, sizes, make_aruco_detector(), plan.boxes[0])
+    assert set(one) == set(three) == {BENCH_TAG_ID}
+    assert np.abs(one[BENCH_TAG_ID] - three[BENCH_TAG_ID]).max() < 0.5

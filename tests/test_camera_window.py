@@ -67,7 +67,7 @@ def test_the_dishwasher_detector_asks_for_a_box_per_tag_and_the_camera_renders_e
     seen = [t.id for t in scenario.tags if detector.GetOutputPort(f"tag_{t.id}.tau").Eval(dc)[0] == 0.0]
     assert len(seen) >= 2, seen
     context.SetTime(detector.period)
-    mode, boxes = detector.plan_frame(dc)
+    mode, boxes, _ = detector.plan_frame(dc)
     assert mode == "track" and len(boxes) == len(seen)
     camera = station.GetSubsystemByName(f"rgbd_sensor_{HEAD_CAMERA}")
     regions = camera.regions(camera.GetMyContextFromRoot(context))
