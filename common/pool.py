@@ -5,11 +5,12 @@ import multiprocessing as mp
 import typing
 
 # Closed loops a worker process runs before it is replaced by a fresh one. pydrake keeps a
-# diagram that holds Python systems alive after its last reference goes (their bound
-# methods, held by Drake as callbacks, form a cycle the garbage collector cannot see:
-# RobotLocomotion/drake#22515): 21.5 MB per reach loop here (8 loops built in one process,
-# results/performance/2026-12-21_loop_leak.py), so one worker of a 500-episode collection
-# would hold ~10 GB. A new worker costs ~3 s (imports, the policy's compilation).
+# diagram that holds Python systems alive after its last reference goes: 21.5 MB per reach
+# loop here (results/performance/2026-12-21_loop_leak.py), so one worker of a 500-episode
+# collection would hold ~10 GB. Trials and episodes now free their loops
+# (diagrams/simulator_tools.release_diagram), which leaves ~3.5 MB per loop: the Python
+# systems' shells and what Drake holds for them. The fresh worker bounds that. A new worker
+# costs ~3 s (imports, the policy's compilation).
 LOOPS_PER_WORKER = 20
 
 

@@ -35,6 +35,7 @@ from diagrams.camera import head_camera_config
 from diagrams.commanders import velocity_commander
 from diagrams.loop_builder import build_loop
 from diagrams.scenario import load_scenario, tag_ids
+from diagrams.simulator_tools import release_diagram
 from diagrams.station import station_plant
 from diagrams.tasks import get_task
 from systems.camera_frame_recorder import CameraFrameRecorder
@@ -108,6 +109,17 @@ def run_episode(task: str, seed: int, distribution: str = "in", scenario_file=No
     if duration is not None:
         scenario.simulation_duration = min(scenario.simulation_duration, float(duration))
     loop = demonstration_loop(scenario, seed, record_camera=record_camera)
+    try:
+        episode = _simulate_episode(loop, scenario, record_camera=record_camera)
+    finally:
+        release_diagram(loop.diagram)   # a worker records many episodes: free each one's loop
+    episode["figures"].update(get_task(task).outcome(episode["frames"]))
+    return episode | {"scenario_yaml": yaml_dump_typed(scenario), "seed": seed}
+
+
+def _simulate_episode(loop, scenario, *, record_camera: bool) -> dict:
+    """Simulates a demonstration loop: its frames (copies: they outlive the loop), figures and
+    camera frames."""
     simulator = Simulator(loop.diagram)
     root = simulator.get_mutable_context()
     stop_when_done(simulator, loop)
@@ -115,9 +127,8 @@ def run_episode(task: str, seed: int, distribution: str = "in", scenario_file=No
     simulator.AdvanceTo(scenario.simulation_duration)
     wall = time.perf_counter() - wall0
     frames = loop.recorder.frames(root)
-    figures = {"fell": metrics.fell_recorded(frames), "sim_s": float(root.get_time()), "wall_s": wall}
-    figures.update(get_task(task).outcome(frames))
-    episode = {"frames": frames, "scenario_yaml": yaml_dump_typed(scenario), "seed": seed, "figures": figures}
+    episode = {"frames": frames, "figures": {"fell": metrics.fell_recorded(frames), "sim_s": float(root.get_time()),
+                                             "wall_s": wall}}
     if record_camera:
         episode["camera"] = camera_frames(loop, root)
     return episode

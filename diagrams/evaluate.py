@@ -103,12 +103,21 @@ def trial_loop(*, task: str, policy: str, sampler: str | None, distribution: str
 
 def _run_trial(*, task, policy, sampler, distribution, seed, mode, max_duration, tau_min,
                scenario_file=None) -> dict:
-    from pydrake.systems.analysis import Simulator
+    from diagrams.simulator_tools import release_diagram
 
     spec = get_task(task)
     horizon = spec.trial_horizon_s if max_duration is None else min(max_duration, spec.trial_horizon_s)
     loop = trial_loop(task=task, policy=policy, sampler=sampler, distribution=distribution, seed=seed,
                       mode=mode, horizon=horizon, tau_min=tau_min, scenario_file=scenario_file)
+    try:
+        return _simulate_trial(loop, spec, horizon, seed=seed, task=task, mode=mode)
+    finally:
+        release_diagram(loop.diagram)   # a worker runs many trials: free each one's loop
+
+
+def _simulate_trial(loop, spec, horizon: float, *, seed: int, task: str, mode: str) -> dict:
+    from pydrake.systems.analysis import Simulator
+
     simulator = Simulator(loop.diagram)
     simulator.Initialize()
     root = simulator.get_context()

@@ -1,4 +1,5 @@
-"""Helpers every runner shares: Meshcat, advancing a Simulator, and the HTML replay."""
+"""Helpers every runner shares: Meshcat, advancing a Simulator, the HTML replay, and freeing a
+loop that is done."""
 from __future__ import annotations
 
 import sys
@@ -7,10 +8,13 @@ import time
 import numpy as np
 from pydrake.geometry import Meshcat, MeshcatParams
 from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import Diagram, LeafSystem
 from tqdm import tqdm
 
 PROGRESS_STEP = 0.1  # s of simulated time per progress-bar tick
 PACING_TOLERANCE = 0.95  # a paced run this close to its rate kept up with it
+# pydrake's link between a diagram and the Python objects of its systems (pydrake internal)
+_PEERS = "_pydrake_internal_ref_cycle_peers"
 
 
 # A view from behind the robot's right shoulder, framing the robot and the table or
@@ -81,3 +85,31 @@ def serve_replay(meshcat: Meshcat) -> None:
             time.sleep(1.0)
     except KeyboardInterrupt:
         pass
+
+
+def release_diagram(diagram: Diagram) -> None:
+    """Frees a closed loop that a run is done with: its plant, SceneGraph, render engine and
+    the data its Python systems hold (docs/performance.md §Session 18).
+
+    Drake 1.51 never frees a diagram that holds a Python system. The diagram and the Python
+    objects of its systems are peers, and the C++ diagram holds its Python systems by
+    references that the garbage collector cannot see. A Python system whose ports and events
+    call its own methods also keeps itself alive through them. Every reach loop built and
+    dropped kept 21.5 MB.
+
+    This cuts the peer links, so the C++ diagram is destroyed, and empties the Python
+    systems of this project that their own callbacks keep. What stays is their empty shells
+    and what Drake holds for them (~3.5 MB per reach loop).
+    Call it only once nothing will touch the diagram again: after its Simulator, contexts and
+    ports are dropped. Evaluating any of them afterwards is undefined (a crash)."""
+    systems = [diagram]
+    for system in systems:
+        if isinstance(system, Diagram):
+            systems.extend(system.GetSystems())
+    for system in systems:
+        attrs = getattr(system, "__dict__", None)
+        if attrs is None:
+            continue
+        attrs.pop(_PEERS, None)
+        if isinstance(system, LeafSystem) and not type(system).__module__.startswith("pydrake"):
+            attrs.clear()

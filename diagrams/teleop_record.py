@@ -31,6 +31,7 @@ from diagrams.collect import (CAMERA_VIDEO, camera_frames, camera_videos, extra_
 from diagrams.commanders import velocity_signals
 from diagrams.loop_builder import build_loop
 from diagrams.scenario import tag_ids
+from diagrams.simulator_tools import release_diagram
 from systems.episode_control import EVENTS, EpisodeControl
 
 # Event -> (Meshcat button label, the key bound to it), docs in README §Record demonstrations.
@@ -161,6 +162,13 @@ def _run_scene(session: Session, k: int, seed: int) -> None:
     """Simulates one scene until its episode is saved or discarded, the quit, or the end of
     the session's budget; Ctrl-C ends the session, dropping an open episode."""
     scenario, loop = _scene(session, seed)
+    try:
+        _drive_scene(session, k, seed, scenario, loop)
+    finally:
+        release_diagram(loop.diagram)   # a session runs many scenes: free each one's loop
+
+
+def _drive_scene(session: Session, k: int, seed: int, scenario, loop) -> None:
     if session.writer is None:
         session.writer = _writer(session, loop)
     control = loop.commands.systems["episode_control"]
