@@ -76,11 +76,11 @@ SEARCH_PERIOD = 0.5  # s between two whole-frame searches
 # the whole-frame searches for it then slow down, doubling up to this period, until it is back.
 SEARCH_PERIOD_MAX = 2.0
 # A tracking box is read with one adaptive-threshold window sized from the tag it expects,
-# where aruco's default runs three (3, 13, 23 px) for tags of unknown size: a third of the
-# decoding's CPU and the same tags found, for corners a little less exact than the 3 px
-# window's (docs/performance.md §Session 18). Tags expected smaller than this (the quad's
-# short side; modules < 4.8 px) keep the three: there one window misses ~1 % of the tags
-# that the 3 px window finds.
+# where aruco's default runs three (3, 13, 23 px) for tags of unknown size: a seventh to a
+# third of the decoding's CPU and the same tags found, for corners a little less exact than
+# the 3 px window's (docs/performance.md §Session 18). Tags expected smaller than this (the
+# quad's short side; modules < 4.8 px) keep the three: there one window misses ~1 % of the
+# tags that the 3 px window finds.
 MIN_TRACKED_SIDE_PX = 48.0
 THRESHOLD_WINDOWS = tuple(range(7, 24, 2))
 _NO_POSE = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
