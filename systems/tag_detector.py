@@ -43,6 +43,7 @@ System (discrete update at the camera rate, everything in its state, no hidden g
 from __future__ import annotations
 
 import dataclasses as dc
+import functools
 import typing
 
 import numpy as np
@@ -145,6 +146,14 @@ def make_aruco_detector(threshold_window: typing.Optional[int] = None):
     # decode) is kept: a tag in plain view went undetected in ~3 % of the frames.
     params.minMarkerDistanceRate = 0.02
     return cv2.aruco.ArucoDetector(aruco_dictionary(), params)
+
+
+@functools.lru_cache(maxsize=None)
+def shared_aruco_detector(threshold_window: typing.Optional[int] = None):
+    """`make_aruco_detector(threshold_window)`, made once per process: a detector holds only
+    its parameters and dictionary (detectMarkers keeps nothing between calls), and making
+    one costs ~5 ms, which every trial's TagDetector would pay again for each window."""
+    return make_aruco_detector(threshold_window)
 
 
 def check_color_array(rgb, width: int, height: int, where: str = "color_image") -> np.ndarray:
@@ -258,7 +267,7 @@ def find_tag_corners(rgb, info: CameraInfo, ids, detector=None, roi=None) -> typ
     import cv2
 
     rgb = check_color_array(rgb, info.width(), info.height())
-    detector = detector or make_aruco_detector()
+    detector = detector or shared_aruco_detector()
     u0, v0, w, h = full_frame(info) if roi is None else roi
     crop = rgb[v0:v0 + h, u0:u0 + w]
     gray = cv2.cvtColor(crop, cv2.COLOR_RGBA2GRAY if rgb.shape[2] == 4 else cv2.COLOR_RGB2GRAY)
@@ -343,8 +352,6 @@ class TagDetector(LeafSystem):
         self._info = info
         self._max_tau = float(max_tau)
         self._depth_range = tuple(depth_range)
-        # aruco's default windows for searches, and one detector per tracking window
-        self._aruco = {w: make_aruco_detector(w) for w in (None,) + THRESHOLD_WINDOWS}
         self.period = float(period)
 
         w, h = info.width(), info.height()
@@ -468,7 +475,7 @@ class TagDetector(LeafSystem):
         found = {}
         with timing.timed("tag_detection"):
             for box, window in zip(boxes, windows):
-                for i, c in find_tag_corners(rgb, self._info, self._sizes, self._aruco[window], box).items():
+                for i, c in find_tag_corners(rgb, self._info, self._sizes, shared_aruco_detector(window), box).items():
                     found.setdefault(i, c)
         detections = {}
         if found:  # the depth image is read (rendered) only where a tag was found
