@@ -76,11 +76,13 @@ class _Conv(nn.Module):
         return F.conv2d(x, self.weight, self.bias, self.stride, self.padding)
 
     def _short(self, x: torch.Tensor, k: int, s: int, p: int) -> torch.Tensor:
-        cols = F.pad(x, (p, p)).unfold(3, k, s)                  # (B, C_in, 1, L_out, k)
-        b, n = cols.shape[0], cols.shape[3]
-        rows = cols.permute(0, 2, 3, 1, 4).reshape(b * n, -1)     # (B·L_out, C_in·k)
-        out = torch.addmm(self.bias, rows, self.weight_t)         # (B·L_out, C_out)
-        return out.view(b, 1, n, -1).permute(0, 3, 1, 2)          # (B, C_out, 1, L_out)
+        # No shape read here: a traced shape becomes ~7 scalar ops per call in the graph
+        # (size, NumToTensor, mul, Int), 4 % of a network evaluation; matmul folds the
+        # leading dimensions into the same (B·L_out, C_in·k) @ (C_in·k, C_out) product.
+        cols = F.pad(x, (p, p)).unfold(3, k, s)                   # (B, C_in, 1, L_out, k)
+        rows = cols.permute(0, 2, 3, 1, 4).flatten(3)             # (B, 1, L_out, C_in·k)
+        out = torch.matmul(rows, self.weight_t).add_(self.bias)   # (B, 1, L_out, C_out)
+        return out.permute(0, 3, 1, 2)                            # (B, C_out, 1, L_out)
 
 
 class _ConvTranspose(nn.Module):
