@@ -76,8 +76,8 @@ class _Conv(nn.Module):
         return F.conv2d(x, self.weight, self.bias, self.stride, self.padding)
 
     def _short(self, x: torch.Tensor, k: int, s: int, p: int) -> torch.Tensor:
-        # No shape read here: a traced shape becomes ~7 scalar ops per call in the graph
-        # (size, NumToTensor, mul, Int), 4 % of a network evaluation; matmul folds the
+        # No shape read here: the tracer keeps each read as ops (size, NumToTensor, mul,
+        # Int; 8 graph nodes a call, ~5 % of a network evaluation); matmul folds the
         # leading dimensions into the same (B·L_out, C_in·k) @ (C_in·k, C_out) product.
         cols = F.pad(x, (p, p)).unfold(3, k, s)                   # (B, C_in, 1, L_out, k)
         rows = cols.permute(0, 2, 3, 1, 4).flatten(3)             # (B, 1, L_out, C_in·k)
