@@ -83,7 +83,7 @@ SEARCH_PERIOD_MAX = 2.0
 # quad's short side; modules < 4.8 px) keep the three: there one window misses ~1 % of the
 # tags that the 3 px window finds.
 MIN_TRACKED_SIDE_PX = 48.0
-THRESHOLD_WINDOWS = tuple(range(7, 24, 2))
+THRESHOLD_WINDOW_RANGE = (7, 23)  # px, odd: the tracking windows' bounds
 _NO_POSE = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
 
 
@@ -123,7 +123,8 @@ def tracking_threshold_window(side_px: float) -> typing.Optional[int]:
     inside, so the local mean sits between them."""
     if not side_px >= MIN_TRACKED_SIDE_PX:
         return None
-    return int(np.clip(int(round(side_px / 5.0)) | 1, THRESHOLD_WINDOWS[0], THRESHOLD_WINDOWS[-1]))
+    lo, hi = THRESHOLD_WINDOW_RANGE
+    return min(max(int(round(side_px / 5.0)) | 1, lo), hi)
 
 
 def make_aruco_detector(threshold_window: typing.Optional[int] = None):
