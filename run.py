@@ -186,6 +186,10 @@ def _cmd_bench(a):
         from diagrams.bench_loop import bench_loop
 
         return bench_loop(task=a.task, duration=a.duration, seed=a.seed)
+    if a.what == "demonstrator":
+        from diagrams.bench_demonstrator import bench_demonstrator
+
+        return bench_demonstrator(task=a.task, seeds=a.seeds, seed=a.seed)
     if a.what == "fit":
         from common.errors import UserError
         from policies.fit import open_loop_fit
@@ -312,10 +316,14 @@ def build_parser() -> argparse.ArgumentParser:
     h.set_defaults(func=_cmd_hardware)
 
     b = sub.add_parser("bench", help="measure speed and quality figures")
-    b.add_argument("what", choices=("seiko", "camera", "policy", "loop", "fit"))
-    b.add_argument("--task", choices=tasks, default="reach", help="loop: the task whose demonstrator runs")
+    b.add_argument("what", choices=("seiko", "camera", "policy", "loop", "demonstrator", "fit"))
+    b.add_argument("--task", choices=tasks, default="reach",
+                   help="loop, demonstrator: the task whose demonstrator runs (default reach)")
+    b.add_argument("--seeds", type=_positive_int, default=400,
+                   help="demonstrator: episodes whose scene and plan are drawn (default 400)")
     b.add_argument("--duration", type=_seconds, default=20.0, help="loop: simulated seconds")
-    b.add_argument("--seed", type=_seed, default=1, help="loop: the scene and demonstrator seed")
+    b.add_argument("--seed", type=_seed, default=1,
+                   help="loop, demonstrator: the --seed of collect whose episodes are drawn (default 1)")
     b.add_argument("--save-frame", type=_output_file("--save-frame"), default=None,
                    metavar="PATH", help="camera: write a PNG")
     b.add_argument("--placements", type=_positive_int, default=60, help="camera: tag placements")

@@ -266,3 +266,19 @@ def contact_held_s(frames: dict, effector: str = "right_hand") -> float:
 def drawers_closed(frames: dict) -> bool:
     """Both drawers closed at the end of the recording."""
     return all(o[-1] < DRAWER_CLOSED for o in drawer_openings(frames).values())
+
+
+def threshold_accuracy(x_fit, y_fit, x_test, y_test) -> float:
+    """Held-out accuracy of the best single threshold on x (either direction) at predicting
+    the binary y: fitted on (x_fit, y_fit), scored on (x_test, y_test). 0.5 when x says
+    nothing of y, 1 when y is a threshold function of x."""
+    x_fit, x_test = np.asarray(x_fit, float), np.asarray(x_test, float)
+    y_fit, y_test = np.asarray(y_fit) == 1, np.asarray(y_test) == 1
+    best, rule = -1.0, (-np.inf, True)
+    for cut in np.concatenate([[-np.inf], np.sort(x_fit)]):
+        acc = float(np.mean((x_fit > cut) == y_fit))
+        for above, a in ((True, acc), (False, 1.0 - acc)):
+            if a > best:
+                best, rule = a, (cut, above)
+    cut, above = rule
+    return float(np.mean((x_test > cut) == y_test)) if above else float(np.mean((x_test <= cut) == y_test))

@@ -27,6 +27,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 from tqdm import tqdm
 
+from common import random_streams
 from common.errors import UserError
 from common.io import check_output_dir
 from common import metrics
@@ -50,8 +51,9 @@ CAMERA_RECORDER = "head_camera_recorder"   # its recorder's system name
 
 
 def episode_seed(seed: int, episode: int) -> int:
-    """The scene seed of episode `episode` of `--seed seed` (what the dataset records)."""
-    return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0])
+    """The seed of episode `episode` of `--seed seed` (what the dataset records; its scene
+    and its demonstrator draw from their own streams of it, common/random_streams.py)."""
+    return random_streams.episode_seed(seed, episode, source="collect")
 
 
 def missing_episodes(seed: int, episodes: int, recorded_seeds) -> list[int]:

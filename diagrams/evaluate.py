@@ -1,7 +1,11 @@
 """`run.py eval`: a policy's trials on a task, recorded one by one, summarised and plotted.
 
-Trial k uses seed B + k, which fixes the scene draw and the policy's own sampling noise, so
-any trial can be rerun exactly (`sim --mode auto --seed S` reruns it live). A trial ends
+Trial k uses seed B + k, which fixes the scene draw and the policy's own sampling noise (each
+from its own stream of the seed, common/random_streams.py), so any trial can be rerun exactly
+(`sim --mode auto --seed S` reruns it live). Each method's inference takes effect after the
+paper's inference time of that method (policies.methods.paper_latency_s), a fixed figure so
+that a seed reruns a trial exactly on any machine; the measured compute time is recorded
+apart, as inference_ms. A trial ends
 when the task's rule says its outcome is decided (diagrams/tasks/), else at the task's
 horizon. Trials run in local worker processes, or as Ray tasks on a running cluster; the
 parent alone appends each finished trial to `trials.jsonl`, so a rerun on the same directory
@@ -27,18 +31,15 @@ from tqdm import tqdm
 
 from common.errors import UserError
 from common.io import check_output_dir
-from common import metrics, trials as T
+from common import metrics, random_streams, trials as T
 from common.pool import map_loops
 from diagrams.tasks import get_task
+from policies.methods import paper_latency_s
 from policies.stitching import ContactHysteresis
 
 log = logging.getLogger("eval")
 
 CHECK_PERIOD = 0.5  # s of simulated time between two looks at the trial-end rule
-# s of simulated time from an inference's start to its trajectory taking effect, the same for
-# every method and machine so that a seed reruns a trial exactly (the measured compute time
-# is recorded apart, as inference_ms); the paper's CPU timings are 3-178 ms.
-TRIAL_LATENCY = 0.05
 EVAL_FILE = "eval.json"  # what the directory's trials are trials of
 MODES = ("auto", "shared")  # the policy alone, or with the scripted operator's left hand
 
@@ -75,10 +76,11 @@ def trial_commander(spec, scenario, seed: int, pol, *, mode: str, hysteresis):
     scripted operator on the left hand (shared)."""
     from diagrams.commanders import policy_commander, scripted_operator, shared_commander
 
+    latency = paper_latency_s(pol.sampler)
     if mode == "shared":
         return shared_commander(pol, scripted_operator(spec, scenario, seed), hysteresis=hysteresis,
-                                latency=TRIAL_LATENCY)
-    return policy_commander(pol, hysteresis=hysteresis, latency=TRIAL_LATENCY)
+                                latency=latency)
+    return policy_commander(pol, hysteresis=hysteresis, latency=latency)
 
 
 def trial_loop(*, task: str, policy: str, sampler: str | None, distribution: str, seed: int,
@@ -95,7 +97,7 @@ def trial_loop(*, task: str, policy: str, sampler: str | None, distribution: str
     scenario.distribution = distribution
     scenario.simulation_duration = horizon
     pol = _policy(policy, sampler)
-    pol.reseed(seed)
+    pol.reseed(random_streams.integer_seed(seed, random_streams.POLICY_SAMPLING))
     hysteresis = None if tau_min is None else ContactHysteresis(tau_min=tau_min)
     return build_loop(scenario, seed=seed, add_commander=trial_commander(
         spec, scenario, seed, pol, mode=mode, hysteresis=hysteresis))
@@ -139,8 +141,17 @@ def _simulate_trial(loop, spec, horizon: float, *, seed: int, task: str, mode: s
               "fell": metrics.fell_recorded(frames),
               "sim_time_s": round(float(root.get_time()), 3),
               "inferences": len(ms),
-              "inference_ms_median": round(float(np.median(ms)), 2) if ms else None}
+              "inference_ms_median": round(float(np.median(ms)), 2) if ms else None,
+              "latency_s": runner.latency_s,
+              "scene": scene_record(loop.parts.scenario, seed)}
     return record | spec.record(frames)
+
+
+def scene_record(scenario, seed: int) -> dict:
+    """The trial's scene draws (diagrams.station.SampleScene): model or effector -> offset."""
+    from diagrams.station import SampleScene
+
+    return {name: [round(float(x), 6) for x in np.ravel(v)] for name, v in SampleScene(scenario, seed).items()}
 
 
 def trial_scenario(task: str, scenario_file: str | None = None):

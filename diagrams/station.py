@@ -37,6 +37,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import MatrixGain
 from pydrake.visualization import ApplyVisualizationConfig
 
+from common import random_streams
 from common.errors import UserError
 from diagrams.camera import ApplyHeadCamera, ApplyTags, ExportCameraPorts
 from diagrams.disturbances import ApplyDisturbances
@@ -55,8 +56,9 @@ logging.getLogger("drake").addFilter(lambda record: not any(q in record.getMessa
 
 
 def SampleScene(scenario: Scenario, seed: int) -> dict:
-    """Draws this episode's randomised offsets: {model or effector: offset array}."""
-    rng = np.random.default_rng(seed)
+    """Draws this episode's randomised offsets: {model or effector: offset array}, from the
+    seed's scene stream (common/random_streams.py)."""
+    rng = random_streams.generator(seed, random_streams.SCENE)
     draws = {}
     for r in scenario.randomization:
         draws[r.model] = draw(rng, inner=r.in_distribution, outer=r.out_of_distribution,

@@ -26,6 +26,7 @@ from pydrake.common.yaml import yaml_dump_typed
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
+from common import random_streams
 from diagrams.collect import (CAMERA_VIDEO, camera_frames, camera_videos, extra_features, recorded_seeds,
                               with_camera_recorder)
 from diagrams.commanders import velocity_signals
@@ -39,7 +40,6 @@ EPISODE_BUTTONS = {"start": ("Start episode (G)", "KeyG"),
                    "end": ("End and save episode (E)", "KeyE"),
                    "discard": ("Discard episode (X)", "KeyX"),
                    "quit": ("Quit the session (Q)", "KeyQ")}
-TELEOP_STREAM = 1  # the seed stream of teleop scenes (collect's episode_seed has none)
 CHUNK_S = 0.1      # s simulated between two looks at the session's budget
 
 
@@ -53,7 +53,7 @@ def meshcat_episode_presses(meshcat):
 
 def teleop_seed(seed: int, k: int) -> int:
     """The scene seed of the k-th scene of a session of --seed `seed`."""
-    return int(np.random.SeedSequence([seed, k, TELEOP_STREAM]).generate_state(1)[0])
+    return random_streams.episode_seed(seed, k, source="teleop")
 
 
 def say(message: str) -> None:

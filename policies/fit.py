@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from common import random_streams
 from common.errors import UserError
 from policies import features
 from policies.data import TrainingSet
@@ -39,7 +40,7 @@ def open_loop_fit(*, policy: str, dataset: str, sampler: str | None = None,
     ts = TrainingSet(ds, episodes=episodes)
     pol = Policy.load(policy, sampler=sampler)
     pol.check_compatible(ds.tag_ids, task_name=ds.task_name, against=f"dataset '{dataset}'")
-    pol.reseed(seed)
+    pol.reseed(random_streams.integer_seed(seed, random_streams.POLICY_SAMPLING))
     step = max(1, int(round(every_s * features.FPS)))
     bounds = ts.episode_bounds
     idx = np.concatenate([np.arange(a, b, step) for a, b in zip(bounds[:-1], bounds[1:])])

@@ -17,9 +17,10 @@ The plan, as an operator does it (paper §IV-C):
 Meanwhile it keeps an eye on the drawers it has closed: one seen open again by more than
 REOPENED (pulled open by someone, the disturbance trial of §IV-C) is pushed shut again with
 the left hand, the right hand holding where it is, and the plan goes on where it was.
-Each episode draws from its seed: speeds, waits, where along the front each drawer is
-pushed, the support point, a small tremor, and sometimes a hesitant first push that stops
-short and is pushed again (the recoveries a person makes).
+Each episode draws from the demonstrator's own random stream (common/random_streams.py):
+speeds, waits, where along the front each drawer is pushed, the support point, a small
+tremor, and sometimes a hesitant first push that stops short and is pushed again (the
+recoveries a person makes).
 """
 from __future__ import annotations
 
@@ -75,21 +76,28 @@ class DrawerState:
         return self.copy()
 
 
+def draw_plan(rng: np.random.Generator) -> dict:
+    """One episode's operator style, drawn from the demonstrator's stream."""
+    return {"cruise": rng.uniform(0.10, 0.16),                    # m/s
+            "push_speed": rng.uniform(0.04, 0.07),                # m/s
+            "settle": rng.uniform(0.8, 2.0),
+            "hold": rng.uniform(1.0, 2.5),                        # s on the support before pushing
+            "push_y": rng.uniform(0.05, 0.18, 2),                 # m left of the drawer's middle, per drawer
+            "support": np.array([rng.uniform(0.06, 0.10), rng.uniform(-0.24, -0.16)]),  # on the top
+            "hesitant": bool(rng.random() < 0.3),
+            "wobble": (rng.uniform(0.0, 0.006, 3), rng.uniform(0.2, 0.6, 3), rng.uniform(0, 2 * np.pi, 3))}
+
+
 class DishwasherDemonstrator(TwoHandOperator):
     """The ports of TwoHandOperator for tags 3, 4, 5, and phase (1: index into PHASES)."""
 
-    def __init__(self, *, seed: int, period: float = 0.01, timeout: float = TIMEOUT):
+    def __init__(self, *, rng: np.random.Generator, period: float = 0.01, timeout: float = TIMEOUT):
         super().__init__(tags=(TOP_TAG, UPPER_TAG, LOWER_TAG), initial_state=DrawerState(), period=period)
-        rng = np.random.default_rng(seed)
+        plan = draw_plan(rng)
         self._timeout = timeout
-        self._cruise = rng.uniform(0.10, 0.16)  # m/s
-        self._push_speed = rng.uniform(0.04, 0.07)  # m/s
-        self._settle = rng.uniform(0.8, 2.0)
-        self._hold = rng.uniform(1.0, 2.5)  # s on the support before pushing
-        self._push_y = rng.uniform(0.05, 0.18, 2)  # m left of the drawer's middle, per drawer
-        self._support = np.array([rng.uniform(0.06, 0.10), rng.uniform(-0.24, -0.16)])  # on the top
-        self._hesitant = rng.random() < 0.3
-        self._wobble = rng.uniform(0.0, 0.006, 3), rng.uniform(0.2, 0.6, 3), rng.uniform(0, 2 * np.pi, 3)
+        self._cruise, self._push_speed = plan["cruise"], plan["push_speed"]
+        self._settle, self._hold, self._push_y = plan["settle"], plan["hold"], plan["push_y"]
+        self._support, self._hesitant, self._wobble = plan["support"], plan["hesitant"], plan["wobble"]
         self.DeclareVectorOutputPort("phase", 1, lambda c, o: o.SetFromVector([float(self._st(c).phase)]),
                                      prerequisites_of_calc=self._deps)
 

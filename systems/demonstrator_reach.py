@@ -3,8 +3,9 @@
 It acts only through the operator's interface (a twist per hand and a contact request) and
 sees the scene only through the tag detector's outputs, like the person it stands in for:
 it knows where the platforms are relative to the tag, not where they are in the world.
-Each episode draws, from its seed, which platform (left or right, 50/50: the bimodal data of
-the paper), the hand speed, the waiting times and, sometimes, a detour that it corrects.
+Each episode draws, from the demonstrator's own random stream (common/random_streams.py),
+which platform (left or right, 50/50 whatever the scene: the bimodal data of the paper), the
+hand speed, the waiting times and, sometimes, a detour that it corrects.
 """
 from __future__ import annotations
 
@@ -25,23 +26,33 @@ TIMEOUT = 45.0  # s
 SETTLE, APPROACH, DESCEND, WAIT, DONE = range(5)
 
 
+def draw_plan(rng: np.random.Generator) -> dict:
+    """One episode's plan, drawn from the demonstrator's stream: nothing here sees the scene."""
+    plan = {"choice": int(rng.random() < 0.5),   # 0: left platform, 1: right platform
+            "settle_s": rng.uniform(1.0, 2.5),
+            "speed": rng.uniform(0.06, 0.14),    # m/s, the operator's cruise speed
+            "hold_s": rng.uniform(2.5, 5.0)}     # s waited once the contact is established
+    detour = rng.uniform(-0.12, 0.12, 3) * (rng.random() < 0.25)  # occasional detour
+    detour[2] = abs(detour[2])
+    plan["detour"] = detour
+    plan["wobble"] = rng.uniform(0.0, 0.012, 3), rng.uniform(0.2, 0.7, 3), rng.uniform(0, 2 * np.pi, 3)
+    return plan
+
+
 class ReachDemonstrator(LeafSystem):
     """Inputs  tag_<id>.pose (7), tag_<id>.tau (1), right_hand.pose_command (7),
                right_hand.contact_state (1).
     Outputs left_hand.velocity_command (6), right_hand.velocity_command (6),
             right_hand.contact_request (1), done (1), choice (1: 0 left, 1 right)."""
 
-    def __init__(self, *, tag_id: int, seed: int, period: float = 0.01):
+    def __init__(self, *, tag_id: int, rng: np.random.Generator, period: float = 0.01):
         super().__init__()
-        rng = np.random.default_rng(seed)
+        plan = draw_plan(rng)
         self._dt = period
-        self._choice = int(rng.random() < 0.5)  # 0: left platform, 1: right platform
-        self._settle = rng.uniform(1.0, 2.5)
-        self._speed = rng.uniform(0.06, 0.14)  # m/s, the operator's cruise speed
-        self._hold = rng.uniform(2.5, 5.0)  # s waited once the contact is established
-        self._detour = rng.uniform(-0.12, 0.12, 3) * (rng.random() < 0.25)  # occasional detour
-        self._detour[2] = abs(self._detour[2])
-        self._wobble = rng.uniform(0.0, 0.012, 3), rng.uniform(0.2, 0.7, 3), rng.uniform(0, 2 * np.pi, 3)
+        self._choice = plan["choice"]
+        self._settle, self._speed, self._hold = plan["settle_s"], plan["speed"], plan["hold_s"]
+        self._detour = plan["detour"]
+        self._wobble = plan["wobble"]
         # State: phase, phase start time, target (3), velocity (3), detour pending.
         self._state = self.DeclareDiscreteState(BasicVector(np.r_[SETTLE, 0.0, np.zeros(3), np.zeros(3), 1.0]))
         self._tag_pose = self.DeclareVectorInputPort(f"tag_{tag_id}.pose", 7)

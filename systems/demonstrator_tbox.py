@@ -38,7 +38,8 @@ hand home and looks again, giving the policy time (a `wait`: it counts as no pus
 one of its own pushes, scored as near the target (`fine_choose`), would bring the box nearer;
 the same when the push wanted takes both hands (half of it is no plan).
 
-Each episode draws from its seed: cruise and push speeds, waiting times, the site when two
+Each episode draws from the demonstrator's own random stream (common/random_streams.py), never
+from the scene's: cruise and push speeds, waiting times, the site when two
 would do, the push gain (a hesitant operator under-pushes and corrects: the recoveries),
 and a small tremor. `done` goes to 1 once the box seen on the tag matches the target
 (overlap distance below DONE_DISTANCE) and still does after the hands have withdrawn,
@@ -220,10 +221,21 @@ class DemoState:
         return self.copy()
 
 
+def draw_plan(rng: np.random.Generator) -> dict:
+    """One episode's operator style, drawn from the demonstrator's stream."""
+    return {"cruise": rng.uniform(0.11, 0.17),                    # m/s
+            "push_speed": rng.uniform(0.035, 0.06),               # m/s
+            "gain": rng.uniform(0.8, 1.0) if rng.random() < 0.7 else rng.uniform(0.6, 0.8),
+            "pause": rng.uniform(0.2, 0.8),                       # s of looking after each push
+            "prefer_bar": bool(rng.random() < 0.5),               # when either side would do
+            "wobble": (rng.uniform(0.0, 0.006, 3), rng.uniform(0.2, 0.6, 3), rng.uniform(0, 2 * np.pi, 3)),
+            "settle": rng.uniform(0.5, 1.5)}
+
+
 class PushDemonstrator(TwoHandOperator):
     """The ports of TwoHandOperator for one tag, and pushes (1: primitives so far)."""
 
-    def __init__(self, *, tag_id: int, seed: int, target_xy_yaw, shape: str = "tbox",
+    def __init__(self, *, tag_id: int, rng: np.random.Generator, target_xy_yaw, shape: str = "tbox",
                  period: float = 0.01, timeout: float = TIMEOUT,
                  hands: tuple = ("left_hand", "right_hand")):
         if shape not in SITES:
@@ -231,20 +243,15 @@ class PushDemonstrator(TwoHandOperator):
         if tuple(sorted(hands)) not in (("left_hand",), ("left_hand", "right_hand")):
             raise ValueError(f"hands {hands!r}: expected both hands, or ('left_hand',) for shared autonomy")
         super().__init__(tags=[tag_id], initial_state=DemoState(), period=period)
-        rng = np.random.default_rng(seed)
+        plan = draw_plan(rng)
         self._tag = tag_id
-        self._rng_seed = seed
         self._shape = shape
         self._target = np.asarray(target_xy_yaw, float)
         self._timeout = timeout
         self._hands = tuple(sorted(hands))  # the hands it drives; the policy drives the others
-        self._cruise = rng.uniform(0.11, 0.17)  # m/s
-        self._push_speed = rng.uniform(0.035, 0.06)  # m/s
-        self._gain = rng.uniform(0.8, 1.0) if rng.random() < 0.7 else rng.uniform(0.6, 0.8)
-        self._pause = rng.uniform(0.2, 0.8)  # s of looking after each push
-        self._prefer_bar = rng.random() < 0.5  # when either side would do
-        self._wobble = rng.uniform(0.0, 0.006, 3), rng.uniform(0.2, 0.6, 3), rng.uniform(0, 2 * np.pi, 3)
-        self._settle = rng.uniform(0.5, 1.5)
+        self._cruise, self._push_speed, self._gain = plan["cruise"], plan["push_speed"], plan["gain"]
+        self._pause, self._prefer_bar, self._settle = plan["pause"], plan["prefer_bar"], plan["settle"]
+        self._wobble = plan["wobble"]
         self._g2 = gyration2(shape)
         self.DeclareVectorOutputPort("pushes", 1, lambda c, o: o.SetFromVector([float(self._st(c).pushes)]),
                                      prerequisites_of_calc=self._deps)

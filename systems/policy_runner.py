@@ -70,6 +70,11 @@ class PolicyRunner(LeafSystem):
         for _ in range(runs):
             self._predict(signals, 0.0)
 
+    @property
+    def latency_s(self) -> float | None:
+        """The fixed simulated inference latency (s), or None: the measured compute time."""
+        return self._latency
+
     def inference_ms(self, context) -> list:
         return list(context.get_abstract_state(self._state).get_value()["ms"])
 

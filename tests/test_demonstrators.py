@@ -24,7 +24,7 @@ def _tag7(box):
 
 
 def _demo(seed=3, shape="tbox", **kw):
-    return PushDemonstrator(tag_id=1, seed=seed, target_xy_yaw=TARGET, shape=shape, **kw)
+    return PushDemonstrator(tag_id=1, rng=np.random.default_rng(seed), target_xy_yaw=TARGET, shape=shape, **kw)
 
 
 def _state(box, contact=0.0):
@@ -304,7 +304,7 @@ def test_dishwasher_demonstrator_reads_cabinet_and_drawers_from_the_true_tag_fra
         return np.r_[X.translation(), X.rotation().ToQuaternion().wxyz()]
 
     frames = {t.id: t.frame for t in scenario.tags}
-    demo = DishwasherDemonstrator(seed=0)
+    demo = DishwasherDemonstrator(rng=np.random.default_rng(0))
     cab = demo.cabinet_from_tag(tag7(frames[TOP_TAG]))
     X_cab = plant.GetFrameByName("cabinet").CalcPoseInWorld(pc)
     assert np.allclose(cab[:2], X_cab.translation()[:2], atol=1e-9)
@@ -473,7 +473,7 @@ def test_dishwasher_demonstrator_pushes_a_reopened_drawer_shut_again_then_goes_o
     again: it goes back to push that one shut, then returns to the lower drawer."""
     from systems import demonstrator_dishwasher as dw
 
-    demo = dw.DishwasherDemonstrator(seed=0)
+    demo = dw.DishwasherDemonstrator(rng=np.random.default_rng(0))
     sim = Simulator(demo)
     ctx = sim.get_mutable_context()
     cabinet = np.array([0.52, 0.12, 0.0])

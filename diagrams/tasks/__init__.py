@@ -17,12 +17,17 @@ import importlib
 import pkgutil
 import typing
 
+import numpy as np
+
+from common import random_streams
 from common.errors import UserError
 
 Frames = typing.Mapping[str, typing.Any]   # recorded signal name -> (T, n) array (systems/recorder.py)
-# demonstrator(scenario, seed) -> make_source(builder, parts, integrator), the velocity
-# source that diagrams/commanders.velocity_commander wires in front of the integrator
-DemonstratorMaker = typing.Callable[[typing.Any, int], typing.Callable]
+# demonstrator(scenario, stream) -> make_source(builder, parts, integrator), the velocity
+# source that diagrams/commanders.velocity_commander wires in front of the integrator;
+# `stream` is the episode's SeedSequence of the demonstrator (or operator) stream, which each
+# make_source turns into a fresh Generator (the same draws however often it is built)
+DemonstratorMaker = typing.Callable[[typing.Any, np.random.SeedSequence], typing.Callable]
 
 
 @dc.dataclass(frozen=True)
@@ -54,6 +59,12 @@ class Task:
     trial_record: typing.Optional[typing.Callable[[Frames], dict]] = None
     # plot(evals, path): the task's figure over evaluations {label: trial records}, or None.
     plot: typing.Optional[typing.Callable[[typing.Mapping[str, list], typing.Any], None]] = None
+    # The demonstrator's draws of one episode from a Generator of its stream, as a dict of
+    # numbers and arrays (`run.py bench demonstrator`); None: the task has no demonstrator.
+    demonstrator_plan: typing.Optional[typing.Callable[[np.random.Generator], dict]] = None
+    # The task's figures of its demonstrator's choices against the scene, from
+    # ({scene coordinate: (N,)}, {demonstrator draw: (N,)}) over N episodes; None: none.
+    demonstrator_figures: typing.Optional[typing.Callable[[dict, dict], dict]] = None
     # The task whose shipped policy (models/policies/<task>_flow) this one runs by default:
     # itself, or e.g. the U-box the T-box's (the paper's out-of-distribution test, §IV-C).
     policy_of: typing.Optional[str] = None
@@ -72,12 +83,13 @@ class Task:
     def demonstrator_source(self, scenario, seed: int):
         """The scripted demonstrator as a velocity source maker (diagrams/commanders.py)."""
         self.require_demonstrator()
-        return self.demonstrator(scenario, seed)
+        return self.demonstrator(scenario, random_streams.seed_sequence(seed, random_streams.DEMONSTRATOR))
 
     def shared_operator_source(self, scenario, seed: int):
         """The scripted operator of shared autonomy as a velocity source maker."""
         self.require_demonstrator()
-        return (self.shared_operator or self.demonstrator)(scenario, seed)
+        return (self.shared_operator or self.demonstrator)(
+            scenario, random_streams.seed_sequence(seed, random_streams.OPERATOR))
 
 
 @functools.cache

@@ -7,13 +7,15 @@ from __future__ import annotations
 from common import metrics
 from diagrams.tasks import Task
 from diagrams.tasks._operator import connect_operator
-from systems.demonstrator_dishwasher import DishwasherDemonstrator
+import numpy as np
+
+from systems.demonstrator_dishwasher import DishwasherDemonstrator, draw_plan
 
 
-def _demonstrator(scenario, seed: int):
+def _demonstrator(scenario, stream):
     def make(builder, parts, integrator):
         demo = builder.AddNamedSystem("demonstrator", DishwasherDemonstrator(
-            seed=seed, timeout=scenario.simulation_duration - 1.0))
+            rng=np.random.default_rng(stream), timeout=scenario.simulation_duration - 1.0))
         connect_operator(builder, parts, integrator, demo, tags=[t.id for t in scenario.tags])
         return demo
     return make
@@ -24,6 +26,6 @@ TASKS = (Task(
     truth_frames={"cabinet": "dishwasher::cabinet", "upper_drawer": "dishwasher::upper_drawer",
                   "lower_drawer": "dishwasher::lower_drawer"},
     figures=metrics.drawer_outcome, outcome=metrics.drawer_outcome, decided=metrics.drawers_closed,
-    demonstrator=_demonstrator, trial_horizon_s=120.0,
+    demonstrator=_demonstrator, demonstrator_plan=draw_plan, trial_horizon_s=120.0,
     # the outcome with its timeline: when each drawer closed, and what a pull did and when
     trial_record=lambda frames: metrics.drawer_outcome(frames) | metrics.drawer_timeline(frames)),)

@@ -13,7 +13,7 @@ from common import metrics, trials
 from common.errors import UserError
 from diagrams.tasks import Task
 from diagrams.tasks._operator import connect_operator
-from systems.demonstrator_tbox import PushDemonstrator
+from systems.demonstrator_tbox import PushDemonstrator, draw_plan
 
 
 def welded_pose(scenario, scoped_frame: str) -> RigidTransform:
@@ -30,14 +30,14 @@ def welded_pose(scenario, scoped_frame: str) -> RigidTransform:
 
 
 def _push_task(shape: str, policy_of: str | None = None) -> Task:
-    def demonstrator(scenario, seed: int, hands=("left_hand", "right_hand")):
+    def demonstrator(scenario, stream, hands=("left_hand", "right_hand")):
         X = welded_pose(scenario, f"{shape}_target::target")
         target = np.r_[X.translation()[:2], X.rotation().ToRollPitchYaw().yaw_angle()]
 
         def make(builder, parts, integrator):
             tid = scenario.tags[0].id
             demo = builder.AddNamedSystem("demonstrator", PushDemonstrator(
-                tag_id=tid, seed=seed, target_xy_yaw=target, shape=shape,
+                tag_id=tid, rng=np.random.default_rng(stream), target_xy_yaw=target, shape=shape,
                 timeout=scenario.simulation_duration - 1.0, hands=hands))
             connect_operator(builder, parts, integrator, demo, tags=[tid])
             return demo
@@ -75,7 +75,8 @@ def _push_task(shape: str, policy_of: str | None = None) -> Task:
         truth_frames={"box": f"{shape}::{shape}", "target": f"{shape}_target::target"},
         figures=figures, outcome=lambda frames: metrics.push_outcome(frames, shape),
         decided=decided, demonstrator=demonstrator, summary=summary,
-        shared_operator=lambda scenario, seed: demonstrator(scenario, seed, hands=("left_hand",)),
+        shared_operator=lambda scenario, stream: demonstrator(scenario, stream, hands=("left_hand",)),
+        demonstrator_plan=draw_plan,
         trial_horizon_s=300.0, trial_record=trial_record,  # paper §IV-B: 300 s trials
         plot=lambda evals, path: trials.plot_push(evals, path, horizon=300.0), policy_of=policy_of)
 

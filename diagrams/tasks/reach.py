@@ -1,7 +1,8 @@
 """The reach task (paper §IV-A): put the right ball hand on one of two platforms and lean on it.
 
 Success: the contact is enabled and the ball rests within 8 cm of a platform's top centre
-(common/metrics.reach_outcome). The demonstrator picks the platform at random (bimodal data).
+(common/metrics.reach_outcome). The demonstrator picks the platform at random from its own
+stream, whatever the scene (bimodal data, paper §IV-A).
 """
 from __future__ import annotations
 
@@ -10,16 +11,16 @@ import numpy as np
 from common import metrics, trials
 from diagrams.tasks import Task
 from diagrams.tasks._operator import connect_operator
-from systems.demonstrator_reach import ReachDemonstrator
+from systems.demonstrator_reach import ReachDemonstrator, draw_plan
 
 # The trial is decided once the support has been held this long (s).
 CONTACT_HOLD_S = 2.0
 
 
-def _demonstrator(scenario, seed: int):
+def _demonstrator(scenario, stream):
     def make(builder, parts, integrator):
         tid = scenario.tags[0].id
-        demo = builder.AddNamedSystem("demonstrator", ReachDemonstrator(tag_id=tid, seed=seed))
+        demo = builder.AddNamedSystem("demonstrator", ReachDemonstrator(tag_id=tid, rng=np.random.default_rng(stream)))
         connect_operator(builder, parts, integrator, demo, tags=[tid], hands=["right_hand"])
         return demo
     return make
@@ -33,6 +34,23 @@ def _figures(frames) -> dict:
 
 def _decided(frames) -> bool:
     return metrics.contact_held_s(frames, "right_hand") >= CONTACT_HOLD_S
+
+
+def _demonstrator_figures(scene: dict, plan: dict) -> dict:
+    """The platform choice against the scene (`bench demonstrator`): the right fraction below
+    and above 0 of the platforms' first coordinate, and the held-out accuracy of the best
+    single threshold on any scene coordinate (fitted on the first half of the seeds)."""
+    right = plan["choice"]
+    below = scene["reach_platforms[0]"] < 0
+    half = len(right) // 2
+    predictability = max(metrics.threshold_accuracy(x[:half], right[:half], x[half:], right[half:])
+                         for x in scene.values())
+    frac = lambda m: round(float(np.mean(right[m])), 4) if m.any() else None  # noqa: E731
+    return {"right_fraction": round(float(np.mean(right)), 4),
+            "right_given_offset_below_0": frac(below), "right_given_offset_above_0": frac(~below),
+            "choice_predictability": round(predictability, 4),
+            # the coupling of the earlier data: "right exactly when the offset is below 0"
+            "agreement_with_offset_rule": round(float(np.mean((right == 1) == below)), 4)}
 
 
 def _summary(outcomes) -> dict:
@@ -49,6 +67,7 @@ TASKS = (Task(
     truth_frames={"left_platform": "reach_platforms::left_top",
                   "right_platform": "reach_platforms::right_top"},
     figures=_figures, outcome=metrics.reach_outcome, decided=_decided,
-    demonstrator=_demonstrator, summary=_summary,
+    demonstrator=_demonstrator, demonstrator_plan=draw_plan, demonstrator_figures=_demonstrator_figures,
+    summary=_summary,
     trial_horizon_s=20.0,  # paper §IV-A: otherwise the trial ends when the contact is held 2 s
     plot=trials.plot_reach),)

@@ -7,6 +7,8 @@ the checkpoint's hash say) whose `METHOD` is a class with
     samplers        {kind: steps}: the sampler kinds it supports, each with the step count
                     the paper samples with (None: the kind takes no count); the first is the
                     method's default sampler
+    paper_ms        {kind: ms}: the paper's inference time of each kind at those steps (its
+                    C++ on an i9 CPU), which simulated trials take as the method's latency
     max_steps(cfg)  the largest step count its samplers accept for a configuration
     __init__(cfg), loss(model, state, action, *, generator), plan(kind, steps)
 
@@ -78,6 +80,21 @@ def paper_samplers() -> list[tuple[str, str]]:
     """(method, sampler spec) for every sampler kind of every method, at the paper's steps."""
     return [(name, spec(kind, steps)) for name in METHODS
             for kind, steps in method_class(name).samplers.items()]
+
+
+def paper_latency_s(sampler: str) -> float:
+    """The simulated inference latency of a sampler spec ('flow:20', 'ddim:10', 'supervised'):
+    the paper's inference time of its kind, in proportion to its step count (each step is one
+    network evaluation). A fixed figure, not this machine's time, so that a trial's seed
+    reruns it exactly anywhere and each method is delayed as on the paper's robot."""
+    kind, _, n = sampler.partition(":")
+    for name in METHODS:
+        method = method_class(name)
+        if kind in method.samplers:
+            paper_steps = method.samplers[kind]
+            scale = 1.0 if paper_steps is None else int(n) / paper_steps
+            return round(method.paper_ms[kind] * scale / 1e3, 6)
+    raise UserError(f"sampler {sampler!r}: no method has it")
 
 
 def _forms(kinds) -> list[str]:

@@ -34,6 +34,7 @@ def make_betas(train_steps: int, schedule: str) -> np.ndarray:
 
 class DDPM:
     samplers = {"ddpm": 100, "ddim": 20}     # plain DDPM, and the paper's DDIM with 20 steps
+    paper_ms = {"ddpm": 178.0, "ddim": 39.0}  # the paper's inference time at those steps (Fig. 4)
 
     @staticmethod
     def max_steps(cfg: RunConfig) -> int:

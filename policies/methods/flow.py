@@ -16,6 +16,7 @@ from policies.methods import Plan
 
 class FlowMatching:
     samplers = {"flow": 20}          # the paper's 20 Euler steps
+    paper_ms = {"flow": 35.0}        # the paper's inference time at 20 steps (Fig. 4)
 
     @staticmethod
     def max_steps(cfg: RunConfig) -> int:

@@ -16,6 +16,7 @@ from policies.methods import Plan
 
 class Supervised:
     samplers = {"supervised": None}  # one network evaluation, no step count
+    paper_ms = {"supervised": 3.0}   # the paper's inference time (Fig. 4)
 
     @staticmethod
     def max_steps(cfg: RunConfig) -> int:
