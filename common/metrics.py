@@ -92,8 +92,14 @@ def reach_outcome(frames: dict) -> dict:
     ball = hand[-1, :3] - np.array([0.0, 0.0, BALL_RADIUS])
     tops = np.stack([frames["truth.left_platform.pose"][-1, :3], frames["truth.right_platform.pose"][-1, :3]])
     err, closest = placement_error(ball, tops)
+    # where the ball is along the line from the left top centre (0) to the right one (1), and
+    # off it (m): a contact averaged between the two modes lies near 0.5
+    line = tops[1] - tops[0]
+    along = float((ball - tops[0]) @ line / (line @ line))
+    across = float(np.linalg.norm((ball - tops[0]) - along * line))
     return {"contact_enabled": contact, "success": bool(contact and err < REACH_SUCCESS_DISTANCE),
-            "placement_error_m": err, "platform": closest}
+            "placement_error_m": err, "platform": closest,
+            "along_platforms": along, "across_platforms_m": across}
 
 
 def push_outcome(frames: dict, shape: str) -> dict:

@@ -37,7 +37,7 @@ from diagrams.commanders import velocity_commander
 from diagrams.loop_builder import build_loop
 from diagrams.scenario import load_scenario, tag_ids
 from diagrams.simulator_tools import release_diagram
-from diagrams.station import station_plant
+from diagrams.station import SampleScene, station_plant
 from diagrams.tasks import get_task
 from systems.camera_frame_recorder import CameraFrameRecorder
 
@@ -116,7 +116,8 @@ def run_episode(task: str, seed: int, distribution: str = "in", scenario_file=No
     finally:
         release_diagram(loop.diagram)   # a worker records many episodes: free each one's loop
     episode["figures"].update(get_task(task).outcome(episode["frames"]))
-    return episode | {"scenario_yaml": yaml_dump_typed(scenario), "seed": seed}
+    scene = {k: np.ravel(v).tolist() for k, v in SampleScene(scenario, seed).items()}
+    return episode | {"scenario_yaml": yaml_dump_typed(scenario), "seed": seed, "scene": scene}
 
 
 def _simulate_episode(loop, scenario, *, record_camera: bool) -> dict:
@@ -152,6 +153,42 @@ def successful_episodes(dataset: str) -> list[int]:
     if not keep:
         raise UserError(f"--successful-only: no episode of dataset {dataset!r} succeeded")
     return keep
+
+
+def dataset_outcomes(dataset: str) -> list[dict]:
+    """Every episode of the dataset scored again from its recorded columns by the task's own
+    outcome, with its seed and its scene's draws (from the scenario the episode stored)."""
+    from pydrake.common.yaml import yaml_load_typed
+
+    from diagrams.scenario import Scenario
+    from diagrams.station import SampleScene
+    from policies.dataset import DatasetReader
+
+    ds = DatasetReader(dataset)
+    outcome = get_task(ds.task_name).outcome
+    records = []
+    for i in range(ds.num_episodes):
+        meta = ds.episode_meta(i)
+        frames = ds.episode(i)
+        scenario = yaml_load_typed(schema=Scenario, data=meta["scenario_yaml"])
+        scene = {k: np.ravel(v).tolist() for k, v in SampleScene(scenario, int(meta["seed"])).items()}
+        records.append(outcome(frames) | {"fell": metrics.fell_recorded(frames),
+                                          "seed": int(meta["seed"]), "scene": scene})
+    return records
+
+
+def dataset_summary(dataset: str) -> dict:
+    """The dataset's figures over all its episodes: count, success fraction and the task's
+    own summary (for the reach, its modes overall and by quartile of the platforms' offset)."""
+    from policies.dataset import DatasetReader
+
+    records = dataset_outcomes(dataset)
+    if not records:
+        return {"episodes": 0}
+    summary = get_task(DatasetReader(dataset).task_name).summary
+    return {"episodes": len(records),
+            "success_fraction": round(float(np.mean([r["success"] for r in records])), 3),
+            **summary(records)}
 
 
 def stop_when_done(simulator, loop) -> None:
@@ -251,7 +288,7 @@ def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int =
                                  ("scenario_file", scenario_file)) if v}
     jobs = [((task, episode_seed(seed, e)), options) for e in todo]
     writer = None
-    results = []
+    results, scenes = [], []
     wall0 = time.perf_counter()
     bar = tqdm(total=len(jobs), desc=f"collect {task}", unit="episode", file=sys.stderr,
                disable=not sys.stderr.isatty())
@@ -264,6 +301,7 @@ def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int =
             index = writer.add_episode(ep["frames"], scenario_yaml=ep["scenario_yaml"], seed=ep["seed"],
                                        videos={CAMERA_VIDEO: ep["camera"]} if videos else None)
             results.append(ep["figures"] | {"sim_s": len(ep["frames"]["timestamp"]) * 0.01})
+            scenes.append(ep["scene"])
             log.info("dataset episode %d (seed %d): %s", index, ep["seed"],
                      ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
                                for k, v in ep["figures"].items()))
@@ -277,7 +315,11 @@ def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int =
             "total_s": round(sum(r["sim_s"] for r in results), 2),
             "fell_count": sum(r["fell"] for r in results),
             "sim_s_per_wall_s": round(sum(r["sim_s"] for r in results) / wall, 3), "out": out}
-    if not results:
-        return figs
-    figs["success_fraction"] = round(float(np.mean([r["success"] for r in results])), 3)
-    return figs | spec.summary(results)
+    if results:
+        figs["success_fraction"] = round(float(np.mean([r["success"] for r in results])), 3)
+        figs |= spec.summary([r | {"scene": ep_scene} for r, ep_scene in zip(results, scenes)])
+    whole = dataset_summary(out)
+    for k, v in whole.items():
+        if k != "episodes" and (k.startswith("mode") or k == "success_fraction"):
+            log.info("dataset %s: %s %s", out, k, v)
+    return figs | {"dataset": whole}

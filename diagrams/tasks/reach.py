@@ -29,7 +29,9 @@ def _demonstrator(scenario, stream):
 def _figures(frames) -> dict:
     out = metrics.reach_outcome(frames)
     return {"contact_enabled": out["contact_enabled"], "success": out["success"],
-            "placement_error_m": round(out["placement_error_m"], 4), "platform": out["platform"]}
+            "placement_error_m": round(out["placement_error_m"], 4), "platform": out["platform"],
+            "along_platforms": round(out["along_platforms"], 4),
+            "across_platforms_m": round(out["across_platforms_m"], 4)}
 
 
 def _decided(frames) -> bool:
@@ -53,8 +55,23 @@ def _demonstrator_figures(scene: dict, plan: dict) -> dict:
             "agreement_with_offset_rule": round(float(np.mean((right == 1) == below)), 4)}
 
 
+def _modes(outcomes) -> dict:
+    """The platform mix overall and by quartile of the platforms' first coordinate (the old
+    demonstrator's choice was a function of it: right exactly below 0)."""
+    right = np.array([r["platform"] == 1 for r in outcomes])
+    figs = {"mode_right_fraction": round(float(np.mean(right)), 3)}
+    if all("scene" in r for r in outcomes) and len(outcomes) >= 4:
+        offset = np.array([r["scene"]["reach_platforms"][0] for r in outcomes])
+        edges = np.quantile(offset, [0.25, 0.5, 0.75])
+        quartile = np.searchsorted(edges, offset, side="right")
+        figs["mode_right_fraction_by_offset_quartile"] = [
+            round(float(np.mean(right[quartile == q])), 3) if np.any(quartile == q) else None for q in range(4)]
+        figs["mode_offset_quartile_edges_m"] = [round(float(e), 4) for e in edges]
+    return figs
+
+
 def _summary(outcomes) -> dict:
-    figs = {"left_fraction": round(float(np.mean([r["platform"] == 0 for r in outcomes])), 3)}
+    figs = {"left_fraction": round(float(np.mean([r["platform"] == 0 for r in outcomes])), 3)} | _modes(outcomes)
     errs = [r["placement_error_m"] for r in outcomes if r["success"]]
     if errs:
         q1, med, q3 = np.percentile(errs, [25, 50, 75])
