@@ -108,14 +108,57 @@ def summarize(task: str, records: list[dict]) -> dict:
     if task == "reach":
         made = [100.0 * r["placement_error_m"] for r in ok if r.get("contact_enabled")]
         med, q1, q3 = _quartiles(made)
+        lo, hi = median_interval(made)
         out |= {"contact_made": len(made),
                 "placement_error_cm_median": _round(med), "placement_error_cm_q1": _round(q1),
-                "placement_error_cm_q3": _round(q3)}
+                "placement_error_cm_q3": _round(q3),
+                "placement_error_cm_median_ci95": [_round(lo), _round(hi)],
+                "failures": reach_failure_modes(records)}
     elif task in ("tbox", "ubox"):
         med, q1, q3 = _quartiles(r.get("overlap_distance_best") for r in ok)
         out |= {"overlap_distance_median": _round(med), "overlap_distance_q1": _round(q1),
                 "overlap_distance_q3": _round(q3)}
     return out
+
+
+# A failed reach whose ball lies this far (as a fraction of the gap) or more from both
+# platforms' centres along the line between them is "between" them: the two modes averaged.
+# 0.25 of the 0.35 m gap is 8.75 cm, beyond the 8 cm of success.
+BETWEEN_MARGIN = 0.25
+
+
+def reach_failure_modes(records: list[dict]) -> dict:
+    """How the failed reach trials failed: `between` the platforms (the modes averaged),
+    `beside` one platform (imprecise), `no_contact` (no support made, or an error or a fall);
+    `unknown`: records without the contact's place (older ones)."""
+    modes = {"failures": 0, "between": 0, "beside": 0, "no_contact": 0, "unknown": 0}
+    for r in records:
+        if r.get("success"):
+            continue
+        modes["failures"] += 1
+        if r.get("error") is not None or r.get("fell") or not r.get("contact_enabled"):
+            modes["no_contact"] += 1
+        elif r.get("along_platforms") is None:
+            modes["unknown"] += 1
+        elif BETWEEN_MARGIN < r["along_platforms"] < 1.0 - BETWEEN_MARGIN:
+            modes["between"] += 1
+        else:
+            modes["beside"] += 1
+    return modes
+
+
+def median_interval(values, z: float = 1.96) -> tuple[float | None, float | None]:
+    """Distribution-free 95 % interval of a median: the order statistics of ranks
+    n/2 − z·√n/2 and 1 + n/2 + z·√n/2 (1-based, rounded; the binomial's normal
+    approximation), clamped to the sample."""
+    v = np.sort(np.asarray([x for x in values if x is not None], float))
+    n = v.size
+    if n == 0:
+        return None, None
+    half = z * math.sqrt(n) / 2
+    lo = min(n - 1, max(0, round(n / 2 - half) - 1))
+    hi = min(n - 1, max(lo, round(1 + n / 2 + half) - 1))
+    return float(v[lo]), float(v[hi])
 
 
 def _round(x, nd=4):

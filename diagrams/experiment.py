@@ -425,6 +425,69 @@ def _targets_section(spec: Study, summaries: dict, stages: dict, notes: bool) ->
     return lines + [""]
 
 
+def _rate_verdict(paper: float, s: dict) -> str:
+    """The paper's success rate against ours and its 95 % interval, in words."""
+    lo, hi = s["success_ci95"]
+    if lo - 1e-9 <= paper <= hi + 1e-9:
+        return "inside our interval"
+    diff = s["success_rate"] - paper
+    return f"ours better by {diff:.2f}" if diff > 0 else f"**ours worse by {-diff:.2f}**"
+
+
+def _error_verdict(paper: float, s: dict) -> str:
+    """The paper's placement-error median against ours and its 95 % interval, in words."""
+    lo, hi = s.get("placement_error_cm_median_ci95") or (None, None)
+    ours = s.get("placement_error_cm_median")
+    if ours is None or lo is None:
+        return "not measured"
+    if lo - 1e-9 <= paper <= hi + 1e-9:
+        return "inside our interval"
+    diff = ours - paper
+    return f"ours better (lower) by {-diff:.1f} cm" if diff < 0 else f"**ours worse by {diff:.1f} cm**"
+
+
+def paper_cells_section(spec: Study, summaries: dict) -> list[str]:
+    """Every cell of the paper's table (success rate and placement-error median, per method
+    and distribution): the paper's figure, ours with its 95 % interval, a verdict in words."""
+    lines = ["## The paper's table, cell by cell", "",
+             "Our 95 % intervals: Wilson's for a success rate, the distribution-free order-statistic "
+             "interval for a median (over the trials that made contact).", "",
+             "| method | distribution | figure | paper | ours [95 %] | verdict |", "|---|---|---|---|---|---|"]
+    for arm in spec.arms:
+        for dist in spec.distributions:
+            p, s = spec.paper.get(arm.name, {}).get(dist), summaries.get(arm.key(dist))
+            if p is None or s is None or s.get("success_rate") is None:
+                continue
+            lines.append(f"| {arm.name} | {dist} | success | {100 * p[0]:.0f} % | {_fmt_rate(s)} | "
+                         f"{_rate_verdict(p[0], s)} |")
+            ci = s.get("placement_error_cm_median_ci95") or (None, None)
+            ours = "–" if ci[0] is None else f"{s['placement_error_cm_median']:.1f} [{ci[0]:.1f}, {ci[1]:.1f}]"
+            lines.append(f"| {arm.name} | {dist} | placement error median cm | {p[1]} | {ours} | "
+                         f"{_error_verdict(p[1], s)} |")
+    return lines + [""]
+
+
+def failures_section(spec: Study, summaries: dict) -> list[str]:
+    """How each method's failed trials failed (common/trials.reach_failure_modes)."""
+    lines = ["## How each method fails", "",
+             "A failure is *between* the platforms when the ball lies more than a quarter of the gap "
+             "from both centres along the line joining them (the two modes averaged), *beside* one "
+             "when it is nearer one platform but beyond the 8 cm of success (imprecision), *no "
+             "contact* when no support was made (or the trial fell or raised).", "",
+             "| method | distribution | failures | between | beside one | no contact |", "|---|---|---|---|---|---|"]
+    for arm in spec.arms:
+        for dist in spec.distributions:
+            f = (summaries.get(arm.key(dist)) or {}).get("failures")
+            if not f:
+                continue
+            n = f["failures"]
+            frac = lambda k: f"{f[k]} ({f[k] / n:.2f})" if n else "0"  # noqa: E731
+            unknown = f"; {f['unknown']} recorded without the contact's place" if f.get("unknown") else ""
+            lines.append(f"| {arm.name} | {dist} | {n} | {frac('between')} | {frac('beside')} | "
+                         f"{frac('no_contact')}{unknown} |")
+    return lines + [""]
+
+
 def _what_ran(spec: Study, n_demo: int, n_trials: int, budget: Budget, checkpoints: str | None) -> str:
     if spec.checkpoints_of:
         return (f"`python run.py experiment {spec.task}`: the {spec.checkpoints_of} study's checkpoints "
@@ -466,6 +529,10 @@ def report(spec: Study, summaries: dict, stages: dict, *, n_demo: int, n_trials:
             else:
                 cells.append(str(s.get("overlap_distance_median")))
         lines.append("| " + " | ".join(cells) + " |")
+    if spec.paper:
+        lines += ["", *paper_cells_section(spec, summaries)]
+    if any((s or {}).get("failures") for s in summaries.values()):
+        lines += failures_section(spec, summaries)
     lines += ["", *_targets_section(spec, summaries, stages, notes),
               *[f"![{spec.task} {d}]({spec.task}_{d}.png)" for d in dists], "",
               "## Stages", "", "| stage | wall s |", "|---|---|"]
