@@ -34,6 +34,7 @@ from pydrake.systems.primitives import ConstantVectorSource
 from tqdm import tqdm
 
 from common import timing
+from common import random_streams
 from common.errors import UserError
 from diagrams.camera import (AddTagDetector, HEAD_CAMERA, head_camera_config,
                              tag_frame_offset)
@@ -240,7 +241,7 @@ def _score(rig: _SweepRig, rng, X_CT: RigidTransform, rgb, depth, m: dict) -> No
 
 def sweep(placements: int, seed: int = 0, progress: bool = True) -> dict:
     rig = _sweep_rig(bench_scenario())
-    rng = np.random.default_rng(seed)
+    rng = random_streams.generator(seed, random_streams.SCENE)   # the placements are its scenes
     m = {k: [] for k in ("pos_err", "rot_err", "frame_ms", "render_ms", "detect_ms", "dists",
                          "cpu_ms", "noisy_pos", "noisy_rot", "search_ms")}
     occluded = 0
