@@ -51,8 +51,14 @@ def _positive(text: str, what: str) -> float:
     return value
 
 
+MAX_SECONDS = 86_400.0      # a day: no run, trial or pause of this project is longer
+
+
 def _seconds(text: str) -> float:
-    return _positive(text, "a finite number of seconds > 0")
+    value = _positive(text, "a finite number of seconds > 0")
+    if value > MAX_SECONDS:
+        raise argparse.ArgumentTypeError(f"expected at most {MAX_SECONDS:.0f} s (a day), got {text}")
+    return value
 
 
 def _rate(text: str) -> float:
@@ -216,6 +222,7 @@ def _cmd_replay(a):
 
 
 def _cmd_train(a):
+    from diagrams.tasks import task_names
     from policies.train import train
 
     overrides = {"lr": a.lr} if a.lr is not None else None
@@ -228,7 +235,7 @@ def _cmd_train(a):
     return train(dataset=a.dataset, method=a.method, out=a.out, epochs=a.epochs,
                  device=a.device, resume=a.resume, seed=a.seed, batch_size=a.batch_size,
                  train_config=overrides, diffusion_config=diffusion, episodes=episodes,
-                 threads=a.threads)
+                 threads=a.threads, tasks=task_names())
 
 
 class _Parser(argparse.ArgumentParser):

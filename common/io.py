@@ -127,6 +127,17 @@ def write_atomic(path: str | os.PathLike, data: bytes) -> None:
         os.replace(tmp, path)
 
 
+def file_sha256(path: str | os.PathLike) -> str:
+    """The sha256 of a file's bytes (hex)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
 def write_json(path: str | os.PathLike, obj) -> None:
     """`obj` as indented JSON, atomically (write_atomic)."""
     write_atomic(path, (json.dumps(obj, indent=2) + "\n").encode())
@@ -165,6 +176,8 @@ def check_output_dir(path: str | os.PathLike, what: str) -> None:
     """UserError unless `path` is, or can be created as, a directory this process can write.
 
     Called before the work whose results go there, so that a bad --out costs nothing."""
+    if not str(path).strip():   # an unset shell variable: would write into the current directory
+        raise UserError(f"{what} is empty: expected a directory path")
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise UserError(f"{what} '{path}' is an existing file: expected a directory")
@@ -184,3 +197,20 @@ def check_output_file(path: str | os.PathLike, what: str) -> None:
     if not path.parent.is_dir():
         raise UserError(f"{what} '{path}': directory '{path.parent}' does not exist")
     _check_writable(path.parent, what, path)
+
+
+# What marks a directory as one of the project's outputs (the first file found names it).
+OUTPUT_KINDS = {"dataset": ("meta/info.json",),
+                "checkpoint": ("model.safetensors", "train_state.safetensors"),
+                "evaluation": ("eval.json", "trials.jsonl")}
+
+
+def refuse_foreign_output(path: str | os.PathLike, what: str, *, kind: str = "evaluation") -> None:
+    """UserError when `path` holds another kind of output than `kind` (a dataset or a
+    checkpoint given as an evaluation's --out, say): writing there would mix the two."""
+    path = Path(path)
+    for other, markers in OUTPUT_KINDS.items():
+        if other != kind and any((path / m).exists() for m in markers):
+            article = "an" if kind[0] in "aeiou" else "a"
+            raise UserError(f"{what} '{path}' holds a {other}: expected a new directory or "
+                            f"{article} {kind} (nothing was written)")

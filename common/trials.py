@@ -3,13 +3,18 @@
 Pure Python (numpy, matplotlib): the evaluation runner (diagrams/evaluate.py) writes the
 records, anything can read them. A trial log is append-only: each record is one line written
 with a single write and fsynced, so a run stopped at any moment loses at most the trial it
-was running, and a rerun skips the trials already recorded (docs/evaluation.md).
+was running, and a rerun skips the trials already recorded (docs/evaluation.md). A trial
+that raised is recorded with its error but is not done: a rerun retries it. Appends take the
+log's lock and skip a seed already done, so two processes on one log never record a seed
+twice.
 """
 from __future__ import annotations
 
+import fcntl
 import json
 import math
 import os
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -44,22 +49,45 @@ class TrialLog:
                 raise UserError(f"{self.path}: line {k + 1} is not a JSON trial record") from None
             if not isinstance(rec, dict) or "seed" not in rec:
                 raise UserError(f"{self.path}: line {k + 1}: expected a trial record with a 'seed'")
+            if not isinstance(rec["seed"], int) or isinstance(rec["seed"], bool) or rec["seed"] < 0:
+                raise UserError(f"{self.path}: line {k + 1}: 'seed' is {rec['seed']!r}, expected a "
+                                "non-negative integer")
             out.append(rec)
         return out
 
-    def done_seeds(self) -> set[int]:
-        return {int(r["seed"]) for r in self.records()}
+    def latest(self) -> dict[int, dict]:
+        """{seed: the seed's last record}: a retried trial's new record replaces its error."""
+        return {r["seed"]: r for r in self.records()}
 
-    def append(self, record: dict) -> None:
+    def done_seeds(self) -> set[int]:
+        """The seeds whose trial ran to its end (an error is not done: a rerun retries it)."""
+        return {s for s, r in self.latest().items() if r.get("error") is None}
+
+    @contextmanager
+    def _locked(self):
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._drop_partial_tail()
-        line = (json.dumps(record, allow_nan=False) + "\n").encode()
-        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
-        try:
-            os.write(fd, line)
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+        with open(self.path.with_name(self.path.name + ".lock"), "w") as f:
+            fcntl.flock(f, fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(f, fcntl.LOCK_UN)
+
+    def append(self, record: dict) -> bool:
+        """Appends `record`; False (nothing written) when its seed is already done, e.g. by
+        another process on the same log."""
+        with self._locked():
+            if record.get("error") is None and int(record["seed"]) in self.done_seeds():
+                return False
+            self._drop_partial_tail()
+            line = (json.dumps(record, allow_nan=False) + "\n").encode()
+            fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+            try:
+                os.write(fd, line)
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+        return True
 
     def _drop_partial_tail(self) -> None:
         """A crash mid-write leaves a last line without its newline: cut it before appending,
@@ -94,14 +122,15 @@ def _quartiles(values) -> tuple[float | None, float | None, float | None]:
 def summarize(task: str, records: list[dict]) -> dict:
     """The figures of one evaluation (one task, sampler and distribution) over its trials.
 
-    A trial that raised counts as a failure and is listed in `errors`."""
+    A trial that raised is no outcome: it is counted in `errors`, apart from the `trials`
+    whose success rate this is."""
     ok = [r for r in records if r.get("error") is None]
-    n = len(records)
-    wins = sum(bool(r.get("success")) for r in records)
+    n = len(ok)
+    wins = sum(bool(r.get("success")) for r in ok)
     lo, hi = wilson_interval(wins, n)
     ms = [r["inference_ms_median"] for r in ok if r.get("inference_ms_median") is not None]
     out = {"trials": n, "success_rate": round(wins / n, 4) if n else None,
-           "success_ci95": [round(lo, 4), round(hi, 4)], "errors": n - len(ok),
+           "success_ci95": [round(lo, 4), round(hi, 4)], "errors": len(records) - n,
            "fell": sum(bool(r.get("fell")) for r in ok),
            "inference_ms_median": round(float(np.median(ms)), 2) if ms else None,
            "trials_wall_s": round(sum(float(r.get("wall_s", 0.0)) for r in records), 1)}
@@ -113,7 +142,7 @@ def summarize(task: str, records: list[dict]) -> dict:
                 "placement_error_cm_median": _round(med), "placement_error_cm_q1": _round(q1),
                 "placement_error_cm_q3": _round(q3),
                 "placement_error_cm_median_ci95": [_round(lo), _round(hi)],
-                "failures": reach_failure_modes(records)}
+                "failures": reach_failure_modes(ok)}
     elif task in ("tbox", "ubox"):
         med, q1, q3 = _quartiles(r.get("overlap_distance_best") for r in ok)
         out |= {"overlap_distance_median": _round(med), "overlap_distance_q1": _round(q1),

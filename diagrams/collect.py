@@ -221,6 +221,7 @@ def recorded_seeds(out: str, task: str, tags, videos=None) -> list[int]:
 
     if os.path.isfile(os.path.join(out, INFO_PATH)):
         ds = DatasetReader(out)
+        ds.verify()     # the metadata alone would let a damaged dataset pass for complete
         if ds.task_name != task or ds.tag_ids != list(tags):
             raise UserError(f"--out {out!r} holds a dataset of task {ds.task_name!r} with tags "
                             f"{ds.tag_ids}: expected task {task!r} with tags {list(tags)} "
@@ -300,12 +301,15 @@ def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int =
                                        extra_features=extra_features(ep["frames"], tags))
             index = writer.add_episode(ep["frames"], scenario_yaml=ep["scenario_yaml"], seed=ep["seed"],
                                        videos={CAMERA_VIDEO: ep["camera"]} if videos else None)
+            bar.update(1)
+            if index is None:
+                log.info("episode of seed %d: recorded meanwhile by another process; kept that one", ep["seed"])
+                continue
             results.append(ep["figures"] | {"sim_s": len(ep["frames"]["timestamp"]) * 0.01})
             scenes.append(ep["scene"])
             log.info("dataset episode %d (seed %d): %s", index, ep["seed"],
                      ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
                                for k, v in ep["figures"].items()))
-            bar.update(1)
     finally:
         loops.close()  # a stop or an error ends the workers; what was written stays
         bar.close()

@@ -30,9 +30,10 @@ import numpy as np
 from tqdm import tqdm
 
 from common.errors import UserError
-from common.io import check_output_dir
+from common.io import check_output_dir, read_json_object, refuse_foreign_output
 from common import metrics, random_streams, trials as T
 from common.pool import map_loops
+from diagrams.scenario import tag_ids
 from diagrams.tasks import get_task
 from policies.methods import paper_latency_s
 from policies.stitching import ContactHysteresis
@@ -195,7 +196,7 @@ def _check_meta(out: Path, meta: dict) -> None:
     """A directory holds the trials of one evaluation: never mix two evaluations' records."""
     path = out / EVAL_FILE
     if path.is_file():
-        old = json.loads(path.read_text())
+        old = read_json_object(path, "evaluation metadata")
         diff = {k: (old.get(k), v) for k, v in meta.items()
                 if k not in IDENTITY_EXEMPT and old.get(k) != v}
         if diff:
@@ -215,11 +216,16 @@ def _run_jobs(jobs: list[dict], *, workers: int, ray: str | None):
     yield from map_loops(_worker, jobs, workers=workers, ordered=False)
 
 
-def _run_on_ray(jobs: list[dict], address: str):
+def _require_ray():
     try:
         import ray
     except ImportError:
-        raise UserError("--ray needs Ray: pip install 'talos-multisupport[cluster]'") from None
+        raise UserError("--ray needs Ray: pip install 'talos-multisupport[cluster]' (nothing was run)") from None
+    return ray
+
+
+def _run_on_ray(jobs: list[dict], address: str):
+    ray = _require_ray()
     ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
     remote = ray.remote(num_cpus=1)(run_trial)
     pending = [remote.remote(**job) for job in jobs]
@@ -251,9 +257,15 @@ def evaluate(*, task: str, policy: str, sampler: str | None = None, trials: int,
         raise UserError(f"--trials must be ≥ 1, got {trials}")
     if workers < 1:
         raise UserError(f"--workers must be ≥ 1, got {workers}")
+    if ray:
+        _require_ray()
+    pol = _policy(policy, sampler)   # method, sampler, config and weights, before any trial
+    pol.check_compatible(tag_ids(trial_scenario(task, scenario)), task_name=spec.policy_of or task,
+                         against=f"--task {task}")
     if out is None:
         out = default_out(task, policy, sampler, distribution, seed_base, mode)
     check_output_dir(out, "--out")
+    refuse_foreign_output(out, "--out")
     out_dir = Path(out)
     _check_meta(out_dir, _eval_meta(task, policy, sampler, distribution, mode) | {"max_duration": max_duration, "tau_min": tau_min}
                 | _scenario_meta(scenario))
@@ -272,14 +284,19 @@ def evaluate(*, task: str, policy: str, sampler: str | None = None, trials: int,
                file=sys.stderr, disable=not sys.stderr.isatty())
     with bar:
         for record in _run_jobs(jobs, workers=workers, ray=ray):
-            trial_log.append(record)
+            if not trial_log.append(record):
+                log.info("trial seed %d: recorded meanwhile by another process; kept that record", record["seed"])
             bar.update(1)
             log.info("trial seed %d: %s", record["seed"], ", ".join(
                 f"{k} {v}" for k, v in record.items()
                 if k in ("success", "error", "fell", "ended_by", "sim_time_s", "wall_s",
                          "placement_error_m", "overlap_distance_best")))
-    wanted = set(seeds)
-    records = sorted((r for r in trial_log.records() if r["seed"] in wanted), key=lambda r: r["seed"])
+    latest = trial_log.latest()
+    records = [latest[s] for s in seeds if s in latest]
+    errors = [r["seed"] for r in records if r.get("error") is not None]
+    if errors:
+        log.warning("%d trial(s) raised (seeds %s): recorded as errors, not outcomes; a rerun "
+                    "retries them", len(errors), ", ".join(map(str, errors[:10])))
     summary = {"task": task, "sampler": sampler or _policy_default_sampler(policy),
                "distribution": distribution, "mode": mode, "policy": policy,
                "seed_base": seed_base, "out": str(out_dir)} | _scenario_meta(scenario) \

@@ -28,7 +28,7 @@ import typing
 from pathlib import Path
 
 from common.errors import UserError
-from common.io import check_output_dir
+from common.io import check_output_dir, read_json_object
 from common import trials as T
 
 STAGES_FILE = "stages.json"
@@ -166,7 +166,12 @@ class _Stages:
 
     def __init__(self, out: Path):
         self.path = out / STAGES_FILE
-        self.data = json.loads(self.path.read_text()) if self.path.is_file() else {}
+        self.data = read_json_object(self.path, "study stages") if self.path.is_file() else {}
+        for name, entry in self.data.items():
+            if not (isinstance(entry, dict) and isinstance(entry.get("wall_s"), (int, float))
+                    and not isinstance(entry.get("wall_s"), bool)):
+                raise UserError(f"study stages '{self.path}': stage {name!r} is {entry!r}, expected "
+                                '{"wall_s": seconds, "done": true|false} (nothing was run)')
 
     def run(self, name: str, fn):
         """fn(), its wall time added to the stage's; a stage stopped part way (Ctrl-C, an

@@ -22,6 +22,9 @@ def MakeParser(plant: MultibodyPlant) -> Parser:
     """A parser that knows the project's models package (package://multisupport_models)."""
     parser = Parser(plant)
     parser.package_map().AddPackageXml(PACKAGE_XML)
+    # a model's warnings are its errors (an invalid inertia is only a warning, and Drake
+    # would simulate a placeholder mass instead of the one the model gives)
+    parser.SetStrictParsing()
     return parser
 
 
@@ -30,7 +33,7 @@ def parse_guard(what: str, fn):
     try:
         return fn()
     except RuntimeError as e:
-        msg = " ".join(str(e).split())
+        msg = " ".join(str(e).split()).removeprefix("error: ")
         raise UserError(f"cannot load {what}: {msg}") from None
 
 

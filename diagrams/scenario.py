@@ -250,29 +250,97 @@ def _failing_field(filename: str) -> typing.Optional[str]:
     return None
 
 
-def validate_scenario(s: Scenario, where: str = "scenario") -> None:
-    if s.task not in task_names():
-        raise UserError(f"{where}: task {s.task!r} is not one of {', '.join(task_names())}")
-    if s.distribution not in ("in", "out"):
-        raise UserError(f"{where}: distribution {s.distribution!r} must be 'in' or 'out'")
-    if not (np.isfinite(s.simulation_duration) and s.simulation_duration > 0):
-        raise UserError(f"{where}: simulation_duration must be a finite number of seconds > 0, "
-                        f"got {s.simulation_duration}")
+# A day of simulated time: no run of this project is longer (31 simulated years were once
+# accepted), and the per-step limits below keep Drake's plant from being built on nonsense.
+MAX_DURATION_S = 86_400.0
+MAX_TIME_STEP_S = 0.1
+START_EFFECTORS = ("left_hand", "right_hand")   # the effectors whose command start may be drawn
+
+
+def _finite(where: str, field: str, values) -> None:
+    v = np.asarray(values, float)
+    if not np.all(np.isfinite(v)):
+        raise UserError(f"{where}: {field} holds NaN or inf ({list(np.ravel(v))}): expected finite numbers")
+
+
+def _check_range(where: str, field: str, rng: Range, *, inner: typing.Optional[Range] = None) -> None:
+    """3 finite values in min and max, min ≤ max, and an outer range that holds the inner."""
+    if len(rng.min) != 3 or len(rng.max) != 3:
+        raise UserError(f"{where}: {field} needs 3 values in min and max, got {len(rng.min)} and {len(rng.max)}")
+    _finite(where, f"{field}.min", rng.min)
+    _finite(where, f"{field}.max", rng.max)
+    lo, hi = np.asarray(rng.min, float), np.asarray(rng.max, float)
+    if np.any(lo > hi):
+        raise UserError(f"{where}: {field}: min {list(lo)} exceeds max {list(hi)} (expected min ≤ max "
+                        "in every coordinate)")
+    if inner is not None and (np.any(lo > np.asarray(inner.min, float)) or np.any(hi < np.asarray(inner.max, float))):
+        raise UserError(f"{where}: {field} [{list(lo)}, {list(hi)}] does not hold in_distribution "
+                        f"[{inner.min}, {inner.max}] (out of distribution widens the range)")
+
+
+def _validate_ranges(s: Scenario, where: str) -> None:
+    for r in s.randomization:
+        _check_range(where, f"randomization of {r.model!r}: in_distribution (x, y, yaw_deg)", r.in_distribution)
+        if r.out_of_distribution is not None:
+            _check_range(where, f"randomization of {r.model!r}: out_of_distribution", r.out_of_distribution,
+                         inner=r.in_distribution)
+    for e in s.effector_start:
+        if e.effector not in START_EFFECTORS:
+            raise UserError(f"{where}: effector_start names effector {e.effector!r}: expected one of "
+                            f"{', '.join(START_EFFECTORS)}")
+        _check_range(where, f"effector_start of {e.effector!r}: in_distribution (dx, dy, dz)", e.in_distribution)
+        if e.out_of_distribution is not None:
+            _check_range(where, f"effector_start of {e.effector!r}: out_of_distribution", e.out_of_distribution,
+                         inner=e.in_distribution)
+
+
+def _validate_plant_and_robot(s: Scenario, where: str) -> None:
+    step = s.plant_config.time_step
+    if not (np.isfinite(step) and 0 < step <= MAX_TIME_STEP_S):
+        raise UserError(f"{where}: plant_config.time_step must be in (0, {MAX_TIME_STEP_S}] s, got {step}")
     unknown = sorted(set(s.robot.initial_posture) - set(JOINTS))
     if unknown:
         raise UserError(f"{where}: robot.initial_posture names unknown joints {unknown}; "
                         f"expected names among the 22 controlled joints, e.g. {JOINTS[0]!r}")
+    _finite(where, "robot.initial_posture", list(s.robot.initial_posture.values()))
+    if len(s.robot.base_xy_yaw) != 3:
+        raise UserError(f"{where}: robot.base_xy_yaw needs 3 values (x, y, yaw_deg), got "
+                        f"{len(s.robot.base_xy_yaw)}")
+    _finite(where, "robot.base_xy_yaw", s.robot.base_xy_yaw)
+    _finite(where, "scene_joint_positions", list(s.scene_joint_positions.values()))
+    for name, value in dc.asdict(s.seiko).items():
+        if not (np.isfinite(value) and value >= 0):
+            raise UserError(f"{where}: seiko.{name} must be a finite number ≥ 0, got {value}")
+
+
+def _validate_directives(s: Scenario, where: str) -> None:
+    """Every weld's pose finite (Drake aborts on a NaN pose, after the simulation started)."""
+    for k, d in enumerate(s.directives):
+        if d.add_weld is None or d.add_weld.X_PC is None:
+            continue
+        X = d.add_weld.X_PC
+        values = list(X.translation)
+        rot = getattr(X.rotation, "value", None)
+        for attr in ("deg", "angle_deg", "axis"):
+            values += list(np.ravel(getattr(rot, attr, [])))
+        if not np.all(np.isfinite(np.asarray(values, float))):
+            raise UserError(f"{where}: directives[{k}] (add_weld {d.add_weld.child!r}): X_PC holds NaN "
+                            "or inf: expected a finite pose")
+
+
+def validate_scenario(s: Scenario, where: str = "scenario") -> None:
+    """Every field, before anything is built: a bad value is an error naming the field."""
+    if s.task not in task_names():
+        raise UserError(f"{where}: task {s.task!r} is not one of {', '.join(task_names())}")
+    if s.distribution not in ("in", "out"):
+        raise UserError(f"{where}: distribution {s.distribution!r} must be 'in' or 'out'")
+    if not (np.isfinite(s.simulation_duration) and 0 < s.simulation_duration <= MAX_DURATION_S):
+        raise UserError(f"{where}: simulation_duration must be a number of seconds in (0, "
+                        f"{MAX_DURATION_S:.0f}] (a day), got {s.simulation_duration}")
+    _validate_plant_and_robot(s, where)
+    _validate_directives(s, where)
     check_randomized_models(s, scene_models(s), where)
-    for r in s.randomization:
-        for name, rng in (("in_distribution", r.in_distribution), ("out_of_distribution", r.out_of_distribution)):
-            if rng is not None and (len(rng.min) != 3 or len(rng.max) != 3):
-                raise UserError(f"{where}: randomization of {r.model!r}: {name} needs 3 values "
-                                "(x, y, yaw_deg) in min and max")
-    for e in s.effector_start:
-        for name, rng in (("in_distribution", e.in_distribution), ("out_of_distribution", e.out_of_distribution)):
-            if rng is not None and (len(rng.min) != 3 or len(rng.max) != 3):
-                raise UserError(f"{where}: effector_start of {e.effector!r}: {name} needs 3 "
-                                "values (dx, dy, dz) in min and max")
+    _validate_ranges(s, where)
     if s.software_render_threads is not None and s.software_render_threads < 0:
         raise UserError(f"{where}: software_render_threads must be an integer >= 0 or null "
                         f"(Mesa's default), got {s.software_render_threads}")
@@ -323,8 +391,8 @@ def validate_tags(scenario: Scenario, where: str = "scenario") -> None:
         if tag_id in seen:
             raise UserError(f"{field}: tag id {tag_id} is declared twice (ids must be unique)")
         seen.add(tag_id)
-        if not tag.size > 0:
-            raise UserError(f"{where}: tags[{k}].size must be > 0 m, got {tag.size}")
+        if not (np.isfinite(tag.size) and tag.size > 0):
+            raise UserError(f"{where}: tags[{k}].size must be a finite number > 0 m, got {tag.size}")
         if "::" not in tag.frame:
             raise UserError(f"{where}: tags[{k}].frame {tag.frame!r} must be a scoped frame "
                             "name 'model::frame'")

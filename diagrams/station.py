@@ -31,7 +31,7 @@ import numpy as np
 from pydrake.geometry import Meshcat
 from pydrake.multibody.parsing import ModelDirectives, Parser, ProcessModelDirectives
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant
-from pydrake.multibody.tree import ModelInstanceIndex
+from pydrake.multibody.tree import BodyIndex, ModelInstanceIndex
 from pydrake.common.schema import Transform
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import MatrixGain
@@ -95,6 +95,22 @@ def ApplySceneDirectives(scenario: Scenario, plant: MultibodyPlant, parser: Pars
             plant.SetDefaultFloatingBaseBodyPose(body, apply_planar_offset(plant.GetDefaultFloatingBaseBodyPose(body), offset))
 
 
+def CheckInertias(plant: MultibodyPlant) -> None:
+    """UserError naming the body whose mass or inertia is not physical (a negative mass in an
+    SDF is only a Drake warning, and a simulation on it is meaningless)."""
+    for i in range(1, plant.num_bodies()):   # 0: the world
+        body = plant.get_body(BodyIndex(i))
+        if not hasattr(body, "default_spatial_inertia"):
+            continue
+        mass = body.default_mass()
+        M = body.default_spatial_inertia()
+        if not (np.isfinite(mass) and mass >= 0 and M.IsPhysicallyValid()):
+            model = plant.GetModelInstanceName(body.model_instance())
+            raise UserError(f"model {model!r}: body {body.name()!r} has mass {mass} and an inertia "
+                            "that is not physically valid (expected a mass ≥ 0 and a positive "
+                            "semi-definite rotational inertia satisfying the triangle inequality)")
+
+
 def ApplySceneJointPositions(scenario: Scenario, plant: MultibodyPlant) -> None:
     for scoped, value in scenario.scene_joint_positions.items():
         model, _, name = scoped.rpartition("::")
@@ -149,6 +165,7 @@ def MakeStation(scenario: Scenario, *, meshcat: Meshcat | None = None, hardware:
     draws = SampleScene(scenario, seed)
     ApplySceneDirectives(scenario, plant, parser, draws)
     ApplyTags(scenario, plant)
+    CheckInertias(plant)
     plant.Finalize()
     q0 = initial_robot_positions(plant, robot, scenario)
     plant.SetDefaultPositions(robot, q0)

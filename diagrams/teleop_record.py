@@ -123,6 +123,9 @@ def _save(session: Session, loop, root, scenario, seed: int, t0: float, t1: floa
     videos = {CAMERA_VIDEO: _episode_camera(camera_frames(loop, root), t0, t1)} if session.record_camera else None
     index = session.writer.add_episode(episode, scenario_yaml=yaml_dump_typed(scenario), seed=seed,
                                        videos=videos)
+    if index is None:   # another process recorded this scene's seed meanwhile
+        say(f"episode not saved: {session.out} already holds an episode of scene seed {seed}")
+        return
     session.saved += 1
     say(f"episode {index} saved: {int(keep.sum())} frames ({t1 - t0:.2f} s), scene seed {seed}, "
         f"in {session.out}")

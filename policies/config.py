@@ -40,6 +40,11 @@ class ModelConfig:
     time_embed_dim: int = 88
 
 
+# Adam's steps are about lr in size in normalised units of [-1, 1]: above 1 a run can only
+# diverge (1e30 was accepted once and diverged after a whole epoch)
+MAX_LR = 1.0
+
+
 @dataclass
 class TrainConfig:
     epochs: int = 100             # one epoch = every recorded frame once (paper: 5000)
@@ -56,6 +61,31 @@ class TrainConfig:
     # end) resumes from there instead of running the epoch again (a T-box epoch is ~30 min on CPU)
     checkpoint_every_minutes: float = 10.0
     seed: int = 0
+
+    def validate(self, fail) -> None:
+        """fail(message) unless every field is a number in its range."""
+        def number(name, lo, hi, *, integer=False, lo_open=False, hi_open=False):
+            v = getattr(self, name)
+            ok_type = isinstance(v, int) if integer else isinstance(v, (int, float))
+            if not ok_type or isinstance(v, bool) or not math.isfinite(v) or \
+                    (v <= lo if lo_open else v < lo) or (v >= hi if hi_open else v > hi):
+                kind = "an integer" if integer else "a number"
+                fail(f"train.{name} {v!r}: expected {kind} in {'(' if lo_open else '['}{lo}, "
+                     f"{hi}{')' if hi_open else ']'}")
+
+        for name in ("epochs", "batch_size", "checkpoint_every_epochs"):
+            number(name, 1, 10**9, integer=True)
+        number("warmup_steps", 0, 10**9, integer=True)
+        number("seed", 0, 2**32 - 1, integer=True)
+        number("lr", 0.0, MAX_LR, lo_open=True)
+        number("weight_decay", 0.0, 1.0)
+        number("ema_power", 0.0, 10.0, lo_open=True)
+        number("ema_max_decay", 0.0, 1.0, hi_open=True)
+        number("tau_tag_aug_prob", 0.0, 1.0)
+        number("checkpoint_every_minutes", 0.0, 10**6, lo_open=True)
+        if not (isinstance(self.betas, (list, tuple)) and len(self.betas) == 2 and all(
+                isinstance(b, (int, float)) and not isinstance(b, bool) and 0.0 <= b < 1.0 for b in self.betas)):
+            fail(f"train.betas {self.betas!r}: expected two numbers in [0, 1)")
 
 
 @dataclass
@@ -169,6 +199,7 @@ class RunConfig:
         for name, v in (("tau_max", self.tau_max), ("flow.time_scale", self.flow.time_scale)):
             if not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
                 fail(f"{name} {v!r}: expected a finite number > 0")
+        self.train.validate(fail)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], *, source: str = "config") -> "RunConfig":

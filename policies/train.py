@@ -15,7 +15,7 @@ import os
 import sys
 import time
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 # OpenMP threads that spin while waiting make CPU training 10-30x slower as soon as anything
@@ -28,7 +28,7 @@ import torch  # noqa: E402
 from tqdm import tqdm
 
 from common.errors import UserError
-from common.io import check_output_dir, read_json_object
+from common.io import check_output_dir, read_json_object, refuse_foreign_output
 from policies import checkpoint as ck
 from policies import features
 from policies.config import DiffusionConfig, ModelConfig, RunConfig, TrainConfig
@@ -170,7 +170,7 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
           diffusion_config: Mapping | None = None, stop_after_epochs: int | None = None,
           stop_after_steps: int | None = None, progress: bool = True,
           episodes: list[int] | None = None, threads: int | None = 1,
-          progress_position: int | None = None) -> dict:
+          progress_position: int | None = None, tasks: Sequence[str] | None = None) -> dict:
     """Train (or resume) a policy; returns the run's figures.
 
     model_config / train_config / diffusion_config override ModelConfig / TrainConfig /
@@ -179,7 +179,8 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
     steps of this call, mid-epoch if so (as a session's end would, after a mid-epoch save). `episodes` selects the dataset's
     episodes to train on (None: all); a resumed run keeps its own selection. `threads`: torch's
     CPU threads (process-wide; None leaves torch's setting); `progress_position`: the line of
-    this run's progress bar when several train side by side.
+    this run's progress bar when several train side by side. `tasks`: the task names a
+    dataset may hold (the caller's registry; None: not checked).
     """
     if method not in METHODS:
         raise UserError(f"--method {method!r}: expected one of {', '.join(METHODS)}")
@@ -197,10 +198,18 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
         torch.set_num_threads(int(threads))
     out = Path(out)
     check_output_dir(out, "--out")      # before the training run, not after it
+    refuse_foreign_output(out, "--out", kind="checkpoint")
     ds = DatasetReader(dataset)
+    if tasks is not None and ds.task_name not in tasks:
+        raise UserError(f"dataset '{dataset}': task_name {ds.task_name!r} is not a task: expected "
+                        f"one of {', '.join(tasks)}")
+    ds.verify()
     if resume:
         if not (out / ck.TRAIN_STATE).is_file():
             raise UserError(f"--resume: '{out}' holds no {ck.TRAIN_STATE} to continue from")
+        if not (out / ck.CONFIG).is_file():
+            raise UserError(f"--resume: '{out}' holds a {ck.TRAIN_STATE} without {ck.CONFIG} (its "
+                            "first save was cut short): train again without --resume")
         cfg = RunConfig.load(out / ck.CONFIG)
         if cfg.method != method:
             raise UserError(f"--resume: '{out}' was trained with --method {cfg.method}, "
@@ -218,7 +227,9 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
             raise UserError(f"--resume: '{out}' was trained on episodes {cfg.episodes or 'all'}; "
                             "resuming keeps them")
     else:
-        if (out / ck.CONFIG).exists() or (out / ck.TRAIN_STATE).exists():
+        # a train state without config.json is a first save cut short (a full disk): no
+        # checkpoint, so a new run writes over it
+        if (out / ck.CONFIG).exists():
             raise UserError(f"--out '{out}' already holds a checkpoint: pass --resume to "
                             "continue it, or choose another directory")
         cfg = _new_config(ds, method, epochs=epochs, batch_size=batch_size, seed=seed,
@@ -276,7 +287,9 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
                 "episodes": n_episodes, "params": count_parameters(model),
                 "device": str(dev)}
     bar = tqdm(total=(last_epoch - epoch) * steps_per_epoch - (part.batches if part else 0), file=sys.stderr,
-               unit="step", desc=f"train {method}", disable=not progress, dynamic_ncols=True,
+               # a bar only on a terminal: in a log it would glue itself to the error: line
+               unit="step", desc=f"train {method}", disable=not (progress and sys.stderr.isatty()),
+               dynamic_ncols=True,
                position=progress_position)
     model.train()
     epoch_loss, cur, losses = None, None, torch.zeros((), device=dev)
@@ -318,8 +331,10 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
             epoch_loss = float(losses) / steps_per_epoch
             cur = None
             if not math.isfinite(epoch_loss):
-                raise UserError(f"training diverged (loss {epoch_loss} in epoch {epoch}); the "
-                                f"last checkpoint in '{out}' is kept; try a lower lr")
+                kept = (f"the last checkpoint in '{out}' is kept" if (out / ck.CONFIG).is_file()
+                        else "no checkpoint was saved")
+                raise UserError(f"training diverged (loss {epoch_loss} in epoch {epoch}); {kept}; "
+                                "try a lower --lr")
             bar.set_postfix(epoch=f"{epoch}/{tc.epochs}", loss=f"{epoch_loss:.4f}")
             if epoch % tc.checkpoint_every_epochs == 0 or epoch == last_epoch or stopping():
                 save(epoch, epoch_loss)

@@ -100,6 +100,7 @@ def read_info(root: Path) -> dict:
         if not isinstance(info.get(key), kind) or isinstance(info.get(key), bool):
             raise UserError(f"dataset metadata '{path}': '{key}' is {info.get(key)!r}, expected "
                             f"{_KINDS[kind]}")
+    _check_values(info, path)
     videos = [n for n, ft in info["features"].items() if isinstance(ft, dict) and ft.get("dtype") == "video"]
     if videos and not isinstance(info.get("video_path"), str):
         raise UserError(f"dataset metadata '{path}': video features {videos} but 'video_path' is "
@@ -108,6 +109,39 @@ def read_info(root: Path) -> dict:
 
 
 _KINDS = {dict: "an object", list: "a list", int: "an integer", str: "a string"}
+
+
+def _check_values(info: dict, path: Path) -> None:
+    """Counts, paths, tags and features that make sense, before any file is touched."""
+    def bad(key, expected):
+        raise UserError(f"dataset metadata '{path}': '{key}' is {info.get(key)!r}, expected {expected}")
+
+    for key in ("total_episodes", "total_frames"):
+        if info[key] < 0:
+            bad(key, "a count ≥ 0")
+    if info["fps"] < 1:
+        bad("fps", "frames per second ≥ 1")
+    if "chunks_size" in info and not (isinstance(info["chunks_size"], int) and info["chunks_size"] >= 1):
+        bad("chunks_size", "an integer ≥ 1")
+    if not all(isinstance(t, int) and not isinstance(t, bool) and t >= 0 for t in info["tag_ids"]):
+        bad("tag_ids", "a list of tag ids (integers ≥ 0)")
+    if not isinstance(info["task_name"], str) or not info["task_name"]:
+        bad("task_name", "a task name")
+    data_path = info["data_path"]
+    try:
+        rel = Path(data_path.format(chunk_index=0, file_index=0))
+    except (KeyError, IndexError, ValueError):
+        rel = None
+    if rel is None or rel.is_absolute() or ".." in rel.parts or "{chunk_index" not in data_path \
+            or "{file_index" not in data_path or rel.suffix != ".parquet":
+        bad("data_path", f"a relative parquet path template with {{chunk_index}} and {{file_index}} "
+                         f"(this project writes {DATA_PATH!r})")
+    for name, ft in info["features"].items():
+        shape = ft.get("shape") if isinstance(ft, dict) else None
+        if not (isinstance(ft, dict) and isinstance(ft.get("dtype"), str) and isinstance(shape, list)
+                and shape and all(isinstance(s, int) and not isinstance(s, bool) and s >= 1 for s in shape)):
+            raise UserError(f"dataset metadata '{path}': feature {name!r} is {ft!r}, expected "
+                            "{\"dtype\": ..., \"shape\": [positive integers], \"names\": ...}")
 
 
 def read_episodes_table(root: Path) -> pa.Table | None:

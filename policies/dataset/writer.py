@@ -29,7 +29,7 @@ import numpy as np
 import pyarrow as pa
 
 from common.errors import UserError
-from common.io import write_json, write_parquet, writing
+from common.io import file_sha256, write_json, write_parquet, writing
 from policies import features
 from policies.dataset.metadata import (CHUNKS_SIZE, CODEBASE_VERSION, DATA_PATH, DTYPES,
                                        EPISODES_PATH, INDEX_COLUMNS, INFO_PATH, ROBOT_TYPE,
@@ -290,7 +290,8 @@ class DatasetWriter:
 
     def add_episode(self, frames: Mapping[str, np.ndarray], *, scenario_yaml: str,
                     seed: int, videos: Mapping[str, tuple] | None = None) -> int:
-        """Validate and append one episode; returns its episode_index.
+        """Validate and append one episode; returns its episode_index, or None when the
+        dataset already holds an episode of `seed` (recorded meanwhile by another process).
 
         frames: column name → (T, ...) array for every policy signal (poses (T, 7), one-
         number signals (T,) or (T, 1)) and any declared extra feature; `timestamp` is
@@ -322,15 +323,18 @@ class DatasetWriter:
             cols["episode_index"] = np.full(T, ep, dtype=np.int64)
             cols["frame_index"] = np.arange(T, dtype=np.int64)
             cols["task_index"] = np.zeros(T, dtype=np.int64)
+            if episodes is not None and int(seed) in episodes.column("seed").to_pylist():
+                return None   # another process recorded this seed meanwhile: never twice
             chunk, file = divmod(ep, CHUNKS_SIZE)
-            write_parquet(self.root / DATA_PATH.format(chunk_index=chunk, file_index=file),
-                         self._data_table(cols))
+            data_file = self.root / DATA_PATH.format(chunk_index=chunk, file_index=file)
+            write_parquet(data_file, self._data_table(cols))
             ep_stats = episode_stats(cols)
             row = {"episode_index": ep, "tasks": [self.task_name], "length": T,
                    "data/chunk_index": chunk, "data/file_index": file,
                    "dataset_from_index": start, "dataset_to_index": start + T,
                    "meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0,
-                   "scenario_yaml": scenario_yaml, "seed": int(seed)}
+                   "scenario_yaml": scenario_yaml, "seed": int(seed),
+                   "data/sha256": file_sha256(data_file)}
             for key, (images, idx, stats) in prepared.items():   # before any metadata names it
                 video.encode(self.root / video.VIDEO_PATH.format(
                     video_key=key, chunk_index=chunk, file_index=file), images, idx, self.fps)
@@ -342,6 +346,8 @@ class DatasetWriter:
                 for k, v in st.items():
                     row[f"stats/{name}/{k}"] = v
             new = pa.Table.from_pylist([row], schema=self._episodes_schema(ep_stats, self.video_keys))
+            if episodes is not None and "data/sha256" not in episodes.column_names:   # older datasets
+                episodes = episodes.append_column("data/sha256", pa.nulls(episodes.num_rows, pa.string()))
             table = new if episodes is None else pa.concat_tables(
                 [episodes.select(new.schema.names).cast(new.schema), new])
             write_parquet(self.root / EPISODES_PATH.format(chunk_index=0, file_index=0), table)
@@ -379,7 +385,7 @@ class DatasetWriter:
                   ("data/file_index", pa.int64()), ("dataset_from_index", pa.int64()),
                   ("dataset_to_index", pa.int64()), ("meta/episodes/chunk_index", pa.int64()),
                   ("meta/episodes/file_index", pa.int64()), ("scenario_yaml", pa.string()),
-                  ("seed", pa.int64())]
+                  ("seed", pa.int64()), ("data/sha256", pa.string())]
         for key in video_keys:
             fields += [(f"videos/{key}/chunk_index", pa.int64()),
                        (f"videos/{key}/file_index", pa.int64()),
