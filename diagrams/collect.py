@@ -182,7 +182,11 @@ def dataset_summary(dataset: str) -> dict:
     own summary (for the reach, its modes overall and by quartile of the platforms' offset)."""
     from policies.dataset import DatasetReader
 
-    records = dataset_outcomes(dataset)
+    try:
+        records = dataset_outcomes(dataset)
+    except KeyError as e:   # episodes without the ground truth the task's rule reads (synthetic)
+        return {"episodes": DatasetReader(dataset).num_episodes, "scored": False,
+                "why_not_scored": f"the episodes lack the recorded signal {e}"}
     if not records:
         return {"episodes": 0}
     summary = get_task(DatasetReader(dataset).task_name).summary
@@ -306,7 +310,7 @@ def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int =
                 log.info("episode of seed %d: recorded meanwhile by another process; kept that one", ep["seed"])
                 continue
             results.append(ep["figures"] | {"sim_s": len(ep["frames"]["timestamp"]) * 0.01})
-            scenes.append(ep["scene"])
+            scenes.append(ep.get("scene"))
             log.info("dataset episode %d (seed %d): %s", index, ep["seed"],
                      ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
                                for k, v in ep["figures"].items()))
@@ -321,7 +325,8 @@ def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int =
             "sim_s_per_wall_s": round(sum(r["sim_s"] for r in results) / wall, 3), "out": out}
     if results:
         figs["success_fraction"] = round(float(np.mean([r["success"] for r in results])), 3)
-        figs |= spec.summary([r | {"scene": ep_scene} for r, ep_scene in zip(results, scenes)])
+        figs |= spec.summary([r if ep_scene is None else r | {"scene": ep_scene}
+                              for r, ep_scene in zip(results, scenes)])
     whole = dataset_summary(out)
     for k, v in whole.items():
         if k != "episodes" and (k.startswith("mode") or k == "success_fraction"):

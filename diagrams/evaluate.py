@@ -267,11 +267,11 @@ def evaluate(*, task: str, policy: str, sampler: str | None = None, trials: int,
     check_output_dir(out, "--out")
     refuse_foreign_output(out, "--out")
     out_dir = Path(out)
+    trial_log = T.TrialLog(out_dir / T.TRIALS_FILE)
+    done = trial_log.done_seeds()     # a damaged log is refused before anything is written
     _check_meta(out_dir, _eval_meta(task, policy, sampler, distribution, mode) | {"max_duration": max_duration, "tau_min": tau_min}
                 | _scenario_meta(scenario))
-    trial_log = T.TrialLog(out_dir / T.TRIALS_FILE)
     seeds = list(range(seed_base, seed_base + trials))
-    done = trial_log.done_seeds()
     jobs = [dict(task=task, policy=policy, sampler=sampler, distribution=distribution, seed=s,
                  mode=mode, max_duration=max_duration, tau_min=tau_min,
                  scenario=None if scenario is None else os.path.abspath(scenario))

@@ -143,6 +143,48 @@ def _edit_config(**changes):
 DATA = "data/chunk-000/file-000.parquet"
 EPISODES = "meta/episodes/chunk-000/file-000.parquet"
 INFO = "meta/info.json"
+REACH_YAML = pathlib.Path(__file__).resolve().parents[1] / "diagrams" / "scenarios" / "reach.yaml"
+
+
+def _edit_info(**changes):
+    def edit(ds):
+        info = json.loads((ds / INFO).read_text())
+        info.update(changes)
+        (ds / INFO).write_text(json.dumps(info))
+    return edit
+
+
+def _scenario(old, new):
+    """A copy of the reach scenario with one text replaced (the case's directory's S.yaml)."""
+    def write(d):
+        text = REACH_YAML.read_text()
+        assert old in text, old
+        d.mkdir(exist_ok=True)
+        (d / "S.yaml").write_text(text.replace(old, new, 1))
+    return write
+
+
+def _eval_dir(name, content):
+    """An evaluation directory E whose file `name` holds `content`."""
+    def write(d):
+        d.mkdir(exist_ok=True)
+        (d / name).write_text(content)
+    return write
+
+
+def _negative_mass_scene(d):
+    """A T-box scene whose box has a negative mass, and the T-box scenario that loads it."""
+    tbox = REACH_YAML.parent / "tbox.yaml"
+    sdf = (REACH_YAML.parents[2] / "models" / "scenes" / "tbox.sdf").read_text()
+    d.mkdir(exist_ok=True)
+    (d / "tbox.sdf").write_text(sdf.replace("<mass>1.5</mass>", "<mass>-1.5</mass>", 1))
+    (d / "S.yaml").write_text(tbox.read_text().replace(
+        "package://multisupport_models/scenes/tbox.sdf", f"file://{d / 'tbox.sdf'}", 1))
+
+
+SIM_S = ["sim", "--task", "reach", "--scenario", "S/S.yaml", "--no-meshcat"]
+COLLECT_S = ["collect", "--task", "reach", "--episodes", "1", "--out", "T", "--scenario", "S/S.yaml"]
+EVAL_C = ["eval", "--task", "reach", "--policy", "C", "--trials", "1", "--out", "T"]
 
 # (id, what the case starts from, how it is broken, command, words of the error line).
 # In commands, D is the dataset, C the checkpoint, T a fresh directory. Every case must end
@@ -176,7 +218,7 @@ CASES = [
      ["replay", "D", "--no-meshcat"], [INFO, "expected a JSON object, got a string"]),
     ("train-truncated-data", "dataset", lambda d: _truncate(d / DATA),
      ["train", "--dataset", "D", "--method", "flow", "--out", "T"],
-     [DATA, "not a readable parquet file"]),
+     [DATA, "sha256"]),
     ("replay-truncated-data", "dataset", lambda d: _truncate(d / DATA),
      ["replay", "D", "--no-meshcat"], [DATA, "not a readable parquet file"]),
     ("train-truncated-episodes", "dataset", lambda d: _truncate(d / EPISODES),
@@ -266,6 +308,96 @@ CASES = [
     ("eval-seed-base-negative", "ckpt", None,
      ["eval", "--task", "reach", "--policy", "C", "--trials", "2", "--seed-base", "-1", "--out", "T"],
      ["--seed-base", "-1"]),
+    # -- eval checks its policy before the first trial (issue 37)
+    ("eval-sampler-of-another-method", "ckpt", None, EVAL_C + ["--sampler", "ddpm:10"],
+     ["sampler 'ddpm:10'", "flow checkpoint"]),
+    ("eval-checkpoint-of-another-task", "ckpt", None,
+     ["eval", "--task", "tbox", "--policy", "C", "--trials", "1", "--out", "T"], ["--task tbox", "tags"]),
+    ("eval-ddpm-weights-in-a-flow-directory", "ckpt", _edit_config(method="ddpm"), EVAL_C,
+     ["config.json", "do not match"]),
+    ("eval-config-truncated", "ckpt", lambda c: _truncate(c / "config.json"), EVAL_C,
+     ["config.json", "not valid JSON"]),
+    ("eval-out-is-a-checkpoint", "ckpt", None,
+     ["eval", "--task", "reach", "--policy", "C", "--trials", "1", "--out", "C"],
+     ["--out", "holds a checkpoint"]),
+    ("eval-json-a-list", "evaldir", _eval_dir("eval.json", "[]\n"),
+     ["eval", "--task", "reach", "--policy", "CK", "--trials", "1", "--out", "E"],
+     ["eval.json", "expected a JSON object, got a list"]),
+    ("eval-json-truncated", "evaldir", _eval_dir("eval.json", '{"task": "rea'),
+     ["eval", "--task", "reach", "--policy", "CK", "--trials", "1", "--out", "E"],
+     ["eval.json", "not valid JSON"]),
+    ("eval-trial-seed-not-a-number", "evaldir",
+     _eval_dir("trials.jsonl", '{"seed": "x", "success": true}\n{"seed": 1}\n'),
+     ["eval", "--task", "reach", "--policy", "CK", "--trials", "1", "--out", "E"],
+     ["trials.jsonl", "line 1", "'seed' is 'x'"]),
+    ("experiment-stages-a-list", "evaldir", _eval_dir("stages.json", "[]\n"),
+     ["experiment", "reach", "--out", "E"], ["stages.json", "expected a JSON object"]),
+    ("experiment-stages-corrupt-entry", "evaldir", _eval_dir("stages.json", '{"collect": 3}\n'),
+     ["experiment", "reach", "--out", "E"], ["stages.json", "stage 'collect'"]),
+    # -- collect and train check the files, not only the metadata
+    ("collect-data-file-deleted", "dataset", lambda d: (d / DATA).unlink(),
+     ["collect", "--task", "reach", "--episodes", "2", "--out", "D"], ["episode 0", "missing"]),
+    ("collect-data-file-truncated", "dataset", lambda d: _truncate(d / DATA),
+     ["collect", "--task", "reach", "--episodes", "2", "--out", "D"], ["episode 0", "sha256"]),
+    ("train-data-file-deleted", "dataset", lambda d: (d / DATA).unlink(),
+     ["train", "--dataset", "D", "--method", "flow", "--out", "T"], ["episode 0", "missing"]),
+    ("collect-total-episodes-negative", "dataset", _edit_info(total_episodes=-1),
+     ["collect", "--task", "reach", "--episodes", "2", "--out", "D"], ["total_episodes", "-1"]),
+    ("train-feature-not-an-object", "dataset", _edit_info(features={"timestamp": 1}),
+     ["train", "--dataset", "D", "--method", "flow", "--out", "T"], ["feature 'timestamp'"]),
+    ("train-tag-ids-not-numbers", "dataset", _edit_info(tag_ids=["a"]),
+     ["train", "--dataset", "D", "--method", "flow", "--out", "T"], ["tag_ids", "'a'"]),
+    ("train-bad-data-path", "dataset", _edit_info(data_path="../../{chunk_index}.parquet"),
+     ["train", "--dataset", "D", "--method", "flow", "--out", "T"], ["data_path"]),
+    ("train-unknown-task-name", "dataset", _edit_info(task_name="mars"),
+     ["train", "--dataset", "D", "--method", "flow", "--out", "T"], ["task_name 'mars'", "reach"]),
+    # -- train's outputs and its configuration
+    ("train-out-empty", "dataset", None, ["train", "--dataset", "D", "--method", "flow", "--out", ""],
+     ["--out", "is empty"]),
+    ("train-out-is-the-dataset", "dataset", None,
+     ["train", "--dataset", "D", "--method", "flow", "--out", "D"], ["--out", "holds a dataset"]),
+    ("train-lr-huge", "dataset", None,
+     ["train", "--dataset", "D", "--method", "flow", "--out", "T", "--lr", "1e30"], ["train.lr", "1e+30"]),
+    ("resume-batch-size-zero", "ckpt", _edit_config(**{"train.batch_size": 0}),
+     ["train", "--dataset", "DS", "--method", "flow", "--out", "C", "--resume"], ["train.batch_size 0"]),
+    ("resume-lr-a-word", "ckpt", _edit_config(**{"train.lr": "fast"}),
+     ["train", "--dataset", "DS", "--method", "flow", "--out", "C", "--resume"], ["train.lr 'fast'"]),
+    ("resume-checkpoint-every-zero", "ckpt", _edit_config(**{"train.checkpoint_every_epochs": 0}),
+     ["train", "--dataset", "DS", "--method", "flow", "--out", "C", "--resume"],
+     ["train.checkpoint_every_epochs 0"]),
+    # -- scenarios are validated whole, before anything is built
+    ("scenario-weld-pose-nan", "scenario",
+     _scenario("translation: [0.50, -0.12, 0.85]", "translation: [.nan, -0.12, 0.85]"), SIM_S,
+     ["directives[", "X_PC holds NaN or inf"]),
+    ("scenario-weld-rotation-inf", "scenario",
+     _scenario("translation: [0.50, -0.12, 0.85]",
+               "translation: [0.50, -0.12, 0.85]\n      rotation: !Rpy { deg: [0, 0, .inf] }"), SIM_S,
+     ["X_PC holds NaN or inf"]),
+    ("scenario-randomization-nan", "scenario", _scenario("min: [-0.05, -0.05, 0.0]", "min: [.nan, -0.05, 0.0]"), SIM_S,
+     ["randomization of 'reach_platforms'", "NaN or inf"]),
+    ("scenario-range-min-above-max", "scenario", _scenario("min: [-0.05, -0.05, 0.0]", "min: [0.5, -0.05, 0.0]"), SIM_S,
+     ["randomization of 'reach_platforms'", "exceeds max"]),
+    ("scenario-posture-nan", "scenario",
+     _scenario("simulation_duration: 20.0", "simulation_duration: 20.0\nrobot:\n  initial_posture: {leg_left_4_joint: .nan}"), SIM_S,
+     ["robot.initial_posture", "NaN or inf"]),
+    ("scenario-base-two-values", "scenario",
+     _scenario("simulation_duration: 20.0", "simulation_duration: 20.0\nrobot:\n  base_xy_yaw: [0.0, 0.0]"), SIM_S,
+     ["robot.base_xy_yaw needs 3 values"]),
+    ("scenario-negative-time-step", "scenario", _scenario("simulation_duration: 20.0", "simulation_duration: 20.0\nplant_config:\n  time_step: -0.01"), SIM_S,
+     ["plant_config.time_step", "-0.01"]),
+    ("scenario-tag-size-inf", "scenario", _scenario("size: 0.10", "size: .inf"), SIM_S,
+     ["tags[0].size", "inf"]),
+    ("scenario-seiko-weight-nan", "scenario", _scenario("w_hand_pos: 10.0", "w_hand_pos: .nan"), COLLECT_S,
+     ["seiko.w_hand_pos", "nan"]),
+    ("scenario-unknown-effector", "scenario", _scenario("- effector: right_hand", "- effector: tail"), SIM_S,
+     ["effector_start", "'tail'"]),
+    ("scenario-duration-a-billion", "scenario",
+     _scenario("simulation_duration: 20.0", "simulation_duration: 1.0e9"), SIM_S,
+     ["simulation_duration", "a day"]),
+    ("scenario-negative-mass", "scenario", _negative_mass_scene,
+     ["sim", "--task", "tbox", "--scenario", "S/S.yaml", "--no-meshcat"], ["tbox", "invalid inertia"]),
+    ("sim-duration-a-billion", None, None, ["sim", "--task", "reach", "--duration", "1e9", "--no-meshcat"],
+     ["--duration", "a day"]),
     ("experiment-unknown-study", None, None, ["experiment", "kitchen", "--out", "T"],
      ["study", "kitchen"]),
     # the U-box study evaluates the T-box study's checkpoints: none beside --out T
@@ -281,7 +413,15 @@ SLOW_CASES = {"train-info-not-an-object", "train-truncated-data", "train-truncat
               "ckpt-config-a-list", "resume-config-a-list", "ckpt-config-truncated", "ckpt-n-groups",
               "ckpt-tags-vs-state-dim", "ckpt-other-method", "ckpt-edited-horizon",
               "ckpt-edited-stride", "ckpt-edited-fps", "resume-edited-method",
-              "ckpt-truncated-weights"}
+              "ckpt-truncated-weights", "eval-sampler-of-another-method", "eval-checkpoint-of-another-task",
+              "eval-ddpm-weights-in-a-flow-directory", "eval-config-truncated", "eval-out-is-a-checkpoint",
+              "eval-json-a-list", "eval-json-truncated", "eval-trial-seed-not-a-number",
+              "train-data-file-deleted", "train-feature-not-an-object", "train-tag-ids-not-numbers",
+              "train-bad-data-path", "train-unknown-task-name", "train-out-empty", "train-out-is-the-dataset",
+              "train-lr-huge", "resume-batch-size-zero", "resume-lr-a-word", "resume-checkpoint-every-zero"}
+# CPU seconds a refused command may take: importing torch and reading a checkpoint, not an
+# episode, a trial or a training step (each costs more than this)
+REFUSAL_CPU_S = 8.0
 
 
 @pytest.mark.parametrize("start, break_it, args, words",
@@ -296,13 +436,19 @@ def test_bad_input_is_one_error_line_and_changes_nothing(
     elif start == "ckpt":
         target = tmp_path / "C"
         shutil.copytree(ckpt_src, target)
+    elif start == "evaldir":
+        target = tmp_path / "E"
+    elif start == "scenario":
+        target = tmp_path / "S"
     if break_it:
         break_it(target)
     before = digest(target) if target else None
-    names = {"D": tmp_path / "D", "C": tmp_path / "C", "T": tmp_path / "T", "DS": dataset_src}
-    argv = [a.replace("D/", f"{tmp_path / 'D'}/") if a.startswith("D/") else names.get(a, a)
-            for a in args]
+    names = {"D": tmp_path / "D", "C": tmp_path / "C", "T": tmp_path / "T", "DS": dataset_src,
+             "E": tmp_path / "E", "CK": ckpt_src}
+    argv = [f"{tmp_path / a[0]}/{a[2:]}" if a[:2] in ("D/", "S/") else names.get(a, a) for a in args]
+    cpu0 = time.process_time()
     line = error_line(run_in_process(*argv))
+    assert time.process_time() - cpu0 < REFUSAL_CPU_S, "the command worked before it refused"
     for w in words:
         assert w in line, line
     if target:
@@ -479,3 +625,86 @@ def test_collect_rerun_of_a_finished_command_records_nothing(tmp_path):
     fig = json.loads(p.stdout.splitlines()[-1])
     assert (fig["episodes"], fig["already_recorded"], fig["dataset_episodes"]) == (0, 1, 1)
     assert digest(D) == before and p.cpu_seconds < 30, (p.cpu_seconds, p.seconds)  # no episode simulated
+
+
+# -- two processes on one output, and a full disk (issue 37) ---------------------------------
+@pytest.mark.slow
+def test_two_collects_on_one_dataset_record_each_seed_once(tmp_path):
+    D = tmp_path / "D"
+    cmd = [sys.executable, "-c", FAKE_COLLECT, "-1", "collect", "--task", "reach", "--episodes", "3",
+           "--out", str(D), "--seed", "5", "--json"]
+    procs = [subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for _ in range(2)]
+    for p in procs:
+        _, err = p.communicate(timeout=120)
+        assert p.returncode == 0, err
+    ds = DatasetReader(D)
+    ds.verify()
+    seeds = [ds.episode_meta(i)["seed"] for i in range(ds.num_episodes)]
+    assert sorted(seeds) == sorted(episode_seed(5, e) for e in range(3)), seeds
+
+
+@pytest.mark.slow
+def test_two_evals_on_one_directory_record_each_seed_once(tmp_path, ckpt_src):
+    out = tmp_path / "E"
+    cmd = [sys.executable, "run.py", "eval", "--task", "reach", "--policy", str(ckpt_src), "--trials", "2",
+           "--duration", "0.3", "--out", str(out), "--json"]
+    procs = [subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for _ in range(2)]
+    for p in procs:
+        _, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err
+    from common.trials import TrialLog
+    seeds = [r["seed"] for r in TrialLog(out / "trials.jsonl").records()]
+    assert sorted(seeds) == [0, 1], seeds
+    assert json.loads((out / "summary.json").read_text())["trials"] == 2
+
+
+def test_a_first_save_cut_short_by_a_full_disk_leaves_a_way_out(tmp_path, dataset_src, monkeypatch, one_thread):
+    """The disk fills after the train state and before the weights: a lone train state is no
+    checkpoint, so the same command trains again and its checkpoint loads."""
+    import errno
+
+    from policies import checkpoint as ck
+    from policies.inference import Policy
+    from policies.train import train
+
+    out = tmp_path / "C"
+    real = ck.save_model
+
+    def full_disk(*a, **k):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(ck, "save_model", full_disk)
+    with pytest.raises(OSError):
+        train(str(dataset_src), "flow", str(out), epochs=1, model_config=SMALL, progress=False)
+    assert (out / ck.TRAIN_STATE).is_file() and not (out / ck.CONFIG).exists()
+    with pytest.raises(UserError, match="without config.json"):
+        train(str(dataset_src), "flow", str(out), epochs=1, model_config=SMALL, progress=False, resume=True)
+    monkeypatch.setattr(ck, "save_model", real)
+    train(str(dataset_src), "flow", str(out), epochs=1, model_config=SMALL, progress=False)
+    Policy.load(out, jit=False)
+
+
+def test_an_errored_trial_is_not_done_and_is_counted_apart(tmp_path):
+    from common.trials import TrialLog, summarize
+
+    log = TrialLog(tmp_path / "trials.jsonl")
+    assert log.append({"seed": 0, "success": False, "error": "ValueError: boom"})
+    assert log.append({"seed": 1, "success": True, "error": None})
+    assert not log.append({"seed": 1, "success": False, "error": None})   # done already: kept
+    assert log.done_seeds() == {1}                    # the error is retried by a rerun
+    s = summarize("reach", list(log.latest().values()))
+    assert (s["trials"], s["errors"], s["success_rate"]) == (1, 1, 1.0)
+    assert log.append({"seed": 0, "success": True, "error": None})        # the retry replaces it
+    s = summarize("reach", list(log.latest().values()))
+    assert (s["trials"], s["errors"], s["success_rate"]) == (2, 0, 1.0)
+
+
+@pytest.mark.slow
+def test_train_writes_no_bar_into_a_log(tmp_path, dataset_src):
+    """stderr not a terminal: no progress bar, so an error: line always stands on a line of
+    its own (grep ^error: finds it)."""
+    p = run("train", "--dataset", dataset_src, "--method", "flow", "--out", tmp_path / "C", "--epochs", "1")
+    assert p.returncode == 0, p.stderr
+    assert "\r" not in p.stderr and "step/s" not in p.stderr and "train flow:" not in p.stderr, p.stderr

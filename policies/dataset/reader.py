@@ -122,22 +122,23 @@ class DatasetReader:
         number of rows than its metadata, or (where the metadata keeps one) differs from
         its sha256: a damaged dataset, refused before anything is appended or trained."""
         for i, meta in enumerate(self._episodes):
-            path = self.root / self.info["data_path"].format(
-                chunk_index=meta["data/chunk_index"], file_index=meta["data/file_index"])
+            rel = self.info["data_path"].format(chunk_index=meta["data/chunk_index"],
+                                                file_index=meta["data/file_index"])
+            path = self.root / rel
             fix = ("restore the file, or move the dataset aside and record it again "
                    "(collect records only what a dataset lacks)")
             if not path.is_file():
-                raise UserError(f"dataset '{self.root}': episode {i}'s data file {path.name} is "
+                raise UserError(f"dataset '{self.root}': episode {i}'s data file {rel} is "
                                 f"missing; {fix}")
             digest = meta.get("data/sha256")
             if digest and file_sha256(path) != digest:
-                raise UserError(f"dataset '{self.root}': episode {i}'s data file {path.name} has "
+                raise UserError(f"dataset '{self.root}': episode {i}'s data file {rel} has "
                                 f"changed since it was recorded (sha256 differs); {fix}")
             rows = int(np.sum(read_parquet(path, "dataset file", columns=["episode_index"])
                               ["episode_index"].to_numpy() == i))
             if rows != meta["length"]:
                 raise UserError(f"dataset '{self.root}': episode {i} has {rows} rows in "
-                                f"{path.name}, its metadata says {meta['length']}; {fix}")
+                                f"{rel}, its metadata says {meta['length']}; {fix}")
 
     def __repr__(self) -> str:
         return (f"DatasetReader('{self.root}', task={self.task_name!r}, tags={self.tag_ids}, "
