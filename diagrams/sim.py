@@ -232,7 +232,8 @@ def run_closed_loop(*, scenario, mode: str, duration: float | None, seed: int, m
     runner = loop.commands.systems.get("policy")
     if runner is not None:
         ms = runner.inference_ms(runner.GetMyContextFromRoot(root))
-        figures |= {"inference_ms_median": round(float(np.median(ms)), 2) if ms else None,
+        figures |= {"policy": policy, "sampler": runner.sampler,
+                    "inference_ms_median": round(float(np.median(ms)), 2) if ms else None,
                     "inferences": len(ms),
                     "rejected_trajectories": int(frames["policy.rejected_trajectories"][-1, 0])}
     retarget = loop.parts.whole_body.retargeting

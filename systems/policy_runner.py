@@ -71,6 +71,11 @@ class PolicyRunner(LeafSystem):
             self._predict(signals, 0.0)
 
     @property
+    def sampler(self) -> str:
+        """The policy's sampler spec (flow:20, ddim:20, …)."""
+        return self._policy.sampler
+
+    @property
     def latency_s(self) -> float | None:
         """The fixed simulated inference latency (s), or None: the measured compute time."""
         return self._latency

@@ -316,9 +316,17 @@ def test_bench_camera_bad_arguments_fail_fast_in_one_line(args, message):
     import sys
 
     root = os.path.join(os.path.dirname(__file__), "..")
+    import resource
+
+    c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     r = subprocess.run([sys.executable, "run.py", "bench", "camera", *args], cwd=root,
                        capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and message in r.stderr
+    c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    lines = [line for line in r.stderr.splitlines() if line.strip()]
+    assert r.returncode == 2 and len(lines) == 1 and lines[0].startswith("error:"), r.stderr
+    assert message in lines[0] and "Traceback" not in r.stderr
+    # fast: refused while parsing, before a renderer or a sweep starts (each costs seconds)
+    assert (c1.ru_utime + c1.ru_stime) - (c0.ru_utime + c0.ru_stime) < 5
 
 
 def test_the_camera_renders_only_the_detectors_box_and_its_pixels_are_the_full_frames():

@@ -50,10 +50,16 @@ def test_one_collected_reach_episode_is_a_consistent_dataset(dataset):
 
 
 def test_replay_of_the_episode_without_meshcat_exits_0(dataset):
+    """It replays the whole episode (every recorded frame, its duration) and starts no server."""
     out, _ = dataset
-    r = subprocess.run([sys.executable, "run.py", "replay", str(out), "--episode", "0", "--no-meshcat"],
+    r = subprocess.run([sys.executable, "run.py", "replay", str(out), "--episode", "0", "--no-meshcat", "--json"],
                        cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
+    fig = json.loads(r.stdout.splitlines()[-1])
+    t = DatasetReader(out).episode(0, columns=["timestamp"])["timestamp"]
+    assert fig["episode"] == 0 and fig["frames"] == len(t)
+    assert fig["duration_s"] == pytest.approx(float(t[-1] - t[0]), abs=0.01)
+    assert "Meshcat" not in r.stderr
 
 
 def test_collect_on_a_scenario_variant_records_the_variant(tmp_path):

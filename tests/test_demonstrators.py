@@ -46,8 +46,20 @@ def test_target_and_tasks_come_from_the_scenario():
     X = welded_pose(scenario, "tbox_target::target")
     assert np.allclose(X.translation()[:2], TARGET[:2])
     assert {"tbox", "ubox"} <= set(task_names())
+    from pydrake.systems.framework import DiagramBuilder
+
+    from diagrams.commanders import velocity_commander
+    from diagrams.loop_builder import build_loop
+
     for task in ("tbox", "ubox"):
-        assert callable(get_task(task).demonstrator_source(load_scenario(task=task), 0))
+        scenario = load_scenario(task=task)
+        loop = build_loop(scenario, seed=0, add_commander=velocity_commander(
+            get_task(task).demonstrator_source(scenario, 0)))
+        demo = loop.diagram.GetSubsystemByName("demonstrator")
+        X = welded_pose(scenario, f"{task}_target::target")
+        assert np.allclose(demo._target[:2], X.translation()[:2])      # the scenario's target
+        assert demo._shape == task
+        assert demo.GetInputPort(f"tag_{scenario.tags[0].id}.pose")    # it sees the task's tag
 
 
 def test_start_range_is_never_already_solved_and_stays_on_the_table():
@@ -191,10 +203,10 @@ def test_system_starts_still_and_ends_at_the_timeout():
     for h in HOME:
         d.GetInputPort(f"{h}.pose_command").FixValue(ctx, np.r_[HOME[h], 1, 0, 0, 0])
     d.GetInputPort("right_hand.contact_state").FixValue(ctx, [0.0])
-    sim.AdvanceTo(0.3)
+    sim.AdvanceTo(0.3)          # within its settling time (≥ 0.5 s): hands still but for tremor
     for h in HOME:
         v = d.GetOutputPort(f"{h}.velocity_command").Eval(ctx)
-        assert v.shape == (6,) and np.linalg.norm(v[3:]) < 0.3
+        assert v.shape == (6,) and np.linalg.norm(v[3:]) < 0.02
     assert d.GetOutputPort("right_hand.contact_request").Eval(ctx)[0] == 0.0
     assert d.GetOutputPort("done").Eval(ctx)[0] == 0.0
     sim.AdvanceTo(0.6)

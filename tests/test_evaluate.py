@@ -97,6 +97,7 @@ def test_the_shipped_reach_policy_loads_and_is_the_default_of_auto_mode():
     policy = Policy.load(path)
     assert policy.method == "flow" and policy.tag_ids == [0] and policy.sampler == "flow:20"
     figures = run_sim(task="reach", mode="auto", duration=0.6, seed=500, meshcat=None)
+    assert figures["policy"] == path and figures["sampler"] == "flow:20"   # no --policy: the shipped one
     assert figures["inferences"] == 1 and figures["fell"] is False  # the first inference at 0.5 s
 
 

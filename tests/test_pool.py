@@ -1,6 +1,7 @@
 """common/pool.map_loops: where closed loops run, and that a worker is replaced after its
 share of them (pydrake keeps every dropped diagram: common/pool.py)."""
 import os
+import time
 
 from common.pool import map_loops
 
@@ -24,8 +25,25 @@ def test_many_jobs_on_one_worker_run_in_fresh_processes():
     assert len(set(pids)) == 3
 
 
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:   # a zombie is ended too: it only waits to be reaped
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
 def test_stopping_early_ends_the_workers():
     loops = map_loops(_pid_and_job, list(range(6)), workers=2, ordered=False, loops_per_worker=2)
     pid, job = next(loops)
     assert pid != os.getpid() and job in range(6)
+    assert _alive(pid)
     loops.close()  # terminates the pool; nothing left running or raised
+    deadline = time.monotonic() + 10
+    while _alive(pid) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not _alive(pid), "a worker outlived the stop"

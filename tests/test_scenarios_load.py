@@ -21,7 +21,10 @@ PORTS = ["robot.state_estimated", "contact_results", "sim.plant_positions",
 
 
 def test_there_are_scenarios():
-    assert SCENARIOS
+    """Every task's own scenario is among them (a variant file may add more)."""
+    from diagrams.tasks import task_names
+
+    assert {p.stem for p in SCENARIOS} >= set(task_names())
 
 
 @pytest.mark.parametrize("path", SCENARIOS, ids=[p.stem for p in SCENARIOS])

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from common.errors import UserError
-from diagrams.scenario import SCENARIO_DIR, load_scenario
+from diagrams.scenario import scene_models, SCENARIO_DIR, load_scenario
 from diagrams.tasks import get_task, task_names
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -18,8 +18,15 @@ def test_every_task_has_its_scenario_and_its_rules():
     for name in task_names():
         task = get_task(name)
         assert task.name == name and os.path.isfile(os.path.join(SCENARIO_DIR, f"{name}.yaml"))
-        assert load_scenario(task=name).task == name
-        assert task.truth_frames and callable(task.figures) and callable(task.decided)
+        scenario = load_scenario(task=name)
+        assert scenario.task == name
+        # every ground-truth frame is a frame of a model the scenario adds
+        models = scene_models(scenario)
+        assert task.truth_frames and all(f.split("::")[0] in models for f in task.truth_frames.values()), \
+            (name, task.truth_frames, models)
+        assert task.trial_horizon_s > 0 and (task.policy_of is None or task.policy_of in task_names())
+        # a demonstrator's draws can be looked at without simulating (bench demonstrator)
+        assert task.demonstrator is None or task.demonstrator_plan is not None
 
 
 def test_an_unknown_task_names_the_input_and_the_known_ones():

@@ -103,7 +103,7 @@ def test_meshcat_teleop_declares_its_ports():
     teleop = MeshcatTeleop(meshcat)
     names = {teleop.get_output_port(i).get_name() for i in range(teleop.num_output_ports())}
     assert names == {"left_hand.velocity_command", "right_hand.velocity_command", "right_hand.contact_request"}
-    assert "Switch hand (H)" in meshcat.GetButtonNames() if hasattr(meshcat, "GetButtonNames") else True
+    assert meshcat.GetButtonClicks("Switch hand (H)") == 0    # raises if the button is not there
     assert meshcat.web_url().startswith("http://localhost")
 
 

@@ -226,7 +226,9 @@ def test_record_camera_stores_the_episodes_video(tmp_path):
     ds = DatasetReader(out)
     assert ds.video_keys == ["observation.images.head"]
     times, images = decode(ds.video_file(0, "observation.images.head"))
-    assert len(images) == len(ds.episode(0)["timestamp"])
+    stamps = ds.episode(0)["timestamp"]
+    assert len(images) == len(stamps)
+    assert np.allclose(np.asarray(times, float), stamps, atol=1e-3)   # frame i at the row's time
     assert np.shape(images[0]) == (480, 640, 3)
     assert np.ptp(np.asarray(images[0])) > 0      # a rendered scene, not a blank frame
 

@@ -84,8 +84,17 @@ def test_plots_are_written(tmp_path):
                 "supervised/in": [_reach(0, False, 0.3)]}, tmp_path / "reach.png")
     plot_push({"flow:20": [{"seed": 0, "success_time_s": 1.0, "overlap_best_trace": [0.5, 0.2]}]},
               tmp_path / "tbox.png", horizon=3.0)
+    import matplotlib.image as mpimg
+
     for name in ("reach.png", "tbox.png"):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        img = mpimg.imread(tmp_path / name)
+        assert img.shape[0] >= 200 and img.shape[1] >= 300     # a figure, not an empty canvas
+        assert np.std(img[..., :3]) > 0.05                      # drawn: axes, boxes, curves
+    # the data are drawn: other trials make another picture
+    plot_reach({"flow:20/in": [_reach(0, True, 0.07), _reach(1, True, 0.01)],
+                "supervised/in": [_reach(0, False, 0.3)]}, tmp_path / "other.png")
+    assert not np.array_equal(mpimg.imread(tmp_path / "other.png"), mpimg.imread(tmp_path / "reach.png"))
 
 
 def test_box_top_touch_from_hand_made_signals():
