@@ -493,7 +493,8 @@ def main(argv=None) -> int:
     if after is not None:
         sys.stdout.flush()
         after()
-    return 0
+    # trials that raised are no outcomes: the summary is written, and the exit code says so
+    return 1 if args.command == "eval" and figures.get("errors") else 0
 
 
 if __name__ == "__main__":

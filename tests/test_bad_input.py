@@ -708,3 +708,11 @@ def test_train_writes_no_bar_into_a_log(tmp_path, dataset_src):
     p = run("train", "--dataset", dataset_src, "--method", "flow", "--out", tmp_path / "C", "--epochs", "1")
     assert p.returncode == 0, p.stderr
     assert "\r" not in p.stderr and "step/s" not in p.stderr and "train flow:" not in p.stderr, p.stderr
+
+
+def test_eval_with_ray_but_no_ray_writes_nothing(tmp_path, ckpt_src, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)     # import ray raises ImportError
+    out = tmp_path / "E"
+    line = error_line(run_in_process("eval", "--task", "reach", "--policy", ckpt_src, "--trials", "1",
+                                     "--ray", "auto", "--out", out))
+    assert "--ray needs Ray" in line and not out.exists()
