@@ -6,7 +6,7 @@ import typing
 
 # Closed loops a worker process runs before it is replaced by a fresh one. pydrake keeps a
 # diagram that holds Python systems alive after its last reference goes: 21.5 MB per reach
-# loop here (results/performance/2026-12-21_loop_leak.py), so one worker of a 500-episode
+# loop here (measured by dropping loops in one process), so one worker of a 500-episode
 # collection would hold ~10 GB. Trials and episodes now free their loops
 # (diagrams/simulator_tools.release_diagram), which leaves ~3.5 MB per loop: the Python
 # systems' shells and what Drake holds for them. The fresh worker bounds that. A new worker

@@ -16,7 +16,7 @@ back onto the box exactly up to resampling:
 The map is a homography (K_V R_CVᵀ K⁻¹) and z_V / z_C an affine function of the pixel, so the
 warps are OpenCV's perspective warps: no per-pixel maps are built for a box.
 Shading agrees only if the lights do not turn with the camera (Drake's default light is a
-headlight); measured by results/performance/2026-12-20_aimed_window_probe.py.
+headlight); docs/camera.md gives the measured differences.
 
 RoiRgbdCamera renders through it whenever that halves the pixels of a box's window.
 """

@@ -1,8 +1,8 @@
-"""The T-box study's records by round of 10 seeds: the tables of NOTES.md, from the records.
+"""A push study's records by round of 10 seeds: the tables of results/tbox/NOTES.md.
 
-    python results/tbox/rounds.py [EVALS_DIR]
+    python tools/study_rounds.py [EVALS_DIR]
 
-Reads `evals/<method>_in/trials.jsonl` (EVALS_DIR, default this folder's `evals`) and prints,
+Reads `<method>_in/trials.jsonl` under EVALS_DIR (default results/tbox/evals) and prints,
 per method, a Markdown table: each round's trials, successes with their 95 % Wilson interval,
 the median [Q1, Q3] best overlap distance, the falls and the successful seeds with the
 simulated second of their success; then all rounds so far. Nothing is run: it only reads.
@@ -13,7 +13,7 @@ import sys
 
 import numpy as np
 
-ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..")
+ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
 sys.path.insert(0, ROOT)
 from common.trials import wilson_interval  # noqa: E402
 
@@ -35,7 +35,7 @@ def row(label: str, trials: list) -> str:
 
 
 def main() -> None:
-    evals = sys.argv[1] if len(sys.argv) > 1 else os.path.join(os.path.dirname(os.path.abspath(__file__)), "evals")
+    evals = sys.argv[1] if len(sys.argv) > 1 else os.path.join(ROOT, "results", "tbox", "evals")
     for folder, name in METHODS:
         path = os.path.join(evals, folder, "trials.jsonl")
         if not os.path.exists(path):
