@@ -60,7 +60,7 @@ def _modes(outcomes) -> dict:
     demonstrator's choice was a function of it: right exactly below 0)."""
     right = np.array([r["platform"] == 1 for r in outcomes])
     figs = {"mode_right_fraction": round(float(np.mean(right)), 3)}
-    if all("scene" in r for r in outcomes) and len(outcomes) >= 4:
+    if all("reach_platforms" in r.get("scene", {}) for r in outcomes) and len(outcomes) >= 4:
         offset = np.array([r["scene"]["reach_platforms"][0] for r in outcomes])
         edges = np.quantile(offset, [0.25, 0.5, 0.75])
         quartile = np.searchsorted(edges, offset, side="right")
