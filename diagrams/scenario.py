@@ -147,10 +147,20 @@ class HardwareConfig:
     channels: LcmChannels = dc.field(default_factory=LcmChannels)
     # s: SEIKO's tick and the command publish period on the robot (500 Hz, paper §III).
     control_period: float = 0.002
-    # s: a state older than this by its utime trips the watchdog (the command is held).
+    # s: a state older than this (receipt clock, utime) trips the watchdog (the command is held).
     max_state_age: float = 0.05
-    # rad/s: the final joint command moves at most this fast (per-tick step limit).
+    # rad/s: the final joint command moves at most this fast, every joint (lower it for bring-up).
     max_joint_speed: float = 2.0
+    # Each joint's command speed limit: this fraction of the model's (at most max_joint_speed).
+    velocity_scale: float = 0.5
+    # Each joint's command acceleration limit: this fraction of what its effort limit gives it
+    # at the measured posture, feet on the ground (diagrams/hardware_station.joint_rate_limits).
+    acceleration_scale: float = 1.0
+    # rad, s: a command this far from the measured joint for this long trips the command guard.
+    following_error: float = 0.25
+    following_error_time: float = 0.2
+    # s: the simulated driver holds the measured posture after this long without a valid command.
+    driver_command_timeout: float = 0.02
     # rad: the final joint command stays this far inside the model's joint limits.
     joint_limit_margin: float = 0.01
     # s (wall clock): how long `run.py hardware` waits for the first state and camera info.
@@ -369,10 +379,14 @@ def validate_hardware(h: HardwareConfig, where: str = "scenario") -> None:
             raise UserError(f"{where}: hardware.channels.{field} must be a non-empty channel name, got {name!r}")
     if len(set(names.values())) != len(names):
         raise UserError(f"{where}: hardware.channels must be distinct, got {names}")
-    for field in ("control_period", "max_state_age", "max_joint_speed", "first_message_timeout"):
+    for field in ("control_period", "max_state_age", "max_joint_speed", "first_message_timeout",
+                  "following_error", "following_error_time", "driver_command_timeout"):
         value = getattr(h, field)
         if not (np.isfinite(value) and value > 0):
             raise UserError(f"{where}: hardware.{field} must be a finite number > 0, got {value}")
+    for field in ("velocity_scale", "acceleration_scale"):
+        if not (np.isfinite(getattr(h, field)) and 0 < getattr(h, field) <= 1):
+            raise UserError(f"{where}: hardware.{field} must be in (0, 1], got {getattr(h, field)}")
     if not (np.isfinite(h.joint_limit_margin) and h.joint_limit_margin >= 0):
         raise UserError(f"{where}: hardware.joint_limit_margin must be >= 0 rad, got {h.joint_limit_margin}")
     if not (np.isfinite(h.driver_state_period) and h.driver_state_period >= 0):
