@@ -111,7 +111,16 @@ def push_outcome(frames: dict, shape: str) -> dict:
             "final_distance": overlap_distance(shape, boxes[-1], target)}
 
 
-DRAWER_CLOSED = 0.02  # m: a drawer open less than this is closed
+# A drawer is closed when it is latched: within DRAWER_CLOSED of its stop (the slide's lower
+# limit at 0, models/scenes/dishwasher.sdf) for DRAWER_DWELL_S. 5 mm: a real drawer's latch
+# or detent engages only in the last few millimetres of travel, and the robot's push (tens
+# of N against Drake's joint-limit constraint) and the tag's pose noise (< 1 mm at the
+# drawer, docs/camera.md) stay well inside it. A drawer 2 cm open does not latch, and a
+# dishwasher would not start (docs/evaluation.md §The dishwasher's closing rule).
+DRAWER_CLOSED = 0.005  # m
+DRAWER_DWELL_S = 2.0   # s latched before the drawer counts as closed
+# The earlier, lenient reading (open less than 2 cm once), reported beside as such.
+DRAWER_CLOSED_LENIENT = 0.02  # m
 
 
 def drawer_openings(frames: dict) -> dict:
@@ -125,17 +134,41 @@ def drawer_openings(frames: dict) -> dict:
     return out
 
 
+def latched_s(opening: np.ndarray, t: np.ndarray, closed: float = DRAWER_CLOSED) -> float:
+    """How long a drawer has stayed within `closed` of its stop at the end of the recording
+    (s; 0 when it is open at the end)."""
+    out = np.flatnonzero(opening >= closed)
+    if out.size == len(opening):
+        return 0.0
+    since = t[out[-1] + 1] if out.size else t[0]
+    return float(t[-1] - since)
+
+
+def _first_below(opening: np.ndarray, threshold: float):
+    below = np.flatnonzero(opening < threshold)
+    return int(below[0]) if below.size else None
+
+
+def _closed_in_order(up, low, threshold: float, final_ok) -> bool:
+    t_up, t_low = _first_below(up, threshold), _first_below(low, threshold)
+    return bool(final_ok and t_up is not None and (t_low is None or t_up <= t_low))
+
+
 def drawer_outcome(frames: dict) -> dict:
-    """Dishwasher: success when both drawers end closed; the upper one must close first."""
+    """Dishwasher: success when both drawers end latched (within DRAWER_CLOSED of their stop
+    for DRAWER_DWELL_S), the upper one closed first; `success_lenient` is the earlier
+    reading (both under 2 cm at the end)."""
     o = drawer_openings(frames)
+    t = np.ravel(frames["timestamp"]).astype(float)
     up, low = o["upper_drawer"], o["lower_drawer"]
-    closed_up, closed_low = up[-1] < DRAWER_CLOSED, low[-1] < DRAWER_CLOSED
-    t_up = int(np.argmax(up < DRAWER_CLOSED)) if np.any(up < DRAWER_CLOSED) else None
-    t_low = int(np.argmax(low < DRAWER_CLOSED)) if np.any(low < DRAWER_CLOSED) else None
-    in_order = t_up is not None and (t_low is None or t_up <= t_low)
-    return {"success": bool(closed_up and closed_low and in_order), "upper_open_m": float(up[-1]),
-            "lower_open_m": float(low[-1]), "upper_reopened_m": reopened(up),
-            "lower_reopened_m": reopened(low)}
+    held = {n: latched_s(v, t) for n, v in o.items()}
+    latched = all(h >= DRAWER_DWELL_S - 1e-9 for h in held.values())
+    lenient = up[-1] < DRAWER_CLOSED_LENIENT and low[-1] < DRAWER_CLOSED_LENIENT
+    return {"success": _closed_in_order(up, low, DRAWER_CLOSED, latched),
+            "success_lenient": _closed_in_order(up, low, DRAWER_CLOSED_LENIENT, lenient),
+            "upper_open_m": float(up[-1]), "lower_open_m": float(low[-1]),
+            "upper_latched_s": round(held["upper_drawer"], 2), "lower_latched_s": round(held["lower_drawer"], 2),
+            "upper_reopened_m": reopened(up), "lower_reopened_m": reopened(low)}
 
 
 def drawer_timeline(frames: dict) -> dict:
@@ -270,8 +303,10 @@ def contact_held_s(frames: dict, effector: str = "right_hand") -> float:
 
 
 def drawers_closed(frames: dict) -> bool:
-    """Both drawers closed at the end of the recording."""
-    return all(o[-1] < DRAWER_CLOSED for o in drawer_openings(frames).values())
+    """Both drawers latched for the dwell: the dishwasher trial's outcome is decided."""
+    t = np.ravel(frames["timestamp"]).astype(float)
+    return all(latched_s(v, t) >= DRAWER_DWELL_S - 1e-9 for v in drawer_openings(frames).values())
+
 
 
 def threshold_accuracy(x_fit, y_fit, x_test, y_test) -> float:

@@ -327,20 +327,29 @@ def test_dishwasher_demonstrator_reads_cabinet_and_drawers_from_the_true_tag_fra
     assert get_task("dishwasher").demonstrator is not None
 
 
-def test_drawer_outcome_needs_both_drawers_closed_upper_first():
+def test_drawer_outcome_needs_both_drawers_latched_upper_first():
+    """Closed means latched: within 5 mm of the stop for 2 s (common/metrics.DRAWER_CLOSED);
+    the earlier 2 cm reading is reported beside it as success_lenient."""
     def pose(x, y=0.1, yaw=0.0):
         return np.r_[x, y, 0.5, np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
 
-    def frames(up, low):
+    def frames(up, low, dt=1.0):
         cab = np.stack([pose(0.55)] * len(up))
-        return {"truth.cabinet.pose": cab,
+        return {"timestamp": np.arange(len(up)) * dt, "truth.cabinet.pose": cab,
                 "truth.upper_drawer.pose": np.stack([pose(0.55 - u) for u in up]),
                 "truth.lower_drawer.pose": np.stack([pose(0.55 - v) for v in low])}
 
-    ok = metrics.drawer_outcome(frames([0.22, 0.0, 0.0], [0.22, 0.22, 0.005]))
-    assert ok["success"] and ok["upper_open_m"] == pytest.approx(0.0) and ok["lower_open_m"] == pytest.approx(0.005)
-    assert not metrics.drawer_outcome(frames([0.22, 0.0, 0.0], [0.22, 0.22, 0.05]))["success"]
-    assert not metrics.drawer_outcome(frames([0.22, 0.22, 0.0], [0.22, 0.0, 0.0]))["success"]  # lower first
+    ok = metrics.drawer_outcome(frames([0.22, 0.0, 0.0, 0.0, 0.0], [0.22, 0.22, 0.002, 0.004, 0.003]))
+    assert ok["success"] and ok["success_lenient"] and ok["lower_open_m"] == pytest.approx(0.003)
+    assert ok["upper_latched_s"] == 3.0 and ok["lower_latched_s"] == 2.0
+    assert metrics.drawers_closed(frames([0.22, 0.0, 0.0, 0.0, 0.0], [0.22, 0.22, 0.002, 0.004, 0.003]))
+    # 1.5 cm open: closed by the lenient reading, not latched
+    near = metrics.drawer_outcome(frames([0.22, 0.0, 0.0, 0.0, 0.0], [0.22, 0.22, 0.015, 0.015, 0.015]))
+    assert not near["success"] and near["success_lenient"]
+    # latched for 1 s only: not yet closed
+    brief = frames([0.22, 0.0, 0.0, 0.0, 0.0], [0.22, 0.22, 0.22, 0.001, 0.001])
+    assert not metrics.drawer_outcome(brief)["success"] and not metrics.drawers_closed(brief)
+    assert not metrics.drawer_outcome(frames([0.22, 0.22, 0.0, 0.0, 0.0], [0.22, 0.0, 0.0, 0.0, 0.0]))["success"]  # lower first
 
 
 @pytest.mark.slow

@@ -60,7 +60,7 @@ def test_the_drawer_timeline_dates_the_close_the_pull_and_the_reclose():
     def pose(x, y=0.0):
         return np.r_[x, y, 0.5, 1.0, 0, 0, 0]
 
-    up = [0.22, 0.10, 0.0, 0.0, 0.08, 0.15, 0.06, 0.01, 0.0]  # closed at 1 s, pulled at 3 s
+    up = [0.22, 0.10, 0.0, 0.0, 0.08, 0.15, 0.06, 0.004, 0.0]  # closed at 1 s, pulled, latched again at 3.5 s
     low = [0.22, 0.22, 0.22, 0.22, 0.22, 0.22, 0.10, 0.10, 0.0]
     frames = {"timestamp": np.arange(len(up), dtype=float)[:, None] * 0.5,
               "truth.cabinet.pose": np.stack([pose(0.55)] * len(up)),

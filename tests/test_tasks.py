@@ -75,17 +75,21 @@ def test_push_is_decided_when_a_hand_touches_the_top_of_the_box():
     assert not get_task("tbox").decided({k: v[:250] for k, v in frames.items()})
 
 
-def test_dishwasher_is_decided_when_both_drawers_are_closed():
+def test_dishwasher_is_decided_when_both_drawers_are_latched_for_the_dwell():
     def pose(x):
         return np.r_[x, 0.1, 0.5, 1.0, 0, 0, 0]
 
     def frames(up, low):
-        return {"truth.cabinet.pose": np.stack([pose(0.55)] * len(up)),
+        return {"timestamp": np.arange(len(up)) * 1.0,
+                "truth.cabinet.pose": np.stack([pose(0.55)] * len(up)),
                 "truth.upper_drawer.pose": np.stack([pose(0.55 - u) for u in up]),
                 "truth.lower_drawer.pose": np.stack([pose(0.55 - v) for v in low])}
 
-    assert get_task("dishwasher").decided(frames([0.2, 0.0], [0.2, 0.01]))
-    assert not get_task("dishwasher").decided(frames([0.2, 0.0], [0.2, 0.1]))
+    decided = get_task("dishwasher").decided
+    assert decided(frames([0.2, 0.0, 0.0, 0.0], [0.2, 0.003, 0.003, 0.003]))
+    assert not decided(frames([0.2, 0.0, 0.0, 0.0], [0.2, 0.2, 0.003, 0.003]))     # latched 1 s only
+    assert not decided(frames([0.2, 0.0, 0.0, 0.0], [0.2, 0.01, 0.01, 0.01]))      # 1 cm: not latched
+    assert not decided(frames([0.2, 0.0, 0.0, 0.0], [0.2, 0.1, 0.1, 0.1]))
 
 
 def _diagrams_import_graph():

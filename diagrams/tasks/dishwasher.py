@@ -1,6 +1,7 @@
 """The dishwasher task: close the upper drawer, then the lower one, with both hands.
 
-Success: both drawers end closed, the upper one first (common/metrics.drawer_outcome).
+Success: both drawers end latched, within 5 mm of their stop for 2 s, the upper one closed first
+(common/metrics.drawer_outcome; the earlier 2 cm reading is recorded beside, as success_lenient).
 """
 from __future__ import annotations
 
