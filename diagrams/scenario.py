@@ -152,7 +152,7 @@ class HardwareConfig:
     # rad/s: the final joint command moves at most this fast, every joint (lower it for bring-up).
     max_joint_speed: float = 2.0
     # Each joint's command speed limit: this fraction of the model's (at most max_joint_speed).
-    velocity_scale: float = 0.5
+    velocity_scale: float = 0.3
     # Each joint's command acceleration limit: this fraction of what its effort limit gives it
     # at the measured posture, feet on the ground (diagrams/hardware_station.joint_rate_limits).
     acceleration_scale: float = 1.0
