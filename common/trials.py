@@ -147,6 +147,17 @@ def summarize(task: str, records: list[dict]) -> dict:
         med, q1, q3 = _quartiles(r.get("overlap_distance_best") for r in ok)
         out |= {"overlap_distance_median": _round(med), "overlap_distance_q1": _round(q1),
                 "overlap_distance_q3": _round(q3)}
+        final = [r for r in ok if "success_final" in r]
+        if final:   # the paper's reading: the distance at 300 s below 0.3
+            wins_final = sum(bool(r["success_final"]) for r in final)
+            lo_f, hi_f = wilson_interval(wins_final, len(final))
+            out |= {"success_rate_final": round(wins_final / len(final), 4),
+                    "success_final_ci95": [round(lo_f, 4), round(hi_f, 4)],
+                    "box_top_stops": sum(bool(r.get("box_top_touched")) for r in ok)}
+        times = [r["success_time_s"] for r in ok if r.get("success_time_s") is not None]
+        if times:
+            out |= {"success_time_s_median": _round(float(np.median(times)), 1),
+                    "success_time_s_iqr": _round(float(np.subtract(*np.percentile(times, [75, 25]))), 1)}
     return out
 
 
@@ -203,13 +214,15 @@ def success_by_time(records: list[dict], horizon: float, step: float = 1.0):
     return t, frac
 
 
-def best_distance_over_time(records: list[dict], horizon: float, step: float = 1.0):
-    """(t, median, q1, q3) of each trial's best overlap distance so far, a trial that ended
-    early keeping its last value: the T-box figure's lower plot."""
+def best_distance_over_time(records: list[dict], horizon: float, step: float = 1.0,
+                            key: str = "overlap_best_trace"):
+    """(t, median, q1, q3) of each trial's best overlap distance so far (`key`
+    "overlap_trace": the actual distance), a trial that ended early keeping its last value:
+    the T-box figure's lower plot."""
     t = np.arange(0.0, horizon + 1e-9, step)
     rows = []
     for r in records:
-        trace = r.get("overlap_best_trace")  # 1 Hz samples from t = 0
+        trace = r.get(key)  # 1 Hz samples from t = 0
         if trace:
             trace = np.asarray(trace, float)
             idx = np.minimum((t / step).astype(int), len(trace) - 1)
@@ -252,19 +265,62 @@ def plot_push(evals: dict[str, list[dict]], path: str | Path, *, horizon: float 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(6.5, 6), sharex=True)
+    actual = any(r.get("overlap_trace") for recs in evals.values() for r in recs)
+    rows = 3 if actual else 2
+    fig, axes = plt.subplots(rows, 1, figsize=(6.5, 3 * rows), sharex=True)
+    top, bottom = axes[0], axes[1]
     for label, recs in evals.items():
         t, frac = success_by_time(recs, horizon)
         top.plot(t, frac, label=label)
-        t, med, q1, q3 = best_distance_over_time(recs, horizon)
-        line, = bottom.plot(t, med, label=label)
-        bottom.fill_between(t, q1, q3, color=line.get_color(), alpha=0.2)
+        for ax, key in ((bottom, "overlap_best_trace"),) + (((axes[2], "overlap_trace"),) if actual else ()):
+            t, med, q1, q3 = best_distance_over_time(recs, horizon, key=key)
+            line, = ax.plot(t, med, label=label)
+            ax.fill_between(t, q1, q3, color=line.get_color(), alpha=0.2)
     top.set_ylabel("success rate by t")
     top.set_ylim(0, 1.02)
     top.legend(loc="upper left")
-    bottom.axhline(0.3, color="tab:red", ls="--", lw=1)
     bottom.set_ylabel("best overlap distance")
-    bottom.set_xlabel("time (s)")
+    if actual:
+        axes[2].set_ylabel("overlap distance at t")
+    for ax in axes[1:]:
+        ax.axhline(0.3, color="tab:red", ls="--", lw=1)
+    axes[-1].set_xlabel("time (s)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def time_to_success_test(faster: list[dict], slower: list[dict], horizon: float) -> dict:
+    """Whether `faster`'s trials succeed sooner than `slower`'s: the log-rank test (one-sided)
+    on the time to success, a trial that never succeeded censored at its end (the horizon),
+    with each arm's median time and spread over its successes (scipy.stats.logrank)."""
+    from scipy import stats
+
+    def censored(recs):
+        done = [float(r["success_time_s"]) for r in recs if r.get("success_time_s") is not None]
+        never = [float(r.get("sim_time_s", horizon)) for r in recs if r.get("success_time_s") is None]
+        return stats.CensoredData(uncensored=done, right=never), done
+
+    (a, ta), (b, tb) = censored(faster), censored(slower)
+    if not ta or not tb:
+        return {"p_one_sided": None, "why": "an arm has no success"}
+    # scipy's statistic is positive when the first sample's events (here: successes) come
+    # sooner than expected under equal hazards, so "greater" is "the first arm is faster"
+    # (tests/test_trials.py checks the direction on arms of known order)
+    res = stats.logrank(a, b, alternative="greater")
+    iqr = lambda v: round(float(np.subtract(*np.percentile(v, [75, 25]))), 1)  # noqa: E731
+    return {"p_one_sided": round(float(res.pvalue), 4), "statistic": round(float(res.statistic), 3),
+            "median_s": [round(float(np.median(ta)), 1), round(float(np.median(tb)), 1)],
+            "iqr_s": [iqr(ta), iqr(tb)], "successes": [len(ta), len(tb)], "trials": [len(faster), len(slower)]}
+
+
+def fisher_test(a: list[dict], b: list[dict], key: str = "success") -> dict:
+    """Fisher's exact test that `a`'s success rate (records' `key`) is above `b`'s (one-sided)
+    and two-sided, with the counts."""
+    from scipy import stats
+
+    wa, wb = sum(bool(r.get(key)) for r in a), sum(bool(r.get(key)) for r in b)
+    table = [[wa, len(a) - wa], [wb, len(b) - wb]]
+    return {"successes": [wa, wb], "trials": [len(a), len(b)],
+            "p_one_sided": round(float(stats.fisher_exact(table, alternative="greater")[1]), 4),
+            "p_two_sided": round(float(stats.fisher_exact(table)[1]), 4)}

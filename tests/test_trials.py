@@ -51,12 +51,13 @@ def test_wilson_interval_brackets_the_rate_even_at_the_ends():
     assert lo < 0.5 < hi
 
 
-def test_reach_summary_counts_errors_as_failures_and_errors_over_contact_trials():
+def test_reach_summary_counts_errors_apart_and_errors_over_contact_trials():
     recs = [_reach(0, True, 0.01), _reach(1, True, 0.03), _reach(2, True, 0.05), _reach(3, True, 0.12),
             _reach(4, False, 0.40), {"seed": 5, "error": "RuntimeError: boom", "success": False, "wall_s": 1.0}]
     s = summarize("reach", recs)
-    assert s["trials"] == 6 and s["errors"] == 1 and s["contact_made"] == 4
-    assert s["success_rate"] == pytest.approx(3 / 6, abs=1e-4)
+    # a trial that raised is no outcome: counted apart, not as a failure
+    assert s["trials"] == 5 and s["errors"] == 1 and s["contact_made"] == 4
+    assert s["success_rate"] == pytest.approx(3 / 5, abs=1e-4)
     # placement error only over the 4 trials that made contact: 1, 3, 5, 12 cm
     assert s["placement_error_cm_median"] == pytest.approx(4.0)
     assert s["placement_error_cm_q1"] == pytest.approx(2.5)
@@ -139,8 +140,14 @@ def test_the_study_report_puts_each_arm_beside_the_paper():
     summaries = {f"{a.sampler}/{d}": summ(0.9, 2.0) for a in ARMS for d in ("in", "out")}
     text = report(STUDIES["reach"], summaries, {"collect": {"wall_s": 10.0, "done": True}},
                   n_demo=86, n_trials=100, budget=STUDIES["reach"].budget)
-    rows = [line for line in text.splitlines() if line.startswith("| Flow 20 steps")]
+    rows = [line for line in text.splitlines() if line.startswith("| Flow 20 steps | 12.0")]
     assert len(rows) == 1 and "99 %, 1.4 [1.0, 2.1]" in rows[0] and "78 %, 3.4 [1.9, 5.7]" in rows[0]
+    # and every cell of the paper's table, with a verdict: 8 success rates, 8 medians
+    cells = [line for line in text.splitlines() if line.count("|") == 7 and (" | success | " in line or
+             " | placement error median cm | " in line)]
+    assert len(cells) == 16, cells
+    assert "| Flow 20 steps | in | success | 99 % | 90 % [85, 95] | **ours worse by 0.09** |" in text
+    assert "| Supervised | out | success | 52 % | 90 % [85, 95] | ours better by 0.38 |" in text
     assert "90 % [85, 95]" in rows[0] and "2.0 [1.5, 2.5]" in rows[0]
     assert "| collect | 10.0 |" in text and "86 scripted demonstrations" in text
     assert "trained 4 epochs at batch 64, peak lr 0.001" in text
@@ -290,3 +297,35 @@ def test_a_stage_stopped_by_sigterm_keeps_its_wall_time(tmp_path):
     entry = json.loads((tmp_path / "stages.json").read_text())["eval flow20_in"]
     assert entry["done"] is False and 0.15 <= entry["wall_s"] < 4
     assert signal.getsignal(signal.SIGTERM) == before
+
+
+def test_time_to_success_test_finds_the_faster_arm_and_counts_failures_as_censored():
+    from common.trials import time_to_success_test
+
+    never = {"success_time_s": None, "sim_time_s": 300.0}
+    fast = [{"success_time_s": t} for t in (10, 20, 30, 40, 50, 60)] + [never] * 2
+    slow = [{"success_time_s": t} for t in (100, 150, 200)] + [never] * 5
+    f = time_to_success_test(fast, slow, 300.0)
+    assert f["p_one_sided"] < 0.05 and f["median_s"] == [35.0, 150.0] and f["successes"] == [6, 3]
+    assert time_to_success_test(slow, fast, 300.0)["p_one_sided"] > 0.5     # the other way round
+    assert time_to_success_test(fast, [never] * 4, 300.0)["p_one_sided"] is None
+
+
+def test_fisher_test_one_and_two_sided():
+    from common.trials import fisher_test
+
+    a = [{"success": True}] * 8 + [{"success": False}] * 2
+    b = [{"success": True}] * 2 + [{"success": False}] * 8
+    f = fisher_test(a, b)
+    assert f["successes"] == [8, 2] and f["p_one_sided"] < 0.05 and f["p_two_sided"] < 0.05
+    assert fisher_test(b, a)["p_one_sided"] > 0.9
+
+
+def test_push_summary_gives_both_readings():
+    recs = [{"seed": 0, "error": None, "success": True, "success_final": False, "overlap_distance_best": 0.2,
+             "success_time_s": 30.0, "box_top_touched": True},
+            {"seed": 1, "error": None, "success": True, "success_final": True, "overlap_distance_best": 0.1,
+             "success_time_s": 50.0, "box_top_touched": False}]
+    s = summarize("tbox", recs)
+    assert s["success_rate"] == 1.0 and s["success_rate_final"] == 0.5 and s["box_top_stops"] == 1
+    assert s["success_time_s_median"] == 40.0

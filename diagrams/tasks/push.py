@@ -54,18 +54,28 @@ def _push_task(shape: str, policy_of: str | None = None) -> Task:
             shape, frames["truth.box.pose"], metrics.effector_lowest_points(frames)) is not None
 
     def trial_record(frames) -> dict:
-        """The figures, when the trial first succeeded, how the support served the far pushes,
-        and the best distance at 1 Hz (the paper's T-box figure)."""
-        best = metrics.best_overlap_distance(shape, frames["truth.box.pose"], frames["truth.target.pose"][0])
+        """The figures in both readings, when the trial first succeeded, how the support served
+        the far pushes, and the best and the actual distance at 1 Hz (the paper's T-box
+        figure). `success` is the best distance so far below 0.3 within the trial; the paper's
+        reading, `success_final`, is the distance at its end (300 s) below 0.3, for a trial
+        that the stopping rule did not end (a fall, the box's top touched)."""
+        boxes, target = frames["truth.box.pose"], frames["truth.target.pose"][0]
+        best = metrics.best_overlap_distance(shape, boxes, target)
         t = np.ravel(frames["timestamp"])
         won = np.flatnonzero(best < metrics.PUSH_SUCCESS_DISTANCE)
-        per_second = np.searchsorted(t, np.arange(0.0, t[-1] + 1e-9, 1.0))
-        touch = metrics.box_top_touch_index(shape, frames["truth.box.pose"],
-                                            metrics.effector_lowest_points(frames))
+        per_second = np.minimum(np.searchsorted(t, np.arange(0.0, t[-1] + 1e-9, 1.0)), len(t) - 1)
+        actual = [metrics.overlap_distance(shape, boxes[k], target) for k in per_second]
+        touch = metrics.box_top_touch_index(shape, boxes, metrics.effector_lowest_points(frames))
+        final = metrics.overlap_distance(shape, boxes[-1], target)
+        stopped = touch is not None or metrics.fell_recorded(frames)
         return figures(frames) | metrics.support_use(frames) | {
             "success_time_s": round(float(t[won[0]]), 2) if won.size else None,
             "box_top_touched": touch is not None,
-            "overlap_best_trace": [round(float(best[min(k, len(best) - 1)]), 4) for k in per_second]}
+            "box_top_touched_s": round(float(t[touch]), 2) if touch is not None else None,
+            "final_distance": round(float(final), 4),
+            "success_final": bool(not stopped and final < metrics.PUSH_SUCCESS_DISTANCE),
+            "overlap_best_trace": [round(float(best[k]), 4) for k in per_second],
+            "overlap_trace": [round(float(d), 4) for d in actual]}
 
     def summary(outcomes) -> dict:
         return {"best_distance_median": round(float(np.median([r["best_distance"] for r in outcomes])), 3)}
