@@ -83,6 +83,7 @@ class Target:
     lhs: str
     rhs: typing.Union[float, str]
     strict: bool = False  # ">" rather than ">="
+    final: bool = False   # the push studies' final reading (the paper's): success_rate_final
 
 
 @dc.dataclass(frozen=True)
@@ -101,6 +102,9 @@ class Study:
     arms: tuple = ARMS  # the evaluated methods
     # a study that evaluates another study's trained checkpoints (no demonstrations, no training)
     checkpoints_of: typing.Optional[str] = None
+    # sections(spec, summaries, records) -> REPORT.md lines: the study's own checks on its
+    # labelled trial records (e.g. the T-box's statements of the paper), or None
+    sections: typing.Optional[typing.Callable] = None
 
 
 PAPER_REACH = {  # paper Fig. 4's table: success rate, placement error median [Q1, Q3] cm, ms
@@ -118,16 +122,84 @@ REACH_TARGETS = (  # docs/evaluation.md: the paper's figures and orderings
     Target("Supervised below Flow 20 in distribution", "flow:20/in", "supervised/in", strict=True),
     Target("Supervised below Flow 20 out of distribution", "flow:20/out", "supervised/out", strict=True),
 )
-TBOX_TARGETS = (  # the paper's T-box figure: Flow ≥ DDPM-100 ≥ DDIM-20 > supervised
-    Target("Flow 20 ≥ DDPM 100", "flow:20/in", "ddpm:100/in"),
-    Target("DDPM 100 ≥ DDIM 20", "ddpm:100/in", "ddim:20/in"),
-    Target("DDIM 20 > supervised", "ddim:20/in", "supervised/in", strict=True),
+TBOX_TARGETS = (  # the paper's T-box figure, on its final reading (distance < 0.3 at 300 s);
+    # the statistical ones (supervised below Flow, Flow faster) are in push_sections
+    Target("Flow 20 final success ≥ 0.70 (the paper's reading)", "flow:20/in", 0.70, final=True),
+    Target("Flow 20 ≥ DDPM 100 (final)", "flow:20/in", "ddpm:100/in", final=True),
+    Target("DDPM 100 ≥ DDIM 20 (final)", "ddpm:100/in", "ddim:20/in", final=True),
+    Target("DDIM 20 > supervised (final)", "ddim:20/in", "supervised/in", strict=True, final=True),
 )
+def _arm_records(records: list, arm: Arm, dist: str = "in") -> list:
+    return [r for r in records if r.get("arm") == arm.name and r.get("distribution") == dist
+            and r.get("error") is None]
+
+
+def _verdict(ok: bool, detail: str) -> str:
+    return f"met ({detail})" if ok else f"**missed** ({detail})"
+
+
+def push_sections(spec: "Study", summaries: dict, records: list) -> list[str]:
+    """The T-box's readings of success side by side, and the paper's statements (§IV-B)
+    checked on the records: Flow and diffusion comparable, both above supervised, Flow
+    marginally above, Flow faster and with less spread."""
+    flow, ddpm, ddim, sup = (_arm_records(records, a) for a in spec.arms)
+    lines = ["## Success, both readings", "",
+             "*Best so far*: the best overlap distance within the 300 s below 0.3 (this project's "
+             "earlier reading). *Final* (**the paper's**, \"final success rate (distance < 0.3) "
+             "after 300 s\"): the distance at the trial's end below 0.3, in a trial that the "
+             "stopping rule (a fall, the box's top touched) did not end.", "",
+             "| method | trials | best so far | final (the paper's) | box-top stops | time to success, median [IQR] s |",
+             "|---|---|---|---|---|---|"]
+    for arm in spec.arms:
+        s = summaries.get(arm.key("in")) or {}
+        fin = (f"{100 * s['success_rate_final']:.0f} % [{100 * s['success_final_ci95'][0]:.0f}, "
+               f"{100 * s['success_final_ci95'][1]:.0f}]") if "success_rate_final" in s else "–"
+        tts = (f"{s['success_time_s_median']} [{s['success_time_s_iqr']}]"
+               if s.get("success_time_s_median") is not None else "–")
+        lines.append(f"| {arm.name} | {s.get('trials', 0)} | {_fmt_rate(s) if s.get('success_rate') is not None else '–'} "
+                     f"| {fin} | {s.get('box_top_stops', '–')} | {tts} |")
+    if not (flow and ddpm and sup):
+        return lines + [""]
+    return lines + ["", *_push_statements(flow, ddpm, ddim, sup)]
+
+
+def _push_statements(flow: list, ddpm: list, ddim: list, sup: list) -> list[str]:
+    """The paper's T-box statements, each met or missed, by how much, on the paper's reading
+    where the records carry it."""
+    key = "success_final" if all("success_final" in r for r in flow + ddpm + sup) else "success"
+    rates = lambda f: f"{f['successes'][0] / f['trials'][0]:.2f} vs {f['successes'][1] / f['trials'][1]:.2f}"  # noqa: E731
+    fd, fs, ds = T.fisher_test(flow, ddpm, key), T.fisher_test(flow, sup, key), T.fisher_test(ddpm, sup, key)
+    gap = fd["successes"][0] / fd["trials"][0] - fd["successes"][1] / fd["trials"][1]
+    tt = T.time_to_success_test(flow, ddpm, 300.0)
+    p_fast, iqr = tt.get("p_one_sided"), tt.get("iqr_s")
+    rows = [("Flow and DDPM-100 comparable", f"{rates(fd)}, Fisher two-sided p = {fd['p_two_sided']}",
+             fd["p_two_sided"] >= 0.05, "no significant difference" if fd["p_two_sided"] >= 0.05 else "they differ"),
+            ("Flow above supervised", f"{rates(fs)}, Fisher one-sided p = {fs['p_one_sided']}",
+             fs["p_one_sided"] < 0.05, f"p {fs['p_one_sided']} against 0.05"),
+            ("DDPM-100 above supervised", f"{rates(ds)}, Fisher one-sided p = {ds['p_one_sided']}",
+             ds["p_one_sided"] < 0.05, f"p {ds['p_one_sided']} against 0.05"),
+            ("Flow marginally above DDPM-100", rates(fd), gap >= 0, f"by {gap:+.2f}"),
+            ("Flow faster than DDPM-100 (log-rank, failures censored at 300 s)",
+             f"median {tt.get('median_s')} s, one-sided p = {p_fast}", p_fast is not None and p_fast < 0.05,
+             f"p {p_fast} against 0.05"),
+            ("Flow's time to success less spread", f"IQR {iqr} s (Flow, DDPM-100)",
+             bool(iqr) and iqr[0] < iqr[1], "the interquartile ranges")]
+    if ddim:
+        dd = T.fisher_test(ddpm, ddim, key)
+        d_gap = dd["successes"][0] / dd["trials"][0] - dd["successes"][1] / dd["trials"][1]
+        rows.append(("DDPM-100 marginally above DDIM-20", rates(dd), d_gap >= 0, f"by {d_gap:+.2f}"))
+    reading = "the paper's final" if key == "success_final" else "the best-so-far"
+    return [f"## The paper's statements (§IV-B), on {reading} reading", "",
+            "| statement | measured | verdict |", "|---|---|---|",
+            *[f"| {text} | {measured} | {_verdict(ok, detail)} |" for text, measured, ok, detail in rows], ""]
+
+
 STUDIES = {
     "reach": Study("reach", 86, ("in", "out"), 100, PAPER_REACH, targets=REACH_TARGETS, wall_budget_s=7200.0),
     # the paper gives its T-box success rates only in a figure
     # 30 trials of 300 s per arm take ~10 h here: in rounds of 10, every arm advances together
-    "tbox": Study("tbox", 68, ("in",), 30, {}, TBOX_CPU_BUDGET, targets=TBOX_TARGETS, eval_round=10),
+    "tbox": Study("tbox", 68, ("in",), 30, {}, TBOX_CPU_BUDGET, targets=TBOX_TARGETS, eval_round=10,
+                  sections=push_sections),
     # the paper's out-of-distribution test: the T-box policy fails alone and succeeds shared
     "ubox": Study("ubox", 0, ("in",), 20, {}, TBOX_CPU_BUDGET, arms=SHARED_ARMS, checkpoints_of="tbox",
                   eval_round=10, targets=(Target("Shared autonomy above autonomous (the paper's finding)",
@@ -341,7 +413,7 @@ def _write_results(spec: Study, root: Path, summaries: dict, stages: dict, **rep
         f.writelines(json.dumps(r) + "\n" for r in labelled)
     _plots(spec, root, labelled)
     (root / "REPORT.md").write_text(report(spec, summaries, stages, notes=(root / NOTES_FILE).is_file(),
-                                           **report_args))
+                                           records=labelled, **report_args))
 
 
 def _trained(ckpt: Path, budget: Budget) -> bool:
@@ -393,11 +465,20 @@ def _overlap(a: dict, b: dict) -> bool:
     return a["success_ci95"][0] <= b["success_ci95"][1] and b["success_ci95"][0] <= a["success_ci95"][1]
 
 
+def _reading(s: dict | None, final: bool) -> dict | None:
+    """A summary as a target reads it: its final-reading rate in place of the best-so-far."""
+    if s is None or not final:
+        return s
+    if "success_rate_final" not in s:
+        return None
+    return s | {"success_rate": s["success_rate_final"], "success_ci95": s["success_final_ci95"]}
+
+
 def check_target(t: Target, summaries: dict) -> tuple[str, str]:
     """(the measured figures, the verdict) of target `t`: met or missed, by how much, and
     whether 95 % intervals separate what is compared."""
-    a = summaries.get(t.lhs)
-    b = summaries.get(t.rhs) if isinstance(t.rhs, str) else None
+    a = _reading(summaries.get(t.lhs), t.final)
+    b = _reading(summaries.get(t.rhs), t.final) if isinstance(t.rhs, str) else None
     if a is None or a.get("success_rate") is None or (isinstance(t.rhs, str) and (b is None or b.get("success_rate") is None)):
         return "–", "not measured"
     if b is None:
@@ -505,8 +586,10 @@ def _what_ran(spec: Study, n_demo: int, n_trials: int, budget: Budget, checkpoin
 
 
 def report(spec: Study, summaries: dict, stages: dict, *, n_demo: int, n_trials: int,
-           budget: Budget, notes: bool = False, checkpoints: str | None = None) -> str:
-    """REPORT.md: the paper-style table beside the paper's figures, the plots, the stages."""
+           budget: Budget, notes: bool = False, checkpoints: str | None = None,
+           records: typing.Optional[list] = None) -> str:
+    """REPORT.md: the paper-style table beside the paper's figures, the plots, the stages;
+    with the trial records, the study's statistical checks (Study.sections)."""
     lines = [f"# The {spec.task} study", "", _what_ran(spec, n_demo, n_trials, budget, checkpoints),
              "Success rates carry their 95 % Wilson interval in brackets.", ""]
     done = [s.get("trials", 0) for s in summaries.values()]
@@ -536,6 +619,8 @@ def report(spec: Study, summaries: dict, stages: dict, *, n_demo: int, n_trials:
         lines.append("| " + " | ".join(cells) + " |")
     if spec.paper:
         lines += ["", *paper_cells_section(spec, summaries)]
+    if records and spec.sections is not None:
+        lines += ["", *spec.sections(spec, summaries, records)]
     if any((s or {}).get("failures") for s in summaries.values()):
         lines += failures_section(spec, summaries)
     lines += ["", *_targets_section(spec, summaries, stages, notes),
