@@ -10,8 +10,9 @@ coefficients of every step of the sampler are computed in one product (their tim
 is cached per sampler), and only the convolutional trunk runs per step, traced and frozen
 with torch.jit (about 2× faster than eager PyTorch at batch 1: it removes the Python
 overhead of ~100 small ops); on CPU the trunk is first rebuilt as CpuTrunk, which calls the
-convolution kernel directly, and runs the convolutions of its 8-step levels as one matrix
-product each in the orientation MKL is fast at (SHORT_OUTPUT; ~20 % of a network evaluation).
+convolution kernel directly where this torch exposes it (_direct_conv2d; else F.conv2d, the
+same numbers), and runs the convolutions of its 8-step levels as one matrix product each in
+the orientation MKL is fast at (SHORT_OUTPUT; ~20 % of a network evaluation).
 The sampler's steps over that trunk are scripted too, as one call (its plan's
 steps_module). Tracing falls back to eager mode where torch.jit fails.
 """
@@ -37,7 +38,30 @@ from policies.model import ConditionalUnet1D, UNetTrunk, unet_forward
 from policies.normalizer import Normalizer
 
 
-_thnn_conv2d = getattr(torch._C._nn, "thnn_conv2d", None)
+def _direct_conv2d():
+    """ATen's direct CPU convolution kernel (`thnn_conv2d`, private), when this torch has it
+    and it computes what F.conv2d does; else None, and _Conv calls F.conv2d (public, the
+    same kernel behind its dispatch layers: ~1.3 µs more a call). Private torch names may
+    go or change between releases (LeRobot pins an older torch), so the kernel is only
+    taken after a probe call on fixed numbers (no draw from torch's generator at import)."""
+    kernel = getattr(getattr(torch._C, "_nn", None), "thnn_conv2d", None)
+    if kernel is None:
+        return None
+    x = torch.linspace(-1.0, 1.0, 2 * 7).reshape(1, 2, 1, 7)
+    w = torch.linspace(-0.5, 0.7, 3 * 2 * 3).reshape(3, 2, 1, 3)
+    b = torch.tensor([0.1, -0.2, 0.3])
+    try:
+        with torch.inference_mode():
+            got = kernel(x, w, [1, 3], b, [1, 1], [0, 1])
+            ok = torch.allclose(got, F.conv2d(x, w, b, (1, 1), (0, 1)), rtol=1e-5, atol=1e-6)
+    except Exception:           # noqa: BLE001 - another signature: the public call
+        return None
+    return kernel if ok else None
+
+
+# The fast path, read at each call (and so at tracing): tests set it to None to force
+# the public fallback.
+_fast_conv2d = _direct_conv2d()
 
 
 # Output lengths up to this many steps (the U-Net's 8-step levels at the paper's horizon 32)
@@ -50,8 +74,9 @@ SHORT_OUTPUT = 8
 
 
 class _Conv(nn.Module):
-    """A Conv1d run as a (1, k) 2-D convolution through ATen's direct CPU kernel, or, for
-    short outputs, as one matrix product over the unfolded input (SHORT_OUTPUT).
+    """A Conv1d run as a (1, k) 2-D convolution through ATen's direct CPU kernel (where
+    _direct_conv2d finds it; else F.conv2d), or, for short outputs, as one matrix product
+    over the unfolded input (SHORT_OUTPUT).
 
     Same arithmetic as F.conv1d (which wraps the direct kernel on CPU), minus the
     view/dispatch layers around it: ~1.3 µs per call, 32 calls per network evaluation.
@@ -71,8 +96,8 @@ class _Conv(nn.Module):
         k, s, p = self.kernel[1], self.stride[1], self.padding[1]
         if (x.shape[-1] + 2 * p - k) // s + 1 <= SHORT_OUTPUT:
             return self._short(x, k, s, p)
-        if _thnn_conv2d is not None:
-            return _thnn_conv2d(x, self.weight, self.kernel, self.bias, self.stride, self.padding)
+        if _fast_conv2d is not None:
+            return _fast_conv2d(x, self.weight, self.kernel, self.bias, self.stride, self.padding)
         return F.conv2d(x, self.weight, self.bias, self.stride, self.padding)
 
     def _short(self, x: torch.Tensor, k: int, s: int, p: int) -> torch.Tensor:
