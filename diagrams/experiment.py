@@ -339,7 +339,7 @@ def _train_job(job: dict) -> dict:
 def _train_side_by_side(jobs: list[dict]) -> list[dict]:
     """Every method at once, one single-thread process each (more processes than cores
     included): on the 2-core machine one thread trains faster than two, so side by side they
-    finish sooner than one after the other (docs/performance.md §Session 16). Each saves
+    finish sooner than one after the other (docs/performance.md §Training). Each saves
     its checkpoint as it goes, so a stopped study resumes every one of them."""
     import multiprocessing as mp
 

@@ -78,7 +78,8 @@ def SharedControllerPlant(scenario: Scenario) -> MultibodyPlant:
     the systems of every loop built in it (SEIKO's two, the tag detector, the start poses).
     A finalized plant is only read by them, each through a Context of its own, so sharing it
     changes no result; parsing Talos costs ~0.1 s, five times per closed loop, so an
-    evaluation worker parsed it five times per trial (docs/performance.md §Session 16).
+    evaluation worker parsed it five times per trial (docs/performance.md §Building and
+    freeing a loop).
     Never change it: a caller that needs to, makes its own with MakeControllerPlant."""
     return _shared_plant(scenario.robot.model)
 

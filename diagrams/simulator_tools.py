@@ -89,7 +89,7 @@ def serve_replay(meshcat: Meshcat) -> None:
 
 def release_diagram(diagram: Diagram) -> None:
     """Frees a closed loop that a run is done with: its plant, SceneGraph, render engine and
-    the data its Python systems hold (docs/performance.md §Session 18).
+    the data its Python systems hold (docs/performance.md §Building and freeing a loop).
 
     Drake 1.51 never frees a diagram that holds a Python system. The diagram and the Python
     objects of its systems are peers, and the C++ diagram holds its Python systems by

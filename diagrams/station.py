@@ -1,4 +1,4 @@
-"""The station: the robot and its world, for simulation or (later) hardware, same ports.
+"""The station: the robot and its world, simulated or its hardware interface, same ports.
 
 Like the manipulation course's MakeHardwareStation: small composable builder functions and
 one MakeStation(scenario, ...) whose exported port names do not depend on the variant, so the

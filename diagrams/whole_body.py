@@ -122,9 +122,10 @@ def AddWholeBodyController(builder: DiagramBuilder, station: Diagram, scenario, 
 
 def build_whole_body(scenario, *, seed=None, meshcat=None, retarget_params=None, controller_params=None,
                      sway: dict | None = None, log_period: float | None = None):
-    """Station + SEIKO + a PoseCommandSource holding the initial hand poses (the teleop
-    mode's minimal command source). Returns (diagram, parts) with parts a dict of the
-    station, the WholeBody systems, the source and the loggers (when log_period is set)."""
+    """Station + SEIKO + a PoseCommandSource holding the initial hand poses (the SEIKO
+    bench's and tests' command source, settable between steps). Returns (diagram, parts)
+    with parts a dict of the station, the WholeBody systems, the source and the loggers
+    (when log_period is set)."""
     builder = DiagramBuilder()
     station = builder.AddNamedSystem("station", MakeStation(scenario, meshcat=meshcat, seed=seed))
     wb = AddWholeBodyController(builder, station, scenario, retarget_params=retarget_params,

@@ -186,7 +186,7 @@ def _compiled_steps(plan, trunk: nn.Module, example: tuple):
     frozen (a frozen module cannot be a submodule, so the trunk is frozen with them): one
     call runs every step, with no Python between them and the GIL released throughout.
     Beside a simulation thread, an inference thread waited for the GIL at each of flow:20's
-    steps (~105 ms an inference against ~33 ms alone; docs/performance.md §Session 16).
+    steps (~105 ms an inference against ~33 ms alone; docs/performance.md §Policy inference).
     The eager steps where torch.jit fails."""
     try:
         with warnings.catch_warnings():

@@ -194,7 +194,7 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
     if dev.type == "cpu" and threads is not None:
         # One thread by default: on the 2-core machine a step at batch 64 takes about twice as
         # long with two threads as with one (186-229 vs 85-133 ms), and two runs side by side
-        # then use both cores (docs/performance.md §Session 16).
+        # then use both cores (docs/performance.md §Training).
         torch.set_num_threads(int(threads))
     out = Path(out)
     check_output_dir(out, "--out")      # before the training run, not after it

@@ -3,8 +3,8 @@ virtual camera turned towards it, and mapped back (numpy and OpenCV; no Drake sy
 
 Why: Drake's CameraInfo needs the principal point inside the image, so a window of the head
 camera must stretch from its box to the image centre. A tag off the centre then costs a
-window several times its box (docs/performance.md "What is left" 4: 20,480 px for a 66 × 60
-box in the T-box). A virtual camera V at the same optical centre, turned so that its axis
+window several times its box (20,480 px for a 66 × 60 box in the T-box; docs/performance.md
+§Camera render). A virtual camera V at the same optical centre, turned so that its axis
 passes through the box's centre, sees the box around its own principal point. Both cameras
 are pinholes at one point, so each pixel's ray is the same ray in both, and V's image maps
 back onto the box exactly up to resampling:

@@ -1,10 +1,10 @@
 """A minimal effector command source: held poses (settable) plus an optional slow sway.
 
-Stands in for the teleoperation sources (another issue) in `run.py sim --mode teleop` and
-drives the scripted benchmark. Outputs `<hand>.pose_command` (7: x, y, z, qw, qx, qy, qz,
-world) for each hand and `right_hand.contact_command` (1). The held commands live in the
-context's discrete state, so a script may change them between simulation steps with
-`set_pose` / `set_contact`.
+Commands SEIKO where no operator or policy does: in diagrams/whole_body.build_whole_body,
+which `run.py bench seiko` and the SEIKO tests script. Outputs `<hand>.pose_command` (7: x,
+y, z, qw, qx, qy, qz, world) for each hand and `right_hand.contact_command` (1). The held
+commands live in the context's discrete state, so a script may change them between
+simulation steps with `set_pose` / `set_contact`.
 """
 from __future__ import annotations
 

@@ -10,7 +10,7 @@ class ReplaceOnlyDict(dict):
     event here). For this dict the copy is a new dict of the same entries, so the
     trajectories it holds (arrays of a few hundred samples) are shared, not copied:
     ~90 µs less per copy of the trajectory stitcher's state, at 200 copies per simulated
-    second (docs/performance.md §Session 16). Sharing is safe because nothing in them is
+    second (docs/performance.md §Plant and the rest). Sharing is safe because nothing in them is
     ever written after they are made; two Contexts therefore never see each other's
     changes."""
 

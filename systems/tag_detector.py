@@ -68,7 +68,7 @@ _STATE_PER_TAG = POSE_SIZE + 2  # pose, time of the last detection, detected-onc
 # loops, the box predicted from a tag's last pose (through the current camera estimate) lies
 # within 1.6 % of the tag's size of the box it is then seen at in reach and T-box, 2.9 % in
 # the dishwasher (drawers pushed); a lost tag is searched for in whole frames (SEARCH_AFTER).
-# docs/performance.md §Session 15.
+# docs/performance.md §Camera render.
 ROI_MARGIN = 0.10
 ROI_MARGIN_PX = 8
 SEARCH_AFTER = 0.1  # s unseen before whole frames are searched for a tag
@@ -79,7 +79,7 @@ SEARCH_PERIOD_MAX = 2.0
 # A tracking box is read with one adaptive-threshold window sized from the tag it expects,
 # where aruco's default runs three (3, 13, 23 px) for tags of unknown size: a seventh to a
 # third of the decoding's CPU and the same tags found, for corners a little less exact than
-# the 3 px window's (docs/performance.md §Session 18). Tags expected smaller than this (the
+# the 3 px window's (docs/performance.md §Tag detection). Tags expected smaller than this (the
 # quad's short side; modules < 4.8 px) keep the three: there one window misses ~1 % of the
 # tags that the 3 px window finds.
 MIN_TRACKED_SIDE_PX = 48.0
