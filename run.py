@@ -106,6 +106,17 @@ def _need_dir(path: str, what: str) -> None:
                                                if os.path.exists(path) else ": no such directory"))
 
 
+def _lcm_url(text: str) -> str:
+    """--lcm-url, checked as it is parsed (diagrams/hardware.check_lcm_url)."""
+    from common.errors import UserError
+    from diagrams.hardware import check_lcm_url
+
+    try:
+        return check_lcm_url(text)
+    except UserError as e:
+        raise argparse.ArgumentTypeError(str(e).removeprefix(f"--lcm-url {text!r}: ")) from None
+
+
 def _existing_file(what):
     return _checked(_need_file, what)
 
@@ -147,14 +158,15 @@ def _cmd_hardware(a):
     from diagrams.simulator_tools import make_meshcat
 
     meshcat = make_meshcat() if a.meshcat or a.mode in ("teleop", "shared") else None
+    camera = None if a.camera is None else a.camera == "on"
     if a.driver_only:
         return run_driver(task=a.task, lcm_url=a.lcm_url, duration=a.duration, seed=a.seed,
                           drop_state_after=a.drop_state_after, scenario_file=a.scenario, meshcat=meshcat,
-                          camera=a.mode != "stand")
+                          camera=a.mode != "stand" if camera is None else camera)
     return run_hardware(task=a.task, mode=a.mode, lcm_url=a.lcm_url, sim_robot=a.sim_robot,
                         duration=a.duration, seed=a.seed, policy=a.policy, sampler=a.sampler,
                         drop_state_after=a.drop_state_after, scenario_file=a.scenario,
-                        realtime=a.realtime, meshcat=meshcat)
+                        realtime=a.realtime, meshcat=meshcat, camera=camera)
 
 
 def _cmd_eval(a):
@@ -192,6 +204,10 @@ def _cmd_bench(a):
         from diagrams.bench_loop import bench_loop
 
         return bench_loop(task=a.task, duration=a.duration, seed=a.seed)
+    if a.what == "hardware":
+        from diagrams.bench_hardware import bench_hardware
+
+        return bench_hardware(task=a.task, mode=a.mode, duration=a.duration, seed=a.seed, sim_robot=a.sim_robot)
     if a.what == "demonstrator":
         from diagrams.bench_demonstrator import bench_demonstrator
 
@@ -296,7 +312,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     h = sub.add_parser("hardware", help="run the controller over LCM against the robot or the "
                                         "simulated driver (docs/hardware.md)")
-    h.add_argument("--lcm-url", required=True, metavar="URL",
+    h.add_argument("--lcm-url", required=True, metavar="URL", type=_lcm_url,
                    help="memq:// (with --sim-robot, one process) or the robot's udpm://GROUP:PORT?ttl=N")
     h.add_argument("--task", required=True, choices=tasks, metavar="TASK", help=f"one of {', '.join(tasks)}")
     h.add_argument("--mode", default="stand", choices=("stand", "teleop", "auto", "shared"),
@@ -320,15 +336,23 @@ def build_parser() -> argparse.ArgumentParser:
                    help="--sim-robot on memq://: the real-time rate of the lockstep (default 1.0)")
     h.add_argument("--meshcat", action="store_true",
                    help="draw the simulated robot (and the operator's view) in Meshcat")
+    h.add_argument("--camera", choices=("on", "off"), default=None,
+                   help="whether the simulated driver publishes the head camera (default: off in "
+                        "--mode stand, which reads no image, on otherwise)")
     h.set_defaults(func=_cmd_hardware)
 
     b = sub.add_parser("bench", help="measure speed and quality figures")
-    b.add_argument("what", choices=("seiko", "camera", "policy", "loop", "demonstrator", "fit"))
+    b.add_argument("what", choices=("seiko", "camera", "policy", "loop", "demonstrator", "fit", "hardware"))
     b.add_argument("--task", choices=tasks, default="reach",
                    help="loop, demonstrator: the task whose demonstrator runs (default reach)")
     b.add_argument("--seeds", type=_positive_int, default=400,
                    help="demonstrator: episodes whose scene and plan are drawn (default 400)")
-    b.add_argument("--duration", type=_seconds, default=20.0, help="loop: simulated seconds")
+    b.add_argument("--duration", type=_seconds, default=20.0, help="loop, hardware: simulated seconds")
+    b.add_argument("--mode", default="stand", choices=("stand", "teleop", "auto", "shared"),
+                   help="hardware: the controller's mode (default stand)")
+    b.add_argument("--sim-robot", action="store_true",
+                   help="hardware: against the simulated driver in a second process, over udpm:// "
+                        "inside a network namespace of its own (needs root; docs/hardware.md)")
     b.add_argument("--seed", type=_seed, default=1,
                    help="loop, demonstrator: the --seed of collect whose episodes are drawn (default 1)")
     b.add_argument("--save-frame", type=_output_file("--save-frame"), default=None,
@@ -428,12 +452,15 @@ def build_parser() -> argparse.ArgumentParser:
                         "default out/eval/<task>/<checkpoint>-<sampler>-<distribution>-<seed base>")
     e.set_defaults(func=_cmd_eval)
 
+    from diagrams.budget import CURVES  # the budget curves (no heavy imports)
     from diagrams.experiment import STUDIES  # the study registry (no heavy imports)
 
     x = sub.add_parser("experiment", help="the paper's study: collect, train, evaluate, report")
-    x.add_argument("study", choices=tuple(STUDIES),
+    x.add_argument("study", choices=tuple(STUDIES) + tuple(CURVES),
                    help="reach, tbox: the four methods compared; ubox: the tbox study's Flow "
-                        "policy alone and with the scripted operator's left hand (shared)")
+                        "policy alone and with the scripted operator's left hand (shared); "
+                        "tbox_budget: Flow's success against its training epochs on the tbox "
+                        "study's demonstrations (results/tbox/dataset beside --out)")
     x.add_argument("--out", type=_output_dir("--out"), required=True,
                    help="study directory (a rerun continues where it stopped)")
     x.add_argument("--workers", type=_positive_int, default=1,

@@ -271,8 +271,14 @@ def experiment(*, study: str, out: str, workers: int = 1, ray: str | None = None
     `demonstrations` its scale (tests use small ones). `checkpoints`: where a study that
     evaluates another's checkpoints finds them (default: the other study's folder beside
     `out`, e.g. results/tbox/checkpoints for `--out results/ubox`)."""
+    from diagrams.budget import CURVES, budget_experiment
+
+    if study in CURVES:   # a training-budget curve (diagrams/budget.py)
+        return budget_experiment(study=study, out=out, workers=workers, ray=ray, trials=trials,
+                                 demonstrations=demonstrations, epochs=None if epochs is None else (epochs,),
+                                 device=device)
     if study not in STUDIES:
-        raise UserError(f"experiment {study!r}: expected one of {', '.join(STUDIES)}")
+        raise UserError(f"experiment {study!r}: expected one of {', '.join(tuple(STUDIES) + tuple(CURVES))}")
     spec = STUDIES[study]
     check_output_dir(out, "--out")
     root = Path(out)

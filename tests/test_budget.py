@@ -1,0 +1,27 @@
+"""The training-budget curve (diagrams/budget.py): each budget resumes the one before, is
+kept as its own checkpoint, evaluated on the same seeds, and the curve resumes."""
+import json
+
+import pytest
+
+from diagrams import budget as B
+
+
+@pytest.mark.slow
+def test_a_two_budget_curve_resumes_and_reports(tmp_path, monkeypatch):
+    curve = B.BudgetCurve(task="reach", study="reach_small", demonstrations=1, epochs=(1, 2), trials=1,
+                          batch_size=64)
+    monkeypatch.setitem(B.CURVES, "small_budget", curve)
+    out = tmp_path / "small_budget"
+    s = B.budget_experiment(study="small_budget", out=str(out))
+    assert set(s) == {"1 epochs", "2 epochs"} and all(v["trials"] == 1 for v in s.values())
+    c1 = json.loads((out / "checkpoints" / "flow_e1" / "config.json").read_text())["status"]
+    c2 = json.loads((out / "checkpoints" / "flow_e2" / "config.json").read_text())["status"]
+    assert (c1["epochs_done"], c2["epochs_done"]) == (1, 2) and c2["steps"] == 2 * c1["steps"]  # resumed
+    assert (tmp_path / "reach_small" / "dataset" / "meta" / "info.json").is_file()   # the study's dataset
+    text = (out / "REPORT.md").read_text()
+    assert "| 1 | " in text and "| 2 | " in text
+    stages = json.loads((out / "stages.json").read_text())
+    again = B.budget_experiment(study="small_budget", out=str(out))     # everything done: nothing reruns
+    drop = lambda d: {k: {f: v for f, v in x.items() if f != "wall_s"} for k, x in d.items()}  # noqa: E731
+    assert drop(again) == drop(s) and json.loads((out / "stages.json").read_text()).keys() == stages.keys()
