@@ -4,7 +4,10 @@
   the scripted demonstrator) integrated into pose commands — teleoperation and demonstrations;
 - `policy_commander(policy)`: the policy runner and the stitcher — autonomous mode;
 - `shared_commander(policy, make_source)`: both, the operator's effectors from the source,
-  the others (contacts included) from the policy — shared autonomy.
+  the others (contacts included) from the policy — shared autonomy;
+- `pose_commander()`: held pose and contact commands that a script sets between steps
+  (`Commands.systems["source"].set_pose`): scripted checks and environments stepped from
+  outside.
 """
 from __future__ import annotations
 
@@ -13,6 +16,7 @@ from diagrams.loop_builder import Commands, LoopParts
 from diagrams.scenario import tag_ids
 from policies import stitching as S
 from systems.policy_runner import PolicyRunner
+from systems.pose_command_source import PoseCommandSource
 from systems.robot_model import CONTACT_EFFECTORS, HAND_EFFECTORS
 from systems.shared_autonomy_mixer import SharedAutonomyMixer
 from systems.trajectory_stitcher import TrajectoryStitcher
@@ -86,6 +90,19 @@ def velocity_commander(make_source):
         return Commands(pose={h: integ.GetOutputPort(f"{h}.pose_command") for h in HAND_EFFECTORS},
                         contact={e: integ.GetOutputPort(f"{e}.contact_command") for e in CONTACT_EFFECTORS},
                         record=record, done=done, systems={"source": source, "integrator": integ})
+    return add
+
+
+def pose_commander():
+    """Held commands, starting at the loop's start poses with every contact off; a script
+    sets them in the root context between simulation steps."""
+
+    def add(builder, parts: LoopParts) -> Commands:
+        source = builder.AddNamedSystem("pose_source", PoseCommandSource(
+            {h: pose_to_vector(X) for h, X in parts.start_poses.items()}))
+        return Commands(pose={h: source.GetOutputPort(f"{h}.pose_command") for h in HAND_EFFECTORS},
+                        contact={e: source.GetOutputPort(f"{e}.contact_command") for e in CONTACT_EFFECTORS},
+                        systems={"source": source})
     return add
 
 
