@@ -22,7 +22,7 @@ from common.metrics import DRAWER_CLOSED
 from diagrams.tasks import get_task, task_names
 from systems.apriltag import check_tag_id
 from systems.robot_model import HALF_SITTING, JOINTS
-from systems.seiko_retargeting import SeikoParams
+from systems.seiko.params import SeikoParams
 
 SCENARIO_DIR = os.path.join(os.path.dirname(__file__), "scenarios")
 

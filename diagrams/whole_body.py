@@ -5,7 +5,7 @@
 
 adds to `builder` (which already holds `station`, a MakeStation diagram, simulated or
 hardware: only the ports both export are used):
-  - `seiko_retargeting`   SeikoRetargeting (systems/seiko_retargeting.py)
+  - `seiko_retargeting`   SeikoRetargeting (systems/seiko/system.py)
   - `seiko_controller`    SeikoController  (systems/seiko_controller.py)
 and wires the station's `<eff>.wrench_measured` -> controller (and the contact effectors'
 -> retargeting), retargeting -> controller -> station's `robot.joint_position_command`,
@@ -25,7 +25,8 @@ from diagrams.station import MakeStation
 from systems.pose_command_source import PoseCommandSource
 from systems.robot_model import CONTACT_EFFECTORS, EFFECTORS, HAND_EFFECTORS
 from systems.seiko_controller import SeikoController, SeikoControllerParams
-from systems.seiko_retargeting import SeikoParams, SeikoRetargeting
+from systems.seiko.params import SeikoParams
+from systems.seiko.system import SeikoRetargeting
 
 
 @dc.dataclass

@@ -35,7 +35,7 @@ def test_the_walk_counts_lines_and_finds_methods(tmp_path):
 
 
 def test_no_function_in_systems_or_diagrams_is_longer_than_80_lines():
-    paths = sorted(ROOT.glob("systems/*.py")) + sorted(ROOT.glob("diagrams/**/*.py"))
+    paths = sorted(ROOT.glob("systems/**/*.py")) + sorted(ROOT.glob("diagrams/**/*.py"))
     assert paths
     offenders = long_functions(paths)
     assert not offenders, "functions longer than 80 lines:\n  " + "\n  ".join(offenders)

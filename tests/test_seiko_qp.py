@@ -7,7 +7,8 @@ import pytest
 from diagrams.scenario import load_scenario
 from diagrams.station import MakeControllerPlant, MakeStation, station_plant
 from systems.robot_model import JOINTS
-from systems.seiko_retargeting import DISABLING, ENABLED, FREE, SeikoParams, SeikoRetargetingQP
+from systems.seiko.params import DISABLING, ENABLED, FREE, SeikoParams
+from systems.seiko.retargeting import SeikoRetargetingQP
 
 
 @pytest.fixture(scope="module")
@@ -149,12 +150,12 @@ def test_solutions_satisfy_constraints_while_saturating(setup):
     s = core.step(s, commands(s), {"right_hand": 1.0})
     assert s.effectors["right_hand"].phase == ENABLED
     cmd = commands(s, dl=[0.8, -0.1, -0.3])
-    x0 = core.kinematics(s.q)["X"]["left_hand"][0][0]
+    x0 = core.kinematics(s.q).poses["left_hand"][0][0]
     for k in range(600):
         s = core.step(s, cmd, {"right_hand": 1.0})
     check_solution(core, s)
     assert s.qp_failures == 0
-    assert core.kinematics(s.q)["X"]["left_hand"][0][0] > x0 + 0.2
+    assert core.kinematics(s.q).poses["left_hand"][0][0] > x0 + 0.2
     # the torque prediction of the QP matches the torques at the next state
     s2 = core.step(s, cmd, {"right_hand": 1.0})
     tau_next, _ = joint_torques_and_limits(core, s2)
@@ -183,11 +184,11 @@ def test_nan_command_rejected_and_last_valid_held(setup):
 def test_unreachable_command_is_clamped_and_balanced(setup):
     core, s = make(setup)
     cmd = commands(s, dl=[3.0, 2.0, -2.0])
-    prev = core.kinematics(s.q)["X"]["left_hand"][0]
+    prev = core.kinematics(s.q).poses["left_hand"][0]
     for k in range(500):
         s = core.step(s, cmd, {})
         kin = core.kinematics(s.q)
-        p = kin["X"]["left_hand"][0]
+        p = kin.poses["left_hand"][0]
         # per-axis bang-bang velocity limit of the filtered command (the QP follows it)
         assert np.max(np.abs(p - prev)) <= core.p.max_lin_vel * core.p.dt * 1.5 + 1e-6
         assert np.linalg.norm(s.filters["left_hand"].p - p) < core.p.clamp_radius_pos + 0.02
@@ -291,7 +292,7 @@ def test_two_contexts_of_one_retargeting_system_do_not_interfere(setup):
     different commands each end where they end when run alone."""
     from pydrake.systems.analysis import Simulator
 
-    from systems.seiko_retargeting import SeikoRetargeting
+    from systems.seiko.system import SeikoRetargeting
 
     scenario, q0 = setup
     system = SeikoRetargeting(MakeControllerPlant(scenario), q0, SeikoParams(),
@@ -337,8 +338,8 @@ def test_kinematics_com_jacobian_and_gravity_equal_drakes(setup):
     ctx = plant.CreateDefaultContext()
     plant.SetPositions(ctx, q)
     Jcom = plant.CalcJacobianCenterOfMassTranslationalVelocity(ctx, JacobianWrtVariable.kV, W, W)
-    assert np.allclose(kin["Jcom"], Jcom, rtol=0, atol=1e-12)
-    assert np.allclose(kin["g"], plant.CalcGravityGeneralizedForces(ctx), rtol=0, atol=1e-10)
+    assert np.allclose(kin.com_jacobian, Jcom, rtol=0, atol=1e-12)
+    assert np.allclose(kin.gravity, plant.CalcGravityGeneralizedForces(ctx), rtol=0, atol=1e-10)
 
 
 def test_controller_takes_the_retargetings_jacobians_only_at_its_q(setup):
@@ -347,7 +348,7 @@ def test_controller_takes_the_retargetings_jacobians_only_at_its_q(setup):
     from systems.robot_model import EFFECTORS
     from systems.seiko_controller import SeikoControllerCore, SeikoControllerParams
     from systems.seiko_math import EffectorJacobians
-    from systems.seiko_retargeting import SeikoRetargeting
+    from systems.seiko.system import SeikoRetargeting
 
     scenario, q0 = setup
     system = SeikoRetargeting(MakeControllerPlant(scenario), q0, SeikoParams(), dict(scenario.robot.initial_posture))

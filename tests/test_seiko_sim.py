@@ -6,7 +6,7 @@ import pytest
 from diagrams.bench_seiko import SeikoRun
 from diagrams.scenario import load_scenario
 from systems.robot_model import BALL_RADIUS
-from systems.seiko_retargeting import FREE, SeikoParams
+from systems.seiko.params import FREE, SeikoParams
 
 pytestmark = pytest.mark.slow  # multi-second simulations
 

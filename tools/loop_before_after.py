@@ -28,7 +28,7 @@ timing = __import__("importlib.util").util.module_from_spec(spec); spec.loader.e
 import common
 sys.modules["common.timing"] = timing
 common.timing = timing
-import systems.tag_detector as td, systems.seiko_retargeting as sr, systems.seiko_controller as sc
+import systems.tag_detector as td, systems.seiko_controller as sc
 
 def wrap(owner, name, part):
     inner = getattr(owner, name)
@@ -40,6 +40,7 @@ def wrap(owner, name, part):
 if not hasattr(td, "tag_poses_from_corners"):  # a tree without the systems' own timers
     wrap(td.TagDetector, "_image", "camera_render")
     wrap(td, "detect_tags", "tag_detection")
+    import systems.seiko_retargeting as sr  # such a tree predates systems/seiko/
     wrap(sr.SeikoRetargetingQP, "step", "seiko_retargeting")
     wrap(sc.SeikoControllerCore, "step", "seiko_controller")
 src = open({bench!r}).read().replace("from common import timing", "").replace("from __future__ import annotations", "")
