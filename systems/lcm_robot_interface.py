@@ -9,7 +9,12 @@ Protocol (Drake's lcmtypes, so no message compilation is needed):
   sender's order does not matter. A message that lacks or repeats a coordinate, has the
   wrong size, a non-finite value or a base quaternion off unit norm is rejected (check_state),
   never raised: systems/state_watchdog.py holds the last valid state and flags it.
-- `TALOS_COMMAND` (lcmt_robot_state): the 22 joint position commands, named as the joints.
+- `TALOS_COMMAND` (lcmt_robot_state): the 22 joint position commands, named as the joints,
+  and three integers (float32, exact below 2**24): `meta:boot`, the boot id of the robot
+  side the controller started against (echoed from its first state), `meta:session`, the
+  controller's own id, and `meta:seq`, the command's sequence number (modulo SEQ_MODULUS).
+  The state carries `meta:boot` too: a robot side accepts only commands echoing its own boot
+  (a controller that began after it) from one session, in sequence (robot_driver_io.py).
 - `TALOS_WRENCHES` (lcmt_robot_state) from the robot's force-torque sensors: 24 entries
   named `<effector>:<tx|ty|tz|fx|fy|fz>` (WRENCH_NAMES), the wrench applied by the world on
   the robot about the effector frame's origin, in the world frame (the simulation's
@@ -17,12 +22,15 @@ Protocol (Drake's lcmtypes, so no message compilation is needed):
   message is rejected and the last valid wrenches held (WrenchDecoder).
 - `HEAD_CAMERA_INFO` (lcmt_robot_state): the colour intrinsics, entries CAMERA_INFO_NAMES
   (width, height in px; fx, fy, cx, cy), so the detector never assumes a camera.
-- `TALOS_ESTOP` (lcmt_robot_state): one entry `estop`; >= 0.5 freezes the command.
+- `TALOS_ESTOP` (lcmt_robot_state): entry `estop`; >= 0.5 (or not finite, or a message that
+  does not decode or lacks it) latches the e-stop. A message with `estop` 0 and `release` 1
+  is the release (estop_action), which takes effect only after a fresh valid state.
 Channel names are the scenario's `hardware.channels` (diagrams/scenario.py); docs/hardware.md.
 """
 from __future__ import annotations
 
 import logging
+import secrets
 import typing
 import zlib
 
@@ -32,6 +40,7 @@ from pydrake.common.value import AbstractValue, Value
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import CameraInfo, ImageDepth32F, ImageRgba8U
 
+from systems.lcm_wire import LcmWire
 from systems.robot_model import EFFECTORS, JOINTS
 
 BASE_Q = ["base_qw", "base_qx", "base_qy", "base_qz", "base_x", "base_y", "base_z"]
@@ -43,6 +52,10 @@ STATE_NAMES = [f"q:{n}" for n in BASE_Q + STATE_JOINTS] + [f"v:{n}" for n in BAS
 WRENCH_NAMES = [f"{e}:{c}" for e in EFFECTORS for c in ("tx", "ty", "tz", "fx", "fy", "fz")]
 CAMERA_INFO_NAMES = ["width", "height", "fx", "fy", "cx", "cy"]
 ESTOP_NAME = "estop"
+RELEASE_NAME = "release"
+META_BOOT, META_SESSION, META_SEQ = "meta:boot", "meta:session", "meta:seq"
+COMMAND_META = (META_BOOT, META_SESSION, META_SEQ)
+SEQ_MODULUS = 2 ** 24  # float32 holds every integer below it: 9.3 h of commands at 500 Hz
 QUATERNION_TOLERANCE = 1e-2  # |‖q_base‖ − 1| above this: the state message is malformed
 
 log = logging.getLogger(__name__)
@@ -63,21 +76,61 @@ def _copy_robot_state(msg: lcmt_robot_state, memo=None) -> lcmt_robot_state:
 lcmt_robot_state.__deepcopy__ = _copy_robot_state
 
 
-def encode_state(x: np.ndarray, utime: int = 0) -> lcmt_robot_state:
-    """A robot state vector (the station's robot.state_estimated layout) as a message."""
-    return encode_named(dict(zip(STATE_NAMES, np.asarray(x, float))), utime)
+def new_id() -> int:
+    """A random boot or session id, an integer in 1 .. SEQ_MODULUS - 1 (exact in float32)."""
+    return secrets.randbelow(SEQ_MODULUS - 1) + 1
 
 
-def encode_command(q: np.ndarray, utime: int = 0) -> lcmt_robot_state:
-    """22 joint position commands (robot_model.JOINTS order) as a TALOS_COMMAND message."""
-    return encode_named(dict(zip(JOINTS, np.asarray(q, float))), utime)
+def encode_state(x: np.ndarray, utime: int = 0, boot: int | None = None) -> lcmt_robot_state:
+    """A robot state vector (the station's robot.state_estimated layout) as a message, with
+    the robot side's boot id `meta:boot` unless None."""
+    values = dict(zip(STATE_NAMES, np.asarray(x, float)))
+    return encode_named(values | ({} if boot is None else {META_BOOT: boot}), utime)
+
+
+def encode_command(q: np.ndarray, utime: int = 0, *, boot: int = 0, session: int = 0, seq: int = 0) -> lcmt_robot_state:
+    """22 joint position commands (robot_model.JOINTS order) as a TALOS_COMMAND message, with
+    the boot id it answers, the controller's session id and its sequence number."""
+    meta = {META_BOOT: boot, META_SESSION: session, META_SEQ: int(seq) % SEQ_MODULUS}
+    return encode_named(dict(zip(JOINTS, np.asarray(q, float))) | meta, utime)
 
 
 def check_named_message(msg: lcmt_robot_state, names: list, channel: str) -> typing.Tuple[np.ndarray | None, str]:
     """(the values in `names` order, "") when `msg` holds exactly those names once each, all
     finite; else (None, why). Never raises: a hostile or broken sender is reported, not obeyed."""
-    n = len(names)
+    x, _, why = check_with_meta(msg, names, channel)
+    return x, why
+
+
+def check_with_meta(msg: lcmt_robot_state, names: list, channel: str, required=(), optional=()) \
+        -> typing.Tuple[np.ndarray | None, dict, str]:
+    """check_named_message, besides the `meta:` entries: those in `required` must be there,
+    those in `optional` may, each once, finite and an integer; any other is refused. Returns
+    (values, {meta name: int}, "") or (None, {}, why)."""
     count, got_names, values = int(msg.num_joints), list(msg.joint_name), list(msg.joint_position)
+    if count != len(got_names) or count != len(values):
+        return None, {}, f"{channel}: {count} entries but {len(got_names)} names and {len(values)} values"
+    meta = {}
+    for k in [k for k, name in enumerate(got_names) if name.startswith("meta:")]:
+        name, value = got_names[k], values[k]
+        if name not in required and name not in optional:
+            return None, {}, f"{channel}: unknown entry {name!r}"
+        if name in meta or not np.isfinite(value) or value != int(value) or value < 0:
+            return None, {}, f"{channel}: {name} repeated or not an integer >= 0 ({value})"
+        meta[name] = int(value)
+    missing = [m for m in required if m not in meta]
+    if missing:
+        return None, {}, f"{channel}: lacks {missing}"
+    if meta:
+        keep = [k for k, name in enumerate(got_names) if not name.startswith("meta:")]
+        got_names, values = [got_names[k] for k in keep], [values[k] for k in keep]
+        count = len(keep)
+    x, why = _check_names(count, got_names, values, names, channel)
+    return x, (meta if x is not None else {}), why
+
+
+def _check_names(count: int, got_names: list, values: list, names: list, channel: str):
+    n = len(names)
     if count == 0 and not got_names:
         return None, f"{channel}: empty message (expected {n} named entries)"
     if count != n or len(got_names) != n or len(values) != n:
@@ -97,14 +150,44 @@ def check_named_message(msg: lcmt_robot_state, names: list, channel: str) -> typ
 
 def check_state(msg: lcmt_robot_state, channel: str = "TALOS_STATE") -> typing.Tuple[np.ndarray | None, str]:
     """A TALOS_STATE message as the 57-vector, or (None, why): every coordinate present once,
-    finite, the base quaternion of unit norm (to QUATERNION_TOLERANCE; then normalised)."""
-    x, why = check_named_message(msg, STATE_NAMES, channel)
+    finite, the base quaternion of unit norm (to QUATERNION_TOLERANCE; then normalised); an
+    entry `meta:boot` may be there besides (state_boot)."""
+    x, _, why = check_with_meta(msg, STATE_NAMES, channel, optional=(META_BOOT,))
     if x is not None:
         norm = np.linalg.norm(x[:4])
         if abs(norm - 1.0) > QUATERNION_TOLERANCE:
             return None, f"{channel}: base quaternion norm {norm:.4f}, expected 1"
         x[:4] /= norm  # float32 on the wire
     return x, why
+
+
+def state_boot(msg: lcmt_robot_state) -> int:
+    """The robot side's boot id a (checked) state message carries, 0 when it has none."""
+    names = list(msg.joint_name)
+    return int(msg.joint_position[names.index(META_BOOT)]) if META_BOOT in names else 0
+
+
+def check_command(msg: lcmt_robot_state, channel: str = "TALOS_COMMAND") -> typing.Tuple[np.ndarray | None, dict, str]:
+    """A TALOS_COMMAND message as (22 joint targets in JOINTS order, {meta: int}, "") or
+    (None, {}, why): every joint once, finite, and the three COMMAND_META entries."""
+    return check_with_meta(msg, JOINTS, channel, required=COMMAND_META)
+
+
+def estop_action(msg: lcmt_robot_state | None) -> str:
+    """What a TALOS_ESTOP message asks: "stop" when `estop` is >= 0.5 or not finite, and for
+    anything that is not a readable e-stop message (undecodable, no `estop` entry: the safety
+    channel fails safe); "release" when `estop` < 0.5 and `release` >= 0.5; else "clear" (a
+    heartbeat, no change)."""
+    if msg is None:
+        return "stop"
+    names, values = list(msg.joint_name), list(msg.joint_position)
+    if ESTOP_NAME not in names or len(names) != len(values):
+        return "stop"
+    estop = values[names.index(ESTOP_NAME)]
+    if not np.isfinite(estop) or estop >= 0.5:
+        return "stop"
+    release = values[names.index(RELEASE_NAME)] if RELEASE_NAME in names else 0.0
+    return "release" if np.isfinite(release) and release >= 0.5 else "clear"
 
 
 def decode_state(msg: lcmt_robot_state) -> np.ndarray:
@@ -151,45 +234,55 @@ def decode_camera_info(msg: lcmt_robot_state, channel: str = "HEAD_CAMERA_INFO")
         raise ValueError(f"{channel}: {' '.join(str(e).split())}") from None
 
 
+WRENCH_STATUS_FIELDS = ("valid", "rejected", "undecodable")
+
+
 class WrenchDecoder(LeafSystem):
-    """Input lcmt_robot_state (abstract, TALOS_WRENCHES). Outputs <effector>.wrench_measured
-    (6 each) and wrenches.status (2: [last message valid, messages rejected]).
+    """Subscribes to the wrench channel of `lcm` (LcmWire). Outputs <effector>.wrench_measured
+    (6 each) and wrenches.status (WRENCH_STATUS_FIELDS: the last message valid, messages
+    rejected, messages that did not decode).
 
-    Every new message is checked (check_named_message: every entry, finite); a bad one is
-    rejected and logged, the last valid wrenches held (zero until the first), so a NaN on
-    the wire never reaches the controller (docs/hardware.md §Safety). Checked at `period`."""
+    Every message that arrived since the last tick is checked, in order (check_named_message:
+    every entry, finite); a bad one is rejected and logged, the last valid wrenches held (zero
+    until the first), so a NaN on the wire never reaches the controller (docs/hardware.md
+    §Safety). Ticks every `period`."""
 
-    def __init__(self, period: float, channel: str = "TALOS_WRENCHES"):
+    def __init__(self, period: float, channel: str = "TALOS_WRENCHES", *, lcm):
         super().__init__()
         self._channel = channel
-        self.DeclareAbstractInputPort("lcmt_robot_state", AbstractValue.Make(lcmt_robot_state()))
+        self._wire = LcmWire(lcm, channel, lcmt_robot_state, capacity=1024)
         n = len(WRENCH_NAMES)
-        # [wrenches (24), utime of the last message looked at, last valid, rejected count]
-        self._x = self.DeclareDiscreteState(np.concatenate([np.zeros(n), [-1.0, 1.0, 0.0]]))
+        # [wrenches (24), the status fields, the wire's cursor, the last undecodable log's time]
+        self._x = self.DeclareDiscreteState(np.concatenate([np.zeros(n), [1.0, 0.0, 0.0, 0.0, -np.inf]]))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         for k, e in enumerate(EFFECTORS):
             self.DeclareVectorOutputPort(
                 f"{e}.wrench_measured", 6,
                 lambda c, o, k=k: o.SetFromVector(c.get_discrete_state(self._x).value()[6 * k:6 * k + 6]),
                 prerequisites_of_calc={self.xd_ticket()})
-        self.DeclareVectorOutputPort("wrenches.status", 2,
-                                     lambda c, o: o.SetFromVector(c.get_discrete_state(self._x).value()[n + 1:]),
+        self.DeclareVectorOutputPort("wrenches.status", len(WRENCH_STATUS_FIELDS),
+                                     lambda c, o: o.SetFromVector(c.get_discrete_state(self._x).value()[n:n + 3]),
                                      prerequisites_of_calc={self.xd_ticket()})
 
     def _update(self, context, discrete_state):
         x = np.array(context.get_discrete_state(self._x).value())
         n = len(WRENCH_NAMES)
-        msg = self.get_input_port().Eval(context)
-        if (msg.num_joints or msg.utime) and msg.utime != x[n]:  # a new message
-            x[n] = msg.utime
-            w, why = check_named_message(msg, WRENCH_NAMES, self._channel)
+        valid, rejected, undecodable, cursor, last_log = n, n + 1, n + 2, n + 3, n + 4
+        taken = self._wire.take(x[cursor])
+        x[cursor] = taken.cursor
+        for _, msg, _ in taken.messages:
+            w, why = (None, "does not decode") if msg is None else check_named_message(msg, WRENCH_NAMES, self._channel)
             if w is None:
-                x[n + 1], x[n + 2] = 0.0, x[n + 2] + 1
-                if x[n + 2] <= 5 or x[n + 2] % 500 == 0:
+                x[valid], x[rejected] = 0.0, x[rejected] + 1
+                if msg is None:
+                    x[undecodable] += 1
+                    x[last_log] = self._wire.log_undecodable("wrench decoder", x[undecodable], x[last_log],
+                                                             context.get_time())
+                elif x[rejected] <= 5 or x[rejected] % 500 == 0:
                     log.warning("%s rejected (%s); holding the last valid wrenches (%d rejected)",
-                                self._channel, why, int(x[n + 2]))
+                                self._channel, why, int(x[rejected]))
             else:
-                x[:n], x[n + 1] = w, 1.0
+                x[:n], x[valid] = w, 1.0
         discrete_state.get_mutable_vector(self._x).SetFromVector(x)
 
 
@@ -207,46 +300,97 @@ def decode_image(image: lcmt_image, width: int, height: int) -> typing.Tuple[np.
     if (image.width, image.height) != (width, height):
         return None, f"a {image.width}×{image.height} image, expected {width}×{height} (camera info)"
     data = bytes(image.data)
-    if image.compression_method == lcmt_image.COMPRESSION_METHOD_ZLIB:
-        data = zlib.decompress(data)
-    elif image.compression_method != lcmt_image.COMPRESSION_METHOD_NOT_COMPRESSED:
-        return None, f"compression {image.compression_method} unsupported"
     dtype, channels = kind
     row = width * channels * np.dtype(dtype).itemsize
-    if image.row_stride < row or len(data) < image.row_stride * height:
+    if not row <= image.row_stride <= 2 * row:
+        return None, f"row stride {image.row_stride}, expected {row} (at most twice that)"
+    if image.compression_method == lcmt_image.COMPRESSION_METHOD_ZLIB:
+        try:  # never more than the image can hold (a hostile stream could inflate without end)
+            data = zlib.decompressobj().decompress(data, image.row_stride * height)
+        except zlib.error as e:
+            return None, f"zlib: {e}"
+    elif image.compression_method != lcmt_image.COMPRESSION_METHOD_NOT_COMPRESSED:
+        return None, f"compression {image.compression_method} unsupported"
+    if len(data) < image.row_stride * height:
         return None, f"{len(data)} bytes for {height} rows of stride {image.row_stride}, expected rows of {row}"
     rows = np.frombuffer(data, np.uint8)[:image.row_stride * height].reshape(height, image.row_stride)[:, :row]
-    array = np.ascontiguousarray(rows).view(dtype.newbyteorder(">") if image.bigendian else dtype)
+    array = np.ascontiguousarray(rows).view(np.dtype(dtype).newbyteorder(">") if image.bigendian else dtype)
     array = array.reshape(height, width, channels)
     if dtype is np.uint16:
         array = np.where(array == 0, np.inf, array / 1000.0)  # mm; 0 = no return
     return array.astype(np.float32) if channels == 1 else array, ""
 
 
-class CameraDecoder(LeafSystem):
-    """Input lcmt_image_array (abstract, the camera channel). Outputs color_image
-    (ImageRgba8U) and depth_image (ImageDepth32F, m) of the camera's size (CAMERA_INFO) and
-    capture_time (1: the message's utime in s, -1 before the first). An image that is missing
-    or not as decode_image expects gives a blank one (the detector then sees no tag and
-    holds its poses) instead of raising on the wire's content."""
+class _Held:
+    """A received message held in the Context's abstract state. Immutable by convention, so
+    a copy is the same object: Drake copies abstract state at every update, and the generic
+    deepcopy of an image message would copy its lists at 500 Hz."""
 
-    def __init__(self, width: int, height: int):
+    __slots__ = ("msg",)
+
+    def __init__(self, msg=None):
+        self.msg = msg
+
+    def __deepcopy__(self, memo):
+        return self
+
+
+class CameraDecoder(LeafSystem):
+    """Subscribes to the camera channel of `lcm` (LcmWire, lcmt_image_array). Outputs
+    color_image (ImageRgba8U) and depth_image (ImageDepth32F, m) of the camera's size
+    (CAMERA_INFO), capture_time (1: the latest message's utime in s, -1 before the first) and
+    camera.status (3: messages received, messages that did not decode, bytes). The latest message
+    that decodes is held; an image in it that is missing or not as decode_image expects gives
+    a blank one (the detector then sees no tag and holds its poses) instead of raising on the
+    wire's content. Ticks every `period`; a forced unrestricted update ticks it on demand."""
+
+    def __init__(self, width: int, height: int, *, lcm, channel: str = "HEAD_CAMERA", period: float = 0.002):
         super().__init__()
         self._size = (int(width), int(height))
-        self._in = self.DeclareAbstractInputPort("lcmt_image_array", AbstractValue.Make(lcmt_image_array()))
+        self._wire = LcmWire(lcm, channel, lcmt_image_array, capacity=8)  # 30 Hz frames: a few at most
+        self._held = self.DeclareAbstractState(AbstractValue.Make(_Held()))
+        self._x = self.DeclareDiscreteState([0.0, 0.0, 0.0, 0.0, -np.inf])  # the status, cursor, last log
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
+        self.DeclareForcedUnrestrictedUpdateEvent(self._update)
+        tickets = {self.abstract_state_ticket(self._held)}
         for name, kind, fmt in (("color_image", ImageRgba8U, lcmt_image.PIXEL_FORMAT_RGBA),
                                 ("depth_image", ImageDepth32F, lcmt_image.PIXEL_FORMAT_DEPTH)):
             self.DeclareAbstractOutputPort(name, lambda kind=kind: Value(kind(*self._size)),
-                                           lambda c, o, kind=kind, fmt=fmt: o.set_value(self._image(c, kind, fmt)))
-        self.DeclareVectorOutputPort("capture_time", 1, lambda c, o: o.SetAtIndex(0, self._time(c)))
+                                           lambda c, o, kind=kind, fmt=fmt: o.set_value(self._image(c, kind, fmt)),
+                                           prerequisites_of_calc=tickets)
+        self.DeclareVectorOutputPort("capture_time", 1, lambda c, o: o.SetAtIndex(0, self._time(c)),
+                                     prerequisites_of_calc=tickets)
+        self.DeclareVectorOutputPort("camera.status", 3,
+                                     lambda c, o: o.SetFromVector(c.get_discrete_state(self._x).value()[:3]),
+                                     prerequisites_of_calc={self.xd_ticket()})
+
+    def _update(self, context, state):
+        x = np.array(context.get_discrete_state(self._x).value())
+        taken = self._wire.take(x[3])
+        x[3] = taken.cursor
+        latest = None
+        for _, msg, size in taken.messages:
+            x[0], x[2] = x[0] + 1, x[2] + size
+            if msg is None:
+                x[1] += 1
+                x[4] = self._wire.log_undecodable("camera decoder", x[1], x[4], context.get_time())
+            else:
+                latest = msg
+        if latest is not None:
+            state.get_mutable_abstract_state(self._held).set_value(_Held(latest))
+        state.get_mutable_discrete_state(self._x).SetFromVector(x)
+
+    def _msg(self, context):
+        return context.get_abstract_state(self._held).get_value().msg
 
     def _time(self, context) -> float:
-        msg = self._in.Eval(context)
-        return msg.header.utime * 1e-6 if msg.num_images else -1.0
+        msg = self._msg(context)
+        return msg.header.utime * 1e-6 if msg is not None and msg.num_images else -1.0
 
     def _image(self, context, kind, fmt):
         out = kind(*self._size)
-        for image in self._in.Eval(context).images:
+        msg = self._msg(context)
+        for image in ([] if msg is None else msg.images):
             if image.pixel_format == fmt:
                 array, _ = decode_image(image, *self._size)
                 if array is not None:

@@ -19,7 +19,7 @@ from diagrams.loop_builder import build_loop
 from diagrams.robot_driver import MakeRobotDriver
 from diagrams.scenario import load_scenario
 from diagrams.tasks import get_task
-from systems.lcm_robot_interface import STATE_JOINTS, CameraDecoder, decode_camera_info, decode_state
+from systems.lcm_robot_interface import STATE_JOINTS, CameraDecoder, decode_camera_info, decode_state, state_boot
 from systems.tag_detector import detect_tags
 
 import run
@@ -76,13 +76,13 @@ def test_the_loop_builds_against_both_stations_with_identical_controller_side_po
     assert np.allclose(poses[:3], hw_loop.parts.start_poses["right_hand"].translation(), atol=1e-9)
 
 
-def test_the_simulated_driver_sends_state_images_with_capture_time_and_intrinsics(memq_scenario):
+def test_the_simulated_driver_sends_state_compressed_images_with_capture_time_and_intrinsics(memq_scenario):
     lcm = DrakeLcm("memq://")
-    got = {"state": [], "info": [], "images": []}
+    got = {"state": [], "info": [], "images": [], "bytes": []}
     lcm.Subscribe("TALOS_STATE", lambda d: got["state"].append(lcmt_robot_state.decode(d)))
     lcm.Subscribe("HEAD_CAMERA_INFO", lambda d: got["info"].append(lcmt_robot_state.decode(d)))
-    lcm.Subscribe("HEAD_CAMERA", lambda d: got["images"].append(lcmt_image_array.decode(d)))
-    driver = MakeRobotDriver(memq_scenario, lcm=lcm, seed=0)
+    lcm.Subscribe("HEAD_CAMERA", lambda d: got["images"].append(lcmt_image_array.decode(d)) or got["bytes"].append(len(d)))
+    driver = MakeRobotDriver(memq_scenario, lcm=lcm, seed=0, boot=77)
     sim = Simulator(driver.diagram)
     sim.Initialize()
     sim.AdvanceTo(0.1)
@@ -92,7 +92,7 @@ def test_the_simulated_driver_sends_state_images_with_capture_time_and_intrinsic
     step_us = round(memq_scenario.plant_config.time_step * 1e6)
     assert utimes == sorted(utimes) and utimes[1] - utimes[0] == step_us  # the robot's clock, per plant step
     x = decode_state(got["state"][-1])
-    assert abs(x[6] - 1.0) < 0.1  # standing: base height about 1 m
+    assert abs(x[6] - 1.0) < 0.1 and state_boot(got["state"][-1]) == 77  # standing, its boot id
     info = decode_camera_info(got["info"][0])
     expected = scenario_camera_info(memq_scenario)
     assert (info.width(), info.height(), info.focal_x()) == (expected.width(), expected.height(), expected.focal_x())
@@ -100,13 +100,18 @@ def test_the_simulated_driver_sends_state_images_with_capture_time_and_intrinsic
     assert len(frames) == 4  # 30 Hz: at 0, 33, 67 and 100 ms
     assert [f.header.utime for f in frames] == [0, 33333, 66666, 100000]  # stamped with the capture time
     assert {i.width for i in frames[0].images} == {expected.width()}
+    assert {i.compression_method for i in frames[0].images} == {lcmt_image.COMPRESSION_METHOD_ZLIB}
+    assert max(got["bytes"]) < 200_000  # compressed: a whole 640×480 RGBA8 + depth frame is 2.4 MB raw
     # the controller side decodes them (the real renderer's image, the real tag detection)
-    decoder = CameraDecoder(expected.width(), expected.height())
+    wire = DrakeLcm("memq://")
+    decoder = CameraDecoder(expected.width(), expected.height(), lcm=wire)
     context = decoder.CreateDefaultContext()
-    decoder.get_input_port().FixValue(context, frames[1])
+    wire.Publish("HEAD_CAMERA", frames[1].encode())
+    decoder.CalcForcedUnrestrictedUpdate(context, context.get_mutable_state())
     rgb = decoder.GetOutputPort("color_image").Eval(context).data
     depth = decoder.GetOutputPort("depth_image").Eval(context).data
     assert decoder.GetOutputPort("capture_time").Eval(context)[0] == pytest.approx(1 / 30, abs=1e-6)
+    assert list(decoder.GetOutputPort("camera.status").Eval(context)) == [1, 0, len(frames[1].encode())]
     found = detect_tags(rgb, depth, info, {t.id: t.size for t in memq_scenario.tags})
     assert list(found) == [memq_scenario.tags[0].id] and 0.5 < found[memq_scenario.tags[0].id].X_CT.translation()[2] < 1.5
 
@@ -115,7 +120,8 @@ def test_the_camera_decoder_and_detector_take_the_sent_intrinsics(memq_scenario)
     info = CameraInfo(320, 240, 252.0, 252.0, 159.5, 119.5)
     det = MakeTagDetector(memq_scenario, intrinsics=info)
     assert det.GetInputPort("depth_image").Allocate().get_value().height() == 240
-    decoder = CameraDecoder(320, 240)
+    lcm = DrakeLcm("memq://")
+    decoder = CameraDecoder(320, 240, lcm=lcm)
     context = decoder.CreateDefaultContext()
     msg = lcmt_image_array()
     image = lcmt_image()
@@ -124,9 +130,11 @@ def test_the_camera_decoder_and_detector_take_the_sent_intrinsics(memq_scenario)
     image.data = bytes(640 * 480 * 4)
     image.size = len(image.data)
     msg.num_images, msg.images = 1, [image]
-    decoder.get_input_port().FixValue(context, msg)
+    lcm.Publish("HEAD_CAMERA", msg.encode())
+    decoder.CalcForcedUnrestrictedUpdate(context, context.get_mutable_state())
     img = decoder.GetOutputPort("color_image").Eval(context)  # blank, never raised
     assert (img.width(), img.height()) == (320, 240)
+    assert decoder.GetOutputPort("capture_time").Eval(context)[0] == 0.0  # the message was read
 
 
 @pytest.fixture(scope="module")
@@ -137,9 +145,13 @@ def stand_runs():
 
 def test_the_hardware_stand_over_the_simulated_driver(stand_runs):
     f, _ = stand_runs
-    assert f["fell"] is False and not f["watchdog_tripped"]
+    assert f["fell"] is False and not f["watchdog_tripped"] and f["receipt_clock"] == "lockstep"
     assert f["commands_sent"] > 200 and f["states_received"] > 60  # 500 Hz out, one state per 8 ms plant step in
     assert f["max_state_age_ms"] <= 50 and f["first_command_step_rad"] <= 0.01
+    assert f["rejected_states"] == 0 and f["undecodable_messages"] == 0 and f["overruns"] == 0
+    assert f["max_command_step_rad"] <= 0.004 + 1e-6
+    d = f["driver"]  # the robot side took every command from this controller and never held
+    assert d["commands_received"] > 200 and d["commands_rejected"] == 0 and d["timeouts"] == 0
 
 
 def test_the_watchdog_trips_when_the_driver_goes_silent_and_the_held_command_stands(stand_runs):
@@ -154,6 +166,8 @@ def test_the_watchdog_trips_when_the_driver_goes_silent_and_the_held_command_sta
     (["--lcm-url", "memq://", "--task", "reach", "--drop-state-after", "1"], "--sim-robot"),
     (["--lcm-url", "memq://", "--task", "reach", "--sim-robot", "--mode", "stand", "--policy", "models"], "--policy"),
     (["--lcm-url", "memq://", "--task", "reach", "--sim-robot", "--duration", "-1"], "--duration"),
+    (["--lcm-url", "memq:/", "--task", "reach", "--sim-robot"], "--lcm-url"),
+    (["--lcm-url", "memq://x", "--task", "reach", "--sim-robot"], "--lcm-url"),
 ])
 def test_bad_hardware_arguments_are_one_error_line(argv, words, capsys):
     assert run.main(["hardware", *argv]) == 2

@@ -3,10 +3,10 @@ import numpy as np
 from drake import lcmt_robot_state
 from pydrake.lcm import DrakeLcm
 
-from diagrams.hardware_station import HARDWARE_ONLY_OUTPUTS
+from diagrams.hardware_station import HARDWARE_ONLY_OUTPUTS, state_limits
 from diagrams.scenario import load_scenario
 from diagrams.station import MakeStation
-from systems.lcm_robot_interface import STATE_NAMES, encode_state
+from systems.lcm_robot_interface import STATE_NAMES, check_command, encode_state
 
 
 def ports(d):
@@ -31,33 +31,33 @@ def test_state_and_commands_cross_lcm():
     from diagrams.hardware_station import MakeHardwareInterface
 
     x0 = np.zeros(len(STATE_NAMES))
-    station = MakeHardwareInterface(scenario, initial_state=x0, lcm=lcm)
+    station = MakeHardwareInterface(scenario, initial_state=x0, lcm=lcm, boot=5, session=9)
     context = station.CreateDefaultContext()
     assert np.array_equal(station.GetOutputPort("robot.state_estimated").Eval(context), x0)
-    sent = np.arange(len(STATE_NAMES), dtype=float)
+    sent = np.zeros(len(STATE_NAMES))
     sent[:4] = [0.0, 0.6, 0.0, 0.8]  # a unit base quaternion: anything else is rejected
-    msg = encode_state(sent, utime=1)
+    sent[7:29] = 0.5 * (np.array(state_limits(scenario)[0]) + np.array(state_limits(scenario)[1]))  # within limits
+    msg = encode_state(sent, utime=1, boot=5)
     msg.joint_name, msg.joint_position = msg.joint_name[::-1], msg.joint_position[::-1]  # any order
     lcm.Publish("TALOS_STATE", msg.encode())
-    lcm.HandleSubscriptions(0)
-    sub = station.GetSubsystemByName("state_subscriber")
-    sub_context = sub.GetMyMutableContextFromRoot(context)
-    # Deliver the received message as the simulator's LCM event would.
-    sub.CalcForcedUnrestrictedUpdate(sub_context, sub_context.get_mutable_state())
     station.GetInputPort("robot.joint_position_command").FixValue(context, sent[7:29] + 0.001)
-    for system in ("state_watchdog", "command_guard"):  # the watchdog's tick, then the guard's
-        s = station.GetSubsystemByName(system)
-        s_context = s.GetMyMutableContextFromRoot(context)
-        s_context.SetDiscreteState(s.EvalUniquePeriodicDiscreteUpdate(s_context).get_vector().value())
+    dog = station.GetSubsystemByName("state_watchdog")  # its tick reads the wire itself
+    dog_context = dog.GetMyMutableContextFromRoot(context)
+    dog.CalcForcedUnrestrictedUpdate(dog_context, dog_context.get_mutable_state())
+    guard = station.GetSubsystemByName("command_guard")  # then the guard's tick
+    guard_context = guard.GetMyMutableContextFromRoot(context)
+    guard_context.SetDiscreteState(guard.EvalUniquePeriodicDiscreteUpdate(guard_context).get_vector().value())
     got = station.GetOutputPort("robot.state_estimated").Eval(context)
     assert np.allclose(got, sent, rtol=1e-6)  # lcmt_robot_state carries float32
     received = []
     lcm.Subscribe("TALOS_COMMAND", lambda data: received.append(lcmt_robot_state.decode(data)))
     station.ForcedPublish(context)
     lcm.HandleSubscriptions(0)
-    # what the guard sends: the (limited) command, never farther than one step from the state
+    # what the guard sends: the (limited) command, with the boot id it answers, its session, seq 1
     sent_cmd = station.GetOutputPort("robot.joint_position_command_sent").Eval(context)
-    assert received and np.allclose(received[-1].joint_position, sent_cmd, rtol=1e-6)
+    q, meta, why = check_command(received[-1])
+    assert why == "" and np.allclose(q, sent_cmd, rtol=1e-6)
+    assert meta == {"meta:boot": 5, "meta:session": 9, "meta:seq": 1}
 
 
 def test_wrenches_cross_lcm_and_the_controller_diagram_wires_to_the_hardware_station():
@@ -74,11 +74,7 @@ def test_wrenches_cross_lcm_and_the_controller_diagram_wires_to_the_hardware_sta
     assert np.array_equal(station.GetOutputPort("right_hand.wrench_measured").Eval(context), np.zeros(6))
     sent = {"right_hand": np.array([0, 0, 0, 1.0, -2.0, 80.0]), "left_foot": np.arange(6.0)}
     lcm.Publish("TALOS_WRENCHES", encode_wrenches(sent, utime=1).encode())
-    lcm.HandleSubscriptions(0)
-    sub = station.GetSubsystemByName("wrench_subscriber")
-    sub_context = sub.GetMyMutableContextFromRoot(context)
-    sub.CalcForcedUnrestrictedUpdate(sub_context, sub_context.get_mutable_state())
-    dec = station.GetSubsystemByName("wrench_decoder")
+    dec = station.GetSubsystemByName("wrench_decoder")  # its tick reads the wire itself
     dec_context = dec.GetMyMutableContextFromRoot(context)
     dec_context.SetDiscreteState(dec.EvalUniquePeriodicDiscreteUpdate(dec_context).get_vector().value())
     for e, w in sent.items():
