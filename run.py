@@ -207,7 +207,8 @@ def _cmd_bench(a):
     if a.what == "hardware":
         from diagrams.bench_hardware import bench_hardware
 
-        return bench_hardware(task=a.task, mode=a.mode, duration=a.duration, seed=a.seed, sim_robot=a.sim_robot)
+        return bench_hardware(task=a.task, mode=a.mode, duration=a.duration, seed=a.seed, sim_robot=a.sim_robot,
+                              camera=a.camera != "off")
     if a.what == "demonstrator":
         from diagrams.bench_demonstrator import bench_demonstrator
 
@@ -353,6 +354,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--sim-robot", action="store_true",
                    help="hardware: against the simulated driver in a second process, over udpm:// "
                         "inside a network namespace of its own (needs root; docs/hardware.md)")
+    b.add_argument("--camera", choices=("on", "off"), default="on",
+                   help="hardware: whether the simulated driver sends the head camera (default on: "
+                        "the image bandwidth)")
     b.add_argument("--seed", type=_seed, default=1,
                    help="loop, demonstrator: the --seed of collect whose episodes are drawn (default 1)")
     b.add_argument("--save-frame", type=_output_file("--save-frame"), default=None,
