@@ -40,9 +40,9 @@ def _documented_ports():
              # the safety flags and what was really sent (docs/hardware.md)
              "head_camera.capture_time": (False, 1, "hardware"),
              "robot.state_valid": (False, 1, "hardware"),
-             "watchdog.status": (False, 6, "hardware"),
-             "wrenches.status": (False, 2, "hardware"),
-             "command_guard.status": (False, 6, "hardware"),
+             "watchdog.status": (False, 19, "hardware"),  # systems/state_watchdog.WATCHDOG_FIELDS
+             "wrenches.status": (False, 3, "hardware"),
+             "command_guard.status": (False, 13, "hardware"),  # systems/command_guard.GUARD_FIELDS
              "robot.joint_position_command_sent": (False, 22, "hardware")}
     for eff in ("left_foot", "right_foot", "left_hand", "right_hand"):
         ports[f"{eff}.wrench_measured"] = (False, 6, "both")
@@ -139,9 +139,9 @@ def test_hardware_camera_images_over_lcm_feed_the_tag_detector(compress):
     camera.ForcedPublish(cctx)
     lcm.HandleSubscriptions(0)
     assert len(received) == 1 and received[0].num_images == 2
-    sub = hardware.GetSubsystemByName("camera_subscriber")
+    sub = hardware.GetSubsystemByName("camera_decoder")  # it reads its channel at its tick
     sctx = sub.GetMyMutableContextFromRoot(hctx)
-    sub.CalcForcedUnrestrictedUpdate(sctx, sctx.get_mutable_state())  # as the LCM event would
+    sub.CalcForcedUnrestrictedUpdate(sctx, sctx.get_mutable_state())  # as the tick would
     got_rgb = hardware.GetOutputPort("head_camera.rgb_image").Eval(hctx)
     got_depth = hardware.GetOutputPort("head_camera.depth_image").Eval(hctx)
     assert np.array_equal(got_rgb.data, rgb.data)
