@@ -17,8 +17,9 @@ def imported_modules(path: pathlib.Path):
             yield node.module
 
 
-@pytest.mark.parametrize("package, forbidden", [("systems", ("diagrams",)),
-                                                ("policies", ("diagrams", "systems", "pydrake"))])
+@pytest.mark.parametrize("package, forbidden", [("systems", ("diagrams", "envs")),
+                                                ("diagrams", ("envs",)),
+                                                ("policies", ("diagrams", "systems", "pydrake", "envs"))])
 def test_a_package_does_not_import_the_layers_above_it(package, forbidden):
     bad = [(p.relative_to(ROOT).as_posix(), m) for p in sorted((ROOT / package).rglob("*.py"))
            for m in imported_modules(p) if m.split(".")[0] in forbidden]
