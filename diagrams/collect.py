@@ -295,8 +295,11 @@ def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int =
     writer = None
     results, scenes = [], []
     wall0 = time.perf_counter()
-    bar = tqdm(total=len(jobs), desc=f"collect {task}", unit="episode", file=sys.stderr,
-               disable=not sys.stderr.isatty())
+    # in simulated seconds (each episode's at most the scenario's duration), so the rate
+    # reads as the collection's simulated seconds per wall second
+    bar = tqdm(total=round(len(jobs) * scenario.simulation_duration, 1), desc=f"collect {task}",
+               unit="sim s", file=sys.stderr, disable=not sys.stderr.isatty(),
+               bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} sim s [{elapsed}<{remaining}, {rate_fmt}]")
     loops = map_loops(_worker, jobs, workers=workers)
     try:
         for ep in loops:
@@ -305,11 +308,12 @@ def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int =
                                        extra_features=extra_features(ep["frames"], tags))
             index = writer.add_episode(ep["frames"], scenario_yaml=ep["scenario_yaml"], seed=ep["seed"],
                                        videos={CAMERA_VIDEO: ep["camera"]} if videos else None)
-            bar.update(1)
+            sim_s = len(ep["frames"]["timestamp"]) * 0.01
+            bar.update(min(sim_s, bar.total - bar.n))
             if index is None:
                 log.info("episode of seed %d: recorded meanwhile by another process; kept that one", ep["seed"])
                 continue
-            results.append(ep["figures"] | {"sim_s": len(ep["frames"]["timestamp"]) * 0.01})
+            results.append(ep["figures"] | {"sim_s": sim_s})
             scenes.append(ep.get("scene"))
             log.info("dataset episode %d (seed %d): %s", index, ep["seed"],
                      ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
@@ -320,7 +324,7 @@ def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int =
     wall = time.perf_counter() - wall0
     figs = {"episodes": len(results), "already_recorded": episodes - len(todo),
             "dataset_episodes": len(recorded_seeds(out, task, tags)),
-            "total_s": round(sum(r["sim_s"] for r in results), 2),
+            "total_sim_s": round(sum(r["sim_s"] for r in results), 2),
             "fell_count": sum(r["fell"] for r in results),
             "sim_s_per_wall_s": round(sum(r["sim_s"] for r in results) / wall, 3), "out": out}
     if results:

@@ -52,9 +52,13 @@ def simulate_for(simulator: Simulator, duration: float, *, realtime=None, desc="
         meshcat.StartRecording(set_visualizations_while_recording=live)
     t0, wall0 = simulator.get_context().get_time(), time.perf_counter()
     steps = max(1, int(np.ceil(duration / PROGRESS_STEP)))
-    for k in tqdm(range(1, steps + 1), desc=desc, unit="×0.1s", file=sys.stderr,
-                  disable=not sys.stderr.isatty()):
-        simulator.AdvanceTo(min(duration, k * PROGRESS_STEP))
+    # the bar counts simulated seconds, so its rate is the real-time factor ("sim s/s")
+    with tqdm(total=round(duration, 2), desc=desc, unit="sim s", file=sys.stderr, disable=not sys.stderr.isatty(),
+              bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s [{elapsed}<{remaining}, {rate_fmt}]") as bar:
+        for k in range(1, steps + 1):
+            target = min(duration, k * PROGRESS_STEP)
+            simulator.AdvanceTo(target)
+            bar.update(round(target - bar.n, 6))
     wall = time.perf_counter() - wall0
     if realtime:
         report_pacing(simulator.get_context().get_time() - t0, wall, realtime=realtime)
