@@ -158,6 +158,8 @@ def summarize(task: str, records: list[dict]) -> dict:
         if times:
             out |= {"success_time_s_median": _round(float(np.median(times)), 1),
                     "success_time_s_iqr": _round(float(np.subtract(*np.percentile(times, [75, 25]))), 1)}
+    elif task == "dishwasher":
+        out |= drawer_summary(ok)
     return out
 
 
@@ -324,3 +326,27 @@ def fisher_test(a: list[dict], b: list[dict], key: str = "success") -> dict:
     return {"successes": [wa, wb], "trials": [len(a), len(b)],
             "p_one_sided": round(float(stats.fisher_exact(table, alternative="greater")[1]), 4),
             "p_two_sided": round(float(stats.fisher_exact(table)[1]), 4)}
+
+
+def drawer_summary(records: list[dict]) -> dict:
+    """The dishwasher's figures: the lenient reading beside the latch rule, the final
+    openings (median and largest, mm), the time both were first closed, and for a
+    disturbance trial whether the pull came and the drawer was closed again."""
+    out = {}
+    if records and all("success_lenient" in r for r in records):
+        out["success_rate_lenient"] = round(sum(bool(r["success_lenient"]) for r in records) / len(records), 4)
+    finals = [max(r["upper_open_m"], r["lower_open_m"]) for r in records if "upper_open_m" in r]
+    if finals:
+        out |= {"final_opening_mm_median": round(1e3 * float(np.median(finals)), 1),
+                "final_opening_mm_max": round(1e3 * float(np.max(finals)), 1)}
+    both = [max(r["upper_closed_s"], r["lower_closed_s"]) for r in records
+            if r.get("upper_closed_s") is not None and r.get("lower_closed_s") is not None]
+    if both:
+        out["both_closed_s_median"] = round(float(np.median(both)), 1)
+    pulled = [r for r in records if r.get("upper_reopen_peak_s") is not None]
+    if any("upper_reopen_peak_s" in r for r in records):
+        wins = sum(bool(r.get("success")) for r in pulled)
+        lo, hi = wilson_interval(wins, len(pulled))
+        out |= {"pull_came": len(pulled), "pull_never_came": len(records) - len(pulled),
+                "reclosed_after_pull": wins, "reclosed_ci95": [round(lo, 4), round(hi, 4)]}
+    return out

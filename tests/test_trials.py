@@ -329,3 +329,14 @@ def test_push_summary_gives_both_readings():
     s = summarize("tbox", recs)
     assert s["success_rate"] == 1.0 and s["success_rate_final"] == 0.5 and s["box_top_stops"] == 1
     assert s["success_time_s_median"] == 40.0
+
+
+def test_dishwasher_summary_counts_pulls_that_came_apart():
+    def rec(seed, success, pulled, lower=0.003):
+        return {"seed": seed, "error": None, "success": success, "success_lenient": True,
+                "upper_open_m": 0.001, "lower_open_m": lower, "upper_closed_s": 10.0, "lower_closed_s": 30.0,
+                "upper_reopen_peak_s": 15.0 if pulled else None}
+    s = summarize("dishwasher", [rec(0, True, True), rec(1, False, True, 0.015), rec(2, True, False)])
+    assert (s["pull_came"], s["pull_never_came"], s["reclosed_after_pull"]) == (2, 1, 1)
+    assert s["final_opening_mm_max"] == 15.0 and s["success_rate_lenient"] == 1.0
+    assert s["both_closed_s_median"] == 30.0
