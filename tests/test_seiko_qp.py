@@ -342,6 +342,25 @@ def test_kinematics_com_jacobian_and_gravity_equal_drakes(setup):
     assert np.allclose(kin.gravity, plant.CalcGravityGeneralizedForces(ctx), rtol=0, atol=1e-10)
 
 
+def test_kinematics_are_frozen_and_read_only(setup):
+    """One Kinematics serves the tick's QP, the pose outputs and the controller's Jacobians
+    (the system's cache entry): nothing can change it in place, and its two forms of the
+    poses agree."""
+    import dataclasses
+
+    core, s = make(setup)
+    kin = core.kinematics(s.q)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        kin.q = s.q
+    arrays = [kin.q, kin.gravity, kin.com, kin.com_jacobian, *kin.jacobians.values(),
+              *(a for pose in kin.poses.values() for a in pose)]
+    assert not any(a.flags.writeable for a in arrays)
+    assert np.array_equal(kin.q, s.q) and not np.shares_memory(kin.q, s.q)
+    for e, (p, R) in kin.poses.items():
+        p_floats, R_floats = kin.poses_floats[e]
+        assert p_floats == p.tolist() and np.array_equal(np.reshape(R_floats, (3, 3)), R)
+
+
 def test_controller_takes_the_retargetings_jacobians_only_at_its_q(setup):
     """The effector_jacobians port holds the Jacobians at positions_retargeted; the
     controller's step gives the same command with them, and ignores them at another q."""
