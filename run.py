@@ -255,8 +255,23 @@ def _cmd_train(a):
                  threads=a.threads, tasks=task_names())
 
 
+class _Help(argparse.HelpFormatter):
+    """Every option's help says its default, unless the text already does."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if ("default" in text or action.default is None or action.default is False
+                or action.default == argparse.SUPPRESS or not action.option_strings):
+            return text
+        return f"{text} (default: %(default)s)"
+
+
 class _Parser(argparse.ArgumentParser):
     """Bad arguments are bad input too: one `error:` line and exit code 2, no usage block."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", _Help)
+        super().__init__(*args, **kwargs)
 
     def error(self, message):
         # "argument --seed: expected …" reads as "--seed: expected …"
@@ -381,8 +396,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "only the missing ones")
     c.add_argument("--out", type=_output_dir("--out"), required=True,
                    help="dataset directory (appended to)")
-    c.add_argument("--seed", type=_seed, default=0)
-    c.add_argument("--workers", type=_positive_int, default=1)
+    c.add_argument("--seed", type=_seed, default=0,
+                   help="seed of the episodes' seeds (common/random_streams.episode_seed)")
+    c.add_argument("--workers", type=_positive_int, default=1,
+                   help="local worker processes recording episodes side by side")
     c.add_argument("--duration", type=_seconds, default=None,
                    help="cap each episode at this many simulated seconds (quick looks, tests)")
     c.add_argument("--record-camera", action="store_true", help="also store the head camera's "
@@ -395,24 +412,27 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("replay", help="watch a recorded episode again in Meshcat")
     r.add_argument("dataset", type=_existing_dir("dataset"))
-    r.add_argument("--episode", type=_index, default=0)
+    r.add_argument("--episode", type=_index, default=0, help="the episode's index in the dataset")
     r.add_argument("--record-html", type=_output_file("--record-html"), default=None,
+                   help="write the replay as a self-contained Meshcat HTML file",
                    metavar="FILE")
-    r.add_argument("--no-meshcat", action="store_true")
+    r.add_argument("--no-meshcat", action="store_true", help="replay without the visualiser (checks the episode)")
     r.set_defaults(func=_cmd_replay)
 
     from policies.methods import METHODS  # the method registry: names only, no torch import
 
     t = sub.add_parser("train", help="train a policy on a dataset")
-    t.add_argument("--dataset", type=_existing_dir("--dataset"), required=True)
-    t.add_argument("--method", required=True, choices=METHODS)
+    t.add_argument("--dataset", type=_existing_dir("--dataset"), required=True,
+                   help="the demonstrations (a dataset written by collect or a teleop session)")
+    t.add_argument("--method", required=True, choices=METHODS, help=f"one of {', '.join(METHODS)}")
     t.add_argument("--out", type=_output_dir("--out"), required=True, metavar="CKPT",
                    help="checkpoint directory")
-    t.add_argument("--epochs", type=_positive_int, default=None)
-    t.add_argument("--batch-size", type=_positive_int, default=None)
+    t.add_argument("--epochs", type=_positive_int, default=None,
+                   help="passes over the data (default: the run config's 100; paper 5000)")
+    t.add_argument("--batch-size", type=_positive_int, default=None, help="default 256 (the paper's)")
     t.add_argument("--lr", type=_rate, default=None,
                    help="peak learning rate (default 1e-4, the paper's)")
-    t.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
+    t.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="where to train")
     t.add_argument("--threads", type=_positive_int, default=1,
                    help="torch CPU threads (default 1: faster than 2 on a small network, "
                         "docs/performance.md)")
@@ -420,7 +440,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--ddpm-prediction", default=None, choices=("sample", "epsilon"),
                    help="ddpm: the network predicts the clean trajectory (default) or the noise "
                         "(the paper's vanilla DDPM)")
-    t.add_argument("--seed", type=_seed, default=0)
+    t.add_argument("--seed", type=_seed, default=0, help="seed of the weights and the batch order")
     t.add_argument("--successful-only", action="store_true",
                    help="train only on the episodes whose recorded outcome is a success without "
                         "a fall (the scripted demonstrator's failures stay in the dataset)")
@@ -429,14 +449,16 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("eval", help="evaluate a policy over seeded trials")
     e.add_argument("--task", required=True, choices=tasks, metavar="TASK",
                    help=f"one of {', '.join(tasks)}")
-    e.add_argument("--policy", type=_existing_dir("--policy"), required=True, metavar="CKPT")
+    e.add_argument("--policy", type=_existing_dir("--policy"), required=True, metavar="CKPT",
+                   help="a checkpoint directory written by train")
     e.add_argument("--sampler", type=_sampler, default=None,
                    help="flow:N, ddpm:N, ddim:N or supervised (default: the method's)")
-    e.add_argument("--trials", type=_positive_int, required=True)
+    e.add_argument("--trials", type=_positive_int, required=True, help="trials, seeds B … B + N − 1")
     e.add_argument("--mode", default="auto", choices=("auto", "shared"),
                    help="auto: the policy alone; shared: the task's scripted demonstrator drives "
                         "the left hand, the policy the rest (docs/evaluation.md)")
-    e.add_argument("--distribution", default="in", choices=("in", "out"))
+    e.add_argument("--distribution", default="in", choices=("in", "out"),
+                   help="the scenes' ranges: in or out of the training distribution")
     e.add_argument("--seed-base", type=_seed, default=0,
                    help="trial k uses seed SEED_BASE + k (its scene and the policy's noise)")
     e.add_argument("--workers", type=_positive_int, default=1, help="local worker processes")
@@ -470,7 +492,8 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--workers", type=_positive_int, default=1,
                    help="local processes: collecting and evaluating run K at a time; with "
                         "K > 1 the methods train side by side, one single-thread process each")
-    x.add_argument("--ray", default=None, metavar="ADDRESS")
+    x.add_argument("--ray", default=None, metavar="ADDRESS",
+                   help="run the trials as Ray tasks on the cluster at ADDRESS ('auto': a running one)")
     x.add_argument("--epochs", type=_positive_int, default=None,
                    help="training epochs of every method (default: the study's CPU budget, "
                         "4 for reach, 1 for the T-box's 5x longer demonstrations; the paper's "
@@ -484,7 +507,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "default: the tbox study's beside --out, e.g. results/tbox/checkpoints)")
     x.add_argument("--demonstrations", type=_positive_int, default=None,
                    help="demonstrations to collect (default: the paper's 86 reach, 68 T-box)")
-    x.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
+    x.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="where to train")
     x.add_argument("--tau-min", type=_seconds, default=None, help="as eval --tau-min")
     x.add_argument("--ddpm-prediction", default=None, choices=("sample", "epsilon"),
                    help="as train --ddpm-prediction")

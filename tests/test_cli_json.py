@@ -116,3 +116,16 @@ def test_two_eval_workers_record_what_one_does(tiny, tmp_path):
         recs[k] = {r["seed"]: {f: v for f, v in r.items() if f not in VOLATILE}
                    for r in TrialLog(tmp_path / f"w{k}" / "trials.jsonl").records()}
     assert recs[1] == recs[2]
+
+
+def test_every_option_has_help_that_states_its_default():
+    parser = run_py.build_parser()
+    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
+    for name, sp in sub.choices.items():
+        text = sp.format_help()
+        for a in sp._actions:
+            if a.option_strings and a.dest != "help":
+                assert a.help, (name, a.option_strings)
+                if a.default is not None and a.default is not False:
+                    assert "default" in (a.help or "") or f"(default: {a.default})" in " ".join(text.split()), \
+                        (name, a.option_strings)
