@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import ipaddress
 import json
+import logging
 import os
 import signal
 import subprocess
@@ -42,8 +43,11 @@ from diagrams.scenario import load_scenario
 from diagrams.tasks import get_task
 from systems.command_guard import GUARD_FIELDS
 from systems.lcm_robot_interface import check_state, decode_camera_info, state_boot
+from systems.lcm_wire import UNDECODABLE_LOG_PERIOD
 from systems.robot_driver_io import DRIVER_FIELDS
 from systems.state_watchdog import REJECT_REASONS, WATCHDOG_FIELDS
+
+log = logging.getLogger(__name__)
 
 MODES = ("stand", "teleop", "auto", "shared")
 RUN_PY = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "run.py")
@@ -104,7 +108,7 @@ class Listener:
         self.first_state, self.latest_state, self.camera_info = None, None, None
         self.commands, self.first_command, self.last_command_at, self.max_command_gap = 0, None, None, 0.0
         self.watch_states = True  # until the controller starts (then its watchdog reads them)
-        self.info_error, self.undecodable, self.clock = "", {}, clock
+        self.info_error, self.undecodable, self._logged, self.clock = "", {}, {}, clock
         self._channels = channels
         lcm.Subscribe(channels.state, self._on_state)
         lcm.Subscribe(channels.camera_info, self._on_info)
@@ -113,8 +117,13 @@ class Listener:
     def _decode(self, channel: str, data: bytes):
         try:
             return lcmt_robot_state.decode(data)
-        except Exception:  # garbage on the wire: counted, never raised (docs/hardware.md)
+        except Exception:  # garbage on the wire: counted, logged once a second, never raised
             self.undecodable[channel] = self.undecodable.get(channel, 0) + 1
+            now = time.monotonic()
+            if now - self._logged.get(channel, -np.inf) >= UNDECODABLE_LOG_PERIOD:
+                self._logged[channel] = now
+                log.warning("hardware: %s: a message that does not decode as lcmt_robot_state was ignored "
+                            "(%d so far)", channel, self.undecodable[channel])
             return None
 
     def _on_state(self, data):

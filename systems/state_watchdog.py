@@ -45,7 +45,9 @@ WATCHDOG_FIELDS = ("valid", "age_ms", "states_received", "states_rejected", "max
     tuple(f"rejected_{r}" for r in REJECT_REASONS)
 # the discrete state after the held state: the fields above, then these
 _INTERNAL = ("cursor", "state_utime", "state_receipt", "offset", "have", "bad", "boot", "last_tick",
-             "overrun_run", "on_time_run", "last_log")
+             "overrun_run", "on_time_run", "last_log", "last_trip_log")
+TRIP_LOG_PERIOD = 1.0  # s: after the first TRIP_LOG_FIRST trips, a trip is logged at most this often
+TRIP_LOG_FIRST = 3
 _F = {name: k for k, name in enumerate(WATCHDOG_FIELDS + _INTERNAL)}
 
 JOINT_MARGIN = 0.05  # rad: a measured joint this far beyond its limit is implausible
@@ -84,7 +86,7 @@ class StateWatchdog(LeafSystem):
         x0[:n] = placeholder
         f = x0[n:]
         f[_F["boot"]] = -1.0 if boot is None else boot
-        f[_F["last_tick"]], f[_F["last_log"]] = np.nan, -np.inf
+        f[_F["last_tick"]], f[_F["last_log"]], f[_F["last_trip_log"]] = np.nan, -np.inf, -np.inf
         if measured is not None:
             state, utime, *receipt = measured
             self._hold(x0, state, utime * 1e-6, receipt[0] if receipt else clock())
@@ -228,15 +230,25 @@ class StateWatchdog(LeafSystem):
         fresh = have and age + self._period <= self._max_age + 1e-9  # still fresh at the next tick
         valid = fresh and f[_F["bad"]] < 0.5 and not refused and f[_F["loop_behind"]] < 0.5
         f[_F["valid"]] = float(valid)
-        if was_valid and not valid:
-            f[_F["tripped"]], f[_F["trips"]] = 1.0, f[_F["trips"]] + 1
-            what = refused or (f"the loop is behind ({int(f[_F['overrun_run']])} overruns in a row, "
-                               f"largest gap {f[_F['max_tick_gap_ms']]:.0f} ms)" if f[_F["loop_behind"]] > 0.5
-                               else f"{self._channel} is {age * 1e3:.0f} ms old (limit {self._max_age * 1e3:.0f} ms)")
-            log.warning("watchdog: %s at t=%.3f s; holding the last safe command", what, context.get_time())
-        elif valid and not was_valid and f[_F["tripped"]] > 0.5:
-            log.warning("watchdog: %s valid again at t=%.3f s", self._channel, context.get_time())
+        if was_valid != valid:
+            self._log_transition(f, valid, refused, age, context.get_time())
         state.get_mutable_discrete_state(self._x).SetFromVector(x)
+
+    def _log_transition(self, f: np.ndarray, valid: bool, refused: str, age: float, t: float) -> None:
+        """Counts a trip; logs it and the recovery (at most once a TRIP_LOG_PERIOD after the
+        first TRIP_LOG_FIRST trips: a hostile sender could make one a tick)."""
+        if not valid:
+            f[_F["tripped"]], f[_F["trips"]] = 1.0, f[_F["trips"]] + 1
+        if f[_F["trips"]] > TRIP_LOG_FIRST and t - f[_F["last_trip_log"]] < TRIP_LOG_PERIOD:
+            return
+        if valid:
+            log.warning("watchdog: %s valid again at t=%.3f s", self._channel, t)
+            return
+        f[_F["last_trip_log"]] = t
+        what = refused or (f"the loop is behind ({int(f[_F['overrun_run']])} overruns in a row, "
+                           f"largest gap {f[_F['max_tick_gap_ms']]:.0f} ms)" if f[_F["loop_behind"]] > 0.5
+                           else f"{self._channel} is {age * 1e3:.0f} ms old (limit {self._max_age * 1e3:.0f} ms)")
+        log.warning("watchdog: %s at t=%.3f s; holding the last safe command (trip %d)", what, t, int(f[_F["trips"]]))
 
     def _log_refused(self, f: np.ndarray, reason: str, why: str, now: float) -> None:
         if reason == "undecodable":
