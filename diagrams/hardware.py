@@ -317,7 +317,7 @@ def run_hardware(*, task: str, mode: str = "stand", lcm_url: str, sim_robot: boo
     dt, process = scenario.hardware.control_period, None
     if sim_robot and isinstance(clock, LockstepClock):
         lockstep = Lockstep(MakeRobotDriver(scenario, lcm=lcm, seed=seed, drop_state_after=drop_state_after,
-                                            camera=camera, meshcat=meshcat), dt, clock)
+                                            camera=camera, meshcat=meshcat, clock=clock), dt, clock)
     elif sim_robot:  # the driver in a process of its own
         process = spawn_driver(task=task, lcm_url=lcm_url, seed=seed, scenario_file=scenario_file,
                                drop_state_after=drop_state_after, camera=camera)

@@ -20,6 +20,7 @@ place it exists, for the task's figures (docs/hardware.md).
 from __future__ import annotations
 
 import dataclasses as dc
+import time
 
 from pydrake.systems.framework import Diagram, DiagramBuilder
 
@@ -45,7 +46,7 @@ class RobotDriver:
 
 
 def MakeRobotDriver(scenario, *, lcm, seed: int, drop_state_after: float | None = None,
-                    camera: bool = True, meshcat=None, boot: int | None = None) -> RobotDriver:
+                    camera: bool = True, meshcat=None, boot: int | None = None, clock=time.monotonic) -> RobotDriver:
     """Builds the simulated robot driver on `lcm` (the scenario's hardware.channels).
 
     .. pydrake_system::
@@ -68,6 +69,7 @@ def MakeRobotDriver(scenario, *, lcm, seed: int, drop_state_after: float | None 
         camera: whether to publish the head camera (the stand mode reads no image).
         meshcat: Drake's Meshcat to draw the simulated robot in, or None.
         boot: the driver's boot id (None: a random one, as a robot's at each boot).
+        clock: the receipt clock of the commands' gaps (the lockstep's in one process).
     """
     hw, ch = scenario.hardware, scenario.hardware.channels
     boot = new_id() if boot is None else int(boot)
@@ -79,7 +81,7 @@ def MakeRobotDriver(scenario, *, lcm, seed: int, drop_state_after: float | None 
     x0 = station.GetOutputPort("robot.state_estimated").Eval(station.CreateDefaultContext())
     receiver = builder.AddNamedSystem("command_receiver", CommandReceiver(
         hold, lcm=lcm, period=step, boot=boot, joint_index=index, hold_offset=hold - x0[index],
-        command_timeout=hw.driver_command_timeout, channel=ch.command, estop_channel=ch.estop))
+        command_timeout=hw.driver_command_timeout, channel=ch.command, estop_channel=ch.estop, clock=clock))
     builder.Connect(station.GetOutputPort("robot.state_estimated"), receiver.GetInputPort("robot.state"))
     builder.Connect(receiver.GetOutputPort("robot.joint_position_command"),
                     station.GetInputPort("robot.joint_position_command"))

@@ -54,16 +54,19 @@ class CommandReceiver(LeafSystem):
 
     hold: the command before the first valid one; hold_offset: added to the measured joints
     in a posture hold (the servos' deflection under gravity); joint_index: where each of
-    JOINTS is in the state vector; boot: this driver's boot id (states carry it)."""
+    JOINTS is in the state vector; boot: this driver's boot id (states carry it); clock: the
+    receipt clock of max_command_gap_ms (monotonic; the lockstep's in one process). The command
+    timeout is on the robot's own clock, its simulated time."""
 
     def __init__(self, hold: np.ndarray, *, lcm, period: float, boot: int, joint_index, hold_offset=0.0,
-                 command_timeout: float = 0.02, channel: str = "TALOS_COMMAND", estop_channel: str = "TALOS_ESTOP"):
+                 command_timeout: float = 0.02, channel: str = "TALOS_COMMAND", estop_channel: str = "TALOS_ESTOP",
+                 clock=time.monotonic):
         super().__init__()
         n = len(JOINTS)
         self._channel, self._boot, self._timeout = channel, int(boot), float(command_timeout)
         self._joint_index = np.asarray(joint_index, int)
         self._offset = np.broadcast_to(np.asarray(hold_offset, float), (n,)).copy()
-        self._commands = LcmWire(lcm, channel, lcmt_robot_state, clock=time.monotonic, capacity=4096)
+        self._commands = LcmWire(lcm, channel, lcmt_robot_state, clock=clock, capacity=4096)
         self._estop = LcmWire(lcm, estop_channel, lcmt_robot_state, capacity=4096)
         self._state_in = self.DeclareVectorInputPort("robot.state", len(STATE_NAMES))
         x0 = np.zeros(n + len(_D))

@@ -2,6 +2,7 @@
 the simulated robot driver, the runner and its CLI. memq:// only."""
 import os
 import re
+import time
 
 import numpy as np
 import pytest
@@ -196,3 +197,25 @@ def test_no_test_uses_a_network_address_other_than_memq():
         with open(os.path.join(here, name)) as f:
             offenders += [f"{name}:{k + 1}" for k, line in enumerate(f) if pattern.search(line)]
     assert offenders == [], f"tests must use memq:// only: {offenders}"
+
+
+def test_the_runner_waits_for_the_camera_info_while_the_robot_side_starts_and_says_so(memq_scenario, monkeypatch,
+                                                                                      capsys):
+    """A driver that sends states but (still starting its camera) no camera info: the wait
+    goes on past hardware.first_message_timeout, says what it waits for, and ends with one
+    error naming the channel after hardware.DRIVER_STARTUP_S (here shortened)."""
+    import diagrams.hardware as hardware
+
+    monkeypatch.setattr(hardware, "DRIVER_STARTUP_S", 1.5)
+    monkeypatch.setattr(hardware, "WAIT_REPORT_PERIOD", 0.4)
+    scenario = load_scenario(task="reach")
+    scenario.hardware.first_message_timeout = 0.5
+    lcm, clock = DrakeLcm("memq://"), hardware.LockstepClock()
+    lockstep = hardware.Lockstep(MakeRobotDriver(scenario, lcm=lcm, seed=0, camera=False, clock=clock), 0.002, clock)
+    listener = hardware.Listener(lcm, scenario.hardware.channels, clock)
+    start = time.monotonic()
+    with pytest.raises(UserError, match="no valid HEAD_CAMERA_INFO message within"):
+        hardware.wait_for_first_messages(lcm, listener, scenario, need_camera=True, step=lockstep.step_driver)
+    assert time.monotonic() - start >= 1.5 and listener.first_state is not None
+    said = [line for line in capsys.readouterr().err.splitlines() if line.startswith("hardware: waiting for")]
+    assert len(said) >= 2 and all("HEAD_CAMERA_INFO (the robot side is starting" in line for line in said)
