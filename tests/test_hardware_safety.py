@@ -470,3 +470,19 @@ def test_the_watchdog_and_guard_keep_their_state_in_the_context(memq_scenario, n
     _tick(dog, second, 0.0)
     for c in (first, second):
         assert _dog_status(dog, c)["states_received"] == 1.0
+
+
+def test_an_estop_after_a_burst_of_10k_states_latches(memq_scenario, nominal_state):
+    """Each channel has its own wire: a flood on the state channel (more than its buffer holds:
+    the loss is counted and trips the watchdog) does not hide an e-stop behind it."""
+    sim, peer, clock = _guarded(memq_scenario, nominal_state, _joints(nominal_state))
+    _run(sim, peer, clock, 0.02, state=nominal_state)
+    t = sim.get_context().get_time()
+    data = encode_state(nominal_state, utime=int(t * 1e6), boot=BOOT).encode()
+    for _ in range(10_000):
+        peer.lcm.Publish("TALOS_STATE", data)
+    peer.estop(1.0)
+    _run(sim, peer, clock, 0.004)
+    assert _status(sim, "command_guard.status", GUARD_FIELDS)["estop"] == 1.0
+    s = _status(sim, "watchdog.status", WATCHDOG_FIELDS)
+    assert s["rejected_dropped"] == 10_000 - 1024 and s["tripped"] == 1.0
