@@ -109,10 +109,11 @@ def _bench_figures(f: dict, scenario, namespace: str, links: list) -> dict:
             "image_frames": f["image_frames"], "image_bytes_per_frame": f["image_bytes_per_frame"],
             "image_bytes_per_s": f["image_bytes_per_s"],
             "image_mbit_per_s_at_camera_rate": round(f["image_bytes_per_frame"] * fps * 8e-6, 3),
-            "rejected_states": f["rejected_states"], "rejected_states_by_reason": f["rejected_states_by_reason"],
+            "states_received": f["states_received"], "rejected_states": f["rejected_states"],
+            "rejected_states_by_reason": f["rejected_states_by_reason"],
             "undecodable_messages": f["undecodable_messages"],
             "driver_timeouts": driver.get("timeouts"), "driver_real_time_factor": driver.get("real_time_factor"),
             "driver_commands_rejected": driver.get("commands_rejected"),
             "fell": f["fell"], "first_command_step_rad": f["first_command_step_rad"],
             "max_command_step_rad": f["max_command_step_rad"],
-            "stale_state_tripped_the_watchdog": (not stale) or f["watchdog_tripped"]}
+            "every_stale_state_tripped_the_watchdog": (not stale) or f["watchdog_tripped"]}
