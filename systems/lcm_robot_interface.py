@@ -61,21 +61,6 @@ QUATERNION_TOLERANCE = 1e-2  # |‖q_base‖ − 1| above this: the state messag
 log = logging.getLogger(__name__)
 
 
-def _copy_robot_state(msg: lcmt_robot_state, memo=None) -> lcmt_robot_state:
-    """A deep copy of an lcmt_robot_state: its fields are scalars and lists of immutable
-    scalars, so copying the lists is enough. Drake clones a subscriber's abstract state at
-    every message; Python's generic deepcopy of 57 names cost ~0.7 ms each time, most of
-    the hardware loop's overhead (measured with cProfile, docs/hardware.md §Pacing)."""
-    out = lcmt_robot_state()
-    for name in lcmt_robot_state.__slots__:
-        value = getattr(msg, name)
-        setattr(out, name, list(value) if isinstance(value, (list, tuple)) else value)
-    return out
-
-
-lcmt_robot_state.__deepcopy__ = _copy_robot_state
-
-
 def new_id() -> int:
     """A random boot or session id, an integer in 1 .. SEQ_MODULUS - 1 (exact in float32)."""
     return secrets.randbelow(SEQ_MODULUS - 1) + 1
