@@ -10,8 +10,9 @@ from common import metrics
 from diagrams.scenario import load_scenario
 from diagrams.tasks import get_task, task_names
 from diagrams.tasks.push import welded_pose
-from systems.demonstrator_tbox import (BALL_RADIUS, SITES, SUPPORT_Z, TAG_IN_BOX, X_FAR, DemoState,
-                                       PushDemonstrator, box_error, box_from_tag, rot2, seen_distance)
+from systems.demonstrator_tbox import DemoState, PushDemonstrator
+from systems.push_model import (BALL_RADIUS, SITES, SUPPORT_Z, TAG_IN_BOX, X_FAR, box_error, box_from_tag, rot2,
+                                seen_distance)
 
 TARGET = np.array([0.58, 0.02, 0.0])
 HOME = {"left_hand": np.array([0.36, 0.30, 0.795]), "right_hand": np.array([0.36, -0.27, 0.808])}
@@ -46,8 +47,6 @@ def test_target_and_tasks_come_from_the_scenario():
     X = welded_pose(scenario, "tbox_target::target")
     assert np.allclose(X.translation()[:2], TARGET[:2])
     assert {"tbox", "ubox"} <= set(task_names())
-    from pydrake.systems.framework import DiagramBuilder
-
     from diagrams.commanders import velocity_commander
     from diagrams.loop_builder import build_loop
 
