@@ -402,19 +402,20 @@ def _drawer_dataset(root, takes):
     from policies.synthetic import reach_episode
 
     def pose(x):
-        return np.tile(np.r_[x, 0.1, 0.5, 1.0, 0, 0, 0], (50, 1))
+        return np.tile(np.r_[x, 0.1, 0.5, 1.0, 0, 0, 0], (N, 1))
 
+    N = 300   # 3 s: a drawer counts as closed once latched for 2 s (metrics.DRAWER_DWELL_S)
     names7 = ["x", "y", "z", "qw", "qx", "qy", "qz"]
     extra = {f"truth.{n}.pose": ((7,), names7) for n in ("cabinet", "upper_drawer", "lower_drawer")}
     extra["robot.state"] = ((7,), ["qw", "qx", "qy", "qz", "x", "y", "z"])
     writer = DatasetWriter(root, task_name="dishwasher", tag_ids=[3, 4, 5], extra_features=extra)
     rng = np.random.default_rng(0)
     for k, (lower_open, drop) in enumerate(takes):
-        ep = {c: v[:50] for c, v in reach_episode(rng, mode=1, tag_ids=[3, 4, 5]).items()}
+        ep = {c: v[:N] for c, v in reach_episode(rng, mode=1, tag_ids=[3, 4, 5]).items()}
         ep |= {"truth.cabinet.pose": pose(0.55), "truth.upper_drawer.pose": pose(0.55),
                "truth.lower_drawer.pose": pose(0.55 - lower_open)}
-        z = np.linspace(1.0, 1.0 - drop, 50)
-        ep["robot.state"] = np.c_[np.tile([1.0, 0, 0, 0, 0, 0], (50, 1)), z]
+        z = np.linspace(1.0, 1.0 - drop, N)
+        ep["robot.state"] = np.c_[np.tile([1.0, 0, 0, 0, 0, 0], (N, 1)), z]
         writer.add_episode(ep, scenario_yaml="synthetic: {}\n", seed=k)
     return str(root)
 
@@ -423,7 +424,7 @@ def test_successful_episodes_are_scored_again_from_the_recorded_columns(tmp_path
     """A fall and a failed take stay in the dataset; `train --successful-only` skips them."""
     from diagrams.collect import successful_episodes
 
-    d = _drawer_dataset(tmp_path / "d", [(0.0, 0.0), (0.2, 0.0), (0.0, 0.5), (0.005, 0.0)])
+    d = _drawer_dataset(tmp_path / "d", [(0.0, 0.0), (0.2, 0.0), (0.0, 0.5), (0.004, 0.0)])
     assert successful_episodes(d) == [0, 3]
 
 
