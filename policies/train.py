@@ -182,50 +182,20 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
     this run's progress bar when several train side by side. `tasks`: the task names a
     dataset may hold (the caller's registry; None: not checked).
     """
-    if method not in METHODS:
-        raise UserError(f"--method {method!r}: expected one of {', '.join(METHODS)}")
-    for name, v in (("--epochs", epochs), ("--batch-size", batch_size),
-                    ("stop_after_epochs", stop_after_epochs), ("stop_after_steps", stop_after_steps)):
-        if v is not None and v < 1:
-            raise UserError(f"{name} {v}: expected a positive integer")
-    if threads is not None and threads < 1:
-        raise UserError(f"--threads {threads}: expected a positive integer")
+    _check_arguments(method, epochs=epochs, batch_size=batch_size, stop_after_epochs=stop_after_epochs,
+                     stop_after_steps=stop_after_steps, threads=threads)
     dev = torch_device(device, "--device")
     if dev.type == "cpu" and threads is not None:
         # One thread by default: on the 2-core machine a step at batch 64 takes about twice as
-        # long with two threads as with one (186-229 vs 85-133 ms), and two runs side by side
-        # then use both cores (docs/performance.md §Training).
+        # long with two threads as with one, and two runs side by side then use both cores
+        # (docs/performance.md §Training).
         torch.set_num_threads(int(threads))
     out = Path(out)
     check_output_dir(out, "--out")      # before the training run, not after it
     refuse_foreign_output(out, "--out", kind="checkpoint")
-    ds = DatasetReader(dataset)
-    if tasks is not None and ds.task_name not in tasks:
-        raise UserError(f"dataset '{dataset}': task_name {ds.task_name!r} is not a task: expected "
-                        f"one of {', '.join(tasks)}")
-    ds.verify()
+    ds = _checked_dataset(dataset, tasks)
     if resume:
-        if not (out / ck.TRAIN_STATE).is_file():
-            raise UserError(f"--resume: '{out}' holds no {ck.TRAIN_STATE} to continue from")
-        if not (out / ck.CONFIG).is_file():
-            raise UserError(f"--resume: '{out}' holds a {ck.TRAIN_STATE} without {ck.CONFIG} (its "
-                            "first save was cut short): train again without --resume")
-        cfg = RunConfig.load(out / ck.CONFIG)
-        if cfg.method != method:
-            raise UserError(f"--resume: '{out}' was trained with --method {cfg.method}, "
-                            f"not {method}")
-        if cfg.tag_ids != ds.tag_ids or cfg.task_name != ds.task_name:
-            raise UserError(f"--resume: '{out}' was trained on task {cfg.task_name!r} with "
-                            f"tags {cfg.tag_ids}; dataset '{dataset}' has {ds.task_name!r} "
-                            f"with tags {ds.tag_ids}")
-        if batch_size is not None and batch_size != cfg.train.batch_size:
-            raise UserError(f"--batch-size {batch_size}: resuming keeps the checkpoint's "
-                            f"{cfg.train.batch_size}")
-        if epochs is not None:
-            cfg.train.epochs = epochs
-        if episodes is not None and episodes != cfg.episodes:
-            raise UserError(f"--resume: '{out}' was trained on episodes {cfg.episodes or 'all'}; "
-                            "resuming keeps them")
+        cfg = _resumed_config(out, ds, dataset, method, epochs=epochs, batch_size=batch_size, episodes=episodes)
     else:
         # a train state without config.json is a first save cut short (a full disk): no
         # checkpoint, so a new run writes over it
@@ -236,121 +206,202 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
                           model_config=model_config, train_config=train_config,
                           diffusion_config=diffusion_config, dataset=dataset)
         cfg.episodes = None if episodes is None else check_episodes(ds, list(episodes))
-    tc = cfg.train
-    data = TrainingSet(ds, horizon=cfg.model.horizon, stride=cfg.stride, episodes=cfg.episodes)
-    n_episodes = ds.num_episodes if cfg.episodes is None else len(cfg.episodes)
-
-    torch.manual_seed(tc.seed)      # weight initialisation
-    model = ConditionalUnet1D(cfg.model).to(dev)
-    ema = EMA(model, power=tc.ema_power, max_decay=tc.ema_max_decay)
-    # fused: one kernel over all parameters instead of a dozen list ops (on CPU 6 → 2 ms a
-    # step, ~7 % of a training step at batch 64); the same update up to float rounding
-    opt = torch.optim.AdamW(model.parameters(), lr=tc.lr, betas=tuple(tc.betas),
-                            weight_decay=tc.weight_decay, fused=dev.type in ("cpu", "cuda"))
-    tgen = torch.Generator(device=dev)
-    tgen.manual_seed(tc.seed)
-    rng = np.random.default_rng(tc.seed)
-    epoch, step, part = 0, 0, None
-    if resume:
-        _, _, normalizer = ck.load_model(out, device="cpu")
-        epoch, step, rng, part = _load_train_state(out, cfg, model, ema, opt, tgen)
-    else:
-        a_lo, a_hi = data.action_range()
-        normalizer = Normalizer.fit(state_min=data.states.min(0), state_max=data.states.max(0),
-                                    action_min=a_lo, action_max=a_hi, n_tags=len(data.tag_ids))
-    method_impl = make_method(cfg)
-
-    n, bs = len(data), tc.batch_size
-    steps_per_epoch = math.ceil(n / bs)
-    total = tc.epochs * steps_per_epoch
-    warmup = max(1, min(tc.warmup_steps, total // 10))
-    last_epoch = tc.epochs if stop_after_epochs is None else min(tc.epochs,
-                                                                 epoch + stop_after_epochs)
+    run = _Run.start(cfg, ds, out, dev, resume=resume)
+    last_epoch = cfg.train.epochs if stop_after_epochs is None else min(cfg.train.epochs,
+                                                                        run.epoch + stop_after_epochs)
+    if run.epoch >= last_epoch:             # resumed a run that is already complete
+        old = read_json_object(out / ck.CONFIG, "checkpoint config").get("status", {})
+        return run.figures(method, final_loss=old.get("last_epoch_loss"), seconds=0.0)
     t0 = time.perf_counter()
-    status = {}
+    epoch_loss = run.epochs(last_epoch, stop_after_steps=stop_after_steps, progress=progress,
+                            position=progress_position, desc=f"train {method}")
+    return run.figures(method, final_loss=epoch_loss, seconds=round(time.perf_counter() - t0, 2))
 
-    def save(ep: int, loss: float | None, within: _EpochPart | None = None):
-        nonlocal status
-        status = {"epochs_done": ep, "epochs_target": tc.epochs, "steps": step,
-                  "last_epoch_loss": loss, "frames": n, "episodes": n_episodes,
-                  "params": count_parameters(model)}
+
+def _check_arguments(method: str, **counts) -> None:
+    if method not in METHODS:
+        raise UserError(f"--method {method!r}: expected one of {', '.join(METHODS)}")
+    names = {"epochs": "--epochs", "batch_size": "--batch-size", "threads": "--threads"}
+    for name, v in counts.items():
+        if v is not None and v < 1:
+            raise UserError(f"{names.get(name, name)} {v}: expected a positive integer")
+
+
+def _checked_dataset(dataset: str, tasks) -> DatasetReader:
+    ds = DatasetReader(dataset)
+    if tasks is not None and ds.task_name not in tasks:
+        raise UserError(f"dataset '{dataset}': task_name {ds.task_name!r} is not a task: expected "
+                        f"one of {', '.join(tasks)}")
+    ds.verify()
+    return ds
+
+
+def _resumed_config(out: Path, ds: DatasetReader, dataset: str, method: str, *, epochs, batch_size,
+                    episodes) -> RunConfig:
+    """The checkpoint's configuration, checked against what this call asks for."""
+    if not (out / ck.TRAIN_STATE).is_file():
+        raise UserError(f"--resume: '{out}' holds no {ck.TRAIN_STATE} to continue from")
+    if not (out / ck.CONFIG).is_file():
+        raise UserError(f"--resume: '{out}' holds a {ck.TRAIN_STATE} without {ck.CONFIG} (its "
+                        "first save was cut short): train again without --resume")
+    cfg = RunConfig.load(out / ck.CONFIG)
+    if cfg.method != method:
+        raise UserError(f"--resume: '{out}' was trained with --method {cfg.method}, not {method}")
+    if cfg.tag_ids != ds.tag_ids or cfg.task_name != ds.task_name:
+        raise UserError(f"--resume: '{out}' was trained on task {cfg.task_name!r} with "
+                        f"tags {cfg.tag_ids}; dataset '{dataset}' has {ds.task_name!r} "
+                        f"with tags {ds.tag_ids}")
+    if batch_size is not None and batch_size != cfg.train.batch_size:
+        raise UserError(f"--batch-size {batch_size}: resuming keeps the checkpoint's "
+                        f"{cfg.train.batch_size}")
+    if epochs is not None:
+        cfg.train.epochs = epochs
+    if episodes is not None and episodes != cfg.episodes:
+        raise UserError(f"--resume: '{out}' was trained on episodes {cfg.episodes or 'all'}; "
+                        "resuming keeps them")
+    return cfg
+
+
+@dataclass
+class _Run:
+    """One training run: its data, network, optimiser, random states and position."""
+
+    cfg: RunConfig
+    out: Path
+    dev: torch.device
+    data: TrainingSet
+    n_episodes: int
+    model: ConditionalUnet1D
+    ema: EMA
+    opt: torch.optim.Optimizer
+    tgen: torch.Generator
+    rng: np.random.Generator
+    normalizer: Normalizer
+    epoch: int = 0
+    step: int = 0
+    part: _EpochPart | None = None
+    last_save: float = 0.0  # perf_counter of the last save (the time-based mid-epoch saves)
+
+    @classmethod
+    def start(cls, cfg: RunConfig, ds: DatasetReader, out: Path, dev, *, resume: bool) -> "_Run":
+        tc = cfg.train
+        data = TrainingSet(ds, horizon=cfg.model.horizon, stride=cfg.stride, episodes=cfg.episodes)
+        n_episodes = ds.num_episodes if cfg.episodes is None else len(cfg.episodes)
+        torch.manual_seed(tc.seed)      # weight initialisation
+        model = ConditionalUnet1D(cfg.model).to(dev)
+        ema = EMA(model, power=tc.ema_power, max_decay=tc.ema_max_decay)
+        # fused: one kernel over all parameters instead of a dozen list ops (on CPU 6 → 2 ms a
+        # step, ~7 % of a training step at batch 64); the same update up to float rounding
+        opt = torch.optim.AdamW(model.parameters(), lr=tc.lr, betas=tuple(tc.betas),
+                                weight_decay=tc.weight_decay, fused=dev.type in ("cpu", "cuda"))
+        tgen = torch.Generator(device=dev)
+        tgen.manual_seed(tc.seed)
+        rng = np.random.default_rng(tc.seed)
+        epoch, step, part = 0, 0, None
+        if resume:
+            _, _, normalizer = ck.load_model(out, device="cpu")
+            epoch, step, rng, part = _load_train_state(out, cfg, model, ema, opt, tgen)
+        else:
+            a_lo, a_hi = data.action_range()
+            normalizer = Normalizer.fit(state_min=data.states.min(0), state_max=data.states.max(0),
+                                        action_min=a_lo, action_max=a_hi, n_tags=len(data.tag_ids))
+        return cls(cfg, out, dev, data, n_episodes, model, ema, opt, tgen, rng, normalizer, epoch, step, part,
+                   time.perf_counter())
+
+    @property
+    def steps_per_epoch(self) -> int:
+        return math.ceil(len(self.data) / self.cfg.train.batch_size)
+
+    def save(self, loss: float | None, within: _EpochPart | None = None) -> None:
+        tc = self.cfg.train
+        status = {"epochs_done": self.epoch, "epochs_target": tc.epochs, "steps": self.step,
+                  "last_epoch_loss": loss, "frames": len(self.data), "episodes": self.n_episodes,
+                  "params": count_parameters(self.model)}
         if within is not None:
             status["batches_into_epoch"] = within.batches
-        _save(out, cfg, model, ema, opt, normalizer, epoch=ep, step=step, rng=rng, tgen=tgen,
-              status=status, part=within)
+        _save(self.out, self.cfg, self.model, self.ema, self.opt, self.normalizer, epoch=self.epoch,
+              step=self.step, rng=self.rng, tgen=self.tgen, status=status, part=within)
 
-    if epoch >= last_epoch:             # resumed a run that is already complete
-        old = read_json_object(out / ck.CONFIG, "checkpoint config").get("status", {})
-        return {"method": method, "checkpoint": str(out), "epochs": epoch,
-                "epochs_target": tc.epochs, "steps": step,
-                "final_loss": old.get("last_epoch_loss"), "seconds": 0.0, "frames": n,
-                "episodes": n_episodes, "params": count_parameters(model),
-                "device": str(dev)}
-    bar = tqdm(total=(last_epoch - epoch) * steps_per_epoch - (part.batches if part else 0), file=sys.stderr,
-               # a bar only on a terminal: in a log it would glue itself to the error: line
-               unit="step", desc=f"train {method}", disable=not (progress and sys.stderr.isatty()),
-               dynamic_ncols=True,
-               position=progress_position)
-    model.train()
-    epoch_loss, cur, losses = None, None, torch.zeros((), device=dev)
-    first_step, last_save = step, time.perf_counter()
+    def figures(self, method: str, *, final_loss, seconds: float) -> dict:
+        return {"method": method, "checkpoint": str(self.out), "epochs": self.epoch,
+                "epochs_target": self.cfg.train.epochs, "steps": self.step, "final_loss": final_loss,
+                "seconds": seconds, "frames": len(self.data), "episodes": self.n_episodes,
+                "params": count_parameters(self.model), "device": str(self.dev)}
 
-    def stopping() -> bool:
-        return stop_after_steps is not None and step - first_step >= stop_after_steps
+    def epochs(self, last_epoch: int, *, stop_after_steps, progress, position, desc) -> float | None:
+        """Trains to `last_epoch` (or `stop_after_steps` steps of this call, mid-epoch if so),
+        saving as it goes; returns the last finished epoch's loss. Ctrl-C saves first."""
+        tc = self.cfg.train
+        total = tc.epochs * self.steps_per_epoch
+        warmup = max(1, min(tc.warmup_steps, total // 10))
+        bar = tqdm(total=(last_epoch - self.epoch) * self.steps_per_epoch - (self.part.batches if self.part else 0),
+                   file=sys.stderr, unit="step", desc=desc,
+                   # a bar only on a terminal: in a log it would glue itself to the error: line
+                   disable=not (progress and sys.stderr.isatty()), dynamic_ncols=True, position=position)
+        self.model.train()
+        self.last_save = time.perf_counter()
+        first_step, epoch_loss, cur = self.step, None, None
+        stopping = lambda: stop_after_steps is not None and self.step - first_step >= stop_after_steps  # noqa: E731
+        try:
+            while self.epoch < last_epoch:
+                # a mid-epoch checkpoint continues its epoch: the same batch order, from its batch
+                cur = self.part or _EpochPart(self.rng.permutation(len(self.data)), 0, 0.0)
+                self.part = None
+                if not self._batches(cur, stopping, bar, warmup=warmup, total=total, epoch_loss=epoch_loss):
+                    break                   # stopped mid-epoch, just saved
+                self.epoch += 1
+                epoch_loss = cur.loss_sum / self.steps_per_epoch
+                cur = None
+                self._end_epoch(epoch_loss, last_epoch, stopping(), bar)
+                if stopping():
+                    break
+        except KeyboardInterrupt:
+            # keep what was learnt: the run resumes from the last finished batch
+            self.save(epoch_loss, within=cur if cur is not None and cur.batches > 0 else None)
+            bar.close()
+            raise
+        bar.close()
+        return epoch_loss
 
-    try:
-        while epoch < last_epoch:
-            # a mid-epoch checkpoint continues its epoch: the same batch order, from its batch
-            cur = part or _EpochPart(rng.permutation(n), 0, 0.0)
-            part = None
-            losses = torch.tensor(cur.loss_sum, device=dev)
-            while cur.batches < steps_per_epoch and not stopping():
+    def _batches(self, cur: _EpochPart, stopping, bar, *, warmup: int, total: int, epoch_loss) -> bool:
+        """The rest of an epoch's batches; False when it stopped part way (and saved)."""
+        tc, bs, n_steps = self.cfg.train, self.cfg.train.batch_size, self.steps_per_epoch
+        method_impl = make_method(self.cfg)   # configuration only: the same every epoch
+        losses = torch.tensor(cur.loss_sum, device=self.dev)
+        try:
+            while cur.batches < n_steps and not stopping():
                 idx = cur.perm[cur.batches * bs:(cur.batches + 1) * bs]
-                s, a = data.batch(idx, rng, tau_tag_aug_prob=tc.tau_tag_aug_prob)
-                s_t = torch.from_numpy(normalizer.normalize_state(s)).to(dev, non_blocking=True)
-                a_t = torch.from_numpy(normalizer.normalize_action(a)).to(dev, non_blocking=True)
-                loss = method_impl.loss(model, s_t, a_t, generator=tgen)
-                opt.zero_grad(set_to_none=True)
+                s, a = self.data.batch(idx, self.rng, tau_tag_aug_prob=tc.tau_tag_aug_prob)
+                s_t = torch.from_numpy(self.normalizer.normalize_state(s)).to(self.dev, non_blocking=True)
+                a_t = torch.from_numpy(self.normalizer.normalize_action(a)).to(self.dev, non_blocking=True)
+                loss = method_impl.loss(self.model, s_t, a_t, generator=self.tgen)
+                self.opt.zero_grad(set_to_none=True)
                 loss.backward()
-                for g in opt.param_groups:
-                    g["lr"] = tc.lr * lr_factor(step, warmup=warmup, total=total)
-                opt.step()
-                ema.update(model)
-                step += 1
+                for g in self.opt.param_groups:
+                    g["lr"] = tc.lr * lr_factor(self.step, warmup=warmup, total=total)
+                self.opt.step()
+                self.ema.update(self.model)
+                self.step += 1
                 cur.batches += 1
                 losses += loss.detach()
                 bar.update(1)
-                if cur.batches < steps_per_epoch and (
-                        stopping() or time.perf_counter() - last_save >= 60.0 * tc.checkpoint_every_minutes):
+                if cur.batches < n_steps and (
+                        stopping() or time.perf_counter() - self.last_save >= 60.0 * tc.checkpoint_every_minutes):
                     cur.loss_sum = float(losses)
-                    save(epoch, epoch_loss, within=cur)
-                    last_save = time.perf_counter()
-            if cur.batches < steps_per_epoch:  # stopped mid-epoch, just saved
-                break
-            epoch += 1
-            epoch_loss = float(losses) / steps_per_epoch
-            cur = None
-            if not math.isfinite(epoch_loss):
-                kept = (f"the last checkpoint in '{out}' is kept" if (out / ck.CONFIG).is_file()
-                        else "no checkpoint was saved")
-                raise UserError(f"training diverged (loss {epoch_loss} in epoch {epoch}); {kept}; "
-                                "try a lower --lr")
-            bar.set_postfix(epoch=f"{epoch}/{tc.epochs}", loss=f"{epoch_loss:.4f}")
-            if epoch % tc.checkpoint_every_epochs == 0 or epoch == last_epoch or stopping():
-                save(epoch, epoch_loss)
-                last_save = time.perf_counter()
-            if stopping():
-                break
-    except KeyboardInterrupt:
-        # keep what was learnt: the run resumes from the last finished batch
-        if cur is not None:
-            cur.loss_sum = float(losses)
-        save(epoch, epoch_loss, within=cur if cur is not None and cur.batches > 0 else None)
-        bar.close()
-        raise
-    bar.close()
-    return {"method": method, "checkpoint": str(out), "epochs": epoch,
-            "epochs_target": tc.epochs, "steps": step, "final_loss": epoch_loss,
-            "seconds": round(time.perf_counter() - t0, 2), "frames": n,
-            "episodes": n_episodes, "params": count_parameters(model),
-            "device": str(dev)}
+                    self.save(epoch_loss, within=cur)
+                    self.last_save = time.perf_counter()
+        finally:
+            cur.loss_sum = float(losses)    # what Ctrl-C saves too
+        return cur.batches >= n_steps
+
+    def _end_epoch(self, epoch_loss: float, last_epoch: int, stopping: bool, bar) -> None:
+        tc = self.cfg.train
+        if not math.isfinite(epoch_loss):
+            kept = (f"the last checkpoint in '{self.out}' is kept" if (self.out / ck.CONFIG).is_file()
+                    else "no checkpoint was saved")
+            raise UserError(f"training diverged (loss {epoch_loss} in epoch {self.epoch}); {kept}; "
+                            "try a lower --lr")
+        bar.set_postfix(epoch=f"{self.epoch}/{tc.epochs}", loss=f"{epoch_loss:.4f}")
+        if self.epoch % tc.checkpoint_every_epochs == 0 or self.epoch == last_epoch or stopping:
+            self.save(epoch_loss)
+            self.last_save = time.perf_counter()

@@ -50,7 +50,7 @@ def test_run_py_train_end_to_end_then_predict(dataset, tmp_path, capsys):
     fig = json.loads(cap.out.strip().splitlines()[-1])
     assert fig["epochs"] == 2 and fig["method"] == "ddpm" and np.isfinite(fig["final_loss"])
     assert fig["params"] == 666_373 and fig["steps"] == 2 * int(np.ceil(fig["frames"] / 64))
-    assert "train ddpm" in cap.err                           # the progress bar
+    assert "train ddpm" not in cap.err      # no progress bar where stderr is not a terminal
     # checkpoint: safetensors + JSON only, nothing pickled
     assert sorted(p.name for p in out.iterdir()) == ["config.json", "model.safetensors",
                                                       "train_state.safetensors"]
@@ -312,7 +312,7 @@ def test_bench_fit_runs_a_checkpoint_over_a_dataset(dataset, flow_ckpt, tmp_path
 def test_methods_trained_side_by_side_match_one_after_the_other(dataset, tmp_path):
     """The experiment's side-by-side training (one spawned single-thread process per method)
     learns exactly what training the methods one after the other does."""
-    from diagrams.experiment import _train_side_by_side
+    from apps.experiment import _train_side_by_side
 
     kw = {"dataset": str(dataset), "epochs": 1, "model_config": SMALL, "progress": False, "batch_size": 64}
     jobs = [kw | {"method": m, "out": str(tmp_path / "side" / m)} for m in ("flow", "supervised")]
