@@ -1,6 +1,6 @@
 """Evaluation trials as records: one JSON line per trial, summaries and the paper's plots.
 
-Pure Python (numpy, matplotlib): the evaluation runner (diagrams/evaluate.py) writes the
+Pure Python (numpy, matplotlib): the evaluation runner (apps/evaluate.py) writes the
 records, anything can read them. A trial log is append-only: each record is one line written
 with a single write and fsynced, so a run stopped at any moment loses at most the trial it
 was running, and a rerun skips the trials already recorded (docs/evaluation.md). A trial
@@ -142,7 +142,7 @@ def summarize(task: str, records: list[dict]) -> dict:
                 "placement_error_cm_median": _round(med), "placement_error_cm_q1": _round(q1),
                 "placement_error_cm_q3": _round(q3),
                 "placement_error_cm_median_ci95": [_round(lo), _round(hi)],
-                "failures": reach_failure_modes(ok)}
+                "failures": reach_failure_modes(ok)} | platform_choice(ok)
     elif task in ("tbox", "ubox"):
         med, q1, q3 = _quartiles(r.get("overlap_distance_best") for r in ok)
         out |= {"overlap_distance_median": _round(med), "overlap_distance_q1": _round(q1),
@@ -187,6 +187,24 @@ def reach_failure_modes(records: list[dict]) -> dict:
         else:
             modes["beside"] += 1
     return modes
+
+
+def platform_choice(records: list[dict]) -> dict:
+    """The reach's platform choices against the scene: the right fraction, and how often the
+    choice agrees with "right exactly when the platforms' first coordinate is below 0" (the
+    earlier demonstrator's coupling; a policy that picks its platform independently of the
+    scene agrees about half the time). Over the trials that made contact and record their
+    scene."""
+    rows = [(r["platform"], r["scene"]["reach_platforms"][0]) for r in records
+            if r.get("contact_enabled") and r.get("platform") is not None
+            and "reach_platforms" in (r.get("scene") or {})]
+    if not rows:
+        return {}
+    right = np.array([p == 1 for p, _ in rows])
+    below = np.array([x < 0 for _, x in rows])
+    return {"right_fraction": round(float(right.mean()), 4),
+            "offset_rule_agreement": round(float(np.mean(right == below)), 4),
+            "choice_trials": len(rows)}
 
 
 def median_interval(values, z: float = 1.96) -> tuple[float | None, float | None]:

@@ -130,7 +130,7 @@ def test_support_use_measures_the_support_under_the_left_hands_far_pushes():
 
 
 def test_the_study_report_puts_each_arm_beside_the_paper():
-    from diagrams.experiment import ARMS, STUDIES, report
+    from apps.experiment import ARMS, STUDIES, report
 
     def summ(rate, med):
         return {"trials": 100, "success_rate": rate, "success_ci95": [rate - 0.05, min(1.0, rate + 0.05)],
@@ -155,7 +155,7 @@ def test_the_study_report_puts_each_arm_beside_the_paper():
 
 def test_the_study_report_checks_each_target_and_says_by_how_much_it_is_missed():
     from common.trials import wilson_interval
-    from diagrams.experiment import STUDIES, check_target, report
+    from apps.experiment import STUDIES, check_target, report
 
     def summ(rate):
         return {"trials": 100, "success_rate": rate, "success_ci95": list(wilson_interval(round(100 * rate), 100))}
@@ -186,7 +186,7 @@ def test_the_study_report_checks_each_target_and_says_by_how_much_it_is_missed()
 
 def test_the_ubox_study_reports_the_tbox_policy_alone_against_shared():
     from common.trials import wilson_interval
-    from diagrams.experiment import STUDIES, eval_name, report
+    from apps.experiment import STUDIES, eval_name, report
 
     spec = STUDIES["ubox"]
     auto, shared = spec.arms
@@ -205,7 +205,7 @@ def test_the_ubox_study_reports_the_tbox_policy_alone_against_shared():
 
 
 def test_a_study_in_rounds_brings_every_arm_along_together():
-    from diagrams.experiment import STUDIES, eval_rounds
+    from apps.experiment import STUDIES, eval_rounds
 
     assert eval_rounds(30, 10) == [10, 20, 30]
     assert eval_rounds(25, 10) == [10, 20, 25]
@@ -219,7 +219,7 @@ def test_a_study_resumed_from_committed_weights_does_not_train_again(tmp_path):
     weights, does not (it is trained, or its training resumed)."""
     import json
 
-    from diagrams.experiment import CPU_BUDGET, _trained
+    from apps.experiment import CPU_BUDGET, _trained
 
     ckpt = tmp_path / "flow"
     ckpt.mkdir()
@@ -237,7 +237,7 @@ def test_a_checkpoint_committed_mid_training_is_trained_again_and_not_evaluated(
     clone of a study stopped mid-training) are neither resumed nor evaluated by a study."""
     import json
 
-    from diagrams.experiment import _drop_unresumable, _finished
+    from apps.experiment import _drop_unresumable, _finished
 
     ckpt = tmp_path / "flow"
     ckpt.mkdir()
@@ -260,7 +260,7 @@ def test_a_stage_stopped_part_way_keeps_its_wall_time(tmp_path):
     import json
     import time
 
-    from diagrams.experiment import _Stages
+    from apps.experiment import _Stages
 
     def stopped():
         time.sleep(0.2)
@@ -283,7 +283,7 @@ def test_a_stage_stopped_by_sigterm_keeps_its_wall_time(tmp_path):
     import signal
     import time
 
-    from diagrams.experiment import _Stages
+    from apps.experiment import _Stages
 
     before = signal.getsignal(signal.SIGTERM)
 
@@ -340,3 +340,13 @@ def test_dishwasher_summary_counts_pulls_that_came_apart():
     assert (s["pull_came"], s["pull_never_came"], s["reclosed_after_pull"]) == (2, 1, 1)
     assert s["final_opening_mm_max"] == 15.0 and s["success_rate_lenient"] == 1.0
     assert s["both_closed_s_median"] == 30.0
+
+
+def test_the_reach_summary_says_how_the_platform_choice_relates_to_the_scene():
+    def rec(seed, platform, offset):
+        return _reach(seed, True, 0.02, platform=platform, scene={"reach_platforms": [offset, 0.0, 0.0]})
+    coupled = [rec(0, 1, -0.02), rec(1, 0, 0.03), rec(2, 1, -0.01), rec(3, 0, 0.01)]
+    assert summarize("reach", coupled)["offset_rule_agreement"] == 1.0
+    free = [rec(0, 0, -0.02), rec(1, 0, 0.03), rec(2, 1, -0.01), rec(3, 1, 0.01)]
+    s = summarize("reach", free)
+    assert s["offset_rule_agreement"] == 0.5 and s["right_fraction"] == 0.5 and s["choice_trials"] == 4
