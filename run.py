@@ -107,9 +107,9 @@ def _need_dir(path: str, what: str) -> None:
 
 
 def _lcm_url(text: str) -> str:
-    """--lcm-url, checked as it is parsed (diagrams/hardware.check_lcm_url)."""
+    """--lcm-url, checked as it is parsed (apps/hardware.check_lcm_url)."""
     from common.errors import UserError
-    from diagrams.hardware import check_lcm_url
+    from apps.hardware import check_lcm_url
 
     try:
         return check_lcm_url(text)
@@ -138,8 +138,8 @@ def _output_file(what):
 
 
 def _cmd_sim(a):
-    from diagrams.sim import run_sim
-    from diagrams.simulator_tools import make_meshcat, serve_replay
+    from apps.sim import run_sim
+    from apps.simulator_tools import make_meshcat, serve_replay
 
     live = not a.no_meshcat
     meshcat = make_meshcat() if live or a.record_html else None
@@ -154,8 +154,8 @@ def _cmd_sim(a):
 
 
 def _cmd_hardware(a):
-    from diagrams.hardware import run_driver, run_hardware
-    from diagrams.simulator_tools import make_meshcat
+    from apps.hardware import run_driver, run_hardware
+    from apps.simulator_tools import make_meshcat
 
     meshcat = make_meshcat() if a.meshcat or a.mode in ("teleop", "shared") else None
     camera = None if a.camera is None else a.camera == "on"
@@ -170,7 +170,7 @@ def _cmd_hardware(a):
 
 
 def _cmd_eval(a):
-    from diagrams.evaluate import evaluate
+    from apps.evaluate import evaluate
 
     return evaluate(task=a.task, policy=a.policy, sampler=a.sampler, trials=a.trials,
                     distribution=a.distribution, seed_base=a.seed_base, workers=a.workers,
@@ -179,7 +179,7 @@ def _cmd_eval(a):
 
 
 def _cmd_experiment(a):
-    from diagrams.experiment import experiment
+    from apps.experiment import experiment
 
     return experiment(study=a.study, out=a.out, workers=a.workers, ray=a.ray, epochs=a.epochs,
                       trials=a.trials, demonstrations=a.demonstrations, device=a.device,
@@ -193,24 +193,24 @@ def _cmd_bench(a):
 
         return bench_policy(threads=a.threads)
     if a.what == "seiko":
-        from diagrams.bench_seiko import bench_seiko
+        from apps.bench_seiko import bench_seiko
 
         return bench_seiko()
     if a.what == "camera":
-        from diagrams.bench_camera import bench_camera
+        from apps.bench_camera import bench_camera
 
         return bench_camera(save_frame=a.save_frame, placements=a.placements)
     if a.what == "loop":
-        from diagrams.bench_loop import bench_loop
+        from apps.bench_loop import bench_loop
 
         return bench_loop(task=a.task, duration=a.duration, seed=a.seed)
     if a.what == "hardware":
-        from diagrams.bench_hardware import bench_hardware
+        from apps.bench_hardware import bench_hardware
 
         return bench_hardware(task=a.task, mode=a.mode, duration=a.duration, seed=a.seed, sim_robot=a.sim_robot,
                               camera=a.camera != "off")
     if a.what == "demonstrator":
-        from diagrams.bench_demonstrator import bench_demonstrator
+        from apps.bench_demonstrator import bench_demonstrator
 
         return bench_demonstrator(task=a.task, seeds=a.seeds, seed=a.seed)
     if a.what == "fit":
@@ -225,14 +225,14 @@ def _cmd_bench(a):
 
 
 def _cmd_collect(a):
-    from diagrams.collect import collect
+    from apps.collect import collect
 
     return collect(task=a.task, episodes=a.episodes, out=a.out, seed=a.seed, workers=a.workers,
                    record_camera=a.record_camera, duration=a.duration, scenario_file=a.scenario)
 
 
 def _cmd_replay(a):
-    from diagrams.replay import replay
+    from apps.replay import replay
 
     return replay(dataset=a.dataset, episode=a.episode, record_html=a.record_html,
                   meshcat=not a.no_meshcat)
@@ -246,7 +246,7 @@ def _cmd_train(a):
     diffusion = {"prediction": a.ddpm_prediction} if a.ddpm_prediction else None
     episodes = None
     if a.successful_only:
-        from diagrams.collect import successful_episodes
+        from apps.collect import successful_episodes
 
         episodes = successful_episodes(a.dataset)
     return train(dataset=a.dataset, method=a.method, out=a.out, epochs=a.epochs,
@@ -280,13 +280,8 @@ class _Parser(argparse.ArgumentParser):
         sys.exit(2)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from diagrams.tasks import task_names  # the task registry (diagrams/tasks/)
-
-    tasks = task_names()
-    p = _Parser(prog="run.py", description=__doc__.splitlines()[0])
-    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
-
+def _add_sim(sub, tasks):
+    """`run.py sim`: one task simulated, optionally live in Meshcat."""
     s = sub.add_parser("sim", help="simulate one task's station (optionally live in Meshcat)")
     s.add_argument("--task", required=True, choices=tasks, metavar="TASK",
                    help=f"one of {', '.join(tasks)}")
@@ -325,7 +320,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--record-camera", action="store_true", help="with --record: also store the "
                    "head camera's colour video, as collect --record-camera does (needs '.[video]')")
     s.set_defaults(func=_cmd_sim)
+    return s
 
+
+def _add_hardware(sub, tasks):
+    """`run.py hardware`: the controller over LCM."""
     h = sub.add_parser("hardware", help="run the controller over LCM against the robot or the "
                                         "simulated driver (docs/hardware.md)")
     h.add_argument("--lcm-url", required=True, metavar="URL", type=_lcm_url,
@@ -356,7 +355,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="whether the simulated driver publishes the head camera (default: off in "
                         "--mode stand, which reads no image, on otherwise)")
     h.set_defaults(func=_cmd_hardware)
+    return h
 
+
+def _add_bench(sub, tasks):
+    """`run.py bench`: the speed and quality figures."""
     b = sub.add_parser("bench", help="measure speed and quality figures")
     b.add_argument("what", choices=("seiko", "camera", "policy", "loop", "demonstrator", "fit", "hardware"))
     b.add_argument("--task", choices=tasks, default="reach",
@@ -387,7 +390,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--every", type=_seconds, default=0.5, metavar="S",
                    help="fit: seconds between two compared frames of an episode")
     b.set_defaults(func=_cmd_bench)
+    return b
 
+
+def _add_collect(sub, tasks):
+    """`run.py collect`: the scripted demonstrations."""
     c = sub.add_parser("collect", help="record demonstrations by the scripted demonstrator")
     c.add_argument("--task", required=True, choices=tasks, metavar="TASK",
                    help=f"one of {', '.join(tasks)}")
@@ -409,7 +416,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "diagrams/scenarios/dishwasher_disturbance.yaml (each episode records "
                         "the scenario it ran)")
     c.set_defaults(func=_cmd_collect)
+    return c
 
+
+def _add_replay(sub):
+    """`run.py replay`: a recorded episode again."""
     r = sub.add_parser("replay", help="watch a recorded episode again in Meshcat")
     r.add_argument("dataset", type=_existing_dir("dataset"))
     r.add_argument("--episode", type=_index, default=0, help="the episode's index in the dataset")
@@ -418,7 +429,11 @@ def build_parser() -> argparse.ArgumentParser:
                    metavar="FILE")
     r.add_argument("--no-meshcat", action="store_true", help="replay without the visualiser (checks the episode)")
     r.set_defaults(func=_cmd_replay)
+    return r
 
+
+def _add_train(sub):
+    """`run.py train`: a policy from a dataset."""
     from policies.methods import METHODS  # the method registry: names only, no torch import
 
     t = sub.add_parser("train", help="train a policy on a dataset")
@@ -445,7 +460,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="train only on the episodes whose recorded outcome is a success without "
                         "a fall (the scripted demonstrator's failures stay in the dataset)")
     t.set_defaults(func=_cmd_train)
+    return t
 
+
+def _add_eval(sub, tasks):
+    """`run.py eval`: a policy over seeded trials."""
     e = sub.add_parser("eval", help="evaluate a policy over seeded trials")
     e.add_argument("--task", required=True, choices=tasks, metavar="TASK",
                    help=f"one of {', '.join(tasks)}")
@@ -477,9 +496,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="directory of the trial records (a rerun skips the recorded trials); "
                         "default out/eval/<task>/<checkpoint>-<sampler>-<distribution>-<seed base>")
     e.set_defaults(func=_cmd_eval)
+    return e
 
-    from diagrams.budget import CURVES  # the budget curves (no heavy imports)
-    from diagrams.experiment import STUDIES  # the study registry (no heavy imports)
+
+def _add_experiment(sub):
+    """`run.py experiment`: the paper's studies."""
+    from apps.budget import CURVES  # the budget curves (no heavy imports)
+    from apps.experiment import STUDIES  # the study registry (no heavy imports)
 
     x = sub.add_parser("experiment", help="the paper's study: collect, train, evaluate, report")
     x.add_argument("study", choices=tuple(STUDIES) + tuple(CURVES),
@@ -512,8 +535,18 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--ddpm-prediction", default=None, choices=("sample", "epsilon"),
                    help="as train --ddpm-prediction")
     x.set_defaults(func=_cmd_experiment)
+    return x
 
-    for sp in (s, h, b, c, r, t, e, x):
+
+def build_parser() -> argparse.ArgumentParser:
+    from diagrams.tasks import task_names  # the task registry (diagrams/tasks/)
+
+    tasks = task_names()
+    p = _Parser(prog="run.py", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    # in this order in the usage line and the list of commands
+    for sp in (_add_sim(sub, tasks), _add_hardware(sub, tasks), _add_bench(sub, tasks), _add_collect(sub, tasks),
+               _add_replay(sub), _add_train(sub), _add_eval(sub, tasks), _add_experiment(sub)):
         sp.add_argument("--json", action="store_true",
                         help="print the figures as one JSON object on the last line")
     return p

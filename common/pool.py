@@ -8,7 +8,7 @@ import typing
 # diagram that holds Python systems alive after its last reference goes: 21.5 MB per reach
 # loop here (measured by dropping loops in one process), so one worker of a 500-episode
 # collection would hold ~10 GB. Trials and episodes now free their loops
-# (diagrams/simulator_tools.release_diagram), which leaves ~3.5 MB per loop: the Python
+# (apps/simulator_tools.release_diagram), which leaves ~3.5 MB per loop: the Python
 # systems' shells and what Drake holds for them. The fresh worker bounds that. A new worker
 # costs ~3 s (imports, the policy's compilation).
 LOOPS_PER_WORKER = 20

@@ -136,7 +136,7 @@ def MakeHardwareInterface(scenario, *, initial_state, lcm: DrakeLcm | None = Non
             guard's acceleration limits are the model's at this posture.
         lcm: the LCM interface to use (tests pass a memq:// one), or None for scenario.lcm_url.
         measured: (state, utime µs[, receipt s]) of a state already received, the one the
-            controller diagram is built from (diagrams/hardware.py), held as valid from the start.
+            controller diagram is built from (apps/hardware.py), held as valid from the start.
         camera_info: the head camera's intrinsics (the camera-info channel), or None for the
             scenario's camera: the size the images are checked against.
         clock: the receipt clock (s) the watchdog measures ages and ticks on: None for the
@@ -192,7 +192,7 @@ def scenario_camera_info(scenario) -> CameraInfo:
 @dc.dataclass
 class HardwareLink:
     """What the controller diagram needs to run against the hardware station
-    (diagrams/loop_builder.build_loop(hardware=...), diagrams/hardware.py)."""
+    (diagrams/loop_builder.build_loop(hardware=...), apps/hardware.py)."""
 
     lcm: DrakeLcm  # the LCM the station talks on
     measured: tuple  # (state 57, utime µs[, receipt s]): the first valid state, the controller starts from it

@@ -8,7 +8,7 @@ Like Drake's examples/hardware_sim, the robot side of the wire is a diagram of i
         zlib, depth in mm, each image stamped with its capture time)
     CameraInfoPublisher ─► HEAD_CAMERA_INFO (1 Hz: width, height, fx, fy, cx, cy)
 
-It runs in the controller's process (memq://, stepped in lockstep by diagrams/hardware.py)
+It runs in the controller's process (memq://, stepped in lockstep by apps/hardware.py)
 or in a process of its own (udpm://, `run.py hardware --driver-only`). It guards itself as a
 robot's firmware must (systems/robot_driver_io.CommandReceiver): until the first valid
 command it holds its posture (diagrams/loop_builder.holding_command); it takes commands only

@@ -68,7 +68,7 @@ class TalosEnv(gym.Env):
 
         from diagrams.commanders import pose_commander
         from diagrams.loop_builder import build_loop
-        from diagrams.simulator_tools import release_diagram
+        from apps.simulator_tools import release_diagram
 
         if self._loop is not None:
             release_diagram(self._loop.diagram)
@@ -137,7 +137,7 @@ class TalosEnv(gym.Env):
 
     def close(self):
         if self._loop is not None:
-            from diagrams.simulator_tools import release_diagram
+            from apps.simulator_tools import release_diagram
 
             release_diagram(self._loop.diagram)
             self._loop = self._sim = None

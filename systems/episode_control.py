@@ -1,7 +1,7 @@
 """Episode control of a recorded teleoperation session (docs/architecture.md §Data flow):
 the operator's start, end (save) and discard presses turned into episode events.
 
-No file is touched here: diagrams/teleop_record.py watches the events (a simulator monitor)
+No file is touched here: apps/teleop_record.py watches the events (a simulator monitor)
 and writes an ended episode to the dataset. An episode is the window of the recorded frames
 between its start and its end; only "end" saves it.
 
@@ -40,7 +40,7 @@ def next_event(new_presses, recording: bool):
 
 class EpisodeControl(LeafSystem):
     """read_presses: a callable returning {event name (EVENTS): presses so far} — the click
-    counts of the Meshcat buttons and keys (diagrams/teleop_record.meshcat_episode_presses),
+    counts of the Meshcat buttons and keys (apps/teleop_record.meshcat_episode_presses),
     or a synthetic script in tests. Presses made before the system exists are not events."""
 
     def __init__(self, read_presses, *, period: float = 0.01):

@@ -23,8 +23,8 @@ import numpy as np
 import pytest
 
 import run as run_py
+from apps.collect import episode_seed, missing_episodes
 from common.errors import UserError
-from diagrams.collect import episode_seed, missing_episodes
 from policies.dataset import DatasetReader, DatasetWriter
 from policies.synthetic import reach_episode
 
@@ -458,9 +458,9 @@ def test_bad_input_is_one_error_line_and_changes_nothing(
 
 def test_auto_mode_without_a_shipped_policy_names_policy(monkeypatch, tmp_path):
     """Every task ships a policy now: an empty models folder stands for a checkout without."""
-    import diagrams.sim
+    import apps.modes
 
-    monkeypatch.setattr(diagrams.sim, "SHIPPED_POLICIES", str(tmp_path))
+    monkeypatch.setattr(apps.modes, "SHIPPED_POLICIES", str(tmp_path))
     for task, owner in (("tbox", "tbox"), ("ubox", "tbox")):
         line = error_line(run_in_process("sim", "--task", task, "--mode", "auto", "--no-meshcat"))
         assert "--policy" in line and f"no policy is shipped for task '{task}'" in line, line
@@ -559,7 +559,7 @@ def test_missing_episodes_are_those_whose_seed_is_not_recorded():
 FAKE_COLLECT = r"""
 import os, signal, sys
 import numpy as np
-import diagrams.collect as collect
+import apps.collect as collect
 import run
 from policies.synthetic import reach_episode
 

@@ -1,10 +1,10 @@
-"""The training-budget curve (diagrams/budget.py): each budget resumes the one before, is
+"""The training-budget curve (apps/budget.py): each budget resumes the one before, is
 kept as its own checkpoint, evaluated on the same seeds, and the curve resumes."""
 import json
 
 import pytest
 
-from diagrams import budget as B
+from apps import budget as B
 
 
 @pytest.mark.slow

@@ -6,8 +6,8 @@ import re
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
+from apps.simulator_tools import make_meshcat
 from diagrams.scenario import load_scenario
-from diagrams.simulator_tools import make_meshcat
 from diagrams.tasks import task_names
 from diagrams.station import MakeStation
 from systems.apriltag import tag_image, tag_mtl_text, tag_obj_text, tag_paths

@@ -12,8 +12,8 @@ from pydrake.systems.framework import DiagramBuilder, EventStatus
 from pydrake.systems.primitives import ConstantVectorSource
 from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
 
+from apps.bench_camera import BENCH_TAG_ID, BENCH_TAG_SIZE, bench_scenario
 from common.errors import UserError
-from diagrams.bench_camera import BENCH_TAG_ID, BENCH_TAG_SIZE, bench_scenario
 from diagrams.camera import (AddTagDetector, MakeTagDetector, head_camera_config,
                              tag_frame_offset)
 from diagrams.loop_builder import holding_command
@@ -373,7 +373,7 @@ def test_bench_frame_renders_each_image_once_and_detects():
     """bench camera's tracking frame, run as the simulator runs it: the box is rendered once
     in colour and once in depth (not again inside the detection), and the tag is found."""
     from common import timing
-    from diagrams import bench_camera
+    from apps import bench_camera
 
     rig = bench_camera._sweep_rig(bench_scenario())
     X_CT = facing(1.0, tilt_deg=20.0, spin_deg=30.0, offset=(0.1, 0.05))

@@ -3,7 +3,7 @@ held), and the tag is found again as soon as the hand has left."""
 import numpy as np
 import pytest
 
-from diagrams.bench_camera import occlusion_run
+from apps.bench_camera import occlusion_run
 
 
 @pytest.mark.slow

@@ -10,7 +10,7 @@ from pydrake.geometry import RenderEngineVtkParams
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.sensors import CameraInfo
 
-from diagrams.bench_camera import BENCH_TAG_ID, bench_scenario
+from apps.bench_camera import BENCH_TAG_ID, bench_scenario
 from diagrams.camera import AddTagDetector, HEAD_CAMERA, head_camera_config, tag_frame_offset
 from diagrams.station import MakeStation, station_plant
 from diagrams.scenario import load_scenario

@@ -65,7 +65,7 @@ def test_replay_of_the_episode_without_meshcat_exits_0(dataset):
 def test_collect_on_a_scenario_variant_records_the_variant(tmp_path):
     """`collect --scenario`: the episodes run, and store, the variant (here: another SEIKO
     weight), so a dataset that mixes variants tells them apart."""
-    from diagrams.collect import collect
+    from apps.collect import collect
 
     base = open(os.path.join(ROOT, "diagrams", "scenarios", "reach.yaml")).read()
     variant = tmp_path / "reach_variant.yaml"

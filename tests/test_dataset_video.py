@@ -120,7 +120,7 @@ def test_decoding_at_a_frame_timestamp_gives_the_latest_camera_image(dataset):
 
 @pytest.mark.slow   # the collected episodes
 def test_without_the_flag_the_recorded_data_is_the_same_and_nothing_else_is_written(dataset, tmp_path):
-    from diagrams.collect import collect
+    from apps.collect import collect
 
     out, _ = dataset
     plain = tmp_path / "plain"
@@ -141,7 +141,7 @@ def test_without_the_flag_the_recorded_data_is_the_same_and_nothing_else_is_writ
 
 
 def test_record_camera_without_pyav_names_the_extra(tmp_path, monkeypatch):
-    from diagrams.collect import collect
+    from apps.collect import collect
 
     monkeypatch.setitem(sys.modules, "av", None)      # as if the extra were not installed
     with pytest.raises(UserError, match=r"--record-camera needs PyAV.*\[video\]"):
@@ -249,7 +249,7 @@ def test_the_recorder_keeps_its_frames_in_the_context():
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantVectorSource
 
-    from diagrams.collect import CAMERA_RECORDER, AddCameraFrameRecorder
+    from apps.collect import CAMERA_RECORDER, AddCameraFrameRecorder
     from diagrams.loop_builder import holding_command
     from diagrams.scenario import load_scenario
     from diagrams.station import MakeStation, station_plant

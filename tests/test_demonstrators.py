@@ -422,7 +422,7 @@ def _drawer_dataset(root, takes):
 
 def test_successful_episodes_are_scored_again_from_the_recorded_columns(tmp_path):
     """A fall and a failed take stay in the dataset; `train --successful-only` skips them."""
-    from diagrams.collect import successful_episodes
+    from apps.collect import successful_episodes
 
     d = _drawer_dataset(tmp_path / "d", [(0.0, 0.0), (0.2, 0.0), (0.0, 0.5), (0.004, 0.0)])
     assert successful_episodes(d) == [0, 3]

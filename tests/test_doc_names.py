@@ -7,7 +7,7 @@ import pathlib
 import re
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-PACKAGES = ("common", "diagrams", "policies", "systems")
+PACKAGES = ("apps", "common", "diagrams", "policies", "systems")
 # a path into one of the packages, then a dotted name: diagrams/loop_builder.build_loop,
 # diagrams/scenario.SeikoWeights, policies/methods/flow.METHOD.kinds
 REFERENCE = re.compile(r"(?<![\w/.])((?:%s)(?:/\w+)+)((?:\.[A-Za-z_]\w*)+)" % "|".join(PACKAGES))

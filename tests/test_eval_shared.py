@@ -8,9 +8,9 @@ import os
 import numpy as np
 import pytest
 
+from apps.evaluate import evaluate
 from common.errors import UserError
 from common.trials import TrialLog
-from diagrams.evaluate import evaluate
 from diagrams.tasks import get_task
 
 pytestmark = [pytest.mark.slow,
@@ -44,7 +44,7 @@ def test_the_operator_drives_only_the_left_hand_and_the_policy_the_rest(one_thre
     the left hand and the policy's for the right hand and its contact."""
     from pydrake.systems.analysis import Simulator
 
-    from diagrams.evaluate import _policy, trial_commander
+    from apps.evaluate import _policy, trial_commander
     from diagrams.loop_builder import build_loop
     from diagrams.scenario import load_scenario
 
@@ -74,7 +74,7 @@ def test_the_operator_drives_only_the_left_hand_and_the_policy_the_rest(one_thre
 
 
 def test_a_task_without_a_demonstrator_is_refused_in_shared_mode(tmp_path, monkeypatch):
-    from diagrams import evaluate as E
+    from apps import evaluate as E
     from diagrams.commanders import scripted_operator
 
     bare = dc.replace(get_task("reach"), demonstrator=None)

@@ -6,9 +6,9 @@ import os
 import numpy as np
 import pytest
 
+from apps.evaluate import evaluate
 from common.errors import UserError
 from common.trials import TrialLog
-from diagrams.evaluate import evaluate
 from policies.dataset import DatasetWriter
 from policies.synthetic import reach_episode
 
@@ -90,7 +90,8 @@ def test_the_ray_path_on_a_local_cluster(tiny_policy, tmp_path):
 
 
 def test_the_shipped_reach_policy_loads_and_is_the_default_of_auto_mode():
-    from diagrams.sim import run_sim, shipped_policy
+    from apps.modes import shipped_policy
+    from apps.sim import run_sim
     from policies.inference import Policy
 
     path = shipped_policy("reach", "auto")
@@ -104,7 +105,7 @@ def test_the_shipped_reach_policy_loads_and_is_the_default_of_auto_mode():
 def test_the_ubox_runs_the_tbox_policy_by_default():
     """The U-box is the T-box policy's out-of-distribution test (paper §IV-C): its default
     policy is the T-box's shipped one, and a task without one is told so."""
-    from diagrams.sim import SHIPPED_POLICIES, shipped_policy
+    from apps.modes import SHIPPED_POLICIES, shipped_policy
     from diagrams.tasks import get_task
 
     assert get_task("ubox").policy_of == "tbox" and get_task("tbox").policy_of is None

@@ -1,5 +1,5 @@
-"""Every function in systems/ and diagrams/ fits on a screen: at most 80 lines, its
-decorators and docstring included (docs/architecture.md §Conventions)."""
+"""Every function in systems/, diagrams/, apps/, envs/ and run.py fits on a screen: at most
+80 lines, its decorators and docstring included (docs/architecture.md §Conventions)."""
 import ast
 import os
 import pathlib
@@ -34,8 +34,9 @@ def test_the_walk_counts_lines_and_finds_methods(tmp_path):
     assert found.endswith(" too_long (81 lines)"), found
 
 
-def test_no_function_in_systems_or_diagrams_is_longer_than_80_lines():
-    paths = sorted(ROOT.glob("systems/**/*.py")) + sorted(ROOT.glob("diagrams/**/*.py"))
+def test_no_function_in_the_packages_or_run_py_is_longer_than_80_lines():
+    paths = [p for package in ("systems", "diagrams", "apps", "envs") for p in sorted(ROOT.glob(f"{package}/**/*.py"))]
+    paths.append(ROOT / "run.py")
     assert paths
     offenders = long_functions(paths)
     assert not offenders, "functions longer than 80 lines:\n  " + "\n  ".join(offenders)

@@ -1,4 +1,4 @@
-"""`run.py bench hardware` (diagrams/bench_hardware.py) refuses what it cannot do safely, with
+"""`run.py bench hardware` (apps/bench_hardware.py) refuses what it cannot do safely, with
 one error line and before any namespace or process exists. Its multicast run itself is done
 by hand (docs/hardware.md §Bench): tests use memq:// only."""
 import os

@@ -9,7 +9,7 @@ from pydrake.lcm import DrakeLcm
 from pydrake.systems.analysis import Simulator
 
 import run
-from diagrams.hardware import DriverDied, Listener, spawn_driver, wait_for_first_messages
+from apps.hardware import DriverDied, Listener, spawn_driver, wait_for_first_messages
 from diagrams.hardware_station import command_limits
 from diagrams.robot_driver import MakeRobotDriver
 from systems.lcm_robot_interface import encode_command, encode_named

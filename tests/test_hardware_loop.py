@@ -11,10 +11,10 @@ from pydrake.lcm import DrakeLcm
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.sensors import CameraInfo
 
+from apps.hardware import run_hardware
 from common.errors import UserError
 from diagrams.camera import MakeTagDetector
 from diagrams.commanders import velocity_commander
-from diagrams.hardware import run_hardware
 from diagrams.hardware_station import HardwareLink, scenario_camera_info
 from diagrams.loop_builder import build_loop
 from diagrams.robot_driver import MakeRobotDriver
@@ -204,7 +204,7 @@ def test_the_runner_waits_for_the_camera_info_while_the_robot_side_starts_and_sa
     """A driver that sends states but (still starting its camera) no camera info: the wait
     goes on past hardware.first_message_timeout, says what it waits for, and ends with one
     error naming the channel after hardware.DRIVER_STARTUP_S (here shortened)."""
-    import diagrams.hardware as hardware
+    import apps.hardware as hardware
 
     monkeypatch.setattr(hardware, "DRIVER_STARTUP_S", 1.5)
     monkeypatch.setattr(hardware, "WAIT_REPORT_PERIOD", 0.4)

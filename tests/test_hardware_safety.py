@@ -3,7 +3,7 @@
 A peer on the same memq:// LCM plays the robot: it publishes TALOS_STATE / TALOS_WRENCHES /
 TALOS_ESTOP messages between the steps of a real Simulator of the station (the real
 watchdog, guard, decoders; SEIKO's real controller), and listens to TALOS_COMMAND as the
-robot would. The receipt clock is the lockstep's (diagrams/hardware.LockstepClock), advanced
+robot would. The receipt clock is the lockstep's (apps/hardware.LockstepClock), advanced
 with the simulation, except where a test needs the wall clock itself.
 """
 import logging
@@ -17,7 +17,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from diagrams.hardware import LockstepClock
+from apps.hardware import LockstepClock
 from diagrams.hardware_station import MakeHardwareInterface, command_limits, joint_rate_limits, state_limits
 from diagrams.robot_plant import MakeControllerPlant
 from diagrams.whole_body import AddWholeBodyController

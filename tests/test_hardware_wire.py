@@ -6,7 +6,7 @@ import logging
 from drake import lcmt_robot_state
 from pydrake.lcm import DrakeLcm
 
-from diagrams.hardware import run_hardware
+from apps.hardware import run_hardware
 from diagrams.scenario import LcmChannels
 from systems.lcm_robot_interface import encode_named
 from systems.lcm_wire import LcmWire

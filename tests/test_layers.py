@@ -1,5 +1,7 @@
-"""The packages' layers hold: systems/ and policies/ never import diagrams/ (which wires
-them), and policies/ never imports Drake (it is PyTorch only)."""
+"""The packages' layers hold: systems/ never imports diagrams/ (which wires them) or apps/
+(which runs them), diagrams/ never imports apps/, policies/ never imports Drake (it is
+PyTorch only), common/ imports none of the project's packages, and no layer below envs/ (the
+Gymnasium wrappers) imports it."""
 import ast
 import pathlib
 
@@ -17,9 +19,11 @@ def imported_modules(path: pathlib.Path):
             yield node.module
 
 
-@pytest.mark.parametrize("package, forbidden", [("systems", ("diagrams", "envs")),
-                                                ("diagrams", ("envs",)),
-                                                ("policies", ("diagrams", "systems", "pydrake", "envs"))])
+@pytest.mark.parametrize("package, forbidden", [("systems", ("diagrams", "apps", "envs")),
+                                                ("diagrams", ("apps", "envs")),
+                                                ("apps", ("envs",)),
+                                                ("common", ("systems", "diagrams", "apps", "policies", "envs")),
+                                                ("policies", ("diagrams", "systems", "apps", "pydrake", "envs"))])
 def test_a_package_does_not_import_the_layers_above_it(package, forbidden):
     bad = [(p.relative_to(ROOT).as_posix(), m) for p in sorted((ROOT / package).rglob("*.py"))
            for m in imported_modules(p) if m.split(".")[0] in forbidden]

@@ -9,8 +9,8 @@ import pathlib
 import numpy as np
 import pytest
 
+from apps.bench_demonstrator import bench_demonstrator
 from common import random_streams as R
-from diagrams.bench_demonstrator import bench_demonstrator
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -86,12 +86,12 @@ def _seeded_generator_calls(path: pathlib.Path):
             yield node.lineno, ", ".join(ast.unparse(a) for a in node.args)
 
 
-def test_systems_and_diagrams_take_randomness_only_through_the_streams():
-    """No system or builder makes a generator from a seed of its own: only from a stream
+def test_systems_diagrams_and_apps_take_randomness_only_through_the_streams():
+    """No system, builder or runner makes a generator from a seed of its own: only from a stream
     (the SeedSequence a task hands its demonstrator). The benchmarks' fixed draws are named."""
-    allowed = {("diagrams/bench_demonstrator.py", "0")}   # the permutation test's own shuffles
+    allowed = {("apps/bench_demonstrator.py", "0")}   # the permutation test's own shuffles
     bad = []
-    for folder in ("systems", "diagrams"):
+    for folder in ("systems", "diagrams", "apps"):
         for path in sorted((ROOT / folder).rglob("*.py")):
             rel = str(path.relative_to(ROOT))
             for line, args in _seeded_generator_calls(path):

@@ -1,12 +1,12 @@
-"""Freeing a closed loop that a run is done with (diagrams/simulator_tools.release_diagram)."""
+"""Freeing a closed loop that a run is done with (apps/simulator_tools.release_diagram)."""
 import gc
 import weakref
 
 from pydrake.systems.analysis import Simulator
 
-from diagrams.collect import demonstration_loop, episode_seed
+from apps.collect import demonstration_loop, episode_seed
+from apps.simulator_tools import release_diagram
 from diagrams.scenario import load_scenario
-from diagrams.simulator_tools import release_diagram
 from diagrams.station import station_plant
 
 

@@ -3,7 +3,7 @@ enable in the air (short simulations)."""
 import numpy as np
 import pytest
 
-from diagrams.bench_seiko import SeikoRun
+from apps.bench_seiko import SeikoRun
 from diagrams.scenario import load_scenario
 from systems.robot_model import BALL_RADIUS
 from systems.seiko.params import FREE, SeikoParams

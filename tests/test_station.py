@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
+from apps.sim import run_sim
 from common import metrics
 from diagrams.scenario import load_scenario
-from diagrams.sim import run_sim
 from diagrams.station import MakeStation, SampleScene, station_plant
 from diagrams.tasks import task_names
 

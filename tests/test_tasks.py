@@ -92,9 +92,9 @@ def test_dishwasher_is_decided_when_both_drawers_are_latched_for_the_dwell():
     assert not decided(frames([0.2, 0.0, 0.0, 0.0], [0.2, 0.1, 0.1, 0.1]))
 
 
-def _diagrams_import_graph():
+def _import_graph(packages=("diagrams", "apps")):
     modules = {}
-    for p in sorted((ROOT / "diagrams").rglob("*.py")):
+    for p in sorted(p for package in packages for p in (ROOT / package).rglob("*.py")):
         parts = p.relative_to(ROOT).with_suffix("").parts
         modules[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = p
     graph = {}
@@ -109,9 +109,9 @@ def _diagrams_import_graph():
     return graph
 
 
-def test_diagrams_modules_import_no_cycle():
+def test_diagrams_and_apps_modules_import_no_cycle():
     """Every import counts, at the top or inside a function: none may close a cycle."""
-    graph, done, path = _diagrams_import_graph(), set(), []
+    graph, done, path = _import_graph(), set(), []
 
     def visit(module):
         path.append(module)

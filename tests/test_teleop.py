@@ -97,7 +97,7 @@ def test_contact_request_switches_the_command_and_resets_tau():
 
 
 def test_meshcat_teleop_declares_its_ports():
-    from diagrams.simulator_tools import make_meshcat
+    from apps.simulator_tools import make_meshcat
 
     meshcat = make_meshcat()
     teleop = MeshcatTeleop(meshcat)
@@ -111,7 +111,7 @@ def test_a_paced_run_says_its_real_time_factor(capsys):
     """A paced run (teleop's 1x) reports the rate it reached, and says when it fell behind."""
     from pydrake.systems.primitives import LogVectorOutput
 
-    from diagrams.simulator_tools import report_pacing, simulate_for
+    from apps.simulator_tools import report_pacing, simulate_for
 
     b = DiagramBuilder()
     LogVectorOutput(b.AddSystem(ConstantVectorSource([0.0])).get_output_port(), b, 0.01)  # 100 Hz steps

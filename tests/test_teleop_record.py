@@ -1,4 +1,4 @@
-"""Recorded teleoperation (`run.py sim --mode teleop --record DIR`, diagrams/teleop_record.py):
+"""Recorded teleoperation (`run.py sim --mode teleop --record DIR`, apps/teleop_record.py):
 a session driven by a synthetic gamepad and scripted episode buttons, headless (the device
 and the buttons come through run_sim's injected readers, no Meshcat), on the real reach loop.
 
@@ -16,11 +16,11 @@ import types
 import numpy as np
 import pytest
 
+from apps.collect import extra_features, demonstration_loop
+from apps.sim import run_sim
+from apps.teleop_record import demonstration_columns
 from common.errors import UserError
-from diagrams.collect import extra_features, demonstration_loop
 from diagrams.scenario import load_scenario
-from diagrams.sim import run_sim
-from diagrams.teleop_record import demonstration_columns
 from policies.dataset import DatasetReader, DatasetWriter
 from systems.episode_control import EVENTS
 from systems.gamepad_teleop import GAMEPAD_SPEED

@@ -260,17 +260,17 @@ def test_a_stage_stopped_part_way_keeps_its_wall_time(tmp_path):
     import json
     import time
 
-    from apps.experiment import _Stages
+    from apps.stages import Stages
 
     def stopped():
         time.sleep(0.2)
         raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        _Stages(tmp_path).run("eval flow20_in", stopped)
+        Stages(tmp_path).run("eval flow20_in", stopped)
     first = json.loads((tmp_path / "stages.json").read_text())["eval flow20_in"]
     assert first["done"] is False and first["wall_s"] >= 0.15  # stored to 0.1 s
-    assert _Stages(tmp_path).run("eval flow20_in", lambda: time.sleep(0.2) or 7) == 7
+    assert Stages(tmp_path).run("eval flow20_in", lambda: time.sleep(0.2) or 7) == 7
     second = json.loads((tmp_path / "stages.json").read_text())["eval flow20_in"]
     assert second["done"] is True and second["wall_s"] >= first["wall_s"] + 0.15
 
@@ -283,7 +283,7 @@ def test_a_stage_stopped_by_sigterm_keeps_its_wall_time(tmp_path):
     import signal
     import time
 
-    from apps.experiment import _Stages
+    from apps.stages import Stages
 
     before = signal.getsignal(signal.SIGTERM)
 
@@ -293,7 +293,7 @@ def test_a_stage_stopped_by_sigterm_keeps_its_wall_time(tmp_path):
         time.sleep(5)  # not reached: the signal interrupts the stage
 
     with pytest.raises(KeyboardInterrupt):
-        _Stages(tmp_path).run("eval flow20_in", killed)
+        Stages(tmp_path).run("eval flow20_in", killed)
     entry = json.loads((tmp_path / "stages.json").read_text())["eval flow20_in"]
     assert entry["done"] is False and 0.15 <= entry["wall_s"] < 4
     assert signal.getsignal(signal.SIGTERM) == before

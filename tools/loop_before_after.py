@@ -21,7 +21,7 @@ import sys
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 _WRAP_OLD = r'''
-import sys, json, types
+import os, sys, json, types
 sys.path.insert(0, {before!r})
 spec = __import__("importlib.util").util.spec_from_file_location("timing", {timing!r})
 timing = __import__("importlib.util").util.module_from_spec(spec); spec.loader.exec_module(timing)
@@ -44,6 +44,8 @@ if not hasattr(td, "tag_poses_from_corners"):  # a tree without the systems' own
     wrap(sr.SeikoRetargetingQP, "step", "seiko_retargeting")
     wrap(sc.SeikoControllerCore, "step", "seiko_controller")
 src = open({bench!r}).read().replace("from common import timing", "").replace("from __future__ import annotations", "")
+if not os.path.isdir(os.path.join({before!r}, "apps")):  # a tree from before apps/ holds the runners in diagrams/
+    src = src.replace("from apps.collect import", "from diagrams.collect import")
 exec(compile(src, {bench!r}, "exec"))
 print(json.dumps(bench_loop(task={task!r}, duration={duration!r})))
 '''
@@ -62,7 +64,7 @@ def main() -> int:
     parser.add_argument("--task", default="reach")
     a = parser.parse_args()
     code = _WRAP_OLD.format(before=os.path.abspath(a.before), timing=os.path.join(ROOT, "common", "timing.py"),
-                            bench=os.path.join(ROOT, "diagrams", "bench_loop.py"), task=a.task,
+                            bench=os.path.join(ROOT, "apps", "bench_loop.py"), task=a.task,
                             duration=a.duration)
     before = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=a.before)
     after = subprocess.run([sys.executable, "run.py", "bench", "loop", "--task", a.task, "--duration",

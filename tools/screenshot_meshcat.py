@@ -32,7 +32,7 @@ import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
-from diagrams.simulator_tools import PROGRESS_STEP  # noqa: E402  (the progress bar's step)
+from apps.simulator_tools import PROGRESS_STEP  # noqa: E402  (the progress bar's step)
 CHROMIUM_ARGS = ["--no-sandbox", "--use-gl=swiftshader", "--enable-unsafe-swiftshader",
                  "--disable-background-networking", "--disable-component-update", "--hide-scrollbars"]
 

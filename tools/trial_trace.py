@@ -3,7 +3,7 @@
     python tools/trial_trace.py --task tbox --policy results/tbox/checkpoints/flow --seed 10001 \
         --duration 90 [--sampler flow:20] [--every 2] [--save frames.npz]
 
-The trial is the one `run.py eval` records for that seed (diagrams/evaluate.trial_loop: the
+The trial is the one `run.py eval` records for that seed (apps/evaluate.trial_loop: the
 same scene, the same policy noise), cut at --duration. Each line: the time; for the push
 tasks the box's true planar pose and the best overlap distance so far; each hand's commanded
 and true position; the right hand's contact command and state; each tag's τ (seconds
@@ -19,8 +19,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from apps.evaluate import trial_loop  # noqa: E402
 from common import metrics  # noqa: E402
-from diagrams.evaluate import trial_loop  # noqa: E402
 from diagrams.tasks import get_task  # noqa: E402
 from systems.poses import vector_to_pose  # noqa: E402
 

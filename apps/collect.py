@@ -27,6 +27,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 from tqdm import tqdm
 
+from apps.simulator_tools import release_diagram
 from common import random_streams
 from common.errors import UserError
 from common.io import check_output_dir
@@ -36,7 +37,6 @@ from diagrams.camera import head_camera_config
 from diagrams.commanders import velocity_commander
 from diagrams.loop_builder import build_loop
 from diagrams.scenario import load_scenario, tag_ids
-from diagrams.simulator_tools import release_diagram
 from diagrams.station import SampleScene, station_plant
 from diagrams.tasks import get_task
 from systems.camera_frame_recorder import CameraFrameRecorder

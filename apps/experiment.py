@@ -15,23 +15,19 @@ summaries and the report are what a study commits (under results/<task>/).
 """
 from __future__ import annotations
 
-import contextlib
 import dataclasses as dc
 import json
 import os
 import platform
-import signal
 import sys
-import threading
-import time
 import typing
 from pathlib import Path
 
+from apps.stages import Stages
 from common.errors import UserError
-from common.io import check_output_dir, read_json_object
+from common.io import check_output_dir
 from common import trials as T
 
-STAGES_FILE = "stages.json"
 
 
 @dc.dataclass(frozen=True)
@@ -214,53 +210,6 @@ def eval_name(arm: Arm, distribution: str) -> str:
     return f"{arm.sampler.replace(':', '')}_{distribution}" + ("" if arm.mode == "auto" else f"_{arm.mode}")
 
 
-@contextlib.contextmanager
-def _sigterm_as_interrupt():
-    """SIGTERM (`kill PID`, a session's end) stops a stage as Ctrl-C does, so that its time
-    is kept: a study started in the background never sees Ctrl-C (the shell makes
-    background jobs ignore SIGINT)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def stop(signum, frame):
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, stop)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
-class _Stages:
-    """Wall time and completion of each stage, kept in DIR/stages.json across reruns."""
-
-    def __init__(self, out: Path):
-        self.path = out / STAGES_FILE
-        self.data = read_json_object(self.path, "study stages") if self.path.is_file() else {}
-        for name, entry in self.data.items():
-            if not (isinstance(entry, dict) and isinstance(entry.get("wall_s"), (int, float))
-                    and not isinstance(entry.get("wall_s"), bool)):
-                raise UserError(f"study stages '{self.path}': stage {name!r} is {entry!r}, expected "
-                                '{"wall_s": seconds, "done": true|false} (nothing was run)')
-
-    def run(self, name: str, fn):
-        """fn(), its wall time added to the stage's; a stage stopped part way (Ctrl-C, an
-        error) keeps the time it ran, so a study resumed over several sessions sums them all."""
-        t0, done = time.perf_counter(), False
-        try:
-            with _sigterm_as_interrupt():
-                result = fn()
-            done = True
-        finally:
-            entry = self.data.setdefault(name, {"wall_s": 0.0})
-            entry["wall_s"] = round(entry["wall_s"] + time.perf_counter() - t0, 1)
-            entry["done"] = done or entry.get("done", False)
-            self.path.write_text(json.dumps(self.data, indent=1) + "\n")
-        return result
-
-
 def experiment(*, study: str, out: str, workers: int = 1, ray: str | None = None,
                epochs: int | None = None, trials: int | None = None, device: str = "cpu",
                demonstrations: int | None = None, tau_min: float | None = None,
@@ -271,9 +220,9 @@ def experiment(*, study: str, out: str, workers: int = 1, ray: str | None = None
     `demonstrations` its scale (tests use small ones). `checkpoints`: where a study that
     evaluates another's checkpoints finds them (default: the other study's folder beside
     `out`, e.g. results/tbox/checkpoints for `--out results/ubox`)."""
-    from diagrams.budget import CURVES, budget_experiment
+    from apps.budget import CURVES, budget_experiment
 
-    if study in CURVES:   # a training-budget curve (diagrams/budget.py)
+    if study in CURVES:   # a training-budget curve (apps/budget.py)
         return budget_experiment(study=study, out=out, workers=workers, ray=ray, trials=trials,
                                  demonstrations=demonstrations, epochs=None if epochs is None else (epochs,),
                                  device=device)
@@ -284,7 +233,7 @@ def experiment(*, study: str, out: str, workers: int = 1, ray: str | None = None
     root = Path(out)
     ckroot = _others_checkpoints(spec, root, checkpoints) if spec.checkpoints_of else root / "checkpoints"
     root.mkdir(parents=True, exist_ok=True)
-    stages = _Stages(root)
+    stages = Stages(root)
     n_demo = 0 if spec.checkpoints_of else demonstrations or spec.demonstrations
     n_trials = trials or spec.trials
     budget = dc.replace(spec.budget, **{k: v for k, v in
@@ -303,10 +252,10 @@ def experiment(*, study: str, out: str, workers: int = 1, ray: str | None = None
     return summaries
 
 
-def _collect_and_train(spec: Study, root: Path, stages: _Stages, ckroot: Path, *, n_demo: int, budget: Budget,
+def _collect_and_train(spec: Study, root: Path, stages: Stages, ckroot: Path, *, n_demo: int, budget: Budget,
                        workers: int, device: str, ddpm_prediction: str | None) -> None:
     """Stages 1 and 2: the demonstrations (unless every method is trained) and each method."""
-    from diagrams.collect import collect
+    from apps.collect import collect
     from policies.checkpoint import TRAIN_STATE
     from policies.train import train
 
@@ -391,7 +340,7 @@ def _finished(ckpt: Path) -> bool:
 
 
 def _evaluate(spec: Study, root: Path, ckroot: Path, arm: Arm, dist: str, **kw) -> dict:
-    from diagrams.evaluate import evaluate
+    from apps.evaluate import evaluate
 
     return evaluate(task=spec.task, policy=str(ckroot / arm.method), sampler=arm.sampler, mode=arm.mode,
                     distribution=dist, seed_base=EVAL_SEED_BASE[dist], out=str(root / "evals" / eval_name(arm, dist)),

@@ -4,13 +4,13 @@ the dataset `run.py collect` writes (docs/architecture.md §Data flow, §Data).
 A session is a run of scenes. Each scene is a fresh draw of the task's scene (seed
 `teleop_seed(seed, k)`, a stream apart from collect's so collect's resume never takes a human
 episode for a scripted one, skipping the seeds the dataset holds) and its closed loop: the
-operator's commander (diagrams/sim.py) plus an `episode_control` (systems/episode_control.py)
+operator's commander (apps/sim.py) plus an `episode_control` (systems/episode_control.py)
 reading the episode buttons. The operator starts an episode, then ends it (saved) or
 discards it; either closes the scene and the next one is drawn.
 
 An episode is the recorder's frames from its start to its end (timestamps from 0), the
 columns collect writes: the same recorder (diagrams/loop_builder.build_loop) and the same
-schema function (diagrams/collect.extra_features), so human and scripted demonstrations mix
+schema function (apps/collect.extra_features), so human and scripted demonstrations mix
 in one dataset; in shared mode the policy's own signals are left out. Only "end" writes,
 through DatasetWriter.add_episode (atomic, docs/policies.md §Dataset layout); a discard, a
 quit, Ctrl-C or the run's end with an episode open writes nothing, the frames are dropped.
@@ -26,13 +26,13 @@ from pydrake.common.yaml import yaml_dump_typed
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
+from apps.collect import (CAMERA_VIDEO, camera_frames, camera_videos, extra_features, recorded_seeds,
+                          with_camera_recorder)
+from apps.simulator_tools import release_diagram
 from common import random_streams
-from diagrams.collect import (CAMERA_VIDEO, camera_frames, camera_videos, extra_features, recorded_seeds,
-                              with_camera_recorder)
 from diagrams.commanders import velocity_signals
 from diagrams.loop_builder import build_loop
 from diagrams.scenario import tag_ids
-from diagrams.simulator_tools import release_diagram
 from systems.episode_control import EVENTS, EpisodeControl
 
 # Event -> (Meshcat button label, the key bound to it), docs in README §Record demonstrations.
@@ -66,7 +66,7 @@ class Session:
     """What the session is and has done so far."""
 
     scenario: object
-    commander: object        # add_commander(builder, parts) of diagrams/sim.py
+    commander: object        # add_commander(builder, parts) of apps/sim.py
     presses: object          # the episode buttons' reader (meshcat_episode_presses)
     out: str
     budget_s: float          # simulated seconds left (inf: until quit or Ctrl-C)

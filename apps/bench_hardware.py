@@ -20,8 +20,9 @@ import shutil
 import subprocess
 import sys
 
+from apps.hardware import RUN_PY
+from apps.modes import MODES
 from common.errors import UserError
-from diagrams.hardware import MODES, RUN_PY
 from diagrams.scenario import load_scenario
 
 BENCH_LCM_URL = "udpm://239.255.76.67:7667?ttl=0"  # ttl 0: not even routed off the host

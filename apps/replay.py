@@ -16,11 +16,11 @@ from pydrake.multibody.plant import AddMultibodyPlant
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.visualization import ApplyVisualizationConfig
 
+from apps.simulator_tools import make_meshcat, save_recording
 from common.errors import UserError
 from common.io import check_output_file
 from diagrams.robot_plant import ApplyRobot, MakeParser
 from diagrams.scenario import Scenario
-from diagrams.simulator_tools import make_meshcat, save_recording
 from diagrams.station import ApplySceneDirectives, SampleScene
 
 

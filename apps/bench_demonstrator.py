@@ -16,9 +16,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from apps.collect import episode_seed
 from common import random_streams
 from common.errors import UserError
-from diagrams.collect import episode_seed
 from diagrams.scenario import load_scenario
 from diagrams.station import SampleScene
 from diagrams.tasks import get_task

@@ -6,38 +6,29 @@ teleop: a person drives the hands with a device (`device`: the Meshcat page's ke
 auto:   the policy drives everything;
 shared: the person drives the left hand, the policy the right hand and its contact.
 With `record`, teleop and shared run a recording session instead of one run: each episode
-the operator ends is appended to that dataset (diagrams/teleop_record.py).
+the operator ends is appended to that dataset (apps/teleop_record.py).
 The closed-loop modes' figures come from the recorded signals through the task's own
 figures (diagrams/tasks), as for any other run.
 """
 from __future__ import annotations
 
-import os
 import sys
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
+from apps.modes import OPERATOR_MODES, make_operator, mode_commander, shipped_policy, with_command_view
+from apps.simulator_tools import simulate_for
+from apps.teleop_record import record_teleop
 from common import metrics
 from common.errors import UserError
 from common.io import check_output_dir, check_output_file
-from diagrams.commanders import (DEVICES, device_reader, device_source, policy_commander,
-                                 shared_commander, velocity_commander)
+from diagrams.commanders import DEVICES
 from diagrams.loop_builder import build_loop, build_stand
 from diagrams.scenario import load_scenario
-from diagrams.simulator_tools import simulate_for
-from diagrams.teleop_record import meshcat_episode_presses, record_teleop
 from diagrams.station import station_plant
 from diagrams.tasks import get_task
 from policies import stitching as S
-from systems.command_visualizer import CommandVisualizer
-from systems.spacemouse_teleop import import_pyspacemouse
-from systems.robot_model import CONTACT_EFFECTORS, HAND_EFFECTORS
-
-OPERATOR_MODES = ("teleop", "shared")  # a person drives some effectors with a device
-# The policies the project ships, one checkpoint directory per task (models/policies/README.md).
-SHIPPED_POLICIES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
-                                "models", "policies")
 
 
 def default_realtime(realtime: float | None, *, live: bool) -> float | None:
@@ -56,7 +47,7 @@ def run_sim(*, task: str, mode: str = "stand", duration: float | None = None, se
     """Simulates `task` in `mode` for `duration` s (default: the scenario's); returns the
     run's figures.
 
-    meshcat: a Meshcat (diagrams/simulator_tools.make_meshcat) or None; live: whether someone
+    meshcat: a Meshcat (apps/simulator_tools.make_meshcat) or None; live: whether someone
     watches it now (else it only records `record_html`). A live run is recorded, so its page
     offers the run as a replay afterwards (simulator_tools.serve_replay). device: the
     operator's (DEVICES, default keyboard); record: the dataset directory of a recording
@@ -112,31 +103,6 @@ def _check_operator_options(mode: str, *, device, record, record_html, record_ca
         check_output_dir(record, "--record")
 
 
-def make_operator(mode: str, device: str, meshcat, readers: dict, *, record: bool):
-    """The operator's device source and, when recording, episode buttons (None outside the
-    operator modes), made once per run: the SpaceMice are opened, the Meshcat buttons added."""
-    if mode not in OPERATOR_MODES:
-        return None
-    if device == "spacemouse" and "device" not in readers:
-        import_pyspacemouse()   # a missing extra is the first thing to say
-    if meshcat is None and not ({"device", "episode"} if record else {"device"}) <= set(readers):
-        raise UserError(f"--mode {mode} needs Meshcat for the operator: drop --no-meshcat")
-    reader = readers["device"] if "device" in readers else device_reader(device, meshcat)
-    presses = readers.get("episode") or (meshcat_episode_presses(meshcat) if record else None)
-    return {"source": device_source(device, reader), "presses": presses}
-
-
-def shipped_policy(task: str, mode: str) -> str:
-    """The policy shipped for `task` (models/policies/<task>_flow, or that of the task whose
-    policy it runs: Task.policy_of), the default of --policy."""
-    owner = get_task(task).policy_of or task
-    path = os.path.join(SHIPPED_POLICIES, f"{owner}_flow")
-    if not os.path.isfile(os.path.join(path, "config.json")):
-        raise UserError(f"--mode {mode} needs --policy CKPT: no policy is shipped for task "
-                        f"{task!r} (expected {path}); train one with run.py train")
-    return path
-
-
 def run_stand(scenario, *, duration: float, seed: int, meshcat=None, live: bool = False,
               realtime: float | None = None, record_html: str | None = None) -> dict:
     """The stand mode: the posture hold's fall, drift and foot-force figures."""
@@ -170,40 +136,6 @@ def run_stand(scenario, *, duration: float, seed: int, meshcat=None, live: bool 
     }
 
 
-def load_policy(path: str, sampler: str | None):
-    from policies.inference import Policy  # torch only when a policy is used
-
-    return Policy.load(path, sampler=sampler)
-
-
-def mode_commander(mode: str, operator, *, policy, sampler, hysteresis, realtime):
-    """The commander of a closed-loop mode (diagrams/commanders.py); `operator` as
-    make_operator made it."""
-    if mode in ("auto", "shared") and not policy:
-        raise UserError(f"--mode {mode} needs --policy CKPT (a checkpoint written by run.py train)")
-    if mode == "teleop":
-        return velocity_commander(operator["source"])
-    pol = load_policy(policy, sampler)
-    if mode == "auto":
-        return policy_commander(pol, hysteresis=hysteresis, realtime=bool(realtime))
-    return shared_commander(pol, operator["source"], hysteresis=hysteresis, realtime=bool(realtime))
-
-
-def with_command_view(commander, meshcat):
-    """The commander plus, with Meshcat, the command visualiser of its commands."""
-    def add(builder, parts):
-        commands = commander(builder, parts)
-        if meshcat is not None:
-            view = builder.AddNamedSystem("command_visualizer", CommandVisualizer(meshcat))
-            for h in HAND_EFFECTORS:
-                builder.Connect(commands.pose[h], view.GetInputPort(f"{h}.pose_command"))
-            for e in CONTACT_EFFECTORS:
-                builder.Connect(parts.whole_body.retargeting.GetOutputPort(f"{e}.contact_state"),
-                                view.GetInputPort(f"{e}.contact_state"))
-        return commands
-    return add
-
-
 def run_closed_loop(*, scenario, mode: str, duration: float | None, seed: int, meshcat=None,
                     live: bool = False, operator=None, realtime: float | None = None,
                     policy: str | None = None, sampler: str | None = None,
@@ -211,7 +143,7 @@ def run_closed_loop(*, scenario, mode: str, duration: float | None, seed: int, m
                     record: str | None = None, record_camera: bool = False) -> dict:
     """The teleop, auto and shared modes; `realtime` as run_sim decided it; `operator` the
     device source and episode buttons of a person (teleop, shared: make_operator); `record` a
-    dataset directory: a recording session (diagrams/teleop_record.py) instead of one run."""
+    dataset directory: a recording session (apps/teleop_record.py) instead of one run."""
     commander = mode_commander(mode, operator, policy=policy, sampler=sampler, hysteresis=hysteresis,
                            realtime=realtime)
     if record:

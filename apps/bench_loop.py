@@ -17,9 +17,9 @@ import time
 
 from pydrake.systems.analysis import Simulator
 
+from apps.collect import demonstration_loop, episode_seed
 from common import timing
 from common.errors import UserError
-from diagrams.collect import demonstration_loop, episode_seed
 from diagrams.scenario import load_scenario
 from systems.recorder import RECORD_PERIOD
 

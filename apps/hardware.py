@@ -34,6 +34,7 @@ from drake import lcmt_robot_state
 from pydrake.lcm import DrakeLcm
 from pydrake.systems.analysis import Simulator
 
+from apps.modes import MODES, make_operator, mode_commander, shipped_policy, with_command_view
 from common import metrics
 from common.errors import UserError
 from diagrams.hardware_station import HardwareLink
@@ -49,7 +50,6 @@ from systems.state_watchdog import REJECT_REASONS, WATCHDOG_FIELDS
 
 log = logging.getLogger(__name__)
 
-MODES = ("stand", "teleop", "auto", "shared")
 RUN_PY = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "run.py")
 DRIVER_MAX_DURATION = 3600.0  # s: a spawned driver runs until the controller stops it
 DRIVER_STARTUP_S = 60.0  # s (wall): how long a driver that shows life may take to send the rest
@@ -228,12 +228,11 @@ def wait_for_first_messages(lcm, listener: Listener, scenario, *, need_camera: b
 
 def build_controller(scenario, link: HardwareLink, *, mode, seed, policy, sampler, meshcat, realtime):
     """(diagram, recorder, loop or None): the stand's posture hold, else the task's loop
-    with the commander `run.py sim` uses for the mode (paced: the policy in a thread)."""
+    with the mode's commander, as `run.py sim` builds it (apps/modes.py; paced: the policy
+    in a thread)."""
     if mode == "stand":
         diagram, rec = build_hardware_stand(scenario, hardware=link)
         return diagram, rec, None
-    from diagrams.sim import make_operator, mode_commander, shipped_policy, with_command_view
-
     policy = policy or (shipped_policy(scenario.task, mode) if mode in ("auto", "shared") else None)
     operator = make_operator(mode, "keyboard", meshcat, {}, record=False)  # the page's keys
     commander = mode_commander(mode, operator, policy=policy, sampler=sampler, hysteresis=None, realtime=realtime)

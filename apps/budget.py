@@ -23,6 +23,7 @@ import shutil
 import typing
 from pathlib import Path
 
+from apps.stages import Stages
 from common import trials as T
 from common.errors import UserError
 from common.io import check_output_dir
@@ -45,7 +46,7 @@ class BudgetCurve:
 
 
 CURVES = {"tbox_budget": BudgetCurve(task="tbox", study="tbox", demonstrations=68, epochs=(1, 4, 12), trials=20)}
-DEMO_SEED = 1  # the studies' demonstrations (diagrams/experiment.DEMO_SEED)
+DEMO_SEED = 1  # the studies' demonstrations (apps/experiment.DEMO_SEED)
 
 
 def budget_experiment(*, study: str, out: str, workers: int = 1, ray: str | None = None,
@@ -53,8 +54,6 @@ def budget_experiment(*, study: str, out: str, workers: int = 1, ray: str | None
                       epochs: typing.Sequence[int] | None = None, device: str = "cpu") -> dict:
     """Runs (or resumes) the curve; returns summary.json's content. `trials`,
     `demonstrations` and `epochs` override its scale (tests use small ones)."""
-    from diagrams.experiment import _Stages
-
     curve = CURVES[study]
     budgets = tuple(epochs or curve.epochs)
     if list(budgets) != sorted(set(budgets)) or budgets[0] < 1:
@@ -62,7 +61,7 @@ def budget_experiment(*, study: str, out: str, workers: int = 1, ray: str | None
     check_output_dir(out, "--out")
     root = Path(out)
     root.mkdir(parents=True, exist_ok=True)
-    stages = _Stages(root)
+    stages = Stages(root)
     dataset = root.parent / curve.study / "dataset"
     n_demo = demonstrations or curve.demonstrations
     stages.run("collect", lambda: _collect(curve, dataset, n_demo, workers))
@@ -79,7 +78,7 @@ def budget_experiment(*, study: str, out: str, workers: int = 1, ray: str | None
 
 
 def _collect(curve: BudgetCurve, dataset: Path, n: int, workers: int) -> dict:
-    from diagrams.collect import collect
+    from apps.collect import collect
 
     return collect(task=curve.task, episodes=n, out=str(dataset), seed=DEMO_SEED, workers=workers)
 
@@ -106,7 +105,7 @@ def _keep_copy(work: Path, ckpt: Path) -> None:
 
 
 def _evaluate(curve: BudgetCurve, ckpt: Path, root: Path, trials: int | None, workers: int, ray) -> dict:
-    from diagrams.evaluate import evaluate
+    from apps.evaluate import evaluate
 
     return evaluate(task=curve.task, policy=str(ckpt), sampler=curve.sampler, trials=trials or curve.trials,
                     seed_base=curve.seed_base, workers=workers, ray=ray, out=str(root / "evals" / ckpt.name))

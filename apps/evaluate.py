@@ -106,7 +106,7 @@ def trial_loop(*, task: str, policy: str, sampler: str | None, distribution: str
 
 def _run_trial(*, task, policy, sampler, distribution, seed, mode, max_duration, tau_min,
                scenario_file=None) -> dict:
-    from diagrams.simulator_tools import release_diagram
+    from apps.simulator_tools import release_diagram
 
     spec = get_task(task)
     horizon = spec.trial_horizon_s if max_duration is None else min(max_duration, spec.trial_horizon_s)

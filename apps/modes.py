@@ -1,0 +1,80 @@
+"""What `run.py sim` and `run.py hardware` share: the modes (stand, teleop, auto, shared;
+apps/sim.py), the operator's device, the commander of each closed-loop mode, the command view
+in Meshcat and the shipped policies."""
+from __future__ import annotations
+
+import os
+
+from apps.teleop_record import meshcat_episode_presses
+from common.errors import UserError
+from diagrams.commanders import (device_reader, device_source, policy_commander, shared_commander,
+                                 velocity_commander)
+from diagrams.tasks import get_task
+from systems.command_visualizer import CommandVisualizer
+from systems.robot_model import CONTACT_EFFECTORS, HAND_EFFECTORS
+from systems.spacemouse_teleop import import_pyspacemouse
+
+MODES = ("stand", "teleop", "auto", "shared")
+OPERATOR_MODES = ("teleop", "shared")  # a person drives some effectors with a device
+# The policies the project ships, one checkpoint directory per task (models/policies/README.md).
+SHIPPED_POLICIES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                                "models", "policies")
+
+
+def make_operator(mode: str, device: str, meshcat, readers: dict, *, record: bool):
+    """The operator's device source and, when recording, episode buttons (None outside the
+    operator modes), made once per run: the SpaceMice are opened, the Meshcat buttons added."""
+    if mode not in OPERATOR_MODES:
+        return None
+    if device == "spacemouse" and "device" not in readers:
+        import_pyspacemouse()   # a missing extra is the first thing to say
+    if meshcat is None and not ({"device", "episode"} if record else {"device"}) <= set(readers):
+        raise UserError(f"--mode {mode} needs Meshcat for the operator: drop --no-meshcat")
+    reader = readers["device"] if "device" in readers else device_reader(device, meshcat)
+    presses = readers.get("episode") or (meshcat_episode_presses(meshcat) if record else None)
+    return {"source": device_source(device, reader), "presses": presses}
+
+
+def shipped_policy(task: str, mode: str) -> str:
+    """The policy shipped for `task` (models/policies/<task>_flow, or that of the task whose
+    policy it runs: Task.policy_of), the default of --policy."""
+    owner = get_task(task).policy_of or task
+    path = os.path.join(SHIPPED_POLICIES, f"{owner}_flow")
+    if not os.path.isfile(os.path.join(path, "config.json")):
+        raise UserError(f"--mode {mode} needs --policy CKPT: no policy is shipped for task "
+                        f"{task!r} (expected {path}); train one with run.py train")
+    return path
+
+
+def load_policy(path: str, sampler: str | None):
+    from policies.inference import Policy  # torch only when a policy is used
+
+    return Policy.load(path, sampler=sampler)
+
+
+def mode_commander(mode: str, operator, *, policy, sampler, hysteresis, realtime):
+    """The commander of a closed-loop mode (diagrams/commanders.py); `operator` as
+    make_operator made it."""
+    if mode in ("auto", "shared") and not policy:
+        raise UserError(f"--mode {mode} needs --policy CKPT (a checkpoint written by run.py train)")
+    if mode == "teleop":
+        return velocity_commander(operator["source"])
+    pol = load_policy(policy, sampler)
+    if mode == "auto":
+        return policy_commander(pol, hysteresis=hysteresis, realtime=bool(realtime))
+    return shared_commander(pol, operator["source"], hysteresis=hysteresis, realtime=bool(realtime))
+
+
+def with_command_view(commander, meshcat):
+    """The commander plus, with Meshcat, the command visualiser of its commands."""
+    def add(builder, parts):
+        commands = commander(builder, parts)
+        if meshcat is not None:
+            view = builder.AddNamedSystem("command_visualizer", CommandVisualizer(meshcat))
+            for h in HAND_EFFECTORS:
+                builder.Connect(commands.pose[h], view.GetInputPort(f"{h}.pose_command"))
+            for e in CONTACT_EFFECTORS:
+                builder.Connect(parts.whole_body.retargeting.GetOutputPort(f"{e}.contact_state"),
+                                view.GetInputPort(f"{e}.contact_state"))
+        return commands
+    return add
