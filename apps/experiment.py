@@ -526,7 +526,24 @@ def failures_section(spec: Study, summaries: dict) -> list[str]:
             unknown = f"; {f['unknown']} recorded without the contact's place" if f.get("unknown") else ""
             lines.append(f"| {arm.name} | {dist} | {n} | {frac('between')} | {frac('beside')} | "
                          f"{frac('no_contact')}{unknown} |")
-    return lines + [""]
+    return lines + ["", *choice_section(spec, summaries)]
+
+
+def choice_section(spec: Study, summaries: dict) -> list[str]:
+    """Each method's platform choice against the scene: the demonstrations choose either
+    platform whatever the scene, and a policy that learnt that agrees with the scene rule
+    "right when the platforms' offset is below 0" about half the time."""
+    rows = [(arm.name, dist, s) for arm in spec.arms for dist in spec.distributions
+            if "offset_rule_agreement" in (s := summaries.get(arm.key(dist)) or {})]
+    if not rows:
+        return []
+    return ["## Which platform each method chooses", "",
+            "Over the trials that made contact: the share on the right platform, and the share whose "
+            "platform is the one the scene rule \"right when the platforms' first coordinate is below 0\" "
+            "predicts (the earlier demonstrator's coupling; about 0.5 for a choice independent of the scene).", "",
+            "| method | distribution | right | agreement with the scene rule | trials |", "|---|---|---|---|---|",
+            *[f"| {name} | {dist} | {s['right_fraction']:.2f} | {s['offset_rule_agreement']:.2f} | "
+              f"{s['choice_trials']} |" for name, dist, s in rows], ""]
 
 
 def _what_ran(spec: Study, n_demo: int, n_trials: int, budget: Budget, checkpoints: str | None) -> str:
