@@ -52,8 +52,10 @@ class TalosEnv(gym.Env):
         self.horizon = min(self.spec_task.trial_horizon_s, max_episode_seconds or np.inf)
         self.image, self.render_mode = image, render_mode
         n = features.state_dim(len(self.tags))
-        # poses in m within a few metres, rotations as 6D unit vectors, τ in [0, TAU_MAX]
-        obs = {"state": spaces.Box(-10.0, 10.0, (n,), np.float32)}
+        # poses in m within a few metres, rotations as 6D unit vectors, τ (contact and tags,
+        # an unseen tag's at its clamp) in [0, TAU_MAX]
+        hi = max(10.0, float(features.TAU_MAX))
+        obs = {"state": spaces.Box(-hi, hi, (n,), np.float32)}
         if image:
             obs["pixels"] = spaces.Box(0, 255, IMAGE_SHAPE, np.uint8)
         self.observation_space = spaces.Dict(obs)
