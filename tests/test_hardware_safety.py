@@ -411,6 +411,12 @@ def test_the_controller_force_integrator_never_takes_a_nan_wrench(memq_scenario,
     bad = dict(meas, left_foot=np.full(6, np.nan))
     x_bad, cmd = core.step(x, q, tau, contact, plan, bad)
     assert np.all(np.isfinite(x_bad)) and np.all(np.isfinite(cmd))
+    # the NaN is no measurement: the integrator takes that foot's error as zero, exactly as if
+    # the wrench measured were the planned one, and the other effectors' as usual
+    x_none, cmd_none = core.step(x, q, tau, contact, plan, dict(meas, left_foot=plan["left_foot"]))
+    assert np.array_equal(x_bad, x_none) and np.array_equal(cmd, cmd_none)
+    x_meas, _ = core.step(x, q, tau, contact, plan, meas)
+    assert not np.array_equal(x_bad, x_meas)      # the measured error would have moved it
     x_ok, cmd_ok = core.step(x_bad, q, tau, contact, plan, meas)
     assert np.all(np.isfinite(x_ok)) and np.all(np.isfinite(cmd_ok))
 
