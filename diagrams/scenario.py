@@ -104,7 +104,7 @@ class DrawerDisturbance:
 
 @dc.dataclass
 class SeikoWeights:
-    """SEIKO's cost weights for a task (systems/seiko_retargeting.SeikoParams holds the
+    """SEIKO's cost weights for a task (systems/seiko/params.SeikoParams holds the
     defaults and the meaning of each); a task pins the weights its demonstrations used."""
 
     # per m^2, a free hand's position error

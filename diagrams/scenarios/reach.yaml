@@ -32,7 +32,7 @@ tags:
   size: 0.10
 # SEIKO's weights when this task's demonstrator was tuned and its demonstrations recorded
 # (the earlier defaults: hands weak against a stiff torso, a light velocity cost); the
-# defaults of systems/seiko_retargeting.py reach farther and release contacts smoothly.
+# defaults of systems/seiko/params.py reach farther and release contacts smoothly.
 seiko:
   w_hand_pos: 10.0
   w_hand_rot: 0.05
