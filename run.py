@@ -66,13 +66,15 @@ def _rate(text: str) -> float:
 
 
 def _sampler(text: str) -> str:
-    """The syntax of a sampler (flow:N, ddpm:N, ddim:N, supervised); whether it fits the
-    checkpoint's method is checked when the checkpoint loads."""
-    kind, sep, n = text.strip().lower().partition(":")
-    ok = (kind == "supervised" and not sep) or (kind in ("flow", "ddpm", "ddim") and n.isdigit() and int(n) >= 1)
-    if not ok:
-        raise argparse.ArgumentTypeError(f"expected flow:N, ddpm:N, ddim:N (N an integer ≥ 1) "
-                                         f"or supervised, got {text!r}")
+    """A sampler spec of the method registry (policies/methods: flow:N, ddpm:N, ddim:N,
+    supervised); whether it fits the checkpoint's method is checked when the checkpoint
+    loads, before any work."""
+    from policies.methods import check_sampler_syntax   # the registry (imports torch)
+
+    try:
+        check_sampler_syntax(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
     return text
 
 

@@ -300,7 +300,7 @@ def evaluate(*, task: str, policy: str, sampler: str | None = None, trials: int,
     summary = {"task": task, "sampler": sampler or _policy_default_sampler(policy),
                "distribution": distribution, "mode": mode, "policy": policy,
                "seed_base": seed_base, "out": str(out_dir)} | _scenario_meta(scenario) \
-        | T.summarize(task, records)
+        | T.summarize(records, extra=spec.trial_summary)
     summary["wall_s"] = round(time.perf_counter() - wall0, 1)  # this command's, resumed runs included only in trials_wall_s
     (out_dir / T.SUMMARY_FILE).write_text(json.dumps(summary, indent=1) + "\n")
     if spec.plot is not None:

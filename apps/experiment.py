@@ -388,10 +388,11 @@ def _plots(spec: Study, root: Path, records: list[dict]) -> None:
     for dist in spec.distributions:
         evals = {a.name: [r for r in records if r["arm"] == a.name and r["distribution"] == dist]
                  for a in spec.arms}
-        if spec.task == "reach":
-            T.plot_reach(evals, root / f"reach_{dist}.png")
-        else:
-            T.plot_push(evals, root / f"{spec.task}_{dist}.png")
+        from diagrams.tasks import get_task   # here: the parser imports this module for STUDIES
+
+        plot = get_task(spec.task).plot
+        if plot is not None:
+            plot(evals, root / f"{spec.task}_{dist}.png")
 
 
 def _machine() -> str:
@@ -570,10 +571,13 @@ def report(spec: Study, summaries: dict, stages: dict, *, n_demo: int, n_trials:
         lines[-1:] = [f"**In progress**: {count} of the {n_trials} trials per method "
                       "so far; the same command continues the study.", ""]
     dists = spec.distributions
+    # a study with the paper's table (the reach) shows placement errors beside it, the others
+    # the best overlap distance
+    reach = bool(spec.paper)
     head = "| method | inference ms (paper) | " + " | ".join(
-        f"success {d} | placement error cm {d} | paper {d}" if spec.task == "reach" else
+        f"success {d} | placement error cm {d} | paper {d}" if reach else
         f"success {d} | best overlap distance median {d}" for d in dists) + " |"
-    lines += [head, "|" + "---|" * (2 + (3 if spec.task == "reach" else 2) * len(dists))]
+    lines += [head, "|" + "---|" * (2 + (3 if reach else 2) * len(dists))]
     for arm in spec.arms:
         paper = spec.paper.get(arm.name, {})
         cells = [arm.name]
@@ -582,7 +586,7 @@ def report(spec: Study, summaries: dict, stages: dict, *, n_demo: int, n_trials:
         for d in dists:
             s = summaries[arm.key(d)]
             cells.append(_fmt_rate(s))
-            if spec.task == "reach":
+            if reach:
                 cells.append(_fmt_err(s))
                 p = paper.get(d)
                 cells.append(f"{100 * p[0]:.0f} %, {p[1]} [{p[2]}, {p[3]}]" if p else "–")

@@ -119,8 +119,10 @@ def _quartiles(values) -> tuple[float | None, float | None, float | None]:
     return float(med), float(q1), float(q3)
 
 
-def summarize(task: str, records: list[dict]) -> dict:
-    """The figures of one evaluation (one task, sampler and distribution) over its trials.
+def summarize(records: list[dict], *, extra=None) -> dict:
+    """The figures of one evaluation (one task, sampler and distribution) over its trials;
+    `extra(records)` adds the task's own (Task.trial_summary: reach_summary, push_summary,
+    drawer_summary), over the trials that did not raise.
 
     A trial that raised is no outcome: it is counted in `errors`, apart from the `trials`
     whose success rate this is."""
@@ -134,32 +136,39 @@ def summarize(task: str, records: list[dict]) -> dict:
            "fell": sum(bool(r.get("fell")) for r in ok),
            "inference_ms_median": round(float(np.median(ms)), 2) if ms else None,
            "trials_wall_s": round(sum(float(r.get("wall_s", 0.0)) for r in records), 1)}
-    if task == "reach":
-        made = [100.0 * r["placement_error_m"] for r in ok if r.get("contact_enabled")]
-        med, q1, q3 = _quartiles(made)
-        lo, hi = median_interval(made)
-        out |= {"contact_made": len(made),
-                "placement_error_cm_median": _round(med), "placement_error_cm_q1": _round(q1),
-                "placement_error_cm_q3": _round(q3),
-                "placement_error_cm_median_ci95": [_round(lo), _round(hi)],
-                "failures": reach_failure_modes(ok)} | platform_choice(ok)
-    elif task in ("tbox", "ubox"):
-        med, q1, q3 = _quartiles(r.get("overlap_distance_best") for r in ok)
-        out |= {"overlap_distance_median": _round(med), "overlap_distance_q1": _round(q1),
-                "overlap_distance_q3": _round(q3)}
-        final = [r for r in ok if "success_final" in r]
-        if final:   # the paper's reading: the distance at 300 s below 0.3
-            wins_final = sum(bool(r["success_final"]) for r in final)
-            lo_f, hi_f = wilson_interval(wins_final, len(final))
-            out |= {"success_rate_final": round(wins_final / len(final), 4),
-                    "success_final_ci95": [round(lo_f, 4), round(hi_f, 4)],
-                    "box_top_stops": sum(bool(r.get("box_top_touched")) for r in ok)}
-        times = [r["success_time_s"] for r in ok if r.get("success_time_s") is not None]
-        if times:
-            out |= {"success_time_s_median": _round(float(np.median(times)), 1),
-                    "success_time_s_iqr": _round(float(np.subtract(*np.percentile(times, [75, 25]))), 1)}
-    elif task == "dishwasher":
-        out |= drawer_summary(ok)
+    return out | (extra(ok) if extra is not None else {})
+
+
+def reach_summary(ok: list[dict]) -> dict:
+    """The reach's figures: placement error over the trials that made contact (median,
+    quartiles, the median's interval), how the failures failed, the platform choice."""
+    made = [100.0 * r["placement_error_m"] for r in ok if r.get("contact_enabled")]
+    med, q1, q3 = _quartiles(made)
+    lo, hi = median_interval(made)
+    return {"contact_made": len(made),
+            "placement_error_cm_median": _round(med), "placement_error_cm_q1": _round(q1),
+            "placement_error_cm_q3": _round(q3),
+            "placement_error_cm_median_ci95": [_round(lo), _round(hi)],
+            "failures": reach_failure_modes(ok)} | platform_choice(ok)
+
+
+def push_summary(ok: list[dict]) -> dict:
+    """The T- and U-box's figures: the best overlap distance's quartiles, the paper's final
+    reading of success beside the best-so-far one, box-top stops, the time to success."""
+    med, q1, q3 = _quartiles(r.get("overlap_distance_best") for r in ok)
+    out = {"overlap_distance_median": _round(med), "overlap_distance_q1": _round(q1),
+           "overlap_distance_q3": _round(q3)}
+    final = [r for r in ok if "success_final" in r]
+    if final:   # the paper's reading: the distance at 300 s below 0.3
+        wins_final = sum(bool(r["success_final"]) for r in final)
+        lo_f, hi_f = wilson_interval(wins_final, len(final))
+        out |= {"success_rate_final": round(wins_final / len(final), 4),
+                "success_final_ci95": [round(lo_f, 4), round(hi_f, 4)],
+                "box_top_stops": sum(bool(r.get("box_top_touched")) for r in ok)}
+    times = [r["success_time_s"] for r in ok if r.get("success_time_s") is not None]
+    if times:
+        out |= {"success_time_s_median": _round(float(np.median(times)), 1),
+                "success_time_s_iqr": _round(float(np.subtract(*np.percentile(times, [75, 25]))), 1)}
     return out
 
 

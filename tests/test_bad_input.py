@@ -687,17 +687,17 @@ def test_a_first_save_cut_short_by_a_full_disk_leaves_a_way_out(tmp_path, datase
 
 
 def test_an_errored_trial_is_not_done_and_is_counted_apart(tmp_path):
-    from common.trials import TrialLog, summarize
+    from common.trials import TrialLog, reach_summary, summarize
 
     log = TrialLog(tmp_path / "trials.jsonl")
     assert log.append({"seed": 0, "success": False, "error": "ValueError: boom"})
     assert log.append({"seed": 1, "success": True, "error": None})
     assert not log.append({"seed": 1, "success": False, "error": None})   # done already: kept
     assert log.done_seeds() == {1}                    # the error is retried by a rerun
-    s = summarize("reach", list(log.latest().values()))
+    s = summarize(list(log.latest().values()), extra=reach_summary)
     assert (s["trials"], s["errors"], s["success_rate"]) == (1, 1, 1.0)
     assert log.append({"seed": 0, "success": True, "error": None})        # the retry replaces it
-    s = summarize("reach", list(log.latest().values()))
+    s = summarize(list(log.latest().values()), extra=reach_summary)
     assert (s["trials"], s["errors"], s["success_rate"]) == (2, 0, 1.0)
 
 

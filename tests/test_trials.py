@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from common.errors import UserError
-from common.trials import (TrialLog, best_distance_over_time, plot_push, plot_reach, success_by_time,
-                           summarize, wilson_interval)
+from common.trials import (TrialLog, best_distance_over_time, drawer_summary, plot_push, plot_reach, push_summary,
+                           reach_summary, success_by_time, summarize, wilson_interval)
 
 
 def _reach(seed, contact, err_m, success=None, **kw):
@@ -54,7 +54,7 @@ def test_wilson_interval_brackets_the_rate_even_at_the_ends():
 def test_reach_summary_counts_errors_apart_and_errors_over_contact_trials():
     recs = [_reach(0, True, 0.01), _reach(1, True, 0.03), _reach(2, True, 0.05), _reach(3, True, 0.12),
             _reach(4, False, 0.40), {"seed": 5, "error": "RuntimeError: boom", "success": False, "wall_s": 1.0}]
-    s = summarize("reach", recs)
+    s = summarize(extra=reach_summary, records=recs)
     # a trial that raised is no outcome: counted apart, not as a failure
     assert s["trials"] == 5 and s["errors"] == 1 and s["contact_made"] == 4
     assert s["success_rate"] == pytest.approx(3 / 5, abs=1e-4)
@@ -76,7 +76,7 @@ def test_push_curves_from_hand_made_traces():
     # the first trial ended at 2 s and keeps its last value (0.2)
     np.testing.assert_allclose(med, [0.9, 0.65, 0.45, 0.4, 0.4])
     assert np.all(q1 <= med) and np.all(med <= q3)
-    s = summarize("tbox", recs)
+    s = summarize(extra=push_summary, records=recs)
     assert s["success_rate"] == 0.5 and s["overlap_distance_median"] == pytest.approx(0.4)
 
 
@@ -326,7 +326,7 @@ def test_push_summary_gives_both_readings():
              "success_time_s": 30.0, "box_top_touched": True},
             {"seed": 1, "error": None, "success": True, "success_final": True, "overlap_distance_best": 0.1,
              "success_time_s": 50.0, "box_top_touched": False}]
-    s = summarize("tbox", recs)
+    s = summarize(extra=push_summary, records=recs)
     assert s["success_rate"] == 1.0 and s["success_rate_final"] == 0.5 and s["box_top_stops"] == 1
     assert s["success_time_s_median"] == 40.0
 
@@ -336,7 +336,7 @@ def test_dishwasher_summary_counts_pulls_that_came_apart():
         return {"seed": seed, "error": None, "success": success, "success_lenient": True,
                 "upper_open_m": 0.001, "lower_open_m": lower, "upper_closed_s": 10.0, "lower_closed_s": 30.0,
                 "upper_reopen_peak_s": 15.0 if pulled else None}
-    s = summarize("dishwasher", [rec(0, True, True), rec(1, False, True, 0.015), rec(2, True, False)])
+    s = summarize(extra=drawer_summary, records=[rec(0, True, True), rec(1, False, True, 0.015), rec(2, True, False)])
     assert (s["pull_came"], s["pull_never_came"], s["reclosed_after_pull"]) == (2, 1, 1)
     assert s["final_opening_mm_max"] == 15.0 and s["success_rate_lenient"] == 1.0
     assert s["both_closed_s_median"] == 30.0
@@ -346,7 +346,7 @@ def test_the_reach_summary_says_how_the_platform_choice_relates_to_the_scene():
     def rec(seed, platform, offset):
         return _reach(seed, True, 0.02, platform=platform, scene={"reach_platforms": [offset, 0.0, 0.0]})
     coupled = [rec(0, 1, -0.02), rec(1, 0, 0.03), rec(2, 1, -0.01), rec(3, 0, 0.01)]
-    assert summarize("reach", coupled)["offset_rule_agreement"] == 1.0
+    assert summarize(extra=reach_summary, records=coupled)["offset_rule_agreement"] == 1.0
     free = [rec(0, 0, -0.02), rec(1, 0, 0.03), rec(2, 1, -0.01), rec(3, 1, 0.01)]
-    s = summarize("reach", free)
+    s = summarize(extra=reach_summary, records=free)
     assert s["offset_rule_agreement"] == 0.5 and s["right_fraction"] == 0.5 and s["choice_trials"] == 4

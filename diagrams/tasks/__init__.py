@@ -57,6 +57,9 @@ class Task:
     # One evaluation trial's record from its frames (pure): `figures` plus what the task's
     # plots need (e.g. the T-box's best-distance trace); None: `figures` alone.
     trial_record: typing.Optional[typing.Callable[[Frames], dict]] = None
+    # The task's figures of one evaluation from its trial records (common/trials.summarize's
+    # `extra`): e.g. the reach's placement error and failure modes.
+    trial_summary: typing.Callable[[typing.Sequence[dict]], dict] = lambda records: {}
     # plot(evals, path): the task's figure over evaluations {label: trial records}, or None.
     plot: typing.Optional[typing.Callable[[typing.Mapping[str, list], typing.Any], None]] = None
     # The demonstrator's draws of one episode from a Generator of its stream, as a dict of

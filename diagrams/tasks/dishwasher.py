@@ -5,7 +5,7 @@ Success: both drawers end latched, within 5 mm of their stop for 2 s, the upper 
 """
 from __future__ import annotations
 
-from common import metrics
+from common import metrics, trials
 from diagrams.tasks import Task
 from diagrams.tasks._operator import connect_operator
 import numpy as np
@@ -28,5 +28,6 @@ TASKS = (Task(
                   "lower_drawer": "dishwasher::lower_drawer"},
     figures=metrics.drawer_outcome, outcome=metrics.drawer_outcome, decided=metrics.drawers_closed,
     demonstrator=_demonstrator, demonstrator_plan=draw_plan, trial_horizon_s=120.0,
+    trial_summary=trials.drawer_summary,
     # the outcome with its timeline: when each drawer closed, and what a pull did and when
     trial_record=lambda frames: metrics.drawer_outcome(frames) | metrics.drawer_timeline(frames)),)

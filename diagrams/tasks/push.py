@@ -88,6 +88,7 @@ def _push_task(shape: str, policy_of: str | None = None) -> Task:
         shared_operator=lambda scenario, stream: demonstrator(scenario, stream, hands=("left_hand",)),
         demonstrator_plan=draw_plan,
         trial_horizon_s=300.0, trial_record=trial_record,  # paper §IV-B: 300 s trials
+        trial_summary=trials.push_summary,
         plot=lambda evals, path: trials.plot_push(evals, path, horizon=300.0), policy_of=policy_of)
 
 

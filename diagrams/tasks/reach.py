@@ -87,4 +87,4 @@ TASKS = (Task(
     demonstrator=_demonstrator, demonstrator_plan=draw_plan, demonstrator_figures=_demonstrator_figures,
     summary=_summary,
     trial_horizon_s=20.0,  # paper §IV-A: otherwise the trial ends when the contact is held 2 s
-    plot=trials.plot_reach),)
+    trial_summary=trials.reach_summary, plot=trials.plot_reach),)

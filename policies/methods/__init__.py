@@ -108,6 +108,16 @@ def _syntax(kinds) -> str:
     return ", ".join(forms[:-1]) + " or " + forms[-1]
 
 
+def check_sampler_syntax(spec_text: str) -> None:
+    """ValueError unless `spec_text` is one of the registry's sampler forms, whatever the
+    checkpoint (kind:N with N ≥ 1, or a kind that takes no count)."""
+    every = {k: s for name in METHODS for k, s in method_class(name).samplers.items()}
+    kind, sep, n = spec_text.strip().lower().partition(":")
+    ok = kind in every and ((every[kind] is None and not sep) or (every[kind] is not None and n.isdigit() and int(n) >= 1))
+    if not ok:
+        raise ValueError(f"expected {_syntax(every)} (N an integer ≥ 1), got {spec_text!r}")
+
+
 def parse_sampler(spec_text: str, cfg) -> tuple[str, int]:
     """'ddim:20' → ('ddim', 20), checked against the checkpoint's method."""
     every = {k: s for name in METHODS for k, s in method_class(name).samplers.items()}
