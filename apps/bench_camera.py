@@ -34,7 +34,7 @@ from pydrake.systems.primitives import ConstantVectorSource
 from tqdm import tqdm
 
 from common import timing
-from common import random_streams
+from common import random_streams, signals
 from common.errors import UserError
 from diagrams.camera import (AddTagDetector, HEAD_CAMERA, head_camera_config,
                              tag_frame_offset)
@@ -170,8 +170,8 @@ def _sweep_rig(scenario) -> _SweepRig:
         info=info, K=intrinsics_matrix(info), X_WC=X_WC,
         rgb_port=station.GetOutputPort(f"{HEAD_CAMERA}.rgb_image"),
         depth_port=station.GetOutputPort(f"{HEAD_CAMERA}.depth_image"),
-        pose_port=detector.GetOutputPort(f"tag_{BENCH_TAG_ID}.pose"),
-        tau_port=detector.GetOutputPort(f"tag_{BENCH_TAG_ID}.tau"),
+        pose_port=detector.GetOutputPort(signals.tag_pose(BENCH_TAG_ID)),
+        tau_port=detector.GetOutputPort(signals.tag_tau(BENCH_TAG_ID)),
         unseen=np.array(detector.CreateDefaultContext().get_discrete_state(0).value()))
 
 
@@ -343,8 +343,8 @@ def occlusion_run(save_frame: str | None = None) -> dict:
     pc = plant.GetMyContextFromRoot(context)
     dc = detector.GetMyContextFromRoot(context)
     tag = scenario.tags[0]
-    tau_port = detector.GetOutputPort(f"tag_{tag.id}.tau")
-    pose_port = detector.GetOutputPort(f"tag_{tag.id}.pose")
+    tau_port = detector.GetOutputPort(signals.tag_tau(tag.id))
+    pose_port = detector.GetOutputPort(signals.tag_pose(tag.id))
     config = head_camera_config(scenario)
     X_WCam = GetScopedFrameByName(plant, config.X_PB.base_frame).CalcPoseInWorld(pc) @ \
         config.X_PB.GetDeterministicValue()

@@ -24,7 +24,7 @@ import time
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
-from common import timing
+from common import signals, timing
 from common import metrics
 from diagrams.scenario import SeikoWeights, load_scenario
 from diagrams.station import station_plant
@@ -72,10 +72,10 @@ class SeikoRun:
                                                 self.plant.GetFrameByName(frame.name(), self.robot)).translation()
 
     def retargeted_position(self, e):
-        return self.wb.retargeting.GetOutputPort(f"{e}.pose_retargeted").Eval(self.rc)[:3]
+        return self.wb.retargeting.GetOutputPort(signals.pose_retargeted(e)).Eval(self.rc)[:3]
 
     def measured_wrench(self, e):
-        return self.station.GetOutputPort(f"{e}.wrench_measured").Eval(self.stc)
+        return self.station.GetOutputPort(signals.wrench_measured(e)).Eval(self.stc)
 
     def seiko_state(self):
         return self.wb.retargeting.state(self.rc)

@@ -28,7 +28,7 @@ from pydrake.systems.framework import EventStatus
 from tqdm import tqdm
 
 from apps.simulator_tools import release_diagram
-from common import random_streams
+from common import random_streams, signals
 from common.errors import UserError
 from common.io import check_output_dir
 from common import metrics
@@ -39,13 +39,14 @@ from diagrams.loop_builder import build_loop
 from diagrams.scenario import load_scenario, tag_ids
 from diagrams.station import SampleScene, station_plant
 from diagrams.tasks import get_task
+from policies import features
 from systems.camera_frame_recorder import CameraFrameRecorder
 
 log = logging.getLogger("collect")
 
 # Recorded columns that the dataset's policy schema already declares.
-POLICY_COLUMNS_PREFIXES = ("left_hand.pose_command", "right_hand.pose_command",
-                           "right_hand.contact_command", "right_hand.tau")
+POLICY_COLUMNS = tuple([signals.pose_command(h) for h in features.EFFECTORS]
+                      + [c for e in features.CONTACT_EFFECTORS for c in (signals.contact_command(e), signals.tau(e))])
 CAMERA_VIDEO = "observation.images.head"   # the head camera's video feature (LeRobot's naming)
 CAMERA_RECORDER = "head_camera_recorder"   # its recorder's system name
 
@@ -212,7 +213,7 @@ def _worker(job):
 
 
 def extra_features(frames: dict, tag_list) -> dict:
-    policy = set(POLICY_COLUMNS_PREFIXES) | {f"tag_{t}.pose" for t in tag_list} | {f"tag_{t}.tau" for t in tag_list}
+    policy = set(POLICY_COLUMNS) | {signals.tag_pose(t) for t in tag_list} | {signals.tag_tau(t) for t in tag_list}
     return {name: ((a.shape[1],), None, "float64" if name.startswith(("robot.", "sim.")) else "float32")
             for name, a in frames.items() if name not in policy and name != "timestamp"}
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 
+from common import signals
 from apps.teleop_record import meshcat_episode_presses
 from common.errors import UserError
 from diagrams.commanders import (device_reader, device_source, policy_commander, shared_commander,
@@ -72,9 +73,9 @@ def with_command_view(commander, meshcat):
         if meshcat is not None:
             view = builder.AddNamedSystem("command_visualizer", CommandVisualizer(meshcat))
             for h in HAND_EFFECTORS:
-                builder.Connect(commands.pose[h], view.GetInputPort(f"{h}.pose_command"))
+                builder.Connect(commands.pose[h], view.GetInputPort(signals.pose_command(h)))
             for e in CONTACT_EFFECTORS:
-                builder.Connect(parts.whole_body.retargeting.GetOutputPort(f"{e}.contact_state"),
-                                view.GetInputPort(f"{e}.contact_state"))
+                builder.Connect(parts.whole_body.retargeting.GetOutputPort(signals.contact_state(e)),
+                                view.GetInputPort(signals.contact_state(e)))
         return commands
     return add

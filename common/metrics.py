@@ -8,6 +8,7 @@ import numpy as np
 from shapely import affinity
 from shapely.geometry import Polygon, box
 from shapely.ops import unary_union
+from common import signals
 
 FALL_HEIGHT_DROP = 0.25  # m: base lower than its start by this much means a fall
 FALL_TILT_DEG = 35.0  # base tilt from upright that means a fall
@@ -128,7 +129,7 @@ def drawer_openings(frames: dict) -> dict:
     cab = np.atleast_2d(frames["truth.cabinet.pose"])
     out = {}
     for name in ("upper_drawer", "lower_drawer"):
-        d = np.atleast_2d(frames[f"truth.{name}.pose"])
+        d = np.atleast_2d(frames[signals.truth_pose(name)])
         yaw = np.array([planar_pose(p)[2] for p in cab])
         out[name] = np.cos(yaw) * (cab[:, 0] - d[:, 0]) + np.sin(yaw) * (cab[:, 1] - d[:, 1])
     return out
@@ -198,7 +199,7 @@ def drawer_timeline(frames: dict) -> dict:
         yaw = planar_pose(cab)[2]
         axis = np.array([np.cos(yaw), np.sin(yaw)])  # into the cabinet
         for hand in ("left_hand", "right_hand"):
-            p = np.atleast_2d(frames[f"truth.{hand}.pose"])[start, :2]
+            p = np.atleast_2d(frames[signals.truth_pose(hand)])[start, :2]
             out[f"{hand}_gap_at_reopen_m"] = round(float(-(p - drawer[:2]) @ axis), 3)
     per_second = np.minimum(np.searchsorted(t, np.arange(0.0, t[-1] + 1e-9, 1.0)), len(t) - 1)
     out |= {f"{n}_open_trace_m": [round(float(v[k]), 3) for k in per_second] for n, v in o.items()}
@@ -294,7 +295,7 @@ def fell_recorded(frames: dict) -> bool:
 def contact_held_s(frames: dict, effector: str = "right_hand") -> float:
     """How long the effector's contact has been on without a break at the end of the
     recording (s); 0 when it is off at the end."""
-    on = np.ravel(np.atleast_2d(frames[f"{effector}.contact_state"])[:, 0]) >= 0.5
+    on = np.ravel(np.atleast_2d(frames[signals.contact_state(effector)])[:, 0]) >= 0.5
     t = np.ravel(frames["timestamp"])
     if not on.size or not on[-1]:
         return 0.0

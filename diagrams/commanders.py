@@ -11,6 +11,7 @@
 """
 from __future__ import annotations
 
+from common import signals
 from common.errors import UserError
 from diagrams.loop_builder import Commands, LoopParts
 from diagrams.scenario import tag_ids
@@ -63,8 +64,8 @@ def device_source(device: str, reader):
 
 def velocity_signals() -> list:
     """The signals a velocity source adds to the record (every velocity commander's)."""
-    return ([f"{h}.velocity_command" for h in HAND_EFFECTORS]
-            + [f"{e}.contact_request" for e in CONTACT_EFFECTORS])
+    return ([signals.velocity_command(h) for h in HAND_EFFECTORS]
+            + [signals.contact_request(e) for e in CONTACT_EFFECTORS])
 
 
 def _add_velocity_source(builder, parts: LoopParts, make_source):
@@ -72,9 +73,9 @@ def _add_velocity_source(builder, parts: LoopParts, make_source):
         initial_poses=parts.start_poses, contact_effectors=CONTACT_EFFECTORS))
     source = make_source(builder, parts, integ)
     for hand in HAND_EFFECTORS:
-        builder.Connect(source.GetOutputPort(f"{hand}.velocity_command"), integ.GetInputPort(f"{hand}.velocity_command"))
+        builder.Connect(source.GetOutputPort(signals.velocity_command(hand)), integ.GetInputPort(signals.velocity_command(hand)))
     for eff in CONTACT_EFFECTORS:
-        builder.Connect(source.GetOutputPort(f"{eff}.contact_request"), integ.GetInputPort(f"{eff}.contact_request"))
+        builder.Connect(source.GetOutputPort(signals.contact_request(eff)), integ.GetInputPort(signals.contact_request(eff)))
     record = {name: source.GetOutputPort(name) for name in velocity_signals()}
     return source, integ, record
 
@@ -87,8 +88,8 @@ def velocity_commander(make_source):
     def add(builder, parts: LoopParts) -> Commands:
         source, integ, record = _add_velocity_source(builder, parts, make_source)
         done = source.GetOutputPort("done") if source.HasOutputPort("done") else None
-        return Commands(pose={h: integ.GetOutputPort(f"{h}.pose_command") for h in HAND_EFFECTORS},
-                        contact={e: integ.GetOutputPort(f"{e}.contact_command") for e in CONTACT_EFFECTORS},
+        return Commands(pose={h: integ.GetOutputPort(signals.pose_command(h)) for h in HAND_EFFECTORS},
+                        contact={e: integ.GetOutputPort(signals.contact_command(e)) for e in CONTACT_EFFECTORS},
                         record=record, done=done, systems={"source": source, "integrator": integ})
     return add
 
@@ -100,8 +101,8 @@ def pose_commander():
     def add(builder, parts: LoopParts) -> Commands:
         source = builder.AddNamedSystem("pose_source", PoseCommandSource(
             {h: pose_to_vector(X) for h, X in parts.start_poses.items()}))
-        return Commands(pose={h: source.GetOutputPort(f"{h}.pose_command") for h in HAND_EFFECTORS},
-                        contact={e: source.GetOutputPort(f"{e}.contact_command") for e in CONTACT_EFFECTORS},
+        return Commands(pose={h: source.GetOutputPort(signals.pose_command(h)) for h in HAND_EFFECTORS},
+                        contact={e: source.GetOutputPort(signals.contact_command(e)) for e in CONTACT_EFFECTORS},
                         systems={"source": source})
     return add
 
@@ -116,8 +117,8 @@ def _add_policy(builder, parts: LoopParts, policy, *, hysteresis, realtime, late
         for sig in ("pose", "tau"):
             builder.Connect(parts.detector.GetOutputPort(f"tag_{tid}.{sig}"), runner.GetInputPort(f"tag_{tid}.{sig}"))
     for eff in CONTACT_EFFECTORS:
-        builder.Connect(parts.timers[eff].get_output_port(), runner.GetInputPort(f"{eff}.tau"))
-        builder.Connect(parts.timers[eff].get_output_port(), stitcher.GetInputPort(f"{eff}.tau"))
+        builder.Connect(parts.timers[eff].get_output_port(), runner.GetInputPort(signals.tau(eff)))
+        builder.Connect(parts.timers[eff].get_output_port(), stitcher.GetInputPort(signals.tau(eff)))
     record = {f"{e}.gamma": stitcher.GetOutputPort(f"{e}.gamma") for e in CONTACT_EFFECTORS}
     record["policy.inference_ms"] = runner.GetOutputPort("inference_ms")
     record["policy.rejected_trajectories"] = stitcher.GetOutputPort("rejected_trajectories")
@@ -127,9 +128,9 @@ def _add_policy(builder, parts: LoopParts, policy, *, hysteresis, realtime, late
 def _feed_back(builder, runner, pose: dict, contact: dict):
     """The policy's state is built from the commands actually sent (paper §III-A)."""
     for hand in HAND_EFFECTORS:
-        builder.Connect(pose[hand], runner.GetInputPort(f"{hand}.pose_command"))
+        builder.Connect(pose[hand], runner.GetInputPort(signals.pose_command(hand)))
     for eff in CONTACT_EFFECTORS:
-        builder.Connect(contact[eff], runner.GetInputPort(f"{eff}.contact_command"))
+        builder.Connect(contact[eff], runner.GetInputPort(signals.contact_command(eff)))
 
 
 def policy_commander(policy, *, hysteresis: S.ContactHysteresis | None = None, realtime: bool = False,
@@ -139,8 +140,8 @@ def policy_commander(policy, *, hysteresis: S.ContactHysteresis | None = None, r
     def add(builder, parts: LoopParts) -> Commands:
         runner, stitcher, record = _add_policy(builder, parts, policy, hysteresis=hysteresis,
                                                realtime=realtime, latency=latency)
-        pose = {h: stitcher.GetOutputPort(f"{h}.pose_command") for h in HAND_EFFECTORS}
-        contact = {e: stitcher.GetOutputPort(f"{e}.contact_command") for e in CONTACT_EFFECTORS}
+        pose = {h: stitcher.GetOutputPort(signals.pose_command(h)) for h in HAND_EFFECTORS}
+        contact = {e: stitcher.GetOutputPort(signals.contact_command(e)) for e in CONTACT_EFFECTORS}
         _feed_back(builder, runner, pose, contact)
         return Commands(pose=pose, contact=contact, record=record,
                         systems={"policy": runner, "stitcher": stitcher})
@@ -156,13 +157,13 @@ def shared_commander(policy, make_source, *, operator_effectors=("left_hand",),
         source, integ, rec2 = _add_velocity_source(builder, parts, make_source)
         mixer = builder.AddNamedSystem("shared_autonomy_mixer", SharedAutonomyMixer(operator_effectors=operator_effectors))
         for hand in HAND_EFFECTORS:
-            builder.Connect(stitcher.GetOutputPort(f"{hand}.pose_command"), mixer.GetInputPort(f"policy.{hand}.pose_command"))
-            builder.Connect(integ.GetOutputPort(f"{hand}.pose_command"), mixer.GetInputPort(f"operator.{hand}.pose_command"))
+            builder.Connect(stitcher.GetOutputPort(signals.pose_command(hand)), mixer.GetInputPort(f"policy.{signals.pose_command(hand)}"))
+            builder.Connect(integ.GetOutputPort(signals.pose_command(hand)), mixer.GetInputPort(f"operator.{signals.pose_command(hand)}"))
         for eff in CONTACT_EFFECTORS:
-            builder.Connect(stitcher.GetOutputPort(f"{eff}.contact_command"), mixer.GetInputPort(f"policy.{eff}.contact_command"))
-            builder.Connect(integ.GetOutputPort(f"{eff}.contact_command"), mixer.GetInputPort(f"operator.{eff}.contact_command"))
-        pose = {h: mixer.GetOutputPort(f"{h}.pose_command") for h in HAND_EFFECTORS}
-        contact = {e: mixer.GetOutputPort(f"{e}.contact_command") for e in CONTACT_EFFECTORS}
+            builder.Connect(stitcher.GetOutputPort(signals.contact_command(eff)), mixer.GetInputPort(f"policy.{signals.contact_command(eff)}"))
+            builder.Connect(integ.GetOutputPort(signals.contact_command(eff)), mixer.GetInputPort(f"operator.{signals.contact_command(eff)}"))
+        pose = {h: mixer.GetOutputPort(signals.pose_command(h)) for h in HAND_EFFECTORS}
+        contact = {e: mixer.GetOutputPort(signals.contact_command(e)) for e in CONTACT_EFFECTORS}
         _feed_back(builder, runner, pose, contact)
         return Commands(pose=pose, contact=contact, record=record | rec2,
                         systems={"policy": runner, "stitcher": stitcher, "source": source,

@@ -29,6 +29,7 @@ from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.sensors import CameraInfo
 
+from common import signals
 from diagrams.camera import head_camera_config
 from diagrams.robot_plant import SharedControllerPlant, initial_robot_positions
 from systems.command_guard import CommandGuard
@@ -169,7 +170,7 @@ def MakeHardwareInterface(scenario, *, initial_state, lcm: DrakeLcm | None = Non
 
     builder.ExportInput(guard.GetInputPort("robot.joint_position_command"), "robot.joint_position_command")
     for e in EFFECTORS:
-        builder.ExportOutput(wrenches.GetOutputPort(f"{e}.wrench_measured"), f"{e}.wrench_measured")
+        builder.ExportOutput(wrenches.GetOutputPort(signals.wrench_measured(e)), signals.wrench_measured(e))
     builder.ExportOutput(watchdog.GetOutputPort("robot.state_estimated"), "robot.state_estimated")
     builder.ExportOutput(check.GetOutputPort("color_image"), "head_camera.rgb_image")
     builder.ExportOutput(check.GetOutputPort("depth_image"), "head_camera.depth_image")

@@ -22,6 +22,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
+from common import signals
 from diagrams.camera import AddTagDetector
 from diagrams.hardware_station import HARDWARE_ONLY_OUTPUTS, HardwareLink, MakeLinkedHardwareInterface
 from diagrams.robot_plant import SharedControllerPlant
@@ -141,9 +142,9 @@ def build_loop(scenario: Scenario, *, seed: int, add_commander, meshcat=None,
     commands = add_commander(builder, parts)
     retarget = whole_body.retargeting
     for hand in HAND_EFFECTORS:
-        builder.Connect(commands.pose[hand], retarget.GetInputPort(f"{hand}.pose_command"))
+        builder.Connect(commands.pose[hand], retarget.GetInputPort(signals.pose_command(hand)))
     for eff in CONTACT_EFFECTORS:
-        builder.Connect(commands.contact[eff], retarget.GetInputPort(f"{eff}.contact_command"))
+        builder.Connect(commands.contact[eff], retarget.GetInputPort(signals.contact_command(eff)))
         builder.Connect(commands.contact[eff], timers[eff].get_input_port())
     truth = AddGroundTruth(builder, station, scenario) if hardware is None else {}  # simulation only
     rec = _record(builder, parts, commands, truth)
@@ -158,7 +159,7 @@ def AddGroundTruth(builder: DiagramBuilder, station, scenario: Scenario) -> dict
     truth = builder.AddNamedSystem("ground_truth", TruePoses(
         {name: _frame(plant, scoped) for name, scoped in truth_frames.items()}))
     builder.Connect(station.GetOutputPort("body_poses"), truth.get_input_port())
-    return {name: truth.GetOutputPort(f"truth.{name}.pose") for name in truth_frames}
+    return {name: truth.GetOutputPort(signals.truth_pose(name)) for name in truth_frames}
 
 
 def _record(builder, parts: LoopParts, commands: Commands, truth: dict) -> SignalRecorder:
@@ -168,22 +169,22 @@ def _record(builder, parts: LoopParts, commands: Commands, truth: dict) -> Signa
     station, retarget, timers = parts.station, parts.whole_body.retargeting, parts.timers
     rec = SignalRecorder(builder)
     for hand in HAND_EFFECTORS:
-        rec.add(f"{hand}.pose_command", commands.pose[hand])
-        rec.add(f"{hand}.pose_retargeted", retarget.GetOutputPort(f"{hand}.pose_retargeted"))
+        rec.add(signals.pose_command(hand), commands.pose[hand])
+        rec.add(signals.pose_retargeted(hand), retarget.GetOutputPort(signals.pose_retargeted(hand)))
     for eff in CONTACT_EFFECTORS:
-        rec.add(f"{eff}.contact_command", commands.contact[eff])
-        rec.add(f"{eff}.contact_state", retarget.GetOutputPort(f"{eff}.contact_state"))
-        rec.add(f"{eff}.tau", timers[eff].get_output_port())
+        rec.add(signals.contact_command(eff), commands.contact[eff])
+        rec.add(signals.contact_state(eff), retarget.GetOutputPort(signals.contact_state(eff)))
+        rec.add(signals.tau(eff), timers[eff].get_output_port())
     for tid in tag_ids(parts.scenario):
-        rec.add(f"tag_{tid}.pose", parts.detector.GetOutputPort(f"tag_{tid}.pose"))
-        rec.add(f"tag_{tid}.tau", parts.detector.GetOutputPort(f"tag_{tid}.tau"))
+        rec.add(signals.tag_pose(tid), parts.detector.GetOutputPort(signals.tag_pose(tid)))
+        rec.add(signals.tag_tau(tid), parts.detector.GetOutputPort(signals.tag_tau(tid)))
     rec.add("robot.state", station.GetOutputPort("robot.state_estimated"))
     rec.add("robot.joint_position_command",
             parts.whole_body.controller.GetOutputPort("robot.joint_position_command"))
     for eff in EFFECTORS:
-        rec.add(f"{eff}.wrench_measured", station.GetOutputPort(f"{eff}.wrench_measured"))
+        rec.add(signals.wrench_measured(eff), station.GetOutputPort(signals.wrench_measured(eff)))
     for name, port in truth.items():
-        rec.add(f"truth.{name}.pose", port)
+        rec.add(signals.truth_pose(name), port)
     if station.HasOutputPort("sim.plant_positions"):
         rec.add("sim.plant_q", station.GetOutputPort("sim.plant_positions"))
     for name in HARDWARE_ONLY_OUTPUTS:
@@ -277,5 +278,5 @@ def build_stand(scenario: Scenario, *, meshcat=None, seed=None) -> typing.Tuple[
     builder.Connect(hold.get_output_port(), station.GetInputPort("robot.joint_position_command"))
     logs = {"state": LogVectorOutput(station.GetOutputPort("robot.state_estimated"), builder, LOG_PERIOD)}
     for eff in ("left_foot", "right_foot", "right_hand", "left_hand"):
-        logs[f"{eff}.wrench"] = LogVectorOutput(station.GetOutputPort(f"{eff}.wrench_measured"), builder, LOG_PERIOD)
+        logs[f"{eff}.wrench"] = LogVectorOutput(station.GetOutputPort(signals.wrench_measured(eff)), builder, LOG_PERIOD)
     return builder.Build(), logs

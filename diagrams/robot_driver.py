@@ -24,6 +24,7 @@ import time
 
 from pydrake.systems.framework import Diagram, DiagramBuilder
 
+from common import signals
 from diagrams.camera import HEAD_CAMERA, head_camera_config
 from diagrams.hardware_station import command_limits, scenario_camera_info
 from diagrams.loop_builder import AddGroundTruth, holding_command
@@ -90,13 +91,13 @@ def MakeRobotDriver(scenario, *, lcm, seed: int, drop_state_after: float | None 
         wrench_channel=ch.wrenches, boot=boot, silent_after=drop_state_after))
     builder.Connect(station.GetOutputPort("robot.state_estimated"), pub.GetInputPort("robot.state"))
     for e in EFFECTORS:
-        builder.Connect(station.GetOutputPort(f"{e}.wrench_measured"), pub.GetInputPort(f"{e}.wrench_measured"))
+        builder.Connect(station.GetOutputPort(signals.wrench_measured(e)), pub.GetInputPort(signals.wrench_measured(e)))
     if camera:
         _AddCameraPublishers(builder, station, scenario, lcm)
     rec = SignalRecorder(builder)
     rec.add("sim.robot.state", station.GetOutputPort("robot.state_estimated"))
     for name, port in AddGroundTruth(builder, station, scenario).items():
-        rec.add(f"truth.{name}.pose", port)
+        rec.add(signals.truth_pose(name), port)
     diagram = builder.Build()
     diagram.set_name("robot driver")
     return RobotDriver(diagram, station, rec, boot)

@@ -37,7 +37,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import MatrixGain
 from pydrake.visualization import ApplyVisualizationConfig
 
-from common import random_streams
+from common import random_streams, signals
 from common.errors import UserError
 from diagrams.camera import ApplyHeadCamera, ApplyTags, ExportCameraPorts
 from diagrams.disturbances import ApplyDisturbances
@@ -182,7 +182,7 @@ def MakeStation(scenario: Scenario, *, meshcat: Meshcat | None = None, hardware:
     builder.Connect(plant.get_contact_results_output_port(), wrenches.GetInputPort("contact_results"))
     builder.Connect(plant.get_body_poses_output_port(), wrenches.GetInputPort("body_poses"))
     for eff in EFFECTORS:
-        builder.ExportOutput(wrenches.GetOutputPort(f"{eff}.wrench_measured"), f"{eff}.wrench_measured")
+        builder.ExportOutput(wrenches.GetOutputPort(signals.wrench_measured(eff)), signals.wrench_measured(eff))
     # Every position of the simulated world (robot, boxes, drawers), for recording and replay.
     positions = builder.AddNamedSystem("plant_positions", MatrixGain(
         np.hstack([np.eye(plant.num_positions()), np.zeros((plant.num_positions(), plant.num_velocities()))])))

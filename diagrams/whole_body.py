@@ -20,6 +20,7 @@ import dataclasses as dc
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
+from common import signals
 from diagrams.robot_plant import SharedControllerPlant, initial_robot_positions
 from diagrams.station import MakeStation
 from systems.pose_command_source import PoseCommandSource
@@ -113,9 +114,9 @@ def AddWholeBodyController(builder: DiagramBuilder, station: Diagram, scenario, 
         builder.Connect(retarget.GetOutputPort(name), controller.GetInputPort(name))
     for e in EFFECTORS:
         builder.Connect(retarget.GetOutputPort(f"{e}.wrench_planned"), controller.GetInputPort(f"{e}.wrench_planned"))
-        builder.Connect(station.GetOutputPort(f"{e}.wrench_measured"), controller.GetInputPort(f"{e}.wrench_measured"))
+        builder.Connect(station.GetOutputPort(signals.wrench_measured(e)), controller.GetInputPort(signals.wrench_measured(e)))
     for e in CONTACT_EFFECTORS:
-        builder.Connect(station.GetOutputPort(f"{e}.wrench_measured"), retarget.GetInputPort(f"{e}.wrench_measured"))
+        builder.Connect(station.GetOutputPort(signals.wrench_measured(e)), retarget.GetInputPort(signals.wrench_measured(e)))
     builder.Connect(controller.GetOutputPort("robot.joint_position_command"),
                     station.GetInputPort("robot.joint_position_command"))
     return WholeBody(retarget, controller)
@@ -133,15 +134,15 @@ def build_whole_body(scenario, *, seed=None, meshcat=None, retarget_params=None,
                                 controller_params=controller_params)
     source = builder.AddNamedSystem("pose_commands", PoseCommandSource(wb.initial_hand_poses(), sway=sway))
     for h in HAND_EFFECTORS:
-        builder.Connect(source.GetOutputPort(f"{h}.pose_command"), wb.retargeting.GetInputPort(f"{h}.pose_command"))
+        builder.Connect(source.GetOutputPort(signals.pose_command(h)), wb.retargeting.GetInputPort(signals.pose_command(h)))
     for e in CONTACT_EFFECTORS:
-        builder.Connect(source.GetOutputPort(f"{e}.contact_command"),
-                        wb.retargeting.GetInputPort(f"{e}.contact_command"))
+        builder.Connect(source.GetOutputPort(signals.contact_command(e)),
+                        wb.retargeting.GetInputPort(signals.contact_command(e)))
     logs = {}
     if log_period:
         logs["state"] = LogVectorOutput(station.GetOutputPort("robot.state_estimated"), builder, log_period)
         for e in EFFECTORS:
-            logs[f"{e}.wrench"] = LogVectorOutput(station.GetOutputPort(f"{e}.wrench_measured"), builder, log_period)
+            logs[f"{e}.wrench"] = LogVectorOutput(station.GetOutputPort(signals.wrench_measured(e)), builder, log_period)
             logs[f"{e}.wrench_planned"] = LogVectorOutput(wb.retargeting.GetOutputPort(f"{e}.wrench_planned"),
                                                           builder, log_period)
         logs["status"] = LogVectorOutput(wb.retargeting.GetOutputPort("status"), builder, log_period)

@@ -39,6 +39,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from common import signals
 from common.errors import UserError
 
 EFFECTORS = ("left_hand", "right_hand")
@@ -59,23 +60,23 @@ ACTION_DIM = 6 * len(EFFECTORS) + len(CONTACT_EFFECTORS)   # 13
 
 # ----------------------------------------------------------------------------- names
 def pose_column(effector: str) -> str:
-    return f"{effector}.pose_command"
+    return signals.pose_command(effector)
 
 
 def contact_column(effector: str) -> str:
-    return f"{effector}.contact_command"
+    return signals.contact_command(effector)
 
 
 def tau_column(effector: str) -> str:
-    return f"{effector}.tau"
+    return signals.tau(effector)
 
 
 def tag_pose_column(tag_id: int) -> str:
-    return f"tag_{int(tag_id)}.pose"
+    return signals.tag_pose(int(tag_id))
 
 
 def tag_tau_column(tag_id: int) -> str:
-    return f"tag_{int(tag_id)}.tau"
+    return signals.tag_tau(int(tag_id))
 
 
 def state_dim(n_tags: int) -> int:
@@ -97,11 +98,11 @@ def state_names(tag_ids: Sequence[int]) -> list[str]:
         names += [f"{eff}.{a}" for a in ("x", "y", "z")]
         names += [f"{eff}.rot6d.{i}" for i in range(6)]
     for eff in CONTACT_EFFECTORS:
-        names += [f"{eff}.contact", f"{eff}.tau"]
+        names += [f"{eff}.contact", signals.tau(eff)]
     for tid in tag_ids:
         names += [f"tag_{tid}.{a}" for a in ("x", "y", "z")]
         names += [f"tag_{tid}.rot6d.{i}" for i in range(6)]
-        names.append(f"tag_{tid}.tau")
+        names.append(signals.tag_tau(tid))
     return names
 
 

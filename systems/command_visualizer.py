@@ -9,6 +9,7 @@ import numpy as np
 from pydrake.geometry import Meshcat, Rgba, Sphere
 from pydrake.systems.framework import LeafSystem
 
+from common import signals
 from systems.robot_model import CONTACT_EFFECTORS, HAND_EFFECTORS
 from systems.velocity_integrator import vector_to_pose
 
@@ -23,8 +24,8 @@ class CommandVisualizer(LeafSystem):
     def __init__(self, meshcat: Meshcat, *, period: float = 1 / 30, prefix: str = "commands"):
         super().__init__()
         self._meshcat, self._prefix = meshcat, prefix
-        self._pose = {h: self.DeclareVectorInputPort(f"{h}.pose_command", 7) for h in HAND_EFFECTORS}
-        self._contact = {e: self.DeclareVectorInputPort(f"{e}.contact_state", 1) for e in CONTACT_EFFECTORS}
+        self._pose = {h: self.DeclareVectorInputPort(signals.pose_command(h), 7) for h in HAND_EFFECTORS}
+        self._contact = {e: self.DeclareVectorInputPort(signals.contact_state(e), 1) for e in CONTACT_EFFECTORS}
         for h in HAND_EFFECTORS:
             meshcat.SetObject(f"{prefix}/{h}", Sphere(0.03), DISABLED if h in CONTACT_EFFECTORS else FREE)
         self.DeclarePeriodicPublishEvent(period, 0.0, self._publish)

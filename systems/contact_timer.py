@@ -6,6 +6,7 @@ it. Before the first switch τ grows from the start of the episode.
 from __future__ import annotations
 
 from pydrake.systems.framework import BasicVector, LeafSystem
+from common import signals
 
 TAU_MAX = 20.0  # s, the paper's clamp
 
@@ -18,9 +19,9 @@ class ContactTimer(LeafSystem):
         self._tau_max = tau_max
         # State: [last command seen, time of its last switch].
         self._state = self.DeclareDiscreteState(BasicVector([0.0, 0.0]))
-        self._cmd = self.DeclareVectorInputPort(f"{effector}.contact_command", 1)
+        self._cmd = self.DeclareVectorInputPort(signals.contact_command(effector), 1)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
-        self.DeclareVectorOutputPort(f"{effector}.tau", 1, self._calc,
+        self.DeclareVectorOutputPort(signals.tau(effector), 1, self._calc,
                                      prerequisites_of_calc={self.xd_ticket(), self.time_ticket()})
 
     def _update(self, context, discrete_state):

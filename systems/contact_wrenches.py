@@ -11,6 +11,7 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.plant import ContactResults, MultibodyPlant
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
+from common import signals
 from systems.robot_model import EFFECTORS
 
 # Collision geometry of each effector in the derived model (tools/derive_talos.py).
@@ -57,7 +58,7 @@ class EffectorContactWrenches(LeafSystem):
             prerequisites_of_calc={self.all_input_ports_ticket()})
         for k, eff in enumerate(self._effectors):
             self.DeclareVectorOutputPort(
-                f"{eff}.wrench_measured", 6,
+                signals.wrench_measured(eff), 6,
                 lambda context, out, k=k: out.SetFromVector(self._cache.Eval(context)[k]),
                 prerequisites_of_calc={self._cache.ticket()})
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from common import signals
 from systems.robot_model import BALL_RADIUS
 from systems.velocity_integrator import vector_to_pose
 
@@ -55,8 +56,8 @@ class ReachDemonstrator(LeafSystem):
         self._wobble = plan["wobble"]
         # State: phase, phase start time, target (3), velocity (3), detour pending.
         self._state = self.DeclareDiscreteState(BasicVector(np.r_[SETTLE, 0.0, np.zeros(3), np.zeros(3), 1.0]))
-        self._tag_pose = self.DeclareVectorInputPort(f"tag_{tag_id}.pose", 7)
-        self._tag_tau = self.DeclareVectorInputPort(f"tag_{tag_id}.tau", 1)
+        self._tag_pose = self.DeclareVectorInputPort(signals.tag_pose(tag_id), 7)
+        self._tag_tau = self.DeclareVectorInputPort(signals.tag_tau(tag_id), 1)
         self._hand = self.DeclareVectorInputPort("right_hand.pose_command", 7)
         self._contact = self.DeclareVectorInputPort("right_hand.contact_state", 1)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)

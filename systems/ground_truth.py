@@ -9,6 +9,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem, ValueProducer
+from common import signals
 
 
 class TruePoses(LeafSystem):
@@ -28,7 +29,7 @@ class TruePoses(LeafSystem):
             prerequisites_of_calc={self._poses.ticket()})
         for k, name in enumerate(frames):
             self.DeclareVectorOutputPort(
-                f"truth.{name}.pose", 7,
+                signals.truth_pose(name), 7,
                 lambda c, out, k=k: out.SetFromVector(self._cache.Eval(c)[k]),
                 prerequisites_of_calc={self._cache.ticket()})
 

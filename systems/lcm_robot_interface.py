@@ -40,6 +40,7 @@ from pydrake.common.value import AbstractValue, Value
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import CameraInfo, ImageDepth32F, ImageRgba8U
 
+from common import signals
 from systems.lcm_wire import LcmWire
 from systems.robot_model import EFFECTORS, JOINTS
 
@@ -242,7 +243,7 @@ class WrenchDecoder(LeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         for k, e in enumerate(EFFECTORS):
             self.DeclareVectorOutputPort(
-                f"{e}.wrench_measured", 6,
+                signals.wrench_measured(e), 6,
                 lambda c, o, k=k: o.SetFromVector(c.get_discrete_state(self._x).value()[6 * k:6 * k + 6]),
                 prerequisites_of_calc={self.xd_ticket()})
         self.DeclareVectorOutputPort("wrenches.status", len(WRENCH_STATUS_FIELDS),

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
+from common import signals
 from systems.robot_model import CONTACT_EFFECTORS, HAND_EFFECTORS
 
 
@@ -27,11 +28,11 @@ class PoseCommandSource(LeafSystem):
         self._x = self.DeclareDiscreteState(x0)
         self._sway = {h: (np.asarray(a, float), float(T)) for h, (a, T) in (sway or {}).items()}
         for k, h in enumerate(self._hands):
-            self.DeclareVectorOutputPort(f"{h}.pose_command", 7,
+            self.DeclareVectorOutputPort(signals.pose_command(h), 7,
                                          lambda c, o, k=k, h=h: o.SetFromVector(self._pose(c, k, h)))
         for k, e in enumerate(self._contacts):
             self.DeclareVectorOutputPort(
-                f"{e}.contact_command", 1,
+                signals.contact_command(e), 1,
                 lambda c, o, k=k: o.SetAtIndex(0, c.get_discrete_state(self._x).value()[7 * len(self._hands) + k]))
 
     def _pose(self, context, k, h):

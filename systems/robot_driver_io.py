@@ -25,6 +25,7 @@ import numpy as np
 from drake import lcmt_robot_state
 from pydrake.systems.framework import LeafSystem
 
+from common import signals
 from systems.lcm_robot_interface import (COMMAND_META, META_BOOT, META_SEQ, META_SESSION, SEQ_MODULUS, STATE_NAMES,
                                          check_command, encode_camera_info, encode_state, encode_wrenches,
                                          estop_action)
@@ -182,7 +183,7 @@ class StatePublisher(LeafSystem):
         self._lcm, self._channels, self._boot = lcm, (state_channel, wrench_channel), int(boot)
         self._silent_after = np.inf if silent_after is None else float(silent_after)
         self._state = self.DeclareVectorInputPort("robot.state", len(STATE_NAMES))
-        self._wrench = {e: self.DeclareVectorInputPort(f"{e}.wrench_measured", 6) for e in EFFECTORS}
+        self._wrench = {e: self.DeclareVectorInputPort(signals.wrench_measured(e), 6) for e in EFFECTORS}
         self.DeclarePeriodicPublishEvent(period, 0.0, self._publish)
         self.DeclareForcedPublishEvent(self._publish)
 

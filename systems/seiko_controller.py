@@ -30,7 +30,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import LeafSystem
 
-from common import timing
+from common import signals, timing
 from systems.robot_model import EFFECTORS, HAND_EFFECTORS, JOINTS, STIFFNESS, robot_sizes
 from systems.seiko_math import EffectorJacobians
 
@@ -212,7 +212,7 @@ class SeikoController(LeafSystem):
         self._tau = self.DeclareVectorInputPort("joint_torques_planned", n)
         self._contact = self.DeclareVectorInputPort("contact_states", len(EFFS))
         self._w_plan = {e: self.DeclareVectorInputPort(f"{e}.wrench_planned", 6) for e in EFFS}
-        self._w_meas = {e: self.DeclareVectorInputPort(f"{e}.wrench_measured", 6) for e in EFFS}
+        self._w_meas = {e: self.DeclareVectorInputPort(signals.wrench_measured(e), 6) for e in EFFS}
         self._jac_in = self.DeclareAbstractInputPort(
             "effector_jacobians", AbstractValue.Make(EffectorJacobians(np.zeros(sizes.nq), {})))
         init = np.zeros(self.core.nstate + n)

@@ -51,7 +51,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 from pydrake.systems.sensors import CameraInfo, ImageDepth32F, ImageRgba8U
 
-from common import timing
+from common import signals, timing
 from systems.apriltag import check_tag_id
 from systems.plant_scratch import DeclarePlantScratchCache
 from systems.poses import pose_to_vector, vector_to_pose
@@ -170,10 +170,10 @@ class TagDetector(LeafSystem):
         self.DeclareForcedDiscreteUpdateEvent(self._update)
         for k, tag_id in enumerate(ids):
             self.DeclareVectorOutputPort(
-                f"tag_{tag_id}.pose", POSE_SIZE, lambda c, o, k=k: self._calc_pose(c, o, k),
+                signals.tag_pose(tag_id), POSE_SIZE, lambda c, o, k=k: self._calc_pose(c, o, k),
                 prerequisites_of_calc={self.xd_ticket()})
             self.DeclareVectorOutputPort(
-                f"tag_{tag_id}.tau", 1, lambda c, o, k=k: self._calc_tau(c, o, k),
+                signals.tag_tau(tag_id), 1, lambda c, o, k=k: self._calc_tau(c, o, k),
                 prerequisites_of_calc={self.xd_ticket(), self.time_ticket()})
 
         self._X_WC_cache = DeclarePlantScratchCache(self, "X_WC", plant, self._calc_X_WC,

@@ -24,6 +24,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
+from common import signals
 
 HANDS = ("left_hand", "right_hand")
 TWISTS = slice(0, 12)   # TwoHandDevice state: the two hands' twists [w, v], left then right
@@ -36,14 +37,14 @@ class TwoHandOperator(LeafSystem):
         super().__init__()
         self._dt = period
         self._s = self.DeclareAbstractState(AbstractValue.Make(initial_state))
-        self._tag_pose = {t: self.DeclareVectorInputPort(f"tag_{t}.pose", 7) for t in tags}
-        self._tag_tau = {t: self.DeclareVectorInputPort(f"tag_{t}.tau", 1) for t in tags}
-        self._hand_in = {h: self.DeclareVectorInputPort(f"{h}.pose_command", 7) for h in HANDS}
+        self._tag_pose = {t: self.DeclareVectorInputPort(signals.tag_pose(t), 7) for t in tags}
+        self._tag_tau = {t: self.DeclareVectorInputPort(signals.tag_tau(t), 1) for t in tags}
+        self._hand_in = {h: self.DeclareVectorInputPort(signals.pose_command(h), 7) for h in HANDS}
         self._contact_in = self.DeclareVectorInputPort("right_hand.contact_state", 1)
         self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
         self._deps = {self.all_state_ticket()}
         for h in HANDS:
-            self.DeclareVectorOutputPort(f"{h}.velocity_command", 6,
+            self.DeclareVectorOutputPort(signals.velocity_command(h), 6,
                                          lambda c, o, h=h: o.SetFromVector(np.r_[np.zeros(3), self._st(c).v[h]]),
                                          prerequisites_of_calc=self._deps)
         self.DeclareVectorOutputPort("right_hand.contact_request", 1,
@@ -77,7 +78,7 @@ class TwoHandDevice(LeafSystem):
         self._x = self.DeclareDiscreteState(BasicVector(x0))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._tick)
         for k, h in enumerate(HANDS):
-            self.DeclareVectorOutputPort(f"{h}.velocity_command", 6,
+            self.DeclareVectorOutputPort(signals.velocity_command(h), 6,
                                          lambda c, o, k=k: o.SetFromVector(self._state(c)[6 * k:6 * k + 6]),
                                          prerequisites_of_calc={self.xd_ticket()})
         self.DeclareVectorOutputPort("right_hand.contact_request", 1,

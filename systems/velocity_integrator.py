@@ -13,6 +13,7 @@ from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from common import signals
 from systems.poses import pose_to_vector, vector_to_pose
 
 MAX_LINEAR_SPEED = 0.3  # m/s: beyond SEIKO's own 0.2 m/s filter, so SEIKO stays in charge
@@ -35,17 +36,17 @@ class VelocityCommandIntegrator(LeafSystem):
                             + [np.zeros(len(self._contacts))])
         self._state = self.DeclareDiscreteState(BasicVector(x0))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
-        self._vel_ports = [self.DeclareVectorInputPort(f"{h}.velocity_command", 6) for h in self._hands]
-        self._req_ports = [self.DeclareVectorInputPort(f"{e}.contact_request", 1) for e in self._contacts]
+        self._vel_ports = [self.DeclareVectorInputPort(signals.velocity_command(h), 6) for h in self._hands]
+        self._req_ports = [self.DeclareVectorInputPort(signals.contact_request(e), 1) for e in self._contacts]
         for k, h in enumerate(self._hands):
             self.DeclareVectorOutputPort(
-                f"{h}.pose_command", 7,
+                signals.pose_command(h), 7,
                 lambda c, out, k=k: out.SetFromVector(c.get_discrete_state(self._state).value()[7 * k:7 * k + 7]),
                 prerequisites_of_calc={self.xd_ticket()})
         n = 7 * len(self._hands)
         for k, e in enumerate(self._contacts):
             self.DeclareVectorOutputPort(
-                f"{e}.contact_command", 1,
+                signals.contact_command(e), 1,
                 lambda c, out, k=k: out.SetFromVector(c.get_discrete_state(self._state).value()[n + k:n + k + 1]),
                 prerequisites_of_calc={self.xd_ticket()})
 

@@ -28,3 +28,24 @@ def test_a_package_does_not_import_the_layers_above_it(package, forbidden):
     bad = [(p.relative_to(ROOT).as_posix(), m) for p in sorted((ROOT / package).rglob("*.py"))
            for m in imported_modules(p) if m.split(".")[0] in forbidden]
     assert not bad, f"{package}/ imports {bad}"
+
+
+SIGNAL_SUFFIXES = (".pose_command", ".velocity_command", ".contact_request", ".contact_command",
+                   ".contact_state", ".tau", ".wrench_measured", ".pose_retargeted", ".pose")
+
+
+def test_signal_names_are_built_only_in_common_signals():
+    """Every effector, tag and ground-truth signal name comes from common/signals.py: no
+    f-string elsewhere spells one out (docs/architecture.md §Signals)."""
+    bad = []
+    for package in ("apps", "diagrams", "systems", "policies", "common", "envs"):
+        for p in sorted((ROOT / package).rglob("*.py")):
+            if p.name == "signals.py" and package == "common":
+                continue
+            for node in ast.walk(ast.parse(p.read_text())):
+                if isinstance(node, ast.JoinedStr) and node.values and isinstance(node.values[-1], ast.Constant):
+                    tail = str(node.values[-1].value)
+                    if any(tail.endswith(s) and "{" not in tail for s in SIGNAL_SUFFIXES) and \
+                            any(isinstance(v, ast.FormattedValue) for v in node.values):
+                        bad.append(f"{p.relative_to(ROOT)}:{node.lineno} {ast.unparse(node)}")
+    assert not bad, "signal names built outside common/signals.py: " + "; ".join(bad)

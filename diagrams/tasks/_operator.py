@@ -7,6 +7,7 @@ its own hands through the integrator's pose commands, as the person it stands in
 from __future__ import annotations
 
 import typing
+from common import signals
 
 
 def connect_operator(builder, parts, integrator, demo, *, tags: typing.Iterable[int],
@@ -20,5 +21,5 @@ def connect_operator(builder, parts, integrator, demo, *, tags: typing.Iterable[
     builder.Connect(parts.whole_body.retargeting.GetOutputPort("right_hand.contact_state"),
                     demo.GetInputPort("right_hand.contact_state"))
     for hand in hands:
-        builder.Connect(integrator.GetOutputPort(f"{hand}.pose_command"),
-                        demo.GetInputPort(f"{hand}.pose_command"))
+        builder.Connect(integrator.GetOutputPort(signals.pose_command(hand)),
+                        demo.GetInputPort(signals.pose_command(hand)))

@@ -11,7 +11,7 @@ from pydrake.common.value import AbstractValue, Value
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
-from common import timing
+from common import signals, timing
 from systems.plant_scratch import DeclarePlantScratchCache
 from systems.robot_model import CONTACT_EFFECTORS, EFFECTORS, HAND_EFFECTORS
 from systems.seiko.kinematics import Kinematics
@@ -63,9 +63,9 @@ class SeikoRetargeting(LeafSystem):
         self.params = self.core.p
         sizes = self.core.sizes
         self._state_robot = self.DeclareVectorInputPort("robot_state", sizes.nx)
-        self._pose_in = {e: self.DeclareVectorInputPort(f"{e}.pose_command", 7) for e in HAND_EFFECTORS}
-        self._contact_in = {e: self.DeclareVectorInputPort(f"{e}.contact_command", 1) for e in CONTACT_EFFECTORS}
-        self._wrench_in = {e: self.DeclareVectorInputPort(f"{e}.wrench_measured", 6) for e in CONTACT_EFFECTORS}
+        self._pose_in = {e: self.DeclareVectorInputPort(signals.pose_command(e), 7) for e in HAND_EFFECTORS}
+        self._contact_in = {e: self.DeclareVectorInputPort(signals.contact_command(e), 1) for e in CONTACT_EFFECTORS}
+        self._wrench_in = {e: self.DeclareVectorInputPort(signals.wrench_measured(e), 6) for e in CONTACT_EFFECTORS}
         # the abstract state's model value (never changed: each context starts from a clone)
         self._default = self.core.initial_state(np.asarray(q0, float))
         self._s = self.DeclareAbstractState(AbstractValue.Make(self._default))
@@ -86,13 +86,13 @@ class SeikoRetargeting(LeafSystem):
         sizes = self.core.sizes
         effs = list(EFFECTORS)
         for k, e in enumerate(effs):
-            self.DeclareVectorOutputPort(f"{e}.contact_state", 1,
+            self.DeclareVectorOutputPort(signals.contact_state(e), 1,
                                          lambda c, o, e=e: o.SetAtIndex(0, float(self._state(c).effectors[e].phase != FREE)),
                                          prerequisites_of_calc=st)
             self.DeclareVectorOutputPort(f"{e}.contact_phase", 1,
                                          lambda c, o, e=e: o.SetAtIndex(0, float(self._state(c).effectors[e].phase)),
                                          prerequisites_of_calc=st)
-            self.DeclareVectorOutputPort(f"{e}.pose_retargeted", 7,
+            self.DeclareVectorOutputPort(signals.pose_retargeted(e), 7,
                                          lambda c, o, e=e: o.SetFromVector(self._poses(c)[e]),
                                          prerequisites_of_calc=st)
             self.DeclareVectorOutputPort(f"{e}.wrench_planned", 6,

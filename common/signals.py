@@ -1,0 +1,60 @@
+"""The names of the loop's signals: every port and recorded column that carries an
+effector's, a tag's or the ground truth's signal is named here, and every builder,
+recorder and reader takes its names from these functions (docs/architecture.md §Signals).
+
+    pose_command("left_hand")      "left_hand.pose_command"      7: x, y, z, qw, qx, qy, qz (world)
+    velocity_command("left_hand")  "left_hand.velocity_command"  6: angular, linear (world)
+    contact_request("right_hand")  "right_hand.contact_request"  1: an operator's wish (≥ 0.5: on)
+    contact_command("right_hand")  "right_hand.contact_command"  1: the switch SEIKO is given
+    contact_state("right_hand")    "right_hand.contact_state"    1: SEIKO's support state
+    tau("right_hand")              "right_hand.tau"              1: s since the last switch
+    wrench_measured("left_foot")   "left_foot.wrench_measured"   6: torque, force (world)
+    pose_retargeted("left_hand")   "left_hand.pose_retargeted"   7: SEIKO's retargeted pose
+    tag_pose(0), tag_tau(0)        "tag_0.pose", "tag_0.tau"     7, 1: the detector's estimate, age
+    truth_pose("box")              "truth.box.pose"              7: simulation's ground truth
+"""
+from __future__ import annotations
+
+
+def pose_command(effector: str) -> str:
+    return f"{effector}.pose_command"
+
+
+def velocity_command(effector: str) -> str:
+    return f"{effector}.velocity_command"
+
+
+def contact_request(effector: str) -> str:
+    return f"{effector}.contact_request"
+
+
+def contact_command(effector: str) -> str:
+    return f"{effector}.contact_command"
+
+
+def contact_state(effector: str) -> str:
+    return f"{effector}.contact_state"
+
+
+def tau(effector: str) -> str:
+    return f"{effector}.tau"
+
+
+def wrench_measured(effector: str) -> str:
+    return f"{effector}.wrench_measured"
+
+
+def pose_retargeted(effector: str) -> str:
+    return f"{effector}.pose_retargeted"
+
+
+def tag_pose(tag_id: int) -> str:
+    return f"tag_{tag_id}.pose"
+
+
+def tag_tau(tag_id: int) -> str:
+    return f"tag_{tag_id}.tau"
+
+
+def truth_pose(name: str) -> str:
+    return f"truth.{name}.pose"
