@@ -1,4 +1,4 @@
-"""Every function in systems/, diagrams/, apps/, envs/ and run.py fits on a screen: at most
+"""Every function in systems/, diagrams/, apps/, envs/, policies/ and run.py fits on a screen: at most 80 lines, its
 80 lines, its decorators and docstring included (docs/architecture.md §Conventions)."""
 import ast
 import os
@@ -35,7 +35,8 @@ def test_the_walk_counts_lines_and_finds_methods(tmp_path):
 
 
 def test_no_function_in_the_packages_or_run_py_is_longer_than_80_lines():
-    paths = [p for package in ("systems", "diagrams", "apps", "envs") for p in sorted(ROOT.glob(f"{package}/**/*.py"))]
+    paths = [p for package in ("systems", "diagrams", "apps", "envs", "policies")
+             for p in sorted(ROOT.glob(f"{package}/**/*.py"))]
     paths.append(ROOT / "run.py")
     assert paths
     offenders = long_functions(paths)
