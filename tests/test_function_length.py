@@ -1,5 +1,5 @@
-"""Every function in systems/, diagrams/, apps/, envs/, policies/ and run.py fits on a screen: at most 80 lines, its
-80 lines, its decorators and docstring included (docs/architecture.md §Conventions)."""
+"""Every function in systems/, diagrams/, apps/, envs/, policies/ and run.py fits on a screen:
+at most 80 lines, its decorators and docstring included (docs/architecture.md §Conventions)."""
 import ast
 import os
 import pathlib
