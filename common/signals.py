@@ -15,37 +15,26 @@ recorder and reader takes its names from these functions (docs/architecture.md Â
 """
 from __future__ import annotations
 
-
-def pose_command(effector: str) -> str:
-    return f"{effector}.pose_command"
+import typing
 
 
-def velocity_command(effector: str) -> str:
-    return f"{effector}.velocity_command"
+def _effector_signal(name: str) -> typing.Callable[[str], str]:
+    """The namer of an effector's signal `name`: effector -> "<effector>.<name>"."""
+    def signal(effector: str) -> str:
+        return f"{effector}.{name}"
+    signal.__name__ = signal.__qualname__ = name
+    signal.__doc__ = f"'<effector>.{name}'"
+    return signal
 
 
-def contact_request(effector: str) -> str:
-    return f"{effector}.contact_request"
-
-
-def contact_command(effector: str) -> str:
-    return f"{effector}.contact_command"
-
-
-def contact_state(effector: str) -> str:
-    return f"{effector}.contact_state"
-
-
-def tau(effector: str) -> str:
-    return f"{effector}.tau"
-
-
-def wrench_measured(effector: str) -> str:
-    return f"{effector}.wrench_measured"
-
-
-def pose_retargeted(effector: str) -> str:
-    return f"{effector}.pose_retargeted"
+pose_command = _effector_signal("pose_command")
+velocity_command = _effector_signal("velocity_command")
+contact_request = _effector_signal("contact_request")
+contact_command = _effector_signal("contact_command")
+contact_state = _effector_signal("contact_state")
+tau = _effector_signal("tau")
+wrench_measured = _effector_signal("wrench_measured")
+pose_retargeted = _effector_signal("pose_retargeted")
 
 
 def tag_pose(tag_id: int) -> str:

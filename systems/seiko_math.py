@@ -111,13 +111,16 @@ def mul9(A, B) -> tuple:
             a6 * b0 + a7 * b3 + a8 * b6, a6 * b1 + a7 * b4 + a8 * b7, a6 * b2 + a7 * b5 + a8 * b8)
 
 
-def mul9t(A, B) -> tuple:
-    """A Bᵀ of row-major 9-tuples (the rotation from B to A)."""
-    a0, a1, a2, a3, a4, a5, a6, a7, a8 = A
+def t9(B) -> tuple:
+    """Bᵀ of a row-major 9-tuple."""
     b0, b1, b2, b3, b4, b5, b6, b7, b8 = B
-    return (a0 * b0 + a1 * b1 + a2 * b2, a0 * b3 + a1 * b4 + a2 * b5, a0 * b6 + a1 * b7 + a2 * b8,
-            a3 * b0 + a4 * b1 + a5 * b2, a3 * b3 + a4 * b4 + a5 * b5, a3 * b6 + a4 * b7 + a5 * b8,
-            a6 * b0 + a7 * b1 + a8 * b2, a6 * b3 + a7 * b4 + a8 * b5, a6 * b6 + a7 * b7 + a8 * b8)
+    return (b0, b3, b6, b1, b4, b7, b2, b5, b8)
+
+
+def mul9t(A, B) -> tuple:
+    """A Bᵀ of row-major 9-tuples (the rotation from B to A): the same products and sums, in
+    the same order, as writing them out."""
+    return mul9(A, t9(B))
 
 
 def exp9(w) -> tuple:
