@@ -9,17 +9,30 @@ SEIKO's retargeting and controller; the recorder's logging is timed on the final
 scaled to the 100 Hz rate). `plant_and_rest` is the rest of the wall time: the plant's step,
 the demonstrator, the command integrator, the input evaluations and Drake's dispatch.
 Figures are wall seconds per simulated second; see docs/performance.md.
+
+The same process then simulates the same scene's plant alone (the stand: the station
+holding its posture, no camera, no SEIKO, diagrams/loop_builder.build_stand) for the same
+duration: `plant_only_s_per_sim_s`, and `overhead_over_plant`, the loop's s/s over the
+plant's, a ratio that machines of different speed can compare. A short profiled run of the
+loop (`profile_s`) splits its time by where Python spends it: each project module's own
+time (`python_own_s_per_sim_s`, the functions of systems/, policies/, common/, diagrams/,
+apps/, profiled and so inflated) and the rest (Drake's C++ and the libraries).
 """
 from __future__ import annotations
 
 import os
 import time
 
+import cProfile
+import pstats
+
 from pydrake.systems.analysis import Simulator
 
 from apps.collect import demonstration_loop, episode_seed
+from apps.simulator_tools import release_diagram
 from common import timing
 from common.errors import UserError
+from diagrams.loop_builder import build_stand
 from diagrams.scenario import load_scenario
 from systems.recorder import RECORD_PERIOD
 
@@ -38,6 +51,43 @@ def _recorder_seconds_per_sample(loop, root) -> float:
         for s, c in zip(sinks, contexts):
             s.ForcedPublish(c)
     return (time.perf_counter() - t0) / RECORDER_SAMPLES
+
+
+PROFILE_S = 4.0   # simulated seconds of the profiled run
+PROJECT = ("systems", "policies", "common", "diagrams", "apps")
+
+
+def plant_only_s_per_sim_s(scenario, seed: int, duration: float) -> float:
+    """Wall seconds per simulated second of the scene's plant alone (the stand)."""
+    diagram, _ = build_stand(scenario, seed=seed)
+    simulator = Simulator(diagram)
+    simulator.Initialize()
+    t0 = time.perf_counter()
+    simulator.AdvanceTo(duration)
+    wall = time.perf_counter() - t0
+    release_diagram(diagram)
+    return wall / duration
+
+
+def python_split(scenario, seed: int, duration: float) -> dict:
+    """{module: own s per simulated s} of a profiled run of the loop, the project's modules
+    by name and everything else as `other` (Drake's C++ calls, numpy, the interpreter)."""
+    loop = demonstration_loop(scenario, seed)
+    simulator = Simulator(loop.diagram)
+    simulator.Initialize()
+    prof = cProfile.Profile()
+    prof.enable()
+    simulator.AdvanceTo(duration)
+    prof.disable()
+    release_diagram(loop.diagram)
+    own: dict[str, float] = {}
+    for (path, _, _), (_, _, tottime, _, _) in pstats.Stats(prof).stats.items():
+        parts = os.path.normpath(path).split(os.sep)
+        hit = next((i for i, p in enumerate(parts) if p in PROJECT), None)
+        key = "/".join(parts[hit:]) if hit is not None else "other"
+        own[key] = own.get(key, 0.0) + tottime
+    top = dict(sorted(((k, v / duration) for k, v in own.items()), key=lambda kv: -kv[1])[:12])
+    return {k: round(v, 4) for k, v in top.items()}
 
 
 def bench_loop(*, task: str = "reach", duration: float = 20.0, seed: int = 1) -> dict:
@@ -71,5 +121,11 @@ def bench_loop(*, task: str = "reach", duration: float = 20.0, seed: int = 1) ->
     figs["seiko_ticks_per_sim_s"] = round(calls["seiko_retargeting"] / sim_s, 1)
     figs["retarget_ms_mean"] = round(1e3 * totals.get("seiko_retargeting", (0, 1))[0] /
                                      max(1, calls["seiko_retargeting"]), 3)
+    release_diagram(loop.diagram)
+    plant = plant_only_s_per_sim_s(scenario, ep_seed, duration)
+    figs["plant_only_s_per_sim_s"] = round(plant, 4)
+    figs["overhead_over_plant"] = round((wall / sim_s) / plant, 3)
+    figs["python_own_s_per_sim_s"] = python_split(scenario, ep_seed, min(PROFILE_S, duration))
+    figs["profile_s"] = min(PROFILE_S, duration)
     figs["load_average_1min"] = round(os.getloadavg()[0], 2)
     return figs

@@ -58,9 +58,10 @@ def test_every_subcommand_takes_json():
 @pytest.mark.parametrize("args, key", [
     (["sim", "--task", "reach", "--duration", "0.3", "--no-meshcat"], "fell"),
     (["bench", "demonstrator", "--task", "reach", "--seeds", "20"], "choice_predictability"),
+    (["bench", "loop", "--task", "reach", "--duration", "0.5"], "overhead_over_plant"),
     (["hardware", "--lcm-url", "memq://", "--sim-robot", "--task", "reach", "--mode", "stand",
       "--duration", "0.3"], "fell"),
-], ids=["sim", "bench", "hardware"])
+], ids=["sim", "bench-demonstrator", "bench-loop", "hardware"])
 def test_json_of_the_quick_commands(args, key):
     assert key in last_json(run(*args, "--json"))
 
