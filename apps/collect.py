@@ -26,6 +26,7 @@ from pydrake.multibody.parsing import GetScopedFrameByName
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 from tqdm import tqdm
+from tqdm.contrib.logging import logging_redirect_tqdm
 
 from apps.simulator_tools import release_diagram
 from common import random_streams, signals
@@ -302,26 +303,27 @@ def collect(*, task: str, episodes: int, out: str, seed: int = 0, workers: int =
                unit="sim s", file=sys.stderr, disable=not sys.stderr.isatty(),
                bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} sim s [{elapsed}<{remaining}, {rate_fmt}]")
     loops = map_loops(_worker, jobs, workers=workers)
-    try:
-        for ep in loops:
-            if writer is None:  # the schema is known once the first episode has run
-                writer = DatasetWriter(out, task_name=task, tag_ids=tags, videos=videos,
-                                       extra_features=extra_features(ep["frames"], tags))
-            index = writer.add_episode(ep["frames"], scenario_yaml=ep["scenario_yaml"], seed=ep["seed"],
-                                       videos={CAMERA_VIDEO: ep["camera"]} if videos else None)
-            sim_s = len(ep["frames"]["timestamp"]) * 0.01
-            bar.update(min(sim_s, bar.total - bar.n))
-            if index is None:
-                log.info("episode of seed %d: recorded meanwhile by another process; kept that one", ep["seed"])
-                continue
-            results.append(ep["figures"] | {"sim_s": sim_s})
-            scenes.append(ep.get("scene"))
-            log.info("dataset episode %d (seed %d): %s", index, ep["seed"],
-                     ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
-                               for k, v in ep["figures"].items()))
-    finally:
-        loops.close()  # a stop or an error ends the workers; what was written stays
-        bar.close()
+    with logging_redirect_tqdm():   # log lines print above the bar, never over it
+        try:
+            for ep in loops:
+                if writer is None:  # the schema is known once the first episode has run
+                    writer = DatasetWriter(out, task_name=task, tag_ids=tags, videos=videos,
+                                           extra_features=extra_features(ep["frames"], tags))
+                index = writer.add_episode(ep["frames"], scenario_yaml=ep["scenario_yaml"], seed=ep["seed"],
+                                           videos={CAMERA_VIDEO: ep["camera"]} if videos else None)
+                sim_s = len(ep["frames"]["timestamp"]) * 0.01
+                bar.update(min(sim_s, bar.total - bar.n))
+                if index is None:
+                    log.info("episode of seed %d: recorded meanwhile by another process; kept that one", ep["seed"])
+                    continue
+                results.append(ep["figures"] | {"sim_s": sim_s})
+                scenes.append(ep.get("scene"))
+                log.info("dataset episode %d (seed %d): %s", index, ep["seed"],
+                         ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
+                                   for k, v in ep["figures"].items()))
+        finally:
+            loops.close()  # a stop or an error ends the workers; what was written stays
+            bar.close()
     wall = time.perf_counter() - wall0
     figs = {"episodes": len(results), "already_recorded": episodes - len(todo),
             "dataset_episodes": len(recorded_seeds(out, task, tags)),

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
+from tqdm.contrib.logging import logging_redirect_tqdm
 
 from common.errors import UserError
 from common.io import check_output_dir, read_json_object, refuse_foreign_output
@@ -282,7 +283,7 @@ def evaluate(*, task: str, policy: str, sampler: str | None = None, trials: int,
     wall0 = time.perf_counter()
     bar = tqdm(total=trials, initial=trials - len(jobs), desc=f"eval {task}", unit="trial",
                file=sys.stderr, disable=not sys.stderr.isatty())
-    with bar:
+    with bar, logging_redirect_tqdm():   # log lines print above the bar, never over it
         for record in _run_jobs(jobs, workers=workers, ray=ray):
             if not trial_log.append(record):
                 log.info("trial seed %d: recorded meanwhile by another process; kept that record", record["seed"])
