@@ -6,14 +6,21 @@ turns them into pose commands. A keyboard drives one hand at a time: H switches 
 Space toggles the right-hand contact request. Both hands at once: systems/gamepad_teleop.py
 and systems/spacemouse_teleop.py (`run.py sim --device`).
 
-Keyboard (each key press, or auto-repeat while held, moves the selected hand one step):
+Keyboard (each key press, or auto-repeat while held, moves the selected hand one step of
+STEP_M = 5 mm or STEP_RAD = 0.03 rad):
   W/S +x/-x   A/D +y/-y   R/F +z/-z   J/L yaw   I/K pitch   U/O roll
+
+A step is longer than the command integrator lets a hand move in one tick (its speed
+limits), so the presses go into a pending displacement, kept in the context, that the
+device pays out over the next ticks at just under those limits: every press moves the hand
+its whole step.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from systems.two_hand_operator import CONTACT, MEMORY, TwoHandDevice
+from systems.velocity_integrator import MAX_ANGULAR_SPEED, MAX_LINEAR_SPEED
 
 # Button label -> (key code, twist index, sign). Twist = [wx, wy, wz, vx, vy, vz].
 KEYS = {
@@ -29,6 +36,7 @@ TOGGLE_CONTACT = ("Toggle right-hand contact (Space)", "Space")
 BUTTONS = (*KEYS, SWITCH_HAND[0], TOGGLE_CONTACT[0])  # the labels a reader counts clicks of
 STEP_M = 0.005  # m per key press
 STEP_RAD = 0.03  # rad per key press
+PAY_OUT = 0.99   # share of the integrator's speed limits a pending step is paid out at
 
 
 def meshcat_clicks(meshcat):
@@ -56,8 +64,9 @@ class MeshcatTeleop(TwoHandDevice):
         if read_clicks is None:
             read_clicks = meshcat_clicks(meshcat)
         self._read_clicks = read_clicks
-        # memory: the click counts seen so far, then the selected hand (0 left, 1 right)
-        super().__init__(memory=np.r_[_counts(read_clicks()), 0.0], period=period)
+        # memory: the click counts seen so far, the selected hand (0 left, 1 right), then its
+        # pending displacement (rotation 3, translation 3) not yet paid out
+        super().__init__(memory=np.r_[_counts(read_clicks()), 0.0, np.zeros(6)], period=period)
 
     def _read(self, x: np.ndarray) -> None:
         n = len(BUTTONS)
@@ -65,14 +74,22 @@ class MeshcatTeleop(TwoHandDevice):
         clicks = _counts(self._read_clicks())
         new = np.maximum(clicks - x[seen], 0.0)
         x[seen] = clicks
-        twist = np.zeros(6)
-        for i, (_, axis, sign) in enumerate(KEYS.values()):
-            twist[axis] += sign * new[i] * (STEP_RAD if axis < 3 else STEP_M) / self._dt
         hand = MEMORY + n
+        pending = slice(hand + 1, hand + 7)
         if new[len(KEYS)] % 2 == 1:
             x[hand] = 1.0 - x[hand]
+            x[pending] = 0.0       # a step belongs to the hand it was pressed for
+        for i, (_, axis, sign) in enumerate(KEYS.values()):
+            x[hand + 1 + axis] += sign * new[i] * (STEP_RAD if axis < 3 else STEP_M)
         if new[len(KEYS) + 1] % 2 == 1:
             x[CONTACT] = 1.0 - x[CONTACT]
+        step = x[pending].copy()
+        for part, limit in ((slice(0, 3), MAX_ANGULAR_SPEED), (slice(3, 6), MAX_LINEAR_SPEED)):
+            d = np.linalg.norm(step[part])
+            cap = PAY_OUT * limit * self._dt
+            if d > cap:
+                step[part] *= cap / d
+        x[pending] = x[pending] - step
         x[0:12] = 0.0
         k = int(x[hand])
-        x[6 * k:6 * k + 6] = twist
+        x[6 * k:6 * k + 6] = step / self._dt

@@ -121,8 +121,10 @@ def test_keyboard_drives_the_selected_hand():
         (0.1, press("Switch hand (H)")),
         (0.1, press("-z (F)") | press("Toggle right-hand contact (Space)")),
     ])
-    # one press is one tick's twist of STEP_M, which the integrator clamps to its speed limit
-    step = min(STEP_M, MAX_LINEAR_SPEED * 0.01)
+    # one press moves the hand its whole documented step, paid out over the ticks the
+    # integrator's speed limit needs (5 mm at 0.3 m/s: 2 ticks)
+    step = STEP_M
+    assert STEP_M > MAX_LINEAR_SPEED * 0.01        # more than one tick's worth: the case that matters
     assert np.allclose(moved(p1, "left_hand"), [step, 0, 0], atol=1e-9)
     assert np.allclose(moved(p1, "right_hand"), 0)
     assert np.allclose(p3["left_hand"], p2["left_hand"])
@@ -158,3 +160,11 @@ def test_the_cli_offers_every_device():
     sim = next(a for a in run.build_parser()._subparsers._group_actions[0].choices["sim"]._actions
                if a.dest == "device")
     assert tuple(sim.choices) == DEVICES and sim.default is None
+
+
+def test_ten_key_presses_move_the_hand_ten_steps():
+    """Auto-repeat delivers many presses at once: each one still moves its whole step."""
+    clicks = dict.fromkeys(BUTTONS, 0)
+    clicks["+y (A)"] = 10
+    ((p1, _),) = drive("keyboard", Reading(dict.fromkeys(BUTTONS, 0)), [(0.3, dict(clicks))])
+    assert np.allclose(moved(p1, "left_hand"), [0, 10 * STEP_M, 0], atol=1e-9)
