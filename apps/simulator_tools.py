@@ -17,16 +17,19 @@ PACING_TOLERANCE = 0.95  # a paced run this close to its rate kept up with it
 _PEERS = "_pydrake_internal_ref_cycle_peers"
 
 
-# A view from behind the robot's right shoulder, framing the robot and the table or
-# platforms in front of it (Meshcat's default looks at the robot from its side).
-VIEW_CAMERA = (-0.9, -1.9, 1.8)
-VIEW_TARGET = (0.4, -0.1, 0.8)
+# A view from the front and a little to the robot's right, framing the robot and the table,
+# platforms or cabinet before it (Meshcat's default looks at the robot from its side).
+VIEW_CAMERA = (2.4, -1.3, 1.6)
+VIEW_TARGET = (0.35, 0.0, 0.85)
 
 
 def make_meshcat() -> Meshcat:
     """Drake's Meshcat, bound to localhost only (Drake's default is every interface)."""
     meshcat = Meshcat(MeshcatParams(host="localhost"))
     meshcat.SetCameraPose(camera_in_world=np.array(VIEW_CAMERA), target_in_world=np.array(VIEW_TARGET))
+    # Meshcat's own grid and axes are no part of the scene: the floor is drawn by its model
+    meshcat.SetProperty("/Grid", "visible", False)
+    meshcat.SetProperty("/Axes", "visible", False)
     return meshcat
 
 

@@ -30,6 +30,7 @@ import logging
 import numpy as np
 from pydrake.geometry import Meshcat
 from pydrake.multibody.parsing import ModelDirectives, Parser, ProcessModelDirectives
+from pydrake.multibody.meshcat import ContactVisualizer, ContactVisualizerParams
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant
 from pydrake.multibody.tree import BodyIndex, ModelInstanceIndex
 from pydrake.common.schema import Transform
@@ -121,6 +122,25 @@ def ApplySceneJointPositions(scenario: Scenario, plant: MultibodyPlant) -> None:
         joint.set_default_positions([value])
 
 
+# Contact forces drawn at a scale that stays in view: Drake's default (10 N per metre) draws
+# the feet's ~500 N each 50 m long, up through the head and off the page. At 2,000 N per
+# metre the robot's weight (~980 N) is under half a metre; a hand's support (~100 N) 5 cm.
+CONTACT_NEWTONS_PER_METRE = 2000.0
+CONTACT_NEWTON_METRES_PER_METRE = 200.0
+
+
+def ApplyVisualization(scenario: Scenario, builder: DiagramBuilder, plant: MultibodyPlant,
+                       meshcat: Meshcat) -> None:
+    """Drake's visualisation of the scenario (scenario.visualization), its contact forces
+    drawn at CONTACT_NEWTONS_PER_METRE."""
+    config = copy.copy(scenario.visualization)
+    contacts, config.publish_contacts = config.publish_contacts, False
+    ApplyVisualizationConfig(config, builder, meshcat=meshcat)
+    if contacts:
+        ContactVisualizer.AddToBuilder(builder, plant, meshcat, ContactVisualizerParams(
+            newtons_per_meter=CONTACT_NEWTONS_PER_METRE, newton_meters_per_meter=CONTACT_NEWTON_METRES_PER_METRE))
+
+
 def MakeStation(scenario: Scenario, *, meshcat: Meshcat | None = None, hardware: bool = False,
                 seed: int | None = None) -> Diagram:
     """Builds the station diagram; the same exported port names for sim and hardware.
@@ -191,7 +211,7 @@ def MakeStation(scenario: Scenario, *, meshcat: Meshcat | None = None, hardware:
     ApplyDisturbances(scenario, builder, plant)
     ExportCameraPorts(builder, ApplyHeadCamera(scenario, builder, plant, scene_graph))
     if meshcat is not None:
-        ApplyVisualizationConfig(scenario.visualization, builder, meshcat=meshcat)
+        ApplyVisualization(scenario, builder, plant, meshcat)
     diagram = builder.Build()
     diagram.set_name("station")
     return diagram
