@@ -11,7 +11,7 @@ from common.errors import UserError
 from diagrams.commanders import (device_reader, device_source, policy_commander, shared_commander,
                                  velocity_commander)
 from diagrams.tasks import get_task
-from systems.command_visualizer import CommandVisualizer
+from systems.command_visualizer import SELECTED_HAND, CommandVisualizer
 from systems.robot_model import CONTACT_EFFECTORS, HAND_EFFECTORS
 from systems.spacemouse_teleop import import_pyspacemouse
 
@@ -77,5 +77,9 @@ def with_command_view(commander, meshcat):
             for e in CONTACT_EFFECTORS:
                 builder.Connect(parts.whole_body.retargeting.GetOutputPort(signals.contact_state(e)),
                                 view.GetInputPort(signals.contact_state(e)))
+                builder.Connect(commands.contact[e], view.GetInputPort(signals.contact_command(e)))
+            source = commands.systems.get("source")
+            if source is not None and source.HasOutputPort(SELECTED_HAND):   # the keyboard's one hand
+                builder.Connect(source.GetOutputPort(SELECTED_HAND), view.GetInputPort(SELECTED_HAND))
         return commands
     return add

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from systems.command_visualizer import SELECTED_HAND
 from systems.two_hand_operator import CONTACT, MEMORY, TwoHandDevice
 from systems.velocity_integrator import MAX_ANGULAR_SPEED, MAX_LINEAR_SPEED
 
@@ -67,6 +68,10 @@ class MeshcatTeleop(TwoHandDevice):
         # memory: the click counts seen so far, the selected hand (0 left, 1 right), then its
         # pending displacement (rotation 3, translation 3) not yet paid out
         super().__init__(memory=np.r_[_counts(read_clicks()), 0.0, np.zeros(6)], period=period)
+        hand = MEMORY + len(BUTTONS)
+        # which hand the keys drive, for the page's read-outs (systems/command_visualizer.py)
+        self.DeclareVectorOutputPort(SELECTED_HAND, 1, lambda c, o: o.SetFromVector([self._state(c)[hand]]),
+                                     prerequisites_of_calc={self.xd_ticket()})
 
     def _read(self, x: np.ndarray) -> None:
         n = len(BUTTONS)

@@ -102,7 +102,8 @@ def test_meshcat_teleop_declares_its_ports():
     meshcat = make_meshcat()
     teleop = MeshcatTeleop(meshcat)
     names = {teleop.get_output_port(i).get_name() for i in range(teleop.num_output_ports())}
-    assert names == {"left_hand.velocity_command", "right_hand.velocity_command", "right_hand.contact_request"}
+    assert names == {"left_hand.velocity_command", "right_hand.velocity_command", "right_hand.contact_request",
+                     "operator.selected_hand"}
     assert meshcat.GetButtonClicks("Switch hand (H)") == 0    # raises if the button is not there
     assert meshcat.web_url().startswith("http://localhost")
 
@@ -122,3 +123,43 @@ def test_a_paced_run_says_its_real_time_factor(capsys):
     assert "real-time factor" in err and "paced at 1x" in err and "behind" not in err
     assert report_pacing(1.0, 2.0, realtime=1.0) == 0.5
     assert "behind the asked 1x" in capsys.readouterr().err
+
+
+def test_the_teleop_page_shows_the_driven_hand_the_contact_and_the_speed():
+    """The Meshcat page's read-outs follow the keyboard: the driven hand, the right hand's
+    contact requested then made, each hand's command speed."""
+    from apps.modes import mode_commander, with_command_view
+    from apps.simulator_tools import make_meshcat
+    from diagrams.commanders import velocity_commander
+    from diagrams.loop_builder import build_loop
+    from diagrams.scenario import load_scenario
+    from systems.command_visualizer import READ_OUT
+    from systems.meshcat_teleop import BUTTONS
+
+    meshcat = make_meshcat()
+    clicks = dict.fromkeys(BUTTONS, 0)
+    teleop = {}
+
+    def source(builder, parts, integrator):
+        teleop["system"] = builder.AddNamedSystem("teleop", MeshcatTeleop(read_clicks=lambda: dict(clicks)))
+        return teleop["system"]
+
+    scenario = load_scenario(task="reach")
+    loop = build_loop(scenario, seed=0, add_commander=with_command_view(
+        velocity_commander(lambda b, p, i: source(b, p, i)), meshcat), meshcat=meshcat)
+    sim = Simulator(loop.diagram)
+    sim.Initialize()
+    value = lambda name: meshcat.GetSliderValue(READ_OUT + name)  # noqa: E731
+    sim.AdvanceTo(0.2)
+    assert value("driven hand (0 left, 1 right, -1 both)") == 0.0      # the keyboard starts on the left
+    clicks["+x (W)"] += 6                      # 3 cm on the left hand, paid out over 0.1 s
+    sim.AdvanceTo(0.3)
+    assert value("left_hand speed (m/s)") > 0.2 and value("right_hand speed (m/s)") == 0.0
+    sim.AdvanceTo(0.5)
+    assert value("left_hand speed (m/s)") == 0.0          # the step is done: still
+    assert value("right_hand contact requested") == 0.0
+    clicks["Toggle right-hand contact (Space)"] += 1
+    clicks["Switch hand (H)"] += 1
+    sim.AdvanceTo(0.6)
+    assert value("right_hand contact requested") == 1.0
+    assert value("driven hand (0 left, 1 right, -1 both)") == 1.0
