@@ -17,10 +17,11 @@ PACING_TOLERANCE = 0.95  # a paced run this close to its rate kept up with it
 _PEERS = "_pydrake_internal_ref_cycle_peers"
 
 
-# A view from the front and a little to the robot's right, framing the robot and the table,
-# platforms or cabinet before it (Meshcat's default looks at the robot from its side).
-VIEW_CAMERA = (2.4, -1.3, 1.6)
-VIEW_TARGET = (0.35, 0.0, 0.85)
+# A view from the front and the robot's left, framing the robot and the table, platforms or
+# cabinet before it, the right-hand side (where the reach's platforms are) in the open
+# (Meshcat's default looks at the robot from its side).
+VIEW_CAMERA = (1.7, 1.5, 1.45)
+VIEW_TARGET = (0.25, -0.1, 0.75)
 
 
 def make_meshcat() -> Meshcat:

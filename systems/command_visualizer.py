@@ -5,8 +5,10 @@ while its contact is made (SEIKO's support state), orange while it is requested 
 made yet, and blue while off (the paper's colour code, Fig. 5, with the request between);
 a green halo around the hand the operator drives.
 
-In the page's controls, read-outs (sliders the page shows but nothing reads back): the
-driven hand, the contact requested and made, each hand's command speed (m/s).
+In the page's controls, read-outs marked ▸ (sliders the page shows but nothing reads back):
+`driven L0 R1` the driven hand (0 left, 1 right, -1 both), `right asked` and `right made`
+the right hand's contact requested and made, `left m/s` and `right m/s` each hand's
+command speed.
 """
 from __future__ import annotations
 
@@ -15,7 +17,7 @@ from pydrake.geometry import Meshcat, Rgba, Sphere
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from common import signals
-from systems.robot_model import CONTACT_EFFECTORS, HAND_EFFECTORS
+from systems.robot_model import BALL_RADIUS, CONTACT_EFFECTORS, HAND_EFFECTORS
 from systems.velocity_integrator import vector_to_pose
 
 ENABLED = Rgba(0.9, 0.1, 0.1, 0.6)
@@ -24,19 +26,25 @@ DISABLED = Rgba(0.1, 0.3, 0.9, 0.6)
 FREE = Rgba(0.9, 0.8, 0.1, 0.5)
 DRIVEN = Rgba(0.1, 0.85, 0.2, 0.25)
 SELECTED_HAND = "operator.selected_hand"   # 0 left, 1 right, -1 both (a device that drives both)
-READ_OUT = "Read-out: "                     # the prefix of the page's read-out sliders
+READ_OUT = "▸ "                             # marks the page's read-outs (sliders nothing reads back)
 SPEED_MAX = 0.5                             # m/s, the read-outs' range
+DRIVEN_READ_OUT = "driven L0 R1"            # the driven hand: 0 left, 1 right, -1 both
 
 
 def read_outs() -> dict:
     """{name: (min, max, step)} of the page's read-outs."""
-    outs = {"driven hand (0 left, 1 right, -1 both)": (-1.0, 1.0, 1.0)}
+    outs = {DRIVEN_READ_OUT: (-1.0, 1.0, 1.0)}
     for e in CONTACT_EFFECTORS:
-        outs[f"{e} contact requested"] = (0.0, 1.0, 1.0)
-        outs[f"{e} contact made"] = (0.0, 1.0, 1.0)
+        outs[_short(e) + " asked"] = (0.0, 1.0, 1.0)
+        outs[_short(e) + " made"] = (0.0, 1.0, 1.0)
     for h in HAND_EFFECTORS:
-        outs[f"{h} speed (m/s)"] = (0.0, SPEED_MAX, 0.001)
+        outs[_short(h) + " m/s"] = (0.0, SPEED_MAX, 0.001)
     return outs
+
+
+def _short(effector: str) -> str:
+    """'right_hand' -> 'right' (the panel shows a dozen characters of a label)."""
+    return effector.split("_")[0]
 
 
 class CommandVisualizer(LeafSystem):
@@ -56,8 +64,11 @@ class CommandVisualizer(LeafSystem):
         n = len(HAND_EFFECTORS)
         self._x = self.DeclareDiscreteState(BasicVector(np.r_[np.zeros(3 * n), -1.0, np.zeros(n)]))
         for h in HAND_EFFECTORS:
-            meshcat.SetObject(f"{prefix}/{h}", Sphere(0.03), DISABLED if h in CONTACT_EFFECTORS else FREE)
-            meshcat.SetObject(f"{prefix}/{h}_driven", Sphere(0.05), DRIVEN)
+            # a contact hand's marker is larger than its ball (BALL_RADIUS), so that its colour
+            # shows around the hand rather than inside it
+            r = 1.2 * BALL_RADIUS if h in CONTACT_EFFECTORS else 0.03
+            meshcat.SetObject(f"{prefix}/{h}", Sphere(r), DISABLED if h in CONTACT_EFFECTORS else FREE)
+            meshcat.SetObject(f"{prefix}/{h}_driven", Sphere(r + 0.025), DRIVEN)
         for name, (lo, hi, step) in read_outs().items():
             meshcat.AddSlider(READ_OUT + name, lo, hi, step, lo if lo >= 0 else 0.0)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._speeds)
@@ -95,13 +106,12 @@ class CommandVisualizer(LeafSystem):
             requested = self._request[e].Eval(context)[0] >= 0.5
             color = ENABLED if made else REQUESTED if requested else DISABLED
             self._meshcat.SetProperty(f"{self._prefix}/{e}", "color", list(color.rgba), t)
-            self._read_out(f"{e} contact requested", float(requested))
-            self._read_out(f"{e} contact made", float(made))
-        self._read_out("driven hand (0 left, 1 right, -1 both)",
-                       -1.0 if len(driven) > 1 else float(HAND_EFFECTORS.index(driven[0])))
+            self._read_out(_short(e) + " asked", float(requested))
+            self._read_out(_short(e) + " made", float(made))
+        self._read_out(DRIVEN_READ_OUT, -1.0 if len(driven) > 1 else float(HAND_EFFECTORS.index(driven[0])))
         speeds = context.get_discrete_state(self._x).value()[3 * len(HAND_EFFECTORS) + 1:]
         for h, v in zip(HAND_EFFECTORS, speeds):
-            self._read_out(f"{h} speed (m/s)", float(min(v, SPEED_MAX)))
+            self._read_out(_short(h) + " m/s", float(min(v, SPEED_MAX)))
 
     def _read_out(self, name: str, value: float) -> None:
         self._meshcat.SetSliderValue(READ_OUT + name, value)

@@ -151,15 +151,15 @@ def test_the_teleop_page_shows_the_driven_hand_the_contact_and_the_speed():
     sim.Initialize()
     value = lambda name: meshcat.GetSliderValue(READ_OUT + name)  # noqa: E731
     sim.AdvanceTo(0.2)
-    assert value("driven hand (0 left, 1 right, -1 both)") == 0.0      # the keyboard starts on the left
+    assert value("driven L0 R1") == 0.0      # the keyboard starts on the left
     clicks["+x (W)"] += 6                      # 3 cm on the left hand, paid out over 0.1 s
     sim.AdvanceTo(0.3)
-    assert value("left_hand speed (m/s)") > 0.2 and value("right_hand speed (m/s)") == 0.0
+    assert value("left m/s") > 0.2 and value("right m/s") == 0.0
     sim.AdvanceTo(0.5)
-    assert value("left_hand speed (m/s)") == 0.0          # the step is done: still
-    assert value("right_hand contact requested") == 0.0
+    assert value("left m/s") == 0.0          # the step is done: still
+    assert value("right asked") == 0.0
     clicks["Toggle right-hand contact (Space)"] += 1
     clicks["Switch hand (H)"] += 1
     sim.AdvanceTo(0.6)
-    assert value("right_hand contact requested") == 1.0
-    assert value("driven hand (0 left, 1 right, -1 both)") == 1.0
+    assert value("right asked") == 1.0
+    assert value("driven L0 R1") == 1.0

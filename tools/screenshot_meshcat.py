@@ -72,10 +72,10 @@ class _Run:
                 return None
 
     def wait_until(self, sim_s: float) -> bool:
-        """Blocks until the progress bar (0.1 s per step) reaches `sim_s`."""
+        """Blocks until the progress bar (it counts simulated seconds) reaches `sim_s`."""
         while True:
-            steps = re.findall(r"(\d+)/(\d+) \[", self._buf)
-            if steps and int(steps[-1][0]) * PROGRESS_STEP >= sim_s - 1e-9:
+            done = re.findall(r"([\d.]+)/([\d.]+) sim s \[", self._buf)
+            if done and float(done[-1][0]) >= sim_s - PROGRESS_STEP / 2:
                 return True
             if not self._read():
                 return False
@@ -88,6 +88,8 @@ def main() -> int:
     p.add_argument("--settle", type=float, default=3.0,
                    help="wall seconds for the page to draw the last state it was sent (default 3)")
     p.add_argument("--size", default="1280x800", help="the page's size, WxH")
+    p.add_argument("--controls", action="store_true",
+                   help="open the page's controls panel (buttons and read-outs) before the shot")
     p.add_argument("sim_args", nargs=argparse.REMAINDER, help="-- then the arguments of run.py sim")
     a = p.parse_args()
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -110,6 +112,8 @@ def main() -> int:
             browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
             page = browser.new_page(viewport={"width": width, "height": height})
             page.goto(url.group(1))
+            if a.controls:
+                page.get_by_text("Open Controls").click(timeout=60_000)
             if not run.wait_until(a.at):
                 print(f"error: the run ended before {a.at} simulated s", file=sys.stderr)
                 return 1
