@@ -66,7 +66,7 @@ class TrialLog:
     @contextmanager
     def _locked(self):
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        with open(self.path.with_name(self.path.name + ".lock"), "w") as f:
+        with open(self.path, "a") as f:     # the log itself is the lock: no file beside it
             fcntl.flock(f, fcntl.LOCK_EX)
             try:
                 yield

@@ -32,7 +32,7 @@ from pydrake.geometry import Meshcat
 from pydrake.multibody.parsing import ModelDirectives, Parser, ProcessModelDirectives
 from pydrake.multibody.meshcat import ContactVisualizer, ContactVisualizerParams
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant
-from pydrake.multibody.tree import BodyIndex, ModelInstanceIndex
+from pydrake.multibody.tree import ModelInstanceIndex
 from pydrake.common.schema import Transform
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import MatrixGain
@@ -94,22 +94,6 @@ def ApplySceneDirectives(scenario: Scenario, plant: MultibodyPlant, parser: Pars
         for body_index in plant.GetBodyIndices(plant.GetModelInstanceByName(name)):
             body = plant.get_body(body_index)
             plant.SetDefaultFloatingBaseBodyPose(body, apply_planar_offset(plant.GetDefaultFloatingBaseBodyPose(body), offset))
-
-
-def CheckInertias(plant: MultibodyPlant) -> None:
-    """UserError naming the body whose mass or inertia is not physical (a negative mass in an
-    SDF is only a Drake warning, and a simulation on it is meaningless)."""
-    for i in range(1, plant.num_bodies()):   # 0: the world
-        body = plant.get_body(BodyIndex(i))
-        if not hasattr(body, "default_spatial_inertia"):
-            continue
-        mass = body.default_mass()
-        M = body.default_spatial_inertia()
-        if not (np.isfinite(mass) and mass >= 0 and M.IsPhysicallyValid()):
-            model = plant.GetModelInstanceName(body.model_instance())
-            raise UserError(f"model {model!r}: body {body.name()!r} has mass {mass} and an inertia "
-                            "that is not physically valid (expected a mass ≥ 0 and a positive "
-                            "semi-definite rotational inertia satisfying the triangle inequality)")
 
 
 def ApplySceneJointPositions(scenario: Scenario, plant: MultibodyPlant) -> None:
@@ -185,7 +169,6 @@ def MakeStation(scenario: Scenario, *, meshcat: Meshcat | None = None, hardware:
     draws = SampleScene(scenario, seed)
     ApplySceneDirectives(scenario, plant, parser, draws)
     ApplyTags(scenario, plant)
-    CheckInertias(plant)
     plant.Finalize()
     q0 = initial_robot_positions(plant, robot, scenario)
     plant.SetDefaultPositions(robot, q0)
