@@ -10,10 +10,11 @@ scaled to the 100 Hz rate). `plant_and_rest` is the rest of the wall time: the p
 the demonstrator, the command integrator, the input evaluations and Drake's dispatch.
 Figures are wall seconds per simulated second; see docs/performance.md.
 
-The same process then simulates the same scene's plant alone (the stand: the station
-holding its posture, no camera, no SEIKO, diagrams/loop_builder.build_stand) for the same
-duration: `plant_only_s_per_sim_s`, and `overhead_over_plant`, the loop's s/s over the
-plant's, a ratio that machines of different speed can compare. A short profiled run of the
+The same process simulates the same scene's plant alone (the stand: the station holding
+its posture, no camera, no SEIKO, diagrams/loop_builder.build_stand) for the same duration,
+in turns of CHUNK_S simulated seconds alternating with the loop's, so that the machine's
+drift within the run falls on both: `plant_only_s_per_sim_s`, and `overhead_over_plant`,
+the loop's s/s over the plant's, a ratio that machines of different speed can compare. A short profiled run of the
 loop (`profile_s`) splits its time by where Python spends it: each project module's own
 time (`python_own_s_per_sim_s`, the functions of systems/, policies/, common/, diagrams/,
 apps/, profiled and so inflated) and the rest (Drake's C++ and the libraries).
@@ -57,16 +58,33 @@ PROFILE_S = 4.0   # simulated seconds of the profiled run
 PROJECT = ("systems", "policies", "common", "diagrams", "apps")
 
 
-def plant_only_s_per_sim_s(scenario, seed: int, duration: float) -> float:
-    """Wall seconds per simulated second of the scene's plant alone (the stand)."""
+CHUNK_S = 5.0     # simulated seconds per turn when the loop and its plant alternate
+
+
+def _stand_simulator(scenario, seed: int):
+    """The scene's plant alone (the stand), initialised; and its diagram."""
     diagram, _ = build_stand(scenario, seed=seed)
     simulator = Simulator(diagram)
     simulator.Initialize()
-    t0 = time.perf_counter()
-    simulator.AdvanceTo(duration)
-    wall = time.perf_counter() - t0
-    release_diagram(diagram)
-    return wall / duration
+    return simulator, diagram
+
+
+def _alternate(simulators, duration: float) -> list:
+    """Advances every simulator to `duration` in turns of CHUNK_S simulated seconds, the
+    order reversed at each turn, so that the machine's drift (docs/performance.md) falls on
+    all of them alike. Returns [(wall s, CPU s)] per simulator."""
+    spent = [[0.0, 0.0] for _ in simulators]
+    order = list(range(len(simulators)))
+    t = 0.0
+    while t < duration - 1e-9:
+        t = min(duration, t + CHUNK_S)
+        for i in order:
+            c0, w0 = time.process_time(), time.perf_counter()
+            simulators[i].AdvanceTo(t)
+            spent[i][0] += time.perf_counter() - w0
+            spent[i][1] += time.process_time() - c0
+        order.reverse()
+    return [tuple(x) for x in spent]
 
 
 def python_split(scenario, seed: int, duration: float) -> dict:
@@ -100,11 +118,10 @@ def bench_loop(*, task: str = "reach", duration: float = 20.0, seed: int = 1) ->
     simulator = Simulator(loop.diagram)
     root = simulator.get_mutable_context()
     simulator.Initialize()
-    timing.reset()
-    cpu0, wall0 = time.process_time(), time.perf_counter()
-    simulator.AdvanceTo(duration)
-    wall = time.perf_counter() - wall0
-    cpu = time.process_time() - cpu0
+    stand, stand_diagram = _stand_simulator(scenario, ep_seed)
+    timing.reset()   # only the loop's systems time themselves; the stand has none of them
+    (wall, cpu), (plant_wall, _) = _alternate([simulator, stand], duration)
+    release_diagram(stand_diagram)
     sim_s = root.get_time()
     totals = timing.totals()
     per_s = {p: totals.get(p, (0.0, 0))[0] / sim_s for p in PARTS}
@@ -122,7 +139,7 @@ def bench_loop(*, task: str = "reach", duration: float = 20.0, seed: int = 1) ->
     figs["retarget_ms_mean"] = round(1e3 * totals.get("seiko_retargeting", (0, 1))[0] /
                                      max(1, calls["seiko_retargeting"]), 3)
     release_diagram(loop.diagram)
-    plant = plant_only_s_per_sim_s(scenario, ep_seed, duration)
+    plant = plant_wall / duration
     figs["plant_only_s_per_sim_s"] = round(plant, 4)
     figs["overhead_over_plant"] = round((wall / sim_s) / plant, 3)
     figs["python_own_s_per_sim_s"] = python_split(scenario, ep_seed, min(PROFILE_S, duration))

@@ -265,7 +265,7 @@ def MakeTagDetector(scenario, *, max_tau: float | None = None, intrinsics=None):
     color_camera, depth_camera = config.MakeCameras()
     r = depth_camera.depth_range()
     return TagDetector(plant, frame, X_FC, intrinsics or color_camera.core().intrinsics(),
-                       [(t.id, t.size) for t in scenario.tags], period=1.0 / config.fps,
+                       [(t.id, t.size) for t in scenario.tags], period=1.0 / scenario.tag_detection_rate,
                        max_tau=MAX_TAU if max_tau is None else max_tau,
                        depth_range=(r.min_depth(), r.max_depth()))
 

@@ -200,6 +200,10 @@ class Scenario:
     tags: typing.List[TagConfig] = dc.field(default_factory=list)
     # Cameras by name (the head RGB-D camera).
     cameras: typing.Dict[str, CameraConfig] = dc.field(default_factory=dict)
+    # Hz: how often the tag detector reads the head camera, at most the camera's fps (the
+    # camera streams on; in simulation it renders only the frames the detector reads). The
+    # paper gives no rate; docs/camera.md §Detection rate says why 10 Hz.
+    tag_detection_rate: float = 10.0
     # Rasterizer threads of Mesa's llvmpipe (LP_NUM_THREADS) when the cameras render in
     # software: 0 renders in the calling thread, fastest for a tracking window of a few
     # thousand pixels; null keeps Mesa's default (a thread per core), faster for frame-sized
@@ -354,6 +358,14 @@ def validate_scenario(s: Scenario, where: str = "scenario") -> None:
     if s.software_render_threads is not None and s.software_render_threads < 0:
         raise UserError(f"{where}: software_render_threads must be an integer >= 0 or null "
                         f"(Mesa's default), got {s.software_render_threads}")
+    if not (np.isfinite(s.tag_detection_rate) and s.tag_detection_rate > 0):
+        raise UserError(f"{where}: tag_detection_rate must be a rate in Hz > 0, got "
+                        f"{s.tag_detection_rate}")
+    from diagrams.camera import head_camera_config  # diagrams.camera imports this module
+    fps = head_camera_config(s).fps
+    if not s.tag_detection_rate <= fps:
+        raise UserError(f"{where}: tag_detection_rate {s.tag_detection_rate} Hz: expected at most "
+                        f"the head camera's fps ({fps} Hz); the detector reads its frames")
     validate_tags(s, where)
     validate_hardware(s.hardware, where)
     validate_disturbances(s.disturbances, where)

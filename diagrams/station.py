@@ -16,7 +16,7 @@ Exported ports:
   output sim.plant_positions            (simulation) every position of the plant, for replay
   output sim.disturbance_pull_started   (simulation, with scenario.disturbances) when each
                                         scripted drawer pull started (s; -1 before)
-  output head_camera.rgb_image          head RGB-D camera colour image (Rgba8U, 30 Hz, lazy)
+  output head_camera.rgb_image          head RGB-D camera colour image (Rgba8U, rendered when read)
   output head_camera.depth_image        its depth image registered to colour (Depth32F, m)
   input  head_camera.region_of_interest (simulation) [u0, v0, w, h] per scenario tag: render
                                         only these boxes (the tag detector's; unconnected:

@@ -165,12 +165,14 @@ def test_camera_to_world_uses_the_estimated_robot_state_not_ground_truth(bench):
     assert np.allclose(X.translation() - X_WT.translation(), [0.10, 0.0, 0.0], atol=0.005)
 
 
-def test_detector_runs_at_the_camera_rate_in_closed_loop():
-    """Reach station, posture hold, 0.3 s: the platform tag is detected on every frame of the
-    scenario's head camera (30 Hz), so τ never exceeds one camera frame."""
+def test_detector_runs_at_the_detection_rate_in_closed_loop():
+    """Reach station, posture hold, 0.3 s: the platform tag is detected on every frame the
+    detector reads (the scenario's tag_detection_rate, 10 Hz, of the 30 Hz head camera), so
+    τ never exceeds one detection period."""
     scenario = load_scenario(task="reach")
-    fps = head_camera_config(scenario).fps
-    assert fps == 30.0  # the documented head camera (Femto Bolt-class, 30 Hz)
+    assert head_camera_config(scenario).fps == 30.0  # the documented head camera (Femto Bolt-class)
+    fps = scenario.tag_detection_rate
+    assert fps == 10.0
     builder = DiagramBuilder()
     station = builder.AddNamedSystem("station", MakeStation(scenario))
     plant = station_plant(station)
@@ -191,8 +193,8 @@ def test_detector_runs_at_the_camera_rate_in_closed_loop():
     assert t[0] == 0.0 and tau[0] == MAX_TAU  # at initialisation, before the first frame
     t, tau = t[1:], tau[1:]
     assert len(t) > 30 and t[0] > 0 and t[-1] == pytest.approx(0.3)
-    assert np.all(tau >= 0.0) and tau.max() <= 1.0 / fps + 1e-6, "a camera frame went undetected"
-    # the detection times (t - τ): one per camera frame, 1/fps apart, from t = 0
+    assert np.all(tau >= 0.0) and tau.max() <= 1.0 / fps + 1e-6, "a frame read went undetected"
+    # the detection times (t - τ): one per frame read, 1/rate apart, from t = 0
     detections = np.unique(np.round(t - tau, 6))
     assert detections[0] == 0.0 and len(detections) == int(0.3 * fps + 1e-6)
     assert np.allclose(np.diff(detections), 1.0 / fps, atol=1e-6)
