@@ -7,7 +7,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_study_rounds_prints_each_methods_rounds_from_the_tbox_records():
-    p = subprocess.run([sys.executable, "tools/study_rounds.py", "results/tbox/evals"], cwd=ROOT,
+    p = subprocess.run([sys.executable, "tools/study_rounds.py", "results/tbox_1epoch/evals"], cwd=ROOT,
                        capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
     assert "| Flow 20 | trials |" in p.stdout and "round 1 (10000–10009)" in p.stdout

@@ -1,4 +1,4 @@
-"""A push study's records by round of 10 seeds: the tables of results/tbox/NOTES.md.
+"""A push study's records by round of 10 seeds: the tables of results/tbox_1epoch/NOTES.md.
 
     python tools/study_rounds.py [EVALS_DIR]
 

@@ -1,13 +1,13 @@
 """Rerun one evaluation trial and print what happened in it, every few seconds.
 
-    python tools/trial_trace.py --task tbox --policy results/tbox/checkpoints/flow --seed 10001 \
+    python tools/trial_trace.py --task tbox --policy results/tbox_1epoch/checkpoints/flow --seed 10001 \
         --duration 90 [--sampler flow:20] [--every 2] [--save frames.npz]
 
 The trial is the one `run.py eval` records for that seed (apps/evaluate.trial_loop: the
 same scene, the same policy noise), cut at --duration. Each line: the time; for the push
 tasks the box's true planar pose and the best overlap distance so far; each hand's commanded
 and true position; the right hand's contact command and state; each tag's τ (seconds
-unseen). This is how a trial's failure is read (results/tbox/NOTES.md).
+unseen). This is how a trial's failure is read (results/tbox_1epoch/NOTES.md).
 """
 from __future__ import annotations
 
