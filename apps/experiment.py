@@ -510,7 +510,7 @@ def paper_cells_section(spec: Study, summaries: dict) -> list[str]:
 
 
 def failures_section(spec: Study, summaries: dict) -> list[str]:
-    """How each method's failed trials failed (common/trials.reach_failure_modes)."""
+    """How each method's failed trials failed (diagrams/tasks/reach.reach_failure_modes)."""
     lines = ["## How each method fails", "",
              "A failure is *between* the platforms when the ball lies more than a quarter of the gap "
              "from both centres along the line joining them (the two modes averaged), *beside* one "

@@ -34,12 +34,11 @@ from pydrake.systems.sensors import ApplyCameraConfig, CameraConfig
 
 from common.errors import UserError
 from diagrams.robot_plant import SharedControllerPlant
-from diagrams.scenario import validate_tags
+from diagrams.scenario import HEAD_CAMERA, HEAD_CAMERA_FPS, validate_tags
 from systems.apriltag import FAMILY, TAG_LIFT, tag_paths
 from systems.roi_rgbd_camera import RoiRgbdCamera
 from systems.tag_detector import MAX_TAU, TagDetector
 
-HEAD_CAMERA = "head_camera"
 HEAD_OPTICAL_FRAME = "talos::rgbd_rgb_optical_frame"
 # The neck is locked (docs/architecture.md §Robot model): the camera is mounted looking this far down (deg) from the
 # optical frame's forward axis, so the workspace in front of the robot is in view.
@@ -73,7 +72,7 @@ def default_head_camera_config() -> CameraConfig:
     c.z_near, c.z_far = 0.25, 5.46
     c.X_PB = Transform(base_frame=HEAD_OPTICAL_FRAME,
                        rotation=Rotation(RollPitchYaw(np.deg2rad([-HEAD_PITCH_DOWN_DEG, 0.0, 0.0]))))
-    c.fps = 30.0
+    c.fps = HEAD_CAMERA_FPS
     c.rgb, c.depth, c.label = True, True, False
     c.renderer_name = "vtk"
     c.renderer_class = "RenderEngineVtk"

@@ -18,13 +18,19 @@ from pydrake.systems.sensors import CameraConfig
 from pydrake.visualization import VisualizationConfig
 
 from common.errors import UserError
-from common.metrics import DRAWER_CLOSED
+from diagrams.tasks.dishwasher import DRAWER_CLOSED
 from diagrams.tasks import get_task, task_names
 from systems.apriltag import check_tag_id
 from systems.robot_model import HALF_SITTING, JOINTS
 from systems.seiko.params import SeikoParams
 
 SCENARIO_DIR = os.path.join(os.path.dirname(__file__), "scenarios")
+
+
+# The head RGB-D camera's name in `Scenario.cameras` and its default frame rate (a Femto
+# Bolt-class camera; diagrams/camera.default_head_camera_config has the rest of it).
+HEAD_CAMERA = "head_camera"
+HEAD_CAMERA_FPS = 30.0
 
 
 @dc.dataclass
@@ -361,8 +367,7 @@ def validate_scenario(s: Scenario, where: str = "scenario") -> None:
     if not (np.isfinite(s.tag_detection_rate) and s.tag_detection_rate > 0):
         raise UserError(f"{where}: tag_detection_rate must be a rate in Hz > 0, got "
                         f"{s.tag_detection_rate}")
-    from diagrams.camera import head_camera_config  # diagrams.camera imports this module
-    fps = head_camera_config(s).fps
+    fps = s.cameras[HEAD_CAMERA].fps if HEAD_CAMERA in s.cameras else HEAD_CAMERA_FPS
     if not s.tag_detection_rate <= fps:
         raise UserError(f"{where}: tag_detection_rate {s.tag_detection_rate} Hz: expected at most "
                         f"the head camera's fps ({fps} Hz); the detector reads its frames")

@@ -8,8 +8,47 @@ from __future__ import annotations
 
 import numpy as np
 
+from shapely import affinity
+from shapely.geometry import Polygon, box
+from shapely.ops import unary_union
+
 from common import metrics
 from systems.robot_model import BALL_RADIUS
+
+# Box outlines in their body frame (x, y), the same rectangles as models/scenes/{t,u}box.sdf:
+# (centre x, centre y, size x, size y).
+BOX_RECTANGLES = {
+    "tbox": [(0.07, 0.0, 0.08, 0.30), (-0.08, 0.0, 0.22, 0.08)],
+    "ubox": [(0.07, 0.0, 0.08, 0.30), (-0.06, 0.11, 0.18, 0.08), (-0.06, -0.11, 0.18, 0.08)],
+}
+
+
+def outline(shape: str, x: float, y: float, yaw: float) -> Polygon:
+    """The box's planar outline placed at (x, y, yaw) in the world."""
+    rects = [box(cx - sx / 2, cy - sy / 2, cx + sx / 2, cy + sy / 2)
+             for cx, cy, sx, sy in BOX_RECTANGLES[shape]]
+    poly = unary_union(rects)
+    return affinity.translate(affinity.rotate(poly, yaw, origin=(0, 0), use_radians=True), x, y)
+
+
+def overlap_distance(shape: str, box_pose7: np.ndarray, target_pose7: np.ndarray) -> float:
+    """Normalised overlap distance sqrt(1 - overlap/area) (paper §IV-B): 0 = on target."""
+    a = outline(shape, *metrics.planar_pose(box_pose7))
+    b = outline(shape, *metrics.planar_pose(target_pose7))
+    return float(np.sqrt(max(0.0, 1.0 - a.intersection(b).area / b.area)))
+
+
+def best_overlap_distance(shape: str, box_poses: np.ndarray, target_pose7: np.ndarray,
+                          stride: int = 10) -> np.ndarray:
+    """Lowest overlap distance so far along a trial (the paper's per-trial score), (T,)."""
+    box_poses = np.atleast_2d(box_poses)
+    d = np.array([overlap_distance(shape, p, target_pose7) for p in box_poses[::stride]])
+    return np.repeat(np.minimum.accumulate(d), stride)[: len(box_poses)]
+
+
+# m: the left hand's command beyond this x (world) pushes out of its unsupported reach; the
+# demonstrations put the right hand on the table first (systems/demonstrator_tbox.py)
+FAR_REACH_X = 0.58
 
 TABLE_Z = 0.75
 # Tag site in the box body frame (models/scenes/{t,u}box.sdf): on top of the bar.
@@ -51,7 +90,7 @@ MIN_PUSH = 0.003  # m: smaller pushes are lost in the hand's lag
 TURN_GAIN = 1.8
 STOP_EARLY = 0.002  # m: a push stops this much before the planned box motion (the hand lags)
 CLEARANCE = 0.05  # m between a hand and the box side before a push
-X_FAR = metrics.FAR_REACH_X  # m: the left hand pushes alone beyond this only with the right hand on the table
+X_FAR = FAR_REACH_X  # m: the left hand pushes alone beyond this only with the right hand on the table
 REACH_X = {"left_hand": (0.66, 0.745), "right_hand": (0.66, 0.66)}  # (unsupported, supported)
 SUPPORT_Z = TABLE_Z + BALL_RADIUS - 0.004  # ball command 4 mm below the table top
 LIFT_Z = SUPPORT_Z + 0.06
@@ -87,7 +126,7 @@ def gyration2(shape: str) -> float:
     s l / (g2 + l^2) and slides its centre by s g2 / (g2 + l^2))."""
     from shapely.geometry import Point
 
-    poly = metrics.outline(shape, 0.0, 0.0, 0.0)
+    poly = outline(shape, 0.0, 0.0, 0.0)
     minx, miny, maxx, maxy = poly.bounds
     xs, ys = np.meshgrid(np.linspace(minx, maxx, 80), np.linspace(miny, maxy, 80))
     pts = np.array([q for q in zip(xs.ravel(), ys.ravel()) if poly.contains(Point(q))])
@@ -121,7 +160,7 @@ def _pose7(p: np.ndarray) -> np.ndarray:
 
 
 def seen_distance(shape: str, box: np.ndarray, target: np.ndarray) -> float:
-    return metrics.overlap_distance(shape, _pose7(box), _pose7(target))
+    return overlap_distance(shape, _pose7(box), _pose7(target))
 
 
 class PushPlanner:
@@ -137,7 +176,7 @@ class PushPlanner:
         return box[:2] + R @ (np.array(p) + [0.0, y_shift]), R @ np.array(u)
 
     def outline_bounds(self, box):
-        return metrics.outline(self._shape, *box).bounds  # minx, miny, maxx, maxy
+        return outline(self._shape, *box).bounds  # minx, miny, maxx, maxy
 
     def homes(self, box):
         minx, miny, maxx, maxy = self.outline_bounds(box)
@@ -148,7 +187,7 @@ class PushPlanner:
         """Waypoints from a to b (3-D, at push height) that keep the hand off the box."""
         from shapely.geometry import LineString
 
-        body = metrics.outline(self._shape, *box).buffer(max(r - 0.005, 0.02))
+        body = outline(self._shape, *box).buffer(max(r - 0.005, 0.02))
         free = lambda p, q: not LineString([p[:2], q[:2]]).intersects(body)
         if free(a, b):
             return [b]

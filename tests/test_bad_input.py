@@ -693,7 +693,8 @@ def test_a_first_save_cut_short_by_a_full_disk_leaves_a_way_out(tmp_path, datase
 
 
 def test_an_errored_trial_is_not_done_and_is_counted_apart(tmp_path):
-    from common.trials import TrialLog, reach_summary, summarize
+    from common.trials import TrialLog, summarize
+    from diagrams.tasks.reach import reach_summary
 
     log = TrialLog(tmp_path / "trials.jsonl")
     assert log.append({"seed": 0, "success": False, "error": "ValueError: boom"})

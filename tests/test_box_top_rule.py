@@ -1,11 +1,12 @@
 """The T-box's stopping rule in closed loop (paper §IV-B: a collision with the top of the
 box ends the trial): a hand driven down onto the box top ends the trial there, as
-metrics.box_top_touch_index says, and a hand held above it does not."""
+push.box_top_touch_index says, and a hand held above it does not."""
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
 from common import metrics
+from diagrams.tasks import push
 from diagrams.commanders import pose_commander
 from diagrams.loop_builder import build_loop
 from diagrams.scenario import load_scenario
@@ -39,18 +40,18 @@ def test_a_hand_lowered_onto_the_box_top_ends_the_trial_and_one_above_does_not()
     ctx = src.GetMyContextFromRoot(root)
     sim.AdvanceTo(0.5)
     box = loop.recorder.frames(root)["truth.box.pose"][-1]
-    top = box[2] + metrics.BOX_HEIGHT
+    top = box[2] + push.BOX_HEIGHT
     # over the box's bar, 8 cm above its top: not a touch, the trial goes on
     assert not _drive(sim, loop, src, ctx, np.r_[box[0], box[1], top + 0.08])
     sim.AdvanceTo(root.get_time() + 1.0)
     frames = loop.recorder.frames(root)
     assert not get_task("tbox").decided(frames)
-    assert metrics.effector_lowest_points(frames)["left_hand"][-1][2] > top + metrics.BOX_TOP_MARGIN
+    assert push.effector_lowest_points(frames)["left_hand"][-1][2] > top + push.BOX_TOP_MARGIN
     # down onto it: the rule fires before the command has gone 5 cm into the box
     assert _drive(sim, loop, src, ctx, np.r_[box[0], box[1], top - 0.05])
     frames = loop.recorder.frames(root)
-    k = metrics.box_top_touch_index("tbox", frames["truth.box.pose"], metrics.effector_lowest_points(frames))
+    k = push.box_top_touch_index("tbox", frames["truth.box.pose"], push.effector_lowest_points(frames))
     assert k is not None and k >= len(frames["timestamp"]) - 10    # it fired now, not earlier
-    low = metrics.effector_lowest_points(frames)["left_hand"][k]
-    assert top - 0.01 <= low[2] <= top + metrics.BOX_TOP_MARGIN + 1e-9
+    low = push.effector_lowest_points(frames)["left_hand"][k]
+    assert top - 0.01 <= low[2] <= top + push.BOX_TOP_MARGIN + 1e-9
     assert not metrics.fell_recorded(frames)

@@ -6,7 +6,8 @@ import pytest
 from pydrake.systems.analysis import Simulator
 from shapely.geometry import LineString
 
-from common import metrics
+from diagrams.tasks import dishwasher, push as push_task
+from systems import push_model
 from diagrams.scenario import load_scenario
 from diagrams.tasks import get_task, task_names
 from diagrams.tasks.push import welded_pose
@@ -68,7 +69,7 @@ def test_start_range_is_never_already_solved_and_stays_on_the_table():
     for dx, dy, dyaw in itertools.product(*zip(rnd.min, rnd.max)):
         box = np.array([x0 + dx, y0 + dy, np.radians(dyaw)])
         assert seen_distance("tbox", box, TARGET) > 0.5
-        minx, miny, maxx, maxy = metrics.outline("tbox", *box).bounds
+        minx, miny, maxx, maxy = push_model.outline("tbox", *box).bounds
         assert minx > 0.35 - 0.05 and maxx < 1.25 and abs(miny) < 0.7 and abs(maxy) < 0.7
 
 
@@ -170,7 +171,7 @@ def test_routes_keep_the_hands_off_the_box(shape):
     rng = np.random.default_rng(0)
     for _ in range(25):
         box = np.r_[0.525 + rng.uniform(-0.03, 0.03), 0.02 + rng.uniform(-0.08, 0.08), np.radians(rng.uniform(-20, 20))]
-        poly = metrics.outline(shape, *box)
+        poly = push_model.outline(shape, *box)
         for name in SITES[shape]:
             if name == "back":
                 continue
@@ -187,10 +188,10 @@ def test_push_outcome_scores_the_best_overlap():
     on = np.r_[TARGET[:2], 0.75, 1, 0, 0, 0]
     off = np.r_[TARGET[:2] + [0.0, 0.4], 0.75, 1, 0, 0, 0]
     frames = {"truth.box.pose": np.stack([off, on, off]), "truth.target.pose": np.stack([on] * 3)}
-    out = metrics.push_outcome(frames, "tbox")
+    out = push_task.push_outcome(frames, "tbox")
     assert out["success"] and out["best_distance"] < 1e-6 and out["final_distance"] > 0.9
     frames["truth.box.pose"] = np.stack([off] * 3)
-    assert not metrics.push_outcome(frames, "tbox")["success"]
+    assert not push_task.push_outcome(frames, "tbox")["success"]
 
 
 def test_system_starts_still_and_ends_at_the_timeout():
@@ -327,7 +328,7 @@ def test_dishwasher_demonstrator_reads_cabinet_and_drawers_from_the_true_tag_fra
 
 
 def test_drawer_outcome_needs_both_drawers_latched_upper_first():
-    """Closed means latched: within 5 mm of the stop for 2 s (common/metrics.DRAWER_CLOSED);
+    """Closed means latched: within 5 mm of the stop for 2 s (diagrams/tasks/dishwasher.DRAWER_CLOSED);
     the earlier 2 cm reading is reported beside it as success_lenient."""
     def pose(x, y=0.1, yaw=0.0):
         return np.r_[x, y, 0.5, np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
@@ -338,17 +339,17 @@ def test_drawer_outcome_needs_both_drawers_latched_upper_first():
                 "truth.upper_drawer.pose": np.stack([pose(0.55 - u) for u in up]),
                 "truth.lower_drawer.pose": np.stack([pose(0.55 - v) for v in low])}
 
-    ok = metrics.drawer_outcome(frames([0.22, 0.0, 0.0, 0.0, 0.0], [0.22, 0.22, 0.002, 0.004, 0.003]))
+    ok = dishwasher.drawer_outcome(frames([0.22, 0.0, 0.0, 0.0, 0.0], [0.22, 0.22, 0.002, 0.004, 0.003]))
     assert ok["success"] and ok["success_lenient"] and ok["lower_open_m"] == pytest.approx(0.003)
     assert ok["upper_latched_s"] == 3.0 and ok["lower_latched_s"] == 2.0
-    assert metrics.drawers_closed(frames([0.22, 0.0, 0.0, 0.0, 0.0], [0.22, 0.22, 0.002, 0.004, 0.003]))
+    assert dishwasher.drawers_closed(frames([0.22, 0.0, 0.0, 0.0, 0.0], [0.22, 0.22, 0.002, 0.004, 0.003]))
     # 1.5 cm open: closed by the lenient reading, not latched
-    near = metrics.drawer_outcome(frames([0.22, 0.0, 0.0, 0.0, 0.0], [0.22, 0.22, 0.015, 0.015, 0.015]))
+    near = dishwasher.drawer_outcome(frames([0.22, 0.0, 0.0, 0.0, 0.0], [0.22, 0.22, 0.015, 0.015, 0.015]))
     assert not near["success"] and near["success_lenient"]
     # latched for 1 s only: not yet closed
     brief = frames([0.22, 0.0, 0.0, 0.0, 0.0], [0.22, 0.22, 0.22, 0.001, 0.001])
-    assert not metrics.drawer_outcome(brief)["success"] and not metrics.drawers_closed(brief)
-    assert not metrics.drawer_outcome(frames([0.22, 0.22, 0.0, 0.0, 0.0], [0.22, 0.0, 0.0, 0.0, 0.0]))["success"]  # lower first
+    assert not dishwasher.drawer_outcome(brief)["success"] and not dishwasher.drawers_closed(brief)
+    assert not dishwasher.drawer_outcome(frames([0.22, 0.22, 0.0, 0.0, 0.0], [0.22, 0.0, 0.0, 0.0, 0.0]))["success"]  # lower first
 
 
 @pytest.mark.slow
@@ -404,7 +405,7 @@ def _drawer_dataset(root, takes):
     def pose(x):
         return np.tile(np.r_[x, 0.1, 0.5, 1.0, 0, 0, 0], (N, 1))
 
-    N = 300   # 3 s: a drawer counts as closed once latched for 2 s (metrics.DRAWER_DWELL_S)
+    N = 300   # 3 s: a drawer counts as closed once latched for 2 s (dishwasher.DRAWER_DWELL_S)
     names7 = ["x", "y", "z", "qw", "qx", "qy", "qz"]
     extra = {f"truth.{n}.pose": ((7,), names7) for n in ("cabinet", "upper_drawer", "lower_drawer")}
     extra["robot.state"] = ((7,), ["qw", "qx", "qy", "qz", "x", "y", "z"])

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from common import metrics
+from diagrams.tasks import dishwasher
 from common.errors import UserError
 from diagrams.scenario import DrawerDisturbance as PullConfig, load_scenario, validate_disturbances
 from systems.drawer_disturbance import DrawerDisturbance
@@ -52,8 +52,8 @@ def test_closing_again_restarts_the_wait():
 
 
 def test_reopened_is_the_largest_opening_after_the_first_close():
-    assert metrics.reopened(np.array([0.22, 0.1, 0.0, 0.0, 0.14, 0.05, 0.0])) == pytest.approx(0.14)
-    assert metrics.reopened(np.array([0.22, 0.1, 0.05])) == 0.0  # never closed
+    assert dishwasher.reopened(np.array([0.22, 0.1, 0.0, 0.0, 0.14, 0.05, 0.0])) == pytest.approx(0.14)
+    assert dishwasher.reopened(np.array([0.22, 0.1, 0.05])) == 0.0  # never closed
 
 
 def test_the_drawer_timeline_dates_the_close_the_pull_and_the_reclose():
@@ -68,14 +68,14 @@ def test_the_drawer_timeline_dates_the_close_the_pull_and_the_reclose():
               "truth.lower_drawer.pose": np.stack([pose(0.55 - v) for v in low]),
               "truth.left_hand.pose": np.stack([pose(0.30)] * len(up)),
               "truth.right_hand.pose": np.stack([pose(0.55 - u) for u in up])}  # rides the drawer
-    tl = metrics.drawer_timeline(frames)
+    tl = dishwasher.drawer_timeline(frames)
     assert (tl["upper_closed_s"], tl["lower_closed_s"]) == (1.0, 4.0)
     assert (tl["upper_reopen_start_s"], tl["upper_reopen_peak_s"], tl["upper_reclosed_s"]) == (1.5, 2.5, 3.5)
     assert tl["left_hand_gap_at_reopen_m"] == pytest.approx(0.25)  # 25 cm in front of the face
     assert tl["right_hand_gap_at_reopen_m"] == pytest.approx(0.0)  # at the drawer when pulled
     assert tl["upper_drawer_open_trace_m"] == [0.22, 0.0, 0.08, 0.06, 0.0]  # at 0, 1, 2, 3, 4 s
     frames["truth.upper_drawer.pose"] = np.stack([pose(0.55 - u) for u in [0.22, 0.1, 0.0] + [0.0] * 6])
-    tl = metrics.drawer_timeline(frames)
+    tl = dishwasher.drawer_timeline(frames)
     assert tl["upper_reopen_start_s"] is None and "left_hand_gap_at_reopen_m" not in tl  # never pulled
 
 

@@ -4,6 +4,7 @@ import pytest
 
 from apps.sim import run_sim
 from common import metrics
+from systems import push_model
 from diagrams.scenario import load_scenario
 from diagrams.station import MakeStation, SampleScene, station_plant
 from diagrams.tasks import task_names
@@ -199,14 +200,14 @@ def test_fall_and_drift_metrics():
 
 def test_overlap_distance_of_box_outlines():
     on = np.array([0.6, 0.0, 0.75, 1, 0, 0, 0])
-    assert metrics.overlap_distance("tbox", on, on) == pytest.approx(0.0, abs=1e-9)
+    assert push_model.overlap_distance("tbox", on, on) == pytest.approx(0.0, abs=1e-9)
     far = on.copy()
     far[0] += 1.0
-    assert metrics.overlap_distance("tbox", far, on) == pytest.approx(1.0)
+    assert push_model.overlap_distance("tbox", far, on) == pytest.approx(1.0)
     yaw = np.pi / 2
     turned = np.r_[on[:3], np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
-    assert 0.3 < metrics.overlap_distance("tbox", turned, on) < 1.0
-    best = metrics.best_overlap_distance("tbox", np.stack([far, on, far]), on, stride=1)
+    assert 0.3 < push_model.overlap_distance("tbox", turned, on) < 1.0
+    best = push_model.best_overlap_distance("tbox", np.stack([far, on, far]), on, stride=1)
     assert list(best) == pytest.approx([1.0, 0.0, 0.0])
 
 
@@ -217,4 +218,4 @@ def test_box_outlines_match_the_models():
         sdf = open(f"{MODELS_DIR}/scenes/{shape}.sdf").read()
         boxes = re.findall(r'<collision name="\w+"><pose>([-\d. ]+)</pose><geometry><box><size>([-\d. ]+)</size>', sdf)
         got = sorted((float(p.split()[0]), float(p.split()[1]), float(s.split()[0]), float(s.split()[1])) for p, s in boxes)
-        assert got == sorted(metrics.BOX_RECTANGLES[shape])
+        assert got == sorted(push_model.BOX_RECTANGLES[shape])

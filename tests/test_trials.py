@@ -5,8 +5,10 @@ import numpy as np
 import pytest
 
 from common.errors import UserError
-from common.trials import (TrialLog, best_distance_over_time, drawer_summary, plot_push, plot_reach, push_summary,
-                           reach_summary, success_by_time, summarize, wilson_interval)
+from common.trials import TrialLog, summarize, wilson_interval
+from diagrams.tasks.dishwasher import drawer_summary
+from diagrams.tasks.push import best_distance_over_time, plot_push, push_summary, success_by_time
+from diagrams.tasks.reach import plot_reach, reach_summary
 
 
 def _reach(seed, contact, err_m, success=None, **kw):
@@ -99,7 +101,7 @@ def test_plots_are_written(tmp_path):
 
 
 def test_box_top_touch_from_hand_made_signals():
-    from common.metrics import box_top_touch_index
+    from diagrams.tasks.push import box_top_touch_index
 
     T = 6
     box = np.tile([0.5, 0.0, 0.75, 1.0, 0.0, 0.0, 0.0], (T, 1))  # the body frame is on the bottom face
@@ -116,7 +118,7 @@ def test_box_top_touch_from_hand_made_signals():
 
 
 def test_support_use_measures_the_support_under_the_left_hands_far_pushes():
-    from common.metrics import support_use
+    from diagrams.tasks.push import support_use
 
     t = np.arange(10) * 0.5
     left = np.tile([0.45, 0.25, 0.78, 1.0, 0, 0, 0], (10, 1))

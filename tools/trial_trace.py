@@ -20,7 +20,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from apps.evaluate import trial_loop  # noqa: E402
-from common import metrics  # noqa: E402
+from systems.push_model import best_overlap_distance  # noqa: E402
 from diagrams.tasks import get_task  # noqa: E402
 from systems.poses import vector_to_pose  # noqa: E402
 
@@ -33,7 +33,7 @@ def trace_lines(task: str, frames: dict, every: float) -> list[str]:
     t = np.ravel(frames["timestamp"])
     push = "truth.box.pose" in frames
     if push:
-        best = metrics.best_overlap_distance(task, frames["truth.box.pose"], frames["truth.target.pose"][0])
+        best = best_overlap_distance(task, frames["truth.box.pose"], frames["truth.target.pose"][0])
         target = frames["truth.target.pose"][0]
         lines = [f"target: x {target[0]:.3f} y {target[1]:.3f} yaw {_yaw_deg(target):.1f}°"]
     else:

@@ -6,7 +6,7 @@ YAML in diagrams/scenarios/, its module here and (with a scripted demonstrator) 
 in systems/ — see docs/architecture.md §Adding a task. Modules whose name starts with "_"
 are helpers, not tasks.
 
-Everything a Task computes from a run reads the recorded frames only (common/metrics.py),
+Everything a Task computes from a run reads the recorded frames only (its module's metrics),
 so the same rules score a simulation, a dataset episode or a hardware log.
 """
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """The T-box and U-box tasks (paper §IV-B): push a box onto its fixed target outline.
 
 Success: the best normalised overlap distance of the trial is below 0.3
-(common/metrics.push_outcome). The target is welded in the scenario: the demonstrator knows
+(common/push_outcome). The target is welded in the scenario: the demonstrator knows
 it as the operator does; the box it sees through its tag.
 """
 from __future__ import annotations
@@ -9,11 +9,17 @@ from __future__ import annotations
 import numpy as np
 from pydrake.math import RigidTransform
 
-from common import metrics, trials
+from pathlib import Path
+
+from common import metrics
+from common.metrics import quat_to_matrix
+from common.trials import quartiles, round_or_none, wilson_interval
 from common.errors import UserError
 from diagrams.tasks import Task
 from diagrams.tasks._operator import connect_operator
 from systems.demonstrator_tbox import PushDemonstrator, draw_plan
+from systems.push_model import BOX_RECTANGLES, FAR_REACH_X, best_overlap_distance, overlap_distance
+from systems.robot_model import BALL_RADIUS
 
 
 def welded_pose(scenario, scoped_frame: str) -> RigidTransform:
@@ -44,14 +50,14 @@ def _push_task(shape: str, policy_of: str | None = None) -> Task:
         return make
 
     def figures(frames) -> dict:
-        best = metrics.best_overlap_distance(shape, frames["truth.box.pose"], frames["truth.target.pose"][0])
+        best = best_overlap_distance(shape, frames["truth.box.pose"], frames["truth.target.pose"][0])
         return {"overlap_distance_best": round(float(best[-1]), 4),
-                "success": bool(best[-1] < metrics.PUSH_SUCCESS_DISTANCE)}
+                "success": bool(best[-1] < PUSH_SUCCESS_DISTANCE)}
 
     def decided(frames) -> bool:
         """A fall, or the robot touching the top of the box (the paper's stopping rule)."""
-        return metrics.fell_recorded(frames) or metrics.box_top_touch_index(
-            shape, frames["truth.box.pose"], metrics.effector_lowest_points(frames)) is not None
+        return metrics.fell_recorded(frames) or box_top_touch_index(
+            shape, frames["truth.box.pose"], effector_lowest_points(frames)) is not None
 
     def trial_record(frames) -> dict:
         """The figures in both readings, when the trial first succeeded, how the support served
@@ -60,20 +66,20 @@ def _push_task(shape: str, policy_of: str | None = None) -> Task:
         reading, `success_final`, is the distance at its end (300 s) below 0.3, for a trial
         that the stopping rule did not end (a fall, the box's top touched)."""
         boxes, target = frames["truth.box.pose"], frames["truth.target.pose"][0]
-        best = metrics.best_overlap_distance(shape, boxes, target)
+        best = best_overlap_distance(shape, boxes, target)
         t = np.ravel(frames["timestamp"])
-        won = np.flatnonzero(best < metrics.PUSH_SUCCESS_DISTANCE)
+        won = np.flatnonzero(best < PUSH_SUCCESS_DISTANCE)
         per_second = np.minimum(np.searchsorted(t, np.arange(0.0, t[-1] + 1e-9, 1.0)), len(t) - 1)
-        actual = [metrics.overlap_distance(shape, boxes[k], target) for k in per_second]
-        touch = metrics.box_top_touch_index(shape, boxes, metrics.effector_lowest_points(frames))
-        final = metrics.overlap_distance(shape, boxes[-1], target)
+        actual = [overlap_distance(shape, boxes[k], target) for k in per_second]
+        touch = box_top_touch_index(shape, boxes, effector_lowest_points(frames))
+        final = overlap_distance(shape, boxes[-1], target)
         stopped = touch is not None or metrics.fell_recorded(frames)
-        return figures(frames) | metrics.support_use(frames) | {
+        return figures(frames) | support_use(frames) | {
             "success_time_s": round(float(t[won[0]]), 2) if won.size else None,
             "box_top_touched": touch is not None,
             "box_top_touched_s": round(float(t[touch]), 2) if touch is not None else None,
             "final_distance": round(float(final), 4),
-            "success_final": bool(not stopped and final < metrics.PUSH_SUCCESS_DISTANCE),
+            "success_final": bool(not stopped and final < PUSH_SUCCESS_DISTANCE),
             "overlap_best_trace": [round(float(best[k]), 4) for k in per_second],
             "overlap_trace": [round(float(d), 4) for d in actual]}
 
@@ -83,14 +89,174 @@ def _push_task(shape: str, policy_of: str | None = None) -> Task:
     return Task(
         name=shape,
         truth_frames={"box": f"{shape}::{shape}", "target": f"{shape}_target::target"},
-        figures=figures, outcome=lambda frames: metrics.push_outcome(frames, shape),
+        figures=figures, outcome=lambda frames: push_outcome(frames, shape),
         decided=decided, demonstrator=demonstrator, summary=summary,
         shared_operator=lambda scenario, stream: demonstrator(scenario, stream, hands=("left_hand",)),
         demonstrator_plan=draw_plan,
         trial_horizon_s=300.0, trial_record=trial_record,  # paper §IV-B: 300 s trials
-        trial_summary=trials.push_summary,
-        plot=lambda evals, path: trials.plot_push(evals, path, horizon=300.0), policy_of=policy_of)
+        trial_summary=push_summary,
+        plot=lambda evals, path: plot_push(evals, path, horizon=300.0), policy_of=policy_of)
 
 
 # the U-box carries the T-box's tag and runs the T-box's policy, which never saw it (§IV-C)
+
+
+PUSH_SUCCESS_DISTANCE = 0.3
+
+
+def push_outcome(frames: dict, shape: str) -> dict:
+    """T/U-box: success when the best overlap distance of the episode is below 0.3 (paper §IV-B)."""
+    boxes = np.atleast_2d(frames["truth.box.pose"])
+    target = np.atleast_2d(frames["truth.target.pose"])[-1]
+    best = float(best_overlap_distance(shape, boxes, target, stride=1 if len(boxes) < 10 else 10)[-1])
+    return {"success": bool(best < PUSH_SUCCESS_DISTANCE), "best_distance": best,
+            "final_distance": overlap_distance(shape, boxes[-1], target)}
+
+
+def support_use(frames: dict) -> dict:
+    """How the right hand's support served the left hand's far pushes (paper §IV-C: in shared
+    autonomy the policy adds the support to enable the operator's distant reach): the time the
+    left hand's command was beyond FAR_REACH_X, the share of it with the support on (None when
+    never), the time with the support on, and how often it was put on."""
+    t = np.ravel(frames["timestamp"])
+    dt = np.diff(t, append=t[-1])
+    far = np.atleast_2d(frames["left_hand.pose_command"])[:, 0] > FAR_REACH_X
+    on = np.ravel(np.atleast_2d(frames["right_hand.contact_state"])[:, 0]) >= 0.5
+    far_s = float(dt[far].sum())
+    return {"left_far_s": round(far_s, 2),
+            "support_while_far": round(float(dt[far & on].sum()) / far_s, 3) if far_s > 0 else None,
+            "support_on_s": round(float(dt[on].sum()), 2),
+            "supports_placed": int(np.count_nonzero(on[1:] & ~on[:-1]) + on[:1].sum())}
+
+
+BOX_HEIGHT = 0.10  # m, both boxes (models/scenes/{t,u}box.sdf); their body frame is on the bottom face
+
+
+BOX_TOP_MARGIN = 0.015  # m above the top face that still counts as touching it
+
+
+# The left hand's collision box in its tool frame (models/talos/talos.sdf, left_hand_box):
+# centre offset and half extents (m).
+LEFT_HAND_BOX_CENTRE = np.array([0.0, 0.0, 0.03])
+
+
+LEFT_HAND_BOX_HALF = np.array([0.035, 0.045, 0.06])
+
+
+def effector_lowest_points(frames: dict) -> dict:
+    """Each hand's lowest point in the world over a recording, (T, 3) each, from the true hand
+    poses: the right ball's bottom; the left hand box's centre, lowered to its lowest corner."""
+    right = np.atleast_2d(frames["truth.right_hand.pose"])[:, :3] - [0.0, 0.0, BALL_RADIUS]
+    left_pose = np.atleast_2d(frames["truth.left_hand.pose"])
+    R = quat_to_matrix(left_pose[:, 3:7])
+    centre = left_pose[:, :3] + R @ LEFT_HAND_BOX_CENTRE
+    centre[:, 2] -= np.abs(R[:, 2, :]) @ LEFT_HAND_BOX_HALF
+    return {"left_hand": centre, "right_hand": right}
+
+
+def box_top_touch_index(shape: str, box_poses: np.ndarray, effector_points: dict) -> int | None:
+    """First sample at which an effector's lowest point lies over the box's outline and no
+    higher than BOX_TOP_MARGIN above its top face: the robot touching the top of the box, the
+    paper's stopping rule for T-box trials (§IV-B). `effector_points` maps an effector to its
+    (T, 3) lowest points in the world. None when it never happens."""
+    boxes = np.atleast_2d(box_poses)
+    w, qx, qy, qz = boxes[:, 3:7].T  # yaw as planar_pose computes it, for every sample at once
+    yaw = np.arctan2(2 * (w * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+    xyyaw = np.c_[boxes[:, 0], boxes[:, 1], yaw]
+    c, s = np.cos(yaw), np.sin(yaw)
+    top = boxes[:, 2] + BOX_HEIGHT
+    touch = np.zeros(len(boxes), bool)
+    for pts in effector_points.values():
+        pts = np.atleast_2d(pts)
+        dx, dy = pts[:, 0] - xyyaw[:, 0], pts[:, 1] - xyyaw[:, 1]
+        bx, by = c * dx + s * dy, -s * dx + c * dy  # the point in the box's frame
+        over = np.zeros(len(boxes), bool)
+        for cx, cy, sx, sy in BOX_RECTANGLES[shape]:
+            over |= (np.abs(bx - cx) <= sx / 2) & (np.abs(by - cy) <= sy / 2)
+        touch |= over & (pts[:, 2] <= top + BOX_TOP_MARGIN) & (pts[:, 2] > top - BOX_HEIGHT / 2)
+    return int(np.argmax(touch)) if touch.any() else None
+
+
+def push_summary(ok: list[dict]) -> dict:
+    """The T- and U-box's figures: the best overlap distance's quartiles, the paper's final
+    reading of success beside the best-so-far one, box-top stops, the time to success."""
+    med, q1, q3 = quartiles(r.get("overlap_distance_best") for r in ok)
+    out = {"overlap_distance_median": round_or_none(med), "overlap_distance_q1": round_or_none(q1),
+           "overlap_distance_q3": round_or_none(q3)}
+    final = [r for r in ok if "success_final" in r]
+    if final:   # the paper's reading: the distance at 300 s below 0.3
+        wins_final = sum(bool(r["success_final"]) for r in final)
+        lo_f, hi_f = wilson_interval(wins_final, len(final))
+        out |= {"success_rate_final": round(wins_final / len(final), 4),
+                "success_final_ci95": [round(lo_f, 4), round(hi_f, 4)],
+                "box_top_stops": sum(bool(r.get("box_top_touched")) for r in ok)}
+    times = [r["success_time_s"] for r in ok if r.get("success_time_s") is not None]
+    if times:
+        out |= {"success_time_s_median": round_or_none(float(np.median(times)), 1),
+                "success_time_s_iqr": round_or_none(float(np.subtract(*np.percentile(times, [75, 25]))), 1)}
+    return out
+
+
+def success_by_time(records: list[dict], horizon: float, step: float = 1.0):
+    """(t, fraction of trials that have succeeded by t): the T-box figure's upper plot."""
+    t = np.arange(0.0, horizon + 1e-9, step)
+    times = np.array([r["success_time_s"] if r.get("success_time_s") is not None else np.inf
+                      for r in records], float)
+    frac = (times[None, :] <= t[:, None]).mean(axis=1) if len(records) else np.zeros_like(t)
+    return t, frac
+
+
+def best_distance_over_time(records: list[dict], horizon: float, step: float = 1.0,
+                            key: str = "overlap_best_trace"):
+    """(t, median, q1, q3) of each trial's best overlap distance so far (`key`
+    "overlap_trace": the actual distance), a trial that ended early keeping its last value:
+    the T-box figure's lower plot."""
+    t = np.arange(0.0, horizon + 1e-9, step)
+    rows = []
+    for r in records:
+        trace = r.get(key)  # 1 Hz samples from t = 0
+        if trace:
+            trace = np.asarray(trace, float)
+            idx = np.minimum((t / step).astype(int), len(trace) - 1)
+            rows.append(trace[idx])
+    if not rows:
+        nan = np.full_like(t, np.nan)
+        return t, nan, nan, nan
+    q1, med, q3 = np.percentile(np.stack(rows), [25, 50, 75], axis=0)
+    return t, med, q1, q3
+
+
+def plot_push(evals: dict[str, list[dict]], path: str | Path, *, horizon: float = 300.0) -> None:
+    """Fraction of trials succeeded by time t, and the best overlap distance so far (median
+    and quartiles), one line per evaluation (the paper's T-box figure)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    actual = any(r.get("overlap_trace") for recs in evals.values() for r in recs)
+    rows = 3 if actual else 2
+    fig, axes = plt.subplots(rows, 1, figsize=(6.5, 3 * rows), sharex=True)
+    top, bottom = axes[0], axes[1]
+    for label, recs in evals.items():
+        t, frac = success_by_time(recs, horizon)
+        top.plot(t, frac, label=label)
+        for ax, key in ((bottom, "overlap_best_trace"),) + (((axes[2], "overlap_trace"),) if actual else ()):
+            t, med, q1, q3 = best_distance_over_time(recs, horizon, key=key)
+            line, = ax.plot(t, med, label=label)
+            ax.fill_between(t, q1, q3, color=line.get_color(), alpha=0.2)
+    top.set_ylabel("success rate by t")
+    top.set_ylim(0, 1.02)
+    top.legend(loc="upper left")
+    bottom.set_ylabel("best overlap distance")
+    if actual:
+        axes[2].set_ylabel("overlap distance at t")
+    for ax in axes[1:]:
+        ax.axhline(0.3, color="tab:red", ls="--", lw=1)
+    axes[-1].set_xlabel("time (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 TASKS = (_push_task("tbox"), _push_task("ubox", policy_of="tbox"))
