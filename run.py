@@ -526,7 +526,7 @@ def _add_experiment(sub):
     x.add_argument("--batch-size", type=_positive_int, default=None, help="default 64 (paper 256)")
     x.add_argument("--lr", type=_rate, default=None, help="peak learning rate (default 1e-3; paper 1e-4)")
     x.add_argument("--trials", type=_positive_int, default=None,
-                   help="trials per method and distribution (default: the paper's 100; T-box 30; U-box 20)")
+                   help="trials per method and distribution (default: the paper's 100; U-box 30 per arm)")
     x.add_argument("--checkpoints", type=_existing_dir("--checkpoints"), default=None, metavar="DIR",
                    help="ubox: the folder of the checkpoints it evaluates (<method>/ in it; "
                         "default: the tbox study's beside --out, e.g. results/tbox/checkpoints)")

@@ -120,7 +120,7 @@ def bench_loop(*, task: str = "reach", duration: float = 20.0, seed: int = 1) ->
     simulator.Initialize()
     stand, stand_diagram = _stand_simulator(scenario, ep_seed)
     timing.reset()   # only the loop's systems time themselves; the stand has none of them
-    (wall, cpu), (plant_wall, _) = _alternate([simulator, stand], duration)
+    (wall, cpu), (plant_wall, plant_cpu) = _alternate([simulator, stand], duration)
     release_diagram(stand_diagram)
     sim_s = root.get_time()
     totals = timing.totals()
@@ -142,6 +142,8 @@ def bench_loop(*, task: str = "reach", duration: float = 20.0, seed: int = 1) ->
     plant = plant_wall / duration
     figs["plant_only_s_per_sim_s"] = round(plant, 4)
     figs["overhead_over_plant"] = round((wall / sim_s) / plant, 3)
+    # the same ratio in CPU time: steadier when other processes share the cores
+    figs["overhead_over_plant_cpu"] = round(cpu / plant_cpu, 3)
     figs["python_own_s_per_sim_s"] = python_split(scenario, ep_seed, min(PROFILE_S, duration))
     figs["profile_s"] = min(PROFILE_S, duration)
     figs["load_average_1min"] = round(os.getloadavg()[0], 2)

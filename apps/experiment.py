@@ -193,11 +193,12 @@ def _push_statements(flow: list, ddpm: list, ddim: list, sup: list) -> list[str]
 STUDIES = {
     "reach": Study("reach", 86, ("in", "out"), 100, PAPER_REACH, targets=REACH_TARGETS, wall_budget_s=7200.0),
     # the paper gives its T-box success rates only in a figure
-    # 30 trials of 300 s per arm take ~10 h here: in rounds of 10, every arm advances together
-    "tbox": Study("tbox", 68, ("in",), 30, {}, TBOX_CPU_BUDGET, targets=TBOX_TARGETS, eval_round=10,
+    # the paper's 100 trials of 300 s per arm take ~12 h of 2 CPU cores here
+    # (docs/evaluation.md): in rounds of 10, every arm advances together
+    "tbox": Study("tbox", 68, ("in",), 100, {}, TBOX_CPU_BUDGET, targets=TBOX_TARGETS, eval_round=10,
                   sections=push_sections),
     # the paper's out-of-distribution test: the T-box policy fails alone and succeeds shared
-    "ubox": Study("ubox", 0, ("in",), 20, {}, TBOX_CPU_BUDGET, arms=SHARED_ARMS, checkpoints_of="tbox",
+    "ubox": Study("ubox", 0, ("in",), 30, {}, TBOX_CPU_BUDGET, arms=SHARED_ARMS, checkpoints_of="tbox",
                   eval_round=10, targets=(Target("Shared autonomy above autonomous (the paper's finding)",
                                                  "shared:flow:20/in", "flow:20/in", strict=True),)),
 }
