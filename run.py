@@ -127,6 +127,15 @@ def _existing_dir(what):
     return _checked(_need_dir, what)
 
 
+def _need_policy(spec: str, what: str) -> None:
+    """A checkpoint directory, or lerobot:<dir> (a LeRobot pretrained policy, docs/lerobot.md)."""
+    _need_dir(spec.removeprefix("lerobot:"), what)
+
+
+def _policy_dir(what):
+    return _checked(_need_policy, what)
+
+
 def _output_dir(what):
     from common.io import check_output_dir
 
@@ -240,6 +249,12 @@ def _cmd_replay(a):
                   meshcat=not a.no_meshcat)
 
 
+def _cmd_lerobot_view(a):
+    from policies.lerobot_peer import write_view
+
+    return write_view(a.dataset, a.out)
+
+
 def _cmd_train(a):
     from diagrams.tasks import task_names
     from policies.train import train
@@ -307,9 +322,9 @@ def _add_sim(sub, tasks):
                         "else as fast as possible")
     s.add_argument("--record-html", type=_output_file("--record-html"), default=None,
                    metavar="FILE", help="write a self-contained Meshcat replay to FILE")
-    s.add_argument("--policy", type=_existing_dir("--policy"), default=None, metavar="CKPT",
-                   help="policy checkpoint (auto/shared; default: the task's shipped policy, "
-                        "models/policies/<task>_flow)")
+    s.add_argument("--policy", type=_policy_dir("--policy"), default=None, metavar="CKPT",
+                   help="policy checkpoint, or lerobot:<dir> (auto/shared; default: the task's "
+                        "shipped policy, models/policies/<task>_flow)")
     s.add_argument("--sampler", type=_sampler, default=None, help="flow:N, ddpm:N, ddim:N or supervised")
     s.add_argument("--device", default=None, choices=("keyboard", "gamepad", "spacemouse"),
                    help="teleop/shared: the operator's device (default keyboard: the Meshcat "
@@ -434,6 +449,17 @@ def _add_replay(sub):
     return r
 
 
+def _add_lerobot_view(sub):
+    """`run.py lerobot-view`: a dataset as LeRobot's policies learn from it (docs/lerobot.md)."""
+    v = sub.add_parser("lerobot-view", help="write the policy's view of a dataset for lerobot-train "
+                                            "(needs lerobot: docs/lerobot.md)")
+    v.add_argument("dataset", type=_existing_dir("dataset"))
+    v.add_argument("--out", type=_output_dir("--out"), required=True,
+                   help="a new directory: the view as a LeRobot v3 dataset at 5 Hz")
+    v.set_defaults(func=_cmd_lerobot_view)
+    return v
+
+
 def _add_train(sub):
     """`run.py train`: a policy from a dataset."""
     from policies.methods import METHODS  # the method registry: names only, no torch import
@@ -470,8 +496,9 @@ def _add_eval(sub, tasks):
     e = sub.add_parser("eval", help="evaluate a policy over seeded trials")
     e.add_argument("--task", required=True, choices=tasks, metavar="TASK",
                    help=f"one of {', '.join(tasks)}")
-    e.add_argument("--policy", type=_existing_dir("--policy"), required=True, metavar="CKPT",
-                   help="a checkpoint directory written by train")
+    e.add_argument("--policy", type=_policy_dir("--policy"), required=True, metavar="CKPT",
+                   help="a checkpoint directory written by train, or lerobot:<dir>, a LeRobot "
+                        "policy trained on the policy's view of a dataset (docs/lerobot.md)")
     e.add_argument("--sampler", type=_sampler, default=None,
                    help="flow:N, ddpm:N, ddim:N or supervised (default: the method's)")
     e.add_argument("--trials", type=_positive_int, required=True, help="trials, seeds B … B + N − 1")
@@ -548,7 +575,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     # in this order in the usage line and the list of commands
     for sp in (_add_sim(sub, tasks), _add_hardware(sub, tasks), _add_bench(sub, tasks), _add_collect(sub, tasks),
-               _add_replay(sub), _add_train(sub), _add_eval(sub, tasks), _add_experiment(sub)):
+               _add_replay(sub), _add_train(sub), _add_eval(sub, tasks), _add_experiment(sub),
+               _add_lerobot_view(sub)):
         sp.add_argument("--json", action="store_true",
                         help="print the figures as one JSON object on the last line")
     return p

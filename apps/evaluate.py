@@ -49,11 +49,11 @@ _POLICIES: dict = {}  # per process: a loaded policy per (checkpoint, sampler)
 
 
 def _policy(path: str, sampler: str | None):
-    from policies.inference import Policy  # torch only where a trial runs
+    from policies.inference import load_policy  # torch only where a trial runs
 
-    key = (os.path.abspath(path), sampler)
+    key = (path, sampler)
     if key not in _POLICIES:
-        _POLICIES[key] = Policy.load(path, sampler=sampler)
+        _POLICIES[key] = load_policy(path, sampler=sampler)
     return _POLICIES[key]
 
 
@@ -78,7 +78,7 @@ def trial_commander(spec, scenario, seed: int, pol, *, mode: str, hysteresis):
     scripted operator on the left hand (shared)."""
     from diagrams.commanders import policy_commander, scripted_operator, shared_commander
 
-    latency = paper_latency_s(pol.sampler)
+    latency = paper_latency_s(pol.latency_sampler)
     if mode == "shared":
         return shared_commander(pol, scripted_operator(spec, scenario, seed), hysteresis=hysteresis,
                                 latency=latency)
@@ -172,9 +172,10 @@ def _eval_meta(task, policy, sampler, distribution, mode) -> dict:
     """What an evaluation directory's trials are trials of. The policy is named by its path as
     given (for people) and identified by its weights' sha256 (the same checkpoint moved or on
     another machine is the same evaluation)."""
+    from policies import lerobot_peer
     from policies.checkpoint import MODEL  # the weights file of a checkpoint directory
 
-    weights = Path(policy) / MODEL
+    weights = Path(policy.removeprefix(lerobot_peer.PREFIX)) / MODEL  # LeRobot's is named alike
     digest = hashlib.sha256(weights.read_bytes()).hexdigest() if weights.is_file() else None
     return {"task": task, "policy": os.path.normpath(policy), "policy_sha256": digest,
             "sampler": sampler, "distribution": distribution, "mode": mode}

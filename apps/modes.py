@@ -48,9 +48,9 @@ def shipped_policy(task: str, mode: str) -> str:
 
 
 def load_policy(path: str, sampler: str | None):
-    from policies.inference import Policy  # torch only when a policy is used
+    from policies.inference import load_policy  # torch only when a policy is used
 
-    return Policy.load(path, sampler=sampler)
+    return load_policy(path, sampler=sampler)
 
 
 def mode_commander(mode: str, operator, *, policy, sampler, hysteresis, realtime):

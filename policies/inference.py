@@ -343,6 +343,26 @@ class Policy:
                             "predict_batch for several states")
         return self.predict_batch(s[None])[0]
 
+    @property
+    def latency_sampler(self) -> str:
+        """The sampler whose paper inference time delays this policy's trajectories in a
+        trial (policies.methods.paper_latency_s): its own."""
+        return self._sampler
+
     def predict_commands(self, state: np.ndarray) -> dict[str, np.ndarray]:
         """predict + features.decode_action: absolute poses (wxyz) and γ per step."""
         return features.decode_action(self.predict(state), state)
+
+
+def load_policy(spec: str | Path, *, sampler: str | None = None, seed: int | None = None):
+    """The policy `--policy` names: a checkpoint directory written by `run.py train`, or
+    `lerobot:<dir>`, a LeRobot pretrained policy trained on the policy's view of a dataset
+    (policies/lerobot_peer.py, docs/lerobot.md). Both answer Policy's interface."""
+    from policies import lerobot_peer
+
+    if lerobot_peer.is_lerobot_policy(str(spec)):
+        if sampler is not None:
+            raise UserError(f"--sampler {sampler}: a LeRobot policy samples as its own config says "
+                            "(num_inference_steps); leave --sampler out")
+        return lerobot_peer.LeRobotPolicy(str(spec)[len(lerobot_peer.PREFIX):], seed=seed)
+    return Policy.load(spec, sampler=sampler, seed=seed)
