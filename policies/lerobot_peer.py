@@ -167,7 +167,11 @@ class LeRobotPolicy:
             kwargs["noise"] = torch.randn((1, cfg.horizon, cfg.action_feature.shape[0]),
                                           generator=self.generator, device=self._device)
         self._policy.reset()
-        with torch.inference_mode():
+        # the scheduler's per-step noise comes from torch's global generator: seeded from ours
+        # inside a fork, so a trial's seed fixes it and nothing else's randomness moves
+        seed = int(torch.randint(0, 2**62, (1,), generator=self.generator))
+        with torch.random.fork_rng(devices=[]), torch.inference_mode():
+            torch.manual_seed(seed)
             steps = [self._post(self._policy.select_action(dict(batch), **kwargs)) for _ in range(self._chunk_len())]
         absolute = torch.cat([a.reshape(1, -1) for a in steps]).cpu().numpy().astype(np.float64)
         return relative_chunk(absolute, s)
