@@ -79,8 +79,15 @@ def view_frames(episode: dict, tag_ids: Sequence[int], phase: int, stride: int =
 def write_view(dataset: str | os.PathLike, out: str | os.PathLike, *, stride: int = features.STRIDE) -> dict:
     """Writes the view of `dataset` to `out` with LeRobot's own writer; returns its figures."""
     require_lerobot("the LeRobot view of a dataset")
+    import sys
+
+    from datasets.utils.logging import disable_progress_bar
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from tqdm import tqdm
+
     from policies.dataset.reader import DatasetReader
+
+    disable_progress_bar()   # one bar of ours (on a terminal), not one per saved episode
 
     src = DatasetReader(dataset)
     if src.fps % stride:
@@ -94,7 +101,7 @@ def write_view(dataset: str | os.PathLike, out: str | os.PathLike, *, stride: in
     columns = [c for c in src.features if c.split(".")[0] in
                {*features.EFFECTORS, *(f"tag_{t}" for t in src.tag_ids)}]
     frames = 0
-    for i in range(src.num_episodes):
+    for i in tqdm(range(src.num_episodes), desc="lerobot-view", unit="episode", disable=not sys.stderr.isatty()):
         episode = src.episode(i, columns=columns)
         for phase in range(stride):
             rows = view_frames(episode, src.tag_ids, phase, stride)
