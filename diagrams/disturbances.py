@@ -5,6 +5,7 @@ from __future__ import annotations
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import DiagramBuilder
 
+from common import random_streams
 from common.errors import UserError
 from diagrams.scenario import Scenario
 from systems.drawer_disturbance import DrawerDisturbance
@@ -23,14 +24,17 @@ def _slide(plant: MultibodyPlant, scoped: str):
 
 
 def ApplyDisturbances(scenario: Scenario, builder: DiagramBuilder, plant: MultibodyPlant) -> None:
-    """Adds the scenario's drawer pulls, acting on the plant's applied generalized forces."""
+    """Adds the scenario's drawer pulls, acting on the plant's applied generalized forces; a
+    pull with `after_closed_max_s` waits a time drawn from the episode's disturbance stream."""
     if not scenario.disturbances:
         return
+    rng = random_streams.generator(scenario.random_seed, random_streams.DISTURBANCE)
     pulls = []
     for d in scenario.disturbances:
         joint = _slide(plant, d.joint)
+        wait = d.after_closed_s if d.after_closed_max_s is None else float(rng.uniform(d.after_closed_s, d.after_closed_max_s))
         pulls.append({"q": joint.position_start(), "v": joint.velocity_start(),
-                      "closed_below": d.closed_below, "after_closed_s": d.after_closed_s,
+                      "closed_below": d.closed_below, "after_closed_s": wait,
                       "reopen_to": d.reopen_to, "duration_s": d.duration_s, "max_force": d.max_force})
     pull = builder.AddNamedSystem("drawer_disturbance", DrawerDisturbance(
         num_positions=plant.num_positions(), num_velocities=plant.num_velocities(), pulls=pulls))

@@ -100,6 +100,9 @@ class DrawerDisturbance:
     closed_below: float = DRAWER_CLOSED
     # s the drawer stays closed before it is pulled open.
     after_closed_s: float = 3.0
+    # s: with a value, the wait is drawn in [after_closed_s, this] per episode from its
+    # disturbance stream (common/random_streams.py): recoveries from more states.
+    after_closed_max_s: typing.Optional[float] = None
     # m: the opening the pull takes it back to.
     reopen_to: float = 0.15
     # s the pull lasts before the hand lets go.
@@ -386,6 +389,10 @@ def validate_disturbances(pulls: typing.List[DrawerDisturbance], where: str = "s
             value = getattr(d, field)
             if not (np.isfinite(value) and value > 0):
                 raise UserError(f"{where}: disturbances[{k}].{field} must be a finite number > 0, got {value}")
+        top = d.after_closed_max_s
+        if top is not None and not (np.isfinite(top) and top >= d.after_closed_s):
+            raise UserError(f"{where}: disturbances[{k}].after_closed_max_s {top}: expected a finite "
+                            f"number of seconds ≥ after_closed_s ({d.after_closed_s})")
 
 
 def validate_hardware(h: HardwareConfig, where: str = "scenario") -> None:

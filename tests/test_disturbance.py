@@ -112,3 +112,36 @@ def test_a_malformed_disturbance_names_its_field():
     scenario.disturbances = [dc.replace(scenario.disturbances[0], joint="dishwasher::no_such_slide")]
     with pytest.raises(UserError, match="no joint 'dishwasher::no_such_slide'"):
         MakeStation(scenario)
+
+
+def _pull_start(scenario) -> float:
+    from diagrams.station import MakeStation, station_plant
+    from systems.robot_model import HALF_SITTING, JOINTS
+
+    station = MakeStation(scenario)
+    simulator = Simulator(station)
+    root = simulator.get_mutable_context()
+    station.GetInputPort("robot.joint_position_command").FixValue(
+        root, [HALF_SITTING.get(j, 0.0) for j in JOINTS])
+    assert station_plant(station) is not None
+    simulator.AdvanceTo(1.3)
+    return float(station.GetOutputPort("sim.disturbance_pull_started").Eval(root)[0])
+
+
+def test_a_drawn_wait_follows_the_episodes_disturbance_stream():
+    """after_closed_max_s: the wait is drawn in [after_closed_s, max] from the seed's
+    disturbance stream: the same seed pulls at the same time, another seed at another."""
+    def scenario(seed):
+        s = load_scenario(filename="diagrams/scenarios/dishwasher_disturbance.yaml")
+        s.scene_joint_positions["dishwasher::upper_drawer_slide"] = 0.0
+        s.disturbances[0].after_closed_s, s.disturbances[0].after_closed_max_s = 0.2, 1.0
+        s.random_seed = seed
+        return s
+    starts = [_pull_start(scenario(seed)) for seed in (1, 1, 2)]
+    assert starts[0] == starts[1] and starts[0] != starts[2]
+    assert all(0.19 <= t <= 1.02 for t in starts), starts
+
+
+def test_a_wait_range_below_its_minimum_is_refused():
+    with pytest.raises(UserError, match=r"disturbances\[0\]\.after_closed_max_s 1.0: expected .* ≥ after_closed_s \(3.0\)"):
+        validate_disturbances([PullConfig(joint="dishwasher::upper_drawer_slide", after_closed_max_s=1.0)])
