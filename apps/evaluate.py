@@ -30,7 +30,7 @@ import numpy as np
 from tqdm import tqdm
 from tqdm.contrib.logging import logging_redirect_tqdm
 
-from common.errors import UserError
+from common.errors import UserError, optional_import
 from common.io import check_output_dir, read_json_object, refuse_foreign_output
 from common import metrics, random_streams, trials as T
 from common.pool import map_loops
@@ -219,11 +219,7 @@ def _run_jobs(jobs: list[dict], *, workers: int, ray: str | None):
 
 
 def _require_ray():
-    try:
-        import ray
-    except ImportError:
-        raise UserError("--ray needs Ray: pip install 'talos-multisupport[cluster]' (nothing was run)") from None
-    return ray
+    return optional_import("ray", "--ray needs Ray: pip install 'talos-multisupport[cluster]' (nothing was run)")
 
 
 def _run_on_ray(jobs: list[dict], address: str):

@@ -7,3 +7,14 @@ keeps its traceback.
 
 class UserError(ValueError):
     """Bad input from the user: names the input and what was expected."""
+
+
+def optional_import(module: str, message: str):
+    """The optional module, or a UserError with `message` (what needs it and how to install
+    it): an optional extra missing is the user's to fix, not a traceback."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise UserError(message) from None

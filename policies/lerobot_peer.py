@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common.errors import UserError
+from common.errors import UserError, optional_import
 from policies import features
 
 PREFIX = "lerobot:"  # `--policy lerobot:<dir>`
@@ -42,12 +42,8 @@ ACTION_ABS_DIM = features.EFFECTOR_STATE_DIM * len(features.EFFECTORS) + len(fea
 
 def require_lerobot(what: str):
     """The lerobot package, or a UserError saying how to get it."""
-    try:
-        import lerobot
-    except ImportError:
-        raise UserError(f"{what} needs lerobot 0.4.x, which is not installed in this Python; "
-                        "docs/lerobot.md sets up its venv (lerobot needs torch < 2.11)") from None
-    return lerobot
+    return optional_import("lerobot", f"{what} needs lerobot 0.4.x, which is not installed in this "
+                                      "Python; docs/lerobot.md sets up its venv (lerobot needs torch < 2.11)")
 
 
 def is_lerobot_policy(spec: str) -> bool:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.errors import UserError
+from common.errors import UserError, optional_import
 from systems.two_hand_operator import HANDS, MEMORY, TwoHandDevice, deadzone, toggle_on_press
 
 SPEED = (0.6, 0.15)  # rad/s and m/s at full deflection
@@ -20,12 +20,8 @@ EXTRA = "spacemouse"  # the optional extra of pyproject.toml that installs pyspa
 
 def import_pyspacemouse():
     """pyspacemouse, or a UserError naming the optional extra that installs it."""
-    try:
-        import pyspacemouse  # optional extra
-    except ImportError:
-        raise UserError(f"--device spacemouse needs the optional extra '{EXTRA}' (pyspacemouse): "
-                        f"pip install -e '.[{EXTRA}]'") from None
-    return pyspacemouse
+    return optional_import("pyspacemouse", f"--device spacemouse needs the optional extra '{EXTRA}' "
+                                           f"(pyspacemouse): pip install -e '.[{EXTRA}]'")
 
 
 def open_devices(count: int = len(HANDS)):

@@ -2,6 +2,7 @@
 gamepad_teleop.py, spacemouse_teleop.py), fed synthetic device readings through its
 injectable reader; the velocity integrator turns the twists into pose commands, as in a run
 (diagrams/commanders.device_source wires each the same way)."""
+import sys
 import types
 from collections import namedtuple
 
@@ -135,16 +136,7 @@ def test_unknown_device_and_missing_extra_are_clear_errors(monkeypatch):
     with pytest.raises(UserError, match="--device 'joystick': expected one of keyboard, gamepad, spacemouse"):
         device_source("joystick", None)
     assert DEVICES == ("keyboard", "gamepad", "spacemouse")
-    import builtins
-
-    real_import = builtins.__import__
-
-    def no_pyspacemouse(name, *args, **kwargs):
-        if name == "pyspacemouse":
-            raise ImportError(name)
-        return real_import(name, *args, **kwargs)
-
-    monkeypatch.setattr(builtins, "__import__", no_pyspacemouse)
+    monkeypatch.setitem(sys.modules, "pyspacemouse", None)   # import pyspacemouse raises ImportError
     from diagrams.commanders import device_reader
 
     with pytest.raises(UserError, match=r"optional extra 'spacemouse'.*pip install -e '\.\[spacemouse\]'"):

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common.errors import UserError
+from common.errors import UserError, optional_import
 
 VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
 CODEC = "libx264"
@@ -34,12 +34,8 @@ TIME_TOLERANCE = 1e-6
 
 def require_av(what: str):
     """PyAV, or a UserError naming the optional extra that installs it."""
-    try:
-        import av
-    except ImportError:
-        raise UserError(f"{what} needs PyAV to encode the video: pip install "
-                        "'talos-multisupport[video]' (the `video` extra)") from None
-    return av
+    return optional_import("av", f"{what} needs PyAV to encode the video: pip install "
+                                 "'talos-multisupport[video]' (the `video` extra)")
 
 
 def video_feature(height: int, width: int, info: dict | None = None) -> dict:
