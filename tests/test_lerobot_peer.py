@@ -105,3 +105,11 @@ def test_a_lerobot_diffusion_trained_on_the_view_runs_behind_our_interface(tmp_p
     assert pol.sampler == "lerobot-diffusion:10" and pol.latency_sampler == "ddpm:10"
     pol.reseed(3)
     assert np.array_equal(pol.predict(state), a)
+
+
+def test_a_sampler_for_a_lerobot_policy_is_refused_before_anything_loads(tmp_path):
+    from common.errors import UserError
+    from policies.inference import load_policy
+
+    with pytest.raises(UserError, match="--sampler flow:20: a LeRobot policy samples as its own config says"):
+        load_policy(f"lerobot:{tmp_path}", sampler="flow:20")
