@@ -190,6 +190,37 @@ def _push_statements(flow: list, ddpm: list, ddim: list, sup: list) -> list[str]
             *[f"| {text} | {measured} | {_verdict(ok, detail)} |" for text, measured, ok, detail in rows], ""]
 
 
+SHARED_GAIN = 0.30  # shared − autonomous success that the U-box must show (the paper: autonomous fails, shared succeeds)
+SUPPORTED_REACHES = 0.8  # of the operator's far reaches made with the policy's support on
+
+
+def shared_sections(spec: "Study", summaries: dict, records: list) -> list[str]:
+    """The U-box's claim (§IV-C) on the records: shared autonomy succeeds where the policy
+    alone fails, because the policy adds the right-hand support that lets the operator's
+    left hand reach far. Success per arm with Fisher's test, and the operator's far reaches
+    (beyond the left hand's unsupported reach) made with the support on."""
+    auto, shared = (_arm_records(records, a) for a in spec.arms)
+    if not (auto and shared):
+        return []
+    key = "success_final" if all("success_final" in r for r in auto + shared) else "success"
+    f = T.fisher_test(shared, auto, key)
+    gap = f["successes"][0] / f["trials"][0] - f["successes"][1] / f["trials"][1]
+    use = summaries.get(spec.arms[1].key("in")) or {}
+    frac = use.get("far_reaches_supported_fraction")
+    reading = "the paper's final" if key == "success_final" else "the best-so-far"
+    rows = [(f"Shared above autonomous by ≥ {SHARED_GAIN:.2f}, Fisher one-sided p < 0.05",
+             f"{f['successes'][0]}/{f['trials'][0]} vs {f['successes'][1]}/{f['trials'][1]} ({gap:+.2f}), "
+             f"p = {f['p_one_sided']}", gap >= SHARED_GAIN and f["p_one_sided"] < 0.05,
+             f"by {gap:+.2f}, p {f['p_one_sided']}"),
+            (f"The operator's far reaches made with the support on ≥ {SUPPORTED_REACHES}",
+             f"{use.get('far_reaches_supported', '–')} of {use.get('far_reaches', '–')} far reaches",
+             frac is not None and frac >= SUPPORTED_REACHES,
+             "no far reach recorded" if frac is None else f"{frac:.2f}")]
+    return [f"## Shared autonomy against the policy alone (§IV-C), on {reading} reading", "",
+            "| statement | measured | verdict |", "|---|---|---|",
+            *[f"| {text} | {measured} | {_verdict(ok, detail)} |" for text, measured, ok, detail in rows], ""]
+
+
 STUDIES = {
     "reach": Study("reach", 86, ("in", "out"), 100, PAPER_REACH, targets=REACH_TARGETS, wall_budget_s=7200.0),
     # the paper gives its T-box success rates only in a figure
@@ -199,8 +230,9 @@ STUDIES = {
                   sections=push_sections),
     # the paper's out-of-distribution test: the T-box policy fails alone and succeeds shared
     "ubox": Study("ubox", 0, ("in",), 30, {}, TBOX_CPU_BUDGET, arms=SHARED_ARMS, checkpoints_of="tbox",
-                  eval_round=10, targets=(Target("Shared autonomy above autonomous (the paper's finding)",
-                                                 "shared:flow:20/in", "flow:20/in", strict=True),)),
+                  eval_round=10, sections=shared_sections,
+                  targets=(Target("Shared autonomy above autonomous (the paper's finding)",
+                                  "shared:flow:20/in", "flow:20/in", strict=True),)),
 }
 NOTES_FILE = "NOTES.md"  # a study's hand-written analysis (why a target is missed), kept by reruns
 DEMO_SEED = 1  # `collect --seed` of the study's demonstrations

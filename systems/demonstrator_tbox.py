@@ -33,7 +33,9 @@ side moved against how far the command went past its planned end.
 With `hands=("left_hand",)` it is the scripted operator of shared autonomy (paper §IV-C):
 it drives the left hand only and knows it. It plans only the pushes its left hand can make,
 never places the support itself (the policy drives the right hand and its contact), reaches
-as far as the support would let it, and when the box needs a push from the right it holds its
+as far as the support would let it, holding still at the start of a far push for up to
+SUPPORT_AWAIT_S for the policy's support (the contact state it sees, as a person sees the
+right hand on the table), and when the box needs a push from the right it holds its
 hand home and looks again, giving the policy time (a `wait`: it counts as no push), unless
 one of its own pushes, scored as near the target (`fine_choose`), would bring the box nearer;
 the same when the push wanted takes both hands (half of it is no plan).
@@ -54,7 +56,7 @@ import numpy as np
 from systems.push_model import (
     PushPlanner, SITES, CENTROID, HAND_Z, HAND_RADIUS, R_EFF_RANGE, LEARN_GAIN, LEARN_STEP,
     BLIND_SHORT, PUSH_EXTRA, STOP_EARLY, CLEARANCE, X_FAR, REACH_X, SUPPORT_Z, LIFT_Z,
-    DONE_DISTANCE, TURN_RANGE, STALL_PUSHES, WAIT_S, TIMEOUT, TAG_FRESH, LOOK_AGAIN, wrap,
+    DONE_DISTANCE, TURN_RANGE, STALL_PUSHES, WAIT_S, SUPPORT_AWAIT_S, TIMEOUT, TAG_FRESH, LOOK_AGAIN, wrap,
     rot2, gyration2, site_kind, push_axis, box_from_tag, seen_distance)
 from systems.robot_model import BALL_RADIUS
 from systems.two_hand_operator import TwoHandOperator
@@ -68,6 +70,7 @@ class Step:
     speed: dict  # hand -> m/s
     contact: float | None = None  # right-hand contact request set at the start of the step
     wait: str | None = None  # "on" / "off": wait for the contact state
+    wait_s: float | None = None  # s it waits for it at most (None: until it comes)
     dwell: float = 0.0  # s held at the end
     tag: str = ""
 
@@ -186,6 +189,10 @@ class PushDemonstrator(PushPlanner, TwoHandOperator):
                 continue
             speed[h] = self._cruise
         steps.append(Step(way=way, speed=speed, dwell=0.2, tag=f"{kind}:approach"))
+        if far and not supports:
+            # as a person at the left hand does: it holds at the far push's start and lets the
+            # policy put the support down, then pushes whether it came or not
+            steps.append(Step(way={}, speed={}, wait="on", wait_s=SUPPORT_AWAIT_S, tag=f"{kind}:await_support"))
         st.post = post
         st.nominal, st.depth = nominal, {h: -np.inf for h in pushes}
         slow = seen_distance(self._shape, box, self._target) < 0.45  # fine adjustments: slower
@@ -317,7 +324,8 @@ class PushDemonstrator(PushPlanner, TwoHandOperator):
             goals[h] = (way[0], step.speed[h])
             if np.linalg.norm(way[0] - hands[h]) > 0.003 or len(way) > 1:
                 reached = False
-        if step.wait == "on" and contact < 0.5 or step.wait == "off" and contact >= 0.5:
+        waited_out = step.wait_s is not None and t - st.t_step > step.wait_s
+        if (step.wait == "on" and contact < 0.5 or step.wait == "off" and contact >= 0.5) and not waited_out:
             reached = False
         if not reached:
             st.reached_at = -1.0

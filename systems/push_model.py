@@ -105,6 +105,7 @@ TURN_RANGE = (0.3, 4.0)  # learnt turn factors stay within
 OVERSHOOT_COST = 50.0  # per m the box would end beyond the target in x (it cannot be pulled back)
 STALL_PUSHES = 6  # pushes without getting nearer: as good as this operator gets it
 WAIT_S = 2.0  # s a one-hand operator holds its hand home when the push needed is the other hand's
+SUPPORT_AWAIT_S = 6.0  # s a one-hand operator holds still at the start of a far push for the policy's support
 TIMEOUT = 150.0  # s
 TAG_FRESH = 0.3  # s: a detection younger than this is "seen now"
 LOOK_AGAIN = 1.5  # s without seeing the tag, the hands still: they move out of the camera's view

@@ -12,7 +12,7 @@ from diagrams.scenario import load_scenario
 from diagrams.tasks import get_task, task_names
 from diagrams.tasks.push import welded_pose
 from systems.demonstrator_tbox import DemoState, PushDemonstrator
-from systems.push_model import (BALL_RADIUS, SITES, SUPPORT_Z, TAG_IN_BOX, X_FAR, box_error, box_from_tag, rot2,
+from systems.push_model import (BALL_RADIUS, SITES, SUPPORT_AWAIT_S, SUPPORT_Z, TAG_IN_BOX, X_FAR, box_error, box_from_tag, rot2,
                                 seen_distance)
 
 TARGET = np.array([0.58, 0.02, 0.0])
@@ -110,8 +110,13 @@ def test_the_shared_operator_plans_only_its_left_hand_and_never_the_support():
     box = np.array([0.575, 0.045, 0.08])  # beyond the unsupported reach: the two-hand one supports
     kind, pushes = d.choose(box)
     steps = d.plan(_state(box), HOME, kind, pushes)
-    assert all(s.contact is None and s.wait is None and "right_hand" not in s.way for s in steps)
+    assert all(s.contact is None and "right_hand" not in s.way for s in steps)  # the support is the policy's
+    awaits = [s for s in steps if s.wait is not None]  # but it gives the policy time to put it down
+    assert [(s.tag.split(":")[1], s.wait, s.wait_s) for s in awaits] == [("await_support", "on", SUPPORT_AWAIT_S)]
+    assert steps.index(awaits[0]) == len(steps) - 3  # after the approach, before the push
     assert max(w[0] for w in steps[-2].way["left_hand"]) > X_FAR  # it reaches out all the same
+    near = d.plan(_state(np.array([0.53, 0.08, 0.0])), HOME, *d.choose(np.array([0.53, 0.08, 0.0])))
+    assert all(s.wait is None for s in near)  # within the unsupported reach it does not wait
     for b in (np.array([0.575, -0.01, -0.05]), TARGET + [0.02, -0.03, 0.0]):  # near: fine pushes
         kind, pushes = d.fine_choose(b)
         assert kind == "wait" or set(pushes) == {"left_hand"}
@@ -131,6 +136,19 @@ def test_the_shared_operator_waits_for_the_policy_instead_of_giving_up():
     st.stalled, st.best_seen = 5, 0.1  # its pushes have stopped helping
     d._decide(st, 9.0, dict(HOME))
     assert [s.tag for s in st.steps] == ["wait"] and st.stalled == 0 and st.done == 0.0
+
+
+def test_the_shared_operator_pushes_when_the_support_comes_or_its_wait_runs_out():
+    d = _demo(hands=("left_hand",))
+    box = np.array([0.575, 0.045, 0.08])
+    for contact, popped_by in ((1.0, 0.0), (0.0, SUPPORT_AWAIT_S)):
+        st = _state(box)
+        st.steps = [s for s in d.plan(st, HOME, *d.choose(box)) if s.wait is not None]
+        st.t_step, t = 10.0, 10.0
+        while st.steps and t < 10.0 + 2 * SUPPORT_AWAIT_S:
+            t += 0.01
+            d._follow_step(st, t, dict(HOME), contact)
+        assert not st.steps and t - 10.0 == pytest.approx(popped_by, abs=0.03)
 
 
 def test_the_push_model_turns_and_slides_as_quasi_static_pushing_does():

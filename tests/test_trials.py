@@ -125,10 +125,30 @@ def test_support_use_measures_the_support_under_the_left_hands_far_pushes():
     left[4:8, 0] = 0.65  # beyond the unsupported reach from 2 s to 4 s
     on = np.array([0, 0, 0, 1, 1, 1, 0, 0, 1, 1], float)[:, None]  # on at 1.5 s and again at 4 s (the last sample lasts 0 s)
     use = support_use({"timestamp": t[:, None], "left_hand.pose_command": left, "right_hand.contact_state": on})
-    assert use == {"left_far_s": 2.0, "support_while_far": 0.5, "support_on_s": 2.0, "supports_placed": 2}
+    assert use == {"left_far_s": 2.0, "far_reaches": 1, "far_reaches_supported": 1, "support_while_far": 0.5,
+                   "support_on_s": 2.0, "supports_placed": 2}
     never = support_use({"timestamp": t[:, None], "left_hand.pose_command": np.tile(left[0], (10, 1)),
                          "right_hand.contact_state": np.ones((10, 1))})
     assert never["support_while_far"] is None and never["supports_placed"] == 1
+
+
+def test_a_far_reach_counts_as_supported_where_the_command_reaches_farthest():
+    from diagrams.tasks.push import far_reaches, push_summary
+
+    dt = np.full(20, 0.1)
+    x = np.full(20, 0.5)
+    x[2:6] = [0.6, 0.7, 0.65, 0.6]    # a reach, farthest at index 3
+    x[9] = 0.7                        # 0.1 s beyond: jitter, not a reach
+    x[12:18] = [0.6, 0.6, 0.62, 0.68, 0.6, 0.6]  # a reach, farthest at index 15
+    on = np.zeros(20, bool)
+    on[3:5] = True                    # the first reach had its support at its farthest
+    on[12:14] = True                  # the second had it at its start only
+    assert far_reaches(x, on, dt) == (2, 1)
+    assert far_reaches(x, np.ones(20, bool), dt) == (2, 2)
+    s = push_summary([{"overlap_distance_best": 0.4, "far_reaches": 2, "far_reaches_supported": 1},
+                      {"overlap_distance_best": 0.2, "far_reaches": 2, "far_reaches_supported": 2},
+                      {"overlap_distance_best": 0.3}])  # a record from before the count
+    assert (s["far_reaches"], s["far_reaches_supported"], s["far_reaches_supported_fraction"]) == (4, 3, 0.75)
 
 
 def test_the_study_report_puts_each_arm_beside_the_paper():
@@ -204,6 +224,28 @@ def test_the_ubox_study_reports_the_tbox_policy_alone_against_shared():
     assert "the tbox study's checkpoints (results/tbox/checkpoints)" in text and "demonstrations" not in text
     assert "| Autonomous | 30.0 (–) | 10 % [3, 30] | 0.3 |" in text
     assert "Shared autonomy above autonomous (the paper's finding) | 75 % [53, 89] vs 10 % [3, 30] | met (by +0.65" in text
+
+
+def test_the_ubox_report_checks_the_shared_gain_and_the_supported_far_reaches():
+    from apps.experiment import STUDIES, shared_sections
+
+    spec = STUDIES["ubox"]
+    auto, shared = spec.arms
+
+    def recs(arm, wins, n, reaches=(0, 0)):
+        return [{"arm": arm.name, "distribution": "in", "error": None, "success": k < wins,
+                 "success_final": k < wins, "far_reaches": reaches[0], "far_reaches_supported": reaches[1]}
+                for k in range(n)]
+
+    records = recs(auto, 2, 30) + recs(shared, 20, 30, (3, 3))
+    text = "\n".join(shared_sections(spec, {shared.key("in"): {"far_reaches": 90, "far_reaches_supported": 81,
+                                                               "far_reaches_supported_fraction": 0.9}}, records))
+    assert "20/30 vs 2/30 (+0.60)" in text and text.count("| met (") == 2
+    text = "\n".join(shared_sections(spec, {shared.key("in"): {"far_reaches": 90, "far_reaches_supported": 18,
+                                                               "far_reaches_supported_fraction": 0.2}},
+                                     recs(auto, 2, 30) + recs(shared, 8, 30)))
+    assert "8/30 vs 2/30 (+0.20)" in text and text.count("**missed**") == 2
+    assert shared_sections(spec, {}, recs(auto, 2, 30)) == []  # one arm alone: nothing to compare
 
 
 def test_a_study_in_rounds_brings_every_arm_along_together():

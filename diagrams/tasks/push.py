@@ -123,10 +123,31 @@ def support_use(frames: dict) -> dict:
     far = np.atleast_2d(frames["left_hand.pose_command"])[:, 0] > FAR_REACH_X
     on = np.ravel(np.atleast_2d(frames["right_hand.contact_state"])[:, 0]) >= 0.5
     far_s = float(dt[far].sum())
+    reaches, supported = far_reaches(np.atleast_2d(frames["left_hand.pose_command"])[:, 0], on, dt)
     return {"left_far_s": round(far_s, 2),
+            "far_reaches": reaches, "far_reaches_supported": supported,
             "support_while_far": round(float(dt[far & on].sum()) / far_s, 3) if far_s > 0 else None,
             "support_on_s": round(float(dt[on].sum()), 2),
             "supports_placed": int(np.count_nonzero(on[1:] & ~on[:-1]) + on[:1].sum())}
+
+
+FAR_REACH_MIN_S = 0.2  # s: a shorter excursion beyond FAR_REACH_X is the command's jitter, not a reach
+
+
+def far_reaches(left_x: np.ndarray, support_on: np.ndarray, dt: np.ndarray) -> tuple[int, int]:
+    """(far reaches, those made with the support on): a far reach is a stretch of at least
+    FAR_REACH_MIN_S with the left hand's command beyond FAR_REACH_X; it is made with the
+    support on when the support is on where the command reaches farthest in it, the moment
+    the unsupported robot could not hold."""
+    far = left_x > FAR_REACH_X
+    edges = np.flatnonzero(np.diff(np.r_[0, far.astype(np.int8), 0]))
+    reaches = supported = 0
+    for a, b in zip(edges[::2], edges[1::2]):
+        if dt[a:b].sum() < FAR_REACH_MIN_S:
+            continue
+        reaches += 1
+        supported += bool(support_on[a + int(np.argmax(left_x[a:b]))])
+    return reaches, supported
 
 
 BOX_HEIGHT = 0.10  # m, both boxes (models/scenes/{t,u}box.sdf); their body frame is on the bottom face
@@ -190,6 +211,11 @@ def push_summary(ok: list[dict]) -> dict:
         out |= {"success_rate_final": round(wins_final / len(final), 4),
                 "success_final_ci95": [round(lo_f, 4), round(hi_f, 4)],
                 "box_top_stops": sum(bool(r.get("box_top_touched")) for r in ok)}
+    counted = [r for r in ok if r.get("far_reaches") is not None]
+    if counted:  # shared autonomy: did the policy's support serve the operator's far reaches?
+        n, on = sum(r["far_reaches"] for r in counted), sum(r["far_reaches_supported"] for r in counted)
+        out |= {"far_reaches": n, "far_reaches_supported": on,
+                "far_reaches_supported_fraction": round(on / n, 4) if n else None}
     times = [r["success_time_s"] for r in ok if r.get("success_time_s") is not None]
     if times:
         out |= {"success_time_s_median": round_or_none(float(np.median(times)), 1),
