@@ -7,8 +7,8 @@ cabinet's geometry relative to those tags (as the operator who set it up does), 
 true poses.
 
 The plan, as an operator does it (paper §IV-C):
- 1. look (the top and the upper drawer's tags), then push the upper drawer shut with the
-    left hand, watching its tag, and back off;
+ 1. look (the top and the upper drawer's tags), then push the upper drawer home with the
+    left hand, watching its tag until it shows the drawer latched (HOME), and back off;
  2. put the right hand on the cabinet's top near its front edge (contact request 1, wait
     for SEIKO's contact state): the lower drawer is low and far, the support lets the
     trunk lean;
@@ -38,11 +38,18 @@ TOP_TAG_IN_CABINET = np.array([0.45, 0.18, 0.85])
 DRAWER_TAG_IN_DRAWER = np.array([-0.0265, -0.06, 0.0535])
 TOP_Z = 0.85  # cabinet top surface
 TOP_TAG, UPPER_TAG, LOWER_TAG = 3, 4, 5
+# A drawer is closed when it is latched: within DRAWER_CLOSED of its stop (the slide's lower
+# limit at 0, models/scenes/dishwasher.sdf), held for a dwell (diagrams/tasks/dishwasher.py).
+# 5 mm: a real drawer's latch or detent engages only in the last few millimetres of travel,
+# and the robot's push (tens of N against Drake's joint-limit constraint) and the tag's pose
+# noise (< 1 mm at the drawer, docs/camera.md) stay well inside it. A drawer 2 cm open does
+# not latch, and a dishwasher would not start (docs/evaluation.md §The dishwasher's closing rule).
+DRAWER_CLOSED = 0.005  # m
 HAND_RADIUS = 0.02  # m, left hand's half-thickness along the push
-CLOSED = 0.012  # m: a drawer this little open is closed
+HOME = 0.5 * DRAWER_CLOSED  # m: a push goes on until the tag shows the drawer this near its stop (latched)
 PUSH_PAST = 0.03  # m the push aims past the closed front (the real hand lags its command)
 BACK_OFF = 0.12  # m in front of the drawer before and after a push
-REOPENED = 0.04  # m: a closed drawer seen this far open again is pushed shut again
+REOPENED = 2 * DRAWER_CLOSED  # m: a closed drawer seen this far open again (unlatched) is pushed shut again
 TIMEOUT = 110.0  # s
 
 SETTLE, UPPER, SUPPORT, LOWER, RELEASE, FINISH, DONE, RECLOSE = range(8)
@@ -158,7 +165,7 @@ class DishwasherDemonstrator(TwoHandOperator):
                 st.step, st.t_step = 1, t
         elif st.step == 1:  # push, watching the tag
             short = self._hesitant and not st.hesitated
-            stop = 0.08 if short else CLOSED
+            stop = 0.08 if short else HOME
             closed_at = at + opening * ex  # the front once shut
             st.goal["left_hand"] = closed_at + PUSH_PAST * ex
             st.speed = self._push_speed

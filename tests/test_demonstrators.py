@@ -370,6 +370,17 @@ def test_drawer_outcome_needs_both_drawers_latched_upper_first():
     assert not dishwasher.drawer_outcome(frames([0.22, 0.22, 0.0, 0.0, 0.0], [0.22, 0.0, 0.0, 0.0, 0.0]))["success"]  # lower first
 
 
+def test_the_dishwasher_demonstrator_pushes_a_drawer_until_it_is_latched():
+    """Its push ends only once the tag shows the drawer inside the task's latch (with room for
+    the tag's noise), and a closed drawer seen unlatched again is pushed again: demonstrations
+    that stop at 12 mm (as before) teach a policy to leave the drawer unlatched."""
+    from systems import demonstrator_dishwasher as dd
+
+    assert dishwasher.DRAWER_CLOSED is dd.DRAWER_CLOSED  # one latch, read by the rule and the demonstrator
+    assert 0 < dd.HOME <= dd.DRAWER_CLOSED - 0.002
+    assert dd.DRAWER_CLOSED < dd.REOPENED < 0.02
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("task, target, hands", [
     ("tbox", "box", ("left_hand", "right_hand")),  # both hands go round the box to push it

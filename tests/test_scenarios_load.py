@@ -60,6 +60,12 @@ def test_the_disturbance_trial_is_the_dishwasher_scene_plus_its_pull():
     assert [d.joint for d in variant.disturbances] == ["dishwasher::upper_drawer_slide"]
     assert not base.disturbances
     assert yaml_dump_typed(dc.replace(variant, disturbances=[])) == yaml_dump_typed(base)
+    recovery = load_scenario(filename=str(SCENARIOS[0].parent / "dishwasher_recovery.yaml"))
+    (pull,), (trial_pull,) = recovery.disturbances, variant.disturbances
+    assert yaml_dump_typed(dc.replace(recovery, disturbances=[])) == yaml_dump_typed(base)
+    # the demonstrations' pulls come between 0.5 and 8 s, the trial's 3 s among them
+    assert pull.after_closed_s < trial_pull.after_closed_s < pull.after_closed_max_s
+    assert dc.replace(pull, after_closed_s=trial_pull.after_closed_s, after_closed_max_s=None) == trial_pull
 
 
 def test_software_render_threads_sets_mesas_variable_unless_the_user_did(monkeypatch, tmp_path):

@@ -11,7 +11,7 @@ from diagrams.tasks import Task
 from diagrams.tasks._operator import connect_operator
 import numpy as np
 
-from systems.demonstrator_dishwasher import DishwasherDemonstrator, draw_plan
+from systems.demonstrator_dishwasher import DRAWER_CLOSED, DishwasherDemonstrator, draw_plan
 
 
 def _demonstrator(scenario, stream):
@@ -25,13 +25,8 @@ def _demonstrator(scenario, stream):
 
 
 
-# A drawer is closed when it is latched: within DRAWER_CLOSED of its stop (the slide's lower
-# limit at 0, models/scenes/dishwasher.sdf) for DRAWER_DWELL_S. 5 mm: a real drawer's latch
-# or detent engages only in the last few millimetres of travel, and the robot's push (tens
-# of N against Drake's joint-limit constraint) and the tag's pose noise (< 1 mm at the
-# drawer, docs/camera.md) stay well inside it. A drawer 2 cm open does not latch, and a
-# dishwasher would not start (docs/evaluation.md §The dishwasher's closing rule).
-DRAWER_CLOSED = 0.005  # m
+# A drawer is closed when it is latched: DRAWER_CLOSED, with the drawer's model
+# (systems/demonstrator_dishwasher.py), held for DRAWER_DWELL_S.
 
 
 DRAWER_DWELL_S = 2.0   # s latched before the drawer counts as closed
