@@ -25,7 +25,8 @@ def _slide(plant: MultibodyPlant, scoped: str):
 
 def ApplyDisturbances(scenario: Scenario, builder: DiagramBuilder, plant: MultibodyPlant) -> None:
     """Adds the scenario's drawer pulls, acting on the plant's applied generalized forces; a
-    pull with `after_closed_max_s` waits a time drawn from the episode's disturbance stream."""
+    pull with `after_closed_max_s` waits a time, and one with `reopen_to_min` reopens to an
+    opening, drawn from the episode's disturbance stream."""
     if not scenario.disturbances:
         return
     rng = random_streams.generator(scenario.random_seed, random_streams.DISTURBANCE)
@@ -33,9 +34,11 @@ def ApplyDisturbances(scenario: Scenario, builder: DiagramBuilder, plant: Multib
     for d in scenario.disturbances:
         joint = _slide(plant, d.joint)
         wait = d.after_closed_s if d.after_closed_max_s is None else float(rng.uniform(d.after_closed_s, d.after_closed_max_s))
+        # drawn after the wait, so that a wait-only range draws the waits it always drew
+        opening = d.reopen_to if d.reopen_to_min is None else float(rng.uniform(d.reopen_to_min, d.reopen_to))
         pulls.append({"q": joint.position_start(), "v": joint.velocity_start(),
                       "closed_below": d.closed_below, "after_closed_s": wait,
-                      "reopen_to": d.reopen_to, "duration_s": d.duration_s, "max_force": d.max_force})
+                      "reopen_to": opening, "duration_s": d.duration_s, "max_force": d.max_force})
     pull = builder.AddNamedSystem("drawer_disturbance", DrawerDisturbance(
         num_positions=plant.num_positions(), num_velocities=plant.num_velocities(), pulls=pulls))
     builder.Connect(plant.get_state_output_port(), pull.GetInputPort("plant.state"))

@@ -105,6 +105,9 @@ class DrawerDisturbance:
     after_closed_max_s: typing.Optional[float] = None
     # m: the opening the pull takes it back to.
     reopen_to: float = 0.15
+    # m: with a value, the opening is drawn in [this, reopen_to] per episode from its
+    # disturbance stream (after the wait): recoveries from a drawer barely or widely reopened.
+    reopen_to_min: typing.Optional[float] = None
     # s the pull lasts before the hand lets go.
     duration_s: float = 1.5
     # N: the pull's largest force along the slide.
@@ -393,6 +396,10 @@ def validate_disturbances(pulls: typing.List[DrawerDisturbance], where: str = "s
         if top is not None and not (np.isfinite(top) and top >= d.after_closed_s):
             raise UserError(f"{where}: disturbances[{k}].after_closed_max_s {top}: expected a finite "
                             f"number of seconds ≥ after_closed_s ({d.after_closed_s})")
+        low = d.reopen_to_min
+        if low is not None and not (np.isfinite(low) and d.closed_below < low <= d.reopen_to):
+            raise UserError(f"{where}: disturbances[{k}].reopen_to_min {low}: expected a finite opening in m "
+                            f"above closed_below ({d.closed_below}) and at most reopen_to ({d.reopen_to})")
 
 
 def validate_hardware(h: HardwareConfig, where: str = "scenario") -> None:

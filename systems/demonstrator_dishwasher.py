@@ -8,7 +8,8 @@ true poses.
 
 The plan, as an operator does it (paper §IV-C):
  1. look (the top and the upper drawer's tags), then push the upper drawer home with the
-    left hand, watching its tag until it shows the drawer latched (HOME), and back off;
+    left hand, watching its tag until it shows the drawer latched (HOME), press on a moment
+    (PRESS_S), and back off;
  2. put the right hand on the cabinet's top near its front edge (contact request 1, wait
     for SEIKO's contact state): the lower drawer is low and far, the support lets the
     trunk lean;
@@ -48,6 +49,7 @@ DRAWER_CLOSED = 0.005  # m
 HAND_RADIUS = 0.02  # m, left hand's half-thickness along the push
 HOME = 0.5 * DRAWER_CLOSED  # m: a push goes on until the tag shows the drawer this near its stop (latched)
 PUSH_PAST = 0.03  # m the push aims past the closed front (the real hand lags its command)
+PRESS_S = 0.5  # s the push holds its aim past the front once the drawer is home, before backing off
 BACK_OFF = 0.12  # m in front of the drawer before and after a push
 REOPENED = 2 * DRAWER_CLOSED  # m: a closed drawer seen this far open again (unlatched) is pushed shut again
 TIMEOUT = 110.0  # s
@@ -175,7 +177,12 @@ class DishwasherDemonstrator(TwoHandOperator):
                 and not self._seen(context, tag) and t - st.t_step > 3.0
             if opening <= stop or (stalled and not short) or t - st.t_step > 25.0:
                 st.hesitated = st.hesitated or short
-                st.step, st.t_step = (2 if not short else 3), t
+                st.step, st.t_step = (4 if not short else 3), t
+        elif st.step == 4:  # home: press on against the stop a moment, as a hand makes sure it latched
+            st.goal["left_hand"] = at + opening * ex + PUSH_PAST * ex
+            st.speed = self._push_speed
+            if t - st.t_step > PRESS_S:
+                st.step, st.t_step = 2, t
         elif st.step == 3:  # a hesitant operator pauses, then pushes again
             st.goal["left_hand"] = hand_now["left_hand"].copy()
             if t - st.t_step > 1.0:

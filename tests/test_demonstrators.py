@@ -379,6 +379,7 @@ def test_the_dishwasher_demonstrator_pushes_a_drawer_until_it_is_latched():
     assert dishwasher.DRAWER_CLOSED is dd.DRAWER_CLOSED  # one latch, read by the rule and the demonstrator
     assert 0 < dd.HOME <= dd.DRAWER_CLOSED - 0.002
     assert dd.DRAWER_CLOSED < dd.REOPENED < 0.02
+    assert dd.PRESS_S > 0  # and presses on a moment once it is home, before backing off
 
 
 @pytest.mark.slow

@@ -12,6 +12,7 @@ from pydrake.systems.analysis import Simulator
 
 from diagrams.tasks import dishwasher
 from common.errors import UserError
+from common import random_streams
 from diagrams.scenario import DrawerDisturbance as PullConfig, load_scenario, validate_disturbances
 from systems.drawer_disturbance import DrawerDisturbance
 
@@ -140,6 +141,38 @@ def test_a_drawn_wait_follows_the_episodes_disturbance_stream():
     starts = [_pull_start(scenario(seed)) for seed in (1, 1, 2)]
     assert starts[0] == starts[1] and starts[0] != starts[2]
     assert all(0.19 <= t <= 1.02 for t in starts), starts
+
+
+def test_a_drawn_opening_reopens_the_drawer_to_it():
+    """reopen_to_min: the opening is drawn in [reopen_to_min, reopen_to] from the seed's
+    disturbance stream, after the wait: the pull takes the drawer there."""
+    from diagrams.station import MakeStation, station_plant
+    from systems.robot_model import HALF_SITTING, JOINTS
+
+    def opened(seed):
+        s = load_scenario(filename="diagrams/scenarios/dishwasher_disturbance.yaml")
+        s.scene_joint_positions["dishwasher::upper_drawer_slide"] = 0.0
+        s.disturbances[0].after_closed_s, s.disturbances[0].reopen_to_min = 0.3, 0.03
+        s.random_seed = seed
+        station = MakeStation(s)
+        simulator = Simulator(station)
+        root = simulator.get_mutable_context()
+        station.GetInputPort("robot.joint_position_command").FixValue(root, [HALF_SITTING.get(j, 0.0) for j in JOINTS])
+        simulator.AdvanceTo(2.5)
+        slide = station_plant(station).GetJointByName("upper_drawer_slide")
+        return slide.get_translation(station_plant(station).GetMyContextFromRoot(root))
+
+    rng = random_streams.generator(1, random_streams.DISTURBANCE)
+    drawn = rng.uniform(0.03, 0.15)   # the stream's first draw: there is no wait range
+    assert opened(1) == pytest.approx(drawn, abs=0.02)
+    assert abs(opened(2) - opened(1)) > 0.005
+
+
+def test_an_opening_range_outside_the_drawers_travel_is_refused():
+    with pytest.raises(UserError, match=r"disturbances\[0\]\.reopen_to_min 0.2: expected .* at most reopen_to \(0.15\)"):
+        validate_disturbances([PullConfig(joint="dishwasher::upper_drawer_slide", reopen_to_min=0.2)])
+    with pytest.raises(UserError, match=r"reopen_to_min 0.001: expected .* above closed_below"):
+        validate_disturbances([PullConfig(joint="dishwasher::upper_drawer_slide", reopen_to_min=0.001)])
 
 
 def test_a_wait_range_below_its_minimum_is_refused():

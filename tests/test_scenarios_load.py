@@ -65,7 +65,9 @@ def test_the_disturbance_trial_is_the_dishwasher_scene_plus_its_pull():
     assert yaml_dump_typed(dc.replace(recovery, disturbances=[])) == yaml_dump_typed(base)
     # the demonstrations' pulls come between 0.5 and 8 s, the trial's 3 s among them
     assert pull.after_closed_s < trial_pull.after_closed_s < pull.after_closed_max_s
-    assert dc.replace(pull, after_closed_s=trial_pull.after_closed_s, after_closed_max_s=None) == trial_pull
+    assert pull.closed_below < pull.reopen_to_min < pull.reopen_to == trial_pull.reopen_to
+    assert dc.replace(pull, after_closed_s=trial_pull.after_closed_s, after_closed_max_s=None,
+                      reopen_to_min=None) == trial_pull
 
 
 def test_software_render_threads_sets_mesas_variable_unless_the_user_did(monkeypatch, tmp_path):

@@ -1,8 +1,9 @@
 # Dishwasher, recovery demonstrations (paper §IV-C: the policy "responds to disturbances that may
 # reopen already closed drawers"): the disturbance trial's scene and pull (dishwasher_disturbance.yaml),
-# the pull's wait after the upper drawer latched drawn per episode in [0.5, 8] s from the
-# disturbance stream, so the demonstrations recover from the states a trial's pull can leave:
-# the hand still at the drawer, on its way to the support, or at the lower drawer.
+# the pull's wait after the upper drawer latched drawn per episode in [0.5, 8] s, and the
+# opening it leaves in [2, 15] cm, from the disturbance stream, so the demonstrations recover
+# from the states a trial's pull can leave (the hand still at the drawer, on its way to the
+# support, or at the lower drawer) and from a drawer left barely open.
 task: dishwasher
 simulation_duration: 120.0
 directives:
@@ -41,5 +42,6 @@ disturbances:
   after_closed_s: 0.5
   after_closed_max_s: 8.0
   reopen_to: 0.15
+  reopen_to_min: 0.02
   duration_s: 1.5
   max_force: 40.0
