@@ -368,6 +368,11 @@ def test_drawer_outcome_needs_both_drawers_latched_upper_first():
     brief = frames([0.22, 0.0, 0.0, 0.0, 0.0], [0.22, 0.22, 0.22, 0.001, 0.001])
     assert not dishwasher.drawer_outcome(brief)["success"] and not dishwasher.drawers_closed(brief)
     assert not dishwasher.drawer_outcome(frames([0.22, 0.22, 0.0, 0.0, 0.0], [0.22, 0.0, 0.0, 0.0, 0.0]))["success"]  # lower first
+    # closed, then pulled open again (the disturbance trial) and still open at the end
+    pulled = frames([0.22, 0.0, 0.0, 0.0, 0.12], [0.22, 0.22, 0.0, 0.0, 0.0])
+    assert dishwasher.latched_s(np.array([0.22, 0.0, 0.0, 0.12]), np.arange(4.0)) == 0.0
+    assert not dishwasher.drawers_closed(pulled) and not dishwasher.drawer_outcome(pulled)["success"]
+    assert dishwasher.drawer_outcome(pulled)["upper_latched_s"] == 0.0
 
 
 def test_the_dishwasher_demonstrator_pushes_a_drawer_until_it_is_latched():

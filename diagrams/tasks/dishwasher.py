@@ -51,7 +51,7 @@ def latched_s(opening: np.ndarray, t: np.ndarray, closed: float = DRAWER_CLOSED)
     """How long a drawer has stayed within `closed` of its stop at the end of the recording
     (s; 0 when it is open at the end)."""
     out = np.flatnonzero(opening >= closed)
-    if out.size == len(opening):
+    if out.size and out[-1] == len(opening) - 1:  # open at the end (never closed, or reopened)
         return 0.0
     since = t[out[-1] + 1] if out.size else t[0]
     return float(t[-1] - since)
