@@ -31,7 +31,7 @@ from tqdm import tqdm
 from tqdm.contrib.logging import logging_redirect_tqdm
 
 from common.errors import UserError, optional_import
-from common.io import check_output_dir, read_json_object, refuse_foreign_output
+from common.io import check_output_dir, read_json_object, recorded_path, refuse_foreign_output
 from common import metrics, random_streams, trials as T
 from common.pool import map_loops
 from diagrams.scenario import tag_ids
@@ -169,16 +169,27 @@ def _worker(job: dict) -> dict:
 
 
 def _eval_meta(task, policy, sampler, distribution, mode) -> dict:
-    """What an evaluation directory's trials are trials of. The policy is named by its path as
-    given (for people) and identified by its weights' sha256 (the same checkpoint moved or on
+    """What an evaluation directory's trials are trials of. The policy is named by its path
+    relative to its checkout (for people) and identified by its weights' sha256 (the same checkpoint moved or on
     another machine is the same evaluation)."""
     from policies import lerobot_peer
     from policies.checkpoint import MODEL  # the weights file of a checkpoint directory
 
     weights = Path(policy.removeprefix(lerobot_peer.PREFIX)) / MODEL  # LeRobot's is named alike
     digest = hashlib.sha256(weights.read_bytes()).hexdigest() if weights.is_file() else None
-    return {"task": task, "policy": os.path.normpath(policy), "policy_sha256": digest,
+    return {"task": task, "policy": _policy_label(policy), "policy_sha256": digest,
             "sampler": sampler, "distribution": distribution, "mode": mode}
+
+
+def _policy_label(policy: str) -> str:
+    """A policy as records name it: a checkpoint directory relative to its checkout, with its
+    `lerobot:` prefix kept; a name that is no path (a baseline) as given."""
+    from policies import lerobot_peer
+
+    bare = policy.removeprefix(lerobot_peer.PREFIX)
+    if not Path(bare).exists():
+        return policy
+    return policy[:len(policy) - len(bare)] + recorded_path(bare)
 
 
 def _scenario_meta(scenario: str | None) -> dict:
@@ -187,7 +198,7 @@ def _scenario_meta(scenario: str | None) -> dict:
     directories of earlier evaluations stay valid."""
     if scenario is None:
         return {}
-    return {"scenario": os.path.normpath(scenario),
+    return {"scenario": recorded_path(scenario),
             "scenario_sha256": hashlib.sha256(Path(scenario).read_bytes()).hexdigest()}
 
 
@@ -296,8 +307,8 @@ def evaluate(*, task: str, policy: str, sampler: str | None = None, trials: int,
         log.warning("%d trial(s) raised (seeds %s): recorded as errors, not outcomes; a rerun "
                     "retries them", len(errors), ", ".join(map(str, errors[:10])))
     summary = {"task": task, "sampler": sampler or _policy_default_sampler(policy),
-               "distribution": distribution, "mode": mode, "policy": policy,
-               "seed_base": seed_base, "out": str(out_dir)} | _scenario_meta(scenario) \
+               "distribution": distribution, "mode": mode, "policy": _policy_label(policy),
+               "seed_base": seed_base, "out": recorded_path(out_dir)} | _scenario_meta(scenario) \
         | T.summarize(records, extra=spec.trial_summary)
     summary["wall_s"] = round(time.perf_counter() - wall0, 1)  # this command's, resumed runs included only in trials_wall_s
     (out_dir / T.SUMMARY_FILE).write_text(json.dumps(summary, indent=1) + "\n")

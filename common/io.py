@@ -9,6 +9,7 @@ names the file and what was wrong. Anything else keeps its traceback.
         table = pq.read_table(path)
     info = read_json_object(path, "dataset metadata")
     check_output_dir(out, "--out")          # before any simulation or training
+    recorded_path("/work/x/results/a")      # 'results/a': how a record names a file
 
 Writing goes through one atomic path, so that a crash leaves the old file or the new one,
 never half of it (the dataset's commit order and the checkpoint's rely on it):
@@ -125,6 +126,18 @@ def write_atomic(path: str | os.PathLike, data: bytes) -> None:
             tmp.unlink(missing_ok=True)
             raise
         os.replace(tmp, path)
+
+
+def recorded_path(path: str | os.PathLike) -> str:
+    """How a record names a file: relative to the checkout that holds it (the nearest folder
+    above it with a `.git` entry, a worktree's included), so that records committed from a
+    pinned worktree or an absolute `--out` read the same on every clone. A path outside any
+    checkout is kept as given."""
+    resolved = Path(path).resolve()
+    for root in resolved.parents:
+        if (root / ".git").exists():
+            return resolved.relative_to(root).as_posix() or "."
+    return os.path.normpath(path)
 
 
 def file_sha256(path: str | os.PathLike) -> str:
