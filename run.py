@@ -537,8 +537,8 @@ def _add_experiment(sub):
     x.add_argument("study", choices=tuple(STUDIES) + tuple(CURVES),
                    help="reach, tbox: the four methods compared; ubox: the tbox study's Flow "
                         "policy alone and with the scripted operator's left hand (shared); "
-                        "tbox_budget: Flow's success against its training epochs on the tbox "
-                        "study's demonstrations (results/tbox/dataset beside --out)")
+                        "tbox_budget, dishwasher_budget: Flow's success against its training "
+                        "epochs on that study's demonstrations (in results/<study>/ beside --out)")
     x.add_argument("--out", type=_output_dir("--out"), required=True,
                    help="study directory (a rerun continues where it stopped)")
     x.add_argument("--workers", type=_positive_int, default=1,

@@ -1,4 +1,4 @@
-"""`run.py experiment tbox_budget`: the training-budget curve of a study's Flow policy.
+"""`run.py experiment <study>_budget`: the training-budget curve of a study's Flow policy.
 
 Before a study spends its trials, it should know whether its policies are trained enough.
 A budget curve trains Flow on the study's own demonstrations for increasing epochs, each
@@ -8,12 +8,13 @@ study's budget (docs/evaluation.md §Training budget).
 
 Stages, each resumable where it stopped (stages.json, as `experiment`'s):
 1. collect the study's demonstrations into the study's own dataset folder
-   (results/<task>/dataset beside --out: the curve and the study train on the same data);
+   (results/<task>/<dataset> beside --out: the curve and the study train on the same data),
+   one collection per seed and scenario (the dishwasher's plain and recovery episodes);
 2. for each budget E: train to E epochs (resuming the previous budget), keep a copy of the
-   weights as checkpoints/flow_e<E>, evaluate it into evals/flow_e<E>/ (a rerun skips the
-   trials recorded);
-3. write summary.json and REPORT.md: per budget, its steps, success in both readings and the
-   distance reached.
+   weights as checkpoints/flow_e<E>, evaluate it into evals/flow_e<E><suffix>/ under each of
+   the curve's scenarios (a rerun skips the trials recorded);
+3. write summary.json and REPORT.md: per budget and scenario, its steps, success (and the
+   task's other readings) and the figures the task's trials summarise.
 """
 from __future__ import annotations
 
@@ -28,6 +29,25 @@ from common import trials as T
 from common.errors import UserError
 from common.io import check_output_dir
 
+DEMO_SEED = 1  # the studies' demonstrations (apps/experiment.DEMO_SEED)
+
+
+@dc.dataclass(frozen=True)
+class Collection:
+    """One `collect` run of a curve's demonstrations."""
+
+    episodes: int  # how many
+    seed: int  # collect --seed: the episodes' draws
+    scenario: str | None = None  # a variant of the task's scenario (None: the task's own)
+
+
+@dc.dataclass(frozen=True)
+class Evaluation:
+    """The scenario each budget is evaluated under."""
+
+    suffix: str = ""  # of the evaluation folder: evals/<method>_e<E><suffix>
+    scenario: str | None = None  # a variant of the task's scenario (None: the task's own)
+
 
 @dc.dataclass(frozen=True)
 class BudgetCurve:
@@ -35,25 +55,43 @@ class BudgetCurve:
 
     task: str  # the task whose study it serves
     study: str  # the study whose demonstrations it trains on (its folder beside --out)
-    demonstrations: int  # the study's count
+    collections: tuple  # of Collection: the study's demonstrations, into one dataset
     epochs: tuple  # the budgets, increasing; each resumes the one before
-    trials: int  # evaluation trials per budget, the same seeds for each
+    trials: int  # evaluation trials per budget and scenario, the same seeds for each
+    dataset: str = "dataset"  # the dataset's folder in the study's
+    evaluations: tuple = (Evaluation(),)  # the scenarios every budget is evaluated under
+    successful_only: bool = False  # train on the demonstrations that succeeded (train --successful-only)
     method: str = "flow"
     sampler: str = "flow:20"
     batch_size: int = 64
     lr: float = 1e-3
     seed_base: int = 10_000
 
+    @property
+    def demonstrations(self) -> int:
+        return sum(c.episodes for c in self.collections)
 
-CURVES = {"tbox_budget": BudgetCurve(task="tbox", study="tbox", demonstrations=68, epochs=(1, 4, 12), trials=20)}
-DEMO_SEED = 1  # the studies' demonstrations (apps/experiment.DEMO_SEED)
+
+CURVES = {
+    "tbox_budget": BudgetCurve(task="tbox", study="tbox", collections=(Collection(68, DEMO_SEED),),
+                               epochs=(1, 4, 12), trials=20),
+    # the dishwasher's demonstrations that press each drawer home, with recoveries from a pull
+    # (results/dishwasher/REPORT.md), each budget evaluated undisturbed and disturbed
+    "dishwasher_budget": BudgetCurve(
+        task="dishwasher", study="dishwasher", dataset="dataset_press",
+        collections=(Collection(37, DEMO_SEED),
+                     Collection(30, 100, "diagrams/scenarios/dishwasher_recovery.yaml")),
+        epochs=(3, 6, 12), trials=20, successful_only=True, seed_base=30_000,
+        evaluations=(Evaluation(), Evaluation("_disturbance", "diagrams/scenarios/dishwasher_disturbance.yaml"))),
+}
 
 
 def budget_experiment(*, study: str, out: str, workers: int = 1, ray: str | None = None,
                       trials: int | None = None, demonstrations: int | None = None,
                       epochs: typing.Sequence[int] | None = None, device: str = "cpu") -> dict:
     """Runs (or resumes) the curve; returns summary.json's content. `trials`,
-    `demonstrations` and `epochs` override its scale (tests use small ones)."""
+    `demonstrations` (at most that many episodes per collection) and `epochs` override its
+    scale (tests use small ones)."""
     curve = CURVES[study]
     budgets = tuple(epochs or curve.epochs)
     if list(budgets) != sorted(set(budgets)) or budgets[0] < 1:
@@ -62,36 +100,48 @@ def budget_experiment(*, study: str, out: str, workers: int = 1, ray: str | None
     root = Path(out)
     root.mkdir(parents=True, exist_ok=True)
     stages = Stages(root)
-    dataset = root.parent / curve.study / "dataset"
-    n_demo = demonstrations or curve.demonstrations
-    stages.run("collect", lambda: _collect(curve, dataset, n_demo, workers))
+    dataset = root.parent / curve.study / curve.dataset
+    runs = [dc.replace(c, episodes=min(c.episodes, demonstrations or c.episodes)) for c in curve.collections]
+    for k, c in enumerate(runs):
+        stages.run("collect" if k == 0 else f"collect {k + 1}", lambda c=c: _collect(curve, dataset, c, workers))
     summaries = {}
     for e in budgets:
         ckpt = root / "checkpoints" / f"{curve.method}_e{e}"
         if not (ckpt / "model.safetensors").is_file():
             stages.run(f"train to {e} epochs", lambda: _train_to(curve, dataset, root, e, device))
             _keep_copy(root / "checkpoints" / curve.method, ckpt)
-        summaries[e] = stages.run(f"eval {e} epochs", lambda: _evaluate(curve, ckpt, root, trials, workers, ray))
-    (root / T.SUMMARY_FILE).write_text(json.dumps({str(k): v for k, v in summaries.items()}, indent=1) + "\n")
-    (root / "REPORT.md").write_text(report(curve, summaries, stages.data, n_demo=n_demo))
-    return {f"{e} epochs": s for e, s in summaries.items()}
+        for ev in curve.evaluations:
+            summaries[_key(e, ev)] = stages.run(
+                f"eval {e} epochs{ev.suffix.replace('_', ' ')}",
+                lambda ev=ev: _evaluate(curve, ckpt, ev, root, trials, workers, ray))
+    (root / T.SUMMARY_FILE).write_text(json.dumps(summaries, indent=1) + "\n")
+    (root / "REPORT.md").write_text(report(curve, summaries, stages.data, n_demo=sum(c.episodes for c in runs), root=root))
+    return summaries
 
 
-def _collect(curve: BudgetCurve, dataset: Path, n: int, workers: int) -> dict:
+def _key(epochs: int, ev: Evaluation) -> str:
+    """A budget's evaluation as summary.json names it: "4 epochs", "9 epochs disturbance"."""
+    return f"{epochs} epochs{ev.suffix.replace('_', ' ')}"
+
+
+def _collect(curve: BudgetCurve, dataset: Path, c: Collection, workers: int) -> dict:
     from apps.collect import collect
 
-    return collect(task=curve.task, episodes=n, out=str(dataset), seed=DEMO_SEED, workers=workers)
+    return collect(task=curve.task, episodes=c.episodes, out=str(dataset), seed=c.seed, workers=workers,
+                   scenario_file=c.scenario)
 
 
 def _train_to(curve: BudgetCurve, dataset: Path, root: Path, epochs: int, device: str) -> dict:
+    from apps.collect import successful_episodes
     from policies.checkpoint import TRAIN_STATE
     from policies.train import train
 
     work = root / "checkpoints" / curve.method   # the run every budget resumes
     resume = (work / TRAIN_STATE).is_file()
+    episodes = successful_episodes(str(dataset)) if curve.successful_only and not resume else None
     return train(dataset=str(dataset), method=curve.method, out=str(work), epochs=epochs, device=device,
                  resume=resume, batch_size=None if resume else curve.batch_size,
-                 train_config=None if resume else {"lr": curve.lr})
+                 train_config=None if resume else {"lr": curve.lr}, episodes=episodes)
 
 
 def _keep_copy(work: Path, ckpt: Path) -> None:
@@ -104,33 +154,57 @@ def _keep_copy(work: Path, ckpt: Path) -> None:
         shutil.copy2(work / name, ckpt / name)
 
 
-def _evaluate(curve: BudgetCurve, ckpt: Path, root: Path, trials: int | None, workers: int, ray) -> dict:
+def _evaluate(curve: BudgetCurve, ckpt: Path, ev: Evaluation, root: Path, trials: int | None, workers: int,
+              ray) -> dict:
     from apps.evaluate import evaluate
 
     return evaluate(task=curve.task, policy=str(ckpt), sampler=curve.sampler, trials=trials or curve.trials,
-                    seed_base=curve.seed_base, workers=workers, ray=ray, out=str(root / "evals" / ckpt.name))
+                    seed_base=curve.seed_base, workers=workers, ray=ray, scenario=ev.scenario,
+                    out=str(root / "evals" / f"{ckpt.name}{ev.suffix}"))
 
 
-def report(curve: BudgetCurve, summaries: dict, stages: dict, *, n_demo: int) -> str:
-    """REPORT.md: one row per budget, and where success stops improving."""
+# the readings a task's trial summaries carry beside success, as the report's columns
+READINGS = (("success_rate_final", "success_final_ci95", "success, final (the paper's: < 0.3 at 300 s)"),
+            ("success_rate_lenient", None, "success, the 2 cm reading"))
+FIGURES = (("overlap_distance_median", "best distance median"),
+           ("final_opening_mm_median", "more open drawer at the end, median mm"),
+           ("final_opening_mm_max", "largest mm"),
+           ("pull_came", "the pull came"),
+           ("reclosed_after_pull", "re-closed, both latched"))
+
+
+def _rate(s: dict, key: str, ci: str | None) -> str:
+    if key not in s:
+        return "–"
+    return f"{s[key]:.2f}" + (f" [{s[ci][0]:.2f}, {s[ci][1]:.2f}]" if ci and ci in s else "")
+
+
+def report(curve: BudgetCurve, summaries: dict, stages: dict, *, n_demo: int, root: Path) -> str:
+    """REPORT.md: per scenario, one row per budget (its steps, loss, success and the task's
+    other figures), then each stage's wall time."""
     from common.io import read_json_object
 
     lines = [f"# The {curve.task} training-budget curve", "",
-             f"`python run.py experiment {curve.task}_budget`: {curve.method} on the {curve.study} study's "
-             f"{n_demo} demonstrations, batch {curve.batch_size}, peak lr {curve.lr:g}, each budget resuming the "
-             f"one before; each evaluated on the same seeds ({curve.seed_base}…), {curve.sampler}. Success "
-             "carries its 95 % Wilson interval; *final* is the paper's reading (distance < 0.3 at 300 s).", "",
-             "| epochs | steps | final loss | success, best so far | success, final | best distance median |",
-             "|---|---|---|---|---|---|"]
-    for e, s in summaries.items():
-        cfg = Path(s["policy"]) / "config.json"
-        status = read_json_object(cfg, "checkpoint config").get("status", {}) if cfg.is_file() else {}
-        fin = (f"{s['success_rate_final']:.2f} [{s['success_final_ci95'][0]:.2f}, {s['success_final_ci95'][1]:.2f}]"
-               if "success_rate_final" in s else "–")
-        loss = status.get("last_epoch_loss")
-        lines.append(f"| {e} | {status.get('steps', '–')} | {'–' if loss is None else f'{loss:.4f}'} | "
-                     f"{s['success_rate']:.2f} [{s['success_ci95'][0]:.2f}, {s['success_ci95'][1]:.2f}] | {fin} | "
-                     f"{s.get('overlap_distance_median')} |")
-    lines += ["", "## Stages", "", "| stage | wall s |", "|---|---|",
+             f"`python run.py experiment {curve.study}_budget`: {curve.method} on the {curve.study} study's "
+             f"{n_demo} demonstrations ({curve.dataset}), batch {curve.batch_size}, peak lr {curve.lr:g}, each "
+             f"budget resuming the one before; each evaluated on the same seeds ({curve.seed_base}…), "
+             f"{curve.sampler}. Success carries its 95 % Wilson interval.", ""]
+    for ev in curve.evaluations:
+        rows = [(e, summaries[_key(e, ev)]) for e in sorted({int(k.split()[0]) for k in summaries})
+                if _key(e, ev) in summaries]
+        readings = [r for r in READINGS if any(r[0] in s for _, s in rows)]
+        figures = [f for f in FIGURES if any(f[0] in s for _, s in rows)]
+        lines += [f"## {'The task' + chr(39) + 's own scenario' if ev.scenario is None else ev.scenario}", "",
+                  "| epochs | steps | final loss | success | " + " | ".join([r[2] for r in readings] + [f[1] for f in figures]) + " |",
+                  "|---|---|---|---|" + "---|" * (len(readings) + len(figures))]
+        for e, s in rows:
+            cfg = root / "checkpoints" / f"{curve.method}_e{e}" / "config.json"
+            status = read_json_object(cfg, "checkpoint config").get("status", {}) if cfg.is_file() else {}
+            loss = status.get("last_epoch_loss")
+            cells = [_rate(s, key, ci) for key, ci, _ in readings] + [str(s.get(key, "–")) for key, _ in figures]
+            lines.append(f"| {e} | {status.get('steps', '–')} | {'–' if loss is None else f'{loss:.4f}'} | "
+                         f"{_rate(s, 'success_rate', 'success_ci95')} | " + " | ".join(cells) + " |")
+        lines.append("")
+    lines += ["## Stages", "", "| stage | wall s |", "|---|---|",
               *[f"| {k} | {v['wall_s']} |" for k, v in stages.items()]]
     return "\n".join(lines) + "\n"

@@ -9,18 +9,26 @@ from apps import budget as B
 
 @pytest.mark.slow
 def test_a_two_budget_curve_resumes_and_reports(tmp_path, monkeypatch):
-    curve = B.BudgetCurve(task="reach", study="reach_small", demonstrations=1, epochs=(1, 2), trials=1,
-                          batch_size=64)
+    # two collections into one dataset, and each budget evaluated under two scenarios (the
+    # task's own, and its file passed as a variant), as the dishwasher's curve does
+    curve = B.BudgetCurve(task="reach", study="reach_small",
+                          collections=(B.Collection(1, B.DEMO_SEED), B.Collection(1, 2)),
+                          epochs=(1, 2), trials=1, batch_size=64,
+                          evaluations=(B.Evaluation(), B.Evaluation("_variant", "diagrams/scenarios/reach.yaml")))
     monkeypatch.setitem(B.CURVES, "small_budget", curve)
     out = tmp_path / "small_budget"
     s = B.budget_experiment(study="small_budget", out=str(out))
-    assert set(s) == {"1 epochs", "2 epochs"} and all(v["trials"] == 1 for v in s.values())
+    assert set(s) == {"1 epochs", "2 epochs", "1 epochs variant", "2 epochs variant"}
+    assert all(v["trials"] == 1 for v in s.values())
+    assert "scenario" in s["2 epochs variant"] and "scenario" not in s["2 epochs"]
+    assert (out / "evals" / "flow_e2_variant" / "trials.jsonl").is_file()
     c1 = json.loads((out / "checkpoints" / "flow_e1" / "config.json").read_text())["status"]
     c2 = json.loads((out / "checkpoints" / "flow_e2" / "config.json").read_text())["status"]
     assert (c1["epochs_done"], c2["epochs_done"]) == (1, 2) and c2["steps"] == 2 * c1["steps"]  # resumed
-    assert (tmp_path / "reach_small" / "dataset" / "meta" / "info.json").is_file()   # the study's dataset
+    info = json.loads((tmp_path / "reach_small" / "dataset" / "meta" / "info.json").read_text())
+    assert info["total_episodes"] == 2   # both collections, in the study's dataset
     text = (out / "REPORT.md").read_text()
-    assert "| 1 | " in text and "| 2 | " in text
+    assert text.count("| 1 | ") == 2 and text.count("| 2 | ") == 2 and "diagrams/scenarios/reach.yaml" in text
     stages = json.loads((out / "stages.json").read_text())
     again = B.budget_experiment(study="small_budget", out=str(out))     # everything done: nothing reruns
     drop = lambda d: {k: {f: v for f, v in x.items() if f != "wall_s"} for k, x in d.items()}  # noqa: E731
