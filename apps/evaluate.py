@@ -146,6 +146,9 @@ def _simulate_trial(loop, spec, horizon: float, *, seed: int, task: str, mode: s
               "inference_ms_median": round(float(np.median(ms)), 2) if ms else None,
               "latency_s": runner.latency_s,
               "scene": scene_record(loop.parts.scenario, seed)}
+    if pulls is not None:   # when each scripted pull began (None: it never came)
+        started = pulls.GetOutputPort("disturbance.pull_started").Eval(pulls.GetMyContextFromRoot(root))
+        record["pulls_started_s"] = [round(float(x), 2) if x >= 0 else None for x in started]
     return record | spec.record(frames)
 
 

@@ -5,6 +5,7 @@ pull in the real station (the drawer comes open to about `reopen_to`), and the e
 malformed disturbance.
 """
 import dataclasses as dc
+import json
 
 import numpy as np
 import pytest
@@ -178,3 +179,18 @@ def test_an_opening_range_outside_the_drawers_travel_is_refused():
 def test_a_wait_range_below_its_minimum_is_refused():
     with pytest.raises(UserError, match=r"disturbances\[0\]\.after_closed_max_s 1.0: expected .* ≥ after_closed_s \(3.0\)"):
         validate_disturbances([PullConfig(joint="dishwasher::upper_drawer_slide", after_closed_max_s=1.0)])
+
+
+@pytest.mark.slow
+def test_a_disturbance_trial_records_when_its_pull_began(tmp_path):
+    """An evaluation on a scenario that scripts a pull says in each record whether the pull
+    came (here the trial ends before any drawer closes: it never did); the summary then
+    counts that trial apart instead of reading an undisturbed trial as one."""
+    from apps.evaluate import evaluate
+
+    s = evaluate(task="dishwasher", policy="models/policies/dishwasher_flow", trials=1, seed_base=5,
+                 out=str(tmp_path / "eval"), max_duration=0.3,
+                 scenario="diagrams/scenarios/dishwasher_disturbance.yaml")
+    rec = [json.loads(line) for line in (tmp_path / "eval" / "trials.jsonl").read_text().splitlines()][-1]
+    assert rec["error"] is None and rec["pulls_started_s"] == [None]
+    assert (s["pull_came"], s["pull_never_came"]) == (0, 1)

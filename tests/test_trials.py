@@ -376,14 +376,22 @@ def test_push_summary_gives_both_readings():
 
 
 def test_dishwasher_summary_counts_pulls_that_came_apart():
-    def rec(seed, success, pulled, lower=0.003):
-        return {"seed": seed, "error": None, "success": success, "success_lenient": True,
-                "upper_open_m": 0.001, "lower_open_m": lower, "upper_closed_s": 10.0, "lower_closed_s": 30.0,
-                "upper_reopen_peak_s": 15.0 if pulled else None}
+    def rec(seed, success, pulled, lower=0.003, scripted=True):
+        r = {"seed": seed, "error": None, "success": success, "success_lenient": True,
+             "upper_open_m": 0.001, "lower_open_m": lower, "upper_closed_s": 10.0, "lower_closed_s": 30.0,
+             "upper_reopen_peak_s": 15.0 if pulled else None}
+        return r | ({"pulls_started_s": [13.0 if pulled else None]} if scripted else {})
     s = summarize(extra=drawer_summary, records=[rec(0, True, True), rec(1, False, True, 0.015), rec(2, True, False)])
     assert (s["pull_came"], s["pull_never_came"], s["reclosed_after_pull"]) == (2, 1, 1)
     assert s["final_opening_mm_max"] == 15.0 and s["success_rate_lenient"] == 1.0
     assert s["both_closed_s_median"] == 30.0
+    # an undisturbed evaluation has no pull to count, not "20 pulls that never came"
+    s = summarize(extra=drawer_summary, records=[rec(k, True, False, scripted=False) for k in range(3)])
+    assert "pull_came" not in s and "reclosed_after_pull" not in s
+    # records from before pulls_started_s: a pull is read from the opening's timeline
+    old = [rec(0, True, True, scripted=False) | {"left_hand_gap_at_reopen_m": 0.1}, rec(1, True, False, scripted=False)]
+    s = summarize(extra=drawer_summary, records=old)
+    assert (s["pull_came"], s["pull_never_came"]) == (1, 1)
 
 
 def test_the_reach_summary_says_how_the_platform_choice_relates_to_the_scene():

@@ -146,8 +146,11 @@ def drawer_summary(records: list[dict]) -> dict:
             if r.get("upper_closed_s") is not None and r.get("lower_closed_s") is not None]
     if both:
         out["both_closed_s_median"] = round(float(np.median(both)), 1)
-    pulled = [r for r in records if r.get("upper_reopen_peak_s") is not None]
-    if any("upper_reopen_peak_s" in r for r in records):
+    if any("pulls_started_s" in r for r in records):   # the scenario scripted a pull
+        pulled = [r for r in records if r.get("pulls_started_s") and r["pulls_started_s"][0] is not None]
+    else:   # records from before pulls_started_s: an undisturbed trial reads as "no pull came"
+        pulled = [r for r in records if r.get("upper_reopen_peak_s") is not None]
+    if any("pulls_started_s" in r for r in records) or any("left_hand_gap_at_reopen_m" in r for r in records):
         wins = sum(bool(r.get("success")) for r in pulled)
         lo, hi = wilson_interval(wins, len(pulled))
         out |= {"pull_came": len(pulled), "pull_never_came": len(records) - len(pulled),
