@@ -9,7 +9,7 @@ names the file and what was wrong. Anything else keeps its traceback.
         table = pq.read_table(path)
     info = read_json_object(path, "dataset metadata")
     check_output_dir(out, "--out")          # before any simulation or training
-    recorded_path("/work/x/results/a")      # 'results/a': how a record names a file
+    recorded_path(out)                      # relative to its checkout: how a record names it
 
 Writing goes through one atomic path, so that a crash leaves the old file or the new one,
 never half of it (the dataset's commit order and the checkpoint's rely on it):
