@@ -173,8 +173,8 @@ def _worker(job: dict) -> dict:
 
 def _eval_meta(task, policy, sampler, distribution, mode) -> dict:
     """What an evaluation directory's trials are trials of. The policy is named by its path
-    relative to its checkout (for people) and identified by its weights' sha256 (the same checkpoint moved or on
-    another machine is the same evaluation)."""
+    relative to its checkout (for people) and identified by its weights' sha256 (the same
+    checkpoint moved or on another machine is the same evaluation)."""
     from policies import lerobot_peer
     from policies.checkpoint import MODEL  # the weights file of a checkpoint directory
 
