@@ -283,6 +283,7 @@ def evaluate(*, task: str, policy: str, sampler: str | None = None, trials: int,
     done = trial_log.done_seeds()     # a damaged log is refused before anything is written
     _check_meta(out_dir, _eval_meta(task, policy, sampler, distribution, mode) | {"max_duration": max_duration, "tau_min": tau_min}
                 | _scenario_meta(scenario))
+    wall_before = _previous_wall_s(out_dir)   # a damaged summary is refused before any trial
     seeds = list(range(seed_base, seed_base + trials))
     jobs = [dict(task=task, policy=policy, sampler=sampler, distribution=distribution, seed=s,
                  mode=mode, max_duration=max_duration, tau_min=tau_min,
@@ -313,11 +314,22 @@ def evaluate(*, task: str, policy: str, sampler: str | None = None, trials: int,
                "distribution": distribution, "mode": mode, "policy": _policy_label(policy),
                "seed_base": seed_base, "out": recorded_path(out_dir)} | _scenario_meta(scenario) \
         | T.summarize(records, extra=spec.trial_summary)
-    summary["wall_s"] = round(time.perf_counter() - wall0, 1)  # this command's, resumed runs included only in trials_wall_s
+    # the commands that ran to a summary, summed (a rerun with nothing left adds ~0); an
+    # interrupted command's trials count only in trials_wall_s
+    summary["wall_s"] = round(wall_before + time.perf_counter() - wall0, 1)
     (out_dir / T.SUMMARY_FILE).write_text(json.dumps(summary, indent=1) + "\n")
     if spec.plot is not None:
         spec.plot({f"{summary['sampler']}/{distribution}": records}, out_dir / f"{task}.png")
     return summary
+
+
+def _previous_wall_s(out_dir: Path) -> float:
+    """The wall time of the commands that wrote `out_dir`'s summary before (0 without one)."""
+    path = out_dir / T.SUMMARY_FILE
+    if not path.is_file():
+        return 0.0
+    wall = read_json_object(path, "evaluation summary").get("wall_s", 0.0)
+    return float(wall) if isinstance(wall, (int, float)) and not isinstance(wall, bool) else 0.0
 
 
 def default_out(task: str, policy: str, sampler: str | None, distribution: str, seed_base: int,

@@ -49,7 +49,9 @@ class Stages:
 
     def run(self, name: str, fn):
         """fn(), its wall time added to the stage's; a stage stopped part way (Ctrl-C, an
-        error) keeps the time it ran, so a study resumed over several sessions sums them all."""
+        error) keeps the time it ran, so a study resumed over several sessions sums them all.
+        A stage already done keeps its time: a rerun only finds its work there."""
+        was_done = self.data.get(name, {}).get("done", False)
         t0, done = time.perf_counter(), False
         try:
             with _sigterm_as_interrupt():
@@ -57,7 +59,8 @@ class Stages:
             done = True
         finally:
             entry = self.data.setdefault(name, {"wall_s": 0.0})
-            entry["wall_s"] = round(entry["wall_s"] + time.perf_counter() - t0, 1)
+            if not was_done:
+                entry["wall_s"] = round(entry["wall_s"] + time.perf_counter() - t0, 1)
             entry["done"] = done or entry.get("done", False)
             self.path.write_text(json.dumps(self.data, indent=1) + "\n")
         return result

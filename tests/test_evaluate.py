@@ -58,6 +58,9 @@ def test_trials_are_recorded_summarised_and_a_rerun_runs_only_the_missing(tiny_p
     after = TrialLog(out / "trials.jsonl").records()
     assert [r["seed"] for r in after] == [7, 8, 9] and after[:2] == recs  # 7 and 8 were not rerun
     assert again["trials"] == 3
+    assert again["wall_s"] >= s["wall_s"] + after[2]["wall_s"] - 0.2   # the commands' times summed
+    nothing_left = evaluate(task="reach", policy=tiny_policy, trials=3, seed_base=7, out=str(out), max_duration=1.0)
+    assert again["wall_s"] <= nothing_left["wall_s"] <= again["wall_s"] + 5.0   # kept, not reset
 
     with pytest.raises(UserError, match="another evaluation.*sampler"):
         evaluate(task="reach", policy=tiny_policy, sampler="flow:5", trials=2, seed_base=7,

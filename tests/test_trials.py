@@ -298,7 +298,7 @@ def test_a_checkpoint_committed_mid_training_is_trained_again_and_not_evaluated(
     assert _finished(ckpt) and not _drop_unresumable(ckpt)  # finished weights are never removed
 
 
-def test_a_stage_stopped_part_way_keeps_its_wall_time(tmp_path):
+def test_a_stage_stopped_part_way_keeps_its_wall_time_and_a_done_one_is_not_rerun_timed(tmp_path):
     """A study stopped mid-stage (Ctrl-C at a session's end) records the time that stage ran,
     not done; the rerun adds its own time to it."""
     import json
@@ -317,6 +317,9 @@ def test_a_stage_stopped_part_way_keeps_its_wall_time(tmp_path):
     assert Stages(tmp_path).run("eval flow20_in", lambda: time.sleep(0.2) or 7) == 7
     second = json.loads((tmp_path / "stages.json").read_text())["eval flow20_in"]
     assert second["done"] is True and second["wall_s"] >= first["wall_s"] + 0.15
+    # a rerun of a stage already done (it only finds its work there) keeps the stage's time
+    assert Stages(tmp_path).run("eval flow20_in", lambda: time.sleep(0.2) or 8) == 8
+    assert json.loads((tmp_path / "stages.json").read_text())["eval flow20_in"] == second
 
 
 def test_a_stage_stopped_by_sigterm_keeps_its_wall_time(tmp_path):
