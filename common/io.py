@@ -227,3 +227,46 @@ def refuse_foreign_output(path: str | os.PathLike, what: str, *, kind: str = "ev
             article = "an" if kind[0] in "aeiou" else "a"
             raise UserError(f"{what} '{path}' holds a {other}: expected a new directory or "
                             f"{article} {kind} (nothing was written)")
+
+
+LOCK_FILE = ".writer.lock"
+
+
+@contextmanager
+def sole_writer(directory: str | os.PathLike, what: str):
+    """Holds an exclusive lock on `directory` while the block writes there: a second process
+    given the same directory (two `train --resume` on one run, a study and a hand-started
+    run) is refused at once instead of interleaving its saves with the first's. The lock is
+    the kernel's (flock), so a process that dies releases it; its file is removed when the
+    block ends, so the directory holds only what was written."""
+    import fcntl
+
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    path = directory / LOCK_FILE
+    while True:
+        f = open(path, "a+")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            holder = f.read().strip() or "?"
+            f.close()
+            raise UserError(f"{what} '{directory}': another process (pid {holder}) is writing there; "
+                            "wait for it to end or choose another directory (nothing was written)") from None
+        try:   # the file locked is still the one at `path` (not one its holder removed meanwhile)
+            if os.stat(path).st_ino == os.fstat(f.fileno()).st_ino:
+                break
+        except FileNotFoundError:
+            pass
+        f.close()
+    f.seek(0)
+    f.truncate()
+    f.write(f"{os.getpid()}\n")
+    f.flush()
+    try:
+        yield
+    finally:
+        path.unlink(missing_ok=True)
+        fcntl.flock(f, fcntl.LOCK_UN)
+        f.close()

@@ -28,7 +28,7 @@ import torch  # noqa: E402
 from tqdm import tqdm
 
 from common.errors import UserError
-from common.io import check_output_dir, read_json_object, refuse_foreign_output
+from common.io import check_output_dir, read_json_object, refuse_foreign_output, sole_writer
 from policies import checkpoint as ck
 from policies import features
 from policies.config import DiffusionConfig, ModelConfig, RunConfig, TrainConfig
@@ -206,6 +206,13 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
                           model_config=model_config, train_config=train_config,
                           diffusion_config=diffusion_config, dataset=dataset)
         cfg.episodes = None if episodes is None else check_episodes(ds, list(episodes))
+    with sole_writer(out, "--out"):
+        return _train_run(cfg, ds, out, dev, method, resume=resume, stop_after_epochs=stop_after_epochs,
+                          stop_after_steps=stop_after_steps, progress=progress, position=progress_position)
+
+
+def _train_run(cfg: RunConfig, ds: DatasetReader, out: Path, dev, method: str, *, resume: bool,
+               stop_after_epochs, stop_after_steps, progress: bool, position) -> dict:
     run = _Run.start(cfg, ds, out, dev, resume=resume)
     last_epoch = cfg.train.epochs if stop_after_epochs is None else min(cfg.train.epochs,
                                                                         run.epoch + stop_after_epochs)
@@ -214,7 +221,7 @@ def train(dataset: str, method: str, out: str, epochs: int | None = None, device
         return run.figures(method, final_loss=old.get("last_epoch_loss"), seconds=0.0)
     t0 = time.perf_counter()
     epoch_loss = run.epochs(last_epoch, stop_after_steps=stop_after_steps, progress=progress,
-                            position=progress_position, desc=f"train {method}")
+                            position=position, desc=f"train {method}")
     return run.figures(method, final_loss=epoch_loss, seconds=round(time.perf_counter() - t0, 2))
 
 

@@ -1,5 +1,7 @@
 """Training end to end through run.py, checkpoints without pickle, resume, inference errors."""
 import json
+import os
+from pathlib import Path
 import warnings
 
 import numpy as np
@@ -87,6 +89,20 @@ def test_resume_continues_exactly_where_it_stopped(dataset, tmp_path):
     assert again["epochs"] == 4 and again["seconds"] == 0.0
     assert torch.equal(load_file(tmp_path / "split" / "model.safetensors")["film.weight"],
                        b["film.weight"])
+
+
+def test_a_second_trainer_on_a_run_in_progress_is_refused_and_the_run_is_untouched(flow_ckpt, dataset):
+    """Two processes resuming one run would interleave their saves; the second is refused
+    while the first holds the run (here: this process holds its lock), and not after."""
+    from common.io import sole_writer
+
+    before = (Path(flow_ckpt) / "model.safetensors").read_bytes()
+    with sole_writer(flow_ckpt, "the study's run"):
+        with pytest.raises(UserError, match=rf"--out '{flow_ckpt}': another process \(pid {os.getpid()}\) is writing"):
+            train(str(dataset), "flow", str(flow_ckpt), epochs=3, resume=True, progress=False)
+    assert (Path(flow_ckpt) / "model.safetensors").read_bytes() == before
+    with sole_writer(flow_ckpt, "the study's run"):   # released by the refused call and the holder
+        pass
 
 
 def test_a_run_stopped_mid_epoch_resumes_from_that_batch_exactly(dataset, tmp_path):
