@@ -105,15 +105,28 @@ def budget_experiment(*, study: str, out: str, workers: int = 1, ray: str | None
     for k, c in enumerate(runs):
         stages.run("collect" if k == 0 else f"collect {k + 1}", lambda c=c: _collect(curve, dataset, c, workers))
     summaries = {}
-    for e in budgets:
-        ckpt = root / "checkpoints" / f"{curve.method}_e{e}"
-        if not (ckpt / "model.safetensors").is_file():
+    ahead = None   # the next budget's training, running while this one is evaluated
+    for i, e in enumerate(budgets):
+        ckpt = _budget_checkpoint(curve, root, e)
+        if ahead is not None:
+            ahead.join(stages)
+        elif not (ckpt / "model.safetensors").is_file():
             stages.run(f"train to {e} epochs", lambda: _train_to(curve, dataset, root, e, device))
+        if not (ckpt / "model.safetensors").is_file():
             _keep_copy(root / "checkpoints" / curve.method, ckpt)
-        for ev in curve.evaluations:
-            summaries[_key(e, ev)] = stages.run(
-                f"eval {e} epochs{ev.suffix.replace('_', ' ')}",
-                lambda ev=ev: _evaluate(curve, ckpt, ev, root, trials, workers, ray))
+        nxt = budgets[i + 1] if i + 1 < len(budgets) else None
+        overlap = workers > 1 and device == "cpu" and ray is None and nxt is not None
+        ahead = _TrainingAhead.start(curve, dataset, root, nxt, stages) if overlap else None
+        eval_workers = workers - 1 if ahead is not None else workers
+        try:
+            for ev in curve.evaluations:
+                summaries[_key(e, ev)] = stages.run(
+                    f"eval {e} epochs{ev.suffix.replace('_', ' ')}",
+                    lambda ev=ev: _evaluate(curve, ckpt, ev, root, trials, eval_workers, ray))
+        except BaseException:
+            if ahead is not None:
+                ahead.stop(stages)
+            raise
     (root / T.SUMMARY_FILE).write_text(json.dumps(summaries, indent=1) + "\n")
     (root / "REPORT.md").write_text(report(curve, summaries, stages.data, n_demo=sum(c.episodes for c in runs), root=root))
     return summaries
@@ -142,6 +155,62 @@ def _train_to(curve: BudgetCurve, dataset: Path, root: Path, epochs: int, device
     return train(dataset=str(dataset), method=curve.method, out=str(work), epochs=epochs, device=device,
                  resume=resume, batch_size=None if resume else curve.batch_size,
                  train_config=None if resume else {"lr": curve.lr}, episodes=episodes)
+
+
+def _budget_checkpoint(curve: BudgetCurve, root: Path, epochs: int) -> Path:
+    return root / "checkpoints" / f"{curve.method}_e{epochs}"
+
+
+def _train_job(job: dict) -> dict:
+    from apps.stages import sigterm_as_interrupt
+
+    with sigterm_as_interrupt():   # stopped by the curve, it saves where it is, as on Ctrl-C
+        return _train_to(job["curve"], Path(job["dataset"]), Path(job["root"]), job["epochs"], "cpu")
+
+
+class _TrainingAhead:
+    """The next budget's training in a process of its own (one torch thread), started when a
+    budget's evaluation starts, so that with 2+ workers the curve's training and evaluation
+    overlap: the evaluation runs on the other workers. Its stage's wall time is the
+    process's, from start to end (docs/evaluation.md §Training budget)."""
+
+    def __init__(self, name: str, pool, result, t0: float):
+        self.name, self.pool, self.result, self.t0 = name, pool, result, t0
+
+    @classmethod
+    def start(cls, curve: BudgetCurve, dataset: Path, root: Path, epochs: int, stages: Stages):
+        import multiprocessing as mp
+        import time
+
+        name = f"train to {epochs} epochs"
+        if (_budget_checkpoint(curve, root, epochs) / "model.safetensors").is_file() or stages.done(name):
+            return None
+        pool = mp.get_context("spawn").Pool(1)
+        job = {"curve": curve, "dataset": str(dataset), "root": str(root), "epochs": epochs}
+        return cls(name, pool, pool.apply_async(_train_job, (job,)), time.perf_counter())
+
+    def join(self, stages: Stages) -> dict:
+        """Waits for the training to end; its wall time goes to its stage."""
+        import time
+
+        try:
+            out = self.result.get()
+        except BaseException:
+            self.stop(stages)
+            raise
+        self.pool.close()
+        self.pool.join()
+        stages.add(self.name, time.perf_counter() - self.t0, done=True)
+        return out
+
+    def stop(self, stages: Stages) -> None:
+        """Ends the training process (it saves where it is: SIGTERM stops a run as Ctrl-C
+        does, policies/train.py) and keeps the time it ran."""
+        import time
+
+        self.pool.terminate()   # SIGTERM to the worker
+        self.pool.join()
+        stages.add(self.name, time.perf_counter() - self.t0, done=False)
 
 
 def _keep_copy(work: Path, ckpt: Path) -> None:

@@ -17,7 +17,7 @@ STAGES_FILE = "stages.json"
 
 
 @contextlib.contextmanager
-def _sigterm_as_interrupt():
+def sigterm_as_interrupt():
     """SIGTERM (`kill PID`, a session's end) stops a stage as Ctrl-C does, so that its time
     is kept: a study started in the background never sees Ctrl-C (the shell makes
     background jobs ignore SIGINT)."""
@@ -51,16 +51,22 @@ class Stages:
         """fn(), its wall time added to the stage's; a stage stopped part way (Ctrl-C, an
         error) keeps the time it ran, so a study resumed over several sessions sums them all.
         A stage already done keeps its time: a rerun only finds its work there."""
-        was_done = self.data.get(name, {}).get("done", False)
+        was_done = self.done(name)
         t0, done = time.perf_counter(), False
         try:
-            with _sigterm_as_interrupt():
+            with sigterm_as_interrupt():
                 result = fn()
             done = True
         finally:
-            entry = self.data.setdefault(name, {"wall_s": 0.0})
-            if not was_done:
-                entry["wall_s"] = round(entry["wall_s"] + time.perf_counter() - t0, 1)
-            entry["done"] = done or entry.get("done", False)
-            self.path.write_text(json.dumps(self.data, indent=1) + "\n")
+            self.add(name, 0.0 if was_done else time.perf_counter() - t0, done=done)
         return result
+
+    def done(self, name: str) -> bool:
+        return bool(self.data.get(name, {}).get("done", False))
+
+    def add(self, name: str, seconds: float, *, done: bool) -> None:
+        """Adds the wall time of a stage run elsewhere (another process) and its completion."""
+        entry = self.data.setdefault(name, {"wall_s": 0.0})
+        entry["wall_s"] = round(entry["wall_s"] + seconds, 1)
+        entry["done"] = done or entry.get("done", False)
+        self.path.write_text(json.dumps(self.data, indent=1) + "\n")

@@ -3,12 +3,14 @@ kept as its own checkpoint, evaluated on the same seeds, and the curve resumes."
 import json
 
 import pytest
+import torch
+from safetensors.torch import load_file
 
 from apps import budget as B
 
 
 @pytest.mark.slow
-def test_a_two_budget_curve_resumes_and_reports(tmp_path, monkeypatch):
+def test_a_two_budget_curve_resumes_overlaps_training_with_evaluation_and_reports(tmp_path, monkeypatch):
     # two collections into one dataset, and each budget evaluated under two scenarios (the
     # task's own, and its file passed as a variant), as the dishwasher's curve does
     curve = B.BudgetCurve(task="reach", study="reach_small",
@@ -17,7 +19,8 @@ def test_a_two_budget_curve_resumes_and_reports(tmp_path, monkeypatch):
                           evaluations=(B.Evaluation(), B.Evaluation("_variant", "diagrams/scenarios/reach.yaml")))
     monkeypatch.setitem(B.CURVES, "small_budget", curve)
     out = tmp_path / "small_budget"
-    s = B.budget_experiment(study="small_budget", out=str(out))
+    # 2 workers: budget 2 trains in its own process while budget 1 is evaluated on the other
+    s = B.budget_experiment(study="small_budget", out=str(out), workers=2)
     assert set(s) == {"1 epochs", "2 epochs", "1 epochs variant", "2 epochs variant"}
     assert all(v["trials"] == 1 for v in s.values())
     assert "scenario" in s["2 epochs variant"] and "scenario" not in s["2 epochs"]
@@ -30,6 +33,14 @@ def test_a_two_budget_curve_resumes_and_reports(tmp_path, monkeypatch):
     text = (out / "REPORT.md").read_text()
     assert text.count("| 1 | ") == 2 and text.count("| 2 | ") == 2 and "diagrams/scenarios/reach.yaml" in text
     stages = json.loads((out / "stages.json").read_text())
-    again = B.budget_experiment(study="small_budget", out=str(out))     # everything done: nothing reruns
+    assert stages["train to 2 epochs"]["done"] and stages["train to 2 epochs"]["wall_s"] > 0
+    # the budget trained ahead is the one trained after its predecessor, weight for weight
+    dataset = tmp_path / "reach_small" / "dataset"
+    for e in (1, 2):
+        B._train_to(curve, dataset, tmp_path / "sequential", e, "cpu")
+    seq, ahead = (load_file(d / "model.safetensors") for d in (tmp_path / "sequential" / "checkpoints" / "flow",
+                                                               out / "checkpoints" / "flow_e2"))
+    assert seq.keys() == ahead.keys() and all(torch.equal(seq[k], ahead[k]) for k in seq)
+    again = B.budget_experiment(study="small_budget", out=str(out), workers=2)   # all done: nothing reruns
     drop = lambda d: {k: {f: v for f, v in x.items() if f != "wall_s"} for k, x in d.items()}  # noqa: E731
-    assert drop(again) == drop(s) and json.loads((out / "stages.json").read_text()).keys() == stages.keys()
+    assert drop(again) == drop(s) and json.loads((out / "stages.json").read_text()) == stages
