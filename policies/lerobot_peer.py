@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from common.errors import UserError, optional_import
+from common.io import read_json_object, write_json
 from policies import features
 
 PREFIX = "lerobot:"  # `--policy lerobot:<dir>`
@@ -106,7 +107,30 @@ def write_view(dataset: str | os.PathLike, out: str | os.PathLike, *, stride: in
             view.save_episode()
             frames += len(rows)
     view.finalize()
+    stats_path = out / "meta" / "stats.json"
+    write_json(stats_path, widened_stats(read_json_object(stats_path, "the view's stats"), len(src.tag_ids)))
     return {"episodes": src.num_episodes * stride, "frames": frames, "fps": src.fps // stride}
+
+
+def widened_stats(stats: dict, n_tags: int) -> dict:
+    """The view's stats with each state and action number's min and max set to the range our
+    normaliser uses (policies/normalizer.state_ranges): the known ranges of rotations, contact
+    and τ, positions at least 10 cm wide. LeRobot's min–max divides by max − min: a number
+    that never moves in the demonstrations (reach's left hand, both hands' orientation) would
+    otherwise turn a float's rounding in the loop into inputs of ±7 and a start away from the
+    demonstrated pose into ±10⁷, far outside anything it trained on."""
+    from policies.normalizer import state_ranges
+
+    env = stats.get(ENV_KEY)
+    lo = np.r_[stats[STATE_KEY]["min"], env["min"] if env else []]
+    hi = np.r_[stats[STATE_KEY]["max"], env["max"] if env else []]
+    lo, hi = state_ranges(lo, hi, n_tags)
+    out = {k: dict(v) for k, v in stats.items()}
+    for key, part in ((STATE_KEY, slice(0, ROBOT_DIM)), (ENV_KEY, slice(ROBOT_DIM, None)),
+                      (ACTION_KEY, slice(0, ACTION_ABS_DIM))):
+        if key in out:
+            out[key]["min"], out[key]["max"] = lo[part].tolist(), hi[part].tolist()
+    return out
 
 
 class LeRobotPolicy:

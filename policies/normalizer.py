@@ -21,6 +21,22 @@ ROTVEC_FLOOR = 0.05     # rad
 _KEYS = ("state_offset", "state_scale", "action_offset", "action_scale")
 
 
+def state_ranges(state_min, state_max, n_tags: int) -> tuple[np.ndarray, np.ndarray]:
+    """The range each state number is normalised over, from its minimum and maximum in the
+    training data (D,): the known ranges where a number has one, positions widened to the
+    floor about their middle. The LeRobot view's stats use the same (policies/lerobot_peer.py)."""
+    lo, hi = np.array(state_min, np.float64), np.array(state_max, np.float64)
+    lay = features.state_layout(n_tags)
+    pos = np.concatenate([lay["effector_position"], lay["tag_position"]])
+    mid, half = (lo[pos] + hi[pos]) / 2, np.maximum((hi[pos] - lo[pos]) / 2, POSITION_FLOOR)
+    lo[pos], hi[pos] = mid - half, mid + half
+    for key, (a, b) in (("effector_rot6d", (-1, 1)), ("tag_rot6d", (-1, 1)),
+                        ("contact", (0, 1)), ("tau_eff", (0, features.TAU_MAX)),
+                        ("tag_tau", (0, features.TAU_MAX))):
+        lo[lay[key]], hi[lay[key]] = a, b
+    return lo, hi
+
+
 class Normalizer:
     def __init__(self, state_offset, state_scale, action_offset, action_scale):
         self.state_offset = np.asarray(state_offset, dtype=np.float32)
@@ -31,14 +47,7 @@ class Normalizer:
     @classmethod
     def fit(cls, *, state_min, state_max, action_min, action_max, n_tags: int) -> "Normalizer":
         """From per-number minima and maxima of the training states (D,) and actions (13,)."""
-        lo_s, hi_s = np.array(state_min, np.float64), np.array(state_max, np.float64)
-        lay = features.state_layout(n_tags)
-        floor_s = np.zeros_like(lo_s)
-        floor_s[np.concatenate([lay["effector_position"], lay["tag_position"]])] = POSITION_FLOOR
-        for key, (lo, hi) in (("effector_rot6d", (-1, 1)), ("tag_rot6d", (-1, 1)),
-                              ("contact", (0, 1)), ("tau_eff", (0, features.TAU_MAX)),
-                              ("tag_tau", (0, features.TAU_MAX))):
-            lo_s[lay[key]], hi_s[lay[key]] = lo, hi
+        lo_s, hi_s = state_ranges(state_min, state_max, n_tags)
         lo_a, hi_a = np.array(action_min, np.float64), np.array(action_max, np.float64)
         floor_a = np.zeros_like(lo_a)
         for i in range(len(features.EFFECTORS)):
@@ -51,7 +60,7 @@ class Normalizer:
             off = (lo + hi) / 2
             half = np.maximum((hi - lo) / 2, floor)
             return off, np.where(half < 1e-6, 1.0, half)   # constant number: only shifted
-        return cls(*affine(lo_s, hi_s, floor_s), *affine(lo_a, hi_a, floor_a))
+        return cls(*affine(lo_s, hi_s, np.zeros_like(lo_s)), *affine(lo_a, hi_a, floor_a))
 
     @classmethod
     def identity(cls, state_dim: int, action_dim: int = features.ACTION_DIM) -> "Normalizer":

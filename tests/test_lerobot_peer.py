@@ -59,6 +59,35 @@ def test_every_frame_is_in_one_phase_and_each_phase_ends_on_the_last_frame():
     assert sorted(seen) == sorted(row[:lp.ROBOT_DIM].tobytes() for row in s)
 
 
+def test_the_views_stats_keep_a_still_hand_and_fixed_rotations_in_range():
+    """LeRobot's min–max normalisation, (x − min) / (max − min) · 2 − 1, of a state from the
+    loop: with the data's own min and max, a number that never moved in the demonstrations
+    (here the left hand and every rotation) turns a float's rounding into inputs far outside
+    [-1, 1]; with the view's widened stats it stays near the middle of the range."""
+    n_tags = 1
+    ep = _episode(50)
+    s = features.encode_state(ep, tag_ids=[0]).astype(np.float32)
+    s[:, :9] = s[0, :9]     # a still left hand
+    stats = {lp.STATE_KEY: {"min": s[:, :20].min(0).tolist(), "max": s[:, :20].max(0).tolist()},
+             lp.ENV_KEY: {"min": s[:, 20:].min(0).tolist(), "max": s[:, 20:].max(0).tolist()},
+             lp.ACTION_KEY: {"min": s[:, :19].min(0).tolist(), "max": s[:, :19].max(0).tolist()},
+             "index": {"min": [0], "max": [49]}}
+    live = s[10, :20].astype(np.float64) + 3e-8      # the loop's float64, not the view's float32
+
+    def lerobot_norm(x, st):
+        lo, hi = np.array(st["min"]), np.array(st["max"])
+        return 2 * (x - lo) / np.where(hi - lo == 0, 1e-8, hi - lo) - 1
+
+    assert np.abs(lerobot_norm(live, stats[lp.STATE_KEY])).max() > 2   # blown up
+    wide = lp.widened_stats(stats, n_tags)
+    assert np.abs(lerobot_norm(live, wide[lp.STATE_KEY])).max() <= 1.0
+    assert wide["index"] == stats["index"] and len(wide[lp.ENV_KEY]["min"]) == 10
+    lay = features.state_layout(n_tags)
+    assert np.allclose(np.array(wide[lp.STATE_KEY]["max"])[lay["effector_rot6d"]], 1.0)
+    assert np.all(np.subtract(wide[lp.ACTION_KEY]["max"], wide[lp.ACTION_KEY]["min"])[:3] >= 0.1 - 1e-9)
+    assert wide[lp.ACTION_KEY]["min"] == wide[lp.STATE_KEY]["min"][:19]   # the actions are commands
+
+
 def test_a_chunk_of_the_wrong_width_is_refused():
     with pytest.raises(Exception, match=r"\(horizon, 19\)"):
         lp.relative_chunk(np.zeros((32, 13)), np.zeros(30))
