@@ -117,8 +117,8 @@ def widened_stats(stats: dict, n_tags: int) -> dict:
     normaliser uses (policies/normalizer.state_ranges): the known ranges of rotations, contact
     and τ, positions at least 10 cm wide. LeRobot's min–max divides by max − min: a number
     that never moves in the demonstrations (reach's left hand, both hands' orientation) would
-    otherwise turn a float's rounding in the loop into inputs of ±7 and a start away from the
-    demonstrated pose into ±10⁷, far outside anything it trained on."""
+    otherwise turn a float's rounding in the loop into inputs of ±7, far outside the −1 it
+    trained on (results/reach_lerobot/REPORT.md)."""
     from policies.normalizer import state_ranges
 
     env = stats.get(ENV_KEY)
