@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import dataclasses as dc
 import json
+import multiprocessing as mp
 import shutil
+import time
 import typing
 from pathlib import Path
 
@@ -179,9 +181,6 @@ class _TrainingAhead:
 
     @classmethod
     def start(cls, curve: BudgetCurve, dataset: Path, root: Path, epochs: int, stages: Stages):
-        import multiprocessing as mp
-        import time
-
         name = f"train to {epochs} epochs"
         if (_budget_checkpoint(curve, root, epochs) / "model.safetensors").is_file() or stages.done(name):
             return None
@@ -191,8 +190,6 @@ class _TrainingAhead:
 
     def join(self, stages: Stages) -> dict:
         """Waits for the training to end; its wall time goes to its stage."""
-        import time
-
         try:
             out = self.result.get()
         except BaseException:
@@ -206,8 +203,6 @@ class _TrainingAhead:
     def stop(self, stages: Stages) -> None:
         """Ends the training process (it saves where it is: SIGTERM stops a run as Ctrl-C
         does, policies/train.py) and keeps the time it ran."""
-        import time
-
         self.pool.terminate()   # SIGTERM to the worker
         self.pool.join()
         stages.add(self.name, time.perf_counter() - self.t0, done=False)
