@@ -131,12 +131,14 @@ def _simulate_trial(loop, spec, horizon: float, *, seed: int, task: str, mode: s
     while t < horizon - 1e-9:
         t = min(horizon, t + CHECK_PERIOD)
         simulator.AdvanceTo(t)
-        frames = loop.recorder.frames(root)
+        # views, not copies: the rule reads the whole trial so far every CHECK_PERIOD
+        seen = loop.recorder.frames(root, copy=False)
         # a scripted disturbance may still come after the outcome looks decided (a pull
         # 3 s after a drawer closed): decided only once every pull has let go
-        if spec.decided(frames) and (pulls is None or pulls.all_done(pulls.GetMyContextFromRoot(root))):
+        if spec.decided(seen) and (pulls is None or pulls.all_done(pulls.GetMyContextFromRoot(root))):
             ended_by = "decided"
             break
+    frames = loop.recorder.frames(root)
     runner = loop.commands.systems["policy"]
     ms = runner.inference_ms(runner.GetMyContextFromRoot(root))
     record = {"seed": seed, "task": task, "mode": mode, "error": None, "ended_by": ended_by,

@@ -35,12 +35,17 @@ class SignalRecorder:
     def sizes(self) -> dict:
         return {n: l.get_input_port().size() for n, l in self._loggers.items()}
 
-    def frames(self, root_context) -> dict:
+    def frames(self, root_context, *, copy: bool = True) -> dict:
+        """{name: (T, n) array} of every signal, and "timestamp". `copy=False` gives
+        read-only views into the logs instead: no copy of a long trial's samples (a 300 s
+        trial's end rule reads them every 0.5 s), valid only until the simulator advances."""
         out, lengths = {}, set()
         for name, logger in self._loggers.items():
             log = logger.FindLog(root_context)
-            out[name] = log.data().T.copy()
+            out[name] = log.data().T.copy() if copy else log.data().T
             lengths.add(out[name].shape[0])
-            out.setdefault("timestamp", log.sample_times().copy())
+            if "timestamp" not in out:
+                times = log.sample_times()
+                out["timestamp"] = times.copy() if copy else times
         T = min(lengths)  # every sink samples at the same instants; guard a final partial tick
         return {k: v[:T] for k, v in out.items()}
