@@ -234,13 +234,38 @@ FIGURES = (("overlap_distance_median", "best distance median"),
            ("final_opening_mm_median", "more open drawer at the end, median mm"),
            ("final_opening_mm_max", "largest mm"),
            ("pull_came", "the pull came"),
-           ("reclosed_after_pull", "re-closed, both latched"))
+           ("reclosed_after_pull", "re-closed, both latched"),
+           ("far_reaches_supported_fraction", "far reaches with the support on"),
+           ("far_reaches_alone_supported_fraction", "far reaches of the left hand alone with the support on"))
 
 
 def _rate(s: dict, key: str, ci: str | None) -> str:
     if key not in s:
         return "–"
     return f"{s[key]:.2f}" + (f" [{s[ci][0]:.2f}, {s[ci][1]:.2f}]" if ci and ci in s else "")
+
+
+def _figure(s: dict, key: str) -> str:
+    """A figure's cell; a share of counted events with its counts ("14 of 47 = 0.30")."""
+    if s.get(key) is None:
+        return "–"
+    base = key.removesuffix("_supported_fraction")
+    if base != key and base in s:
+        return f"{s[base + '_supported']} of {s[base]} = {s[key]:.2f}"
+    return str(s[key])
+
+
+def _demonstrations_section(dataset: Path) -> list[str]:
+    """The figures of the budget table's columns that the demonstrations have too (collect's
+    dataset summary, rescored from the recorded columns): what the policy was shown."""
+    from apps.collect import dataset_summary
+
+    s = dataset_summary(str(dataset))
+    cells = [(key, name) for key, name in FIGURES if s.get(key) is not None]
+    if not cells:
+        return []
+    return ["## The demonstrations", "", f"`{dataset}`, {s['episodes']} episodes:", "",
+            *[f"- {name}: {_figure(s, key)}" for key, name in cells], ""]
 
 
 def report(curve: BudgetCurve, summaries: dict, stages: dict, *, n_demo: int, root: Path) -> str:
@@ -265,10 +290,11 @@ def report(curve: BudgetCurve, summaries: dict, stages: dict, *, n_demo: int, ro
             cfg = root / "checkpoints" / f"{curve.method}_e{e}" / "config.json"
             status = read_json_object(cfg, "checkpoint config").get("status", {}) if cfg.is_file() else {}
             loss = status.get("last_epoch_loss")
-            cells = [_rate(s, key, ci) for key, ci, _ in readings] + [str(s.get(key, "–")) for key, _ in figures]
+            cells = [_rate(s, key, ci) for key, ci, _ in readings] + [_figure(s, key) for key, _ in figures]
             lines.append(f"| {e} | {status.get('steps', '–')} | {'–' if loss is None else f'{loss:.4f}'} | "
                          f"{_rate(s, 'success_rate', 'success_ci95')} | " + " | ".join(cells) + " |")
         lines.append("")
+    lines += _demonstrations_section(root.parent / curve.study / curve.dataset)
     lines += ["## Stages", "", "| stage | wall s |", "|---|---|",
               *[f"| {k} | {v['wall_s']} |" for k, v in stages.items()]]
     return "\n".join(lines) + "\n"

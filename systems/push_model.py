@@ -49,6 +49,10 @@ def best_overlap_distance(shape: str, box_poses: np.ndarray, target_pose7: np.nd
 # m: the left hand's command beyond this x (world) pushes out of its unsupported reach; the
 # demonstrations put the right hand on the table first (systems/demonstrator_tbox.py)
 FAR_REACH_X = 0.58
+SUPPORT_X = 0.46  # m: where the right hand's support goes down in x (PushPlanner.support_point)
+# m: a right-hand command beyond this x reaches forward beside the left one: a two-hand push,
+# which the demonstrations make without the support (it is not there to be put down)
+TWO_HAND_X = 0.50
 
 TABLE_Z = 0.75
 # Tag site in the box body frame (models/scenes/{t,u}box.sdf): on top of the bar.
@@ -209,7 +213,7 @@ class PushPlanner:
 
     def support_point(self, box):
         minx, miny, maxx, maxy = self.outline_bounds(box)
-        return np.array([0.46, min(-0.26, miny - 0.11)])
+        return np.array([SUPPORT_X, min(-0.26, miny - 0.11)])
 
     # ------------------------------------------------------------------ decisions
     def lever(self, name: str) -> tuple[float, np.ndarray]:

@@ -132,6 +132,28 @@ def test_support_use_measures_the_support_under_the_left_hands_far_pushes():
     assert never["support_while_far"] is None and never["supports_placed"] == 1
 
 
+def test_a_far_reach_beside_a_right_hand_push_is_not_one_the_left_hand_made_alone():
+    from diagrams.tasks.push import push_summary, support_use
+    from systems.push_model import SUPPORT_X, TWO_HAND_X
+
+    t = np.arange(20) * 0.1
+    left = np.tile([0.45, 0.25, 0.78, 1.0, 0, 0, 0], (20, 1))
+    right = np.tile([0.35, -0.25, 0.78, 1.0, 0, 0, 0], (20, 1))
+    left[2:6, 0] = 0.62                 # a reach alone, the support on: what the demonstrations do
+    right[2:6, :2] = [SUPPORT_X, -0.3]
+    left[10:14, 0] = 0.61               # a two-hand push: the right hand beside the left
+    right[10:14, 0] = TWO_HAND_X + 0.05
+    left[16:19, 0] = 0.60               # a reach alone without the support
+    on = np.zeros((20, 1))
+    on[2:6] = 1.0
+    use = support_use({"timestamp": t[:, None], "left_hand.pose_command": left,
+                       "right_hand.pose_command": right, "right_hand.contact_state": on})
+    assert (use["far_reaches"], use["far_reaches_supported"]) == (3, 1)
+    assert (use["far_reaches_alone"], use["far_reaches_alone_supported"]) == (2, 1)
+    s = push_summary([{"overlap_distance_best": 0.2} | use, {"overlap_distance_best": 0.3} | use])
+    assert (s["far_reaches_alone"], s["far_reaches_alone_supported"], s["far_reaches_alone_supported_fraction"]) == (4, 2, 0.5)
+
+
 def test_a_far_reach_counts_as_supported_where_the_command_reaches_farthest():
     from diagrams.tasks.push import far_reaches, push_summary
 

@@ -6,6 +6,8 @@ it as the operator does; the box it sees through its tag.
 """
 from __future__ import annotations
 
+import typing
+
 import numpy as np
 from pydrake.math import RigidTransform
 
@@ -18,7 +20,7 @@ from common.errors import UserError
 from diagrams.tasks import Task
 from diagrams.tasks._operator import connect_operator
 from systems.demonstrator_tbox import PushDemonstrator, draw_plan
-from systems.push_model import BOX_RECTANGLES, FAR_REACH_X, best_overlap_distance, overlap_distance
+from systems.push_model import BOX_RECTANGLES, FAR_REACH_X, TWO_HAND_X, best_overlap_distance, overlap_distance
 from systems.robot_model import BALL_RADIUS
 
 
@@ -84,7 +86,8 @@ def _push_task(shape: str, policy_of: str | None = None) -> Task:
             "overlap_trace": [round(float(d), 4) for d in actual]}
 
     def summary(outcomes) -> dict:
-        return {"best_distance_median": round(float(np.median([r["best_distance"] for r in outcomes])), 3)}
+        return {"best_distance_median": round(float(np.median([r["best_distance"] for r in outcomes])), 3),
+                **far_reach_summary(outcomes)}
 
     return Task(
         name=shape,
@@ -109,23 +112,34 @@ def push_outcome(frames: dict, shape: str) -> dict:
     boxes = np.atleast_2d(frames["truth.box.pose"])
     target = np.atleast_2d(frames["truth.target.pose"])[-1]
     best = float(best_overlap_distance(shape, boxes, target, stride=1 if len(boxes) < 10 else 10)[-1])
+    use = support_use(frames)
     return {"success": bool(best < PUSH_SUCCESS_DISTANCE), "best_distance": best,
-            "final_distance": overlap_distance(shape, boxes[-1], target)}
+            "final_distance": overlap_distance(shape, boxes[-1], target),
+            **{k: v for k, v in use.items() if k.startswith("far_reaches")}}
 
 
 def support_use(frames: dict) -> dict:
     """How the right hand's support served the left hand's far pushes (paper §IV-C: in shared
     autonomy the policy adds the support to enable the operator's distant reach): the time the
     left hand's command was beyond FAR_REACH_X, the share of it with the support on (None when
-    never), the time with the support on, and how often it was put on."""
+    never), the time with the support on, how often it was put on, and the far reaches
+    (`far_reach_peaks`) made with the support on: all of them, and those the left hand made
+    alone (the right hand's command not beyond TWO_HAND_X), the ones the demonstrations
+    always support."""
     t = np.ravel(frames["timestamp"])
     dt = np.diff(t, append=t[-1])
-    far = np.atleast_2d(frames["left_hand.pose_command"])[:, 0] > FAR_REACH_X
-    on = np.ravel(np.atleast_2d(frames["right_hand.contact_state"])[:, 0]) >= 0.5
+    left_x = np.atleast_2d(frames["left_hand.pose_command"])[:, 0]
+    far = left_x > FAR_REACH_X
+    # (T, 1) in a simulation's frames, (T,) in a dataset's columns
+    on = np.reshape(frames["right_hand.contact_state"], (len(t), -1))[:, 0] >= 0.5
     far_s = float(dt[far].sum())
-    reaches, supported = far_reaches(np.atleast_2d(frames["left_hand.pose_command"])[:, 0], on, dt)
+    peaks = far_reach_peaks(left_x, dt)
+    alone = [k for k in peaks if np.atleast_2d(frames["right_hand.pose_command"])[k, 0] <= TWO_HAND_X] \
+        if "right_hand.pose_command" in frames else None
     return {"left_far_s": round(far_s, 2),
-            "far_reaches": reaches, "far_reaches_supported": supported,
+            "far_reaches": len(peaks), "far_reaches_supported": int(on[peaks].sum()),
+            **({} if alone is None else {"far_reaches_alone": len(alone),
+                                         "far_reaches_alone_supported": int(on[alone].sum())}),
             "support_while_far": round(float(dt[far & on].sum()) / far_s, 3) if far_s > 0 else None,
             "support_on_s": round(float(dt[on].sum()), 2),
             "supports_placed": int(np.count_nonzero(on[1:] & ~on[:-1]) + on[:1].sum())}
@@ -134,20 +148,21 @@ def support_use(frames: dict) -> dict:
 FAR_REACH_MIN_S = 0.2  # s: a shorter excursion beyond FAR_REACH_X is the command's jitter, not a reach
 
 
-def far_reaches(left_x: np.ndarray, support_on: np.ndarray, dt: np.ndarray) -> tuple[int, int]:
-    """(far reaches, those made with the support on): a far reach is a stretch of at least
-    FAR_REACH_MIN_S with the left hand's command beyond FAR_REACH_X; it is made with the
-    support on when the support is on where the command reaches farthest in it, the moment
-    the unsupported robot could not hold."""
+def far_reach_peaks(left_x: np.ndarray, dt: np.ndarray) -> list[int]:
+    """Where each far reach reaches farthest (sample indices): a far reach is a stretch of at
+    least FAR_REACH_MIN_S with the left hand's command beyond FAR_REACH_X; it is made with the
+    support on when the support is on at its farthest, the moment the unsupported robot could
+    not hold."""
     far = left_x > FAR_REACH_X
     edges = np.flatnonzero(np.diff(np.r_[0, far.astype(np.int8), 0]))
-    reaches = supported = 0
-    for a, b in zip(edges[::2], edges[1::2]):
-        if dt[a:b].sum() < FAR_REACH_MIN_S:
-            continue
-        reaches += 1
-        supported += bool(support_on[a + int(np.argmax(left_x[a:b]))])
-    return reaches, supported
+    return [int(a + np.argmax(left_x[a:b])) for a, b in zip(edges[::2], edges[1::2])
+            if dt[a:b].sum() >= FAR_REACH_MIN_S]
+
+
+def far_reaches(left_x: np.ndarray, support_on: np.ndarray, dt: np.ndarray) -> tuple[int, int]:
+    """(far reaches, those made with the support on), `far_reach_peaks`."""
+    peaks = far_reach_peaks(left_x, dt)
+    return len(peaks), int(np.asarray(support_on, bool)[peaks].sum())
 
 
 BOX_HEIGHT = 0.10  # m, both boxes (models/scenes/{t,u}box.sdf); their body frame is on the bottom face
@@ -198,6 +213,18 @@ def box_top_touch_index(shape: str, box_poses: np.ndarray, effector_points: dict
     return int(np.argmax(touch)) if touch.any() else None
 
 
+def far_reach_summary(records: typing.Sequence[dict]) -> dict:
+    """The far reaches of trials or demonstrations (`support_use`'s counts) summed, and the
+    share made with the support on: all of them, and those the left hand made alone."""
+    out = {}
+    for kind in ("far_reaches", "far_reaches_alone"):
+        counted = [r for r in records if r.get(kind) is not None]
+        if counted:
+            n, on = sum(r[kind] for r in counted), sum(r[f"{kind}_supported"] for r in counted)
+            out |= {kind: n, f"{kind}_supported": on, f"{kind}_supported_fraction": round(on / n, 4) if n else None}
+    return out
+
+
 def push_summary(ok: list[dict]) -> dict:
     """The T- and U-box's figures: the best overlap distance's quartiles, the paper's final
     reading of success beside the best-so-far one, box-top stops, the time to success."""
@@ -211,11 +238,7 @@ def push_summary(ok: list[dict]) -> dict:
         out |= {"success_rate_final": round(wins_final / len(final), 4),
                 "success_final_ci95": [round(lo_f, 4), round(hi_f, 4)],
                 "box_top_stops": sum(bool(r.get("box_top_touched")) for r in ok)}
-    counted = [r for r in ok if r.get("far_reaches") is not None]
-    if counted:  # shared autonomy: did the policy's support serve the operator's far reaches?
-        n, on = sum(r["far_reaches"] for r in counted), sum(r["far_reaches_supported"] for r in counted)
-        out |= {"far_reaches": n, "far_reaches_supported": on,
-                "far_reaches_supported_fraction": round(on / n, 4) if n else None}
+    out |= far_reach_summary(ok)
     times = [r["success_time_s"] for r in ok if r.get("success_time_s") is not None]
     if times:
         out |= {"success_time_s_median": round_or_none(float(np.median(times)), 1),
