@@ -130,7 +130,10 @@ def _arm_records(records: list, arm: Arm, dist: str = "in") -> list:
             and r.get("error") is None]
 
 
-def _verdict(ok: bool, detail: str) -> str:
+def _verdict(ok: bool | None, detail: str) -> str:
+    """None: a figure reported beside the checked ones, not a check."""
+    if ok is None:
+        return detail
     return f"met ({detail})" if ok else f"**missed** ({detail})"
 
 
@@ -144,8 +147,9 @@ def push_sections(spec: "Study", summaries: dict, records: list) -> list[str]:
              "earlier reading). *Final* (**the paper's**, \"final success rate (distance < 0.3) "
              "after 300 s\"): the distance at the trial's end below 0.3, in a trial that the "
              "stopping rule (a fall, the box's top touched) did not end.", "",
-             "| method | trials | best so far | final (the paper's) | box-top stops | time to success, median [IQR] s |",
-             "|---|---|---|---|---|---|"]
+             "| method | trials | best so far | final (the paper's) | box-top stops | time to success, median [IQR] s "
+             "| far reaches of the left hand alone with the support on |",
+             "|---|---|---|---|---|---|---|"]
     for arm in spec.arms:
         s = summaries.get(arm.key("in")) or {}
         fin = (f"{100 * s['success_rate_final']:.0f} % [{100 * s['success_final_ci95'][0]:.0f}, "
@@ -153,10 +157,19 @@ def push_sections(spec: "Study", summaries: dict, records: list) -> list[str]:
         tts = (f"{s['success_time_s_median']} [{s['success_time_s_iqr']}]"
                if s.get("success_time_s_median") is not None else "–")
         lines.append(f"| {arm.name} | {s.get('trials', 0)} | {_fmt_rate(s) if s.get('success_rate') is not None else '–'} "
-                     f"| {fin} | {s.get('box_top_stops', '–')} | {tts} |")
+                     f"| {fin} | {s.get('box_top_stops', '–')} | {tts} | {_reaches(s, 'far_reaches_alone')} |")
+    lines += ["", "The demonstrations put the support down for every far reach of the left hand alone "
+              "(docs/evaluation.md §Shared autonomy): the share a policy that learnt it comes near."]
     if not (flow and ddpm and sup):
         return lines + [""]
     return lines + ["", *_push_statements(flow, ddpm, ddim, sup)]
+
+
+def _reaches(s: dict, kind: str) -> str:
+    """'supported of all = share' of a summary's far reaches of `kind`, or '–'."""
+    if s.get(f"{kind}_supported_fraction") is None:
+        return "–"
+    return f"{s[kind + '_supported']} of {s[kind]} = {s[kind + '_supported_fraction']:.2f}"
 
 
 def _push_statements(flow: list, ddpm: list, ddim: list, sup: list) -> list[str]:
@@ -216,6 +229,10 @@ def shared_sections(spec: "Study", summaries: dict, records: list) -> list[str]:
              f"{use.get('far_reaches_supported', '–')} of {use.get('far_reaches', '–')} far reaches",
              frac is not None and frac >= SUPPORTED_REACHES,
              "no far reach recorded" if frac is None else f"{frac:.2f}")]
+    alone = use.get("far_reaches_alone_supported_fraction")
+    if alone is not None:   # beside the target: the reaches with no right-hand push beside them
+        rows.append(("Of them, those with the policy's right hand not pushing beside: with the support on",
+                     _reaches(use, "far_reaches_alone"), None, "for the record"))
     return [f"## Shared autonomy against the policy alone (§IV-C), on {reading} reading", "",
             "| statement | measured | verdict |", "|---|---|---|",
             *[f"| {text} | {measured} | {_verdict(ok, detail)} |" for text, measured, ok, detail in rows], ""]

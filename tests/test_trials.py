@@ -267,6 +267,11 @@ def test_the_ubox_report_checks_the_shared_gain_and_the_supported_far_reaches():
                                                                "far_reaches_supported_fraction": 0.2}},
                                      recs(auto, 2, 30) + recs(shared, 8, 30)))
     assert "8/30 vs 2/30 (+0.20)" in text and text.count("**missed**") == 2
+    assert "right hand not pushing beside" not in text   # records without the count: no row
+    use = {"far_reaches": 90, "far_reaches_supported": 18, "far_reaches_supported_fraction": 0.2,
+           "far_reaches_alone": 20, "far_reaches_alone_supported": 18, "far_reaches_alone_supported_fraction": 0.9}
+    text = "\n".join(shared_sections(spec, {shared.key("in"): use}, recs(auto, 2, 30) + recs(shared, 8, 30)))
+    assert "| 18 of 20 = 0.90 | for the record |" in text and text.count("**missed**") == 2
     assert shared_sections(spec, {}, recs(auto, 2, 30)) == []  # one arm alone: nothing to compare
 
 
