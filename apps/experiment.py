@@ -58,6 +58,14 @@ class Budget:
     epochs: int
     batch_size: int
     lr: float  # peak learning rate
+    # epochs at which the training stopped and resumed on its way to `epochs`, each resume
+    # restarting the lr schedule over its new total: a budget curve's recipe (apps/budget.py),
+    # so that the curve's checkpoint of this budget is what the study trains
+    restarts: tuple = ()
+
+    def stages(self, epochs_done: int) -> list[int]:
+        """The totals still to train to, in order, from a run `epochs_done` epochs in."""
+        return [e for e in (*self.restarts, self.epochs) if e > epochs_done]
 
 
 # The shipped reach_flow's recipe (models/policies/reach_flow/MODEL_CARD.md): ~8,000 steps,
@@ -324,7 +332,7 @@ def _collect_and_train(spec: Study, root: Path, stages: Stages, ckroot: Path, *,
                   "state; training it again from the start", file=sys.stderr)
         resume = (ckpt / TRAIN_STATE).is_file()
         diffusion = {"prediction": ddpm_prediction} if ddpm_prediction and not resume else None
-        jobs.append(dict(dataset=dataset, method=method, out=str(ckpt), epochs=budget.epochs,
+        jobs.append(dict(dataset=dataset, method=method, out=str(ckpt), epochs=budget.stages(_epochs_done(ckpt)),
                          batch_size=budget.batch_size, train_config={"lr": budget.lr}, device=device,
                          resume=resume, diffusion_config=diffusion))
     if workers > 1 and len(jobs) > 1 and device == "cpu":
@@ -332,13 +340,30 @@ def _collect_and_train(spec: Study, root: Path, stages: Stages, ckroot: Path, *,
                    lambda: _train_side_by_side(jobs))
     else:
         for job in jobs:
-            stages.run(f"train {job['method']}", lambda: train(**job))
+            stages.run(f"train {job['method']}", lambda: _train_job(job))
+
+
+def _epochs_done(ckpt: Path) -> int:
+    """Whole epochs a (working) checkpoint has trained, 0 where there is none."""
+    from common.io import read_json_object
+    from policies.checkpoint import CONFIG
+
+    cfg = ckpt / CONFIG
+    return int(read_json_object(cfg, "checkpoint config").get("status", {}).get("epochs_done", 0)) if cfg.is_file() else 0
 
 
 def _train_job(job: dict) -> dict:
+    """Trains one method to each of `job["epochs"]` in turn (the budget's restarts, then its
+    epochs), each total resuming the run before it."""
     from policies.train import train
 
-    return train(**job)
+    out = {}
+    for k, total in enumerate(job["epochs"]):
+        first = k == 0
+        resume = job["resume"] or not first
+        out = train(**job | {"epochs": total, "resume": resume,
+                             "diffusion_config": None if resume else job["diffusion_config"]})
+    return out
 
 
 def _train_side_by_side(jobs: list[dict]) -> list[dict]:
@@ -604,8 +629,10 @@ def _what_ran(spec: Study, n_demo: int, n_trials: int, budget: Budget, checkpoin
                 f"each arm on the same seeds. Machine: {_machine()}.")
     return (f"`python run.py experiment {spec.task}`: {n_demo} scripted demonstrations, "
             f"{n_trials} trials per method and distribution; every method trained "
-            f"{budget.epochs} epoch{'s' if budget.epochs != 1 else ''} at batch {budget.batch_size}, peak lr {budget.lr:g}. "
-            f"Machine: {_machine()}.")
+            f"{budget.epochs} epoch{'s' if budget.epochs != 1 else ''} at batch {budget.batch_size}, peak lr {budget.lr:g}"
+            + (f", stopped and resumed at {', '.join(map(str, budget.restarts))} epochs (the budget curve's recipe, "
+               "each resume restarting the lr schedule)" if budget.restarts else "")
+            + f". Machine: {_machine()}.")
 
 
 def report(spec: Study, summaries: dict, stages: dict, *, n_demo: int, n_trials: int,

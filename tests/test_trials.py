@@ -432,3 +432,21 @@ def test_the_reach_summary_says_how_the_platform_choice_relates_to_the_scene():
     free = [rec(0, 0, -0.02), rec(1, 0, 0.03), rec(2, 1, -0.01), rec(3, 1, 0.01)]
     s = summarize(extra=reach_summary, records=free)
     assert s["offset_rule_agreement"] == 0.5 and s["right_fraction"] == 0.5 and s["choice_trials"] == 4
+
+
+def test_a_budget_with_restarts_trains_each_total_in_turn_resuming(monkeypatch):
+    import policies.train
+    from apps.experiment import Budget, _train_job
+
+    b = Budget(epochs=12, batch_size=64, lr=1e-3, restarts=(1, 4))
+    assert b.stages(0) == [1, 4, 12] and b.stages(2) == [4, 12] and b.stages(12) == []
+    calls = []
+    monkeypatch.setattr(policies.train, "train", lambda **kw: calls.append(kw) or {"epochs": kw["epochs"]})
+    job = dict(dataset="d", method="ddpm", out="o", epochs=b.stages(0), batch_size=64, train_config={"lr": 1e-3},
+               device="cpu", resume=False, diffusion_config={"prediction": "epsilon"})
+    assert _train_job(job) == {"epochs": 12}
+    assert [(c["epochs"], c["resume"], c["diffusion_config"]) for c in calls] == \
+        [(1, False, {"prediction": "epsilon"}), (4, True, None), (12, True, None)]
+    calls.clear()   # a study stopped 2 epochs into the run: on to 4, then 12
+    _train_job(job | {"epochs": b.stages(2), "resume": True})
+    assert [(c["epochs"], c["resume"], c["diffusion_config"]) for c in calls] == [(4, True, None), (12, True, None)]
