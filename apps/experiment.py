@@ -72,10 +72,11 @@ class Budget:
 # about 10 min per method on 2 CPU cores, so that a whole study fits a working session.
 # The paper trains 5000 epochs on a GPU (batch 256, lr 1e-4): `--epochs/--batch-size/--lr`.
 CPU_BUDGET = Budget(epochs=4, batch_size=64, lr=1e-3)
-# The T-box's 68 demonstrations hold ~6,600 s (about 98 s each, results/tbox_demonstrator),
-# 5x the reach's: one epoch is ~10,400 steps, the budget of the shipped dishwasher_flow
-# (10,800 steps; 19/20 closed), about 30 min per method on 2 CPU cores.
-TBOX_CPU_BUDGET = Budget(epochs=1, batch_size=64, lr=1e-3)
+# The T-box's budget, chosen by its training-budget curve (results/tbox_budget/REPORT.md:
+# the paper's reading 6, 15 and 18 of 20 at 1, 4 and 12 epochs, still rising): 12 epochs
+# (~130,600 steps at batch 64) by the curve's own recipe, stopped and resumed at 1 and 4, so
+# that the curve's 12-epoch Flow is the study's and DDPM and supervised train as it did.
+TBOX_CPU_BUDGET = Budget(epochs=12, batch_size=64, lr=1e-3, restarts=(1, 4))
 
 
 @dc.dataclass(frozen=True)
