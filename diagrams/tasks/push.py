@@ -112,10 +112,14 @@ def push_outcome(frames: dict, shape: str) -> dict:
     boxes = np.atleast_2d(frames["truth.box.pose"])
     target = np.atleast_2d(frames["truth.target.pose"])[-1]
     best = float(best_overlap_distance(shape, boxes, target, stride=1 if len(boxes) < 10 else 10)[-1])
-    use = support_use(frames)
+    # the support's use where the hands' signals are recorded (a log of the box alone scores too)
+    use = support_use(frames) if SUPPORT_SIGNALS <= set(frames) else {}
     return {"success": bool(best < PUSH_SUCCESS_DISTANCE), "best_distance": best,
             "final_distance": overlap_distance(shape, boxes[-1], target),
             **{k: v for k, v in use.items() if k.startswith("far_reaches")}}
+
+
+SUPPORT_SIGNALS = {"timestamp", "left_hand.pose_command", "right_hand.contact_state"}
 
 
 def support_use(frames: dict) -> dict:
