@@ -331,7 +331,9 @@ def test_methods_trained_side_by_side_match_one_after_the_other(dataset, tmp_pat
     from apps.experiment import _train_side_by_side
 
     kw = {"dataset": str(dataset), "epochs": 1, "model_config": SMALL, "progress": False, "batch_size": 64}
-    jobs = [kw | {"method": m, "out": str(tmp_path / "side" / m)} for m in ("flow", "supervised")]
+    # a study's job: the totals to train to in turn (here one), a new run
+    jobs = [kw | {"method": m, "out": str(tmp_path / "side" / m), "epochs": [1], "resume": False,
+                  "diffusion_config": None} for m in ("flow", "supervised")]
     results = _train_side_by_side(jobs)
     assert [r["method"] for r in results] == ["flow", "supervised"]
     for m in ("flow", "supervised"):
