@@ -138,8 +138,8 @@ def support_use(frames: dict) -> dict:
     on = np.reshape(frames["right_hand.contact_state"], (len(t), -1))[:, 0] >= 0.5
     far_s = float(dt[far].sum())
     peaks = far_reach_peaks(left_x, dt)
-    alone = [k for k in peaks if np.atleast_2d(frames["right_hand.pose_command"])[k, 0] <= TWO_HAND_X] \
-        if "right_hand.pose_command" in frames else None
+    right_x = np.atleast_2d(frames["right_hand.pose_command"])[:, 0] if "right_hand.pose_command" in frames else None
+    alone = None if right_x is None else [k for k in peaks if right_x[k] <= TWO_HAND_X]
     return {"left_far_s": round(far_s, 2),
             "far_reaches": len(peaks), "far_reaches_supported": int(on[peaks].sum()),
             **({} if alone is None else {"far_reaches_alone": len(alone),
