@@ -238,6 +238,10 @@ def shared_sections(spec: "Study", summaries: dict, records: list) -> list[str]:
              f"{use.get('far_reaches_supported', '–')} of {use.get('far_reaches', '–')} far reaches",
              frac is not None and frac >= SUPPORTED_REACHES,
              "no far reach recorded" if frac is None else f"{frac:.2f}")]
+    if use.get("support_on_while_far_fraction") is not None:   # a support always on passes the count too
+        rows.append(("The support on while the operator's left hand is far, against the rest of the time",
+                     f"{use['support_on_while_far_fraction']:.2f} of the far time, "
+                     f"{use.get('support_on_while_near_fraction', 0.0):.2f} of the rest", None, "for the record"))
     alone = use.get("far_reaches_alone_supported_fraction")
     if alone is not None:   # beside the target: the reaches with no right-hand push beside them
         rows.append(("Of them, those with the policy's right hand not pushing beside: with the support on",

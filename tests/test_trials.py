@@ -132,6 +132,25 @@ def test_support_use_measures_the_support_under_the_left_hands_far_pushes():
     assert never["support_while_far"] is None and never["supports_placed"] == 1
 
 
+def test_a_support_always_on_is_told_from_one_that_answers_the_far_reaches():
+    """Counting supported far reaches cannot tell a support held on the whole trial from one
+    put down for the reach; the time shares far and near can."""
+    from diagrams.tasks.push import push_summary, support_time_shares
+
+    always = {"sim_time_s": 300.0, "left_far_s": 30.0, "support_while_far": 1.0, "support_on_s": 300.0}
+    answers = {"sim_time_s": 300.0, "left_far_s": 30.0, "support_while_far": 0.9, "support_on_s": 27.0 + 13.5}
+    assert support_time_shares([always]) == {"support_on_while_far_fraction": 1.0,
+                                             "support_on_while_near_fraction": 1.0}
+    assert support_time_shares([answers]) == {"support_on_while_far_fraction": 0.9,
+                                              "support_on_while_near_fraction": 0.05}
+    # pooled by time, not averaged by trial; a trial with no far time adds only near time
+    pooled = support_time_shares([answers, {"sim_time_s": 100.0, "left_far_s": 0.0,
+                                            "support_while_far": None, "support_on_s": 0.0}])
+    assert pooled["support_on_while_far_fraction"] == 0.9 and pooled["support_on_while_near_fraction"] == round(13.5 / 370, 4)
+    assert support_time_shares([{"sim_time_s": 10.0}]) == {}   # records without the support's signals
+    assert push_summary([answers | {"overlap_distance_best": 0.2}])["support_on_while_near_fraction"] == 0.05
+
+
 def test_a_far_reach_beside_a_right_hand_push_is_not_one_the_left_hand_made_alone():
     from diagrams.tasks.push import push_summary, support_use
     from systems.push_model import SUPPORT_X, TWO_HAND_X
@@ -272,6 +291,9 @@ def test_the_ubox_report_checks_the_shared_gain_and_the_supported_far_reaches():
            "far_reaches_alone": 20, "far_reaches_alone_supported": 18, "far_reaches_alone_supported_fraction": 0.9}
     text = "\n".join(shared_sections(spec, {shared.key("in"): use}, recs(auto, 2, 30) + recs(shared, 8, 30)))
     assert "| 18 of 20 = 0.90 | for the record |" in text and text.count("**missed**") == 2
+    use |= {"support_on_while_far_fraction": 0.9, "support_on_while_near_fraction": 0.05}
+    text = "\n".join(shared_sections(spec, {shared.key("in"): use}, recs(auto, 2, 30) + recs(shared, 8, 30)))
+    assert "| 0.90 of the far time, 0.05 of the rest | for the record |" in text
     assert shared_sections(spec, {}, recs(auto, 2, 30)) == []  # one arm alone: nothing to compare
 
 

@@ -229,6 +229,23 @@ def far_reach_summary(records: typing.Sequence[dict]) -> dict:
     return out
 
 
+def support_time_shares(records: typing.Sequence[dict]) -> dict:
+    """The share of the time with the right hand's support on while the left hand's command
+    was beyond FAR_REACH_X, and while it was not, pooled over trials: a support that answers
+    the far reaches is on far more in the first than in the second, where one that is simply
+    on most of the time scores alike in both (and would pass a count of supported reaches)."""
+    keys = ("left_far_s", "support_while_far", "support_on_s", "sim_time_s")
+    counted = [r for r in records if all(r.get(k) is not None for k in keys[::2] + keys[3:])]
+    if not counted:
+        return {}
+    far = sum(r["left_far_s"] for r in counted)
+    on_far = sum(r["left_far_s"] * (r["support_while_far"] or 0.0) for r in counted)
+    near = sum(r["sim_time_s"] - r["left_far_s"] for r in counted)
+    on_near = sum(r["support_on_s"] for r in counted) - on_far
+    return {"support_on_while_far_fraction": round(on_far / far, 4) if far > 0 else None,
+            "support_on_while_near_fraction": round(max(0.0, on_near) / near, 4) if near > 0 else None}
+
+
 def push_summary(ok: list[dict]) -> dict:
     """The T- and U-box's figures: the best overlap distance's quartiles, the paper's final
     reading of success beside the best-so-far one, box-top stops, the time to success."""
@@ -242,7 +259,7 @@ def push_summary(ok: list[dict]) -> dict:
         out |= {"success_rate_final": round(wins_final / len(final), 4),
                 "success_final_ci95": [round(lo_f, 4), round(hi_f, 4)],
                 "box_top_stops": sum(bool(r.get("box_top_touched")) for r in ok)}
-    out |= far_reach_summary(ok)
+    out |= far_reach_summary(ok) | support_time_shares(ok)
     times = [r["success_time_s"] for r in ok if r.get("success_time_s") is not None]
     if times:
         out |= {"success_time_s_median": round_or_none(float(np.median(times)), 1),
