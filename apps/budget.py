@@ -130,8 +130,28 @@ def budget_experiment(*, study: str, out: str, workers: int = 1, ray: str | None
                 ahead.stop(stages)
             raise
     (root / T.SUMMARY_FILE).write_text(json.dumps(summaries, indent=1) + "\n")
-    (root / "REPORT.md").write_text(report(curve, summaries, stages.data, n_demo=sum(c.episodes for c in runs), root=root))
+    plots = _plots(curve, root, budgets)
+    (root / "REPORT.md").write_text(report(curve, summaries, stages.data, n_demo=sum(c.episodes for c in runs),
+                                           root=root, plots=plots))
     return summaries
+
+
+def _plots(curve: BudgetCurve, root: Path, budgets: typing.Sequence[int]) -> list[str]:
+    """The task's figure (e.g. the T-box's distance over time), one line per budget, per
+    evaluation: the files written, relative to `root`."""
+    from diagrams.tasks import get_task
+
+    plot = get_task(curve.task).plot
+    if plot is None:
+        return []
+    names = []
+    for ev in curve.evaluations:
+        evals = {f"{e} epochs": T.TrialLog(root / "evals" / f"{curve.method}_e{e}{ev.suffix}" / T.TRIALS_FILE).records()
+                 for e in budgets}
+        name = f"{curve.task}_budget{ev.suffix}.png"
+        plot(evals, root / name)
+        names.append(name)
+    return names
 
 
 def _key(epochs: int, ev: Evaluation) -> str:
@@ -236,7 +256,9 @@ FIGURES = (("overlap_distance_median", "best distance median"),
            ("pull_came", "the pull came"),
            ("reclosed_after_pull", "re-closed, both latched"),
            ("far_reaches_supported_fraction", "far reaches with the support on"),
-           ("far_reaches_alone_supported_fraction", "far reaches of the left hand alone with the support on"))
+           ("far_reaches_alone_supported_fraction", "far reaches of the left hand alone with the support on"),
+           ("support_on_while_far_fraction", "support on while the left hand is far (share of that time)"),
+           ("support_on_while_near_fraction", "support on the rest of the time"))
 
 
 def _rate(s: dict, key: str, ci: str | None) -> str:
@@ -268,7 +290,8 @@ def _demonstrations_section(dataset: Path) -> list[str]:
             *[f"- {name}: {_figure(s, key)}" for key, name in cells], ""]
 
 
-def report(curve: BudgetCurve, summaries: dict, stages: dict, *, n_demo: int, root: Path) -> str:
+def report(curve: BudgetCurve, summaries: dict, stages: dict, *, n_demo: int, root: Path,
+           plots: typing.Sequence[str] = ()) -> str:
     """REPORT.md: per scenario, one row per budget (its steps, loss, success and the task's
     other figures), then each stage's wall time."""
     from common.io import read_json_object
@@ -294,6 +317,7 @@ def report(curve: BudgetCurve, summaries: dict, stages: dict, *, n_demo: int, ro
             lines.append(f"| {e} | {status.get('steps', '–')} | {'–' if loss is None else f'{loss:.4f}'} | "
                          f"{_rate(s, 'success_rate', 'success_ci95')} | " + " | ".join(cells) + " |")
         lines.append("")
+    lines += [f"![{name}]({name})\n" for name in plots]
     lines += _demonstrations_section(root.parent / curve.study / curve.dataset)
     lines += ["## Stages", "", "| stage | wall s |", "|---|---|",
               *[f"| {k} | {v['wall_s']} |" for k, v in stages.items()]]

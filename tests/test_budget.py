@@ -44,3 +44,18 @@ def test_a_two_budget_curve_resumes_overlaps_training_with_evaluation_and_report
     again = B.budget_experiment(study="small_budget", out=str(out), workers=2)   # all done: nothing reruns
     drop = lambda d: {k: {f: v for f, v in x.items() if f != "wall_s"} for k, x in d.items()}  # noqa: E731
     assert drop(again) == drop(s) and json.loads((out / "stages.json").read_text()) == stages
+
+
+def test_a_push_curve_reports_the_distance_over_time_of_each_budget(tmp_path):
+    """The T-box curve's figure (the REPORT links it): one line per budget, from the records
+    of each budget's evaluation."""
+    curve = B.BudgetCurve(task="tbox", study="tbox_small", collections=(B.Collection(1, B.DEMO_SEED),),
+                          epochs=(1, 4), trials=2, batch_size=64)
+    for e in curve.epochs:
+        log = tmp_path / "evals" / f"flow_e{e}" / "trials.jsonl"
+        log.parent.mkdir(parents=True)
+        log.write_text("".join(json.dumps({"seed": k, "success": True, "success_time_s": 10.0 * e,
+                                           "overlap_best_trace": [0.7, 0.4, 0.2], "overlap_trace": [0.7, 0.4, 0.25]}) + "\n"
+                               for k in range(2)))
+    assert B._plots(curve, tmp_path, curve.epochs) == ["tbox_budget.png"]
+    assert (tmp_path / "tbox_budget.png").stat().st_size > 10_000
