@@ -82,10 +82,10 @@ def test_json_of_collect_replay_train_and_eval(tiny, tmp_path):
 
 @pytest.mark.slow
 def test_json_of_experiment_on_a_finished_study(tmp_path):
-    """The committed U-box study (20 trials per arm, before the study's default became 30),
-    every trial recorded: the experiment reruns nothing and prints its summaries."""
+    """The first committed U-box study (the one-epoch Flow, 20 trials per arm), every trial
+    recorded: the experiment reruns nothing and prints its summaries."""
     out = tmp_path / "ubox"
-    shutil.copytree(ROOT / "results" / "ubox", out, ignore=shutil.ignore_patterns("superseded"))
+    shutil.copytree(ROOT / "results" / "ubox_1epoch", out, ignore=shutil.ignore_patterns("superseded"))
     s = last_json(run("experiment", "ubox", "--out", out, "--checkpoints", ROOT / "results" / "tbox_1epoch" / "checkpoints",
                       "--trials", "20", "--json"))
     assert s["flow:20/in"]["trials"] == 20 and s["shared:flow:20/in"]["trials"] == 20
