@@ -234,8 +234,8 @@ def support_time_shares(records: typing.Sequence[dict]) -> dict:
     was beyond FAR_REACH_X, and while it was not, pooled over trials: a support that answers
     the far reaches is on far more in the first than in the second, where one that is simply
     on most of the time scores alike in both (and would pass a count of supported reaches)."""
-    keys = ("left_far_s", "support_while_far", "support_on_s", "sim_time_s")
-    counted = [r for r in records if all(r.get(k) is not None for k in keys[::2] + keys[3:])]
+    # support_while_far is None in a trial that never reached far: its far time is 0
+    counted = [r for r in records if all(r.get(k) is not None for k in ("left_far_s", "support_on_s", "sim_time_s"))]
     if not counted:
         return {}
     far = sum(r["left_far_s"] for r in counted)
