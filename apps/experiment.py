@@ -169,9 +169,30 @@ def push_sections(spec: "Study", summaries: dict, records: list) -> list[str]:
                      f"| {fin} | {s.get('box_top_stops', '–')} | {tts} | {_reaches(s, 'far_reaches_alone')} |")
     lines += ["", "The demonstrations put the support down for every far reach of the left hand alone "
               "(docs/evaluation.md §Shared autonomy): the share a policy that learnt it comes near."]
+    lines += ["", *misses_section(spec, summaries)]
     if not (flow and ddpm and sup):
-        return lines + [""]
-    return lines + ["", *_push_statements(flow, ddpm, ddim, sup)]
+        return lines
+    return lines + _push_statements(flow, ddpm, ddim, sup)
+
+
+def misses_section(spec: "Study", summaries: dict) -> list[str]:
+    """How each arm's trials missed on the paper's reading (diagrams/tasks/push.MISS_CAUSES)."""
+    rows = [(arm, (summaries.get(arm.key("in")) or {}).get("misses")) for arm in spec.arms]
+    if not any(m for _, m in rows):
+        return []
+    lines = ["## How the trials miss, on the paper's reading", "",
+             "Each miss by the part of the box's final error that alone leaves it farthest from the "
+             "target: *beyond* it in x (away from the robot: the hands push only away, and the far "
+             "sides lie beyond their reach, so no push brings it back), *short* of it in x, *aside* "
+             "in y, *turned* in yaw; *fell* and *box top* are the stopping rule's.", "",
+             "| arm | misses | beyond | short | aside | turned | fell | box top |", "|---|---|---|---|---|---|---|---|"]
+    for arm, m in rows:
+        if not m:
+            continue
+        share = lambda c: f"{m[c]} ({m[c] / m['misses']:.2f})" if m["misses"] else "0"  # noqa: E731
+        lines.append(f"| {arm.name} | {m['misses']} of {m['recorded']} | {share('beyond')} | {share('short')} "
+                     f"| {share('aside')} | {share('turned')} | {share('fell')} | {share('box_top')} |")
+    return lines + [""]
 
 
 def _reaches(s: dict, kind: str) -> str:
@@ -248,7 +269,8 @@ def shared_sections(spec: "Study", summaries: dict, records: list) -> list[str]:
                      _reaches(use, "far_reaches_alone"), None, "for the record"))
     return [f"## Shared autonomy against the policy alone (§IV-C), on {reading} reading", "",
             "| statement | measured | verdict |", "|---|---|---|",
-            *[f"| {text} | {measured} | {_verdict(ok, detail)} |" for text, measured, ok, detail in rows], ""]
+            *[f"| {text} | {measured} | {_verdict(ok, detail)} |" for text, measured, ok, detail in rows], "",
+            *misses_section(spec, summaries)]
 
 
 STUDIES = {

@@ -55,3 +55,5 @@ def test_a_hand_lowered_onto_the_box_top_ends_the_trial_and_one_above_does_not()
     low = push.effector_lowest_points(frames)["left_hand"][k]
     assert top - 0.01 <= low[2] <= top + push.BOX_TOP_MARGIN + 1e-9
     assert not metrics.fell_recorded(frames)
+    record = get_task("tbox").trial_record(frames)   # the record names the stop as the miss's cause
+    assert record["box_top_touched"] and not record["success_final"] and record["final_miss"] == "box_top"

@@ -427,6 +427,39 @@ def test_push_summary_gives_both_readings():
     assert s["success_time_s_median"] == 40.0
 
 
+def test_a_push_miss_is_named_by_the_part_of_the_final_error_that_leaves_the_box_farthest():
+    from diagrams.tasks.push import final_error, miss_causes, push_summary
+    from systems.push_model import _pose7
+
+    target = np.array([0.58, 0.02, 0.0])
+    cases = {"beyond": [0.03, 0.002, 0.5], "short": [-0.03, 0.002, 0.5], "aside": [0.002, -0.03, 0.5],
+             "turned": [0.002, 0.002, 8.0]}
+    for cause, (dx, dy, dyaw) in cases.items():
+        for shape in ("tbox", "ubox"):
+            box = target + [dx, dy, np.radians(dyaw)]
+            e = final_error(shape, _pose7(box), _pose7(target))
+            assert e["dominant"] == cause, (shape, cause, e)
+            assert e["error"] == [round(dx, 4), round(dy, 4), round(dyaw, 2)]
+    recs = [{"final_miss": None}, {"final_miss": "beyond"}, {"final_miss": "beyond"}, {"final_miss": "box_top"},
+            {"success": True}]   # the last from before the field: not counted
+    assert miss_causes(recs) == {"recorded": 4, "misses": 3, "beyond": 2, "short": 0, "aside": 0, "turned": 0,
+                                 "fell": 0, "box_top": 1}
+    assert miss_causes([{"success": True}]) == {}
+    assert push_summary([{"overlap_distance_best": 0.5, "final_miss": "short"}])["misses"]["short"] == 1
+
+
+def test_the_push_reports_count_the_misses_by_cause():
+    from apps.experiment import STUDIES, misses_section
+
+    spec = STUDIES["ubox"]
+    auto, shared = spec.arms
+    m = {"recorded": 30, "misses": 20, "beyond": 15, "short": 2, "aside": 1, "turned": 2, "fell": 0, "box_top": 0}
+    text = "\n".join(misses_section(spec, {shared.key("in"): {"misses": m}}))
+    assert "| Shared autonomy | 20 of 30 | 15 (0.75) | 2 (0.10) | 1 (0.05) | 2 (0.10) | 0 (0.00) | 0 (0.00) |" in text
+    assert auto.name not in text   # an arm whose records carry no causes has no row
+    assert misses_section(spec, {}) == []
+
+
 def test_dishwasher_summary_counts_pulls_that_came_apart():
     def rec(seed, success, pulled, lower=0.003, scripted=True):
         r = {"seed": seed, "error": None, "success": success, "success_lenient": True,

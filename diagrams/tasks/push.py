@@ -20,7 +20,8 @@ from common.errors import UserError
 from diagrams.tasks import Task
 from diagrams.tasks._operator import connect_operator
 from systems.demonstrator_tbox import PushDemonstrator, draw_plan
-from systems.push_model import BOX_RECTANGLES, FAR_REACH_X, TWO_HAND_X, best_overlap_distance, overlap_distance
+from systems.push_model import (BOX_RECTANGLES, FAR_REACH_X, TWO_HAND_X, best_overlap_distance, overlap_distance,
+                                seen_distance, wrap)
 from systems.robot_model import BALL_RADIUS
 
 
@@ -66,7 +67,8 @@ def _push_task(shape: str, policy_of: str | None = None) -> Task:
         the far pushes, and the best and the actual distance at 1 Hz (the paper's T-box
         figure). `success` is the best distance so far below 0.3 within the trial; the paper's
         reading, `success_final`, is the distance at its end (300 s) below 0.3, for a trial
-        that the stopping rule did not end (a fall, the box's top touched)."""
+        that the stopping rule did not end (a fall, the box's top touched); the box's final
+        error and, for a miss on that reading, its cause (`final_error`, MISS_CAUSES)."""
         boxes, target = frames["truth.box.pose"], frames["truth.target.pose"][0]
         best = best_overlap_distance(shape, boxes, target)
         t = np.ravel(frames["timestamp"])
@@ -75,13 +77,19 @@ def _push_task(shape: str, policy_of: str | None = None) -> Task:
         actual = [overlap_distance(shape, boxes[k], target) for k in per_second]
         touch = box_top_touch_index(shape, boxes, effector_lowest_points(frames))
         final = overlap_distance(shape, boxes[-1], target)
-        stopped = touch is not None or metrics.fell_recorded(frames)
+        fell = metrics.fell_recorded(frames)
+        stopped = touch is not None or fell
+        error = final_error(shape, boxes[-1], target)
+        miss = ("fell" if fell else "box_top" if touch is not None
+                else error["dominant"] if final >= PUSH_SUCCESS_DISTANCE else None)
         return figures(frames) | support_use(frames) | {
             "success_time_s": round(float(t[won[0]]), 2) if won.size else None,
             "box_top_touched": touch is not None,
             "box_top_touched_s": round(float(t[touch]), 2) if touch is not None else None,
             "final_distance": round(float(final), 4),
             "success_final": bool(not stopped and final < PUSH_SUCCESS_DISTANCE),
+            "final_error": error["error"],
+            "final_miss": miss,
             "overlap_best_trace": [round(float(best[k]), 4) for k in per_second],
             "overlap_trace": [round(float(d), 4) for d in actual]}
 
@@ -117,6 +125,38 @@ def push_outcome(frames: dict, shape: str) -> dict:
     return {"success": bool(best < PUSH_SUCCESS_DISTANCE), "best_distance": best,
             "final_distance": overlap_distance(shape, boxes[-1], target),
             **{k: v for k, v in use.items() if k.startswith("far_reaches")}}
+
+
+# Why a trial missed on the paper's reading (`final_miss`): the stopping rule's two causes,
+# else the part of the box's final error that alone leaves it farthest from the target. The
+# hands push only away from the robot (+x), and the far sides lie beyond their reach, so a box
+# *beyond* the target in x stays there; *short* of it in x, *aside* in y and *turned* can be
+# pushed on.
+MISS_CAUSES = ("beyond", "short", "aside", "turned", "fell", "box_top")
+
+
+def final_error(shape: str, box_pose7: np.ndarray, target_pose7: np.ndarray) -> dict:
+    """The box's final error against the target, [x (m), y (m), yaw (deg)] in the world (x away
+    from the robot), and its dominant part (one of MISS_CAUSES[:4]): the part that, applied to
+    the target alone, gives the largest overlap distance."""
+    (bx, by, byaw), (tx, ty, tyaw) = metrics.planar_pose(box_pose7), metrics.planar_pose(target_pose7)
+    dx, dy, dyaw = bx - tx, by - ty, wrap(byaw - tyaw)
+    target = np.array([tx, ty, tyaw])
+    alone = {"beyond" if dx > 0 else "short": seen_distance(shape, target + [dx, 0.0, 0.0], target),
+             "aside": seen_distance(shape, target + [0.0, dy, 0.0], target),
+             "turned": seen_distance(shape, target + [0.0, 0.0, dyaw], target)}
+    return {"error": [round(float(dx), 4), round(float(dy), 4), round(float(np.degrees(dyaw)), 2)],
+            "dominant": max(alone, key=alone.get)}
+
+
+def miss_causes(records: typing.Sequence[dict]) -> dict:
+    """The trials that missed on the paper's reading, counted by `final_miss`, over the records
+    that carry it (`recorded`; earlier records do not)."""
+    counted = [r for r in records if "final_miss" in r]
+    if not counted:
+        return {}
+    misses = [r["final_miss"] for r in counted if r["final_miss"] is not None]
+    return {"recorded": len(counted), "misses": len(misses), **{c: misses.count(c) for c in MISS_CAUSES}}
 
 
 SUPPORT_SIGNALS = {"timestamp", "left_hand.pose_command", "right_hand.contact_state"}
@@ -260,6 +300,8 @@ def push_summary(ok: list[dict]) -> dict:
                 "success_final_ci95": [round(lo_f, 4), round(hi_f, 4)],
                 "box_top_stops": sum(bool(r.get("box_top_touched")) for r in ok)}
     out |= far_reach_summary(ok) | support_time_shares(ok)
+    if misses := miss_causes(ok):
+        out["misses"] = misses
     times = [r["success_time_s"] for r in ok if r.get("success_time_s") is not None]
     if times:
         out |= {"success_time_s_median": round_or_none(float(np.median(times)), 1),
