@@ -169,7 +169,8 @@ def push_sections(spec: "Study", summaries: dict, records: list) -> list[str]:
                      f"| {fin} | {s.get('box_top_stops', '–')} | {tts} | {_reaches(s, 'far_reaches_alone')} |")
     lines += ["", "The demonstrations put the support down for every far reach of the left hand alone "
               "(docs/evaluation.md §Shared autonomy): the share a policy that learnt it comes near."]
-    lines += ["", *misses_section(spec, summaries)]
+    lines += ["", *misses_section(spec, summaries),
+              *pushes_section(spec, summaries, hands={"left_hand": "the policy's left hand", "right_hand": "its right"})]
     if not (flow and ddpm and sup):
         return lines
     return lines + _push_statements(flow, ddpm, ddim, sup)
@@ -192,6 +193,29 @@ def misses_section(spec: "Study", summaries: dict) -> list[str]:
         share = lambda c: f"{m[c]} ({m[c] / m['misses']:.2f})" if m["misses"] else "0"  # noqa: E731
         lines.append(f"| {arm.name} | {m['misses']} of {m['recorded']} | {share('beyond')} | {share('short')} "
                      f"| {share('aside')} | {share('turned')} | {share('fell')} | {share('box_top')} |")
+    return lines + [""]
+
+
+def pushes_section(spec: "Study", summaries: dict, *, hands: dict) -> list[str]:
+    """Whose pushes brought the box nearer and whose took it away (push.pushes_by_hand);
+    `hands` names who drives each hand in this study."""
+    rows = [(arm, (summaries.get(arm.key("in")) or {}).get("pushes")) for arm in spec.arms]
+    if not any(p for _, p in rows):
+        return []
+    lines = ["## Whose pushes moved the box", "",
+             "The overlap distance read every 0.1 s, each change put to the hands pushing then (a measured "
+             f"force above 2 N, the right hand's not while it supports): {hands['left_hand']} and "
+             f"{hands['right_hand']}. Summed over the trials: how far each pusher lowered the distance and "
+             "how far it raised it, and how often its push took the box from within 0.3 of the target to beyond.", "",
+             "| arm | trials | left hand: lowered, raised | right hand: lowered, raised | both: lowered, raised "
+             "| took it from within 0.3 to beyond: left, right, both |", "|---|---|---|---|---|---|"]
+    for arm, p in rows:
+        if not p:
+            continue
+        pair = lambda h: f"{p['lowered'][h]:.2f}, {p['raised'][h]:.2f}"  # noqa: E731
+        out = p["left_target_by"]
+        lines.append(f"| {arm.name} | {p['recorded']} | {pair('left_hand')} | {pair('right_hand')} | {pair('both')} "
+                     f"| {out['left_hand']}, {out['right_hand']}, {out['both']} |")
     return lines + [""]
 
 
@@ -270,7 +294,9 @@ def shared_sections(spec: "Study", summaries: dict, records: list) -> list[str]:
     return [f"## Shared autonomy against the policy alone (§IV-C), on {reading} reading", "",
             "| statement | measured | verdict |", "|---|---|---|",
             *[f"| {text} | {measured} | {_verdict(ok, detail)} |" for text, measured, ok, detail in rows], "",
-            *misses_section(spec, summaries)]
+            *misses_section(spec, summaries),
+            *pushes_section(spec, summaries, hands={"left_hand": "the left hand is the operator's (in the shared arm)",
+                                                    "right_hand": "the right the policy's"})]
 
 
 STUDIES = {

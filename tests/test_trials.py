@@ -448,8 +448,35 @@ def test_a_push_miss_is_named_by_the_part_of_the_final_error_that_leaves_the_box
     assert push_summary([{"overlap_distance_best": 0.5, "final_miss": "short"}])["misses"]["short"] == 1
 
 
+def test_each_change_of_the_box_distance_is_put_to_the_hand_that_pushed():
+    from diagrams.tasks.push import pushes_by_hand, pushes_summary
+    from systems.push_model import _pose7
+
+    # 3 s at 100 Hz: the left hand pushes the box onto the target (x 0.54 -> 0.58), the right
+    # hand then pushes it 4 cm beyond; in the last second the right hand presses on its support
+    t = np.arange(300) / 100.0
+    x = np.interp(t, [0.0, 1.0, 1.2, 2.0, 3.0], [0.54, 0.58, 0.58, 0.62, 0.62])
+    target = _pose7(np.array([0.58, 0.0, 0.0]))
+    push = lambda on: np.where(on[:, None], [0, 0, 0, 10.0, 0, 0], 0.0)  # noqa: E731
+    frames = {"timestamp": t[:, None], "truth.box.pose": np.array([_pose7(np.array([xi, 0.0, 0.0])) for xi in x]),
+              "truth.target.pose": np.tile(target, (300, 1)),
+              "left_hand.wrench_measured": push(t < 1.0), "right_hand.wrench_measured": push((t >= 1.2)),
+              "right_hand.contact_state": (t >= 2.0)[:, None].astype(float)}
+    out = pushes_by_hand("tbox", frames)
+    change = out["distance_change_by_hand"]
+    assert change["left_hand"][0] > 0.5 and change["left_hand"][1] == 0.0
+    assert change["right_hand"][1] > 0.5 and change["right_hand"][0] == 0.0
+    assert change["both"] == [0.0, 0.0] and change["neither"] == [0.0, 0.0]   # the support is no push
+    assert out["left_target_by"] == ["right_hand"]
+    frames["right_hand.wrench_measured"] = push(t >= 5.0)   # nobody pushed: the change is nobody's
+    assert pushes_by_hand("tbox", frames)["distance_change_by_hand"]["neither"][1] > 0.5
+    s = pushes_summary([out, out, {"success": True}])
+    assert s["recorded"] == 2 and s["left_target_by"]["right_hand"] == 2
+    assert s["raised"]["right_hand"] == round(2 * change["right_hand"][1], 3)
+
+
 def test_the_push_reports_count_the_misses_by_cause():
-    from apps.experiment import STUDIES, misses_section
+    from apps.experiment import STUDIES, misses_section, pushes_section
 
     spec = STUDIES["ubox"]
     auto, shared = spec.arms
@@ -458,6 +485,11 @@ def test_the_push_reports_count_the_misses_by_cause():
     assert "| Shared autonomy | 20 of 30 | 15 (0.75) | 2 (0.10) | 1 (0.05) | 2 (0.10) | 0 (0.00) | 0 (0.00) |" in text
     assert auto.name not in text   # an arm whose records carry no causes has no row
     assert misses_section(spec, {}) == []
+    p = {"recorded": 10, "lowered": {"left_hand": 6.9, "right_hand": 0.4, "both": 0.0, "neither": 0.0},
+         "raised": {"left_hand": 0.2, "right_hand": 5.1, "both": 0.0, "neither": 0.0},
+         "left_target_by": {"left_hand": 0, "right_hand": 3, "both": 0, "neither": 0}}
+    text = "\n".join(pushes_section(spec, {shared.key("in"): {"pushes": p}}, hands={"left_hand": "L", "right_hand": "R"}))
+    assert "| Shared autonomy | 10 | 6.90, 0.20 | 0.40, 5.10 | 0.00, 0.00 | 0, 3, 0 |" in text
 
 
 def test_dishwasher_summary_counts_pulls_that_came_apart():

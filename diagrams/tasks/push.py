@@ -82,7 +82,7 @@ def _push_task(shape: str, policy_of: str | None = None) -> Task:
         error = final_error(shape, boxes[-1], target)
         miss = ("fell" if fell else "box_top" if touch is not None
                 else error["dominant"] if final >= PUSH_SUCCESS_DISTANCE else None)
-        return figures(frames) | support_use(frames) | {
+        return figures(frames) | support_use(frames) | pushes_by_hand(shape, frames) | {
             "success_time_s": round(float(t[won[0]]), 2) if won.size else None,
             "box_top_touched": touch is not None,
             "box_top_touched_s": round(float(t[touch]), 2) if touch is not None else None,
@@ -157,6 +157,53 @@ def miss_causes(records: typing.Sequence[dict]) -> dict:
         return {}
     misses = [r["final_miss"] for r in counted if r["final_miss"] is not None]
     return {"recorded": len(counted), "misses": len(misses), **{c: misses.count(c) for c in MISS_CAUSES}}
+
+
+PUSH_FORCE = 2.0  # N: a hand's measured force above this, off the support, is a hand on the box
+PUSH_WINDOW_S = 0.1  # s: the box's distance is read this often, and each change set against who pushed
+PUSHERS = ("left_hand", "right_hand", "both", "neither")
+
+
+def pushes_by_hand(shape: str, frames: dict) -> dict:
+    """Which hand's pushes brought the box nearer the target and which took it farther: the
+    overlap distance read every PUSH_WINDOW_S, each change put to the hands pushing in that
+    window (a measured force above PUSH_FORCE; the right hand's not while its support is on).
+    In shared autonomy the left hand is the operator's and the right the policy's, so this
+    tells whose pushes undid whose. `distance_change_by_hand`: pusher -> [lowered, raised],
+    both ≥ 0, summed over the trial; `left_target_by`: the pusher of each window in which the
+    box went from within PUSH_SUCCESS_DISTANCE of the target to beyond it."""
+    t = np.ravel(frames["timestamp"])
+    k = np.unique(np.searchsorted(t, np.arange(0.0, t[-1] + 1e-9, PUSH_WINDOW_S)).clip(0, len(t) - 1))
+    boxes, target = np.atleast_2d(frames["truth.box.pose"]), frames["truth.target.pose"][0]
+    d = np.empty(len(k))
+    for j, i in enumerate(k):   # the box rests most of a trial: its distance is read again only once it moved
+        moved = j == 0 or np.abs(boxes[i] - boxes[k[j - 1]]).max() > 1e-5
+        d[j] = overlap_distance(shape, boxes[i], target) if moved else d[j - 1]
+    force = {h: np.linalg.norm(np.atleast_2d(frames[f"{h}.wrench_measured"])[:, 3:], axis=1) > PUSH_FORCE
+             for h in ("left_hand", "right_hand")}
+    force["right_hand"] &= np.reshape(frames["right_hand.contact_state"], (len(t), -1))[:, 0] < 0.5
+    change = {p: [0.0, 0.0] for p in PUSHERS}
+    left_by = []
+    for a, b, da, db in zip(k[:-1], k[1:], d[:-1], d[1:]):
+        left, right = force["left_hand"][a:b].any(), force["right_hand"][a:b].any()
+        who = "both" if left and right else "left_hand" if left else "right_hand" if right else "neither"
+        change[who][0 if db < da else 1] += abs(db - da)
+        if da < PUSH_SUCCESS_DISTANCE <= db:
+            left_by.append(who)
+    return {"distance_change_by_hand": {p: [round(float(lo), 4), round(float(hi), 4)] for p, (lo, hi) in change.items()},
+            "left_target_by": left_by}
+
+
+def pushes_summary(records: typing.Sequence[dict]) -> dict:
+    """`pushes_by_hand` summed over the records that carry it (`recorded`): the distance each
+    pusher lowered and raised, and how often each took the box from within 0.3 to beyond."""
+    counted = [r for r in records if r.get("distance_change_by_hand") is not None]
+    if not counted:
+        return {}
+    total = lambda p, j: round(sum(r["distance_change_by_hand"][p][j] for r in counted), 3)  # noqa: E731
+    exits = [w for r in counted for w in r.get("left_target_by") or []]
+    return {"recorded": len(counted), "lowered": {p: total(p, 0) for p in PUSHERS},
+            "raised": {p: total(p, 1) for p in PUSHERS}, "left_target_by": {p: exits.count(p) for p in PUSHERS}}
 
 
 SUPPORT_SIGNALS = {"timestamp", "left_hand.pose_command", "right_hand.contact_state"}
@@ -302,6 +349,8 @@ def push_summary(ok: list[dict]) -> dict:
     out |= far_reach_summary(ok) | support_time_shares(ok)
     if misses := miss_causes(ok):
         out["misses"] = misses
+    if pushes := pushes_summary(ok):
+        out["pushes"] = pushes
     times = [r["success_time_s"] for r in ok if r.get("success_time_s") is not None]
     if times:
         out |= {"success_time_s_median": round_or_none(float(np.median(times)), 1),
