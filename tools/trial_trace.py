@@ -7,11 +7,14 @@ The trial is the one `run.py eval` records for that seed (apps/evaluate.trial_lo
 same scene, the same policy noise), cut at --duration. Each line: the time; for the push
 tasks the box's true planar pose and the best overlap distance so far; each hand's commanded
 and true position; the right hand's contact command and state; each tag's τ (seconds
-unseen). This is how a trial's failure is read (results/tbox_1epoch/NOTES.md).
+unseen). The last line is the record `eval` would write for the trial cut there (for the
+push tasks: the final error and miss, whose pushes moved the box), with the policy's largest
+contact output γ. This is how a trial's failure is read (results/tbox_1epoch/NOTES.md).
 """
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -77,6 +80,11 @@ def main(argv=None) -> int:
     if a.save:
         np.savez_compressed(a.save, **frames)
     print("\n".join(trace_lines(a.task, frames, a.every)))
+    # the record `eval` would write for this trial cut at --duration, the 1 Hz traces left out
+    record = {k: v for k, v in get_task(a.task).record(frames).items() if not k.endswith("_trace")}
+    if "right_hand.gamma" in frames:
+        record["gamma_max"] = round(float(np.max(frames["right_hand.gamma"])), 4)
+    print("record:", json.dumps(record))
     return 0
 
 
