@@ -82,7 +82,8 @@ def _push_task(shape: str, policy_of: str | None = None) -> Task:
         error = final_error(shape, boxes[-1], target)
         miss = ("fell" if fell else "box_top" if touch is not None
                 else error["dominant"] if final >= PUSH_SUCCESS_DISTANCE else None)
-        return figures(frames) | support_use(frames) | pushes_by_hand(shape, frames) | {
+        pushes = pushes_by_hand(shape, frames) if PUSH_SIGNALS <= set(frames) else {}
+        return figures(frames) | support_use(frames) | pushes | {
             "success_time_s": round(float(t[won[0]]), 2) if won.size else None,
             "box_top_touched": touch is not None,
             "box_top_touched_s": round(float(t[touch]), 2) if touch is not None else None,
@@ -162,6 +163,8 @@ def miss_causes(records: typing.Sequence[dict]) -> dict:
 PUSH_FORCE = 2.0  # N: a hand's measured force above this, off the support, is a hand on the box
 PUSH_WINDOW_S = 0.1  # s: the box's distance is read this often, and each change set against who pushed
 PUSHERS = ("left_hand", "right_hand", "both", "neither")
+PUSH_SIGNALS = {"timestamp", "truth.box.pose", "truth.target.pose", "left_hand.wrench_measured",
+                "right_hand.wrench_measured", "right_hand.contact_state"}
 
 
 def pushes_by_hand(shape: str, frames: dict) -> dict:
