@@ -492,6 +492,30 @@ def test_the_push_reports_count_the_misses_by_cause():
     assert "| Shared autonomy | 10 | 6.90, 0.20 | 0.40, 5.10 | 0.00, 0.00 | 0, 3, 0 |" in text
 
 
+def test_the_dishwasher_record_says_whether_the_support_was_on_while_the_left_hand_reached_down():
+    from diagrams.tasks.dishwasher import LOW_REACH_Z, support_under_low_reach
+
+    # 10 s at 100 Hz: the left hand up at the upper drawer, then down at the lower one from 6 s;
+    # the support goes on at 5 s (placed before the reach down) or at 8 s (late)
+    t = np.arange(1000) / 100.0
+    left = np.zeros((1000, 7))
+    left[:, 2] = np.where(t < 6.0, 0.66, LOW_REACH_Z - 0.1)
+    for placed, share in ((5.0, 1.0), (8.0, 0.5)):
+        frames = {"timestamp": t[:, None], "left_hand.pose_command": left,
+                  "right_hand.contact_state": (t >= placed)[:, None].astype(float)}
+        use = support_under_low_reach(frames)
+        assert use["left_low_s"] == pytest.approx(4.0, abs=0.011)   # the last sample's dt is 0
+        assert use["support_while_low"] == pytest.approx(share, abs=0.005)
+        assert use["support_first_on_s"] == placed and use["support_on_s"] == pytest.approx(10.0 - placed, abs=0.011)
+    frames["right_hand.contact_state"] = np.zeros((1000, 1))
+    assert support_under_low_reach(frames)["support_first_on_s"] is None
+    left[:, 2] = 0.66   # never reached down: no share
+    assert support_under_low_reach(frames)["support_while_low"] is None
+    s = drawer_summary([{"left_low_s": 4.0, "support_while_low": 1.0}, {"left_low_s": 2.0, "support_while_low": 0.25},
+                        {"left_low_s": 0.0, "support_while_low": None}])
+    assert s["support_while_low"] == 0.75
+
+
 def test_dishwasher_summary_counts_pulls_that_came_apart():
     def rec(seed, success, pulled, lower=0.003, scripted=True):
         r = {"seed": seed, "error": None, "success": success, "success_lenient": True,

@@ -118,6 +118,28 @@ def drawer_timeline(frames: dict) -> dict:
     return out
 
 
+# m: the left hand's command below this height reaches down to the lower drawer (its front at
+# 0.40 m, the upper one's at 0.64 m, models/scenes/dishwasher.sdf): the reach that the paper's
+# shared autonomy answers with the right hand's support on the cabinet's top (§IV-C)
+LOW_REACH_Z = 0.52
+LOW_REACH_SIGNALS = {"timestamp", "left_hand.pose_command", "right_hand.contact_state"}
+
+
+def support_under_low_reach(frames: dict) -> dict:
+    """How the right hand's support served the left hand's reach down to the lower drawer: the
+    time the left command was below LOW_REACH_Z, the share of it with the support on (None when
+    it never reached down), the time with the support on, and when the support first went on."""
+    t = np.ravel(frames["timestamp"])
+    dt = np.diff(t, append=t[-1])
+    low = np.atleast_2d(frames["left_hand.pose_command"])[:, 2] < LOW_REACH_Z
+    on = np.reshape(frames["right_hand.contact_state"], (len(t), -1))[:, 0] >= 0.5
+    low_s = float(dt[low].sum())
+    return {"left_low_s": round(low_s, 2),
+            "support_while_low": round(float(dt[low & on].sum()) / low_s, 3) if low_s > 0 else None,
+            "support_on_s": round(float(dt[on].sum()), 2),
+            "support_first_on_s": round(float(t[np.argmax(on)]), 2) if on.any() else None}
+
+
 def reopened(opening: np.ndarray) -> float:
     """How far a drawer came open again after it was first closed (m; 0 if it never closed):
     what the disturbance trial's pull did, or a push that bounced."""
@@ -146,6 +168,10 @@ def drawer_summary(records: list[dict]) -> dict:
             if r.get("upper_closed_s") is not None and r.get("lower_closed_s") is not None]
     if both:
         out["both_closed_s_median"] = round(float(np.median(both)), 1)
+    low = [r for r in records if r.get("left_low_s")]
+    if low:   # pooled over the trials that reached down
+        out["support_while_low"] = round(sum(r["left_low_s"] * r["support_while_low"] for r in low)
+                                         / sum(r["left_low_s"] for r in low), 4)
     if any("pulls_started_s" in r for r in records):   # the scenario scripted a pull
         pulled = [r for r in records if r.get("pulls_started_s") and r["pulls_started_s"][0] is not None]
     else:   # records from before pulls_started_s: an undisturbed trial reads as "no pull came"
@@ -166,4 +192,6 @@ TASKS = (Task(
     demonstrator=_demonstrator, demonstrator_plan=draw_plan, trial_horizon_s=120.0,
     trial_summary=drawer_summary,
     # the outcome with its timeline: when each drawer closed, and what a pull did and when
-    trial_record=lambda frames: drawer_outcome(frames) | drawer_timeline(frames)),)
+    # and how the support served the reach down (in shared autonomy, the policy's for the operator's)
+    trial_record=lambda frames: drawer_outcome(frames) | drawer_timeline(frames)
+    | (support_under_low_reach(frames) if LOW_REACH_SIGNALS <= set(frames) else {})),)
