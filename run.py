@@ -548,8 +548,8 @@ def _add_experiment(sub):
                    help="run the trials as Ray tasks on the cluster at ADDRESS ('auto': a running one)")
     x.add_argument("--epochs", type=_positive_int, default=None,
                    help="training epochs of every method (default: the study's CPU budget, "
-                        "4 for reach, 1 for the T-box's 5x longer demonstrations; the paper's "
-                        "5000 need a GPU)")
+                        "4 for reach, 12 for the T-box, as its budget curve chose "
+                        "(results/tbox_budget/REPORT.md); the paper's 5000 need a GPU)")
     x.add_argument("--batch-size", type=_positive_int, default=None, help="default 64 (paper 256)")
     x.add_argument("--lr", type=_rate, default=None, help="peak learning rate (default 1e-3; paper 1e-4)")
     x.add_argument("--trials", type=_positive_int, default=None,
