@@ -178,10 +178,12 @@ def pushes_by_hand(shape: str, frames: dict) -> dict:
     t = np.ravel(frames["timestamp"])
     k = np.unique(np.searchsorted(t, np.arange(0.0, t[-1] + 1e-9, PUSH_WINDOW_S)).clip(0, len(t) - 1))
     boxes, target = np.atleast_2d(frames["truth.box.pose"]), frames["truth.target.pose"][0]
-    d = np.empty(len(k))
-    for j, i in enumerate(k):   # the box rests most of a trial: its distance is read again only once it moved
-        moved = j == 0 or np.abs(boxes[i] - boxes[k[j - 1]]).max() > 1e-5
-        d[j] = overlap_distance(shape, boxes[i], target) if moved else d[j - 1]
+    d, read = np.empty(len(k)), None
+    for j, i in enumerate(k):   # the box rests most of a trial: read again once it moved from the last read
+        if read is None or np.abs(boxes[i] - boxes[read]).max() > 1e-5:
+            d[j], read = overlap_distance(shape, boxes[i], target), i
+        else:
+            d[j] = d[j - 1]
     force = {h: np.linalg.norm(np.atleast_2d(frames[f"{h}.wrench_measured"])[:, 3:], axis=1) > PUSH_FORCE
              for h in ("left_hand", "right_hand")}
     force["right_hand"] &= np.reshape(frames["right_hand.contact_state"], (len(t), -1))[:, 0] < 0.5
