@@ -122,7 +122,7 @@ def drawer_timeline(frames: dict) -> dict:
 # 0.40 m, the upper one's at 0.64 m, models/scenes/dishwasher.sdf): the reach that the paper's
 # shared autonomy answers with the right hand's support on the cabinet's top (§IV-C)
 LOW_REACH_Z = 0.52
-LOW_REACH_SIGNALS = {"timestamp", "left_hand.pose_command", "right_hand.contact_state"}
+LOW_REACH_SIGNALS = {"timestamp", signals.pose_command("left_hand"), signals.contact_state("right_hand")}
 
 
 def support_under_low_reach(frames: dict) -> dict:
@@ -131,8 +131,8 @@ def support_under_low_reach(frames: dict) -> dict:
     it never reached down), the time with the support on, and when the support first went on."""
     t = np.ravel(frames["timestamp"])
     dt = np.diff(t, append=t[-1])
-    low = np.atleast_2d(frames["left_hand.pose_command"])[:, 2] < LOW_REACH_Z
-    on = np.reshape(frames["right_hand.contact_state"], (len(t), -1))[:, 0] >= 0.5
+    low = np.atleast_2d(frames[signals.pose_command("left_hand")])[:, 2] < LOW_REACH_Z
+    on = np.reshape(frames[signals.contact_state("right_hand")], (len(t), -1))[:, 0] >= 0.5
     low_s = float(dt[low].sum())
     return {"left_low_s": round(low_s, 2),
             "support_while_low": round(float(dt[low & on].sum()) / low_s, 3) if low_s > 0 else None,

@@ -13,7 +13,7 @@ from pydrake.math import RigidTransform
 
 from pathlib import Path
 
-from common import metrics
+from common import metrics, signals
 from common.metrics import quat_to_matrix
 from common.trials import quartiles, round_or_none, wilson_interval
 from common.errors import UserError
@@ -163,8 +163,8 @@ def miss_causes(records: typing.Sequence[dict]) -> dict:
 PUSH_FORCE = 2.0  # N: a hand's measured force above this, off the support, is a hand on the box
 PUSH_WINDOW_S = 0.1  # s: the box's distance is read this often, and each change set against who pushed
 PUSHERS = ("left_hand", "right_hand", "both", "neither")
-PUSH_SIGNALS = {"timestamp", "truth.box.pose", "truth.target.pose", "left_hand.wrench_measured",
-                "right_hand.wrench_measured", "right_hand.contact_state"}
+PUSH_SIGNALS = {"timestamp", signals.truth_pose("box"), signals.truth_pose("target"), signals.wrench_measured("left_hand"),
+                signals.wrench_measured("right_hand"), signals.contact_state("right_hand")}
 
 
 def pushes_by_hand(shape: str, frames: dict) -> dict:
@@ -184,9 +184,9 @@ def pushes_by_hand(shape: str, frames: dict) -> dict:
             d[j], read = overlap_distance(shape, boxes[i], target), i
         else:
             d[j] = d[j - 1]
-    force = {h: np.linalg.norm(np.atleast_2d(frames[f"{h}.wrench_measured"])[:, 3:], axis=1) > PUSH_FORCE
+    force = {h: np.linalg.norm(np.atleast_2d(frames[signals.wrench_measured(h)])[:, 3:], axis=1) > PUSH_FORCE
              for h in ("left_hand", "right_hand")}
-    force["right_hand"] &= np.reshape(frames["right_hand.contact_state"], (len(t), -1))[:, 0] < 0.5
+    force["right_hand"] &= np.reshape(frames[signals.contact_state("right_hand")], (len(t), -1))[:, 0] < 0.5
     change = {p: [0.0, 0.0] for p in PUSHERS}
     left_by = []
     for a, b, da, db in zip(k[:-1], k[1:], d[:-1], d[1:]):
