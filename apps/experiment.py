@@ -359,7 +359,8 @@ def experiment(*, study: str, out: str, workers: int = 1, ray: str | None = None
                 summaries[arm.key(dist)] = stages.run(f"eval {eval_name(arm, dist)}", lambda: _evaluate(
                     spec, root, ckroot, arm, dist, trials=k, workers=workers, ray=ray, tau_min=tau_min))
         _write_results(spec, root, summaries, stages.data, n_demo=n_demo, n_trials=n_trials, budget=budget,
-                       checkpoints=None if ckroot == root / "checkpoints" else str(ckroot))
+                       # relative to the report's folder: the report names no machine's paths
+                       checkpoints=None if ckroot == root / "checkpoints" else os.path.relpath(ckroot, root))
     return summaries
 
 
