@@ -59,6 +59,22 @@ def contact_held_s(frames: dict, effector: str = "right_hand") -> float:
     return float(t[-1] - t[off[-1] + 1 if off.size else 0])
 
 
+def support_on(frames: dict, effector: str = "right_hand") -> np.ndarray:
+    """Per sample, whether the effector's support is on (its contact state ≥ 0.5); the state is
+    (T, 1) in a simulation's frames and (T,) in a dataset's columns."""
+    t = np.ravel(frames["timestamp"])
+    return np.reshape(frames[signals.contact_state(effector)], (len(t), -1))[:, 0] >= 0.5
+
+
+def support_during(t: np.ndarray, when: np.ndarray, on: np.ndarray) -> tuple[float, float | None, float]:
+    """(s that `when` holds, the share of them with the support `on` (None when never), s with
+    it on), each sample lasting to the next: how a support served a reach."""
+    dt = np.diff(t, append=t[-1])
+    when_s = float(dt[when].sum())
+    share = round(float(dt[when & on].sum()) / when_s, 3) if when_s > 0 else None
+    return round(when_s, 2), share, round(float(dt[on].sum()), 2)
+
+
 def threshold_accuracy(x_fit, y_fit, x_test, y_test) -> float:
     """Held-out accuracy of the best single threshold on x (either direction) at predicting
     the binary y: fitted on (x_fit, y_fit), scored on (x_test, y_test). 0.5 when x says

@@ -130,13 +130,10 @@ def support_under_low_reach(frames: dict) -> dict:
     time the left command was below LOW_REACH_Z, the share of it with the support on (None when
     it never reached down), the time with the support on, and when the support first went on."""
     t = np.ravel(frames["timestamp"])
-    dt = np.diff(t, append=t[-1])
     low = np.atleast_2d(frames[signals.pose_command("left_hand")])[:, 2] < LOW_REACH_Z
-    on = np.reshape(frames[signals.contact_state("right_hand")], (len(t), -1))[:, 0] >= 0.5
-    low_s = float(dt[low].sum())
-    return {"left_low_s": round(low_s, 2),
-            "support_while_low": round(float(dt[low & on].sum()) / low_s, 3) if low_s > 0 else None,
-            "support_on_s": round(float(dt[on].sum()), 2),
+    on = metrics.support_on(frames)
+    low_s, share, on_s = metrics.support_during(t, low, on)
+    return {"left_low_s": low_s, "support_while_low": share, "support_on_s": on_s,
             "support_first_on_s": round(float(t[np.argmax(on)]), 2) if on.any() else None}
 
 

@@ -186,7 +186,7 @@ def pushes_by_hand(shape: str, frames: dict) -> dict:
             d[j] = d[j - 1]
     force = {h: np.linalg.norm(np.atleast_2d(frames[signals.wrench_measured(h)])[:, 3:], axis=1) > PUSH_FORCE
              for h in ("left_hand", "right_hand")}
-    force["right_hand"] &= np.reshape(frames[signals.contact_state("right_hand")], (len(t), -1))[:, 0] < 0.5
+    force["right_hand"] &= ~metrics.support_on(frames)
     change = {p: [0.0, 0.0] for p in PUSHERS}
     left_by = []
     for a, b, da, db in zip(k[:-1], k[1:], d[:-1], d[1:]):
@@ -225,19 +225,17 @@ def support_use(frames: dict) -> dict:
     t = np.ravel(frames["timestamp"])
     dt = np.diff(t, append=t[-1])
     left_x = np.atleast_2d(frames["left_hand.pose_command"])[:, 0]
-    far = left_x > FAR_REACH_X
-    # (T, 1) in a simulation's frames, (T,) in a dataset's columns
-    on = np.reshape(frames["right_hand.contact_state"], (len(t), -1))[:, 0] >= 0.5
-    far_s = float(dt[far].sum())
+    on = metrics.support_on(frames)
+    far_s, share, on_s = metrics.support_during(t, left_x > FAR_REACH_X, on)
     peaks = far_reach_peaks(left_x, dt)
     right_x = np.atleast_2d(frames["right_hand.pose_command"])[:, 0] if "right_hand.pose_command" in frames else None
     alone = None if right_x is None else [k for k in peaks if right_x[k] <= TWO_HAND_X]
-    return {"left_far_s": round(far_s, 2),
+    return {"left_far_s": far_s,
             "far_reaches": len(peaks), "far_reaches_supported": int(on[peaks].sum()),
             **({} if alone is None else {"far_reaches_alone": len(alone),
                                          "far_reaches_alone_supported": int(on[alone].sum())}),
-            "support_while_far": round(float(dt[far & on].sum()) / far_s, 3) if far_s > 0 else None,
-            "support_on_s": round(float(dt[on].sum()), 2),
+            "support_while_far": share,
+            "support_on_s": on_s,
             "supports_placed": int(np.count_nonzero(on[1:] & ~on[:-1]) + on[:1].sum())}
 
 
