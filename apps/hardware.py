@@ -45,7 +45,7 @@ from diagrams.tasks import get_task
 from systems.command_guard import GUARD_FIELDS
 from systems.lcm_robot_interface import check_state, decode_camera_info, state_boot
 from systems.lcm_wire import UNDECODABLE_LOG_PERIOD
-from systems.robot_driver_io import DRIVER_FIELDS
+from systems.command_receiver import DRIVER_FIELDS
 from systems.state_watchdog import REJECT_REASONS, WATCHDOG_FIELDS
 
 log = logging.getLogger(__name__)

@@ -33,7 +33,9 @@ from common import signals
 from diagrams.camera import head_camera_config
 from diagrams.robot_plant import SharedControllerPlant, initial_robot_positions
 from systems.command_guard import CommandGuard
-from systems.lcm_robot_interface import STATE_JOINTS, CameraDecoder, WrenchDecoder, new_id
+from systems.camera_decoder import CameraDecoder
+from systems.lcm_robot_interface import STATE_JOINTS, new_id
+from systems.wrench_decoder import WrenchDecoder
 from systems.robot_model import EFFECTORS, JOINTS
 from systems.state_watchdog import StateWatchdog
 

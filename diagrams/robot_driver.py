@@ -10,7 +10,7 @@ Like Drake's examples/hardware_sim, the robot side of the wire is a diagram of i
 
 It runs in the controller's process (memq://, stepped in lockstep by apps/hardware.py)
 or in a process of its own (udpm://, `run.py hardware --driver-only`). It guards itself as a
-robot's firmware must (systems/robot_driver_io.CommandReceiver): until the first valid
+robot's firmware must (systems/command_receiver.CommandReceiver): until the first valid
 command it holds its posture (diagrams/loop_builder.holding_command); it takes commands only
 from a controller that echoes its boot id, one session at a time, in sequence; it holds the
 measured posture when commands stop for hardware.driver_command_timeout or on an e-stop.
@@ -32,7 +32,9 @@ from diagrams.station import MakeStation, station_plant
 from systems.image_publisher import CompressedImagePublisher
 from systems.lcm_robot_interface import new_id
 from systems.recorder import SignalRecorder
-from systems.robot_driver_io import CameraInfoPublisher, CommandReceiver, StatePublisher
+from systems.camera_info_publisher import CameraInfoPublisher
+from systems.command_receiver import CommandReceiver
+from systems.state_publisher import StatePublisher
 from systems.robot_model import EFFECTORS
 
 CAMERA_INFO_PERIOD = 1.0  # s

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from systems.two_hand_operator import MEMORY, TwoHandDevice, deadzone, toggle_on_press
+from systems.two_hand_device import MEMORY, TwoHandDevice, deadzone, toggle_on_press
 
 GAMEPAD_SPEED = (0.6, 0.15)  # rad/s and m/s at full deflection
 DEADZONE = 0.12

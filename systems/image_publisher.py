@@ -7,7 +7,7 @@ but float32 depth hardly compresses (measured on a frame of the reach scene: 1.2
 in 72 ms). This publisher sends the depth in millimetres as uint16 (0: no return; 1 mm is
 finer than the detector's plane fit needs) and both images zlib-compressed at level 1: the
 same frame is 13 kB of colour and 12 kB of depth, 5 ms to compress (docs/hardware.md
-§Images). systems/lcm_robot_interface.decode_image reads them back.
+§Images). systems/camera_decoder.decode_image reads them back.
 """
 from __future__ import annotations
 

@@ -14,12 +14,12 @@ Protocol (Drake's lcmtypes, so no message compilation is needed):
   side the controller started against (echoed from its first state), `meta:session`, the
   controller's own id, and `meta:seq`, the command's sequence number (modulo SEQ_MODULUS).
   The state carries `meta:boot` too: a robot side accepts only commands echoing its own boot
-  (a controller that began after it) from one session, in sequence (robot_driver_io.py).
+  (a controller that began after it) from one session, in sequence (command_receiver.py).
 - `TALOS_WRENCHES` (lcmt_robot_state) from the robot's force-torque sensors: 24 entries
   named `<effector>:<tx|ty|tz|fx|fy|fz>` (WRENCH_NAMES), the wrench applied by the world on
   the robot about the effector frame's origin, in the world frame (the simulation's
   EffectorContactWrenches convention); an effector without a sensor sends zeros. A bad
-  message is rejected and the last valid wrenches held (WrenchDecoder).
+  message is rejected and the last valid wrenches held (systems/wrench_decoder.py).
 - `HEAD_CAMERA_INFO` (lcmt_robot_state): the colour intrinsics, entries CAMERA_INFO_NAMES
   (width, height in px; fx, fy, cx, cy), so the detector never assumes a camera.
 - `TALOS_ESTOP` (lcmt_robot_state): entry `estop`; >= 0.5 (or not finite, or a message that
@@ -29,19 +29,13 @@ Channel names are the scenario's `hardware.channels` (diagrams/scenario.py); doc
 """
 from __future__ import annotations
 
-import logging
 import secrets
 import typing
-import zlib
 
 import numpy as np
-from drake import lcmt_image, lcmt_image_array, lcmt_robot_state
-from pydrake.common.value import AbstractValue, Value
-from pydrake.systems.framework import LeafSystem
-from pydrake.systems.sensors import CameraInfo, ImageDepth32F, ImageRgba8U
+from drake import lcmt_robot_state
+from pydrake.systems.sensors import CameraInfo
 
-from common import signals
-from systems.lcm_wire import LcmWire
 from systems.robot_model import EFFECTORS, JOINTS
 
 BASE_Q = ["base_qw", "base_qx", "base_qy", "base_qz", "base_x", "base_y", "base_z"]
@@ -58,8 +52,6 @@ META_BOOT, META_SESSION, META_SEQ = "meta:boot", "meta:session", "meta:seq"
 COMMAND_META = (META_BOOT, META_SESSION, META_SEQ)
 SEQ_MODULUS = 2 ** 24  # float32 holds every integer below it: 9.3 h of commands at 500 Hz
 QUATERNION_TOLERANCE = 1e-2  # |‖q_base‖ − 1| above this: the state message is malformed
-
-log = logging.getLogger(__name__)
 
 
 def new_id() -> int:
@@ -220,166 +212,6 @@ def decode_camera_info(msg: lcmt_robot_state, channel: str = "HEAD_CAMERA_INFO")
         raise ValueError(f"{channel}: {' '.join(str(e).split())}") from None
 
 
-WRENCH_STATUS_FIELDS = ("valid", "rejected", "undecodable")
-
-
-class WrenchDecoder(LeafSystem):
-    """Subscribes to the wrench channel of `lcm` (LcmWire). Outputs <effector>.wrench_measured
-    (6 each) and wrenches.status (WRENCH_STATUS_FIELDS: the last message valid, messages
-    rejected, messages that did not decode).
-
-    Every message that arrived since the last tick is checked, in order (check_named_message:
-    every entry, finite); a bad one is rejected and logged, the last valid wrenches held (zero
-    until the first), so a NaN on the wire never reaches the controller (docs/hardware.md
-    §Safety). Ticks every `period`."""
-
-    def __init__(self, period: float, channel: str = "TALOS_WRENCHES", *, lcm):
-        super().__init__()
-        self._channel = channel
-        self._wire = LcmWire(lcm, channel, lcmt_robot_state, capacity=1024)
-        n = len(WRENCH_NAMES)
-        # [wrenches (24), the status fields, the wire's cursor, the last undecodable log's time]
-        self._x = self.DeclareDiscreteState(np.concatenate([np.zeros(n), [1.0, 0.0, 0.0, 0.0, -np.inf]]))
-        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
-        for k, e in enumerate(EFFECTORS):
-            self.DeclareVectorOutputPort(
-                signals.wrench_measured(e), 6,
-                lambda c, o, k=k: o.SetFromVector(c.get_discrete_state(self._x).value()[6 * k:6 * k + 6]),
-                prerequisites_of_calc={self.xd_ticket()})
-        self.DeclareVectorOutputPort("wrenches.status", len(WRENCH_STATUS_FIELDS),
-                                     lambda c, o: o.SetFromVector(c.get_discrete_state(self._x).value()[n:n + 3]),
-                                     prerequisites_of_calc={self.xd_ticket()})
-
-    def _update(self, context, discrete_state):
-        x = np.array(context.get_discrete_state(self._x).value())
-        n = len(WRENCH_NAMES)
-        valid, rejected, undecodable, cursor, last_log = n, n + 1, n + 2, n + 3, n + 4
-        taken = self._wire.take(x[cursor])
-        x[cursor] = taken.cursor
-        for _, msg, _ in taken.messages:
-            w, why = (None, "does not decode") if msg is None else check_named_message(msg, WRENCH_NAMES, self._channel)
-            if w is None:
-                x[valid], x[rejected] = 0.0, x[rejected] + 1
-                if msg is None:
-                    x[undecodable] += 1
-                    x[last_log] = self._wire.log_undecodable("wrench decoder", x[undecodable], x[last_log],
-                                                             context.get_time())
-                elif x[rejected] <= 5 or x[rejected] % 500 == 0:
-                    log.warning("%s rejected (%s); holding the last valid wrenches (%d rejected)",
-                                self._channel, why, int(x[rejected]))
-            else:
-                x[:n], x[valid] = w, 1.0
-        discrete_state.get_mutable_vector(self._x).SetFromVector(x)
-
-
-def decode_image(image: lcmt_image, width: int, height: int) -> typing.Tuple[np.ndarray | None, str]:
-    """An lcmt_image as an (height, width, 4) uint8 RGBA or (height, width, 1) float32 depth
-    (m) array, or (None, why): the size must be the camera's, the format RGBA8, float32 depth
-    (m) or uint16 depth (mm), uncompressed or zlib. (Drake's LcmImageArrayToImages copies a
-    quarter of a float32 depth image in this version: measured, docs/hardware.md.)"""
-    kinds = {(lcmt_image.PIXEL_FORMAT_RGBA, lcmt_image.CHANNEL_TYPE_UINT8): (np.uint8, 4),
-             (lcmt_image.PIXEL_FORMAT_DEPTH, lcmt_image.CHANNEL_TYPE_FLOAT32): (np.float32, 1),
-             (lcmt_image.PIXEL_FORMAT_DEPTH, lcmt_image.CHANNEL_TYPE_UINT16): (np.uint16, 1)}
-    kind = kinds.get((image.pixel_format, image.channel_type))
-    if kind is None:
-        return None, f"pixel format {image.pixel_format} / channel type {image.channel_type} unsupported"
-    if (image.width, image.height) != (width, height):
-        return None, f"a {image.width}×{image.height} image, expected {width}×{height} (camera info)"
-    data = bytes(image.data)
-    dtype, channels = kind
-    row = width * channels * np.dtype(dtype).itemsize
-    if not row <= image.row_stride <= 2 * row:
-        return None, f"row stride {image.row_stride}, expected {row} (at most twice that)"
-    if image.compression_method == lcmt_image.COMPRESSION_METHOD_ZLIB:
-        try:  # never more than the image can hold (a hostile stream could inflate without end)
-            data = zlib.decompressobj().decompress(data, image.row_stride * height)
-        except zlib.error as e:
-            return None, f"zlib: {e}"
-    elif image.compression_method != lcmt_image.COMPRESSION_METHOD_NOT_COMPRESSED:
-        return None, f"compression {image.compression_method} unsupported"
-    if len(data) < image.row_stride * height:
-        return None, f"{len(data)} bytes for {height} rows of stride {image.row_stride}, expected rows of {row}"
-    rows = np.frombuffer(data, np.uint8)[:image.row_stride * height].reshape(height, image.row_stride)[:, :row]
-    array = np.ascontiguousarray(rows).view(np.dtype(dtype).newbyteorder(">") if image.bigendian else dtype)
-    array = array.reshape(height, width, channels)
-    if dtype is np.uint16:
-        array = np.where(array == 0, np.inf, array / 1000.0)  # mm; 0 = no return
-    return array.astype(np.float32) if channels == 1 else array, ""
-
-
-class _Held:
-    """A received message held in the Context's abstract state. Immutable by convention, so
-    a copy is the same object: Drake copies abstract state at every update, and the generic
-    deepcopy of an image message would copy its lists at 500 Hz."""
-
-    __slots__ = ("msg",)
-
-    def __init__(self, msg=None):
-        self.msg = msg
-
-    def __deepcopy__(self, memo):
-        return self
-
-
-class CameraDecoder(LeafSystem):
-    """Subscribes to the camera channel of `lcm` (LcmWire, lcmt_image_array). Outputs
-    color_image (ImageRgba8U) and depth_image (ImageDepth32F, m) of the camera's size
-    (CAMERA_INFO), capture_time (1: the latest message's utime in s, -1 before the first) and
-    camera.status (3: messages received, messages that did not decode, bytes). The latest message
-    that decodes is held; an image in it that is missing or not as decode_image expects gives
-    a blank one (the detector then sees no tag and holds its poses) instead of raising on the
-    wire's content. Ticks every `period`; a forced unrestricted update ticks it on demand."""
-
-    def __init__(self, width: int, height: int, *, lcm, channel: str = "HEAD_CAMERA", period: float = 0.002):
-        super().__init__()
-        self._size = (int(width), int(height))
-        self._wire = LcmWire(lcm, channel, lcmt_image_array, capacity=8)  # 30 Hz frames: a few at most
-        self._held = self.DeclareAbstractState(AbstractValue.Make(_Held()))
-        self._x = self.DeclareDiscreteState([0.0, 0.0, 0.0, 0.0, -np.inf])  # the status, cursor, last log
-        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
-        self.DeclareForcedUnrestrictedUpdateEvent(self._update)
-        tickets = {self.abstract_state_ticket(self._held)}
-        for name, kind, fmt in (("color_image", ImageRgba8U, lcmt_image.PIXEL_FORMAT_RGBA),
-                                ("depth_image", ImageDepth32F, lcmt_image.PIXEL_FORMAT_DEPTH)):
-            self.DeclareAbstractOutputPort(name, lambda kind=kind: Value(kind(*self._size)),
-                                           lambda c, o, kind=kind, fmt=fmt: o.set_value(self._image(c, kind, fmt)),
-                                           prerequisites_of_calc=tickets)
-        self.DeclareVectorOutputPort("capture_time", 1, lambda c, o: o.SetAtIndex(0, self._time(c)),
-                                     prerequisites_of_calc=tickets)
-        self.DeclareVectorOutputPort("camera.status", 3,
-                                     lambda c, o: o.SetFromVector(c.get_discrete_state(self._x).value()[:3]),
-                                     prerequisites_of_calc={self.xd_ticket()})
-
-    def _update(self, context, state):
-        x = np.array(context.get_discrete_state(self._x).value())
-        taken = self._wire.take(x[3])
-        x[3] = taken.cursor
-        latest = None
-        for _, msg, size in taken.messages:
-            x[0], x[2] = x[0] + 1, x[2] + size
-            if msg is None:
-                x[1] += 1
-                x[4] = self._wire.log_undecodable("camera decoder", x[1], x[4], context.get_time())
-            else:
-                latest = msg
-        if latest is not None:
-            state.get_mutable_abstract_state(self._held).set_value(_Held(latest))
-        state.get_mutable_discrete_state(self._x).SetFromVector(x)
-
-    def _msg(self, context):
-        return context.get_abstract_state(self._held).get_value().msg
-
-    def _time(self, context) -> float:
-        msg = self._msg(context)
-        return msg.header.utime * 1e-6 if msg is not None and msg.num_images else -1.0
-
-    def _image(self, context, kind, fmt):
-        out = kind(*self._size)
-        msg = self._msg(context)
-        for image in ([] if msg is None else msg.images):
-            if image.pixel_format == fmt:
-                array, _ = decode_image(image, *self._size)
-                if array is not None:
-                    out.mutable_data[:] = array
-                break
-        return out
+def utime_of(context) -> int:
+    """The context's time as an LCM utime (µs)."""
+    return int(round(context.get_time() * 1e6))

@@ -1,6 +1,6 @@
 """Teleoperation from the keyboard (or the buttons) of the Meshcat page.
 
-The same outputs as every teleop device (systems/two_hand_operator.TwoHandDevice): a 6-D
+The same outputs as every teleop device (systems/two_hand_device.TwoHandDevice): a 6-D
 world-frame twist per hand and the right hand's contact request; VelocityCommandIntegrator
 turns them into pose commands. A keyboard drives one hand at a time: H switches hands,
 Space toggles the right-hand contact request. Both hands at once: systems/gamepad_teleop.py
@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from systems.command_visualizer import SELECTED_HAND
-from systems.two_hand_operator import CONTACT, MEMORY, TwoHandDevice
+from systems.two_hand_device import CONTACT, MEMORY, TwoHandDevice
 from systems.velocity_integrator import MAX_ANGULAR_SPEED, MAX_LINEAR_SPEED
 
 # Button label -> (key code, twist index, sign). Twist = [wx, wy, wz, vx, vy, vz].

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from common.errors import UserError, optional_import
-from systems.two_hand_operator import HANDS, MEMORY, TwoHandDevice, deadzone, toggle_on_press
+from systems.two_hand_device import HANDS, MEMORY, TwoHandDevice, deadzone, toggle_on_press
 
 SPEED = (0.6, 0.15)  # rad/s and m/s at full deflection
 DEADZONE = 0.05

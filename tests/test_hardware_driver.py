@@ -1,4 +1,4 @@
-"""The robot side guards itself (systems/robot_driver_io.CommandReceiver, docs/hardware.md
+"""The robot side guards itself (systems/command_receiver.CommandReceiver, docs/hardware.md
 §Safety): the simulated driver on memq://, a real Simulator of it, commanded by a test
 controller on the same LCM; and a dead driver is reported."""
 import logging
@@ -13,7 +13,7 @@ from apps.hardware import DriverDied, Listener, spawn_driver, wait_for_first_mes
 from diagrams.hardware_station import command_limits
 from diagrams.robot_driver import MakeRobotDriver
 from systems.lcm_robot_interface import encode_command, encode_named
-from systems.robot_driver_io import DRIVER_FIELDS, CommandReceiver
+from systems.command_receiver import DRIVER_FIELDS, CommandReceiver
 
 BOOT, SESSION = 1234, 99
 DT = 0.002

@@ -20,7 +20,8 @@ from diagrams.loop_builder import build_loop
 from diagrams.robot_driver import MakeRobotDriver
 from diagrams.scenario import load_scenario
 from diagrams.tasks import get_task
-from systems.lcm_robot_interface import STATE_JOINTS, CameraDecoder, decode_camera_info, decode_state, state_boot
+from systems.camera_decoder import CameraDecoder
+from systems.lcm_robot_interface import STATE_JOINTS, decode_camera_info, decode_state, state_boot
 from systems.tag_detector import detect_tags
 
 import run

@@ -49,3 +49,27 @@ def test_signal_names_are_built_only_in_common_signals():
                             any(isinstance(v, ast.FormattedValue) for v in node.values):
                         bad.append(f"{p.relative_to(ROOT)}:{node.lineno} {ast.unparse(node)}")
     assert not bad, "signal names built outside common/signals.py: " + "; ".join(bad)
+
+
+def _leaf_system_classes(path: pathlib.Path):
+    """The classes a file defines whose bases name LeafSystem (directly, by name)."""
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.ClassDef) and any(
+                (isinstance(b, ast.Name) and b.id == "LeafSystem") or
+                (isinstance(b, ast.Attribute) and b.attr == "LeafSystem") for b in node.bases):
+            yield node.name
+
+
+def test_each_leaf_system_has_its_own_module_under_systems():
+    """docs/architecture.md §Layout: one Drake LeafSystem per module, all of them in systems/
+    (diagrams/ builds and wires them, apps/ runs them)."""
+    crowded, outside = [], []
+    for package in ("apps", "diagrams", "systems", "policies", "common", "envs"):
+        for p in sorted((ROOT / package).rglob("*.py")):
+            names = list(_leaf_system_classes(p))
+            if package != "systems" and names:
+                outside.append(f"{p.relative_to(ROOT)}: {names}")
+            elif len(names) > 1:
+                crowded.append(f"{p.relative_to(ROOT)}: {names}")
+    assert not crowded, "modules with more than one LeafSystem: " + "; ".join(crowded)
+    assert not outside, "LeafSystems outside systems/: " + "; ".join(outside)

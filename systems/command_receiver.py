@@ -1,9 +1,10 @@
-"""The simulated robot driver's LCM ends (diagrams/robot_driver.py, docs/hardware.md).
+"""The simulated robot driver's command input (diagrams/robot_driver.py, docs/hardware.md).
 
 The robot's side of the hardware-interface protocol (systems/lcm_robot_interface.py): the
 driver publishes the state estimate and the force-torque wrenches, stamped with the robot's
-clock (`utime` = its simulated time) and its boot id, and the camera intrinsics; it takes the
-joint commands and guards itself as a robot's firmware must (CommandReceiver):
+clock (`utime` = its simulated time) and its boot id (systems/state_publisher.py), and the
+camera intrinsics (systems/camera_info_publisher.py); it takes the joint commands and guards
+itself as a robot's firmware must (CommandReceiver):
 - every command and e-stop message is read in order (systems/lcm_wire.py); one that does
   not decode is counted and ignored;
 - a command is accepted only when it echoes this driver's boot id (the controller began
@@ -25,12 +26,10 @@ import numpy as np
 from drake import lcmt_robot_state
 from pydrake.systems.framework import LeafSystem
 
-from common import signals
 from systems.lcm_robot_interface import (COMMAND_META, META_BOOT, META_SEQ, META_SESSION, SEQ_MODULUS, STATE_NAMES,
-                                         check_command, encode_camera_info, encode_state, encode_wrenches,
-                                         estop_action)
+                                         check_command, estop_action)
 from systems.lcm_wire import LcmWire
-from systems.robot_model import EFFECTORS, JOINTS
+from systems.robot_model import JOINTS
 
 log = logging.getLogger(__name__)
 
@@ -40,11 +39,6 @@ DRIVER_FIELDS = ("commands_received", "commands_rejected", "undecodable", "rejec
 _INTERNAL = ("cursor", "estop_cursor", "last_valid", "last_seq", "last_receipt", "last_log", "release_pending")
 _D = {name: k for k, name in enumerate(DRIVER_FIELDS + _INTERNAL)}
 assert COMMAND_META == (META_BOOT, META_SESSION, META_SEQ)
-
-
-def utime_of(context) -> int:
-    """The context's time as an LCM utime (µs)."""
-    return int(round(context.get_time() * 1e6))
 
 
 class CommandReceiver(LeafSystem):
@@ -169,42 +163,3 @@ class CommandReceiver(LeafSystem):
         elif accepted is not None and f[_D["estop"]] < 0.5:
             f[_D["holding"]] = 0.0
         discrete_state.get_mutable_vector(self._x).SetFromVector(x)
-
-
-class StatePublisher(LeafSystem):
-    """Inputs robot.state (57) and <effector>.wrench_measured (6 each). Publishes them every
-    `period` on the state and wrench channels of `lcm`, stamped with the robot's clock and the
-    state with the boot id `boot`, until `silent_after` s (None: never silent; a dropped link
-    for the watchdog's tests)."""
-
-    def __init__(self, *, lcm, period: float, state_channel: str, wrench_channel: str, boot: int,
-                 silent_after: float | None = None):
-        super().__init__()
-        self._lcm, self._channels, self._boot = lcm, (state_channel, wrench_channel), int(boot)
-        self._silent_after = np.inf if silent_after is None else float(silent_after)
-        self._state = self.DeclareVectorInputPort("robot.state", len(STATE_NAMES))
-        self._wrench = {e: self.DeclareVectorInputPort(signals.wrench_measured(e), 6) for e in EFFECTORS}
-        self.DeclarePeriodicPublishEvent(period, 0.0, self._publish)
-        self.DeclareForcedPublishEvent(self._publish)
-
-    def _publish(self, context):
-        if context.get_time() >= self._silent_after - 1e-9:
-            return
-        utime = utime_of(context)
-        wrenches = {e: port.Eval(context) for e, port in self._wrench.items()}
-        self._lcm.Publish(self._channels[0], encode_state(self._state.Eval(context), utime, boot=self._boot).encode())
-        self._lcm.Publish(self._channels[1], encode_wrenches(wrenches, utime).encode())
-
-
-class CameraInfoPublisher(LeafSystem):
-    """Publishes the camera's intrinsics (a CameraInfo) on `channel` every `period`, as a
-    camera driver does (a late subscriber gets them within a period)."""
-
-    def __init__(self, *, lcm, channel: str, info, period: float):
-        super().__init__()
-        self._lcm, self._channel, self._info = lcm, channel, info
-        self.DeclarePeriodicPublishEvent(period, 0.0, self._publish)
-        self.DeclareForcedPublishEvent(self._publish)
-
-    def _publish(self, context):
-        self._lcm.Publish(self._channel, encode_camera_info(self._info, utime_of(context)).encode())
