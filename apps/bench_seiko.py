@@ -50,7 +50,7 @@ class SeikoRun:
         self.sc = self.src.GetMyContextFromRoot(self.ctx)
         self.rc = self.wb.retargeting.GetMyContextFromRoot(self.ctx)
         self.stc = self.station.GetMyContextFromRoot(self.ctx)
-        self.start = {h: self.src.pose(self.sc, h) for h in ("left_hand", "right_hand")}
+        self.start = {h: self.src.pose(self.sc, h) for h in signals.HANDS}
         self.wall = 0.0
 
     def advance(self, dt):

@@ -20,7 +20,7 @@ from pydrake.systems.analysis import Simulator
 from apps.modes import OPERATOR_MODES, make_operator, mode_commander, shipped_policy, with_command_view
 from apps.simulator_tools import simulate_for
 from apps.teleop_record import record_teleop
-from common import metrics
+from common import metrics, signals
 from common.errors import UserError
 from common.io import check_output_dir, check_output_file
 from diagrams.commanders import DEVICES
@@ -120,7 +120,7 @@ def run_stand(scenario, *, duration: float, seed: int, meshcat=None, live: bool 
     cr = station.GetOutputPort("contact_results").Eval(station.GetMyContextFromRoot(context))
     t = logs["left_foot.wrench"].FindLog(context).sample_times()
     last = t >= t[-1] - 1.0
-    fz = sum(logs[f"{s}.wrench"].FindLog(context).data()[5, last] for s in ("left_foot", "right_foot"))
+    fz = sum(logs[f"{s}.wrench"].FindLog(context).data()[5, last] for s in signals.FEET)
     weight = plant.CalcTotalMass(pc, [robot]) * 9.81
     return {
         "task": scenario.task,

@@ -17,6 +17,13 @@ from __future__ import annotations
 
 import typing
 
+# The effectors whose signals the loop carries: the robot's side (systems/robot_model.py)
+# and the policy's (policies/features.py) both read these.
+FEET = ("left_foot", "right_foot")
+HANDS = ("left_hand", "right_hand")
+SUPPORT_HANDS = ("right_hand",)   # the hands that may switch contact (the left only manipulates)
+OPERATOR_HANDS = ("left_hand",)   # shared autonomy: the operator drives these, the policy the rest (paper §IV-C)
+
 
 def _effector_signal(name: str) -> typing.Callable[[str], str]:
     """The namer of an effector's signal `name`: effector -> "<effector>.<name>"."""

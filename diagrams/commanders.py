@@ -148,7 +148,7 @@ def policy_commander(policy, *, hysteresis: S.ContactHysteresis | None = None, r
     return add
 
 
-def shared_commander(policy, make_source, *, operator_effectors=("left_hand",),
+def shared_commander(policy, make_source, *, operator_effectors=signals.OPERATOR_HANDS,
                      hysteresis: S.ContactHysteresis | None = None, realtime: bool = False,
                      latency: float | None = None):
     def add(builder, parts: LoopParts) -> Commands:

@@ -81,7 +81,7 @@ def joint_rate_limits(scenario, state: np.ndarray) -> tuple:
     M_inv = np.linalg.inv(plant.CalcMassMatrix(context))
     J = np.vstack([plant.CalcJacobianSpatialVelocity(
         context, JacobianWrtVariable.kV, plant.GetFrameByName(EFFECTORS[e][0], robot), np.zeros(3),
-        plant.world_frame(), plant.world_frame()) for e in ("left_foot", "right_foot")])
+        plant.world_frame(), plant.world_frame()) for e in signals.FEET])
     MJ = M_inv @ J.T
     P = M_inv - MJ @ np.linalg.solve(J @ MJ, MJ.T)
     effort = {plant.get_joint_actuator(a).joint().name(): plant.get_joint_actuator(a).effort_limit()

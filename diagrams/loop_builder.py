@@ -219,7 +219,7 @@ def posture_hold_command(q: np.ndarray, scenario) -> np.ndarray:
     context = plant.CreateDefaultContext()
     robot = plant.GetModelInstanceByName("talos")
     plant.SetPositions(context, robot, q)
-    frames = [plant.GetFrameByName(EFFECTORS[e][0], robot) for e in ("left_foot", "right_foot")]
+    frames = [plant.GetFrameByName(EFFECTORS[e][0], robot) for e in signals.FEET]
     v_index = [plant.GetJointByName(j, robot).velocity_start() for j in JOINTS]
     joints = np.array([plant.GetJointByName(j, robot).get_angle(context) for j in JOINTS])
     return joints + static_joint_torques(plant, context, frames, v_index) / STIFFNESS
@@ -277,6 +277,6 @@ def build_stand(scenario: Scenario, *, meshcat=None, seed=None) -> typing.Tuple[
     hold = builder.AddNamedSystem("posture_hold", ConstantVectorSource(holding_command(plant, scenario)))
     builder.Connect(hold.get_output_port(), station.GetInputPort("robot.joint_position_command"))
     logs = {"state": LogVectorOutput(station.GetOutputPort("robot.state_estimated"), builder, LOG_PERIOD)}
-    for eff in ("left_foot", "right_foot", "right_hand", "left_hand"):
+    for eff in (*signals.FEET, *signals.HANDS):
         logs[f"{eff}.wrench"] = LogVectorOutput(station.GetOutputPort(signals.wrench_measured(eff)), builder, LOG_PERIOD)
     return builder.Build(), logs

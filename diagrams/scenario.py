@@ -17,6 +17,7 @@ from pydrake.multibody.plant import MultibodyPlantConfig
 from pydrake.systems.sensors import CameraConfig
 from pydrake.visualization import VisualizationConfig
 
+from common import signals
 from common.errors import UserError
 from diagrams.tasks.dishwasher import DRAWER_CLOSED
 from diagrams.tasks import get_task, task_names
@@ -280,7 +281,7 @@ def _failing_field(filename: str) -> typing.Optional[str]:
 # accepted), and the per-step limits below keep Drake's plant from being built on nonsense.
 MAX_DURATION_S = 86_400.0
 MAX_TIME_STEP_S = 0.1
-START_EFFECTORS = ("left_hand", "right_hand")   # the effectors whose command start may be drawn
+START_EFFECTORS = signals.HANDS   # the effectors whose command start may be drawn
 
 
 def _finite(where: str, field: str, values) -> None:

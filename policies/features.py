@@ -42,8 +42,8 @@ import numpy as np
 from common import signals
 from common.errors import UserError
 
-EFFECTORS = ("left_hand", "right_hand")
-CONTACT_EFFECTORS = ("right_hand",)
+EFFECTORS = signals.HANDS                 # the effectors a policy drives
+CONTACT_EFFECTORS = signals.SUPPORT_HANDS
 FPS = 100                 # recording and high-level control rate
 HORIZON = 32              # predicted steps
 STRIDE = 20               # frames between two predicted steps: 100 Hz → 5 Hz

@@ -29,6 +29,7 @@ import dataclasses as dc
 
 import numpy as np
 
+from common import signals
 from systems.robot_model import BALL_RADIUS
 from systems.two_hand_operator import TwoHandOperator
 from systems.velocity_integrator import vector_to_pose
@@ -197,7 +198,7 @@ class DishwasherDemonstrator(TwoHandOperator):
         # Drake hands the update its own copy of the state (DrawerState.copy): changed in place
         st = state.get_mutable_abstract_state(self._s).get_mutable_value()
         t = context.get_time()
-        hand_now = {h: self._hand_in[h].Eval(context)[:3].copy() for h in ("left_hand", "right_hand")}
+        hand_now = {h: self._hand_in[h].Eval(context)[:3].copy() for h in signals.HANDS}
         contact = self._contact_in.Eval(context)[0] >= 0.5
         st.speed = self._cruise
         if self._seen(context, TOP_TAG):
@@ -245,7 +246,7 @@ class DishwasherDemonstrator(TwoHandOperator):
                 st.phase, st.done = DONE, 1.0
         if t > self._timeout:
             st.phase, st.done = DONE, 1.0
-        for h in ("left_hand", "right_hand"):
+        for h in signals.HANDS:
             st.v[h] = self._velocity(st, h, hand_now[h], t)
 
     def _velocity(self, st, hand, now, t) -> np.ndarray:

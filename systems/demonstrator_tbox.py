@@ -53,6 +53,7 @@ import dataclasses as dc
 
 import numpy as np
 
+from common import signals
 from systems.push_model import (
     PushPlanner, SITES, CENTROID, HAND_Z, HAND_RADIUS, R_EFF_RANGE, LEARN_GAIN, LEARN_STEP,
     BLIND_SHORT, PUSH_EXTRA, STOP_EARLY, CLEARANCE, X_FAR, REACH_X, SUPPORT_Z, LIFT_Z,
@@ -132,10 +133,10 @@ class PushDemonstrator(PushPlanner, TwoHandOperator):
 
     def __init__(self, *, tag_id: int, rng: np.random.Generator, target_xy_yaw, shape: str = "tbox",
                  period: float = 0.01, timeout: float = TIMEOUT,
-                 hands: tuple = ("left_hand", "right_hand")):
+                 hands: tuple = signals.HANDS):
         if shape not in SITES:
             raise ValueError(f"shape {shape!r}: expected one of {sorted(SITES)}")
-        if tuple(sorted(hands)) not in (("left_hand",), ("left_hand", "right_hand")):
+        if tuple(sorted(hands)) not in (signals.HANDS[:1], signals.HANDS):
             raise ValueError(f"hands {hands!r}: expected both hands, or ('left_hand',) for shared autonomy")
         super().__init__(tags=[tag_id], initial_state=DemoState(), period=period)
         plan = draw_plan(rng)
@@ -272,7 +273,7 @@ class PushDemonstrator(PushPlanner, TwoHandOperator):
         # Drake hands the update its own copy of the state (DemoState.copy): changed in place
         st = state.get_mutable_abstract_state(self._s).get_mutable_value()
         t = context.get_time()
-        hands = {h: self._hand_in[h].Eval(context)[:3].copy() for h in ("left_hand", "right_hand")}
+        hands = {h: self._hand_in[h].Eval(context)[:3].copy() for h in signals.HANDS}
         self._look(context, st, t)
         contact = self._contact_in.Eval(context)[0]
         goals = {}
@@ -406,7 +407,7 @@ class PushDemonstrator(PushPlanner, TwoHandOperator):
     def _move_hands(self, st: DemoState, t: float, hands: dict, goals: dict) -> None:
         """Velocities: toward each hand's goal, cruise then slow down, smooth accelerations."""
         a, f, p = self._wobble
-        for h in ("left_hand", "right_hand"):
+        for h in signals.HANDS:
             v = np.zeros(3)
             if h in goals:
                 g, vmax = goals[h]

@@ -12,7 +12,7 @@ from shapely import affinity
 from shapely.geometry import Polygon, box
 from shapely.ops import unary_union
 
-from common import metrics
+from common import metrics, signals
 from systems.robot_model import BALL_RADIUS
 
 # Box outlines in their body frame (x, y), the same rectangles as models/scenes/{t,u}box.sdf:
@@ -274,8 +274,8 @@ class PushPlanner:
 
     def drives(self, name: str) -> bool:
         """Whether this operator pushes site `name` ("wings": both wings at once) itself."""
-        hands = ("left_hand", "right_hand") if name == "wings" else \
-            ("left_hand",) if name.endswith("_L") else ("right_hand",)
+        left, right = signals.HANDS
+        hands = signals.HANDS if name == "wings" else (left,) if name.endswith("_L") else (right,)
         return set(hands) <= set(self._hands)
 
     def choose(self, box, turn: dict | None = None, hiding=frozenset()) -> tuple[str, dict]:

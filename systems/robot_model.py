@@ -10,6 +10,8 @@ import typing
 
 import numpy as np
 
+from common import signals
+
 MODELS_DIR = os.path.normpath(os.path.join(os.path.dirname(__file__), "..", "models"))
 PACKAGE_XML = os.path.join(MODELS_DIR, "package.xml")
 
@@ -27,9 +29,9 @@ EFFECTORS = {
     "left_hand": ("left_hand_tool", "point"),
     "right_hand": ("right_hand_ball", "point"),
 }
-HAND_EFFECTORS = ("left_hand", "right_hand")
+HAND_EFFECTORS = signals.HANDS
 # Effectors that may switch contact in these tasks (the left hand only manipulates).
-CONTACT_EFFECTORS = ("right_hand",)
+CONTACT_EFFECTORS = signals.SUPPORT_HANDS
 BALL_RADIUS = 0.05  # m, radius of the right ball hand (tools/derive_talos.py)
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pydrake.systems.framework import LeafSystem
 
+from common import signals
 from policies import features
 
 
@@ -12,7 +13,7 @@ class SharedAutonomyMixer(LeafSystem):
                <eff>.contact_command). Outputs <port>: the operator's for the operator's
                effectors, the policy's otherwise."""
 
-    def __init__(self, *, operator_effectors=("left_hand",)):
+    def __init__(self, *, operator_effectors=signals.OPERATOR_HANDS):
         super().__init__()
         unknown = set(operator_effectors) - set(features.EFFECTORS)
         if unknown:

@@ -27,7 +27,7 @@ class VelocityCommandIntegrator(LeafSystem):
             <eff>.contact_command (1: 0 or 1).
     The pose starts at `initial_poses[hand]`; the contact commands start at 0."""
 
-    def __init__(self, *, initial_poses: dict, contact_effectors=("right_hand",), period=0.01):
+    def __init__(self, *, initial_poses: dict, contact_effectors=signals.SUPPORT_HANDS, period=0.01):
         super().__init__()
         self._hands = list(initial_poses)
         self._contacts = list(contact_effectors)

@@ -11,7 +11,7 @@ from common import signals
 
 
 def connect_operator(builder, parts, integrator, demo, *, tags: typing.Iterable[int],
-                     hands: typing.Iterable[str] = ("left_hand", "right_hand")) -> None:
+                     hands: typing.Iterable[str] = signals.HANDS) -> None:
     """Connects the tags' pose and τ, the right hand's contact state and the `hands`' pose
     commands to the demonstrator's inputs of the same names."""
     for tid in tags:

@@ -110,7 +110,7 @@ def drawer_timeline(frames: dict) -> dict:
         cab, drawer = (np.atleast_2d(frames[k])[start] for k in ("truth.cabinet.pose", "truth.upper_drawer.pose"))
         yaw = metrics.planar_pose(cab)[2]
         axis = np.array([np.cos(yaw), np.sin(yaw)])  # into the cabinet
-        for hand in ("left_hand", "right_hand"):
+        for hand in signals.HANDS:
             p = np.atleast_2d(frames[signals.truth_pose(hand)])[start, :2]
             out[f"{hand}_gap_at_reopen_m"] = round(float(-(p - drawer[:2]) @ axis), 3)
     per_second = np.minimum(np.searchsorted(t, np.arange(0.0, t[-1] + 1e-9, 1.0)), len(t) - 1)

@@ -39,7 +39,7 @@ def welded_pose(scenario, scoped_frame: str) -> RigidTransform:
 
 
 def _push_task(shape: str, policy_of: str | None = None) -> Task:
-    def demonstrator(scenario, stream, hands=("left_hand", "right_hand")):
+    def demonstrator(scenario, stream, hands=signals.HANDS):
         X = welded_pose(scenario, f"{shape}_target::target")
         target = np.r_[X.translation()[:2], X.rotation().ToRollPitchYaw().yaw_angle()]
 
@@ -103,7 +103,7 @@ def _push_task(shape: str, policy_of: str | None = None) -> Task:
         truth_frames={"box": f"{shape}::{shape}", "target": f"{shape}_target::target"},
         figures=figures, outcome=lambda frames: push_outcome(frames, shape),
         decided=decided, demonstrator=demonstrator, summary=summary,
-        shared_operator=lambda scenario, stream: demonstrator(scenario, stream, hands=("left_hand",)),
+        shared_operator=lambda scenario, stream: demonstrator(scenario, stream, hands=signals.OPERATOR_HANDS),
         demonstrator_plan=draw_plan,
         trial_horizon_s=300.0, trial_record=trial_record,  # paper §IV-B: 300 s trials
         trial_summary=push_summary,
@@ -185,7 +185,7 @@ def pushes_by_hand(shape: str, frames: dict) -> dict:
         else:
             d[j] = d[j - 1]
     force = {h: np.linalg.norm(np.atleast_2d(frames[signals.wrench_measured(h)])[:, 3:], axis=1) > PUSH_FORCE
-             for h in ("left_hand", "right_hand")}
+             for h in signals.HANDS}
     force["right_hand"] &= ~metrics.support_on(frames)
     change = {p: [0.0, 0.0] for p in PUSHERS}
     left_by = []

@@ -22,6 +22,7 @@ import time
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 
+from common import signals
 from systems.robot_model import CONTACT_EFFECTORS, EFFECTORS, HAND_EFFECTORS, JOINTS
 from systems.seiko.command_filter import CommandFilter, filter_free_hands, take_pose_commands
 from systems.seiko.contacts import held_contact, switch_contact, take_contact_commands, wrench_layout
@@ -68,7 +69,7 @@ class SeikoRetargetingQP:
         return self.robot.equilibrium_residual(kin, effectors)
 
     # ------------------------------------------------------------------ state
-    def initial_state(self, q: np.ndarray, contacts=("left_foot", "right_foot"), time: float = 0.0) -> SeikoState:
+    def initial_state(self, q: np.ndarray, contacts=signals.FEET, time: float = 0.0) -> SeikoState:
         """State at the robot positions q, the given effectors in contact (frozen where they
         are), wrenches from a one-off QP (equilibrium + contact constraints, least norm)."""
         kin = self.kinematics(q)
