@@ -309,8 +309,8 @@ STUDIES = {
     # the paper's out-of-distribution test: the T-box policy fails alone and succeeds shared
     "ubox": Study("ubox", 0, ("in",), 30, {}, TBOX_CPU_BUDGET, arms=SHARED_ARMS, checkpoints_of="tbox",
                   eval_round=10, sections=shared_sections,
-                  targets=(Target("Shared autonomy above autonomous (the paper's finding)",
-                                  "shared:flow:20/in", "flow:20/in", strict=True),)),
+                  targets=(Target("Shared autonomy above autonomous (the paper's finding; final)",
+                                  "shared:flow:20/in", "flow:20/in", strict=True, final=True),)),
 }
 NOTES_FILE = "NOTES.md"  # a study's hand-written analysis (why a target is missed), kept by reruns
 DEMO_SEED = 1  # `collect --seed` of the study's demonstrations
@@ -358,7 +358,8 @@ def experiment(*, study: str, out: str, workers: int = 1, ray: str | None = None
             for dist in spec.distributions:
                 summaries[arm.key(dist)] = stages.run(f"eval {eval_name(arm, dist)}", lambda: _evaluate(
                     spec, root, ckroot, arm, dist, trials=k, workers=workers, ray=ray, tau_min=tau_min))
-        _write_results(spec, root, summaries, stages.data, n_demo=n_demo, n_trials=n_trials, budget=budget,
+        _write_results(spec, root, summaries, stages.data, round_trials=k, n_demo=n_demo, n_trials=n_trials,
+                       budget=budget,
                        # relative to the report's folder: the report names no machine's paths
                        checkpoints=None if ckroot == root / "checkpoints" else os.path.relpath(ckroot, root))
     return summaries
@@ -485,13 +486,25 @@ def eval_rounds(n_trials: int, per_round: int | None) -> list[int]:
     return list(range(per_round, n_trials, per_round)) + [n_trials]
 
 
-def _write_results(spec: Study, root: Path, summaries: dict, stages: dict, **report_args) -> None:
-    """summary.json, trials.jsonl (every trial, labelled), the plots and REPORT.md."""
+def round_records(spec: Study, root: Path, round_trials: int) -> list[dict]:
+    """Every arm's records of the round's seeds (the first `round_trials` of its distribution,
+    the seeds its summary counts), each seed's latest record (a retried trial's, not its
+    error), labelled with the arm: every arm compared on the same seeds, even while a later
+    round has recorded some trials beyond them."""
     labelled = []
     for arm in spec.arms:
         for dist in spec.distributions:
-            for r in T.TrialLog(root / "evals" / eval_name(arm, dist) / T.TRIALS_FILE).records():
-                labelled.append(r | {"arm": arm.name, "sampler": arm.sampler, "mode": arm.mode, "distribution": dist})
+            latest = T.TrialLog(root / "evals" / eval_name(arm, dist) / T.TRIALS_FILE).latest()
+            base = EVAL_SEED_BASE[dist]
+            labelled += [latest[s] | {"arm": arm.name, "sampler": arm.sampler, "mode": arm.mode, "distribution": dist}
+                         for s in range(base, base + round_trials) if s in latest]
+    return labelled
+
+
+def _write_results(spec: Study, root: Path, summaries: dict, stages: dict, *, round_trials: int,
+                   **report_args) -> None:
+    """summary.json, trials.jsonl (the round's trials, labelled), the plots and REPORT.md."""
+    labelled = round_records(spec, root, round_trials)
     (root / T.SUMMARY_FILE).write_text(json.dumps(summaries, indent=1) + "\n")
     with open(root / T.TRIALS_FILE, "w") as f:
         f.writelines(json.dumps(r) + "\n" for r in labelled)
@@ -707,8 +720,9 @@ def report(spec: Study, summaries: dict, stages: dict, *, n_demo: int, n_trials:
     reach = bool(spec.paper)
     head = "| method | inference ms (paper) | " + " | ".join(
         f"success {d} | placement error cm {d} | paper {d}" if reach else
-        f"success {d} | best overlap distance median {d}" for d in dists) + " |"
-    lines += [head, "|" + "---|" * (2 + (3 if reach else 2) * len(dists))]
+        f"success {d}, best so far | success {d}, final (the paper's) | best overlap distance median {d}"
+        for d in dists) + " |"
+    lines += [head, "|" + "---|" * (2 + 3 * len(dists))]
     for arm in spec.arms:
         paper = spec.paper.get(arm.name, {})
         cells = [arm.name]
@@ -722,7 +736,9 @@ def report(spec: Study, summaries: dict, stages: dict, *, n_demo: int, n_trials:
                 p = paper.get(d)
                 cells.append(f"{100 * p[0]:.0f} %, {p[1]} [{p[2]}, {p[3]}]" if p else "–")
             else:
-                cells.append(str(s.get("overlap_distance_median")))
+                final = _reading(s, True)
+                cells += [_fmt_rate(final) if final and final.get("success_rate") is not None else "–",
+                          str(s.get("overlap_distance_median"))]
         lines.append("| " + " | ".join(cells) + " |")
     if spec.paper:
         lines += ["", *paper_cells_section(spec, summaries)]

@@ -256,15 +256,17 @@ def test_the_ubox_study_reports_the_tbox_policy_alone_against_shared():
     assert (auto.mode, shared.mode) == ("auto", "shared") and auto.method == shared.method == "flow"
     assert eval_name(auto, "in") != eval_name(shared, "in") and auto.key("in") != shared.key("in")
 
-    def summ(wins):
+    def summ(wins, final):
         return {"trials": 20, "success_rate": wins / 20, "success_ci95": list(wilson_interval(wins, 20)),
+                "success_rate_final": final / 20, "success_final_ci95": list(wilson_interval(final, 20)),
                 "overlap_distance_median": 0.3, "inference_ms_median": 30.0}
 
-    text = report(spec, {auto.key("in"): summ(2), shared.key("in"): summ(15)}, {}, n_demo=0, n_trials=20,
+    text = report(spec, {auto.key("in"): summ(3, 2), shared.key("in"): summ(16, 15)}, {}, n_demo=0, n_trials=20,
                   budget=spec.budget, checkpoints="results/tbox/checkpoints")
     assert "the tbox study's checkpoints (results/tbox/checkpoints)" in text and "demonstrations" not in text
-    assert "| Autonomous | 30.0 (–) | 10 % [3, 30] | 0.3 |" in text
-    assert "Shared autonomy above autonomous (the paper's finding) | 75 % [53, 89] vs 10 % [3, 30] | met (by +0.65" in text
+    # both readings side by side; the target on the paper's (final)
+    assert "| Autonomous | 30.0 (–) | 15 % [5, 36] | 10 % [3, 30] | 0.3 |" in text
+    assert "Shared autonomy above autonomous (the paper's finding; final) | 75 % [53, 89] vs 10 % [3, 30] | met (by +0.65" in text
 
 
 def test_the_ubox_report_checks_the_shared_gain_and_the_supported_far_reaches():
@@ -561,3 +563,26 @@ def test_a_budget_with_restarts_trains_each_total_in_turn_resuming(monkeypatch):
     calls.clear()   # a study stopped 2 epochs into the run: on to 4, then 12
     _train_job(job | {"epochs": b.stages(2), "resume": True})
     assert [(c["epochs"], c["resume"], c["diffusion_config"]) for c in calls] == [(4, True, None), (12, True, None)]
+
+
+def test_a_study_report_counts_the_round_s_seeds_only_each_at_its_latest_record(tmp_path):
+    """While a later round runs, one arm's log holds trials beyond the round: the report
+    compares the arms on the round's seeds alone, and a retried trial once (its latest
+    record, not its error)."""
+    from apps.experiment import EVAL_SEED_BASE, STUDIES, eval_name, round_records
+    from common.trials import TRIALS_FILE, TrialLog
+
+    spec = STUDIES["ubox"]
+    auto, shared = spec.arms
+    base = EVAL_SEED_BASE["in"]
+    log = TrialLog(tmp_path / "evals" / eval_name(auto, "in") / TRIALS_FILE)
+    for s in range(base, base + 12):   # two trials into the next round
+        log.append({"seed": s, "error": None, "success": False})
+    log = TrialLog(tmp_path / "evals" / eval_name(shared, "in") / TRIALS_FILE)
+    log.append({"seed": base, "error": "RuntimeError: boom"})
+    for s in range(base, base + 10):
+        log.append({"seed": s, "error": None, "success": True})
+    records = round_records(spec, tmp_path, 10)
+    by_arm = {a.name: sorted(r["seed"] for r in records if r["arm"] == a.name) for a in spec.arms}
+    assert by_arm == {auto.name: list(range(base, base + 10)), shared.name: list(range(base, base + 10))}
+    assert all(r["error"] is None for r in records)
