@@ -41,7 +41,7 @@ def test_the_aimed_window_is_the_box_not_the_box_stretched_to_the_image_centre()
     assert MARGIN_PX <= win.map_u.min() and win.map_u.max() <= W - 1 - MARGIN_PX
     assert MARGIN_PX <= win.map_v.min() and win.map_v.max() <= H - 1 - MARGIN_PX
     assert W * H < 1.3 * BOX[2] * BOX[3]
-    _, _, gw, gh = renderable_roi(BOX, INFO)                                 # today's window
+    _, _, gw, gh = renderable_roi(BOX, INFO)                                 # the centred window of renderable_roi
     assert gw * gh > 4 * W * H
     # its axis goes through the box's centre: V's principal point is the centre's image
     c = (BOX[2] - 1) / 2
