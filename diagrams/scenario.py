@@ -38,8 +38,8 @@ HEAD_CAMERA_FPS = 30.0
 class Range:
     """A uniform box: each coordinate drawn independently in [min, max]."""
 
-    min: typing.List[float] = dc.field(default_factory=list)
-    max: typing.List[float] = dc.field(default_factory=list)
+    min: typing.List[float] = dc.field(default_factory=list)  # the lower corner, one entry per coordinate
+    max: typing.List[float] = dc.field(default_factory=list)  # the upper corner, as many entries
 
 
 @dc.dataclass
@@ -124,9 +124,11 @@ class SeikoWeights:
     w_hand_pos: float = SeikoParams.w_hand_pos
     # per rad^2, a free hand's orientation error
     w_hand_rot: float = SeikoParams.w_hand_rot
-    # per rad^2 toward the reset posture: arms, legs, torso
+    # per rad^2 toward the reset posture: the arms' joints
     w_posture: float = SeikoParams.w_posture
+    # ... the legs' joints
     w_posture_legs: float = SeikoParams.w_posture_legs
+    # ... the torso's joints
     w_posture_torso: float = SeikoParams.w_posture_torso
     # per rad^2 of one tick's joint displacement
     w_velocity: float = SeikoParams.w_velocity
@@ -169,8 +171,9 @@ class HardwareConfig:
     # Each joint's command acceleration limit: this fraction of what its effort limit gives it
     # at the measured posture, feet on the ground (diagrams/hardware_station.joint_rate_limits).
     acceleration_scale: float = 1.0
-    # rad, s: a command this far from the measured joint for this long trips the command guard.
+    # rad: a command this far from the measured joint ...
     following_error: float = 0.25
+    # s: ... for this long trips the command guard.
     following_error_time: float = 0.2
     # s: the simulated driver holds the measured posture after this long without a valid command.
     driver_command_timeout: float = 0.02
