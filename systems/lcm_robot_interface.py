@@ -1,4 +1,7 @@
-"""Message translators of the hardware-interface station (LCM), same ports as the simulation.
+"""The hardware-interface protocol (LCM): its messages' names, encoders and checks, a plain
+module read by both ends (no Drake system): the station's decoders (systems/state_watchdog.py,
+wrench_decoder.py, camera_decoder.py, command_guard.py) and the simulated robot driver
+(systems/command_receiver.py, state_publisher.py, camera_info_publisher.py).
 
 Protocol (Drake's lcmtypes, so no message compilation is needed):
 - `TALOS_STATE` (lcmt_robot_state) from the robot's state estimator: one entry per
