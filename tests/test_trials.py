@@ -586,3 +586,42 @@ def test_a_study_report_counts_the_round_s_seeds_only_each_at_its_latest_record(
     by_arm = {a.name: sorted(r["seed"] for r in records if r["arm"] == a.name) for a in spec.arms}
     assert by_arm == {auto.name: list(range(base, base + 10)), shared.name: list(range(base, base + 10))}
     assert all(r["error"] is None for r in records)
+
+
+def test_a_stage_killed_outright_keeps_its_time_up_to_its_last_heartbeat(tmp_path):
+    """SIGKILL (a session's hard end) runs no handler: the heartbeat has written the stage's
+    time so far, not done, and a rerun adds its own."""
+    import json
+    import multiprocessing as mp
+    import os
+    import signal
+    import time
+
+    ctx = mp.get_context("spawn")
+    child = ctx.Process(target=_stage_that_runs_forever, args=(str(tmp_path),))
+    child.start()
+    path = tmp_path / "stages.json"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        if path.is_file() and json.loads(path.read_text()).get("eval flow20_in", {}).get("wall_s", 0) >= 0.4:
+            break
+        time.sleep(0.05)
+    os.kill(child.pid, signal.SIGKILL)
+    child.join()
+    entry = json.loads(path.read_text())["eval flow20_in"]
+    assert entry["done"] is False and entry["wall_s"] >= 0.4
+
+    from apps.stages import Stages
+
+    assert Stages(tmp_path).run("eval flow20_in", lambda: 5) == 5
+    after = json.loads(path.read_text())["eval flow20_in"]
+    assert after["done"] is True and after["wall_s"] >= entry["wall_s"]
+
+
+def _stage_that_runs_forever(out: str) -> None:
+    import time
+    from pathlib import Path
+
+    from apps.stages import Stages
+
+    Stages(Path(out), heartbeat_s=0.1).run("eval flow20_in", lambda: time.sleep(600))
