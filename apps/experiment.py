@@ -309,7 +309,8 @@ STUDIES = {
     # the paper's out-of-distribution test: the T-box policy fails alone and succeeds shared
     "ubox": Study("ubox", 0, ("in",), 30, {}, TBOX_CPU_BUDGET, arms=SHARED_ARMS, checkpoints_of="tbox",
                   eval_round=10, sections=shared_sections,
-                  targets=(Target("Shared autonomy above autonomous (the paper's finding; final)",
+                  targets=(Target("Shared above autonomous in the final rate alone (the ordering; the "
+                                  "paper's gain, ≥ 0.30 with p < 0.05, is checked above)",
                                   "shared:flow:20/in", "flow:20/in", strict=True, final=True),)),
 }
 NOTES_FILE = "NOTES.md"  # a study's hand-written analysis (why a target is missed), kept by reruns

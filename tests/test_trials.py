@@ -266,7 +266,8 @@ def test_the_ubox_study_reports_the_tbox_policy_alone_against_shared():
     assert "the tbox study's checkpoints (results/tbox/checkpoints)" in text and "demonstrations" not in text
     # both readings side by side; the target on the paper's (final)
     assert "| Autonomous | 30.0 (–) | 15 % [5, 36] | 10 % [3, 30] | 0.3 |" in text
-    assert "Shared autonomy above autonomous (the paper's finding; final) | 75 % [53, 89] vs 10 % [3, 30] | met (by +0.65" in text
+    assert "Shared above autonomous in the final rate alone (the ordering; the paper's gain, ≥ 0.30 with p < 0.05, " \
+           "is checked above) | 75 % [53, 89] vs 10 % [3, 30] | met (by +0.65" in text
 
 
 def test_the_ubox_report_checks_the_shared_gain_and_the_supported_far_reaches():
