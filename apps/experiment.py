@@ -353,11 +353,12 @@ def experiment(*, study: str, out: str, workers: int = 1, ray: str | None = None
     if not spec.checkpoints_of:
         _collect_and_train(spec, root, stages, ckroot, n_demo=n_demo, budget=budget, workers=workers,
                            device=device, ddpm_prediction=ddpm_prediction)
-    for k in eval_rounds(n_trials, spec.eval_round):
+    rounds = eval_rounds(n_trials, spec.eval_round)
+    for k in rounds:
         summaries = {}
         for arm in spec.arms:
             for dist in spec.distributions:
-                summaries[arm.key(dist)] = stages.run(f"eval {eval_name(arm, dist)}", lambda: _evaluate(
+                summaries[arm.key(dist)] = stages.run(eval_stage(arm, dist, k, rounds), lambda: _evaluate(
                     spec, root, ckroot, arm, dist, trials=k, workers=workers, ray=ray, tau_min=tau_min))
         _write_results(spec, root, summaries, stages.data, round_trials=k, n_demo=n_demo, n_trials=n_trials,
                        budget=budget,
@@ -476,6 +477,14 @@ def _evaluate(spec: Study, root: Path, ckroot: Path, arm: Arm, dist: str, **kw) 
     return evaluate(task=spec.task, policy=str(ckroot / arm.method), sampler=arm.sampler, mode=arm.mode,
                     distribution=dist, seed_base=EVAL_SEED_BASE[dist], out=str(root / "evals" / eval_name(arm, dist)),
                     **kw)
+
+
+def eval_stage(arm: Arm, distribution: str, k: int, rounds: list[int]) -> str:
+    """The stage of one arm's round: `eval <name>` for the first round (or the only one), then
+    `eval <name> to <k>`, so that each round's time is a stage of its own (a stage done keeps
+    its time: one name for every round would count the first round's alone)."""
+    name = f"eval {eval_name(arm, distribution)}"
+    return name if k == rounds[0] else f"{name} to {k}"
 
 
 def eval_rounds(n_trials: int, per_round: int | None) -> list[int]:

@@ -309,6 +309,18 @@ def test_a_study_in_rounds_brings_every_arm_along_together():
     assert STUDIES["tbox"].eval_round == 10 and STUDIES["reach"].eval_round is None
 
 
+def test_each_round_of_an_arm_is_a_stage_of_its_own():
+    """A stage done keeps its time, so one stage name for every round would count the first
+    round's time alone: each later round is its own stage."""
+    from apps.experiment import STUDIES, eval_rounds, eval_stage
+
+    arm = STUDIES["tbox"].arms[0]
+    rounds = eval_rounds(30, 10)
+    assert [eval_stage(arm, "in", k, rounds) for k in rounds] == \
+        ["eval flow20_in", "eval flow20_in to 20", "eval flow20_in to 30"]
+    assert eval_stage(arm, "in", 100, [100]) == "eval flow20_in"
+
+
 def test_a_study_resumed_from_committed_weights_does_not_train_again(tmp_path):
     """results/<task>/checkpoints holds weights and config, not the optimiser state: a
     checkpoint trained to the budget counts as trained; one short of it, or without its
