@@ -306,8 +306,7 @@ def evaluate(*, task: str, policy: str, sampler: str | None = None, trials: int,
                 f"{k} {v}" for k, v in record.items()
                 if k in ("success", "error", "fell", "ended_by", "sim_time_s", "wall_s",
                          "placement_error_m", "overlap_distance_best")))
-    latest = trial_log.latest()
-    records = [latest[s] for s in seeds if s in latest]
+    records = trial_log.of_seeds(seeds)
     errors = [r["seed"] for r in records if r.get("error") is not None]
     if errors:
         log.warning("%d trial(s) raised (seeds %s): recorded as errors, not outcomes; a rerun "

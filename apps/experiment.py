@@ -504,10 +504,10 @@ def round_records(spec: Study, root: Path, round_trials: int) -> list[dict]:
     labelled = []
     for arm in spec.arms:
         for dist in spec.distributions:
-            latest = T.TrialLog(root / "evals" / eval_name(arm, dist) / T.TRIALS_FILE).latest()
+            log = T.TrialLog(root / "evals" / eval_name(arm, dist) / T.TRIALS_FILE)
             base = EVAL_SEED_BASE[dist]
-            labelled += [latest[s] | {"arm": arm.name, "sampler": arm.sampler, "mode": arm.mode, "distribution": dist}
-                         for s in range(base, base + round_trials) if s in latest]
+            labelled += [r | {"arm": arm.name, "sampler": arm.sampler, "mode": arm.mode, "distribution": dist}
+                         for r in log.of_seeds(range(base, base + round_trials))]
     return labelled
 
 

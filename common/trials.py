@@ -59,6 +59,12 @@ class TrialLog:
         """{seed: the seed's last record}: a retried trial's new record replaces its error."""
         return {r["seed"]: r for r in self.records()}
 
+    def of_seeds(self, seeds) -> list[dict]:
+        """The latest record of each of `seeds` that has one, in their order: the trials an
+        evaluation of those seeds counts."""
+        latest = self.latest()
+        return [latest[s] for s in seeds if s in latest]
+
     def done_seeds(self) -> set[int]:
         """The seeds whose trial ran to its end (an error is not done: a rerun retries it)."""
         return {s for s, r in self.latest().items() if r.get("error") is None}
