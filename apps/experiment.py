@@ -89,6 +89,10 @@ class Target:
     rhs: typing.Union[float, str]
     strict: bool = False  # ">" rather than ">="
     final: bool = False   # the push studies' final reading (the paper's): success_rate_final
+    gap: float = 0.0      # lhs's rate must exceed rhs's by at least this much
+    # None: the rates alone; "fisher": also Fisher's one-sided p < 0.05 on the trial records;
+    # "logrank": lhs succeeds sooner than rhs, log-rank one-sided p < 0.05 (failures censored)
+    test: typing.Optional[str] = None
 
 
 @dc.dataclass(frozen=True)
@@ -127,13 +131,15 @@ REACH_TARGETS = (  # docs/evaluation.md: the paper's figures and orderings
     Target("Supervised below Flow 20 in distribution", "flow:20/in", "supervised/in", strict=True),
     Target("Supervised below Flow 20 out of distribution", "flow:20/out", "supervised/out", strict=True),
 )
-TBOX_TARGETS = (  # the paper's T-box figure, on its final reading (distance < 0.3 at 300 s);
-    # the statistical ones (supervised below Flow, Flow faster) are in push_sections
+TBOX_TARGETS = (  # the paper's T-box claims (issue 41), on its final reading (distance < 0.3 at
+    # 300 s); the orderings between the methods are among the statements of push_sections
     Target("Flow 20 final success ≥ 0.70 (the paper's reading)", "flow:20/in", 0.70, final=True),
-    Target("Flow 20 ≥ DDPM 100 (final)", "flow:20/in", "ddpm:100/in", final=True),
-    Target("DDPM 100 ≥ DDIM 20 (final)", "ddpm:100/in", "ddim:20/in", final=True),
-    Target("DDIM 20 > supervised (final)", "ddim:20/in", "supervised/in", strict=True, final=True),
+    Target("Supervised below Flow 20 (final), Fisher one-sided p < 0.05", "flow:20/in", "supervised/in",
+           strict=True, final=True, test="fisher"),
+    Target("Flow 20 faster to success than DDPM 100, log-rank one-sided p < 0.05", "flow:20/in", "ddpm:100/in",
+           test="logrank"),
 )
+SIGNIFICANCE = 0.05  # the one-sided p below which a statistical target is met
 def _arm_records(records: list, arm: Arm, dist: str = "in") -> list:
     return [r for r in records if r.get("arm") == arm.name and r.get("distribution") == dist
             and r.get("error") is None]
@@ -236,15 +242,16 @@ def _push_statements(flow: list, ddpm: list, ddim: list, sup: list) -> list[str]
     tt = T.time_to_success_test(flow, ddpm, 300.0)
     p_fast, iqr = tt.get("p_one_sided"), tt.get("iqr_s")
     rows = [("Flow and DDPM-100 comparable", f"{rates(fd)}, Fisher two-sided p = {fd['p_two_sided']}",
-             fd["p_two_sided"] >= 0.05, "no significant difference" if fd["p_two_sided"] >= 0.05 else "they differ"),
+             fd["p_two_sided"] >= SIGNIFICANCE,
+             "no significant difference" if fd["p_two_sided"] >= SIGNIFICANCE else "they differ"),
             ("Flow above supervised", f"{rates(fs)}, Fisher one-sided p = {fs['p_one_sided']}",
-             fs["p_one_sided"] < 0.05, f"p {fs['p_one_sided']} against 0.05"),
+             fs["p_one_sided"] < SIGNIFICANCE, f"p {fs['p_one_sided']} against {SIGNIFICANCE}"),
             ("DDPM-100 above supervised", f"{rates(ds)}, Fisher one-sided p = {ds['p_one_sided']}",
-             ds["p_one_sided"] < 0.05, f"p {ds['p_one_sided']} against 0.05"),
+             ds["p_one_sided"] < SIGNIFICANCE, f"p {ds['p_one_sided']} against {SIGNIFICANCE}"),
             ("Flow marginally above DDPM-100", rates(fd), gap >= 0, f"by {gap:+.2f}"),
             ("Flow faster than DDPM-100 (log-rank, failures censored at 300 s)",
-             f"median {tt.get('median_s')} s, one-sided p = {p_fast}", p_fast is not None and p_fast < 0.05,
-             f"p {p_fast} against 0.05"),
+             f"median {tt.get('median_s')} s, one-sided p = {p_fast}", p_fast is not None and p_fast < SIGNIFICANCE,
+             f"p {p_fast} against {SIGNIFICANCE}"),
             ("Flow's time to success less spread", f"IQR {iqr} s (Flow, DDPM-100)",
              bool(iqr) and iqr[0] < iqr[1], "the interquartile ranges")]
     if ddim:
@@ -275,10 +282,10 @@ def shared_sections(spec: "Study", summaries: dict, records: list) -> list[str]:
     use = summaries.get(spec.arms[1].key("in")) or {}
     frac = use.get("far_reaches_supported_fraction")
     reading = "the paper's final" if key == "success_final" else "the best-so-far"
-    rows = [(f"Shared above autonomous by ≥ {SHARED_GAIN:.2f}, Fisher one-sided p < 0.05",
+    # the gain is the study's Target (its verdict in the Targets table); here, for the words
+    rows = [("Shared autonomy succeeds where the policy alone fails",
              f"{f['successes'][0]}/{f['trials'][0]} vs {f['successes'][1]}/{f['trials'][1]} ({gap:+.2f}), "
-             f"p = {f['p_one_sided']}", gap >= SHARED_GAIN and f["p_one_sided"] < 0.05,
-             f"by {gap:+.2f}, p {f['p_one_sided']}"),
+             f"Fisher one-sided p = {f['p_one_sided']}", None, "the Targets below give the verdict"),
             (f"The operator's far reaches made with the support on ≥ {SUPPORTED_REACHES}",
              f"{use.get('far_reaches_supported', '–')} of {use.get('far_reaches', '–')} far reaches",
              frac is not None and frac >= SUPPORTED_REACHES,
@@ -309,9 +316,9 @@ STUDIES = {
     # the paper's out-of-distribution test: the T-box policy fails alone and succeeds shared
     "ubox": Study("ubox", 0, ("in",), 30, {}, TBOX_CPU_BUDGET, arms=SHARED_ARMS, checkpoints_of="tbox",
                   eval_round=10, sections=shared_sections,
-                  targets=(Target("Shared above autonomous in the final rate alone (the ordering; the "
-                                  "paper's gain, ≥ 0.30 with p < 0.05, is checked above)",
-                                  "shared:flow:20/in", "flow:20/in", strict=True, final=True),)),
+                  targets=(Target(f"Shared above autonomous by ≥ {SHARED_GAIN:.2f} (final), Fisher one-sided "
+                                  "p < 0.05", "shared:flow:20/in", "flow:20/in", final=True, gap=SHARED_GAIN,
+                                  test="fisher"),)),
 }
 NOTES_FILE = "NOTES.md"  # a study's hand-written analysis (why a target is missed), kept by reruns
 DEMO_SEED = 1  # `collect --seed` of the study's demonstrations
@@ -582,9 +589,22 @@ def _reading(s: dict | None, final: bool) -> dict | None:
     return s | {"success_rate": s["success_rate_final"], "success_ci95": s["success_final_ci95"]}
 
 
-def check_target(t: Target, summaries: dict) -> tuple[str, str]:
+def _records_of(key: str, records: list) -> list:
+    """The labelled trial records (round_records) of the eval whose summary key is `key`,
+    errors left out."""
+    def key_of(r):
+        return f"{'' if r.get('mode', 'auto') == 'auto' else r['mode'] + ':'}{r.get('sampler')}/{r.get('distribution')}"
+    return [r for r in records if key_of(r) == key and r.get("error") is None]
+
+
+def check_target(t: Target, summaries: dict, records: typing.Optional[list] = None,
+                 *, horizon: float = 300.0) -> tuple[str, str]:
     """(the measured figures, the verdict) of target `t`: met or missed, by how much, and
-    whether 95 % intervals separate what is compared."""
+    whether 95 % intervals separate what is compared; a statistical target (`t.test`) reads
+    its p on the round's trial records (`horizon`: where a trial that never succeeded is
+    censored)."""
+    if t.test is not None:
+        return _check_test(t, summaries, records or [], horizon)
     a = _reading(summaries.get(t.lhs), t.final)
     b = _reading(summaries.get(t.rhs), t.final) if isinstance(t.rhs, str) else None
     if a is None or a.get("success_rate") is None or (isinstance(t.rhs, str) and (b is None or b.get("success_rate") is None)):
@@ -598,15 +618,45 @@ def check_target(t: Target, summaries: dict) -> tuple[str, str]:
         margin = a["success_rate"] - b["success_rate"]
         measured = f"{_fmt_rate(a)} vs {_fmt_rate(b)}"
         note = "; the 95 % intervals overlap" if _overlap(a, b) else "; the 95 % intervals are apart"
-    met = margin > 1e-9 if t.strict else margin >= -1e-9
-    verdict = f"met (by {margin:+.2f}{note})" if met else f"**missed** by {abs(margin):.2f}{note}"
+    met = margin - t.gap > 1e-9 if t.strict else margin - t.gap >= -1e-9
+    verdict = f"met (by {margin:+.2f}{note})" if met else f"**missed** by {abs(margin - t.gap):.2f}{note}"
     return measured, verdict
 
 
-def _targets_section(spec: Study, summaries: dict, stages: dict, notes: bool) -> list[str]:
+def _check_test(t: Target, summaries: dict, records: list, horizon: float) -> tuple[str, str]:
+    a, b = _records_of(t.lhs, records), _records_of(t.rhs, records)
+    if not (a and b):
+        return "–", "not measured"
+    if t.test == "logrank":
+        tt = T.time_to_success_test(a, b, horizon)
+        p = tt.get("p_one_sided")
+        measured = f"median {tt.get('median_s')} s, IQR {tt.get('iqr_s')} s, one-sided p = {p}"
+        if p is None:
+            return measured, "not measured (an arm without a success)"
+        return measured, (f"met (p {p})" if p < SIGNIFICANCE else f"**missed** (p {p} against {SIGNIFICANCE})")
+    if t.test != "fisher":
+        raise ValueError(f"Target {t.text!r}: test {t.test!r}: expected None, 'fisher' or 'logrank'")
+    key = "success_final" if t.final else "success"
+    f = T.fisher_test(a, b, key)
+    margin = f["successes"][0] / f["trials"][0] - f["successes"][1] / f["trials"][1]
+    measured = (f"{f['successes'][0]}/{f['trials'][0]} vs {f['successes'][1]}/{f['trials'][1]} "
+                f"({margin:+.2f}), Fisher one-sided p = {f['p_one_sided']}")
+    big = margin - t.gap > 1e-9 if t.strict else margin - t.gap >= -1e-9
+    short = [] if big else [f"the gap {margin:+.2f} short of {t.gap:+.2f}" if t.gap else f"by {margin:+.2f}"]
+    if f["p_one_sided"] >= SIGNIFICANCE:
+        short.append(f"p {f['p_one_sided']} against {SIGNIFICANCE}")
+    return measured, (f"met (by {margin:+.2f}, p {f['p_one_sided']})" if not short
+                      else f"**missed** ({'; '.join(short)})")
+
+
+def _targets_section(spec: Study, summaries: dict, stages: dict, notes: bool,
+                     records: typing.Optional[list] = None) -> list[str]:
+    from diagrams.tasks import get_task   # here: the parser imports this module for STUDIES
+
+    horizon = get_task(spec.task).trial_horizon_s
     lines = ["## Targets", "", "| target | measured | verdict |", "|---|---|---|"]
     for t in spec.targets:
-        measured, verdict = check_target(t, summaries)
+        measured, verdict = check_target(t, summaries, records, horizon=horizon)
         lines.append(f"| {t.text} | {measured} | {verdict} |")
     if spec.wall_budget_s is not None:
         wall = sum(v["wall_s"] for v in stages.values())
@@ -756,7 +806,7 @@ def report(spec: Study, summaries: dict, stages: dict, *, n_demo: int, n_trials:
         lines += ["", *spec.sections(spec, summaries, records)]
     if any((s or {}).get("failures") for s in summaries.values()):
         lines += failures_section(spec, summaries)
-    lines += ["", *_targets_section(spec, summaries, stages, notes),
+    lines += ["", *_targets_section(spec, summaries, stages, notes, records),
               *[f"![{spec.task} {d}]({spec.task}_{d}.png)" for d in dists], "",
               "## Stages", "", "| stage | wall s |", "|---|---|"]
     lines += [f"| {k} | {v['wall_s']} |" for k, v in stages.items()]

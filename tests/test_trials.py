@@ -266,8 +266,40 @@ def test_the_ubox_study_reports_the_tbox_policy_alone_against_shared():
     assert "the tbox study's checkpoints (results/tbox/checkpoints)" in text and "demonstrations" not in text
     # both readings side by side; the target on the paper's (final)
     assert "| Autonomous | 30.0 (–) | 15 % [5, 36] | 10 % [3, 30] | 0.3 |" in text
-    assert "Shared above autonomous in the final rate alone (the ordering; the paper's gain, ≥ 0.30 with p < 0.05, " \
-           "is checked above) | 75 % [53, 89] vs 10 % [3, 30] | met (by +0.65" in text
+    # the gain's target reads the trial records: without them it is not measured
+    assert "| Shared above autonomous by ≥ 0.30 (final), Fisher one-sided p < 0.05 | – | not measured |" in text
+
+
+def test_a_statistical_target_reads_the_trial_records_and_names_what_falls_short():
+    from apps.experiment import STUDIES, check_target
+
+    auto, shared = STUDIES["ubox"].arms
+    gain = STUDIES["ubox"].targets[0]
+    assert (gain.test, gain.gap) == ("fisher", 0.30)
+
+    def recs(arm, wins, n, times=None):
+        return [{"arm": arm.name, "sampler": arm.sampler, "mode": arm.mode, "distribution": "in", "error": None,
+                 "success": k < wins, "success_final": k < wins, "sim_time_s": 300.0,
+                 "success_time_s": (times or {}).get(k)} for k in range(n)]
+
+    m, v = check_target(gain, {}, recs(auto, 2, 30) + recs(shared, 20, 30))
+    assert m.startswith("20/30 vs 2/30 (+0.60), Fisher one-sided p = ") and v.startswith("met (by +0.60")
+    _, v = check_target(gain, {}, recs(auto, 2, 30) + recs(shared, 10, 30))   # significant, but short of 0.30
+    assert v == "**missed** (the gap +0.27 short of +0.30)"
+    _, v = check_target(gain, {}, recs(auto, 0, 5) + recs(shared, 2, 5))      # big enough, not significant
+    assert v.startswith("**missed** (p ") and "short" not in v
+    errors = [r | {"error": "boom", "success_final": False} for r in recs(shared, 20, 30)]
+    assert check_target(gain, {}, recs(auto, 2, 30) + errors)[1] == "not measured"  # errors are no outcomes
+
+    tbox = {t.test: t for t in STUDIES["tbox"].targets}
+    flow, ddpm = STUDIES["tbox"].arms[:2]
+    fast = recs(flow, 20, 20, {k: 30.0 + k for k in range(20)})
+    slow = recs(ddpm, 20, 20, {k: 150.0 + k for k in range(20)})
+    m, v = check_target(tbox["logrank"], {}, fast + slow)
+    assert v.startswith("met (p ") and "median [39.5, 159.5] s" in m
+    _, v = check_target(tbox["logrank"], {}, recs(flow, 20, 20, {k: 150.0 + k for k in range(20)})
+                        + recs(ddpm, 20, 20, {k: 30.0 + k for k in range(20)}))
+    assert v.startswith("**missed** (p ")
 
 
 def test_the_ubox_report_checks_the_shared_gain_and_the_supported_far_reaches():
@@ -284,16 +316,17 @@ def test_the_ubox_report_checks_the_shared_gain_and_the_supported_far_reaches():
     records = recs(auto, 2, 30) + recs(shared, 20, 30, (3, 3))
     text = "\n".join(shared_sections(spec, {shared.key("in"): {"far_reaches": 90, "far_reaches_supported": 81,
                                                                "far_reaches_supported_fraction": 0.9}}, records))
-    assert "20/30 vs 2/30 (+0.60)" in text and text.count("| met (") == 2
+    # the gain in words here; its verdict is the study's Target
+    assert "20/30 vs 2/30 (+0.60)" in text and text.count("| met (") == 1
     text = "\n".join(shared_sections(spec, {shared.key("in"): {"far_reaches": 90, "far_reaches_supported": 18,
                                                                "far_reaches_supported_fraction": 0.2}},
                                      recs(auto, 2, 30) + recs(shared, 8, 30)))
-    assert "8/30 vs 2/30 (+0.20)" in text and text.count("**missed**") == 2
+    assert "8/30 vs 2/30 (+0.20)" in text and text.count("**missed**") == 1
     assert "right hand not pushing beside" not in text   # records without the count: no row
     use = {"far_reaches": 90, "far_reaches_supported": 18, "far_reaches_supported_fraction": 0.2,
            "far_reaches_alone": 20, "far_reaches_alone_supported": 18, "far_reaches_alone_supported_fraction": 0.9}
     text = "\n".join(shared_sections(spec, {shared.key("in"): use}, recs(auto, 2, 30) + recs(shared, 8, 30)))
-    assert "| 18 of 20 = 0.90 | for the record |" in text and text.count("**missed**") == 2
+    assert "| 18 of 20 = 0.90 | for the record |" in text and text.count("**missed**") == 1
     use |= {"support_on_while_far_fraction": 0.9, "support_on_while_near_fraction": 0.05}
     text = "\n".join(shared_sections(spec, {shared.key("in"): use}, recs(auto, 2, 30) + recs(shared, 8, 30)))
     assert "| 0.90 of the far time, 0.05 of the rest | for the record |" in text
