@@ -391,8 +391,10 @@ def best_distance_over_time(records: list[dict], horizon: float, step: float = 1
 
 
 def plot_push(evals: dict[str, list[dict]], path: str | Path, *, horizon: float = 300.0) -> None:
-    """Fraction of trials succeeded by time t, and the best overlap distance so far (median
-    and quartiles), one line per evaluation (the paper's T-box figure)."""
+    """Fraction of trials whose best distance has dipped below 0.3 by time t, the best overlap
+    distance so far and the actual distance at t (median and quartiles), one line per
+    evaluation (the paper's T-box figure); the actual distance's legend gives each
+    evaluation's final success (the paper's reading)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -407,14 +409,19 @@ def plot_push(evals: dict[str, list[dict]], path: str | Path, *, horizon: float 
         top.plot(t, frac, label=label)
         for ax, key in ((bottom, "overlap_best_trace"),) + (((axes[2], "overlap_trace"),) if actual else ()):
             t, med, q1, q3 = best_distance_over_time(recs, horizon, key=key)
-            line, = ax.plot(t, med, label=label)
+            final = [r for r in recs if r.get("error") is None and "success_final" in r]
+            tag = f"{label}: final {sum(bool(r['success_final']) for r in final)}/{len(final)}" \
+                if key == "overlap_trace" and final else label
+            line, = ax.plot(t, med, label=tag)
             ax.fill_between(t, q1, q3, color=line.get_color(), alpha=0.2)
-    top.set_ylabel("success rate by t")
+    top.set_ylabel("best distance < 0.3 by t")
     top.set_ylim(0, 1.02)
     top.legend(loc="upper left")
     bottom.set_ylabel("best overlap distance")
     if actual:
         axes[2].set_ylabel("overlap distance at t")
+        axes[2].legend(loc="upper right", fontsize="small", title=f"distance < 0.3 at {horizon:.0f} s",
+                       title_fontsize="small")
     for ax in axes[1:]:
         ax.axhline(0.3, color="tab:red", ls="--", lw=1)
     axes[-1].set_xlabel("time (s)")
