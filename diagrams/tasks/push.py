@@ -420,7 +420,7 @@ def plot_push(evals: dict[str, list[dict]], path: str | Path, *, horizon: float 
     bottom.set_ylabel("best overlap distance")
     if actual:
         axes[2].set_ylabel("overlap distance at t")
-        axes[2].legend(loc="upper right", fontsize="small", title=f"distance < 0.3 at {horizon:.0f} s",
+        axes[2].legend(loc="best", fontsize="small", title=f"distance < 0.3 at {horizon:.0f} s",
                        title_fontsize="small")
     for ax in axes[1:]:
         ax.axhline(0.3, color="tab:red", ls="--", lw=1)
