@@ -592,8 +592,8 @@ def _reading(s: dict | None, final: bool) -> dict | None:
 def _records_of(key: str, records: list) -> list:
     """The labelled trial records (round_records) of the eval whose summary key is `key`,
     errors left out."""
-    def key_of(r):
-        return f"{'' if r.get('mode', 'auto') == 'auto' else r['mode'] + ':'}{r.get('sampler')}/{r.get('distribution')}"
+    def key_of(r):   # the key the record's arm has (Arm.key)
+        return Arm(r.get("arm", ""), "", r.get("sampler", ""), r.get("mode", "auto")).key(r.get("distribution", ""))
     return [r for r in records if key_of(r) == key and r.get("error") is None]
 
 
