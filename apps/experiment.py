@@ -94,6 +94,12 @@ class Target:
     # "logrank": lhs succeeds sooner than rhs, log-rank one-sided p < 0.05 (failures censored)
     test: typing.Optional[str] = None
 
+    def __post_init__(self):
+        if self.test not in (None, "fisher", "logrank"):
+            raise ValueError(f"Target {self.text!r}: test {self.test!r}: expected None, 'fisher' or 'logrank'")
+        if self.test is not None and not isinstance(self.rhs, str):
+            raise ValueError(f"Target {self.text!r}: a statistical test compares two evaluations, got rhs {self.rhs!r}")
+
 
 @dc.dataclass(frozen=True)
 class Study:
@@ -140,6 +146,8 @@ TBOX_TARGETS = (  # the paper's T-box claims (issue 41), on its final reading (d
            test="logrank"),
 )
 SIGNIFICANCE = 0.05  # the one-sided p below which a statistical target is met
+
+
 def _arm_records(records: list, arm: Arm, dist: str = "in") -> list:
     return [r for r in records if r.get("arm") == arm.name and r.get("distribution") == dist
             and r.get("error") is None]
@@ -634,8 +642,6 @@ def _check_test(t: Target, summaries: dict, records: list, horizon: float) -> tu
         if p is None:
             return measured, "not measured (an arm without a success)"
         return measured, (f"met (p {p})" if p < SIGNIFICANCE else f"**missed** (p {p} against {SIGNIFICANCE})")
-    if t.test != "fisher":
-        raise ValueError(f"Target {t.text!r}: test {t.test!r}: expected None, 'fisher' or 'logrank'")
     key = "success_final" if t.final else "success"
     f = T.fisher_test(a, b, key)
     margin = f["successes"][0] / f["trials"][0] - f["successes"][1] / f["trials"][1]

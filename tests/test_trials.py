@@ -291,6 +291,14 @@ def test_a_statistical_target_reads_the_trial_records_and_names_what_falls_short
     errors = [r | {"error": "boom", "success_final": False} for r in recs(shared, 20, 30)]
     assert check_target(gain, {}, recs(auto, 2, 30) + errors)[1] == "not measured"  # errors are no outcomes
 
+    import pytest
+
+    from apps.experiment import Target
+    with pytest.raises(ValueError, match="test 'ttest'"):
+        Target("x", "flow:20/in", "ddpm:100/in", test="ttest")
+    with pytest.raises(ValueError, match="compares two evaluations"):
+        Target("x", "flow:20/in", 0.7, test="fisher")
+
     tbox = {t.test: t for t in STUDIES["tbox"].targets}
     flow, ddpm = STUDIES["tbox"].arms[:2]
     fast = recs(flow, 20, 20, {k: 30.0 + k for k in range(20)})
