@@ -182,7 +182,7 @@ def time_to_success_test(faster: list[dict], slower: list[dict], horizon: float)
     # (tests/test_trials.py checks the direction on arms of known order)
     res = stats.logrank(a, b, alternative="greater")
     iqr = lambda v: round(float(np.subtract(*np.percentile(v, [75, 25]))), 1)  # noqa: E731
-    return {"p_one_sided": round(float(res.pvalue), 4), "statistic": round(float(res.statistic), 3),
+    return {"p_one_sided": _p(res.pvalue), "statistic": round(float(res.statistic), 3),
             "median_s": [round(float(np.median(ta)), 1), round(float(np.median(tb)), 1)],
             "iqr_s": [iqr(ta), iqr(tb)], "successes": [len(ta), len(tb)], "trials": [len(faster), len(slower)]}
 
@@ -195,7 +195,12 @@ def fisher_test(a: list[dict], b: list[dict], key: str = "success") -> dict:
     wa, wb = sum(bool(r.get(key)) for r in a), sum(bool(r.get(key)) for r in b)
     table = [[wa, len(a) - wa], [wb, len(b) - wb]]
     return {"successes": [wa, wb], "trials": [len(a), len(b)],
-            "p_one_sided": round(float(stats.fisher_exact(table, alternative="greater")[1]), 4),
-            "p_two_sided": round(float(stats.fisher_exact(table)[1]), 4)}
+            "p_one_sided": _p(stats.fisher_exact(table, alternative="greater")[1]),
+            "p_two_sided": _p(stats.fisher_exact(table)[1])}
+
+
+def _p(p) -> float:
+    """A p-value to 3 significant digits: a small one stays readable (2.1e-07, never 0.0)."""
+    return float(f"{float(p):.3g}")
 
 

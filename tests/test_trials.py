@@ -471,6 +471,9 @@ def test_fisher_test_one_and_two_sided():
     f = fisher_test(a, b)
     assert f["successes"] == [8, 2] and f["p_one_sided"] < 0.05 and f["p_two_sided"] < 0.05
     assert fisher_test(b, a)["p_one_sided"] > 0.9
+    # a tiny p stays a number a report can print, never a rounded 0.0
+    wins, losses = [{"success": True}] * 20, [{"success": False}] * 20
+    assert 0.0 < fisher_test(wins, losses)["p_one_sided"] < 1e-6
 
 
 def test_push_summary_gives_both_readings():
