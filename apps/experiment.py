@@ -94,6 +94,10 @@ class Target:
     # "logrank": lhs succeeds sooner than rhs, log-rank one-sided p < 0.05 (failures censored)
     test: typing.Optional[str] = None
 
+    def clears(self, margin: float) -> bool:
+        """Whether lhs's rate minus rhs's (or the threshold), `margin`, meets the target's gap."""
+        return margin - self.gap > 1e-9 if self.strict else margin - self.gap >= -1e-9
+
     def __post_init__(self):
         if self.test not in (None, "fisher", "logrank"):
             raise ValueError(f"Target {self.text!r}: test {self.test!r}: expected None, 'fisher' or 'logrank'")
@@ -626,7 +630,7 @@ def check_target(t: Target, summaries: dict, records: typing.Optional[list] = No
         margin = a["success_rate"] - b["success_rate"]
         measured = f"{_fmt_rate(a)} vs {_fmt_rate(b)}"
         note = "; the 95 % intervals overlap" if _overlap(a, b) else "; the 95 % intervals are apart"
-    met = margin - t.gap > 1e-9 if t.strict else margin - t.gap >= -1e-9
+    met = t.clears(margin)
     verdict = f"met (by {margin:+.2f}{note})" if met else f"**missed** by {abs(margin - t.gap):.2f}{note}"
     return measured, verdict
 
@@ -647,8 +651,7 @@ def _check_test(t: Target, summaries: dict, records: list, horizon: float) -> tu
     margin = f["successes"][0] / f["trials"][0] - f["successes"][1] / f["trials"][1]
     measured = (f"{f['successes'][0]}/{f['trials'][0]} vs {f['successes'][1]}/{f['trials'][1]} "
                 f"({margin:+.2f}), Fisher one-sided p = {f['p_one_sided']}")
-    big = margin - t.gap > 1e-9 if t.strict else margin - t.gap >= -1e-9
-    short = [] if big else [f"the gap {margin:+.2f} short of {t.gap:+.2f}" if t.gap else f"by {margin:+.2f}"]
+    short = [] if t.clears(margin) else [f"the gap {margin:+.2f} short of {t.gap:+.2f}" if t.gap else f"by {margin:+.2f}"]
     if f["p_one_sided"] >= SIGNIFICANCE:
         short.append(f"p {f['p_one_sided']} against {SIGNIFICANCE}")
     return measured, (f"met (by {margin:+.2f}, p {f['p_one_sided']})" if not short
