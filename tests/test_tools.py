@@ -10,8 +10,21 @@ def test_study_rounds_prints_each_methods_rounds_from_the_tbox_records():
     p = subprocess.run([sys.executable, "tools/study_rounds.py", "results/tbox_1epoch/evals"], cwd=ROOT,
                        capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
-    assert "| Flow 20 | trials |" in p.stdout and "round 1 (10000–10009)" in p.stdout
+    assert "| Flow 20 steps (in) | trials |" in p.stdout and "round 1 (10000–10009)" in p.stdout
     assert "rounds 1–3" in p.stdout
+    # the one-epoch records predate the paper's final reading: its column says so
+    assert "| 16 / 30 = 0.53 [0.36, 0.70] | – |" in p.stdout
+
+
+def test_study_rounds_gives_both_readings_of_the_ubox_records_and_names_a_missing_folder():
+    p = subprocess.run([sys.executable, "tools/study_rounds.py", "--study", "ubox"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    assert "| Shared autonomy (in) | trials |" in p.stdout
+    assert "| rounds 1–3 | 30 | 10 / 30 = 0.33 [0.19, 0.51] | 3 / 30 = 0.10 [0.03, 0.26] |" in p.stdout
+    bad = subprocess.run([sys.executable, "tools/study_rounds.py", "results/no_such_study/evals"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "EVALS_DIR 'results/no_such_study/evals': no such folder" in bad.stderr
 
 
 PAIRED = "results/performance/detection_rate_paired"
