@@ -531,7 +531,7 @@ def _add_eval(sub, tasks):
 def _add_experiment(sub):
     """`run.py experiment`: the paper's studies."""
     from apps.budget import CURVES  # the budget curves (no heavy imports)
-    from apps.experiment import STUDIES  # the study registry (no heavy imports)
+    from apps.studies import STUDIES  # the study registry (no heavy imports)
 
     x = sub.add_parser("experiment", help="the paper's study: collect, train, evaluate, report")
     x.add_argument("study", choices=tuple(STUDIES) + tuple(CURVES),

@@ -27,11 +27,11 @@ import typing
 from pathlib import Path
 
 from apps.stages import Stages
+from apps.studies import DEMO_SEED
 from common import trials as T
 from common.errors import UserError
 from common.io import check_output_dir
 
-DEMO_SEED = 1  # the studies' demonstrations (apps/experiment.DEMO_SEED)
 
 
 @dc.dataclass(frozen=True)

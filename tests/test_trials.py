@@ -192,8 +192,17 @@ def test_a_far_reach_counts_as_supported_where_the_command_reaches_farthest():
     assert (s["far_reaches"], s["far_reaches_supported"], s["far_reaches_supported_fraction"]) == (4, 3, 0.75)
 
 
+def test_every_study_names_a_report_section_that_exists():
+    from apps.studies import STUDIES
+    from apps.study_report import SECTIONS
+
+    assert {s.sections for s in STUDIES.values()} - {None} <= set(SECTIONS)
+    assert STUDIES["tbox"].sections == "push" and STUDIES["ubox"].sections == "shared"
+
+
 def test_the_study_report_puts_each_arm_beside_the_paper():
-    from apps.experiment import ARMS, STUDIES, report
+    from apps.studies import ARMS, STUDIES
+    from apps.study_report import report
 
     def summ(rate, med):
         return {"trials": 100, "success_rate": rate, "success_ci95": [rate - 0.05, min(1.0, rate + 0.05)],
@@ -218,7 +227,8 @@ def test_the_study_report_puts_each_arm_beside_the_paper():
 
 def test_the_study_report_checks_each_target_and_says_by_how_much_it_is_missed():
     from common.trials import wilson_interval
-    from apps.experiment import STUDIES, check_target, report
+    from apps.studies import STUDIES
+    from apps.study_report import check_target, report
 
     def summ(rate):
         return {"trials": 100, "success_rate": rate, "success_ci95": list(wilson_interval(round(100 * rate), 100))}
@@ -249,7 +259,8 @@ def test_the_study_report_checks_each_target_and_says_by_how_much_it_is_missed()
 
 def test_the_ubox_study_reports_the_tbox_policy_alone_against_shared():
     from common.trials import wilson_interval
-    from apps.experiment import STUDIES, eval_name, report
+    from apps.studies import STUDIES, eval_name
+    from apps.study_report import report
 
     spec = STUDIES["ubox"]
     auto, shared = spec.arms
@@ -271,7 +282,8 @@ def test_the_ubox_study_reports_the_tbox_policy_alone_against_shared():
 
 
 def test_a_statistical_target_reads_the_trial_records_and_names_what_falls_short():
-    from apps.experiment import STUDIES, check_target
+    from apps.studies import STUDIES
+    from apps.study_report import check_target
 
     auto, shared = STUDIES["ubox"].arms
     gain = STUDIES["ubox"].targets[0]
@@ -293,7 +305,7 @@ def test_a_statistical_target_reads_the_trial_records_and_names_what_falls_short
 
     import pytest
 
-    from apps.experiment import Target
+    from apps.studies import Target
     with pytest.raises(ValueError, match="test 'ttest'"):
         Target("x", "flow:20/in", "ddpm:100/in", test="ttest")
     with pytest.raises(ValueError, match="compares two evaluations"):
@@ -311,7 +323,8 @@ def test_a_statistical_target_reads_the_trial_records_and_names_what_falls_short
 
 
 def test_the_ubox_report_checks_the_shared_gain_and_the_supported_far_reaches():
-    from apps.experiment import STUDIES, shared_sections
+    from apps.studies import STUDIES
+    from apps.study_report import shared_sections
 
     spec = STUDIES["ubox"]
     auto, shared = spec.arms
@@ -342,7 +355,8 @@ def test_the_ubox_report_checks_the_shared_gain_and_the_supported_far_reaches():
 
 
 def test_a_study_in_rounds_brings_every_arm_along_together():
-    from apps.experiment import STUDIES, eval_rounds
+    from apps.studies import STUDIES
+    from apps.experiment import eval_rounds
 
     assert eval_rounds(30, 10) == [10, 20, 30]
     assert eval_rounds(25, 10) == [10, 20, 25]
@@ -353,7 +367,8 @@ def test_a_study_in_rounds_brings_every_arm_along_together():
 def test_each_round_of_an_arm_is_a_stage_of_its_own():
     """A stage done keeps its time, so one stage name for every round would count the first
     round's time alone: each later round is its own stage."""
-    from apps.experiment import STUDIES, eval_rounds, eval_stage
+    from apps.studies import STUDIES
+    from apps.experiment import eval_rounds, eval_stage
 
     arm = STUDIES["tbox"].arms[0]
     rounds = eval_rounds(30, 10)
@@ -368,7 +383,8 @@ def test_a_study_resumed_from_committed_weights_does_not_train_again(tmp_path):
     weights, does not (it is trained, or its training resumed)."""
     import json
 
-    from apps.experiment import CPU_BUDGET, _trained
+    from apps.studies import CPU_BUDGET
+    from apps.experiment import _trained
 
     ckpt = tmp_path / "flow"
     ckpt.mkdir()
@@ -535,7 +551,8 @@ def test_each_change_of_the_box_distance_is_put_to_the_hand_that_pushed():
 
 
 def test_the_push_reports_count_the_misses_by_cause():
-    from apps.experiment import STUDIES, misses_section, pushes_section
+    from apps.studies import STUDIES
+    from apps.study_report import misses_section, pushes_section
 
     spec = STUDIES["ubox"]
     auto, shared = spec.arms
@@ -606,7 +623,8 @@ def test_the_reach_summary_says_how_the_platform_choice_relates_to_the_scene():
 
 def test_a_budget_with_restarts_trains_each_total_in_turn_resuming(monkeypatch):
     import policies.train
-    from apps.experiment import Budget, _train_job
+    from apps.studies import Budget
+    from apps.experiment import _train_job
 
     b = Budget(epochs=12, batch_size=64, lr=1e-3, restarts=(1, 4))
     assert b.stages(0) == [1, 4, 12] and b.stages(2) == [4, 12] and b.stages(12) == []
@@ -626,7 +644,8 @@ def test_a_study_report_counts_the_round_s_seeds_only_each_at_its_latest_record(
     """While a later round runs, one arm's log holds trials beyond the round: the report
     compares the arms on the round's seeds alone, and a retried trial once (its latest
     record, not its error)."""
-    from apps.experiment import EVAL_SEED_BASE, STUDIES, eval_name, round_records
+    from apps.studies import EVAL_SEED_BASE, STUDIES, eval_name
+    from apps.experiment import round_records
     from common.trials import TRIALS_FILE, TrialLog
 
     spec = STUDIES["ubox"]

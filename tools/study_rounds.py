@@ -3,7 +3,7 @@
     python tools/study_rounds.py [EVALS_DIR] [--study tbox|ubox]
 
 Reads `<arm>/trials.jsonl` under EVALS_DIR (default results/<study>/evals) for every arm of
-the study (apps/experiment.py `STUDIES`) and prints, per arm, a Markdown table: each round's
+the study (apps/studies.py `STUDIES`) and prints, per arm, a Markdown table: each round's
 trials (the study's `eval_round`, else 10), successes on each reading with their 95 % Wilson
 interval (best so far, and final: the paper's), the median
 [Q1, Q3] best overlap distance, the falls and the seeds that succeeded, with the simulated
@@ -18,7 +18,7 @@ import numpy as np
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
 sys.path.insert(0, ROOT)
-from apps.experiment import EVAL_SEED_BASE, STUDIES, eval_name  # noqa: E402
+from apps.studies import EVAL_SEED_BASE, STUDIES, eval_name  # noqa: E402
 from common.trials import wilson_interval  # noqa: E402
 
 
