@@ -133,6 +133,10 @@ TBOX_TARGETS = (  # the paper's T-box claims (issue 41), on its final reading (d
            test="logrank"),
 )
 SIGNIFICANCE = 0.05  # the one-sided p below which a statistical target is met
+# "Flow and diffusion comparable" (paper §IV-B): the 95 % interval of their final success
+# rates' difference within ± this. "No significant difference" would be met by any small
+# study; an interval inside the margin takes trials to show, and one apart from 0 refutes it.
+COMPARABLE_MARGIN = 0.15
 
 
 SHARED_GAIN = 0.30  # shared − autonomous success that the U-box must show (the paper: autonomous fails, shared succeeds)

@@ -12,7 +12,7 @@ import platform
 import typing
 from pathlib import Path
 
-from apps.studies import NOTES_FILE, SIGNIFICANCE, SUPPORTED_REACHES, Arm, Budget, Study, Target
+from apps.studies import COMPARABLE_MARGIN, NOTES_FILE, SIGNIFICANCE, SUPPORTED_REACHES, Arm, Budget, Study, Target
 from common import trials as T
 
 
@@ -108,6 +108,16 @@ def _reaches(s: dict, kind: str) -> str:
     return f"{s[kind + '_supported']} of {s[kind]} = {s[kind + '_supported_fraction']:.2f}"
 
 
+def _comparable(lo: float, hi: float) -> tuple[bool, str]:
+    """(met, in words) of two rates called comparable, from their difference's 95 % interval
+    [lo, hi]: met inside ±COMPARABLE_MARGIN; refuted where it excludes 0; else not shown."""
+    if -COMPARABLE_MARGIN <= lo and hi <= COMPARABLE_MARGIN:
+        return True, f"the interval inside ±{COMPARABLE_MARGIN:.2f}"
+    if lo > 0 or hi < 0:
+        return False, "they differ: the interval excludes 0"
+    return False, f"not shown: the interval reaches beyond ±{COMPARABLE_MARGIN:.2f} (more trials narrow it)"
+
+
 def _push_statements(flow: list, ddpm: list, ddim: list, sup: list) -> list[str]:
     """The paper's T-box statements, each met or missed, by how much, on the paper's reading
     where the records carry it."""
@@ -115,11 +125,12 @@ def _push_statements(flow: list, ddpm: list, ddim: list, sup: list) -> list[str]
     rates = lambda f: f"{f['successes'][0] / f['trials'][0]:.2f} vs {f['successes'][1] / f['trials'][1]:.2f}"  # noqa: E731
     fd, fs, ds = T.fisher_test(flow, ddpm, key), T.fisher_test(flow, sup, key), T.fisher_test(ddpm, sup, key)
     gap = fd["successes"][0] / fd["trials"][0] - fd["successes"][1] / fd["trials"][1]
+    lo, hi = fd["difference_ci95"]
     tt = T.time_to_success_test(flow, ddpm, 300.0)
     p_fast, iqr = tt.get("p_one_sided"), tt.get("iqr_s")
-    rows = [("Flow and DDPM-100 comparable", f"{rates(fd)}, Fisher two-sided p = {fd['p_two_sided']}",
-             fd["p_two_sided"] >= SIGNIFICANCE,
-             "no significant difference" if fd["p_two_sided"] >= SIGNIFICANCE else "they differ"),
+    rows = [(f"Flow and DDPM-100 comparable (their difference's 95 % interval within ±{COMPARABLE_MARGIN:.2f})",
+             f"{rates(fd)}, difference {gap:+.2f} [{lo:+.2f}, {hi:+.2f}], Fisher two-sided p = {fd['p_two_sided']}",
+             *_comparable(lo, hi)),
             ("Flow above supervised", f"{rates(fs)}, Fisher one-sided p = {fs['p_one_sided']}",
              fs["p_one_sided"] < SIGNIFICANCE, f"p {fs['p_one_sided']} against {SIGNIFICANCE}"),
             ("DDPM-100 above supervised", f"{rates(ds)}, Fisher one-sided p = {ds['p_one_sided']}",

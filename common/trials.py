@@ -117,6 +117,16 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
+def difference_interval(wa: int, na: int, wb: int, nb: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % interval of the difference of two success rates, wa/na − wb/nb: Newcombe's hybrid
+    score interval (his method 10, from each rate's Wilson interval), sound at 0 and n."""
+    pa, pb = wa / na, wb / nb
+    (la, ua), (lb, ub) = wilson_interval(wa, na, z), wilson_interval(wb, nb, z)
+    d = pa - pb
+    return (max(-1.0, d - math.sqrt((pa - la) ** 2 + (ub - pb) ** 2)),
+            min(1.0, d + math.sqrt((ua - pa) ** 2 + (pb - lb) ** 2)))
+
+
 def quartiles(values) -> tuple[float | None, float | None, float | None]:
     v = np.asarray([x for x in values if x is not None], float)
     if v.size == 0:
@@ -189,14 +199,16 @@ def time_to_success_test(faster: list[dict], slower: list[dict], horizon: float)
 
 def fisher_test(a: list[dict], b: list[dict], key: str = "success") -> dict:
     """Fisher's exact test that `a`'s success rate (records' `key`) is above `b`'s (one-sided)
-    and two-sided, with the counts."""
+    and two-sided, with the counts and the 95 % interval of the difference (a − b)."""
     from scipy import stats
 
     wa, wb = sum(bool(r.get(key)) for r in a), sum(bool(r.get(key)) for r in b)
     table = [[wa, len(a) - wa], [wb, len(b) - wb]]
     return {"successes": [wa, wb], "trials": [len(a), len(b)],
             "p_one_sided": _p(stats.fisher_exact(table, alternative="greater")[1]),
-            "p_two_sided": _p(stats.fisher_exact(table)[1])}
+            "p_two_sided": _p(stats.fisher_exact(table)[1]),
+            "difference_ci95": [round(x, 3) for x in difference_interval(wa, len(a), wb, len(b))]
+            if a and b else None}
 
 
 def _p(p) -> float:

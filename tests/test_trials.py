@@ -492,6 +492,39 @@ def test_fisher_test_one_and_two_sided():
     assert 0.0 < fisher_test(wins, losses)["p_one_sided"] < 1e-6
 
 
+def test_the_difference_of_two_rates_has_newcombe_s_interval():
+    from common.trials import difference_interval, fisher_test
+
+    # Newcombe (1998), Table II: 56/70 against 48/80, his method 10
+    lo, hi = difference_interval(56, 70, 48, 80)
+    assert (round(lo, 4), round(hi, 4)) == (0.0524, 0.3339)
+    assert difference_interval(10, 10, 0, 10)[1] == 1.0 and difference_interval(0, 10, 10, 10)[0] == -1.0
+    lo, hi = difference_interval(5, 10, 5, 10)
+    assert lo == -hi and 0.3 < hi < 0.5    # equal rates: symmetric about 0, wide at 10 trials
+    a = [{"success": True}] * 56 + [{"success": False}] * 14
+    b = [{"success": True}] * 48 + [{"success": False}] * 32
+    assert fisher_test(a, b)["difference_ci95"] == [0.052, 0.334]
+
+
+def test_comparable_rates_need_their_difference_s_interval_inside_the_margin():
+    """"Comparable" is met only where the trials show it: no significant difference at 10
+    trials a side is not enough; the same rates at 100 a side are; an interval apart from 0
+    refutes it."""
+    from apps.study_report import _push_statements
+
+    def arm(wins, n):
+        return [{"success": True, "success_final": True, "success_time_s": 50.0}] * wins + \
+            [{"success": False, "success_final": False, "success_time_s": None}] * (n - wins)
+
+    def verdict(flow, ddpm):
+        line = next(x for x in _push_statements(flow, ddpm, [], arm(1, len(flow))) if "comparable" in x)
+        return line.rsplit("|", 2)[1].strip()
+
+    assert verdict(arm(8, 10), arm(7, 10)).startswith("**missed** (not shown: the interval reaches beyond ±0.15")
+    assert verdict(arm(80, 100), arm(78, 100)) == "met (the interval inside ±0.15)"
+    assert verdict(arm(95, 100), arm(45, 100)) == "**missed** (they differ: the interval excludes 0)"
+
+
 def test_push_summary_gives_both_readings():
     recs = [{"seed": 0, "error": None, "success": True, "success_final": False, "overlap_distance_best": 0.2,
              "success_time_s": 30.0, "box_top_touched": True},
