@@ -118,6 +118,16 @@ def _comparable(lo: float, hi: float) -> tuple[bool, str]:
     return False, f"not shown: the interval reaches beyond ±{COMPARABLE_MARGIN:.2f} (more trials narrow it)"
 
 
+def _marginally(gap: float) -> tuple[bool, str]:
+    """(met, in words) of one rate "marginally above" another by `gap`: above, and by no more
+    than the comparable margin (a larger gap says more than the paper does)."""
+    if gap < 0:
+        return False, f"below, by {gap:+.2f}"
+    if gap > COMPARABLE_MARGIN:
+        return False, f"above by {gap:+.2f}: more than marginal, beyond {COMPARABLE_MARGIN:.2f}"
+    return True, f"by {gap:+.2f}"
+
+
 def _push_statements(flow: list, ddpm: list, ddim: list, sup: list) -> list[str]:
     """The paper's T-box statements, each met or missed, by how much, on the paper's reading
     where the records carry it."""
@@ -135,7 +145,7 @@ def _push_statements(flow: list, ddpm: list, ddim: list, sup: list) -> list[str]
              fs["p_one_sided"] < SIGNIFICANCE, f"p {fs['p_one_sided']} against {SIGNIFICANCE}"),
             ("DDPM-100 above supervised", f"{rates(ds)}, Fisher one-sided p = {ds['p_one_sided']}",
              ds["p_one_sided"] < SIGNIFICANCE, f"p {ds['p_one_sided']} against {SIGNIFICANCE}"),
-            ("Flow marginally above DDPM-100", rates(fd), gap >= 0, f"by {gap:+.2f}"),
+            ("Flow marginally above DDPM-100", rates(fd), *_marginally(gap)),
             ("Flow faster than DDPM-100 (log-rank, failures censored at 300 s)",
              f"median {tt.get('median_s')} s, one-sided p = {p_fast}", p_fast is not None and p_fast < SIGNIFICANCE,
              f"p {p_fast} against {SIGNIFICANCE}"),
@@ -144,7 +154,7 @@ def _push_statements(flow: list, ddpm: list, ddim: list, sup: list) -> list[str]
     if ddim:
         dd = T.fisher_test(ddpm, ddim, key)
         d_gap = dd["successes"][0] / dd["trials"][0] - dd["successes"][1] / dd["trials"][1]
-        rows.append(("DDPM-100 marginally above DDIM-20", rates(dd), d_gap >= 0, f"by {d_gap:+.2f}"))
+        rows.append(("DDPM-100 marginally above DDIM-20", rates(dd), *_marginally(d_gap)))
     reading = "the paper's final" if key == "success_final" else "the best-so-far"
     return [f"## The paper's statements (§IV-B), on {reading} reading", "",
             "| statement | measured | verdict |", "|---|---|---|",

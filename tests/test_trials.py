@@ -525,6 +525,14 @@ def test_comparable_rates_need_their_difference_s_interval_inside_the_margin():
     assert verdict(arm(95, 100), arm(45, 100)) == "**missed** (they differ: the interval excludes 0)"
 
 
+def test_marginally_above_means_above_by_no_more_than_the_margin():
+    from apps.study_report import _marginally
+
+    assert _marginally(0.05) == (True, "by +0.05") and _marginally(0.0)[0]
+    assert _marginally(-0.02) == (False, "below, by -0.02")
+    assert _marginally(0.50) == (False, "above by +0.50: more than marginal, beyond 0.15")
+
+
 def test_push_summary_gives_both_readings():
     recs = [{"seed": 0, "error": None, "success": True, "success_final": False, "overlap_distance_best": 0.2,
              "success_time_s": 30.0, "box_top_touched": True},
