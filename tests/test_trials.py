@@ -89,11 +89,18 @@ def test_plots_are_written(tmp_path):
               tmp_path / "tbox.png", horizon=3.0)
     import matplotlib.image as mpimg
 
-    for name in ("reach.png", "tbox.png"):
+    # with the actual distance and the paper's final reading: the final-success bars beside
+    trial = {"seed": 0, "error": None, "success_time_s": 1.0, "overlap_best_trace": [0.5, 0.2],
+             "overlap_trace": [0.5, 0.2], "success_final": True}
+    plot_push({"flow:20": [trial], "ddpm:100": [trial | {"success_final": False}]}, tmp_path / "tbox_final.png",
+              horizon=3.0)
+    for name in ("reach.png", "tbox.png", "tbox_final.png"):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         img = mpimg.imread(tmp_path / name)
         assert img.shape[0] >= 200 and img.shape[1] >= 300     # a figure, not an empty canvas
         assert np.std(img[..., :3]) > 0.05                      # drawn: axes, boxes, curves
+    # the bars' column widens the figure
+    assert mpimg.imread(tmp_path / "tbox_final.png").shape[1] > mpimg.imread(tmp_path / "tbox.png").shape[1]
     # the data are drawn: other trials make another picture
     plot_reach({"flow:20/in": [_reach(0, True, 0.07), _reach(1, True, 0.01)],
                 "supervised/in": [_reach(0, False, 0.3)]}, tmp_path / "other.png")

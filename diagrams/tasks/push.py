@@ -393,26 +393,35 @@ def best_distance_over_time(records: list[dict], horizon: float, step: float = 1
 def plot_push(evals: dict[str, list[dict]], path: str | Path, *, horizon: float = 300.0) -> None:
     """Fraction of trials whose best distance has dipped below 0.3 by time t, the best overlap
     distance so far and the actual distance at t (median and quartiles), one line per
-    evaluation (the paper's T-box figure); the actual distance's legend gives each
-    evaluation's final success (the paper's reading)."""
+    evaluation; beside them, each evaluation's final success rate (the paper's reading) with
+    its 95 % Wilson interval: the paper's T-box figure, distance over time beside the bars."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from common.trials import wilson_interval
+
     actual = any(r.get("overlap_trace") for recs in evals.values() for r in recs)
+    bars = actual and any("success_final" in r for recs in evals.values() for r in recs)
     rows = 3 if actual else 2
-    fig, axes = plt.subplots(rows, 1, figsize=(6.5, 3 * rows), sharex=True)
+    fig = plt.figure(figsize=(9.0 if bars else 6.5, 3 * rows))
+    grid = fig.add_gridspec(rows, 2 if bars else 1, width_ratios=(4.0, 1.3) if bars else None)
+    axes = [fig.add_subplot(grid[0, 0])]
+    axes += [fig.add_subplot(grid[i, 0], sharex=axes[0]) for i in range(1, rows)]
     top, bottom = axes[0], axes[1]
+    finals = {}
     for label, recs in evals.items():
         t, frac = success_by_time(recs, horizon)
-        top.plot(t, frac, label=label)
+        line, = top.plot(t, frac, label=label)
         for ax, key in ((bottom, "overlap_best_trace"),) + (((axes[2], "overlap_trace"),) if actual else ()):
             t, med, q1, q3 = best_distance_over_time(recs, horizon, key=key)
             final = [r for r in recs if r.get("error") is None and "success_final" in r]
-            tag = f"{label}: final {sum(bool(r['success_final']) for r in final)}/{len(final)}" \
-                if key == "overlap_trace" and final else label
-            line, = ax.plot(t, med, label=tag)
+            tag = label
+            if key == "overlap_trace" and final:
+                finals[label] = (sum(bool(r["success_final"]) for r in final), len(final), line.get_color())
+                tag = f"{label}: final {finals[label][0]}/{finals[label][1]}"
+            ax.plot(t, med, label=tag, color=line.get_color())
             ax.fill_between(t, q1, q3, color=line.get_color(), alpha=0.2)
     top.set_ylabel("best distance < 0.3 by t")
     top.set_ylim(0, 1.02)
@@ -424,10 +433,32 @@ def plot_push(evals: dict[str, list[dict]], path: str | Path, *, horizon: float 
                        title_fontsize="small")
     for ax in axes[1:]:
         ax.axhline(0.3, color="tab:red", ls="--", lw=1)
+    for ax in axes[:-1]:
+        ax.tick_params(labelbottom=False)
     axes[-1].set_xlabel("time (s)")
+    if bars:
+        _final_success_bars(fig.add_subplot(grid[:, 1]), finals, horizon, wilson_interval)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def _final_success_bars(ax, finals: dict, horizon: float, wilson_interval) -> None:
+    """The paper's right panel: final success (distance < 0.3 at the horizon) per evaluation,
+    with its 95 % Wilson interval and the count above it."""
+    labels = list(finals)
+    rates = [finals[k][0] / finals[k][1] for k in labels]
+    cis = [wilson_interval(*finals[k][:2]) for k in labels]
+    err = [[r - lo for r, (lo, _) in zip(rates, cis)], [hi - r for r, (_, hi) in zip(rates, cis)]]
+    x = range(len(labels))
+    ax.bar(x, rates, color=[finals[k][2] for k in labels], yerr=err, capsize=3)
+    for i, (k, (_, hi)) in enumerate(zip(labels, cis)):
+        ax.text(i, hi + 0.01, f"{finals[k][0]}/{finals[k][1]}", ha="center", va="bottom", fontsize="x-small")
+    ax.set_xticks(list(x), labels, rotation=60, ha="right", fontsize="small")
+    ax.set_ylim(0, 1.06)
+    ax.set_ylabel(f"final success (distance < 0.3 at {horizon:.0f} s)")
+    ax.yaxis.set_label_position("right")
+    ax.yaxis.tick_right()
 
 
 TASKS = (_push_task("tbox"), _push_task("ubox", policy_of="tbox"))
