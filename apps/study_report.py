@@ -55,7 +55,43 @@ def push_sections(spec: Study, summaries: dict, records: list) -> list[str]:
               *pushes_section(spec, summaries, hands={"left_hand": "the policy's left hand", "right_hand": "its right"})]
     if not (flow and ddpm and sup):
         return lines
-    return lines + _push_statements(flow, ddpm, ddim, sup)
+    return lines + held_section(spec, records) + _push_statements(flow, ddpm, ddim, sup)
+
+
+def held_section(spec: Study, records: list) -> list[str]:
+    """Of the trials whose best distance came below 0.3, how many ended above it (the box
+    lost after a success): where the two readings part, each arm against the first (Flow),
+    and DDPM-100 against DDIM-20, the stochastic and the deterministic sampler of one
+    checkpoint."""
+    won = {a.name: [r for r in _arm_records(records, a) if r.get("success") and "success_final" in r]
+           for a in spec.arms}
+    lost = {k: sum(not r["success_final"] for r in v) for k, v in won.items()}
+    first = spec.arms[0].name
+    lines = ["## Boxes lost after a success", "",
+             "Of each arm's trials that brought the box within 0.3 (best so far), those that ended "
+             "beyond it, where the paper's reading fails.", "",
+             "| arm | brought within 0.3 | lost by 300 s | lost fraction [95 %] "
+             f"| loses more than {first}: Fisher one-sided p |", "|---|---|---|---|---|"]
+    for arm in spec.arms:
+        n, k = len(won[arm.name]), lost[arm.name]
+        lo, hi = T.wilson_interval(k, n)
+        vs = (str(_p_fisher_greater(k, n, lost[first], len(won[first])))
+              if arm.name != first and n and won[first] else "–")
+        lines.append(f"| {arm.name} | {n} | {k} | " + (f"{k / n:.2f} [{lo:.2f}, {hi:.2f}]" if n else "–") + f" | {vs} |")
+    ddpm, ddim = (a.name for a in spec.arms if a.sampler.startswith(("ddpm:", "ddim:")))
+    if won[ddpm] and won[ddim]:
+        p = _p_fisher_greater(lost[ddpm], len(won[ddpm]), lost[ddim], len(won[ddim]))
+        lines += ["", f"{ddpm} against {ddim}, one checkpoint sampled stochastically and deterministically: "
+                      f"{lost[ddpm]} of {len(won[ddpm])} lost against {lost[ddim]} of {len(won[ddim])}, "
+                      f"Fisher one-sided p = {p}."]
+    return lines + [""]
+
+
+def _p_fisher_greater(k1: int, n1: int, k2: int, n2: int) -> float:
+    """Fisher's one-sided p that k1 of n1 is a larger share than k2 of n2."""
+    a = [{"success": True}] * k1 + [{"success": False}] * (n1 - k1)
+    b = [{"success": True}] * k2 + [{"success": False}] * (n2 - k2)
+    return T.fisher_test(a, b)["p_one_sided"]
 
 
 def misses_section(spec: Study, summaries: dict) -> list[str]:

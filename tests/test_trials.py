@@ -532,6 +532,30 @@ def test_comparable_rates_need_their_difference_s_interval_inside_the_margin():
     assert verdict(arm(95, 100), arm(45, 100)) == "**missed** (they differ: the interval excludes 0)"
 
 
+def test_the_push_report_counts_the_boxes_lost_after_a_success_and_tests_the_arms():
+    from apps.studies import STUDIES
+    from apps.study_report import held_section
+
+    spec = STUDIES["tbox"]
+    flow, ddpm, ddim, sup = spec.arms
+
+    def recs(arm, held, lost, never):
+        one = {"arm": arm.name, "distribution": "in", "error": None}
+        return ([one | {"success": True, "success_final": True}] * held
+                + [one | {"success": True, "success_final": False}] * lost
+                + [one | {"success": False, "success_final": False}] * never)
+
+    records = recs(flow, 19, 1, 0) + recs(ddpm, 8, 10, 2) + recs(ddim, 15, 3, 2) + recs(sup, 3, 2, 15)
+    text = "\n".join(held_section(spec, records))
+    assert "| Flow 20 steps | 20 | 1 | 0.05 [0.01, 0.24] | – |" in text
+    assert "| DDPM 100 steps | 18 | 10 | 0.56 [0.34, 0.75] |" in text   # never-successes not counted
+    assert "| Supervised | 5 | 2 | 0.40" in text
+    assert "10 of 18 lost against 3 of 18" in text
+    # the p's are the trials': DDPM loses more than Flow, significantly at these counts
+    p_ddpm = float(text.split("| DDPM 100 steps | 18 | 10 | 0.56 [0.34, 0.75] | ")[1].split(" |")[0])
+    assert p_ddpm < 0.01
+
+
 def test_marginally_above_means_above_by_no_more_than_the_margin():
     from apps.study_report import _marginally
 
