@@ -14,6 +14,7 @@ from pathlib import Path
 
 from apps.studies import COMPARABLE_MARGIN, NOTES_FILE, SIGNIFICANCE, SUPPORTED_REACHES, Arm, Budget, Study, Target
 from common import trials as T
+from diagrams.tasks import get_task
 
 
 def _arm_records(records: list, arm: Arm, dist: str = "in") -> list:
@@ -239,11 +240,10 @@ SECTIONS = {"push": push_sections, "shared": shared_sections}  # Study.sections
 
 
 def plots(spec: Study, root: Path, records: list[dict]) -> None:
+    """<task>_<distribution>.png beside the report: the task's plot of the labelled records."""
     for dist in spec.distributions:
         evals = {a.name: [r for r in records if r["arm"] == a.name and r["distribution"] == dist]
                  for a in spec.arms}
-        from diagrams.tasks import get_task   # here: the parser imports this module for STUDIES
-
         plot = get_task(spec.task).plot
         if plot is not None:
             plot(evals, root / f"{spec.task}_{dist}.png")
@@ -343,8 +343,6 @@ def _check_test(t: Target, summaries: dict, records: list, horizon: float) -> tu
 
 def _targets_section(spec: Study, summaries: dict, stages: dict, notes: bool,
                      records: typing.Optional[list] = None) -> list[str]:
-    from diagrams.tasks import get_task   # here: the parser imports this module for STUDIES
-
     horizon = get_task(spec.task).trial_horizon_s
     lines = ["## Targets", "", "| target | measured | verdict |", "|---|---|---|"]
     for t in spec.targets:
