@@ -59,6 +59,11 @@ def push_sections(spec: Study, summaries: dict, records: list) -> list[str]:
     return lines + held_section(spec, records) + _push_statements(flow, ddpm, ddim, sup)
 
 
+def _p_more(k1: int, n1: int, k2: int, n2: int) -> float:
+    """Fisher's one-sided p that k1 of n1 is a larger share than k2 of n2."""
+    return T.fisher_counts(k1, n1, k2, n2)["p_one_sided"]
+
+
 def held_section(spec: Study, records: list) -> list[str]:
     """Of the trials whose best distance came below 0.3, how many ended above it (the box
     lost after a success): where the two readings part, each arm against the first (Flow),
@@ -76,23 +81,16 @@ def held_section(spec: Study, records: list) -> list[str]:
     for arm in spec.arms:
         n, k = len(won[arm.name]), lost[arm.name]
         lo, hi = T.wilson_interval(k, n)
-        vs = (str(_p_fisher_greater(k, n, lost[first], len(won[first])))
+        vs = (str(_p_more(k, n, lost[first], len(won[first])))
               if arm.name != first and n and won[first] else "–")
         lines.append(f"| {arm.name} | {n} | {k} | " + (f"{k / n:.2f} [{lo:.2f}, {hi:.2f}]" if n else "–") + f" | {vs} |")
     ddpm, ddim = (a.name for a in spec.arms if a.sampler.startswith(("ddpm:", "ddim:")))
     if won[ddpm] and won[ddim]:
-        p = _p_fisher_greater(lost[ddpm], len(won[ddpm]), lost[ddim], len(won[ddim]))
+        p = _p_more(lost[ddpm], len(won[ddpm]), lost[ddim], len(won[ddim]))
         lines += ["", f"{ddpm} against {ddim}, one checkpoint sampled stochastically and deterministically: "
                       f"{lost[ddpm]} of {len(won[ddpm])} lost against {lost[ddim]} of {len(won[ddim])}, "
                       f"Fisher one-sided p = {p}."]
     return lines + [""]
-
-
-def _p_fisher_greater(k1: int, n1: int, k2: int, n2: int) -> float:
-    """Fisher's one-sided p that k1 of n1 is a larger share than k2 of n2."""
-    a = [{"success": True}] * k1 + [{"success": False}] * (n1 - k1)
-    b = [{"success": True}] * k2 + [{"success": False}] * (n2 - k2)
-    return T.fisher_test(a, b)["p_one_sided"]
 
 
 def misses_section(spec: Study, summaries: dict) -> list[str]:

@@ -200,15 +200,20 @@ def time_to_success_test(faster: list[dict], slower: list[dict], horizon: float)
 def fisher_test(a: list[dict], b: list[dict], key: str = "success") -> dict:
     """Fisher's exact test that `a`'s success rate (records' `key`) is above `b`'s (one-sided)
     and two-sided, with the counts and the 95 % interval of the difference (a − b)."""
+    wa, wb = sum(bool(r.get(key)) for r in a), sum(bool(r.get(key)) for r in b)
+    return fisher_counts(wa, len(a), wb, len(b))
+
+
+def fisher_counts(wa: int, na: int, wb: int, nb: int) -> dict:
+    """`fisher_test` on counts: wa of na against wb of nb."""
     from scipy import stats
 
-    wa, wb = sum(bool(r.get(key)) for r in a), sum(bool(r.get(key)) for r in b)
-    table = [[wa, len(a) - wa], [wb, len(b) - wb]]
-    return {"successes": [wa, wb], "trials": [len(a), len(b)],
+    table = [[wa, na - wa], [wb, nb - wb]]
+    return {"successes": [wa, wb], "trials": [na, nb],
             "p_one_sided": _p(stats.fisher_exact(table, alternative="greater")[1]),
             "p_two_sided": _p(stats.fisher_exact(table)[1]),
-            "difference_ci95": [round(x, 3) for x in difference_interval(wa, len(a), wb, len(b))]
-            if a and b else None}
+            "difference_ci95": [round(x, 3) for x in difference_interval(wa, na, wb, nb)]
+            if na and nb else None}
 
 
 def _p(p) -> float:
