@@ -14,7 +14,16 @@ The same process simulates the same scene's plant alone (the stand: the station 
 its posture, no camera, no SEIKO, diagrams/loop_builder.build_stand) for the same duration,
 in turns of CHUNK_S simulated seconds alternating with the loop's, so that the machine's
 drift within the run falls on both: `plant_only_s_per_sim_s`, and `overhead_over_plant`,
-the loop's s/s over the plant's, a ratio that machines of different speed can compare. A short profiled run of the
+the loop's s/s over the plant's, a ratio that machines of different speed can compare.
+
+A standing plant is not the plant the loop drives: in the loop the robot moves, reaches and
+pushes, and its contacts change. So the loop's joint commands are logged at the controller's
+tick (a C++ log sink) and replayed into the same stand (`command_replay`), alternating with a
+second stand: `plant_replayed_over_stand` is what the plant alone costs under the loop's
+motion over what it costs standing, and `overhead_over_replayed_plant` the loop over that
+plant. The replay feeds the plant the commands it read in the loop at the same steps, so it
+repeats the loop's motion (`replay_state_max_abs_diff`, the robot's final state in the replay
+against the loop's). A short profiled run of the
 loop (`profile_s`) splits its time by where Python spends it: each project module's own
 time (`python_own_s_per_sim_s`, the functions of systems/, policies/, common/, diagrams/,
 apps/, profiled and so inflated) and the rest (Drake's C++ and the libraries).
@@ -27,9 +36,15 @@ import time
 import cProfile
 import pstats
 
+import numpy as np
 from pydrake.systems.analysis import Simulator
+from pydrake.systems.primitives import LogVectorOutput
+from pydrake.trajectories import PiecewisePolynomial
 
 from apps.collect import demonstration_loop, episode_seed
+from diagrams.commanders import velocity_commander
+from diagrams.loop_builder import build_loop
+from diagrams.tasks import get_task
 from apps.simulator_tools import release_diagram
 from common import timing
 from common.errors import UserError
@@ -61,9 +76,10 @@ PROJECT = ("systems", "policies", "common", "diagrams", "apps")
 CHUNK_S = 5.0     # simulated seconds per turn when the loop and its plant alternate
 
 
-def _stand_simulator(scenario, seed: int):
-    """The scene's plant alone (the stand), initialised; and its diagram."""
-    diagram, _ = build_stand(scenario, seed=seed)
+def _stand_simulator(scenario, seed: int, command_replay=None):
+    """The scene's plant alone (the stand, or with `command_replay` the plant under those
+    joint commands), initialised; and its diagram."""
+    diagram, _ = build_stand(scenario, seed=seed, command_replay=command_replay)
     simulator = Simulator(diagram)
     simulator.Initialize()
     return simulator, diagram
@@ -87,6 +103,41 @@ def _alternate(simulators, duration: float) -> list:
     return [tuple(x) for x in spent]
 
 
+def logged_demonstration_loop(scenario, seed: int):
+    """demonstration_loop's diagram plus a log sink of its joint commands at the controller's
+    tick; returns (loop, sink, tick)."""
+    logged = {}
+
+    def add(builder, parts):
+        commands = velocity_commander(get_task(scenario.task).demonstrator_source(scenario, seed))(builder, parts)
+        controller = parts.whole_body.controller
+        logged["tick"] = controller.params.dt
+        logged["sink"] = LogVectorOutput(controller.GetOutputPort("robot.joint_position_command"),
+                                         builder, logged["tick"])
+        return commands
+
+    loop = build_loop(scenario, seed=seed, add_commander=add)
+    return loop, logged["sink"], logged["tick"]
+
+
+def command_trajectory(times, values, tick: float) -> PiecewisePolynomial:
+    """The joint commands the plant read in the loop, as a zero-order hold. Drake's simulator
+    handles a step's publish events at its end and its update events at the next step's
+    start, so the sample logged at t is the command before the controller's update at t, the
+    one the plant's step at t reads (discrete updates at one time are simultaneous). Each
+    sample holds from half a tick before its time, clear of rounding at the step."""
+    times = np.asarray(times, float)
+    keep = np.concatenate([[True], np.diff(times) > 1e-9])
+    times, values = times[keep], np.asarray(values, float)[:, keep]
+    breaks = np.concatenate([times - tick / 2, [times[-1] + tick / 2]])
+    return PiecewisePolynomial.ZeroOrderHold(breaks, np.hstack([values, values[:, -1:]]))
+
+
+def _robot_state(diagram, root) -> np.ndarray:
+    station = diagram.GetSubsystemByName("station")
+    return station.GetOutputPort("robot.state_estimated").Eval(station.GetMyContextFromRoot(root)).copy()
+
+
 def python_split(scenario, seed: int, duration: float) -> dict:
     """{module: own s per simulated s} of a profiled run of the loop, the project's modules
     by name and everything else as `other` (Drake's C++ calls, numpy, the interpreter)."""
@@ -108,13 +159,29 @@ def python_split(scenario, seed: int, duration: float) -> dict:
     return {k: round(v, 4) for k, v in top.items()}
 
 
+def _replay_figures(scenario, seed: int, trajectory, loop_state, duration: float, overhead: float) -> dict:
+    """The plant alone under the loop's commands, alternating with a second stand."""
+    replay, replay_diagram = _stand_simulator(scenario, seed, command_replay=trajectory)
+    stand, stand_diagram = _stand_simulator(scenario, seed)
+    (replay_wall, replay_cpu), (stand_wall, stand_cpu) = _alternate([replay, stand], duration)
+    diff = float(np.max(np.abs(_robot_state(replay_diagram, replay.get_context()) - loop_state)))
+    release_diagram(replay_diagram)
+    release_diagram(stand_diagram)
+    ratio = replay_wall / stand_wall
+    return {"plant_replayed_s_per_sim_s": round(replay_wall / duration, 4),
+            "plant_replayed_over_stand": round(ratio, 3),
+            "plant_replayed_over_stand_cpu": round(replay_cpu / stand_cpu, 3),
+            "overhead_over_replayed_plant": round(overhead / ratio, 3),
+            "replay_state_max_abs_diff": float(f"{diff:.3g}")}
+
+
 def bench_loop(*, task: str = "reach", duration: float = 20.0, seed: int = 1) -> dict:
     if not duration > 0:
         raise UserError(f"--duration: expected a number of seconds > 0, got {duration}")
     scenario = load_scenario(task=task)
     ep_seed = episode_seed(seed, 0)
     scenario.random_seed = ep_seed
-    loop = demonstration_loop(scenario, ep_seed)
+    loop, command_log, tick = logged_demonstration_loop(scenario, ep_seed)
     simulator = Simulator(loop.diagram)
     root = simulator.get_mutable_context()
     simulator.Initialize()
@@ -122,6 +189,9 @@ def bench_loop(*, task: str = "reach", duration: float = 20.0, seed: int = 1) ->
     timing.reset()   # only the loop's systems time themselves; the stand has none of them
     (wall, cpu), (plant_wall, plant_cpu) = _alternate([simulator, stand], duration)
     release_diagram(stand_diagram)
+    log = command_log.FindLog(root)
+    replay_trajectory = command_trajectory(log.sample_times(), log.data(), tick)
+    loop_state = _robot_state(loop.diagram, root)
     sim_s = root.get_time()
     totals = timing.totals()
     per_s = {p: totals.get(p, (0.0, 0))[0] / sim_s for p in PARTS}
@@ -144,6 +214,8 @@ def bench_loop(*, task: str = "reach", duration: float = 20.0, seed: int = 1) ->
     figs["overhead_over_plant"] = round((wall / sim_s) / plant, 3)
     # the same ratio in CPU time: steadier when other processes share the cores
     figs["overhead_over_plant_cpu"] = round(cpu / plant_cpu, 3)
+    figs.update(_replay_figures(scenario, ep_seed, replay_trajectory, loop_state, duration,
+                                figs["overhead_over_plant"]))
     figs["python_own_s_per_sim_s"] = python_split(scenario, ep_seed, min(PROFILE_S, duration))
     figs["profile_s"] = min(PROFILE_S, duration)
     figs["load_average_1min"] = round(os.getloadavg()[0], 2)

@@ -20,7 +20,8 @@ import typing
 import numpy as np
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort
-from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput, TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
 
 from common import signals
 from diagrams.camera import AddTagDetector
@@ -251,7 +252,8 @@ def build_hardware_stand(scenario: Scenario, *, hardware: HardwareLink):
     return builder.Build(), rec
 
 
-def build_stand(scenario: Scenario, *, meshcat=None, seed=None) -> typing.Tuple[Diagram, dict]:
+def build_stand(scenario: Scenario, *, meshcat=None, seed=None,
+                command_replay: PiecewisePolynomial | None = None) -> typing.Tuple[Diagram, dict]:
     """Builds the stand: the station holding the initial posture (no SEIKO, no camera).
 
     .. pydrake_system::
@@ -262,19 +264,26 @@ def build_stand(scenario: Scenario, *, meshcat=None, seed=None) -> typing.Tuple[
 
     A closed diagram: the `station` (MakeStation) and a `posture_hold` constant source of
     holding_command's joint commands into `robot.joint_position_command`. The stand mode of
-    `run.py sim`, also the base of the other modes' tests.
+    `run.py sim`, also the base of the other modes' tests. With `command_replay` the joint
+    commands come from that trajectory instead (a `command_replay` source): the plant alone
+    under a closed loop's recorded commands (`bench loop`, docs/performance.md).
 
     Args:
         scenario: the task's scenario.
         meshcat: Drake's Meshcat to draw the station in, or None.
         seed: the scene seed (None: the scenario's random_seed).
+        command_replay: 22 joint position commands over time (robot_model.JOINTS order), or
+            None for the posture hold.
     Returns (diagram, logs): Drake VectorLogSinks at LOG_PERIOD, `state` (the estimated
     robot state) and `<foot or hand>.wrench` (the measured effector wrenches).
     """
     builder = DiagramBuilder()
     station = builder.AddNamedSystem("station", MakeStation(scenario, meshcat=meshcat, seed=seed))
     plant = station_plant(station)
-    hold = builder.AddNamedSystem("posture_hold", ConstantVectorSource(holding_command(plant, scenario)))
+    if command_replay is None:
+        hold = builder.AddNamedSystem("posture_hold", ConstantVectorSource(holding_command(plant, scenario)))
+    else:
+        hold = builder.AddNamedSystem("command_replay", TrajectorySource(command_replay))
     builder.Connect(hold.get_output_port(), station.GetInputPort("robot.joint_position_command"))
     logs = {"state": LogVectorOutput(station.GetOutputPort("robot.state_estimated"), builder, LOG_PERIOD)}
     for eff in (*signals.FEET, *signals.HANDS):
