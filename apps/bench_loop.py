@@ -23,10 +23,12 @@ second stand: `plant_replayed_over_stand` is what the plant alone costs under th
 motion over what it costs standing, and `overhead_over_replayed_plant` the loop over that
 plant. The replay feeds the plant the commands it read in the loop at the same steps, so it
 repeats the loop's motion (`replay_state_max_abs_diff`, the robot's final state in the replay
-against the loop's). A short profiled run of the
-loop (`profile_s`) splits its time by where Python spends it: each project module's own
-time (`python_own_s_per_sim_s`, the functions of systems/, policies/, common/, diagrams/,
-apps/, profiled and so inflated) and the rest (Drake's C++ and the libraries).
+against the loop's). `rest_beyond_plant` is `plant_and_rest` less that plant (scaled to
+the first stand): the loop's other Python systems, their input evaluations and Drake's
+dispatch. A short profiled run of the loop (`profile_s`) splits its time by where Python
+spends it: each project module's own time (`python_own_s_per_sim_s`, the functions of
+systems/, policies/, common/, diagrams/, apps/, profiled and so inflated) and the rest
+(Drake's C++ and the libraries).
 """
 from __future__ import annotations
 
@@ -216,6 +218,9 @@ def bench_loop(*, task: str = "reach", duration: float = 20.0, seed: int = 1) ->
     figs["overhead_over_plant_cpu"] = round(cpu / plant_cpu, 3)
     figs.update(_replay_figures(scenario, ep_seed, replay_trajectory, loop_state, duration,
                                 figs["overhead_over_plant"]))
+    # plant_and_rest less the plant under the loop's motion (on the first stand's footing):
+    # the loop's other Python systems, the input evaluations and Drake's dispatch
+    figs["rest_beyond_plant"] = round(max(0.0, per_s["plant_and_rest"] - plant * figs["plant_replayed_over_stand"]), 4)
     figs["python_own_s_per_sim_s"] = python_split(scenario, ep_seed, min(PROFILE_S, duration))
     figs["profile_s"] = min(PROFILE_S, duration)
     figs["load_average_1min"] = round(os.getloadavg()[0], 2)
