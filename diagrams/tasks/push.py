@@ -425,7 +425,8 @@ def plot_push(evals: dict[str, list[dict]], path: str | Path, *, horizon: float 
             ax.fill_between(t, q1, q3, color=line.get_color(), alpha=0.2)
     top.set_ylabel("best distance < 0.3 by t")
     top.set_ylim(0, 1.02)
-    top.legend(loc="upper left")
+    if not actual:  # else the bottom panel's legend names the colours, clear of the curves
+        top.legend(loc="upper left")
     bottom.set_ylabel("best overlap distance")
     if actual:
         axes[2].set_ylabel("overlap distance at t")
