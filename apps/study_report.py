@@ -15,6 +15,7 @@ from pathlib import Path
 from apps.studies import COMPARABLE_MARGIN, NOTES_FILE, SIGNIFICANCE, SUPPORTED_REACHES, Arm, Budget, Study, Target
 from common import trials as T
 from diagrams.tasks import get_task
+from policies.methods import paper_latency_s
 
 
 def _arm_records(records: list, arm: Arm, dist: str = "in") -> list:
@@ -68,7 +69,7 @@ def held_section(spec: Study, records: list) -> list[str]:
     """Of the trials whose best distance came below 0.3, how many ended above it (the box
     lost after a success): where the two readings part, each arm against the first (Flow),
     and DDPM-100 against DDIM-20, the stochastic and the deterministic sampler of one
-    checkpoint."""
+    checkpoint (which also act after different latencies)."""
     won = {a.name: [r for r in _arm_records(records, a) if r.get("success") and "success_final" in r]
            for a in spec.arms}
     lost = {k: sum(not r["success_final"] for r in v) for k, v in won.items()}
@@ -87,7 +88,11 @@ def held_section(spec: Study, records: list) -> list[str]:
     ddpm, ddim = (a.name for a in spec.arms if a.sampler.startswith(("ddpm:", "ddim:")))
     if won[ddpm] and won[ddim]:
         p = _p_more(lost[ddpm], len(won[ddpm]), lost[ddim], len(won[ddim]))
-        lines += ["", f"{ddpm} against {ddim}, one checkpoint sampled stochastically and deterministically: "
+        sampler = {a.name: a.sampler for a in spec.arms}
+        waits = [paper_latency_s(sampler[name]) * 1e3 for name in (ddpm, ddim)]
+        lines += ["", f"{ddpm} against {ddim}, one checkpoint sampled stochastically and deterministically, "
+                      f"each acting {waits[0]:.0f} and {waits[1]:.0f} ms after its observation (the paper's "
+                      f"inference times, policies.methods.paper_latency_s): so the two differ in both. "
                       f"{lost[ddpm]} of {len(won[ddpm])} lost against {lost[ddim]} of {len(won[ddim])}, "
                       f"Fisher one-sided p = {p}."]
     return lines + [""]

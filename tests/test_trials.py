@@ -551,6 +551,8 @@ def test_the_push_report_counts_the_boxes_lost_after_a_success_and_tests_the_arm
     assert "| DDPM 100 steps | 18 | 10 | 0.56 [0.34, 0.75] |" in text   # never-successes not counted
     assert "| Supervised | 5 | 2 | 0.40" in text
     assert "10 of 18 lost against 3 of 18" in text
+    # the two samplers of one checkpoint also act after different latencies: the report says so
+    assert "each acting 178 and 39 ms after its observation" in text
     # the p's are the trials': DDPM loses more than Flow, significantly at these counts
     p_ddpm = float(text.split("| DDPM 100 steps | 18 | 10 | 0.56 [0.34, 0.75] | ")[1].split(" |")[0])
     assert p_ddpm < 0.01

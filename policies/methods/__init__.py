@@ -86,7 +86,8 @@ def paper_latency_s(sampler: str) -> float:
     """The simulated inference latency of a sampler spec ('flow:20', 'ddim:10', 'supervised'):
     the paper's inference time of its kind, in proportion to its step count (each step is one
     network evaluation). A fixed figure, not this machine's time, so that a trial's seed
-    reruns it exactly anywhere and each method is delayed as on the paper's robot."""
+    reruns it exactly on any machine of the kind that ran it (docs/evaluation.md §Repeating a
+    trial) and each method is delayed as on the paper's robot."""
     kind, _, n = sampler.partition(":")
     for name in METHODS:
         method = method_class(name)
