@@ -171,7 +171,10 @@ def read_parquet(path: str | os.PathLike, what: str, **kw):
     import pyarrow.parquet as pq
 
     with reading(path, what):
-        return pq.read_table(path, **kw)
+        # one open, then read from that handle: given a path, pyarrow stats the file and opens
+        # it again later, so a writer's rename in between (write_atomic) gave it a torn file
+        with open(path, "rb") as f:
+            return pq.read_table(f, **kw)
 
 
 def _check_writable(directory: Path, what: str, path: Path) -> None:

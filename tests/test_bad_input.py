@@ -634,6 +634,37 @@ def test_collect_rerun_of_a_finished_command_records_nothing(tmp_path):
 
 
 # -- two processes on one output, and a full disk (issue 37) ---------------------------------
+REWRITER = """
+import sys
+import pyarrow as pa
+from common.io import write_parquet
+for i in range(int(sys.argv[2])):   # files of changing size, each written atomically
+    n = 10 + (i % 50) * 37
+    write_parquet(sys.argv[1], pa.table({"a": list(range(n))}))
+"""
+
+
+def test_a_parquet_file_read_while_another_process_renames_over_it_is_never_torn(tmp_path):
+    """common/io.read_parquet beside a process rewriting the file with write_atomic: every
+    read sees a whole file (given the path, pyarrow opened it twice, and 1 read in 6 here
+    failed with "Page was smaller than expected" between two collects on one dataset)."""
+    import pyarrow as pa
+    from common.io import read_parquet, write_parquet
+
+    path = tmp_path / "t.parquet"
+    write_parquet(path, pa.table({"a": [0]}))
+    writer = subprocess.Popen([sys.executable, "-c", REWRITER, str(path), "3000"], cwd=ROOT)
+    reads = 0
+    try:
+        while writer.poll() is None:
+            assert read_parquet(path, "file").num_rows > 0
+            reads += 1
+    finally:
+        writer.kill()
+        writer.wait()
+    assert reads > 100   # the reads overlapped the rewrites
+
+
 @pytest.mark.slow
 def test_two_collects_on_one_dataset_record_each_seed_once(tmp_path):
     D = tmp_path / "D"
