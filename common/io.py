@@ -168,13 +168,16 @@ def write_parquet(path: str | os.PathLike, table) -> None:
 def read_parquet(path: str | os.PathLike, what: str, **kw):
     """pyarrow.parquet.read_table(path, **kw); UserError naming `what` for a missing or
     corrupt file."""
+    import pyarrow as pa
     import pyarrow.parquet as pq
 
     with reading(path, what):
-        # one open, then read from that handle: given a path, pyarrow stats the file and opens
-        # it again later, so a writer's rename in between (write_atomic) gave it a torn file
-        with open(path, "rb") as f:
-            return pq.read_table(f, **kw)
+        # the file read whole in one open, then parsed from memory: given a path, pyarrow
+        # stats the file and opens it again later, so a writer's rename in between
+        # (write_atomic) gave it a torn file. One thread: the reader's thread pool, started
+        # by a read from memory, aborted `collect` at exit ("terminate called without an
+        # active exception"); these files are small
+        return pq.read_table(pa.BufferReader(Path(path).read_bytes()), use_threads=False, **kw)
 
 
 def _check_writable(directory: Path, what: str, path: Path) -> None:
