@@ -166,18 +166,20 @@ def write_parquet(path: str | os.PathLike, table) -> None:
 
 
 def read_parquet(path: str | os.PathLike, what: str, **kw):
-    """pyarrow.parquet.read_table(path, **kw); UserError naming `what` for a missing or
-    corrupt file."""
+    """The parquet table at `path` (ParquetFile.read's keywords: columns=…); UserError
+    naming `what` for a missing or corrupt file."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     with reading(path, what):
         # the file read whole in one open, then parsed from memory: given a path, pyarrow
         # stats the file and opens it again later, so a writer's rename in between
-        # (write_atomic) gave it a torn file. One thread: the reader's thread pool, started
-        # by a read from memory, aborted `collect` at exit ("terminate called without an
-        # active exception"); these files are small
-        return pq.read_table(pa.BufferReader(Path(path).read_bytes()), use_threads=False, **kw)
+        # (write_atomic) gave it a torn file. ParquetFile.read on this thread, not
+        # pq.read_table: the latter goes through pyarrow's dataset scanner, which starts
+        # Arrow's thread pool even with use_threads=False, and that pool's workers, alive at
+        # exit, aborted `collect` ("terminate called without an active exception",
+        # apache/arrow#34314). These files are small.
+        return pq.ParquetFile(pa.BufferReader(Path(path).read_bytes())).read(use_threads=False, **kw)
 
 
 def _check_writable(directory: Path, what: str, path: Path) -> None:

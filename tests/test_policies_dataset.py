@@ -270,3 +270,41 @@ def test_two_processes_appending_at_once_lose_nothing(tmp_path):
                               np.full(ds.episode_meta(i)["length"], i))
     on_disk = json.loads((root / "meta" / "stats.json").read_text())
     assert all(st["count"] == [ds.num_frames] for st in on_disk.values())
+
+
+THREADS_OF_A_WRITE_AND_READ = r"""
+import os, sys
+import numpy as np
+import pyarrow as pa
+from policies.dataset import DatasetReader, DatasetWriter
+from policies.synthetic import reach_episode
+
+def threads():
+    return len(os.listdir("/proc/self/task"))
+
+pa.array(np.zeros(1000))                 # jemalloc's background thread starts on first use
+before = threads()
+w = DatasetWriter(sys.argv[1], task_name="reach", tag_ids=[0])
+w.add_episode(reach_episode(np.random.default_rng(0), mode=1, wait_s=0.3, move_s=0.5, hold_s=0.2),
+              scenario_yaml="random_seed: 0\n", seed=0)
+ds = DatasetReader(sys.argv[1])
+ds.verify()
+ds.episode(0)
+print(threads() - before)
+"""
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="counts threads in /proc")
+def test_writing_and_reading_a_dataset_starts_no_native_thread(tmp_path):
+    """No thread pool of Arrow's runs after a dataset is written and read: its workers, still
+    alive when the interpreter exits, abort the process ("terminate called without an active
+    exception", exit -6) after `collect` has done its work. pq.read_table started the pool
+    even with use_threads=False (common/io.read_parquet)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    p = subprocess.run([sys.executable, "-c", THREADS_OF_A_WRITE_AND_READ, str(tmp_path / "ds")],
+                       cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert p.stdout.split()[-1] == "0", "threads started by writing and reading a dataset: " + p.stdout
