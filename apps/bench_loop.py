@@ -43,10 +43,8 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.primitives import LogVectorOutput
 from pydrake.trajectories import PiecewisePolynomial
 
-from apps.collect import demonstration_loop, episode_seed
-from diagrams.commanders import velocity_commander
+from apps.collect import demonstration_commander, demonstration_loop, episode_seed
 from diagrams.loop_builder import build_loop
-from diagrams.tasks import get_task
 from apps.simulator_tools import release_diagram
 from common import timing
 from common.errors import UserError
@@ -111,7 +109,7 @@ def logged_demonstration_loop(scenario, seed: int):
     logged = {}
 
     def add(builder, parts):
-        commands = velocity_commander(get_task(scenario.task).demonstrator_source(scenario, seed))(builder, parts)
+        commands = demonstration_commander(scenario, seed)(builder, parts)
         controller = parts.whole_body.controller
         logged["tick"] = controller.params.dt
         logged["sink"] = LogVectorOutput(controller.GetOutputPort("robot.joint_position_command"),

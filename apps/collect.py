@@ -95,10 +95,14 @@ def camera_frames(loop, root_context) -> tuple:
     return recorder.frames(recorder.GetMyContextFromRoot(root_context))
 
 
+def demonstration_commander(scenario, seed: int):
+    """The add_commander (diagrams/commanders.py) of the task's scripted demonstrator."""
+    return velocity_commander(get_task(scenario.task).demonstrator_source(scenario, seed))
+
+
 def demonstration_loop(scenario, seed: int, *, record_camera: bool = False):
     """The closed loop of the task's scripted demonstrator (what an episode records)."""
-    source = get_task(scenario.task).demonstrator_source(scenario, seed)
-    add = velocity_commander(source)
+    add = demonstration_commander(scenario, seed)
     return build_loop(scenario, seed=seed, add_commander=with_camera_recorder(add) if record_camera else add)
 
 
