@@ -423,17 +423,17 @@ def plot_push(evals: dict[str, list[dict]], path: str | Path, *, horizon: float 
                 tag = f"{label}: final {finals[label][0]}/{finals[label][1]}"
             ax.plot(t, med, label=tag, color=line.get_color())
             ax.fill_between(t, q1, q3, color=line.get_color(), alpha=0.2)
-    top.set_ylabel("best distance < 0.3 by t")
+    top.set_ylabel(f"best distance < {PUSH_SUCCESS_DISTANCE} by t")
     top.set_ylim(0, 1.02)
     if not actual:  # else the bottom panel's legend names the colours, clear of the curves
         top.legend(loc="upper left")
     bottom.set_ylabel("best overlap distance")
     if actual:
         axes[2].set_ylabel("overlap distance at t")
-        axes[2].legend(loc="best", fontsize="small", title=f"distance < 0.3 at {horizon:.0f} s",
+        axes[2].legend(loc="best", fontsize="small", title=f"distance < {PUSH_SUCCESS_DISTANCE} at {horizon:.0f} s",
                        title_fontsize="small")
     for ax in axes[1:]:
-        ax.axhline(0.3, color="tab:red", ls="--", lw=1)
+        ax.axhline(PUSH_SUCCESS_DISTANCE, color="tab:red", ls="--", lw=1)
     for ax in axes[:-1]:
         ax.tick_params(labelbottom=False)
     axes[-1].set_xlabel("time (s)")
@@ -457,7 +457,7 @@ def _final_success_bars(ax, finals: dict, horizon: float, wilson_interval) -> No
         ax.text(i, hi + 0.01, f"{finals[k][0]}/{finals[k][1]}", ha="center", va="bottom", fontsize="x-small")
     ax.set_xticks(list(x), labels, rotation=60, ha="right", fontsize="small")
     ax.set_ylim(0, 1.06)
-    ax.set_ylabel(f"final success (distance < 0.3 at {horizon:.0f} s)")
+    ax.set_ylabel(f"final success (distance < {PUSH_SUCCESS_DISTANCE} at {horizon:.0f} s)")
     ax.yaxis.set_label_position("right")
     ax.yaxis.tick_right()
 
