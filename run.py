@@ -65,6 +65,18 @@ def _rate(text: str) -> float:
     return _positive(text, "a finite number > 0")
 
 
+def _latency_s(text: str) -> float:
+    """--latency-ms, in seconds: a finite number of milliseconds ≥ 0 (its upper bound, the
+    policy's inference period, is checked where the policy is run)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid float value: {text!r} (expected milliseconds ≥ 0)") from None
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"expected a finite number of milliseconds ≥ 0, got {text}")
+    return value / 1e3
+
+
 def _sampler(text: str) -> str:
     """A sampler spec of the method registry (policies/methods: flow:N, ddpm:N, ddim:N,
     supervised); whether it fits the checkpoint's method is checked when the checkpoint
@@ -158,7 +170,7 @@ def _cmd_sim(a):
                       scenario_file=a.scenario, meshcat=meshcat, live=live, realtime=a.realtime,
                       record_html=a.record_html, policy=a.policy, sampler=a.sampler,
                       distribution=a.distribution, device=a.device, record=a.record,
-                      record_camera=a.record_camera)
+                      record_camera=a.record_camera, latency_s=a.latency_ms)
     if live and not a.exit and not a.record:   # a recording session has no replay to serve
         a.after_figures = lambda: serve_replay(meshcat)  # the page stays up with the replay
     return figures
@@ -186,7 +198,7 @@ def _cmd_eval(a):
     return evaluate(task=a.task, policy=a.policy, sampler=a.sampler, trials=a.trials,
                     distribution=a.distribution, seed_base=a.seed_base, workers=a.workers,
                     ray=a.ray, out=a.out, max_duration=a.duration, tau_min=a.tau_min, mode=a.mode,
-                    scenario=a.scenario)
+                    scenario=a.scenario, latency_s=a.latency_ms)
 
 
 def _cmd_experiment(a):
@@ -326,6 +338,9 @@ def _add_sim(sub, tasks):
                    help="policy checkpoint, or lerobot:<dir> (auto/shared; default: the task's "
                         "shipped policy, models/policies/<task>_flow)")
     s.add_argument("--sampler", type=_sampler, default=None, help="flow:N, ddpm:N, ddim:N or supervised")
+    s.add_argument("--latency-ms", dest="latency_ms", type=_latency_s, default=None, metavar="MS",
+                   help="auto, shared: each inference takes effect MS simulated ms after it starts "
+                        "(default: the paper's inference time of the sampler, as eval's trials)")
     s.add_argument("--device", default=None, choices=("keyboard", "gamepad", "spacemouse"),
                    help="teleop/shared: the operator's device (default keyboard: the Meshcat "
                         "page's keys, one hand at a time; gamepad: both hands from a gamepad's "
@@ -517,6 +532,9 @@ def _add_eval(sub, tasks):
     e.add_argument("--tau-min", type=_seconds, default=None,
                    help="contact hysteresis: s since the last switch before the next (default 2; "
                         "the paper's 20, docs/evaluation.md)")
+    e.add_argument("--latency-ms", dest="latency_ms", type=_latency_s, default=None, metavar="MS",
+                   help="each inference takes effect MS simulated ms after it starts (default: the "
+                        "paper's inference time of the sampler; docs/evaluation.md §Latency)")
     e.add_argument("--scenario", type=_existing_file("--scenario"), default=None, metavar="YAML",
                    help="a scenario file of the task instead of its own, e.g. "
                         "diagrams/scenarios/dishwasher_disturbance.yaml (a trial with "

@@ -3,9 +3,10 @@
 Trial k uses seed B + k, which fixes the scene draw and the policy's own sampling noise (each
 from its own stream of the seed, common/random_streams.py), so any trial can be rerun exactly
 (`sim --mode auto --seed S` reruns it live). Each method's inference takes effect after the
-paper's inference time of that method (policies.methods.paper_latency_s), a fixed figure so
-that a seed reruns a trial exactly on any machine; the measured compute time is recorded
-apart, as inference_ms. A trial ends
+paper's inference time of that method (policies.methods.paper_latency_s; `--latency-ms`
+another, as an ablation), a fixed figure so that a seed reruns a trial exactly on the
+machine kind that ran it; the measured compute time is recorded apart, as inference_ms
+(apps/modes.prepare_trial_policy, which `sim` shares). A trial ends
 when the task's rule says its outcome is decided (diagrams/tasks/), else at the task's
 horizon. Trials run in local worker processes, or as Ray tasks on a running cluster; the
 parent alone appends each finished trial to `trials.jsonl`, so a rerun on the same directory
@@ -30,13 +31,13 @@ import numpy as np
 from tqdm import tqdm
 from tqdm.contrib.logging import logging_redirect_tqdm
 
+from apps.modes import check_latency_s, prepare_trial_policy
 from common.errors import UserError, optional_import
 from common.io import check_output_dir, read_json_object, recorded_path, refuse_foreign_output
-from common import metrics, random_streams, trials as T
+from common import metrics, trials as T
 from common.pool import map_loops
 from diagrams.scenario import tag_ids
 from diagrams.tasks import get_task
-from policies.methods import paper_latency_s
 from policies.stitching import ContactHysteresis
 
 log = logging.getLogger("eval")
@@ -59,26 +60,28 @@ def _policy(path: str, sampler: str | None):
 
 def run_trial(*, task: str, policy: str, sampler: str | None, distribution: str, seed: int,
               mode: str = "auto", max_duration: float | None = None,
-              tau_min: float | None = None, scenario: str | None = None) -> dict:
+              tau_min: float | None = None, scenario: str | None = None,
+              latency_s: float | None = None) -> dict:
     """One trial; returns its record. An exception inside it becomes a failed record with
     its error, so one bad trial never ends an evaluation."""
     wall0 = time.perf_counter()
     try:
-        return _run_trial(task=task, policy=policy, sampler=sampler, distribution=distribution,
-                          seed=seed, mode=mode, max_duration=max_duration, tau_min=tau_min,
-                          scenario_file=scenario) | {"wall_s": round(time.perf_counter() - wall0, 2)}
+        record = _run_trial(task=task, policy=policy, sampler=sampler, distribution=distribution,
+                            seed=seed, mode=mode, max_duration=max_duration, tau_min=tau_min,
+                            scenario_file=scenario, latency_s=latency_s)
+        return record | {"wall_s": round(time.perf_counter() - wall0, 2)}
     except Exception as e:  # noqa: BLE001 — recorded, not swallowed: the record carries it
         log.warning("trial seed %d failed: %s", seed, traceback.format_exc(limit=3))
         return {"seed": seed, "task": task, "success": False, "fell": None,
                 "error": f"{type(e).__name__}: {e}", "wall_s": round(time.perf_counter() - wall0, 2)}
 
 
-def trial_commander(spec, scenario, seed: int, pol, *, mode: str, hysteresis):
+def trial_commander(spec, scenario, seed: int, pol, *, mode: str, hysteresis, latency: float):
     """The commander of a trial: the policy alone (auto), or the policy and the task's
-    scripted operator on the left hand (shared)."""
+    scripted operator on the left hand (shared); each inference takes effect `latency`
+    simulated s after it starts."""
     from diagrams.commanders import policy_commander, scripted_operator, shared_commander
 
-    latency = paper_latency_s(pol.latency_sampler)
     if mode == "shared":
         return shared_commander(pol, scripted_operator(spec, scenario, seed), hysteresis=hysteresis,
                                 latency=latency)
@@ -87,10 +90,11 @@ def trial_commander(spec, scenario, seed: int, pol, *, mode: str, hysteresis):
 
 def trial_loop(*, task: str, policy: str, sampler: str | None, distribution: str, seed: int,
                mode: str = "auto", horizon: float, tau_min: float | None = None,
-               scenario_file: str | None = None):
+               scenario_file: str | None = None, latency_s: float | None = None):
     """The closed loop of one trial (diagrams.loop_builder.Loop), as `run_trial` simulates it:
     the trial's scene and the policy's noise drawn from `seed`, the scenario lasting `horizon`
-    simulated seconds (a scripted operator's timeout: the trial's end)."""
+    simulated seconds (a scripted operator's timeout: the trial's end), the policy's
+    inference latency the paper's unless `latency_s` (apps/modes.prepare_trial_policy)."""
     from diagrams.loop_builder import build_loop
 
     spec = get_task(task)
@@ -99,20 +103,21 @@ def trial_loop(*, task: str, policy: str, sampler: str | None, distribution: str
     scenario.distribution = distribution
     scenario.simulation_duration = horizon
     pol = _policy(policy, sampler)
-    pol.reseed(random_streams.integer_seed(seed, random_streams.POLICY_SAMPLING))
+    latency = prepare_trial_policy(pol, seed, latency_s)
     hysteresis = None if tau_min is None else ContactHysteresis(tau_min=tau_min)
     return build_loop(scenario, seed=seed, add_commander=trial_commander(
-        spec, scenario, seed, pol, mode=mode, hysteresis=hysteresis))
+        spec, scenario, seed, pol, mode=mode, hysteresis=hysteresis, latency=latency))
 
 
 def _run_trial(*, task, policy, sampler, distribution, seed, mode, max_duration, tau_min,
-               scenario_file=None) -> dict:
+               scenario_file=None, latency_s=None) -> dict:
     from apps.simulator_tools import release_diagram
 
     spec = get_task(task)
     horizon = spec.trial_horizon_s if max_duration is None else min(max_duration, spec.trial_horizon_s)
     loop = trial_loop(task=task, policy=policy, sampler=sampler, distribution=distribution, seed=seed,
-                      mode=mode, horizon=horizon, tau_min=tau_min, scenario_file=scenario_file)
+                      mode=mode, horizon=horizon, tau_min=tau_min, scenario_file=scenario_file,
+                      latency_s=latency_s)
     try:
         return _simulate_trial(loop, spec, horizon, seed=seed, task=task, mode=mode)
     finally:
@@ -207,6 +212,12 @@ def _scenario_meta(scenario: str | None) -> dict:
             "scenario_sha256": hashlib.sha256(Path(scenario).read_bytes()).hexdigest()}
 
 
+def _latency_meta(latency_s: float | None) -> dict:
+    """An evaluation's inference latency when it is not the paper's (--latency-ms); nothing
+    otherwise, so the directories of earlier evaluations stay valid."""
+    return {} if latency_s is None else {"latency_s": float(latency_s)}
+
+
 IDENTITY_EXEMPT = ("policy", "scenario")  # labels: the digests identify the policy and scenario
 
 
@@ -252,12 +263,14 @@ def evaluate(*, task: str, policy: str, sampler: str | None = None, trials: int,
              distribution: str = "in", seed_base: int = 0, workers: int = 1,
              ray: str | None = None, out: str | None = None, mode: str = "auto",
              max_duration: float | None = None, tau_min: float | None = None,
-             scenario: str | None = None) -> dict:
+             scenario: str | None = None, latency_s: float | None = None) -> dict:
     """Runs the trials of seeds seed_base … seed_base + trials − 1 that `out` lacks, then
     writes `summary.json` and the plot; returns the summary. `max_duration` caps each trial
     (simulated s) below the task's horizon, for quick looks; it is part of what `out` records.
     `scenario`: a scenario file of the task to run instead of the task's own (recorded with
-    its digest, so two variants never share a directory)."""
+    its digest, so two variants never share a directory). `latency_s`: every inference's
+    simulated latency instead of the paper's for the sampler (an ablation; recorded, so that
+    its trials never share a directory with the paper's latency)."""
     spec = get_task(task)
     if scenario is not None:
         trial_scenario(task, scenario)  # refused before anything runs
@@ -269,6 +282,8 @@ def evaluate(*, task: str, policy: str, sampler: str | None = None, trials: int,
         scripted_operator(spec, None, 0)   # raises: the operator is the task's demonstrator
     if trials < 1:
         raise UserError(f"--trials must be ≥ 1, got {trials}")
+    if latency_s is not None:
+        check_latency_s(latency_s)
     if workers < 1:
         raise UserError(f"--workers must be ≥ 1, got {workers}")
     if ray:
@@ -277,19 +292,19 @@ def evaluate(*, task: str, policy: str, sampler: str | None = None, trials: int,
     pol.check_compatible(tag_ids(trial_scenario(task, scenario)), task_name=spec.policy_of or task,
                          against=f"--task {task}")
     if out is None:
-        out = default_out(task, policy, sampler, distribution, seed_base, mode)
+        out = default_out(task, policy, sampler, distribution, seed_base, mode, latency_s)
     check_output_dir(out, "--out")
     refuse_foreign_output(out, "--out")
     out_dir = Path(out)
     trial_log = T.TrialLog(out_dir / T.TRIALS_FILE)
     done = trial_log.done_seeds()     # a damaged log is refused before anything is written
     _check_meta(out_dir, _eval_meta(task, policy, sampler, distribution, mode) | {"max_duration": max_duration, "tau_min": tau_min}
-                | _scenario_meta(scenario))
+                | _scenario_meta(scenario) | _latency_meta(latency_s))
     wall_before = _previous_wall_s(out_dir)   # a damaged summary is refused before any trial
     seeds = list(range(seed_base, seed_base + trials))
     jobs = [dict(task=task, policy=policy, sampler=sampler, distribution=distribution, seed=s,
                  mode=mode, max_duration=max_duration, tau_min=tau_min,
-                 scenario=None if scenario is None else os.path.abspath(scenario))
+                 scenario=None if scenario is None else os.path.abspath(scenario), latency_s=latency_s)
             for s in seeds if s not in done]
     if len(jobs) < trials:
         log.info("%s already holds %d of the %d trials; running the other %d",
@@ -314,6 +329,7 @@ def evaluate(*, task: str, policy: str, sampler: str | None = None, trials: int,
     summary = {"task": task, "sampler": sampler or _policy_default_sampler(policy),
                "distribution": distribution, "mode": mode, "policy": _policy_label(policy),
                "seed_base": seed_base, "out": recorded_path(out_dir)} | _scenario_meta(scenario) \
+        | _latency_meta(latency_s) \
         | T.summarize(records, extra=spec.trial_summary)
     # the commands that ran to a summary, summed (a rerun with nothing left adds ~0); an
     # interrupted command's trials count only in trials_wall_s
@@ -334,11 +350,13 @@ def _previous_wall_s(out_dir: Path) -> float:
 
 
 def default_out(task: str, policy: str, sampler: str | None, distribution: str, seed_base: int,
-                mode: str = "auto") -> str:
+                mode: str = "auto", latency_s: float | None = None) -> str:
     """Where an evaluation's records go without --out: one directory per evaluation, so the
-    same command run again resumes it (a shared-mode one apart from the autonomous one)."""
+    same command run again resumes it (a shared-mode one, or one at another latency, apart)."""
     name = os.path.basename(os.path.normpath(policy))
     suffix = "" if mode == "auto" else f"-{mode}"
+    if latency_s is not None:
+        suffix += f"-latency{latency_s * 1e3:g}ms"
     return os.path.join("out", "eval", task, f"{name}-{(sampler or 'default').replace(':', '')}-"
                                              f"{distribution}-{seed_base}{suffix}")
 

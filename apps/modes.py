@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import os
 
-from common import signals
+import numpy as np
+
+from common import random_streams, signals
 from apps.teleop_record import meshcat_episode_presses
 from common.errors import UserError
 from diagrams.commanders import (device_reader, device_source, policy_commander, shared_commander,
@@ -53,17 +55,51 @@ def load_policy(path: str, sampler: str | None):
     return load_policy(path, sampler=sampler)
 
 
-def mode_commander(mode: str, operator, *, policy, sampler, hysteresis, realtime):
+def mode_commander(mode: str, operator, *, policy, sampler, hysteresis, realtime,
+                   trial_seed: int | None = None, latency_s: float | None = None):
     """The commander of a closed-loop mode (diagrams/commanders.py); `operator` as
-    make_operator made it."""
+    make_operator made it.
+
+    `trial_seed` (simulation): the policy acts as in eval's trial of that seed
+    (prepare_trial_policy), so `sim --mode auto --seed S` is trial S, paced to real time or
+    not. None (the robot, `realtime`): each inference runs in a background thread and its
+    trajectory takes effect when it is ready."""
     if mode in ("auto", "shared") and not policy:
         raise UserError(f"--mode {mode} needs --policy CKPT (a checkpoint written by run.py train)")
     if mode == "teleop":
         return velocity_commander(operator["source"])
     pol = load_policy(policy, sampler)
+    timing = {"realtime": bool(realtime)}
+    if trial_seed is not None:
+        timing = {"realtime": False, "latency": prepare_trial_policy(pol, trial_seed, latency_s)}
     if mode == "auto":
-        return policy_commander(pol, hysteresis=hysteresis, realtime=bool(realtime))
-    return shared_commander(pol, operator["source"], hysteresis=hysteresis, realtime=bool(realtime))
+        return policy_commander(pol, hysteresis=hysteresis, **timing)
+    return shared_commander(pol, operator["source"], hysteresis=hysteresis, **timing)
+
+
+def prepare_trial_policy(pol, seed: int, latency_s: float | None = None) -> float:
+    """Makes `pol` the policy of the trial of `seed`, as `eval` runs it and `sim` reruns it:
+    its sampling noise drawn from the seed's own stream (common/random_streams.py). Returns
+    the trial's simulated inference latency (s): `latency_s`, else the paper's inference time
+    of its sampler (policies.methods.paper_latency_s, docs/evaluation.md §Latency)."""
+    from policies.methods import paper_latency_s
+
+    pol.reseed(random_streams.integer_seed(seed, random_streams.POLICY_SAMPLING))
+    if latency_s is None:
+        return paper_latency_s(pol.latency_sampler)
+    check_latency_s(latency_s)
+    return float(latency_s)
+
+
+def check_latency_s(latency_s: float) -> None:
+    """--latency-ms: a simulated inference latency below the policy's inference period (a
+    later trajectory would never take effect)."""
+    from systems.policy_runner import INFERENCE_PERIOD_S
+
+    if not (np.isfinite(latency_s) and 0.0 <= latency_s < INFERENCE_PERIOD_S):
+        raise UserError(f"--latency-ms: expected a number of milliseconds in [0, "
+                        f"{INFERENCE_PERIOD_S * 1e3:.0f}) (below the policy's inference period), "
+                        f"got {latency_s * 1e3:g}")
 
 
 def with_command_view(commander, meshcat):

@@ -43,7 +43,8 @@ def run_sim(*, task: str, mode: str = "stand", duration: float | None = None, se
             scenario_file: str | None = None, meshcat=None, live: bool = True,
             realtime: float | None = None, record_html: str | None = None, policy: str | None = None,
             sampler: str | None = None, distribution: str = "in", device: str | None = None,
-            record: str | None = None, readers: dict | None = None, record_camera: bool = False) -> dict:
+            record: str | None = None, readers: dict | None = None, record_camera: bool = False,
+            latency_s: float | None = None) -> dict:
     """Simulates `task` in `mode` for `duration` s (default: the scenario's); returns the
     run's figures.
 
@@ -53,9 +54,12 @@ def run_sim(*, task: str, mode: str = "stand", duration: float | None = None, se
     operator's (DEVICES, default keyboard); record: the dataset directory of a recording
     session (duration: the session's, default until quit or Ctrl-C), with the head camera's
     video if `record_camera`; readers: injected raw
-    readings instead of Meshcat's (tests): {"device": …, "episode": …}."""
-    if mode in ("stand", "teleop") and (policy or sampler):
-        given = " and ".join(n for n, v in (("--policy", policy), ("--sampler", sampler)) if v)
+    readings instead of Meshcat's (tests): {"device": …, "episode": …}. In auto and shared the
+    policy acts as in eval's trial of `seed` (apps/modes.prepare_trial_policy): its noise from
+    the seed, each inference taking effect after the paper's latency or `latency_s`."""
+    if mode in ("stand", "teleop") and (policy or sampler or latency_s is not None):
+        given = " and ".join(n for n, v in (("--policy", policy), ("--sampler", sampler),
+                                            ("--latency-ms", latency_s is not None)) if v)
         raise UserError(f"{given}: used by --mode auto and shared only, not --mode {mode}")
     _check_operator_options(mode, device=device, record=record, record_html=record_html,
                             record_camera=record_camera)
@@ -82,7 +86,8 @@ def run_sim(*, task: str, mode: str = "stand", duration: float | None = None, se
     operator = make_operator(mode, device or "keyboard", view, readers or {}, record=bool(record))
     if mode != "stand":
         return run_closed_loop(scenario=scenario, mode=mode, policy=policy, sampler=sampler,
-                               operator=operator, record=record, record_camera=record_camera, **run)
+                               operator=operator, record=record, record_camera=record_camera,
+                               latency_s=latency_s, **run)
     return run_stand(scenario, **run)
 
 
@@ -140,12 +145,13 @@ def run_closed_loop(*, scenario, mode: str, duration: float | None, seed: int, m
                     live: bool = False, operator=None, realtime: float | None = None,
                     policy: str | None = None, sampler: str | None = None,
                     hysteresis: S.ContactHysteresis | None = None, record_html: str | None = None,
-                    record: str | None = None, record_camera: bool = False) -> dict:
+                    record: str | None = None, record_camera: bool = False,
+                    latency_s: float | None = None) -> dict:
     """The teleop, auto and shared modes; `realtime` as run_sim decided it; `operator` the
     device source and episode buttons of a person (teleop, shared: make_operator); `record` a
     dataset directory: a recording session (apps/teleop_record.py) instead of one run."""
     commander = mode_commander(mode, operator, policy=policy, sampler=sampler, hysteresis=hysteresis,
-                           realtime=realtime)
+                               realtime=realtime, trial_seed=seed, latency_s=latency_s)
     if record:
         return record_teleop(scenario=scenario, commander=with_command_view(commander, meshcat), out=record,
                              seed=seed, presses=operator["presses"], duration=duration,
@@ -164,7 +170,7 @@ def run_closed_loop(*, scenario, mode: str, duration: float | None, seed: int, m
     runner = loop.commands.systems.get("policy")
     if runner is not None:
         ms = runner.inference_ms(runner.GetMyContextFromRoot(root))
-        figures |= {"policy": policy, "sampler": runner.sampler,
+        figures |= {"policy": policy, "sampler": runner.sampler, "latency_s": runner.latency_s,
                     "inference_ms_median": round(float(np.median(ms)), 2) if ms else None,
                     "inferences": len(ms),
                     "rejected_trajectories": int(frames["policy.rejected_trajectories"][-1, 0])}

@@ -19,13 +19,16 @@ from policies import features
 from systems.replace_only import ReplaceOnlyDict
 
 
+INFERENCE_PERIOD_S = 4.0   # seconds between inferences (the paper's)
+
+
 class PolicyRunner(LeafSystem):
     """Inputs  <hand>.pose_command (7) per hand, <eff>.contact_command (1) and <eff>.tau (1)
                per contact effector, tag_<id>.pose (7) and tag_<id>.tau (1) per tag.
     Outputs trajectory (abstract: dict of absolute-time knots, see policies/stitching.py,
             plus 'id', 'inference_start' and 'active_from'), inference_ms (1: the last one)."""
 
-    def __init__(self, policy, *, tag_ids, period: float = 4.0, first_inference: float = 0.5,
+    def __init__(self, policy, *, tag_ids, period: float = INFERENCE_PERIOD_S, first_inference: float = 0.5,
                  realtime: bool = False, tick: float = 0.01, latency: float | None = None):
         super().__init__()
         policy.check_compatible(tag_ids)

@@ -27,6 +27,8 @@ def assert_clean_error(p, *words):
 @pytest.mark.parametrize("args,words", [
     (["collect", "--episodes", "x"], ["--episodes", "invalid int value", "'x'"]),
     (["bench", "foo"], ["what", "invalid choice", "'foo'"]),
+    (["eval", "--task", "reach", "--policy", "models/policies/reach_flow", "--trials", "1",
+      "--latency-ms", "-5"], ["--latency-ms", "milliseconds ≥ 0", "-5"]),
 ])
 def test_argparse_errors_are_one_error_line(args, words):
     p = run(*args)

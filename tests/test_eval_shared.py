@@ -53,7 +53,7 @@ def test_the_operator_drives_only_the_left_hand_and_the_policy_the_rest(one_thre
     pol = _policy(POLICY, None)
     pol.reseed(SEED)
     loop = build_loop(scenario, seed=SEED, add_commander=trial_commander(
-        get_task("reach"), scenario, SEED, pol, mode="shared", hysteresis=None))
+        get_task("reach"), scenario, SEED, pol, mode="shared", hysteresis=None, latency=0.035))
     simulator = Simulator(loop.diagram)
     simulator.AdvanceTo(DURATION)
     root = simulator.get_context()

@@ -80,6 +80,38 @@ def test_a_trial_is_reproducible_from_its_seed(tiny_policy, first_run, tmp_path)
     assert again["sampler"] == first["sampler"] and again["errors"] == 0
 
 
+def test_sim_auto_mode_is_the_eval_trial_of_its_seed(tiny_policy, first_run):
+    """`sim --mode auto --seed S` runs trial S as eval ran it: the same scene, the policy's
+    noise from the seed's stream and the paper's latency (a sim that drew the noise from
+    the checkpoint's own seed and took the measured compute time parted from it at the
+    first inference)."""
+    from apps.sim import run_sim
+
+    _, _, recs = first_run
+    trial = recs[0]
+    figures = run_sim(task="reach", mode="auto", policy=tiny_policy, seed=trial["seed"],
+                      duration=trial["sim_time_s"], meshcat=None, live=False)
+    keys = ("placement_error_m", "along_platforms", "across_platforms_m", "platform", "latency_s")
+    assert {k: figures[k] for k in keys} == {k: trial[k] for k in keys}
+
+
+def test_a_latency_ablation_is_its_own_evaluation(tiny_policy, first_run, tmp_path):
+    """eval --latency-ms: recorded in every trial and in the directory's identity (never
+    mixed with the paper's latency), refused beyond the inference period before any trial."""
+    out, _, recs = first_run
+    with pytest.raises(UserError, match="another evaluation.*latency_s"):
+        evaluate(task="reach", policy=tiny_policy, trials=2, seed_base=7, out=str(out),
+                 max_duration=1.0, latency_s=0.2)
+    with pytest.raises(UserError, match="--latency-ms.*inference period.*4000"):
+        evaluate(task="reach", policy=tiny_policy, trials=1, out=str(tmp_path / "late"), latency_s=4.0)
+    assert not (tmp_path / "late").exists()
+    s = evaluate(task="reach", policy=tiny_policy, trials=1, seed_base=7, out=str(tmp_path / "lat"),
+                 max_duration=1.0, latency_s=0.2)
+    rec = TrialLog(tmp_path / "lat" / "trials.jsonl").records()[0]
+    assert rec["latency_s"] == 0.2 and recs[0]["latency_s"] == 0.035 and s["latency_s"] == 0.2
+    assert rec["placement_error_m"] != recs[0]["placement_error_m"]   # the trajectory came later
+
+
 def test_the_ray_path_on_a_local_cluster(tiny_policy, tmp_path):
     ray = pytest.importorskip("ray")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)

@@ -67,12 +67,15 @@ def main(argv=None) -> int:
     p.add_argument("--mode", default="auto", choices=("auto", "shared"))
     p.add_argument("--distribution", default="in", choices=("in", "out"))
     p.add_argument("--duration", type=float, default=None, help="simulated s (default: the trial's horizon)")
+    p.add_argument("--latency-ms", type=float, default=None,
+                   help="as eval --latency-ms (default: the paper's for the sampler)")
     p.add_argument("--every", type=float, default=2.0, help="s between two printed lines")
     p.add_argument("--save", default=None, metavar="NPZ", help="also write every recorded signal")
     a = p.parse_args(argv)
     horizon = get_task(a.task).trial_horizon_s if a.duration is None else a.duration
     loop = trial_loop(task=a.task, policy=a.policy, sampler=a.sampler, distribution=a.distribution,
-                      seed=a.seed, mode=a.mode, horizon=horizon)
+                      seed=a.seed, mode=a.mode, horizon=horizon,
+                      latency_s=None if a.latency_ms is None else a.latency_ms / 1e3)
     simulator = Simulator(loop.diagram)
     simulator.Initialize()
     simulator.AdvanceTo(horizon)
