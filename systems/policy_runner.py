@@ -2,9 +2,11 @@
 
 Each inference reads the latest effector commands, contact commands, τ_eff and tag poses,
 encodes the state exactly as the training data were encoded, samples a trajectory and turns
-it into absolute commands. Its compute latency is real: in simulation the trajectory takes
-effect on the simulated clock after the measured inference time (the previous trajectory
-keeps being executed meanwhile); in real-time mode the inference runs in a background thread.
+it into absolute commands. The previous trajectory keeps being executed until the new one
+takes effect: in simulation after `latency` simulated seconds (eval and sim: the paper's
+inference time of the method, apps/modes.prepare_trial_policy; None: the measured compute
+time); in real-time mode (the robot) the inference runs in a background thread and its
+trajectory takes effect when it is ready.
 """
 from __future__ import annotations
 
