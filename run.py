@@ -41,14 +41,19 @@ def _seed(text: str) -> int:
     return _integer(text, lo=0, hi=SEED_MAX, what=f"a seed in 0..{SEED_MAX}")
 
 
-def _positive(text: str, what: str) -> float:
+def _number(text: str, what: str, *, allow_zero: bool = False) -> float:
+    """A finite number > 0 (≥ 0 with allow_zero); `what` says what was expected."""
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"invalid float value: {text!r} (expected {what})") from None
-    if not (math.isfinite(value) and value > 0):    # float() accepts nan and inf
+    if not (math.isfinite(value) and (value > 0 or allow_zero and value == 0)):   # float() accepts nan and inf
         raise argparse.ArgumentTypeError(f"expected {what}, got {text}")
     return value
+
+
+def _positive(text: str, what: str) -> float:
+    return _number(text, what)
 
 
 MAX_SECONDS = 86_400.0      # a day: no run, trial or pause of this project is longer
@@ -68,13 +73,7 @@ def _rate(text: str) -> float:
 def _latency_s(text: str) -> float:
     """--latency-ms, in seconds: a finite number of milliseconds ≥ 0 (its upper bound, the
     policy's inference period, is checked where the policy is run)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid float value: {text!r} (expected milliseconds ≥ 0)") from None
-    if not (math.isfinite(value) and value >= 0):
-        raise argparse.ArgumentTypeError(f"expected a finite number of milliseconds ≥ 0, got {text}")
-    return value / 1e3
+    return _number(text, "a finite number of milliseconds ≥ 0", allow_zero=True) / 1e3
 
 
 def _sampler(text: str) -> str:
@@ -170,7 +169,7 @@ def _cmd_sim(a):
                       scenario_file=a.scenario, meshcat=meshcat, live=live, realtime=a.realtime,
                       record_html=a.record_html, policy=a.policy, sampler=a.sampler,
                       distribution=a.distribution, device=a.device, record=a.record,
-                      record_camera=a.record_camera, latency_s=a.latency_ms)
+                      record_camera=a.record_camera, latency_s=a.latency_s)
     if live and not a.exit and not a.record:   # a recording session has no replay to serve
         a.after_figures = lambda: serve_replay(meshcat)  # the page stays up with the replay
     return figures
@@ -198,7 +197,7 @@ def _cmd_eval(a):
     return evaluate(task=a.task, policy=a.policy, sampler=a.sampler, trials=a.trials,
                     distribution=a.distribution, seed_base=a.seed_base, workers=a.workers,
                     ray=a.ray, out=a.out, max_duration=a.duration, tau_min=a.tau_min, mode=a.mode,
-                    scenario=a.scenario, latency_s=a.latency_ms)
+                    scenario=a.scenario, latency_s=a.latency_s)
 
 
 def _cmd_experiment(a):
@@ -338,7 +337,7 @@ def _add_sim(sub, tasks):
                    help="policy checkpoint, or lerobot:<dir> (auto/shared; default: the task's "
                         "shipped policy, models/policies/<task>_flow)")
     s.add_argument("--sampler", type=_sampler, default=None, help="flow:N, ddpm:N, ddim:N or supervised")
-    s.add_argument("--latency-ms", dest="latency_ms", type=_latency_s, default=None, metavar="MS",
+    s.add_argument("--latency-ms", dest="latency_s", type=_latency_s, default=None, metavar="MS",
                    help="auto, shared: each inference takes effect MS simulated ms after it starts "
                         "(default: the paper's inference time of the sampler, as eval's trials)")
     s.add_argument("--device", default=None, choices=("keyboard", "gamepad", "spacemouse"),
@@ -532,7 +531,7 @@ def _add_eval(sub, tasks):
     e.add_argument("--tau-min", type=_seconds, default=None,
                    help="contact hysteresis: s since the last switch before the next (default 2; "
                         "the paper's 20, docs/evaluation.md)")
-    e.add_argument("--latency-ms", dest="latency_ms", type=_latency_s, default=None, metavar="MS",
+    e.add_argument("--latency-ms", dest="latency_s", type=_latency_s, default=None, metavar="MS",
                    help="each inference takes effect MS simulated ms after it starts (default: the "
                         "paper's inference time of the sampler; docs/evaluation.md §Latency)")
     e.add_argument("--scenario", type=_existing_file("--scenario"), default=None, metavar="YAML",
