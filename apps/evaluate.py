@@ -336,8 +336,17 @@ def evaluate(*, task: str, policy: str, sampler: str | None = None, trials: int,
     summary["wall_s"] = round(wall_before + time.perf_counter() - wall0, 1)
     (out_dir / T.SUMMARY_FILE).write_text(json.dumps(summary, indent=1) + "\n")
     if spec.plot is not None:
-        spec.plot({f"{summary['sampler']}/{distribution}": records}, out_dir / f"{task}.png")
+        spec.plot({arm_label(summary): records}, out_dir / f"{task}.png")
     return summary
+
+
+def arm_label(summary: dict) -> str:
+    """An evaluation's name in its plot: sampler/distribution, and a latency that is not the
+    paper's, so an ablation's plot never reads as the paper's arm."""
+    label = f"{summary['sampler']}/{summary['distribution']}"
+    if "latency_s" in summary:
+        label += f" at {1000 * summary['latency_s']:g} ms"
+    return label
 
 
 def _previous_wall_s(out_dir: Path) -> float:

@@ -110,6 +110,9 @@ def test_a_latency_ablation_is_its_own_evaluation(tiny_policy, first_run, tmp_pa
     rec = TrialLog(tmp_path / "lat" / "trials.jsonl").records()[0]
     assert rec["latency_s"] == 0.2 and recs[0]["latency_s"] == 0.035 and s["latency_s"] == 0.2
     assert rec["placement_error_m"] != recs[0]["placement_error_m"]   # the trajectory came later
+    from apps.evaluate import arm_label
+    assert arm_label(s) == f"{s['sampler']}/in at 200 ms"    # its plot names the latency
+    assert arm_label(json.loads((out / "summary.json").read_text())) == f"{s['sampler']}/in"
 
 
 def test_the_ray_path_on_a_local_cluster(tiny_policy, tmp_path):
