@@ -6,7 +6,7 @@ import os
 import numpy as np
 import pytest
 
-from apps.evaluate import evaluate
+from apps.evaluate import arm_label, evaluate
 from common.errors import UserError
 from common.trials import TrialLog
 from policies.dataset import DatasetWriter
@@ -110,7 +110,6 @@ def test_a_latency_ablation_is_its_own_evaluation(tiny_policy, first_run, tmp_pa
     rec = TrialLog(tmp_path / "lat" / "trials.jsonl").records()[0]
     assert rec["latency_s"] == 0.2 and recs[0]["latency_s"] == 0.035 and s["latency_s"] == 0.2
     assert rec["placement_error_m"] != recs[0]["placement_error_m"]   # the trajectory came later
-    from apps.evaluate import arm_label
     assert arm_label(s) == f"{s['sampler']}/in at 200 ms"    # its plot names the latency
     assert arm_label(json.loads((out / "summary.json").read_text())) == f"{s['sampler']}/in"
 
