@@ -172,6 +172,8 @@ def _train_to(curve: BudgetCurve, dataset: Path, root: Path, epochs: int, device
     from policies.train import train
 
     work = root / "checkpoints" / curve.method   # the run every budget resumes
+    if not (work / TRAIN_STATE).is_file():
+        _restore_working_run(curve, root, epochs, work)
     resume = (work / TRAIN_STATE).is_file()
     episodes = successful_episodes(str(dataset)) if curve.successful_only and not resume else None
     return train(dataset=str(dataset), method=curve.method, out=str(work), epochs=epochs, device=device,
@@ -228,13 +230,35 @@ class _TrainingAhead:
         stages.add(self.name, time.perf_counter() - self.t0, done=False)
 
 
+def _restore_working_run(curve: BudgetCurve, root: Path, epochs: int, work: Path) -> None:
+    """A fresh clone holds the committed budgets but not the working run (git ignores it):
+    the next budget resumes the largest one below `epochs` from its kept optimiser state, so
+    that it continues that budget's run as it would have on the machine that trained it."""
+    from policies.checkpoint import CONFIG, MODEL, TRAIN_STATE
+
+    kept = sorted((int(d.name.rsplit("_e", 1)[1]), d) for d in work.parent.glob(f"{curve.method}_e*")
+                  if d.name.rsplit("_e", 1)[1].isdigit() and (d / MODEL).is_file())
+    below = [(e, d) for e, d in kept if e < epochs]
+    if not below:
+        return   # the first budget: trained from the start
+    e, ckpt = below[-1]
+    if not (ckpt / TRAIN_STATE).is_file():
+        raise UserError(f"{ckpt}: holds no {TRAIN_STATE}, so the {epochs}-epoch budget cannot resume the "
+                        f"{e}-epoch one and there is no working run {work} to resume either; expected a "
+                        f"budget kept with its optimiser state (docs/evaluation.md §Training budget)")
+    work.mkdir(parents=True, exist_ok=True)
+    for name in (TRAIN_STATE, CONFIG, MODEL):
+        shutil.copy2(ckpt / name, work / name)
+
+
 def _keep_copy(work: Path, ckpt: Path) -> None:
-    """The weights and config of a finished budget, without the optimiser state (the next
-    budget resumes the working run)."""
-    from policies.checkpoint import CONFIG, MODEL
+    """A finished budget: its weights, config and optimiser state, so that the next budget can
+    resume it in a fresh clone (_restore_working_run)."""
+    from policies.checkpoint import CONFIG, MODEL, TRAIN_STATE
 
     ckpt.mkdir(parents=True, exist_ok=True)
-    for name in (CONFIG, MODEL):
+    # the weights last: a budget counts as kept once its model.safetensors is there
+    for name in (TRAIN_STATE, CONFIG, MODEL):
         shutil.copy2(work / name, ckpt / name)
 
 

@@ -1,12 +1,14 @@
 """The training-budget curve (apps/budget.py): each budget resumes the one before, is
 kept as its own checkpoint, evaluated on the same seeds, and the curve resumes."""
 import json
+import shutil
 
 import pytest
 import torch
 from safetensors.torch import load_file
 
 from apps import budget as B
+from common.errors import UserError
 
 
 @pytest.mark.slow
@@ -44,6 +46,17 @@ def test_a_two_budget_curve_resumes_overlaps_training_with_evaluation_and_report
     again = B.budget_experiment(study="small_budget", out=str(out), workers=2)   # all done: nothing reruns
     drop = lambda d: {k: {f: v for f, v in x.items() if f != "wall_s"} for k, x in d.items()}  # noqa: E731
     assert drop(again) == drop(s) and json.loads((out / "stages.json").read_text()) == stages
+    # a fresh clone has the kept budgets but not the working run (git ignores it): budget 2
+    # resumes budget 1's kept optimiser state, and comes out weight for weight as before
+    shutil.rmtree(out / "checkpoints" / "flow")
+    B._train_to(curve, dataset, out, 2, "cpu")
+    again = load_file(out / "checkpoints" / "flow" / "model.safetensors")
+    assert all(torch.equal(again[k], ahead[k]) for k in ahead)
+    # a budget kept without it cannot be resumed, and the error names it
+    shutil.rmtree(out / "checkpoints" / "flow")
+    (out / "checkpoints" / "flow_e1" / "train_state.safetensors").unlink()
+    with pytest.raises(UserError, match="flow_e1.*train_state.safetensors"):
+        B._train_to(curve, dataset, out, 2, "cpu")
 
 
 def test_a_push_curve_reports_the_distance_over_time_of_each_budget(tmp_path):
