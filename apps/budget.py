@@ -104,6 +104,9 @@ def budget_experiment(*, study: str, out: str, workers: int = 1, ray: str | None
     stages = Stages(root)
     dataset = root.parent / curve.study / curve.dataset
     runs = [dc.replace(c, episodes=min(c.episodes, demonstrations or c.episodes)) for c in curve.collections]
+    missing = [e for e in budgets if not (_budget_checkpoint(curve, root, e) / "model.safetensors").is_file()]
+    if missing:   # a budget that cannot resume says so before the collection's hour, not after it
+        _restore_working_run(curve, root, missing[0], root / "checkpoints" / curve.method)
     for k, c in enumerate(runs):
         stages.run("collect" if k == 0 else f"collect {k + 1}", lambda c=c: _collect(curve, dataset, c, workers))
     summaries = {}
@@ -172,8 +175,7 @@ def _train_to(curve: BudgetCurve, dataset: Path, root: Path, epochs: int, device
     from policies.train import train
 
     work = root / "checkpoints" / curve.method   # the run every budget resumes
-    if not (work / TRAIN_STATE).is_file():
-        _restore_working_run(curve, root, epochs, work)
+    _restore_working_run(curve, root, epochs, work)
     resume = (work / TRAIN_STATE).is_file()
     episodes = successful_episodes(str(dataset)) if curve.successful_only and not resume else None
     return train(dataset=str(dataset), method=curve.method, out=str(work), epochs=epochs, device=device,
@@ -236,6 +238,8 @@ def _restore_working_run(curve: BudgetCurve, root: Path, epochs: int, work: Path
     that it continues that budget's run as it would have on the machine that trained it."""
     from policies.checkpoint import CONFIG, MODEL, TRAIN_STATE
 
+    if (work / TRAIN_STATE).is_file():
+        return   # the working run is here: the budgets resume it
     kept = sorted((int(d.name.rsplit("_e", 1)[1]), d) for d in work.parent.glob(f"{curve.method}_e*")
                   if d.name.rsplit("_e", 1)[1].isdigit() and (d / MODEL).is_file())
     below = [(e, d) for e, d in kept if e < epochs]

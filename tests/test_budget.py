@@ -57,6 +57,12 @@ def test_a_two_budget_curve_resumes_overlaps_training_with_evaluation_and_report
     (out / "checkpoints" / "flow_e1" / "train_state.safetensors").unlink()
     with pytest.raises(UserError, match="flow_e1.*train_state.safetensors"):
         B._train_to(curve, dataset, out, 2, "cpu")
+    # and the curve says so before it spends its collection
+    shutil.rmtree(out / "checkpoints" / "flow_e2")
+    shutil.rmtree(dataset)
+    with pytest.raises(UserError, match="flow_e1.*train_state.safetensors"):
+        B.budget_experiment(study="small_budget", out=str(out), workers=1)
+    assert not dataset.exists()
 
 
 def test_a_push_curve_reports_the_distance_over_time_of_each_budget(tmp_path):
