@@ -105,7 +105,7 @@ def budget_experiment(*, study: str, out: str, workers: int = 1, ray: str | None
     dataset = root.parent / curve.study / curve.dataset
     runs = [dc.replace(c, episodes=min(c.episodes, demonstrations or c.episodes)) for c in curve.collections]
     missing = [e for e in budgets if not (_budget_checkpoint(curve, root, e) / "model.safetensors").is_file()]
-    if missing:   # a budget that cannot resume says so before the collection's hour, not after it
+    if missing:   # a budget that cannot resume says so before the collection, not after it
         _restore_working_run(curve, root, missing[0], root / "checkpoints" / curve.method)
     for k, c in enumerate(runs):
         stages.run("collect" if k == 0 else f"collect {k + 1}", lambda c=c: _collect(curve, dataset, c, workers))
