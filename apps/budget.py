@@ -101,6 +101,7 @@ def budget_experiment(*, study: str, out: str, workers: int = 1, ray: str | None
     check_output_dir(out, "--out")
     root = Path(out)
     root.mkdir(parents=True, exist_ok=True)
+    write_gitignore(curve, root)
     stages = Stages(root)
     dataset = root.parent / curve.study / curve.dataset
     runs = [dc.replace(c, episodes=min(c.episodes, demonstrations or c.episodes)) for c in curve.collections]
@@ -253,6 +254,21 @@ def _restore_working_run(curve: BudgetCurve, root: Path, epochs: int, work: Path
     work.mkdir(parents=True, exist_ok=True)
     for name in (TRAIN_STATE, CONFIG, MODEL):
         shutil.copy2(ckpt / name, work / name)
+
+
+GITIGNORE = """\
+# written by apps/budget.py: the working run every budget resumes is rebuilt by a rerun, and
+# each kept budget's optimiser state is committed so that a fresh clone's next budget resumes
+# it, whatever --out this curve has (docs/evaluation.md §Training budget)
+/checkpoints/{method}/
+!/checkpoints/{method}_e*/train_state.safetensors
+"""
+
+
+def write_gitignore(curve: BudgetCurve, root: Path) -> None:
+    """The curve's own .gitignore in its --out: the repository's ignores every checkpoint's
+    optimiser state under results/; the budgets' must be kept, under any folder name."""
+    (root / ".gitignore").write_text(GITIGNORE.format(method=curve.method))
 
 
 def _keep_copy(work: Path, ckpt: Path) -> None:

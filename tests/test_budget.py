@@ -2,6 +2,8 @@
 kept as its own checkpoint, evaluated on the same seeds, and the curve resumes."""
 import json
 import shutil
+import subprocess
+from pathlib import Path
 
 import pytest
 import torch
@@ -27,6 +29,7 @@ def test_a_two_budget_curve_resumes_overlaps_training_with_evaluation_and_report
     assert all(v["trials"] == 1 for v in s.values())
     assert "scenario" in s["2 epochs variant"] and "scenario" not in s["2 epochs"]
     assert (out / "evals" / "flow_e2_variant" / "trials.jsonl").is_file()
+    assert (out / ".gitignore").read_text() == B.GITIGNORE.format(method="flow")
     c1 = json.loads((out / "checkpoints" / "flow_e1" / "config.json").read_text())["status"]
     c2 = json.loads((out / "checkpoints" / "flow_e2" / "config.json").read_text())["status"]
     assert (c1["epochs_done"], c2["epochs_done"]) == (1, 2) and c2["steps"] == 2 * c1["steps"]  # resumed
@@ -78,3 +81,34 @@ def test_a_push_curve_reports_the_distance_over_time_of_each_budget(tmp_path):
                                for k in range(2)))
     assert B._plots(curve, tmp_path, curve.epochs) == ["tbox_budget.png"]
     assert (tmp_path / "tbox_budget.png").stat().st_size > 10_000
+
+
+def test_a_curve_keeps_its_budgets_optimiser_state_in_git_under_any_out(tmp_path):
+    """The repository ignores checkpoints' optimiser state under results/; a curve's own
+    .gitignore keeps each budget's and ignores its working run, whatever its folder is named
+    (a rerun in a new --out such as results/dishwasher_budget_2 must not lose them)."""
+    shutil.copy(Path(__file__).parents[1] / ".gitignore", tmp_path / ".gitignore")
+    subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
+    curve = B.CURVES["dishwasher_budget"]
+    files = {"checkpoints/flow_e6/train_state.safetensors": False, "checkpoints/flow_e6/model.safetensors": False,
+             "checkpoints/flow_e12/train_state.safetensors": False, "checkpoints/flow/model.safetensors": True,
+             "checkpoints/flow/train_state.safetensors": True, "evals/flow_e6/trials.jsonl": False}
+    for out in ("dishwasher_budget", "dishwasher_budget_2", "dw_again"):
+        root = tmp_path / "results" / out
+        root.mkdir(parents=True)
+        B.write_gitignore(curve, root)
+        for f in files:
+            (root / f).parent.mkdir(parents=True, exist_ok=True)
+            (root / f).write_bytes(b"x")
+    ignored = subprocess.run(["git", "-C", str(tmp_path), "status", "--porcelain", "--ignored", "-uall"],
+                             check=True, capture_output=True, text=True).stdout
+    for out in ("dishwasher_budget", "dishwasher_budget_2", "dw_again"):
+        for f, want in files.items():
+            assert (f"!! results/{out}/{f}" in ignored) == want, (out, f, ignored)
+    # a study's own checkpoints keep the repository's rule: their optimiser state is ignored
+    study = tmp_path / "results" / "tbox" / "checkpoints" / "flow"
+    study.mkdir(parents=True)
+    (study / "train_state.safetensors").write_bytes(b"x")
+    check = subprocess.run(["git", "-C", str(tmp_path), "check-ignore", "-q",
+                            "results/tbox/checkpoints/flow/train_state.safetensors"])
+    assert check.returncode == 0
