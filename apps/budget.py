@@ -237,7 +237,7 @@ def _restore_working_run(curve: BudgetCurve, root: Path, epochs: int, work: Path
     """A fresh clone holds the committed budgets but not the working run (git ignores it):
     the next budget resumes the largest one below `epochs` from its kept optimiser state, so
     that it continues that budget's run as it would have on the machine that trained it."""
-    from policies.checkpoint import CONFIG, MODEL, TRAIN_STATE
+    from policies.checkpoint import MODEL, TRAIN_STATE
 
     if (work / TRAIN_STATE).is_file():
         return   # the working run is here: the budgets resume it
@@ -251,9 +251,7 @@ def _restore_working_run(curve: BudgetCurve, root: Path, epochs: int, work: Path
         raise UserError(f"{ckpt}: holds no {TRAIN_STATE}, so the {epochs}-epoch budget cannot resume the "
                         f"{e}-epoch one and there is no working run {work} to resume either; expected a "
                         f"budget kept with its optimiser state (docs/evaluation.md §Training budget)")
-    work.mkdir(parents=True, exist_ok=True)
-    for name in (TRAIN_STATE, CONFIG, MODEL):
-        shutil.copy2(ckpt / name, work / name)
+    _copy_run(ckpt, work)
 
 
 GITIGNORE = """\
@@ -274,12 +272,17 @@ def write_gitignore(curve: BudgetCurve, root: Path) -> None:
 def _keep_copy(work: Path, ckpt: Path) -> None:
     """A finished budget: its weights, config and optimiser state, so that the next budget can
     resume it in a fresh clone (_restore_working_run)."""
+    _copy_run(work, ckpt)
+
+
+def _copy_run(src: Path, dst: Path) -> None:
+    """A training run's optimiser state, config and weights, the weights last: a budget counts
+    as kept once its model.safetensors is there."""
     from policies.checkpoint import CONFIG, MODEL, TRAIN_STATE
 
-    ckpt.mkdir(parents=True, exist_ok=True)
-    # the weights last: a budget counts as kept once its model.safetensors is there
+    dst.mkdir(parents=True, exist_ok=True)
     for name in (TRAIN_STATE, CONFIG, MODEL):
-        shutil.copy2(work / name, ckpt / name)
+        shutil.copy2(src / name, dst / name)
 
 
 def _evaluate(curve: BudgetCurve, ckpt: Path, ev: Evaluation, root: Path, trials: int | None, workers: int,
